@@ -1,0 +1,70 @@
+"""The ``pendulum-twin`` command.  Each subcommand is a thin shell over the library.
+
+Subcommands register themselves in :data:`COMMANDS` (name -> (module, help)); a module
+provides ``add_arguments(parser)`` and ``run(args) -> int``.  Modules are imported only
+when their subcommand runs, so ``pendulum-twin simulate`` never imports pygame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .errors import PendulumTwinError
+
+#: subcommand -> (module implementing it, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
+    "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
+}
+
+
+def add_param_options(parser: argparse.ArgumentParser) -> None:
+    """--preset / --params / --set, shared by every subcommand that runs the twin."""
+    g = parser.add_argument_group("parameters")
+    src = g.add_mutually_exclusive_group()
+    src.add_argument("--preset", default=None, help="named parameter set (default: rig if shipped, else lab1)")
+    src.add_argument("--params", metavar="FILE.toml", help="parameter file (missing entries from lab1)")
+    g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one parameter (repeatable), e.g. --set pendulum.length=0.3")
+
+
+def params_from_args(args: argparse.Namespace):
+    from .physics.params import load_params, parse_assignments, preset
+    p = load_params(args.params) if args.params else preset(args.preset or default_preset())
+    return p.replace(parse_assignments(args.set)) if args.set else p
+
+
+def default_preset() -> str:
+    from .physics.params import preset_names
+    return "rig" if "rig" in preset_names() else "lab1"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pendulum-twin", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_, description=help_)
+        sp.set_defaults(_module=module)
+        importlib.import_module(module).add_arguments(sp)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 2
+    try:
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except PendulumTwinError as exc:
+        print(f"pendulum-twin {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""The project's exceptions: each names the bad thing, its value and what was expected."""
+
+
+class PendulumTwinError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class ParameterError(PendulumTwinError, ValueError):
+    """A parameter name is unknown or its value is non-finite or non-physical."""
+
+
+class ScheduleError(PendulumTwinError, ValueError):
+    """A --keys / --actions / --voltage schedule or an input array is malformed."""
+
+
+class SimulationError(PendulumTwinError, RuntimeError):
+    """A run turned non-finite; the message names the time and the state."""
+
+
+class RecordingError(PendulumTwinError, ValueError):
+    """A recording file cannot be read or is unusable (names the file and the reason)."""
+
+
+class LinkError(PendulumTwinError, OSError):
+    """The serial link to the rig failed (names the port and the reason)."""
+
+
+class MissingExtraError(PendulumTwinError, ImportError):
+    """An optional dependency is missing; the message names the extra to install."""
+
+
+def require(module: str, extra: str):
+    """Import an optional dependency or raise MissingExtraError naming the pip extra."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise MissingExtraError(
+            f"'{module}' is not installed; install it with: pip install 'pendulum-twin[{extra}]'"
+        ) from exc

@@ -1,0 +1,66 @@
+"""Python-facing physics: energy, momentum, derivatives and linearisation.
+
+Thin wrappers over the compiled equations in :mod:`.engine` (no second copy).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import engine
+from .engine import N_STATE
+from .params import P_FC, P_TAUC, Params
+
+
+def energy(states: np.ndarray, params: Params) -> np.ndarray:
+    """Mechanical energy of MODEL.md [J] for states (..., N_STATE)."""
+    s = np.asarray(states, dtype=float).reshape(-1, N_STATE)
+    p = params.to_array()
+    e = np.array([engine.energy_of(r[1], r[2], r[3], p) for r in s])
+    return e.reshape(np.shape(states)[:-1])
+
+
+def momentum(states: np.ndarray, params: Params) -> np.ndarray:
+    """Horizontal momentum of MODEL.md, M_eq x_dot + m l cos(theta) theta_dot [kg m/s]."""
+    s = np.asarray(states, dtype=float).reshape(-1, N_STATE)
+    p = params.to_array()
+    out = np.array([engine.momentum_of(r[1], r[2], r[3], p) for r in s])
+    return out.reshape(np.shape(states)[:-1])
+
+
+def derivatives(state, command: float, params: Params) -> np.ndarray:
+    """d(state)/dt (N_STATE,) at one state for a command [V], dry-friction modes included."""
+    s = np.asarray(state, dtype=float)
+    p = params.to_array()
+    cur = engine.motor_current(s[1], s[4], command, p)
+    sx, sth = engine.friction_modes(s[1], s[2], s[3], cur, p)
+    return engine.derivative_vector(s, float(command), p, sx, sth)
+
+
+def linearize(params: Params, theta_eq: float = math.pi, eps: float = 1e-6):
+    """Linear model ``d(dx)/dt = A dx + B du`` about the equilibrium at rest at ``theta_eq``.
+
+    The state is ``[x, x_dot, theta, theta_dot]`` (plus ``current`` when
+    motor.inductance > 0), the input the terminal voltage [V].  Dry friction is left out
+    (it is not differentiable at rest).  Central differences of the compiled derivative.
+
+    Returns (A, B) with shapes (n, n) and (n, 1).
+    """
+    p = params.to_array()
+    p[P_FC] = 0.0
+    p[P_TAUC] = 0.0
+    n = N_STATE if params.motor.inductance > 0 else 4
+    x0 = np.zeros(N_STATE)
+    x0[2] = theta_eq
+    # the command is the voltage itself: well inside the supply, clip is inactive
+    f = lambda s, u: engine.derivative_vector(s, u, p, 1, 1)[:n]
+    A = np.empty((n, n))
+    for j in range(n):
+        d = np.zeros(N_STATE)
+        d[j] = eps
+        A[:, j] = (f(x0 + d, 0.0) - f(x0 - d, 0.0)) / (2 * eps)
+    scale = params.drive.supply_voltage / (params.drive.supply_voltage - params.drive.bridge_drop)
+    B = ((f(x0, eps * scale) - f(x0, -eps * scale)) / (2 * eps)).reshape(n, 1)
+    return A, B

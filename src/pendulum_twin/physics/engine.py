@@ -1,0 +1,311 @@
+"""The compiled core: the equations of MODEL.md, written once, and the integrators.
+
+Everything here is numba-compiled (``cache=True``: a second process loads the machine
+code from ``__pycache__`` instead of compiling again).  Every shell of the project (the
+Lab-1 class, the viewer, the fitter, the controllers, the environments) ends up in
+:func:`step` through :func:`rollout_one`, :func:`rollout_batch` or :func:`advance_batch`.
+
+State layout (last axis): ``[x, x_dot, theta, theta_dot, current]`` (``S_*`` constants),
+SI units.  With ``motor.inductance == 0`` the current is algebraic; the slot then holds
+the current at that state under the command of the step that led to it.
+
+Command ``u`` [V]: the voltage asked of the H-bridge, held for one command period.
+``u`` is clipped to the supply, ``v = clip(u / V_s, -1, 1) * (V_s - V_d)`` (a PWM duty
+cycle times the bridge's output), so ``u = +inf`` / ``-inf`` is a full pulse and
+``u = 0`` is braking (terminals shorted).  ``u = nan`` is coasting (bridge open, i = 0).
+
+How the non-smooth parts are integrated (so that RK4 keeps its order between switching
+instants):
+
+* Dry friction is a hybrid mode per body, fixed for the whole step: sliding with the
+  sign of the velocity at the step's start (the dry force is then a constant inside the
+  step, so the vector field is smooth and RK4 is 4th order), or stuck (the body's
+  acceleration is zero and the friction force is whatever holds it).  At the start of a
+  step a stuck body breaks away when the force needed to hold it exceeds the dry limit,
+  in the direction of that force.  At the end of a step a sliding body whose velocity
+  changed sign has come to rest: its velocity is set to exactly 0 (stuck candidate for
+  the next step).  The switching instant is thus resolved to one step (first order at
+  the event only).  With a dry coefficient of 0 none of this happens.
+* End stops: after a step that takes the cart past +/- x_max the cart is put on the stop
+  and an impact impulse on the cart reverses its velocity (restitution e); the pendulum's
+  velocity changes by the impulsive coupling, -(m l cos theta / J_p) * delta x_dot.
+* Inductance: the current is a state, di/dt = (v - R i - k x_dot / r) / L.  Explicit
+  integrators need dt well below L / R; coasting sets i = 0 at once (flyback diodes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from .params import (P_B, P_CD, P_CTH, P_CX, P_FC, P_G, P_I, P_IND, P_J, P_K, P_L, P_M, P_MP,
+                     P_R, P_REST, P_RP, P_TAUC, P_VD, P_VS, P_XMAX)
+
+STATE_NAMES = ("x", "x_dot", "theta", "theta_dot", "current")
+N_STATE = len(STATE_NAMES)
+S_X, S_XD, S_TH, S_THD, S_I = range(N_STATE)
+
+METHODS = {"euler": 0, "rk4": 1}
+EULER, RK4 = 0, 1
+
+_jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
+
+
+@_jit
+def terminal_voltage(u, p):
+    """Voltage across the motor terminals for command u [V] (nan: coasting)."""
+    vs = p[P_VS]
+    d = u / vs
+    if d > 1.0:
+        d = 1.0
+    elif d < -1.0:
+        d = -1.0
+    return d * (vs - p[P_VD])
+
+
+@_jit
+def motor_current(xd, i_state, u, p):
+    """Armature current [A]: algebraic for L = 0, the state otherwise; 0 when coasting."""
+    if math.isnan(u):
+        return 0.0
+    if p[P_IND] > 0.0:
+        return i_state
+    return (terminal_voltage(u, p) - p[P_K] * xd / p[P_RP]) / p[P_R]
+
+
+@_jit
+def _rhs(xd, th, thd, i, p, sx, sth):
+    """Right-hand sides and mass matrix of the two equations of motion.
+
+    sx, sth: dry-friction signs (0 for a stuck body: its dry term is left out here).
+    """
+    m, l = p[P_MP], p[P_L]
+    r = p[P_RP]
+    s, c = math.sin(th), math.cos(th)
+    ml = m * l
+    a11 = p[P_M] + m + p[P_J] / (r * r)
+    a12 = ml * c
+    a22 = p[P_I] + ml * l
+    f_motor = p[P_K] * i / r
+    b1 = f_motor - (p[P_CX] + p[P_B] / (r * r)) * xd - p[P_FC] * sx + ml * s * thd * thd
+    b2 = -ml * p[P_G] * s - p[P_CTH] * thd - p[P_CD] * thd * abs(thd) - p[P_TAUC] * sth
+    return a11, a12, a22, b1, b2
+
+
+@_jit
+def accelerations(xd, th, thd, i, p, sx, sth):
+    """(x_ddot, theta_ddot) for friction modes sx, sth in {-1, 0 (stuck), +1}."""
+    a11, a12, a22, b1, b2 = _rhs(xd, th, thd, i, p, sx, sth)
+    if sx != 0 and sth != 0:
+        det = a11 * a22 - a12 * a12
+        return (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
+    if sx == 0 and sth != 0:
+        return 0.0, b2 / a22
+    if sth == 0 and sx != 0:
+        return b1 / a11, 0.0
+    return 0.0, 0.0
+
+
+@_jit
+def _sign(v):
+    return 1 if v > 0.0 else (-1 if v < 0.0 else 0)
+
+
+@_jit
+def friction_modes(xd, th, thd, i, p):
+    """Dry-friction modes for the next step: sign of sliding, or 0 for stuck.
+
+    A body with dry friction and zero velocity stays stuck while the force needed to hold
+    it is within the dry limit; otherwise it breaks away in the direction of that force.
+    """
+    sx = 1 if p[P_FC] == 0.0 else _sign(xd)
+    sth = 1 if p[P_TAUC] == 0.0 else _sign(thd)
+    for _ in range(3):
+        if sx != 0 and sth != 0:
+            break
+        xdd, thdd = accelerations(xd, th, thd, i, p, sx, sth)
+        a11, a12, a22, b1, b2 = _rhs(xd, th, thd, i, p, 0, 0)
+        changed = False
+        if sx == 0:
+            need = b1 - a12 * thdd  # force the dry friction must supply to hold the cart
+            if abs(need) > p[P_FC]:
+                sx = _sign(need)
+                changed = True
+        if sth == 0:
+            need = b2 - a12 * xdd  # torque the dry friction must supply to hold the rod
+            if abs(need) > p[P_TAUC]:
+                sth = _sign(need)
+                changed = True
+        if not changed:
+            break
+    return sx, sth
+
+
+@_jit
+def derivatives(x, xd, th, thd, i, u, p, sx, sth):
+    """Time derivatives of the state for command u and fixed friction modes."""
+    cur = motor_current(xd, i, u, p)
+    xdd, thdd = accelerations(xd, th, thd, cur, p, sx, sth)
+    di = 0.0
+    if p[P_IND] > 0.0 and not math.isnan(u):
+        di = (terminal_voltage(u, p) - p[P_R] * i - p[P_K] * xd / p[P_RP]) / p[P_IND]
+    return xd, xdd, thd, thdd, di
+
+
+@_jit
+def step(x, xd, th, thd, i, u, p, dt, method):
+    """Advance one physics step of length dt [s] with command u; returns the new state."""
+    if math.isnan(u) and p[P_IND] > 0.0:
+        i = 0.0
+    sx, sth = friction_modes(xd, th, thd, motor_current(xd, i, u, p), p)
+    if method == EULER:
+        # semi-implicit (symplectic) Euler, the Lab-1 scheme: velocities first, then
+        # positions with the new velocities
+        _, xdd, _, thdd, di = derivatives(x, xd, th, thd, i, u, p, sx, sth)
+        nxd = xd + dt * xdd
+        nthd = thd + dt * thdd
+        nx = x + dt * nxd
+        nth = th + dt * nthd
+        ni = i + dt * di
+    else:
+        k1x, k1xd, k1th, k1thd, k1i = derivatives(x, xd, th, thd, i, u, p, sx, sth)
+        h = 0.5 * dt
+        k2x, k2xd, k2th, k2thd, k2i = derivatives(x + h * k1x, xd + h * k1xd, th + h * k1th,
+                                                  thd + h * k1thd, i + h * k1i, u, p, sx, sth)
+        k3x, k3xd, k3th, k3thd, k3i = derivatives(x + h * k2x, xd + h * k2xd, th + h * k2th,
+                                                  thd + h * k2thd, i + h * k2i, u, p, sx, sth)
+        k4x, k4xd, k4th, k4thd, k4i = derivatives(x + dt * k3x, xd + dt * k3xd, th + dt * k3th,
+                                                  thd + dt * k3thd, i + dt * k3i, u, p, sx, sth)
+        w = dt / 6.0
+        nx = x + w * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+        nxd = xd + w * (k1xd + 2.0 * k2xd + 2.0 * k3xd + k4xd)
+        nth = th + w * (k1th + 2.0 * k2th + 2.0 * k3th + k4th)
+        nthd = thd + w * (k1thd + 2.0 * k2thd + 2.0 * k3thd + k4thd)
+        ni = i + w * (k1i + 2.0 * k2i + 2.0 * k3i + k4i)
+    # a sliding body whose velocity changed sign has come to rest (dry friction only)
+    if p[P_FC] > 0.0 and sx != 0 and nxd * sx <= 0.0:
+        nxd = 0.0
+    if p[P_TAUC] > 0.0 and sth != 0 and nthd * sth <= 0.0:
+        nthd = 0.0
+    # end stops: put the cart on the stop, impact impulse on the cart
+    xmax = p[P_XMAX]
+    if nx > xmax or nx < -xmax:
+        nx = xmax if nx > 0.0 else -xmax
+        if nxd * nx > 0.0:  # moving into the stop
+            dxd = -(1.0 + p[P_REST]) * nxd
+            a11, a12, a22, _, _ = _rhs(nxd, nth, nthd, 0.0, p, 1, 1)
+            nxd += dxd
+            nthd -= a12 / a22 * dxd
+    if p[P_IND] == 0.0:
+        ni = motor_current(nxd, 0.0, u, p)
+    elif math.isnan(u):
+        ni = 0.0
+    return nx, nxd, nth, nthd, ni
+
+
+@_jit
+def _finite(x, xd, th, thd, i):
+    return (math.isfinite(x) and math.isfinite(xd) and math.isfinite(th)
+            and math.isfinite(thd) and math.isfinite(i))
+
+
+@_jit
+def rollout_one(p, s0, u, substeps, dt, method, out):
+    """One rig: ``len(u)`` command periods of ``substeps`` steps each.
+
+    p (N_PARAMS,), s0 (N_STATE,), u (n_cmd,), out (n_cmd + 1, N_STATE): the state at every
+    command boundary.  Returns the index of the first command period that turned
+    non-finite (the rows from there on are nan), or -1.
+    """
+    x, xd, th, thd, i = s0[0], s0[1], s0[2], s0[3], s0[4]
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4] = x, xd, th, thd, i
+    for k in range(u.shape[0]):
+        uk = u[k]
+        for _ in range(substeps):
+            x, xd, th, thd, i = step(x, xd, th, thd, i, uk, p, dt, method)
+        if not _finite(x, xd, th, thd, i):
+            out[k + 1:, :] = np.nan
+            return k
+        out[k + 1, 0], out[k + 1, 1], out[k + 1, 2], out[k + 1, 3], out[k + 1, 4] = x, xd, th, thd, i
+    return -1
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def rollout_batch(p, s0, u, substeps, dt, method, out, status):
+    """N rigs at once (parallel over the leading axis), recording every command boundary.
+
+    p (N, N_PARAMS), s0 (N, N_STATE), u (N, n_cmd), out (N, n_cmd + 1, N_STATE),
+    status (N,) int64: as :func:`rollout_one` per rig.
+    """
+    for n in nb.prange(p.shape[0]):
+        status[n] = rollout_one(p[n], s0[n], u[n], substeps, dt, method, out[n])
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def advance_batch(p, s, u, substeps, dt, method):
+    """Advance N rigs in place through ``u.shape[1]`` command periods without recording.
+
+    p (N, N_PARAMS), s (N, N_STATE) updated in place, u (N, n_cmd).  Used by the vector
+    environments and the searches, where only the end state of each period matters.
+    """
+    for n in nb.prange(p.shape[0]):
+        pn = p[n]
+        x, xd, th, thd, i = s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4]
+        for k in range(u.shape[1]):
+            uk = u[n, k]
+            for _ in range(substeps):
+                x, xd, th, thd, i = step(x, xd, th, thd, i, uk, pn, dt, method)
+        s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4] = x, xd, th, thd, i
+
+
+@_jit
+def energy_of(xd, th, thd, p):
+    """Mechanical energy of MODEL.md [J] (kinetic incl. the motor rotor, plus potential)."""
+    m, l = p[P_MP], p[P_L]
+    r = p[P_RP]
+    meq = p[P_M] + m + p[P_J] / (r * r)
+    jp = p[P_I] + m * l * l
+    c = math.cos(th)
+    return 0.5 * meq * xd * xd + m * l * c * xd * thd + 0.5 * jp * thd * thd - m * p[P_G] * l * c
+
+
+@_jit
+def momentum_of(xd, th, thd, p):
+    """Horizontal momentum of MODEL.md [kg m/s], M_eq x_dot + m l cos(theta) theta_dot."""
+    m, l = p[P_MP], p[P_L]
+    r = p[P_RP]
+    return (p[P_M] + m + p[P_J] / (r * r)) * xd + m * l * math.cos(th) * thd
+
+
+@_jit
+def outputs(states, u, p, out):
+    """Derived signals for every row of a trajectory.
+
+    states (n, N_STATE), u (n,) the command applied from each row on, p (N_PARAMS,);
+    out (n, 6): terminal voltage [V] (nan when coasting), current [A], x_ddot [m/s^2],
+    theta_ddot [rad/s^2], energy [J], momentum [kg m/s].  The accelerations are those of
+    the friction modes the next step would use.
+    """
+    for k in range(states.shape[0]):
+        x, xd, th, thd, i = states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4]
+        uk = u[k]
+        cur = motor_current(xd, i, uk, p)
+        sx, sth = friction_modes(xd, th, thd, cur, p)
+        xdd, thdd = accelerations(xd, th, thd, cur, p, sx, sth)
+        out[k, 0] = np.nan if math.isnan(uk) else terminal_voltage(uk, p)
+        out[k, 1] = cur
+        out[k, 2] = xdd
+        out[k, 3] = thdd
+        out[k, 4] = energy_of(xd, th, thd, p)
+        out[k, 5] = momentum_of(xd, th, thd, p)
+
+
+@_jit
+def derivative_vector(state, u, p, sx, sth):
+    """d(state)/dt as an array (N_STATE,) for fixed friction modes (for scipy and linearisation)."""
+    d = derivatives(state[0], state[1], state[2], state[3], state[4], u, p, sx, sth)
+    out = np.empty(5)
+    out[0], out[1], out[2], out[3], out[4] = d
+    return out

@@ -1,0 +1,327 @@
+"""Physical parameters of the rig: frozen dataclasses in SI units, TOML in and out, presets.
+
+The names are those of shared/design/MODEL.md: a parameter is addressed as
+``section.key`` (``cart.mass``, ``motor.k`` ...) both in a TOML file and on the command
+line (``--set pendulum.length=0.3``).  Every value is checked on construction: a
+non-finite or non-physical value raises :class:`~pendulum_twin.errors.ParameterError`
+naming the parameter, the value and the allowed range.
+
+The compiled engine does not see these objects: :meth:`Params.to_array` packs the
+physical parameters into a float64 vector whose layout is given by :data:`PARAM_NAMES`
+(and the ``P_*`` index constants), so a batch of N parameter sets is an ``(N, N_PARAMS)``
+array.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from ..errors import ParameterError
+
+
+def _p(default: float, unit: str, doc: str, lo: float = 0.0, hi: float = math.inf,
+       lo_open: bool = False, guess: bool = False) -> Any:
+    """A parameter field: default (the Lab-1 preset), unit, allowed range [lo, hi]."""
+    return field(default=default, metadata=dict(unit=unit, doc=doc, lo=lo, hi=hi,
+                                                lo_open=lo_open, guess=guess))
+
+
+@dataclass(frozen=True)
+class Cart:
+    mass: float = _p(0.5, "kg", "cart mass plus everything that moves with it (M)", lo_open=True, guess=True)
+    viscous: float = _p(0.1, "N s/m", "cart viscous friction: bearings, strap (c_x)", guess=True)
+    dry: float = _p(0.0, "N", "cart dry (Coulomb) friction force (F_c)")
+
+
+@dataclass(frozen=True)
+class Pendulum:
+    mass: float = _p(0.1, "kg", "pendulum mass (m)", guess=True)
+    length: float = _p(0.35, "m", "pivot to pendulum centre of mass (l)", lo_open=True)
+    inertia: float = _p(0.1 * 0.7**2 / 12, "kg m^2", "inertia about the centre of mass (I): a 0.7 m rod", guess=True)
+    viscous: float = _p(1.0e-3, "N m s/rad", "pivot + air viscous friction (c_theta)", guess=True)
+    dry: float = _p(0.0, "N m", "pivot dry (Coulomb) friction torque (tau_c)")
+    drag: float = _p(0.0, "N m s^2/rad^2", "quadratic air drag on the rod (c_d)")
+
+
+@dataclass(frozen=True)
+class Motor:
+    k: float = _p(0.0174, "N m/A", "motor constant: torque per amp = back-EMF per rad/s", lo_open=True)
+    resistance: float = _p(8.18, "ohm", "armature resistance (R)", lo_open=True)
+    inductance: float = _p(0.0, "H", "armature inductance (L); 0 is the reduced model")
+    inertia: float = _p(8.5075e-6, "kg m^2", "rotor + pulleys reflected to the motor shaft (J)")
+    viscous: float = _p(1.5e-8, "N m s/rad", "motor viscous friction (B)")
+
+
+@dataclass(frozen=True)
+class Drive:
+    supply_voltage: float = _p(12.0, "V", "H-bridge supply (V_s)", lo_open=True)
+    bridge_drop: float = _p(0.0, "V", "voltage lost in the bridge while driving (V_d)")
+    pulley_radius: float = _p(0.05, "m", "motor pulley radius (r)", lo_open=True)
+
+
+@dataclass(frozen=True)
+class Track:
+    half_length: float = _p(0.5, "m", "the end stops are at +/- half_length (x_max)", lo_open=True, guess=True)
+    restitution: float = _p(0.0, "1", "coefficient of restitution at the end stops", hi=1.0)
+
+
+@dataclass(frozen=True)
+class World:
+    g: float = _p(9.81, "m/s^2", "gravity")
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """Measurement-model parameters (not used by the dynamics)."""
+
+    accel_radius: float = _p(0.3, "m", "distance from the pivot to the accelerometer along the rod (d)", guess=True)
+    accel_counts_per_g: float = _p(1024.0, "counts/g", "accelerometer gain", lo_open=True)
+    accel_x_offset: float = _p(0.0, "counts", "accelerometer x (tangential) offset", lo=-math.inf)
+    accel_z_offset: float = _p(0.0, "counts", "accelerometer z (along the rod) offset", lo=-math.inf)
+    accel_x_sign: float = _p(1.0, "1", "+1 if x reads +f_w (tangential, increasing theta), -1 otherwise", lo=-1.0, hi=1.0)
+    accel_noise: float = _p(3.0, "counts", "accelerometer noise standard deviation", guess=True)
+    encoder_metres_per_count: float = _p(0.01 / 7.9, "m/count", "cart travel per encoder count (counts grow towards -x)", lo_open=True)
+
+
+SECTIONS: dict[str, type] = {
+    "cart": Cart, "pendulum": Pendulum, "motor": Motor, "drive": Drive,
+    "track": Track, "world": World, "sensors": Sensors,
+}
+
+#: Lab-1 attribute names of the parameters (docs/lab1.md maps them all).
+LAB1_NAMES = {
+    "cart.mass": "mc", "cart.viscous": "c_cart", "pendulum.mass": "mp", "pendulum.length": "l",
+    "pendulum.inertia": "I", "pendulum.viscous": "c_air", "pendulum.dry": "c_c",
+    "motor.viscous": "B_v", "drive.supply_voltage": "V_i", "drive.pulley_radius": "R_pulley",
+    "world.g": "g",
+}
+
+#: Layout of the packed parameter vector the compiled engine reads (sensors excluded).
+PARAM_NAMES: tuple[str, ...] = (
+    "cart.mass", "cart.viscous", "cart.dry",
+    "pendulum.mass", "pendulum.length", "pendulum.inertia", "pendulum.viscous", "pendulum.dry", "pendulum.drag",
+    "motor.k", "motor.resistance", "motor.inductance", "motor.inertia", "motor.viscous",
+    "drive.supply_voltage", "drive.bridge_drop", "drive.pulley_radius",
+    "track.half_length", "track.restitution", "world.g",
+)
+N_PARAMS = len(PARAM_NAMES)
+(P_M, P_CX, P_FC, P_MP, P_L, P_I, P_CTH, P_TAUC, P_CD, P_K, P_R, P_IND, P_J, P_B,
+ P_VS, P_VD, P_RP, P_XMAX, P_REST, P_G) = range(N_PARAMS)
+
+
+def all_names() -> list[str]:
+    """Every valid ``section.key`` name, in file order."""
+    return [f"{s}.{f.name}" for s, cls in SECTIONS.items() for f in dataclasses.fields(cls)]
+
+
+def _unknown(name: str, where: str) -> ParameterError:
+    close = difflib.get_close_matches(name, all_names(), n=3, cutoff=0.5)
+    hint = f"; did you mean {', '.join(close)}?" if close else f"; valid names: {', '.join(all_names())}"
+    return ParameterError(f"{where}unknown parameter '{name}'{hint}")
+
+
+def _check_section(obj: Any, section: str) -> None:
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        name = f"{section}.{f.name}"
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ParameterError(f"parameter {name} = {value!r} is not a number") from None
+        object.__setattr__(obj, f.name, value)
+        md = f.metadata
+        lo, hi, lo_open = md["lo"], md["hi"], md["lo_open"]
+        ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+        if not ok:
+            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{']' if math.isfinite(hi) else ')'}"
+            raise ParameterError(f"parameter {name} = {value!r} [{md['unit']}] is outside the allowed range {rng}")
+
+
+@dataclass(frozen=True)
+class Params:
+    """A complete parameter set of the rig (SI units), validated on construction.
+
+    Build variants with :meth:`replace` (``p.replace({"pendulum.length": 0.3})``).
+    Derived quantities (``J_p``, ``M_eq``, ...) are properties.
+    """
+
+    cart: Cart = field(default_factory=Cart)
+    pendulum: Pendulum = field(default_factory=Pendulum)
+    motor: Motor = field(default_factory=Motor)
+    drive: Drive = field(default_factory=Drive)
+    track: Track = field(default_factory=Track)
+    world: World = field(default_factory=World)
+    sensors: Sensors = field(default_factory=Sensors)
+
+    def __post_init__(self) -> None:
+        for section in SECTIONS:
+            _check_section(getattr(self, section), section)
+        if self.drive.bridge_drop >= self.drive.supply_voltage:
+            raise ParameterError(
+                f"parameter drive.bridge_drop = {self.drive.bridge_drop!r} V must be below "
+                f"drive.supply_voltage = {self.drive.supply_voltage!r} V")
+        if self.J_p <= 0.0:
+            raise ParameterError("pendulum.mass and pendulum.inertia are both 0: the pendulum has no inertia "
+                                 "(J_p = I + m l^2 must be > 0)")
+
+    # -- derived values ------------------------------------------------------------
+    @property
+    def J_p(self) -> float:
+        """Pendulum inertia about the pivot, I + m l^2 [kg m^2]."""
+        return self.pendulum.inertia + self.pendulum.mass * self.pendulum.length ** 2
+
+    @property
+    def M_eq(self) -> float:
+        """Mass the cart equation sees, M + m + J / r^2 [kg]."""
+        return self.cart.mass + self.pendulum.mass + self.motor.inertia / self.drive.pulley_radius ** 2
+
+    @property
+    def equivalent_length(self) -> float:
+        """Length of the simple pendulum with the same small-swing period, J_p / (m l) [m]."""
+        return self.J_p / (self.pendulum.mass * self.pendulum.length)
+
+    @property
+    def small_swing_period(self) -> float:
+        """Small-swing period with the cart held, 2 pi sqrt(J_p / (m g l)) [s]."""
+        return 2 * math.pi * math.sqrt(self.J_p / (self.pendulum.mass * self.world.g * self.pendulum.length))
+
+    @property
+    def back_emf_damping(self) -> float:
+        """Viscous force coefficient of back-EMF with the terminals shorted, k^2 / (R r^2) [N s/m]."""
+        return self.motor.k ** 2 / (self.motor.resistance * self.drive.pulley_radius ** 2)
+
+    # -- access by name --------------------------------------------------------------
+    def get(self, name: str) -> float:
+        """The value of ``section.key``."""
+        section, key = self._split(name)
+        return getattr(getattr(self, section), key)
+
+    def replace(self, values: Mapping[str, Any] | None = None, **sections: Any) -> "Params":
+        """A copy with ``{"section.key": value}`` changed (validated again)."""
+        changes: dict[str, dict[str, Any]] = {}
+        for name, value in (values or {}).items():
+            section, key = self._split(name)
+            changes.setdefault(section, {})[key] = value
+        new = {s: dataclasses.replace(getattr(self, s), **kv) for s, kv in changes.items()}
+        new.update(sections)
+        return dataclasses.replace(self, **new)
+
+    @staticmethod
+    def _split(name: str, where: str = "") -> tuple[str, str]:
+        section, _, key = name.partition(".")
+        cls = SECTIONS.get(section)
+        if cls is None or key not in {f.name for f in dataclasses.fields(cls)}:
+            raise _unknown(name, where)
+        return section, key
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
+        return {s: dataclasses.asdict(getattr(self, s)) for s in SECTIONS}
+
+    def to_array(self) -> np.ndarray:
+        """The physical parameters packed for the compiled engine, shape (N_PARAMS,)."""
+        return np.array([self.get(n) for n in PARAM_NAMES], dtype=np.float64)
+
+    # -- TOML ----------------------------------------------------------------------
+    def to_toml(self, header: str = "") -> str:
+        """The whole set as TOML with units as comments; round-trips through :func:`load_params`."""
+        lines = [f"# {h}" for h in header.splitlines()] if header else []
+        for s, cls in SECTIONS.items():
+            lines.append(f"\n[{s}]" if lines else f"[{s}]")
+            for f in dataclasses.fields(cls):
+                value = getattr(getattr(self, s), f.name)
+                note = f"{f.metadata['unit']}: {f.metadata['doc']}" + (" (a guess)" if f.metadata["guess"] else "")
+                lines.append(f"{f.name} = {value!r}  # {note}")
+        return "\n".join(lines) + "\n"
+
+    def save(self, path: str | Path, header: str = "") -> None:
+        Path(path).write_text(self.to_toml(header))
+
+
+def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str = "") -> Params:
+    """Params from nested ``{section: {key: value}}`` (e.g. parsed TOML) over ``base``."""
+    flat: dict[str, Any] = {}
+    for section, table in data.items():
+        if not isinstance(table, Mapping):
+            raise _unknown(section, where)
+        for key, value in table.items():
+            Params._split(f"{section}.{key}", where)
+            flat[f"{section}.{key}"] = value
+    base = base or Params()
+    try:
+        return base.replace(flat)
+    except ParameterError as exc:
+        raise ParameterError(f"{where}{exc}") from None
+
+
+def load_params(path: str | Path, base: Params | None = None) -> Params:
+    """Read a TOML parameter file; missing entries come from ``base`` (the lab1 preset)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: parameter file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+    return from_mapping(data, base, where=f"{path}: ")
+
+
+def parse_assignments(items: Iterable[str]) -> dict[str, float]:
+    """``["cart.mass=0.6", ...]`` (the ``--set`` option) -> ``{"cart.mass": 0.6}``."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        name = name.strip()
+        if not eq:
+            raise ParameterError(f"--set '{item}': expected section.key=VALUE")
+        Params._split(name, where=f"--set '{item}': ")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise ParameterError(f"--set '{item}': value '{value}' is not a number") from None
+    return out
+
+
+_PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+
+
+def preset_names() -> list[str]:
+    return ["lab1"] + sorted(p.stem for p in _PRESET_DIR.glob("*.toml"))
+
+
+def preset(name: str = "lab1") -> Params:
+    """A named parameter set.
+
+    ``lab1``: the Lab-1 document's values where it has them (pendulum length 0.35 m, pulley
+    radius 0.05 m, the motor constants k = 0.0174 N m/A, R = 8.18 ohm, J = 8.5075e-6 kg m^2,
+    B_v = 1.5e-8 N m s/rad, a 12 V supply); documented physical guesses elsewhere (the
+    fields marked "a guess" in ``pendulum-twin params``). Other presets (``rig``, the
+    calibration of the real rig) are TOML files shipped in ``pendulum_twin/presets``.
+    """
+    if name == "lab1":
+        return Params()
+    path = _PRESET_DIR / f"{name}.toml"
+    if not path.exists():
+        raise ParameterError(f"unknown preset '{name}'; available: {', '.join(preset_names())}")
+    return load_params(path)
+
+
+def stack(params: "Params | Iterable[Params] | np.ndarray") -> np.ndarray:
+    """Parameters as the engine's ``(N, N_PARAMS)`` float64 array (N = 1 for a single set)."""
+    if isinstance(params, Params):
+        return params.to_array()[None, :]
+    if isinstance(params, np.ndarray):
+        arr = np.ascontiguousarray(params, dtype=np.float64)
+        if arr.ndim == 1:
+            arr = arr[None, :]
+        if arr.ndim != 2 or arr.shape[1] != N_PARAMS:
+            raise ParameterError(f"parameter array has shape {params.shape}; expected (N, {N_PARAMS})")
+        return arr
+    return np.stack([p.to_array() for p in params])

@@ -1,0 +1,194 @@
+"""Inputs of a run: the rig's key pulses, the Lab's action indices, voltage schedules.
+
+All of them become a :class:`Schedule`, a piecewise-constant motor command ``u(t)`` [V]
+(see :mod:`pendulum_twin.physics.engine`: ``+/-inf`` full pulse, ``0`` brake, ``nan``
+coast), sampled once per physics step by :meth:`Schedule.commands`.
+
+Signs: "left" is towards -x (the rig's keys a s d f, encoder counts growing), "right"
+towards +x (; l k j).  A pulse drives at full supply for its length, then the driver
+goes back to idle (brake by default, as the firmware).  A press that arrives while a
+pulse is still driving waits until it ends, as the blocking firmware does.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScheduleError
+
+#: The rig's keys -> signed pulse length [ms] (negative: left, towards -x).
+KEY_PULSES: dict[str, int] = {"a": -200, "s": -150, "d": -100, "f": -50,
+                              ";": 200, "l": 150, "k": 100, "j": 50}
+#: The Lab's action indices -> signed pulse length [ms] (0: no action).
+ACTION_PULSES: tuple[int, ...] = (0, -50, -100, -150, -200, 50, 100, 150, 200)
+#: Lab-1 ``action_map`` (direction, duration ms) for each action index.
+ACTION_MAP = [("left", 0), ("left", 50), ("left", 100), ("left", 150), ("left", 200),
+              ("right", 50), ("right", 100), ("right", 150), ("right", 200)]
+IDLE = {"brake": 0.0, "coast": math.nan}
+
+
+def idle_command(idle: str) -> float:
+    try:
+        return IDLE[idle]
+    except KeyError:
+        raise ScheduleError(f"idle mode '{idle}' is not one of {', '.join(IDLE)}") from None
+
+
+def key_for_pulse(ms: int) -> str:
+    """The key of a signed pulse length (inverse of KEY_PULSES)."""
+    for k, v in KEY_PULSES.items():
+        if v == ms:
+            return k
+    raise ScheduleError(f"no key sends a pulse of {ms} ms; keys send {sorted(KEY_PULSES.values())}")
+
+
+@dataclass
+class Schedule:
+    """Piecewise-constant command: ``u = values[j]`` from ``times[j]`` on, ``idle`` before.
+
+    ``pulses`` keeps the (start [s], signed length [ms]) of every pulse, as started.
+    """
+
+    times: list[float] = field(default_factory=list)
+    values: list[float] = field(default_factory=list)
+    idle: str = "brake"
+    pulses: list[tuple[float, int]] = field(default_factory=list)
+
+    def value_at(self, t: float) -> float:
+        j = int(np.searchsorted(np.asarray(self.times), t, side="right")) - 1
+        return idle_command(self.idle) if j < 0 else self.values[j]
+
+    def commands(self, n_steps: int, dt: float, t0: float = 0.0) -> np.ndarray:
+        """The command of each physics step, shape (n_steps,).
+
+        Step k covers [t0 + k dt, t0 + (k + 1) dt) and takes the value at its midpoint, so
+        a breakpoint on the grid starts exactly at its step whatever the rounding.
+        """
+        mid = t0 + (np.arange(n_steps) + 0.5) * dt
+        u = np.full(n_steps, idle_command(self.idle))
+        if self.times:
+            j = np.searchsorted(np.asarray(self.times, dtype=float), mid, side="right") - 1
+            vals = np.asarray(self.values, dtype=float)
+            u = np.where(j >= 0, vals[np.maximum(j, 0)], u)
+        return u
+
+    @property
+    def end(self) -> float:
+        return self.times[-1] if self.times else 0.0
+
+
+def from_pulses(pulses: list[tuple[float, int]], idle: str = "brake") -> Schedule:
+    """Schedule of (press time [s], signed length [ms]) pulses; overlapping presses queue."""
+    idle_u = idle_command(idle)
+    sched = Schedule(idle=idle)
+    busy_until = -math.inf
+    for t, ms in sorted(pulses, key=lambda p: p[0]):
+        if ms == 0:
+            continue
+        start = max(t, busy_until)
+        end = start + abs(ms) / 1000.0
+        sched.times += [start, end]
+        sched.values += [math.copysign(math.inf, ms), idle_u]
+        sched.pulses.append((start, ms))
+        busy_until = end
+    return sched
+
+
+def _tokens(text: str, option: str):
+    tokens = [tok.strip() for tok in text.split(",")]
+    for n, tok in enumerate(tokens, 1):
+        if not tok:
+            raise ScheduleError(f"{option} '{text}': token {n} is empty")
+        yield n, tok
+
+
+def _time(tstr: str, option: str, n: int, tok: str) -> float:
+    try:
+        t = float(tstr)
+    except ValueError:
+        raise ScheduleError(f"{option}: token {n} '{tok}': time '{tstr}' is not a number") from None
+    if not math.isfinite(t) or t < 0:
+        raise ScheduleError(f"{option}: token {n} '{tok}': time {t} must be finite and >= 0 s")
+    return t
+
+
+def parse_keys(text: str, idle: str = "brake") -> Schedule:
+    """``"0.5:a,1.2:l"`` (press times [s] and the rig's keys) -> Schedule."""
+    pulses = []
+    for n, tok in _tokens(text, "--keys"):
+        tstr, sep, key = tok.rpartition(":")
+        if not sep:
+            raise ScheduleError(f"--keys: token {n} '{tok}': expected TIME:KEY, e.g. 0.5:a")
+        if key not in KEY_PULSES:
+            raise ScheduleError(f"--keys: token {n} '{tok}': unknown key '{key}'; "
+                                f"the rig's keys are {' '.join(KEY_PULSES)}")
+        pulses.append((_time(tstr, "--keys", n, tok), KEY_PULSES[key]))
+    return from_pulses(pulses, idle)
+
+
+def parse_actions(text: str, period: float, idle: str = "brake") -> Schedule:
+    """``"0,3,0,7"``: one Lab action index (0-8) at the start of every ``period`` [s]."""
+    if not (math.isfinite(period) and period > 0):
+        raise ScheduleError(f"--action-period {period}: must be a positive number of seconds")
+    pulses = []
+    for n, tok in _tokens(text, "--actions"):
+        try:
+            a = int(tok)
+        except ValueError:
+            a = -1
+        if not 0 <= a < len(ACTION_PULSES):
+            raise ScheduleError(f"--actions: token {n} '{tok}': expected an action index 0-8 "
+                                "(0 none, 1-4 left 50/100/150/200 ms, 5-8 right 50/100/150/200 ms)")
+        pulses.append(((n - 1) * period, ACTION_PULSES[a]))
+    return from_pulses(pulses, idle)
+
+
+def actions_to_schedule(actions, period: float, idle: str = "brake") -> Schedule:
+    """Array form of :func:`parse_actions`."""
+    return parse_actions(",".join(str(int(a)) for a in actions), period, idle)
+
+
+def parse_voltage(text: str, idle: str = "brake") -> Schedule:
+    """``"0:6,0.5:0"``: volts from each time [s] on (``brake``/``coast`` allowed as values)."""
+    sched = Schedule(idle=idle)
+    last = -math.inf
+    for n, tok in _tokens(text, "--voltage"):
+        tstr, sep, vstr = tok.partition(":")
+        if not sep:
+            raise ScheduleError(f"--voltage: token {n} '{tok}': expected TIME:VOLTS, e.g. 0:6")
+        t = _time(tstr, "--voltage", n, tok)
+        if t <= last:
+            raise ScheduleError(f"--voltage: token {n} '{tok}': times must increase (previous {last} s)")
+        if vstr.strip() in IDLE:
+            v = IDLE[vstr.strip()]
+        else:
+            try:
+                v = float(vstr)
+            except ValueError:
+                raise ScheduleError(f"--voltage: token {n} '{tok}': '{vstr}' is not a voltage "
+                                    "(a number of volts, 'brake' or 'coast')") from None
+            if not math.isfinite(v):
+                raise ScheduleError(f"--voltage: token {n} '{tok}': voltage must be finite")
+        sched.times.append(t)
+        sched.values.append(v)
+        last = t
+    return sched
+
+
+def load_sequence(path: str | Path, idle: str = "brake") -> Schedule:
+    """A key sequence file ``{"keys": [[time_s, key], ...]}`` (``control swingup --out``)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        keys = data["keys"]
+        text = ",".join(f"{float(t)}:{k}" for t, k in keys)
+    except FileNotFoundError:
+        raise ScheduleError(f"{path}: sequence file not found") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ScheduleError(f"{path}: expected {{\"keys\": [[time_s, key], ...]}} ({exc})") from None
+    return parse_keys(text, idle) if text else Schedule(idle=idle)
