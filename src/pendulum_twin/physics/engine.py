@@ -22,10 +22,12 @@ instants):
   step, so the vector field is smooth and RK4 is 4th order), or stuck (the body's
   acceleration is zero and the friction force is whatever holds it).  At the start of a
   step a stuck body breaks away when the force needed to hold it exceeds the dry limit,
-  in the direction of that force.  At the end of a step a sliding body whose velocity
-  changed sign has come to rest: its velocity is set to exactly 0 (stuck candidate for
-  the next step).  The switching instant is thus resolved to one step (first order at
-  the event only).  With a dry coefficient of 0 none of this happens.
+  in the direction of that force.  When a sliding body's velocity changes sign inside a
+  step, the step is redone in two parts: up to the instant of zero velocity (located by
+  linear interpolation of the velocity), where a plastic impulse on that body brings it
+  exactly to rest, then the rest of the step in the new modes.  The switching instant
+  is thus located to second order in dt, and no energy is created there.  With a dry
+  coefficient of 0 none of this happens.
 * End stops: after a step that takes the cart past +/- x_max the cart is put on the stop
   and an impact impulse on the cart reverses its velocity (restitution e); the pendulum's
   velocity changes by the impulsive coupling, -(m l cos theta / J_p) * delta x_dot.
@@ -155,40 +157,75 @@ def derivatives(x, xd, th, thd, i, u, p, sx, sth):
 
 
 @_jit
-def step(x, xd, th, thd, i, u, p, dt, method):
-    """Advance one physics step of length dt [s] with command u; returns the new state."""
-    if math.isnan(u) and p[P_IND] > 0.0:
-        i = 0.0
-    sx, sth = friction_modes(xd, th, thd, motor_current(xd, i, u, p), p)
+def _integrate(x, xd, th, thd, i, u, p, dt, method, sx, sth):
+    """One step of the chosen method with the friction modes held fixed."""
     if method == EULER:
         # semi-implicit (symplectic) Euler, the Lab-1 scheme: velocities first, then
         # positions with the new velocities
         _, xdd, _, thdd, di = derivatives(x, xd, th, thd, i, u, p, sx, sth)
         nxd = xd + dt * xdd
         nthd = thd + dt * thdd
-        nx = x + dt * nxd
-        nth = th + dt * nthd
-        ni = i + dt * di
-    else:
-        k1x, k1xd, k1th, k1thd, k1i = derivatives(x, xd, th, thd, i, u, p, sx, sth)
-        h = 0.5 * dt
-        k2x, k2xd, k2th, k2thd, k2i = derivatives(x + h * k1x, xd + h * k1xd, th + h * k1th,
-                                                  thd + h * k1thd, i + h * k1i, u, p, sx, sth)
-        k3x, k3xd, k3th, k3thd, k3i = derivatives(x + h * k2x, xd + h * k2xd, th + h * k2th,
-                                                  thd + h * k2thd, i + h * k2i, u, p, sx, sth)
-        k4x, k4xd, k4th, k4thd, k4i = derivatives(x + dt * k3x, xd + dt * k3xd, th + dt * k3th,
-                                                  thd + dt * k3thd, i + dt * k3i, u, p, sx, sth)
-        w = dt / 6.0
-        nx = x + w * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-        nxd = xd + w * (k1xd + 2.0 * k2xd + 2.0 * k3xd + k4xd)
-        nth = th + w * (k1th + 2.0 * k2th + 2.0 * k3th + k4th)
-        nthd = thd + w * (k1thd + 2.0 * k2thd + 2.0 * k3thd + k4thd)
-        ni = i + w * (k1i + 2.0 * k2i + 2.0 * k3i + k4i)
-    # a sliding body whose velocity changed sign has come to rest (dry friction only)
-    if p[P_FC] > 0.0 and sx != 0 and nxd * sx <= 0.0:
-        nxd = 0.0
-    if p[P_TAUC] > 0.0 and sth != 0 and nthd * sth <= 0.0:
-        nthd = 0.0
+        return x + dt * nxd, nxd, th + dt * nthd, nthd, i + dt * di
+    k1x, k1xd, k1th, k1thd, k1i = derivatives(x, xd, th, thd, i, u, p, sx, sth)
+    h = 0.5 * dt
+    k2x, k2xd, k2th, k2thd, k2i = derivatives(x + h * k1x, xd + h * k1xd, th + h * k1th,
+                                              thd + h * k1thd, i + h * k1i, u, p, sx, sth)
+    k3x, k3xd, k3th, k3thd, k3i = derivatives(x + h * k2x, xd + h * k2xd, th + h * k2th,
+                                              thd + h * k2thd, i + h * k2i, u, p, sx, sth)
+    k4x, k4xd, k4th, k4thd, k4i = derivatives(x + dt * k3x, xd + dt * k3xd, th + dt * k3th,
+                                              thd + dt * k3thd, i + dt * k3i, u, p, sx, sth)
+    w = dt / 6.0
+    return (x + w * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
+            xd + w * (k1xd + 2.0 * k2xd + 2.0 * k3xd + k4xd),
+            th + w * (k1th + 2.0 * k2th + 2.0 * k3th + k4th),
+            thd + w * (k1thd + 2.0 * k2thd + 2.0 * k3thd + k4thd),
+            i + w * (k1i + 2.0 * k2i + 2.0 * k3i + k4i))
+
+
+@_jit
+def _crossing_fraction(v0, v1, s, dry):
+    """Fraction of the step at which a sliding body (sign s) reaches zero velocity, or 2."""
+    if dry > 0.0 and s != 0 and v1 * s <= 0.0:
+        return v0 / (v0 - v1) if v0 != v1 else 0.0
+    return 2.0
+
+
+@_jit
+def _stop_body(xd, th, thd, p, cart):
+    """Bring one body exactly to rest with a plastic impulse on its own coordinate.
+
+    The other velocity changes through the mass matrix so that the impulse acts on that
+    body alone; a plastic impulse never adds kinetic energy.
+    """
+    a11, a12, a22, _, _ = _rhs(xd, th, thd, 0.0, p, 1, 1)
+    if cart:
+        return 0.0, thd + a12 / a22 * xd
+    return xd + a12 / a11 * thd, 0.0
+
+
+@_jit
+def step(x, xd, th, thd, i, u, p, dt, method):
+    """Advance one physics step of length dt [s] with command u; returns the new state."""
+    if math.isnan(u) and p[P_IND] > 0.0:
+        i = 0.0
+    sx, sth = friction_modes(xd, th, thd, motor_current(xd, i, u, p), p)
+    nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, p, dt, method, sx, sth)
+    # a sliding body whose velocity changed sign came to rest inside the step: integrate
+    # up to the (linearly located) instant, stop it, then finish the step in the new modes
+    fx = _crossing_fraction(xd, nxd, sx, p[P_FC])
+    fth = _crossing_fraction(thd, nthd, sth, p[P_TAUC])
+    if fx <= 1.0 or fth <= 1.0:
+        cart = fx <= fth
+        frac = fx if cart else fth
+        nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, p, frac * dt, method, sx, sth)
+        nxd, nthd = _stop_body(nxd, nth, nthd, p, cart)
+        sx, sth = friction_modes(nxd, nth, nthd, motor_current(nxd, ni, u, p), p)
+        nx, nxd, nth, nthd, ni = _integrate(nx, nxd, nth, nthd, ni, u, p, (1.0 - frac) * dt, method, sx, sth)
+        # a second stop in the remainder is resolved to the step's end
+        if _crossing_fraction(0.0, nxd, sx, p[P_FC]) <= 1.0 and sx != 0:
+            nxd, nthd = _stop_body(nxd, nth, nthd, p, True)
+        if _crossing_fraction(0.0, nthd, sth, p[P_TAUC]) <= 1.0 and sth != 0:
+            nxd, nthd = _stop_body(nxd, nth, nthd, p, False)
     # end stops: put the cart on the stop, impact impulse on the cart
     xmax = p[P_XMAX]
     if nx > xmax or nx < -xmax:
