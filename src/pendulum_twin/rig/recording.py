@@ -1,0 +1,509 @@
+"""Readers for the rig's recordings (shared/data/rig/README.md) and pulse recovery.
+
+Two formats are read:
+
+* ``esp32``: the ESP32 stream as logged on the PC, ``xAccl,yAccl,zAccl,newPosition,time``
+  with an optional ``pcTime`` column (columns are found by name; missing optional ones
+  are nan, extra ones are ignored and reported).  ``time`` is the board's micros() [us].
+* ``course``: the course software's log ``time,theta,x_pivot``: PC time [ms], the raw
+  xAccl counts and the negated encoder count.  It has no z axis.
+
+Every load returns a :class:`Recording` whose :attr:`Recording.report` lists what was
+dropped or flagged and why (one :class:`Note` per reason, with the rows).  The quirks
+handled, in the order they are applied:
+
+1. unparsable lines (truncated last line, text in a number field, wrong number of fields):
+   dropped;
+2. time stamps: micros() wrap-around unwrapped; repeated or backward time stamps dropped;
+3. stale first rows after the board starts (irregular spacing or the same reading held
+   before the stream settles): dropped;
+4. I2C read failures (a value outside the 12-bit range [-2048, 2047]): the row is kept
+   (its time stamp still tells where the pulses were) but its accelerometer values are
+   masked (nan);
+5. single-sample spikes (one sample far from both neighbours while the neighbours agree):
+   masked;
+6. a frozen or dead accelerometer (the same reading repeated through the file, or no
+   gravity at all) is refused with :class:`~pendulum_twin.errors.RecordingError`.
+
+Pulses are recovered from the sampling gaps (the firmware blocks while it drives) and
+from the direction the encoder moves across the gap: see :func:`recover_pulses`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import RecordingError
+
+#: Sampling period of the firmware [s].
+SAMPLE_PERIOD = 0.025
+#: Pulse lengths the rig's keys send [ms].
+STANDARD_PULSES_MS = (50, 100, 150, 200)
+#: micros() is a 32-bit counter: it wraps after 2**32 us (71.6 min).
+MICROS_WRAP = 2 ** 32
+COUNT_MIN, COUNT_MAX = -2048, 2047
+#: A sample is a spike when it is this far [counts] from both neighbours ...
+SPIKE_COUNTS = 300.0
+#: ... and the neighbours differ by less than this fraction of that distance.
+SPIKE_NEIGHBOUR_FRACTION = 0.35
+#: No spike is flagged this long [s] after a pulse: braking really is that violent.
+SPIKE_QUIET_AFTER_PULSE = 0.5
+#: Time between the end of the drive and the first sample after the gap [s] (the
+#: firmware samples as soon as it stops blocking; the shortest gaps in the data exceed
+#: the pulse by 0.36 ms).
+PULSE_END_LAG = 0.3e-3
+
+_ESP32_COLUMNS = {"xaccl": "ax", "yaccl": "ay", "zaccl": "az", "newposition": "encoder",
+                  "time": "time", "pctime": "pc_time"}
+_ESP32_REQUIRED = ("ax", "az", "encoder", "time")
+_COURSE_COLUMNS = {"time": "time", "theta": "ax", "x_pivot": "x_pivot"}
+
+
+@dataclass
+class Note:
+    """One thing a load dropped or flagged: ``action`` is 'dropped', 'masked' or 'flagged'."""
+
+    action: str
+    reason: str
+    rows: list[int] = field(default_factory=list)  # 1-based line numbers in the file
+
+    def __str__(self) -> str:
+        shown = ", ".join(str(r) for r in self.rows[:8]) + (" ..." if len(self.rows) > 8 else "")
+        where = f" (line{'s' if len(self.rows) > 1 else ''} {shown})" if self.rows else ""
+        return f"{self.action} {len(self.rows) or ''} {self.reason}{where}".replace("  ", " ")
+
+
+@dataclass
+class Pulse:
+    """A motor pulse recovered from a sampling gap.
+
+    start : drive start [s] on the recording's time axis; ``ms`` signed length
+    (negative: left, towards -x, encoder counts growing); ``gap`` the sampling gap [s];
+    ``index`` the sample before the gap; ``travel`` encoder counts moved until the cart
+    stopped (or until the next pulse); ``standard`` whether ``ms`` is a key's length.
+    """
+
+    start: float
+    ms: int
+    gap: float
+    index: int
+    travel: float
+    standard: bool = True
+
+    @property
+    def end(self) -> float:
+        return self.start + abs(self.ms) / 1000.0
+
+    @property
+    def key(self) -> str:
+        from ..sim.schedule import KEY_PULSES
+        for k, v in KEY_PULSES.items():
+            if v == self.ms:
+                return k
+        return "?"
+
+
+@dataclass
+class Recording:
+    """A cleaned recording.
+
+    Attributes
+    ----------
+    path : the file read; ``format``: 'esp32', 'esp32+pc' or 'course'.
+    time_us : (n,) int64 time stamps as in the file (micros(); for the course format the PC
+        time in ms times 1000), unwrapped.
+    t : (n,) float seconds since the first kept sample.
+    ax, ay, az : (n,) accelerometer counts; nan where masked (or absent: ay in some files,
+        ay and az in the course format).
+    encoder : (n,) encoder counts (growing towards -x).
+    pc_time : (n,) PC receive time [ms] or None.
+    report : list of :class:`Note`.
+    pulses : list of :class:`Pulse` recovered from the gaps.
+    """
+
+    path: Path
+    format: str
+    time_us: np.ndarray
+    t: np.ndarray
+    ax: np.ndarray
+    ay: np.ndarray
+    az: np.ndarray
+    encoder: np.ndarray
+    pc_time: np.ndarray | None
+    report: list[Note]
+    pulses: list[Pulse] = field(default_factory=list)
+    n_lines: int = 0
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(n,) bool: samples with usable accelerometer x (and z where the format has it)."""
+        ok = np.isfinite(self.ax)
+        if self.format != "course":
+            ok &= np.isfinite(self.az)
+        return ok
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1]) if len(self.t) else 0.0
+
+    def summary(self) -> str:
+        """One paragraph: what was read, dropped, masked, and the pulses found."""
+        head = (f"{self.name}: {self.format}, {len(self)} samples of {self.n_lines} data lines, "
+                f"{self.duration:.2f} s")
+        lines = [head] + [f"  {n}" for n in self.report]
+        if self.pulses:
+            lines.append("  pulses: " + ", ".join(
+                f"{p.ms:+d} ms at {p.start:.3f} s ({p.travel:+.0f} counts)" for p in self.pulses))
+        return "\n".join(lines)
+
+    def raw_angle(self, x_offset: float = 0.0, z_offset: float = 0.0, x_sign: float = 1.0) -> np.ndarray:
+        """atan2 of the accelerometer axes [rad] (the true angle only at rest)."""
+        if self.format == "course":
+            return np.arcsin(np.clip(x_sign * (self.ax - x_offset) / 1016.0, -1.0, 1.0))
+        return np.arctan2(x_sign * (self.ax - x_offset), self.az - z_offset)
+
+
+# -- parsing -------------------------------------------------------------------------
+def _parse_number(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(text)
+    return v
+
+
+def _read_table(path: Path, text: str):
+    """Header -> column map, and the numeric rows with their line numbers."""
+    lines = text.splitlines()
+    if not lines or not any(line.strip() for line in lines):
+        raise RecordingError(f"{path}: the file is empty (no header, no rows)")
+    first = next(i for i, line in enumerate(lines) if line.strip())
+    header = [h.strip().lower() for h in next(csv.reader([lines[first]]))]
+    notes: list[Note] = []
+    try:
+        [_parse_number(h) for h in header]
+        numeric_header = True
+    except ValueError:
+        numeric_header = False
+    if numeric_header:
+        # no header: the ESP32 stream's column order
+        names = ["xaccl", "yaccl", "zaccl", "newposition", "time", "pctime"][:len(header)]
+        if len(header) not in (5, 6):
+            raise RecordingError(f"{path}: unknown format: no header and {len(header)} columns per line "
+                                 "(the ESP32 stream has 5 or 6: xAccl,yAccl,zAccl,newPosition,time[,pcTime])")
+        notes.append(Note("flagged", "no header line: assumed the ESP32 column order "
+                                     "xAccl,yAccl,zAccl,newPosition,time[,pcTime]"))
+        header, start = names, first
+    else:
+        start = first + 1
+    if {"xaccl", "zaccl", "time"} <= set(header) or "newposition" in header:
+        fmt, colmap, required = "esp32", _ESP32_COLUMNS, _ESP32_REQUIRED
+    elif {"time", "theta"} <= set(header):
+        fmt, colmap, required = "course", _COURSE_COLUMNS, ("time", "ax")
+    else:
+        raise RecordingError(f"{path}: unknown format: header {','.join(header)!r}; expected the ESP32 "
+                             "stream (xAccl,yAccl,zAccl,newPosition,time[,pcTime]) or the course format "
+                             "(time,theta,x_pivot)")
+    index = {}
+    extra = []
+    for j, h in enumerate(header):
+        key = colmap.get(h)
+        if key is None or key in index:
+            extra.append(h or f"#{j + 1}")
+        else:
+            index[key] = j
+    missing = [k for k in required if k not in index]
+    if missing:
+        inv = {v: k for k, v in colmap.items()}
+        raise RecordingError(f"{path}: {fmt} format without the column(s) "
+                             f"{', '.join(inv[m] for m in missing)} (header: {','.join(header)})")
+    if extra:
+        notes.append(Note("flagged", f"extra column(s) ignored: {', '.join(extra)}"))
+    absent = [k for k in colmap.values() if k not in index and k not in required]
+    if fmt == "esp32" and "ay" not in index:
+        notes.append(Note("flagged", "no yAccl column (not needed by the twin)"))
+    rows, linenos = [], []
+    bad_fields, bad_numbers = [], []
+    width = len(header)
+    # optional trailing columns may be absent from some rows (pcTime in the pulse files)
+    needed = max(index[k] for k in required) + 1
+    for n, line in enumerate(lines[start:], start + 1):
+        if not line.strip():
+            continue
+        fields = line.split(",")
+        if len(fields) < needed or (len(fields) > width and not extra):
+            bad_fields.append(n)
+            continue
+        try:
+            rows.append([_parse_number(fields[index[k]]) if k in index and index[k] < len(fields)
+                         else math.nan for k in colmap.values()])
+            linenos.append(n)
+        except ValueError:
+            bad_numbers.append(n)
+    if bad_fields:
+        notes.append(Note("dropped", f"line(s) with the wrong number of fields (expected {width}; "
+                                     "a truncated last line, a partial write)", bad_fields))
+    if bad_numbers:
+        notes.append(Note("dropped", "line(s) with a field that is not a finite number", bad_numbers))
+    del absent
+    keys = list(colmap.values())
+    arr = np.array(rows, dtype=np.float64).reshape(-1, len(keys))
+    cols = {k: arr[:, j] for j, k in enumerate(keys)}
+    if fmt == "esp32" and "pc_time" in index and np.isfinite(cols["pc_time"]).any():
+        fmt = "esp32+pc"
+    return fmt, cols, np.array(linenos, dtype=np.int64), notes, len(lines) - start, index
+
+
+def _keep(cols: dict, lines: np.ndarray, mask: np.ndarray):
+    return {k: v[mask] for k, v in cols.items()}, lines[mask]
+
+
+def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
+    """Read and clean one recording (either format); see the module docstring.
+
+    Raises
+    ------
+    RecordingError naming the file and the reason: missing file, unknown format, no usable
+    rows, a frozen or dead accelerometer.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(errors="replace")
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: recording not found") from None
+    except IsADirectoryError:
+        raise RecordingError(f"{path}: is a directory, not a recording") from None
+    fmt, cols, lines, notes, n_lines, index = _read_table(path, text)
+    if len(lines) < min_rows:
+        raise RecordingError(f"{path}: no usable rows: {len(lines)} parsable data line(s), "
+                             f"at least {min_rows} needed")
+    course = fmt == "course"
+    # -- time stamps --------------------------------------------------------------------
+    tt = cols["time"] * (1000.0 if course else 1.0)  # -> us
+    if not course:
+        # micros() wrap-around: a drop by nearly 2**32
+        wraps = np.flatnonzero(np.diff(tt) < -MICROS_WRAP / 2)
+        if wraps.size:
+            tt = tt + MICROS_WRAP * np.concatenate([[0], np.cumsum(np.isin(np.arange(len(tt) - 1), wraps))])
+            notes.append(Note("flagged", "micros() wrapped around: unwrapped", [int(lines[w + 1]) for w in wraps]))
+    # drop rows whose time is not after the largest time kept so far (repeated, backward)
+    running = np.maximum.accumulate(tt)
+    keep = np.ones(len(tt), dtype=bool)
+    keep[1:] = tt[1:] > running[:-1]
+    if not keep.all():
+        rep = np.flatnonzero(~keep)
+        repeated = [int(lines[k]) for k in rep if tt[k] == running[k - 1]]
+        backward = [int(lines[k]) for k in rep if tt[k] < running[k - 1]]
+        if repeated:
+            notes.append(Note("dropped", "row(s) with a repeated time stamp", repeated))
+        if backward:
+            notes.append(Note("dropped", "row(s) with a time stamp before an earlier row's", backward))
+    cols["time"] = tt
+    cols, lines = _keep(cols, lines, keep)
+    # -- accelerometer range (I2C failures): mask, keep the row for its time stamp ------
+    acc_keys = ("ax",) if course else ("ax", "ay", "az")
+    bad_range = np.zeros(len(lines), dtype=bool)
+    for k in acc_keys:
+        v = cols[k]
+        bad_range |= np.isfinite(v) & ((v < COUNT_MIN) | (v > COUNT_MAX))
+    enc_key = "x_pivot" if course else "encoder"
+    enc = cols[enc_key]
+    enc_bad = ~np.isfinite(enc) | (np.abs(enc) > 1e6)
+    # stale first rows: before the stream settles to its period (not for the PC-timed course log)
+    start = _settled_start(cols["time"], cols, acc_keys, course)
+    if start:
+        notes.append(Note("dropped", "stale first row(s) before the stream settled "
+                                     "(irregular spacing or a reading held over)", [int(x) for x in lines[:start]]))
+        cols = {k: v[start:] for k, v in cols.items()}
+        lines, bad_range, enc_bad = lines[start:], bad_range[start:], enc_bad[start:]
+    if bad_range.any():
+        notes.append(Note("masked", f"accelerometer reading(s) outside the 12-bit range [{COUNT_MIN}, {COUNT_MAX}] "
+                                    "(an I2C read failure)", [int(x) for x in lines[bad_range]]))
+        for k in acc_keys:
+            cols[k] = np.where(bad_range, np.nan, cols[k])
+    if enc_bad.any():
+        notes.append(Note("dropped", "row(s) with an absurd encoder count", [int(x) for x in lines[enc_bad]]))
+        cols, lines = _keep(cols, lines, ~enc_bad)
+    if len(lines) < min_rows:
+        raise RecordingError(f"{path}: no usable rows: {len(lines)} left after cleaning, at least {min_rows} needed")
+    _refuse_dead_sensor(path, cols, acc_keys, course)
+    tt = cols["time"]
+    time_us = np.round(tt).astype(np.int64)
+    t = (tt - tt[0]) * 1e-6
+    ax = cols["ax"].copy()
+    n = len(t)
+    nanv = np.full(n, np.nan)
+    if course:
+        encoder = -cols["x_pivot"]
+        ay, az = nanv.copy(), nanv.copy()
+        pc = cols["time"] / 1000.0
+    else:
+        encoder = cols["encoder"].copy()
+        ay, az = cols["ay"].copy(), cols["az"].copy()
+        pc = cols["pc_time"] if fmt == "esp32+pc" else None
+    rec = Recording(path, fmt, time_us, t, ax, ay, az, encoder, pc, notes, [], n_lines)
+    if not course:
+        rec.pulses = recover_pulses(rec)
+    _mask_spikes(rec, lines)
+    if np.count_nonzero(rec.valid) < min_rows:
+        raise RecordingError(f"{path}: no usable rows: only {np.count_nonzero(rec.valid)} samples with a valid "
+                             "accelerometer reading")
+    return rec
+
+
+def _settled_start(tt: np.ndarray, cols: dict, acc_keys, course: bool) -> int:
+    """Index of the first row of the settled stream (stale rows before it)."""
+    n = len(tt)
+    if course:
+        # the course logger writes 0 for theta and x_pivot before the board answers
+        k = 0
+        while k < n and all(cols[c][k] == 0 for c in ("ax", "x_pivot")):
+            k += 1
+        return k if k >= 3 else 0
+    dt = np.diff(tt) * 1e-6
+    regular = np.abs(dt - SAMPLE_PERIOD) < 0.2 * SAMPLE_PERIOD
+    for k in range(min(n - 3, 50)):
+        if regular[k:k + 3].all():
+            return k
+    return 0
+
+
+def _refuse_dead_sensor(path: Path, cols: dict, acc_keys, course: bool) -> None:
+    vals = np.column_stack([cols[k] for k in acc_keys if np.isfinite(cols[k]).any()])
+    ok = np.all(np.isfinite(vals), axis=1)
+    v = vals[ok]
+    if len(v) < 2:
+        raise RecordingError(f"{path}: dead accelerometer: no valid reading at all")
+    same = np.all(v[1:] == v[:-1], axis=1)
+    frac = same.mean()
+    # a live MMA8452Q has a few counts of noise on every axis: the whole triple repeating
+    # sample after sample means the sensor is not being read
+    threshold = 0.97 if course else 0.8
+    if frac > threshold:
+        uniq, counts = np.unique(v, axis=0, return_counts=True)
+        top = tuple(int(x) for x in uniq[np.argmax(counts)])
+        raise RecordingError(f"{path}: frozen accelerometer: the same reading {top} repeats in "
+                             f"{counts.max()} of {len(v)} samples ({100 * frac:.0f} % of consecutive samples "
+                             "identical); the sensor was not read, the recording is unusable")
+    if not course:
+        mag = np.sqrt(np.square(cols["ax"][ok]) + np.square(cols["az"][ok]))
+        if np.median(mag) < 200:
+            raise RecordingError(f"{path}: dead accelerometer: median |(x, z)| = {np.median(mag):.0f} counts, "
+                                 "no gravity (about 1016 counts expected)")
+
+
+def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
+    """Mask single-sample spikes (rod vibration) in ax and az, away from the pulses."""
+    quiet = np.ones(len(rec), dtype=bool)
+    for p in rec.pulses:
+        quiet &= ~((rec.t >= p.start - 0.05) & (rec.t <= p.end + SPIKE_QUIET_AFTER_PULSE))
+    flagged = np.zeros(len(rec), dtype=bool)
+    for name in ("ax", "az"):
+        a = getattr(rec, name)
+        if not np.isfinite(a).any() or len(a) < 3:
+            continue
+        mid = a[1:-1]
+        lo, hi = a[:-2], a[2:]
+        d = mid - 0.5 * (lo + hi)
+        spike = (np.abs(d) > SPIKE_COUNTS) & (np.abs(hi - lo) < SPIKE_NEIGHBOUR_FRACTION * np.abs(d))
+        spike &= np.isfinite(d)
+        idx = np.flatnonzero(spike) + 1
+        idx = idx[quiet[idx]]
+        flagged[idx] = True
+    if flagged.any():
+        rec.report.append(Note("masked", f"single-sample spike(s) (> {SPIKE_COUNTS:.0f} counts from both "
+                                         "neighbours, which agree)", [int(x) for x in lines[flagged]]))
+        rec.ax[flagged] = np.nan
+        rec.az[flagged] = np.nan
+
+
+# -- pulses --------------------------------------------------------------------------
+def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
+    """The motor pulses of an ESP32 recording, from its sampling gaps.
+
+    A gap longer than 1.6 sampling periods is a pulse.  Its length is the key length
+    (50/100/150/200 ms) that the gap exceeds by -3 ... +30 ms (the firmware samples again
+    as soon as the drive ends, and the key arrives anywhere in the 25 ms after the last
+    sample); otherwise gap - 12.5 ms rounded, flagged.  The drive is placed to end
+    PULSE_END_LAG before the first sample after the gap.  The direction is that of the
+    encoder across the gap (counts growing: left, -x); a pulse that moves nothing is
+    flagged and taken as the direction the pendulum's x axis jumps.
+    """
+    t = rec.t
+    if len(t) < 2:
+        return []
+    dt = np.diff(t)
+    pulses: list[Pulse] = []
+    gaps = np.flatnonzero(dt > 1.6 * SAMPLE_PERIOD)
+    unknown, odd = [], []
+    for j, g in enumerate(gaps):
+        gap = float(dt[g])
+        ms = None
+        for cand in sorted(STANDARD_PULSES_MS, reverse=True):
+            if -0.003 <= gap - cand / 1000.0 <= 0.030:
+                ms = cand
+                break
+        standard = ms is not None
+        if ms is None:
+            ms = int(round((gap - 0.0125) * 1000.0))
+            odd.append(g)
+            if ms <= 0:
+                continue
+        end = t[g + 1] - PULSE_END_LAG
+        start = end - ms / 1000.0
+        nxt = gaps[j + 1] if j + 1 < len(gaps) else len(t) - 1
+        stop = min(nxt, np.searchsorted(t, t[g + 1] + settle * 3))
+        e0 = rec.encoder[g]
+        seg = rec.encoder[g + 1:stop + 1]
+        travel = float(seg[-1] - e0) if seg.size else 0.0
+        moved = seg[np.flatnonzero(seg != e0)[0]] - e0 if np.any(seg != e0) else 0.0
+        if moved == 0:
+            unknown.append(g)
+            # the rod's tangential axis jumps against the cart's acceleration
+            a = rec.ax
+            after = a[g + 1] if np.isfinite(a[g + 1]) else 0.0
+            before = a[g] if np.isfinite(a[g]) else 0.0
+            sign = 1 if after - before < 0 else -1
+        else:
+            sign = -1 if moved > 0 else 1  # counts grow towards -x (left)
+        pulses.append(Pulse(float(start), sign * ms, gap, int(g), travel, standard))
+    if unknown:
+        rec.report.append(Note("flagged", "pulse(s) that did not move the encoder: direction taken from "
+                                          "the accelerometer", [int(g) for g in unknown]))
+    if odd:
+        rec.report.append(Note("flagged", "sampling gap(s) that match no key's pulse length "
+                                          "(taken as gap - 12.5 ms)", [int(g) for g in odd]))
+    return pulses
+
+
+def pulse_schedule(rec: Recording, idle: str = "brake"):
+    """The recovered pulses as a :class:`~pendulum_twin.sim.schedule.Schedule` on ``rec.t``."""
+    from ..sim.schedule import from_pulses
+    return from_pulses([(p.start, p.ms) for p in rec.pulses], idle)
+
+
+def read_text_recording(text: str, name: str = "<text>") -> Recording:
+    """Load a recording from a string (tests, pipes)."""
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / name
+        p.write_text(text)
+        rec = load_recording(p)
+    return rec
+
+
+__all__ = ["Recording", "Pulse", "Note", "load_recording", "recover_pulses", "pulse_schedule",
+           "read_text_recording", "SAMPLE_PERIOD", "STANDARD_PULSES_MS"]
+del io
