@@ -198,8 +198,15 @@ def _stop_body(xd, th, thd, p, cart):
     body alone; a plastic impulse never adds kinetic energy.
     """
     a11, a12, a22, _, _ = _rhs(xd, th, thd, 0.0, p, 1, 1)
+    # the other body, if it is held by static friction (velocity exactly 0 with a dry
+    # term), stays held: its friction takes up the (tiny) impulse.  Passing it on would
+    # set it sliding at ~1e-6 m/s, and the two stops would then kick each other every step.
     if cart:
+        if thd == 0.0 and p[P_TAUC] > 0.0:
+            return 0.0, 0.0
         return 0.0, thd + a12 / a22 * xd
+    if xd == 0.0 and p[P_FC] > 0.0:
+        return 0.0, 0.0
     return xd + a12 / a11 * thd, 0.0
 
 

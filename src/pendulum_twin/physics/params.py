@@ -82,7 +82,7 @@ class World:
 class Sensors:
     """Measurement-model parameters (not used by the dynamics)."""
 
-    accel_radius: float = _p(0.3, "m", "distance from the pivot to the accelerometer along the rod (d)", guess=True)
+    accel_radius: float = _p(0.3, "m", "distance from the pivot to the accelerometer along the rod towards the bob (d; negative: above the pivot)", lo=-math.inf, guess=True)
     accel_counts_per_g: float = _p(1024.0, "counts/g", "accelerometer gain (z axis, along the rod)", lo_open=True)
     accel_x_gain_ratio: float = _p(1.0, "1", "x-axis gain over z-axis gain (hand-rotation calibration)", lo_open=True)
     accel_x_offset: float = _p(0.0, "counts", "accelerometer x (tangential) offset", lo=-math.inf)

@@ -1,0 +1,170 @@
+"""A recording prepared for simulation: time grid, pulse commands, initial-state unknowns.
+
+An :class:`Experiment` turns a cleaned :class:`~pendulum_twin.rig.recording.Recording` into
+what the compiled core needs: a start sample ``k0``, a 1 ms grid from ``t[k0]`` to the
+last sample used, one command per step (the recovered pulses: full drive, then brake as
+the firmware), and the grid index of every sample.  It also says which parts of the
+initial state are unknown ("local" parameters of the fit and of replay):
+
+* a recording that starts at rest (the rod still, the cart still): the rod's true angle
+  ``theta0`` and the sensor's zero offset ``zero`` [rad] (they differ: the pivot's dry
+  friction holds the rod slightly off vertical);
+* a recording that starts with a release by hand (the rod moves before any pulse): the
+  simulation starts two samples before the motion with ``theta0``, ``theta_dot0`` and
+  ``zero`` unknown.
+
+:func:`predict` runs N parameter sets / initial states of one experiment in one parallel
+compiled call and returns the predicted readings at the samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..physics import engine
+from ..physics.engine import N_STATE
+from ..physics.params import P_G, Params
+from ..physics.sensors import COUNT_MAX, COUNT_MIN, angle_from_counts
+from ..rig.recording import Recording, pulse_schedule
+
+#: Physics step of the fits and of replay [s].
+DT = 1e-3
+#: Motion threshold [rad] that marks a release by hand.
+MOVE_THRESHOLD = 0.05
+
+
+def wrap(a):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class Experiment:
+    rec: Recording
+    k0: int                 # first sample simulated
+    k1: int                 # one past the last sample used
+    u: np.ndarray           # (n_steps,) commands [V]
+    grid: np.ndarray        # (k1 - k0,) grid index of each sample used
+    theta_meas: np.ndarray  # (k1 - k0,) atan2 of the calibrated axes [rad] (nan: masked)
+    enc_meas: np.ndarray    # (k1 - k0,) encoder counts
+    x0: float               # cart position at k0 [m] (from the encoder)
+    local_names: tuple
+    local_init: np.ndarray
+    enc0: float             # encoder count at k0
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.u)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.rec.t[self.k0:self.k1]
+
+    @property
+    def name(self) -> str:
+        return self.rec.name
+
+    def initial_state(self, local: np.ndarray) -> tuple[np.ndarray, float]:
+        """(s0 (N_STATE,), sensor zero [rad]) for the local parameters."""
+        values = dict(zip(self.local_names, local))
+        s0 = np.zeros(N_STATE)
+        s0[engine.S_X] = self.x0
+        s0[engine.S_TH] = values["theta0"]
+        s0[engine.S_THD] = values.get("theta_dot0", 0.0)
+        return s0, values["zero"]
+
+
+def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 8.0) -> Experiment:
+    """Set up the simulation of one recording (see the module docstring)."""
+    from ..errors import RecordingError
+    if rec.format == "course":
+        raise RecordingError(f"{rec.path}: the course format (no z axis, PC time stamps) cannot be replayed "
+                             "or fitted; use the ESP32 stream")
+    theta = angle_from_counts(rec.ax, rec.az, params)
+    valid = np.isfinite(theta)
+    if np.count_nonzero(valid) < 10:
+        raise RecordingError(f"{rec.path}: fewer than 10 valid accelerometer samples")
+    first = np.flatnonzero(valid)[:5]
+    ref = float(np.median(theta[first]))
+    moved = np.flatnonzero(valid & (np.abs(wrap(theta - ref)) > MOVE_THRESHOLD))
+    first_pulse = rec.pulses[0].index if rec.pulses else len(rec)
+    if moved.size and moved[0] < first_pulse:
+        # released by hand: start just before the motion, angle and rate unknown
+        k0 = max(int(moved[0]) - 2, 0)
+        near = np.flatnonzero(valid[:k0 + 1])
+        th0 = float(theta[near[-1]]) if near.size else ref
+        names, init = ("theta0", "theta_dot0", "zero"), np.array([th0, 0.0, 0.0])
+    else:
+        k0 = 0
+        names, init = ("theta0", "zero"), np.array([ref, 0.0])
+    k1 = len(rec)
+    if rec.pulses:
+        t_end = rec.pulses[-1].end + max_after_last_pulse
+        k1 = min(k1, int(np.searchsorted(rec.t, t_end)) + 1)
+    t0 = rec.t[k0]
+    ts = rec.t[k0:k1] - t0
+    n_steps = int(math.ceil(ts[-1] / DT)) + 1
+    sched = pulse_schedule(rec)
+    u = sched.commands(n_steps, DT, t0=t0)
+    grid = np.minimum(np.round(ts / DT).astype(np.int64), n_steps)
+    mpc = params.sensors.encoder_metres_per_count
+    enc0 = float(rec.encoder[k0])
+    return Experiment(rec, k0, k1, np.ascontiguousarray(u), grid, theta[k0:k1], rec.encoder[k0:k1].astype(float),
+                      -enc0 * mpc, names, init, enc0)
+
+
+def sensor_arrays(params_list: list[Params]):
+    """Per-rig sensor constants as arrays (N,): d, scale_x, scale_z, x_offset, z_offset, sign."""
+    d = np.array([p.sensors.accel_radius for p in params_list])
+    sx = np.array([p.sensors.accel_x_sign * p.sensors.accel_x_gain_ratio * p.sensors.accel_counts_per_g / 9.80665
+                   for p in params_list])
+    sz = np.array([p.sensors.accel_counts_per_g / 9.80665 for p in params_list])
+    return d, sx, sz
+
+
+def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
+    """Predicted readings of N rigs at the experiment's samples.
+
+    params_list : N Params; s0 : (N, N_STATE) initial states.
+    Returns (theta_reading (N, n), encoder (N, n), states (N, n, N_STATE)): the angle the
+    accelerometer would show (atan2 of the simulated, clipped counts, calibrated like the
+    measured ones), the continuous encoder count, the simulated states at the samples.
+    Rigs that turned non-finite get nan rows.
+    """
+    n_rigs = len(params_list)
+    P = np.ascontiguousarray(np.stack([p.to_array() for p in params_list]))
+    S = np.ascontiguousarray(s0, dtype=np.float64).reshape(n_rigs, N_STATE)
+    U = np.ascontiguousarray(np.broadcast_to(exp.u, (n_rigs, exp.n_steps)))
+    out = np.empty((n_rigs, exp.n_steps + 1, N_STATE))
+    status = np.empty(n_rigs, dtype=np.int64)
+    engine.rollout_batch(P, S, U, 1, DT, engine.RK4, out, status)
+    g = exp.grid
+    states = out[:, g, :]
+    u_s = np.ascontiguousarray(exp.u[np.minimum(g, exp.n_steps - 1)])
+    d, sx, sz = sensor_arrays(params_list)
+    theta_r = np.empty((n_rigs, len(g)))
+    enc = np.empty((n_rigs, len(g)))
+    derived = np.empty((len(g), 6))
+    for n in range(n_rigs):
+        st = np.ascontiguousarray(states[n])
+        if status[n] >= 0 and not np.all(np.isfinite(st)):
+            theta_r[n] = np.nan
+            enc[n] = np.nan
+            continue
+        engine.outputs(st, u_s, P[n], derived)
+        th, thd = st[:, engine.S_TH], st[:, engine.S_THD]
+        xdd, thdd = derived[:, 2], derived[:, 3]
+        gg = P[n, P_G]
+        s, c = np.sin(th), np.cos(th)
+        f_u = -d[n] * thd * thd - gg * c + xdd * s
+        f_w = d[n] * thdd + gg * s + xdd * c
+        # the calibrated axes (offsets removed, x gain and sign undone) of the clipped counts
+        sp = params_list[n].sensors
+        ax = np.clip(sx[n] * f_w + sp.accel_x_offset, COUNT_MIN, COUNT_MAX)
+        az = np.clip(-sz[n] * f_u + sp.accel_z_offset, COUNT_MIN, COUNT_MAX)
+        theta_r[n] = angle_from_counts(ax, az, params_list[n])
+        enc[n] = -st[:, engine.S_X] / sp.encoder_metres_per_count
+    return theta_r, enc, states

@@ -1,0 +1,436 @@
+"""Parameter identification: many recordings at once, simulated readings vs readings.
+
+:func:`fit` adjusts the free physical parameters (shared by all recordings) and the
+initial-state unknowns of each recording (see :mod:`.experiment`) with
+``scipy.optimize.least_squares`` (trust-region reflective, soft-L1 loss so the odd
+vibration sample does not pull).  Residuals, per sample:
+
+* angle: the angle the accelerometer shows (atan2 of the calibrated axes) minus the one
+  the twin predicts it would show (same atan2 of the simulated, clipped counts, plus the
+  recording's zero offset), wrapped, over ``SIGMA_THETA``;
+* encoder: measured minus predicted count over ``SIGMA_ENCODER``.
+
+Each recording's residuals are weighted by sqrt(n_mean / n_rec) so a long file does not
+outvote a short one.  The Jacobian is by forward differences, one parallel compiled batch
+per recording (the base run plus one run per global and local parameter): no Python
+per-step loop anywhere.
+
+What is identifiable (MODEL.md): motion fixes the pendulum's equivalent length
+J_p / (m l) and each pivot friction term per m l, not m or l themselves; the cart's
+response fixes the drive per effective mass.  :data:`FIXED_NOTE` lists what the fit keeps
+fixed and why; the fit reports the rest with 1-sigma uncertainties from the Jacobian
+(scaled by the residual variance), and the singular values of the scaled Jacobian say
+which combinations the data determine.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..errors import ParameterError
+from ..physics.params import Params, SECTIONS, all_names
+from ..physics.engine import N_STATE
+from .experiment import Experiment, predict, prepare, wrap
+
+SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
+SIGMA_ENCODER = 1.0  # counts
+#: the pendulum's equivalent length J_p / (m l): a virtual free name (sets length and inertia)
+EQ_LENGTH = "pendulum.equivalent_length"
+
+#: Free parameters of the default fit and their typical scale (for the optimizer).
+PENDULUM_FREE = (EQ_LENGTH, "pendulum.viscous", "pendulum.dry", "pendulum.drag", "sensors.accel_radius")
+DRIVE_FREE = ("motor.k", "drive.pulley_radius", "cart.dry", "drive.bridge_drop")
+DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
+
+FIXED_NOTE = (
+    "pendulum.mass fixed (motion determines only m l-ratios: the fit reports J_p/(m l) and friction/(m l)); "
+    "pendulum.length = 3/4 of the equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; "
+    "cart.mass, motor.resistance, motor.inertia, motor.viscous, motor.inductance and cart.viscous fixed "
+    "(the pulses determine only the drive per effective mass: stall force, back-EMF damping and dry friction; "
+    "k, r and the bridge drop carry them); world.g, drive.supply_voltage and the track fixed (known).")
+
+
+def _typical(name: str) -> float:
+    return {EQ_LENGTH: 0.3, "pendulum.viscous": 1e-4, "pendulum.dry": 1e-3, "pendulum.drag": 1e-4,
+            "sensors.accel_radius": 0.3, "motor.k": 0.02, "drive.pulley_radius": 0.005, "cart.dry": 1.0,
+            "drive.bridge_drop": 1.0, "cart.viscous": 1.0, "motor.inertia": 1e-6, "motor.resistance": 5.0,
+            "motor.inductance": 1e-3, "cart.mass": 0.5}.get(name, 1.0)
+
+
+def _bounds(name: str, base: Params) -> tuple[float, float]:
+    if name == EQ_LENGTH:
+        return 0.02, 5.0
+    if name == "drive.bridge_drop":
+        return 0.0, 0.9 * base.drive.supply_voltage
+    if name == "sensors.accel_radius":
+        return -1.0, 3.0
+    section, key = name.split(".")
+    import dataclasses
+    f = {f.name: f for f in dataclasses.fields(SECTIONS[section])}[key]
+    lo, hi = f.metadata["lo"], f.metadata["hi"]
+    if f.metadata["lo_open"]:
+        lo = max(lo, 1e-9)
+    return lo, hi
+
+
+def check_free(free) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(n.strip() for n in free if n.strip()))
+    valid = set(all_names()) | {EQ_LENGTH}
+    for n in names:
+        if n not in valid:
+            import difflib
+            close = difflib.get_close_matches(n, sorted(valid), n=3, cutoff=0.5)
+            raise ParameterError(f"--free: unknown parameter '{n}'" +
+                                 (f"; did you mean {', '.join(close)}?" if close else ""))
+    if EQ_LENGTH in names and ("pendulum.length" in names or "pendulum.inertia" in names):
+        raise ParameterError(f"--free: {EQ_LENGTH} sets pendulum.length and pendulum.inertia; do not free them too")
+    return names
+
+
+def get_value(p: Params, name: str) -> float:
+    return p.equivalent_length if name == EQ_LENGTH else p.get(name)
+
+
+def apply_values(base: Params, names, values) -> Params:
+    """``base`` with the free parameters set (the equivalent length sets l and I)."""
+    changes = {}
+    for n, v in zip(names, values):
+        v = float(v)
+        if n == EQ_LENGTH:
+            l = 0.75 * v
+            changes["pendulum.length"] = l
+            changes["pendulum.inertia"] = base.pendulum.mass * l * l / 3.0
+        else:
+            changes[n] = v
+    return base.replace(changes)
+
+
+@dataclass
+class RecordingError_:
+    name: str
+    angle_rms: float          # rad, over the valid samples simulated
+    encoder_rms: float        # counts
+    travel: list = field(default_factory=list)  # (pulse ms, measured counts, predicted counts)
+    local: dict = field(default_factory=dict)
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit`.
+
+    success / message : whether least_squares converged, and why it stopped.
+    params : the fitted parameter set; free : the names fitted; values, sd : their values
+    and 1-sigma uncertainties (nan when not determined); cost : least_squares' final cost
+    (1/2 sum of the robust loss of the weighted residuals); per_recording :
+    :class:`RecordingError_` per recording; identifiable : text on which combinations the
+    data determine; fixed : what was kept fixed and why; seconds : wall time.
+    """
+
+    success: bool
+    message: str
+    params: Params
+    free: tuple
+    values: np.ndarray
+    sd: np.ndarray
+    cost: float
+    per_recording: list
+    identifiable: list
+    fixed: str
+    seconds: float
+    n_evaluations: int = 0
+    correlation: np.ndarray | None = None
+
+    def ratios(self) -> dict:
+        """The identifiable pendulum combinations: J_p/(m l) and friction per m l."""
+        p = self.params
+        ml = p.pendulum.mass * p.pendulum.length
+        return {"J_p/(m l) [m]": p.equivalent_length, "c_theta/(m l) [m/s]": p.pendulum.viscous / ml,
+                "tau_c/(m l) [m/s^2]": p.pendulum.dry / ml, "c_d/(m l) [m]": p.pendulum.drag / ml,
+                "stall force F_s = k (V_s - V_d)/(R r) [N]": p.motor.k * (p.drive.supply_voltage - p.drive.bridge_drop)
+                / (p.motor.resistance * p.drive.pulley_radius),
+                "back-EMF damping k^2/(R r^2) [N s/m]": p.back_emf_damping, "M_eq [kg]": p.M_eq,
+                "small-swing period [s]": p.small_swing_period}
+
+    def summary(self) -> str:
+        lines = [f"fit {'converged' if self.success else 'FAILED'}: {self.message} "
+                 f"(cost {self.cost:.4g}, {self.n_evaluations} evaluations, {self.seconds:.1f} s)"]
+        for n, v, s in zip(self.free, self.values, self.sd):
+            lines.append(f"  {n:28s} = {v:.6g} +/- {s:.2g}")
+        lines.append("  identifiable combinations:")
+        lines += [f"    {k} = {v:.6g}" for k, v in self.ratios().items()]
+        lines += [f"  {t}" for t in self.identifiable]
+        lines.append("  per recording:")
+        for r in self.per_recording:
+            trav = "; ".join(f"{ms:+d} ms: {m:+.0f} vs {q:+.1f} counts" for ms, m, q in r.travel)
+            lines.append(f"    {r.name:44s} angle rms {r.angle_rms:.4f} rad, encoder rms {r.encoder_rms:.2f}"
+                         + (f"  [{trav}]" if trav else ""))
+        lines.append(f"  fixed: {self.fixed}")
+        return "\n".join(lines)
+
+    def header(self) -> str:
+        """Comment header for the parameter file."""
+        out = [f"pendulum-twin fit: {'converged' if self.success else 'NOT converged'} ({self.message})",
+               f"recordings: {', '.join(r.name for r in self.per_recording)}",
+               "free parameters (value +/- 1 sigma from the Jacobian):"]
+        out += [f"  {n} = {v:.6g} +/- {s:.2g}" for n, v, s in zip(self.free, self.values, self.sd)]
+        out.append("identifiable combinations:")
+        out += [f"  {k} = {v:.6g}" for k, v in self.ratios().items()]
+        out += self.identifiable
+        out.append("per-recording angle rms [rad] / encoder rms [counts]:")
+        out += [f"  {r.name}: {r.angle_rms:.4f} / {r.encoder_rms:.2f}" for r in self.per_recording]
+        out += ["fixed: " + self.fixed]
+        return "\n".join(out)
+
+
+class Problem:
+    """The stacked least-squares problem over several experiments."""
+
+    def __init__(self, experiments: list[Experiment], base: Params, free, fit_local: bool = True,
+                 sigma_theta: float = SIGMA_THETA, sigma_encoder: float = SIGMA_ENCODER):
+        self.exps = experiments
+        self.base = base
+        self.free = tuple(free)
+        self.fit_local = fit_local
+        self.sig_th, self.sig_enc = sigma_theta, sigma_encoder
+        self.scale_g = np.array([_typical(n) for n in self.free])
+        self.local_slices = []
+        k = len(self.free)
+        self.local_scale = []
+        for e in experiments:
+            n = len(e.local_names) if fit_local else 0
+            self.local_slices.append(slice(k, k + n))
+            k += n
+            self.local_scale += [0.05 if nm != "theta_dot0" else 0.2 for nm in e.local_names][:n]
+        self.n_vars = k
+        sizes = [np.count_nonzero(np.isfinite(e.theta_meas)) + len(e.enc_meas) for e in experiments]
+        mean = float(np.mean(sizes))
+        self.weights = [math.sqrt(mean / s) for s in sizes]
+        self.locals = [e.local_init.copy() for e in experiments]
+        self.n_eval = 0
+        self.progress = None
+
+    # vectors are scaled: z = value / typical
+    def x0(self) -> np.ndarray:
+        g = np.array([get_value(self.base, n) for n in self.free]) / self.scale_g
+        loc = np.concatenate([self.locals[j] / self._lscale(j) for j in range(len(self.exps))]) \
+            if self.fit_local else np.zeros(0)
+        return np.concatenate([g, loc])
+
+    def _lscale(self, j):
+        e = self.exps[j]
+        return np.array([0.05 if nm != "theta_dot0" else 0.2 for nm in e.local_names])
+
+    def bounds(self):
+        lo = [(_bounds(n, self.base)[0]) / s for n, s in zip(self.free, self.scale_g)]
+        hi = [(_bounds(n, self.base)[1]) / s for n, s in zip(self.free, self.scale_g)]
+        nloc = self.n_vars - len(self.free)
+        return np.array(lo + [-np.inf] * nloc), np.array(hi + [np.inf] * nloc)
+
+    def unpack(self, z):
+        g = z[:len(self.free)] * self.scale_g
+        locs = [z[sl] * self._lscale(j) if self.fit_local else self.locals[j]
+                for j, sl in enumerate(self.local_slices)]
+        return g, locs
+
+    def params_of(self, g) -> Params:
+        return apply_values(self.base, self.free, g)
+
+    def _residual_rows(self, j, theta_r, enc, zero):
+        e = self.exps[j]
+        w = self.weights[j]
+        ok = np.isfinite(e.theta_meas)
+        ra = wrap(theta_r[:, ok] + zero[:, None] - e.theta_meas[ok]) / self.sig_th
+        re = (enc - e.enc_meas) / self.sig_enc
+        r = np.concatenate([ra, re], axis=1) * w
+        return np.where(np.isfinite(r), r, 1e3)
+
+    def _batch(self, j, g_list, loc_list):
+        e = self.exps[j]
+        plist, s0s, zeros = [], [], []
+        for g, loc in zip(g_list, loc_list):
+            plist.append(self.params_of(g))
+            s0, zr = e.initial_state(loc)
+            s0s.append(s0)
+            zeros.append(zr)
+        theta_r, enc, _ = predict(e, plist, np.array(s0s))
+        self.n_eval += len(plist)
+        return self._residual_rows(j, theta_r, enc, np.array(zeros))
+
+    def residuals(self, z):
+        g, locs = self.unpack(z)
+        out = [self._batch(j, [g], [locs[j]])[0] for j in range(len(self.exps))]
+        return np.concatenate(out)
+
+    def jacobian(self, z, h=1e-3):
+        g, locs = self.unpack(z)
+        n_g = len(self.free)
+        lo, hi = self.bounds()
+        blocks = []
+        for j, e in enumerate(self.exps):
+            sl = self.local_slices[j]
+            n_l = sl.stop - sl.start
+            g_list, l_list, steps = [g], [locs[j]], []
+            for i in range(n_g):
+                dz = h * max(abs(z[i]), 1.0)
+                if z[i] + dz > hi[i]:
+                    dz = -dz
+                gg = g.copy()
+                gg[i] += dz * self.scale_g[i]
+                g_list.append(gg)
+                l_list.append(locs[j])
+                steps.append(dz)
+            ls = self._lscale(j)
+            for i in range(n_l):
+                dz = h * max(abs(z[sl.start + i]), 1.0)
+                ll = locs[j].copy()
+                ll[i] += dz * ls[i]
+                g_list.append(g)
+                l_list.append(ll)
+                steps.append(dz)
+            r = self._batch(j, g_list, l_list)
+            d = (r[1:] - r[0]) / np.array(steps)[:, None]
+            block = np.zeros((r.shape[1], self.n_vars))
+            block[:, :n_g] = d[:n_g].T
+            if n_l:
+                block[:, sl] = d[n_g:].T
+            blocks.append(block)
+        if self.progress is not None:
+            self.progress.update(1)
+        return np.vstack(blocks)
+
+
+def _evaluate(problem: Problem, z) -> list[RecordingError_]:
+    g, locs = problem.unpack(z)
+    p = problem.params_of(g)
+    out = []
+    for j, e in enumerate(problem.exps):
+        s0, zero = e.initial_state(locs[j])
+        th, enc, _ = predict(e, [p], s0[None, :])
+        out.append(score_experiment(e, th[0] + zero, enc[0], dict(zip(e.local_names, locs[j]))))
+    return out
+
+
+def score_experiment(e: Experiment, theta_pred, enc_pred, local=None) -> RecordingError_:
+    """Angle rms [rad], encoder rms [counts] and the final travel of every pulse."""
+    ok = np.isfinite(e.theta_meas) & np.isfinite(theta_pred)
+    arms = float(np.sqrt(np.mean(wrap(theta_pred[ok] - e.theta_meas[ok]) ** 2))) if ok.any() else math.nan
+    erms = float(np.sqrt(np.mean((enc_pred - e.enc_meas) ** 2)))
+    travel = []
+    pulses = e.rec.pulses
+    for i, pl in enumerate(pulses):
+        j0 = pl.index - e.k0
+        if j0 < 0 or j0 >= len(e.enc_meas):
+            continue
+        nxt = pulses[i + 1].index - e.k0 if i + 1 < len(pulses) else len(e.enc_meas) - 1
+        j1 = min(nxt, len(e.enc_meas) - 1)
+        travel.append((pl.ms, float(e.enc_meas[j1] - e.enc_meas[j0]), float(enc_pred[j1] - enc_pred[j0])))
+    return RecordingError_(e.name, arms, erms, travel, local or {})
+
+
+def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
+    n_g = len(problem.free)
+    if n_g == 0:
+        return []
+    # scaled global block after projecting out the local parameters
+    Jg = jac[:, :n_g]
+    Jl = jac[:, n_g:]
+    if Jl.shape[1]:
+        q, _ = np.linalg.qr(Jl)
+        Jg = Jg - q @ (q.T @ Jg)
+    cn = np.linalg.norm(Jg, axis=0)
+    cn[cn == 0] = 1.0
+    u, s, vt = np.linalg.svd(Jg / cn, full_matrices=False)
+    lines = ["singular values of the column-normalised Jacobian (global block): "
+             + ", ".join(f"{v:.3g}" for v in s)]
+    weak = np.flatnonzero(s < 1e-3 * s[0])
+    for k in weak:
+        comb = " + ".join(f"{vt[k, i]:+.2f}*{problem.free[i]}" for i in np.argsort(-np.abs(vt[k]))[:3])
+        lines.append(f"poorly determined combination (sv {s[k]:.2g}): {comb}")
+    if not weak.size:
+        lines.append("every free parameter is determined by the data (no singular value below 1e-3 of the largest)")
+    return lines
+
+
+def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
+        max_nfev: int = 40, experiments: list[Experiment] | None = None) -> FitResult:
+    """Fit the free parameters to recordings (a list of :class:`Recording` or paths).
+
+    Parameters
+    ----------
+    recordings : cleaned recordings or paths (ESP32 format).
+    free : names to fit (``section.key`` or ``pendulum.equivalent_length``).
+    base : starting / fixed values (default: the lab1 preset with the sensors calibrated
+        by :func:`initial_guess`).
+    progress : show a tqdm progress bar (the optional extra 'progress') if installed.
+    max_nfev : the most Jacobian evaluations.
+
+    Returns a :class:`FitResult`; ``success`` is False (with the reason) when the solver
+    does not converge or the result is not finite.
+    """
+    from ..rig.recording import Recording, load_recording
+    t_start = time.perf_counter()
+    recs = [r if isinstance(r, Recording) else load_recording(r) for r in recordings]
+    free = check_free(free)
+    if base is None:
+        base = initial_guess(recs)
+    exps = experiments or [prepare(r, base) for r in recs]
+    problem = Problem(exps, base, free)
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+            bar = tqdm(total=max_nfev, desc="fit", unit="jac", leave=False)
+        except ImportError:
+            bar = None
+    problem.progress = bar
+    z0 = problem.x0()
+    lo, hi = problem.bounds()
+    z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
+    try:
+        sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
+                            loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
+                            xtol=1e-6, ftol=1e-6)
+    finally:
+        if bar is not None:
+            bar.close()
+    g, locs = problem.unpack(sol.x)
+    ok = bool(sol.success) and np.all(np.isfinite(sol.x))
+    message = sol.message
+    try:
+        params = problem.params_of(g)
+    except ParameterError as exc:
+        params, ok, message = base, False, f"fitted values are not physical: {exc}"
+    # uncertainties: Gauss-Newton covariance scaled by the residual variance
+    J = sol.jac
+    r = sol.fun
+    dof = max(len(r) - len(sol.x), 1)
+    s2 = float(r @ r) / dof
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2
+        sd_z = np.sqrt(np.clip(np.diag(cov), 0, None))
+        dg = np.sqrt(np.clip(np.diag(cov)[:len(free)], 1e-300, None))
+        corr = cov[:len(free), :len(free)] / np.outer(dg, dg)
+    except np.linalg.LinAlgError:
+        sd_z = np.full(len(sol.x), np.nan)
+        corr = None
+    sd = sd_z[:len(free)] * problem.scale_g
+    problem.locals = locs
+    per = _evaluate(problem, sol.x)
+    ident = _identifiability(problem, J)
+    if not ok and sol.status == 0:
+        message = f"did not converge within {max_nfev} evaluations ({sol.message})"
+    return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, FIXED_NOTE,
+                     time.perf_counter() - t_start, problem.n_eval, corr)
+
+
+def initial_guess(recordings, base: Params | None = None) -> Params:
+    """Starting values: the lab1 preset, sensors calibrated where the recordings allow,
+    the equivalent length from the small-swing frequency, a drive that moves the rig's cart
+    about as far as its pulses do (a geared motor: small effective pulley radius)."""
+    from .guess import guess_params
+    return guess_params(recordings, base)
