@@ -30,10 +30,14 @@ from ..physics.params import P_G, Params
 from ..physics.sensors import COUNT_MAX, COUNT_MIN, angle_from_counts
 from ..rig.recording import Recording, pulse_schedule
 
-#: Physics step of the fits and of replay [s].
-DT = 1e-3
+#: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's
+#: accuracy needs, dry-friction stops are located inside the step by the core, and a
+#: pulse keeps its length exactly (its start moves by at most 1 ms).
+DT = 2e-3
 #: Motion threshold [rad] that marks a release by hand.
 MOVE_THRESHOLD = 0.05
+#: A release by hand is simulated from the first sample this far [rad] from the start.
+START_ANGLE = 0.3
 
 
 def wrap(a):
@@ -54,6 +58,7 @@ class Experiment:
     local_names: tuple
     local_init: np.ndarray
     enc0: float             # encoder count at k0
+    dt: float = DT          # physics step [s]
 
     @property
     def n_steps(self) -> int:
@@ -77,7 +82,7 @@ class Experiment:
         return s0, values["zero"]
 
 
-def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 8.0) -> Experiment:
+def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 6.0, dt: float = DT) -> Experiment:
     """Set up the simulation of one recording (see the module docstring)."""
     from ..errors import RecordingError
     if rec.format == "course":
@@ -92,11 +97,23 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 8.0) -
     moved = np.flatnonzero(valid & (np.abs(wrap(theta - ref)) > MOVE_THRESHOLD))
     first_pulse = rec.pulses[0].index if rec.pulses else len(rec)
     if moved.size and moved[0] < first_pulse:
-        # released by hand: start just before the motion, angle and rate unknown
-        k0 = max(int(moved[0]) - 2, 0)
-        near = np.flatnonzero(valid[:k0 + 1])
-        th0 = float(theta[near[-1]]) if near.size else ref
-        names, init = ("theta0", "theta_dot0", "zero"), np.array([th0, 0.0, 0.0])
+        # released by hand: start once the motion is well under way (away from the
+        # release, where the fall time hangs on micro-radians near upright), angle and
+        # rate unknown, started from the measured angle and its central difference
+        away = np.flatnonzero(valid & (np.abs(wrap(theta - ref)) > START_ANGLE))
+        away = away[(away > 0) & (away < len(rec) - 1)]
+        k0 = int(away[0]) if away.size else max(int(moved[0]) - 2, 0)
+        th0 = float(theta[k0])
+        win = np.arange(max(k0 - 3, 0), min(k0 + 4, len(rec)))
+        win = win[valid[win]]
+        if len(win) >= 3:
+            # slope of a quadratic through the unwrapped angles around k0
+            tw = rec.t[win] - rec.t[k0]
+            aw = th0 + wrap(theta[win] - th0)
+            thd0 = float(np.polyfit(tw, aw, 2)[1])
+        else:
+            thd0 = 0.0
+        names, init = ("theta0", "theta_dot0", "zero"), np.array([th0, thd0, 0.0])
     else:
         k0 = 0
         names, init = ("theta0", "zero"), np.array([ref, 0.0])
@@ -106,14 +123,14 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 8.0) -
         k1 = min(k1, int(np.searchsorted(rec.t, t_end)) + 1)
     t0 = rec.t[k0]
     ts = rec.t[k0:k1] - t0
-    n_steps = int(math.ceil(ts[-1] / DT)) + 1
+    n_steps = int(math.ceil(ts[-1] / dt)) + 1
     sched = pulse_schedule(rec)
-    u = sched.commands(n_steps, DT, t0=t0)
-    grid = np.minimum(np.round(ts / DT).astype(np.int64), n_steps)
+    u = sched.commands(n_steps, dt, t0=t0)
+    grid = np.minimum(np.round(ts / dt).astype(np.int64), n_steps)
     mpc = params.sensors.encoder_metres_per_count
     enc0 = float(rec.encoder[k0])
     return Experiment(rec, k0, k1, np.ascontiguousarray(u), grid, theta[k0:k1], rec.encoder[k0:k1].astype(float),
-                      -enc0 * mpc, names, init, enc0)
+                      -enc0 * mpc, names, init, enc0, dt)
 
 
 def sensor_arrays(params_list: list[Params]):
@@ -140,7 +157,7 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     U = np.ascontiguousarray(np.broadcast_to(exp.u, (n_rigs, exp.n_steps)))
     out = np.empty((n_rigs, exp.n_steps + 1, N_STATE))
     status = np.empty(n_rigs, dtype=np.int64)
-    engine.rollout_batch(P, S, U, 1, DT, engine.RK4, out, status)
+    engine.rollout_batch(P, S, U, 1, exp.dt, engine.RK4, out, status)
     g = exp.grid
     states = out[:, g, :]
     u_s = np.ascontiguousarray(exp.u[np.minimum(g, exp.n_steps - 1)])
@@ -168,3 +185,15 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
         theta_r[n] = angle_from_counts(ax, az, params_list[n])
         enc[n] = -st[:, engine.S_X] / sp.encoder_metres_per_count
     return theta_r, enc, states
+
+
+def head(exp: Experiment, seconds: float) -> Experiment:
+    """The first ``seconds`` of an experiment (samples and commands), for staged fits."""
+    import dataclasses
+    k = int(np.searchsorted(exp.t, exp.t[0] + seconds))
+    if k >= len(exp.grid):
+        return exp
+    k = max(k, 2)
+    n_steps = int(exp.grid[k - 1]) + 1
+    return dataclasses.replace(exp, k1=exp.k0 + k, grid=exp.grid[:k], theta_meas=exp.theta_meas[:k],
+                               enc_meas=exp.enc_meas[:k], u=np.ascontiguousarray(exp.u[:n_steps]))

@@ -25,6 +25,7 @@ which combinations the data determine.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -35,7 +36,7 @@ from scipy.optimize import least_squares
 from ..errors import ParameterError
 from ..physics.params import Params, SECTIONS, all_names
 from ..physics.engine import N_STATE
-from .experiment import Experiment, predict, prepare, wrap
+from .experiment import Experiment, head, predict, prepare, wrap
 
 SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
 SIGMA_ENCODER = 1.0  # counts
@@ -43,12 +44,17 @@ SIGMA_ENCODER = 1.0  # counts
 EQ_LENGTH = "pendulum.equivalent_length"
 
 #: Free parameters of the default fit and their typical scale (for the optimizer).
-PENDULUM_FREE = (EQ_LENGTH, "pendulum.viscous", "pendulum.dry", "pendulum.drag", "sensors.accel_radius")
+#: The pivot's viscous term is left out by default (fixed at 0, free it with --free): over
+#: these swings it trades off against dry friction and drag, and a fit on the 90-degree
+#: swing with it extrapolates worse to the 180-degree one (angle rms 0.12 vs 0.07 rad);
+#: the fit on both swings drives it to zero anyway.  Coulomb + quadratic drag is the
+#: ball-bearing pivot in air.
+PENDULUM_FREE = (EQ_LENGTH, "pendulum.dry", "pendulum.drag", "sensors.accel_radius")
 DRIVE_FREE = ("motor.k", "drive.pulley_radius", "cart.dry", "drive.bridge_drop")
 DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
 
 FIXED_NOTE = (
-    "pendulum.mass fixed (motion determines only m l-ratios: the fit reports J_p/(m l) and friction/(m l)); "
+    "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines only m l-ratios: the fit reports J_p/(m l) and friction/(m l)); "
     "pendulum.length = 3/4 of the equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; "
     "cart.mass, motor.resistance, motor.inertia, motor.viscous, motor.inductance and cart.viscous fixed "
     "(the pulses determine only the drive per effective mass: stall force, back-EMF damping and dry friction; "
@@ -357,7 +363,8 @@ def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
 
 
 def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
-        max_nfev: int = 40, experiments: list[Experiment] | None = None) -> FitResult:
+        max_nfev: int = 40, experiments: list[Experiment] | None = None,
+        stages: tuple = (5.0, 12.0, None)) -> FitResult:
     """Fit the free parameters to recordings (a list of :class:`Recording` or paths).
 
     Parameters
@@ -367,7 +374,8 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     base : starting / fixed values (default: the lab1 preset with the sensors calibrated
         by :func:`initial_guess`).
     progress : show a tqdm progress bar (the optional extra 'progress') if installed.
-    max_nfev : the most Jacobian evaluations.
+    max_nfev : the most Jacobian evaluations per stage.
+    stages : seconds of each recording fitted in each stage (None: all of it).
 
     Returns a :class:`FitResult`; ``success`` is False (with the reason) when the solver
     does not converge or the result is not finite.
@@ -379,25 +387,44 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     if base is None:
         base = initial_guess(recs)
     exps = experiments or [prepare(r, base) for r in recs]
-    problem = Problem(exps, base, free)
+    # start every recording's initial state from its best fit under the starting values
+    for e in exps:
+        e.local_init = estimate_initial_state(e, base, max_nfev=15)[0]
     bar = None
     if progress:
         try:
             from tqdm import tqdm
-            bar = tqdm(total=max_nfev, desc="fit", unit="jac", leave=False)
+            bar = tqdm(total=max_nfev * len(stages), desc="fit", unit="jac", leave=False)
         except ImportError:
             bar = None
-    problem.progress = bar
-    z0 = problem.x0()
-    lo, hi = problem.bounds()
-    z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
+    # staged: the first seconds of every recording, then longer, then all of it, each
+    # stage starting from the last (an oscillation fitted over its whole length at once
+    # is easily caught in a neighbouring minimum, off by a swing)
+    current = base
+    n_eval = 0
     try:
-        sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
-                            loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
-                            xtol=1e-6, ftol=1e-6)
+        for stage in stages:
+            sub = [head(e, stage) if stage else e for e in exps]
+            problem = Problem(sub, current, free)
+            problem.progress = bar
+            z0 = problem.x0()
+            lo, hi = problem.bounds()
+            z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
+            sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
+                                loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
+                                xtol=1e-6, ftol=1e-6)
+            n_eval += problem.n_eval
+            g, locs = problem.unpack(sol.x)
+            try:
+                current = problem.params_of(g)
+            except ParameterError:
+                break
+            for e, loc in zip(exps, locs):
+                e.local_init = loc.copy()
     finally:
         if bar is not None:
             bar.close()
+    problem.n_eval = n_eval
     g, locs = problem.unpack(sol.x)
     ok = bool(sol.success) and np.all(np.isfinite(sol.x))
     message = sol.message
@@ -434,3 +461,36 @@ def initial_guess(recordings, base: Params | None = None) -> Params:
     about as far as its pulses do (a geared motor: small effective pulley radius)."""
     from .guess import guess_params
     return guess_params(recordings, base)
+
+
+def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
+                           window: float | None = 3.0) -> tuple[np.ndarray, float]:
+    """The recording's initial-state unknowns (and sensor zero) for fixed parameters.
+
+    A least-squares fit of only the local parameters (see :mod:`.experiment`), started
+    from a few initial rates (the measured one scaled by 0.7, 1 and 1.3) for a release by
+    hand, where a wrong start can end in a neighbouring swing; on the first ``window``
+    seconds first, then on the whole recording.  Returns (local values, cost).
+    """
+    best = None
+    starts = [exp.local_init]
+    if window is not None and exp.t[-1] - exp.t[0] > 2 * window:
+        # first the start alone (a model that drifts in phase later on must not pull the
+        # initial state to a neighbouring swing), then the whole recording from there
+        local, _ = estimate_initial_state(head(exp, window), params, max_nfev, window=None)
+        starts = [local]
+    if "theta_dot0" in exp.local_names:
+        i = exp.local_names.index("theta_dot0")
+        for f in (0.7, 1.3):
+            z = exp.local_init.copy()
+            z[i] *= f
+            starts.append(z)
+    for init in starts:
+        problem = Problem([exp], params, ())
+        problem.locals = [init.copy()]
+        z0 = problem.x0()
+        sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), loss="soft_l1",
+                            f_scale=3.0, x_scale="jac", max_nfev=max_nfev, xtol=1e-6, ftol=1e-6)
+        if best is None or sol.cost < best[1]:
+            best = (problem.unpack(sol.x)[1][0], float(sol.cost))
+    return best

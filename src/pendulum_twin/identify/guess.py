@@ -30,6 +30,8 @@ RIG_SENSORS = {"sensors.accel_x_offset": -16.8, "sensors.accel_z_offset": 7.0,
 #: Drive starting point: a geared motor seen through a small effective pulley radius
 #: (the lab1 r = 0.05 m moves the cart a few mm per 200 ms pulse; the rig moves ~18 cm).
 DRIVE_GUESS = {"motor.k": 0.05, "drive.pulley_radius": 0.0055, "cart.dry": 2.0, "drive.bridge_drop": 1.5}
+#: Pivot friction starting point (Coulomb + air drag, no viscous term: see identify.fit).
+PIVOT_GUESS = {"pendulum.viscous": 0.0, "pendulum.dry": 1.5e-3, "pendulum.drag": 5e-5}
 
 
 def kind_of(rec: Recording, params: Params | None = None) -> str:
@@ -100,7 +102,7 @@ def guess_params(recordings, base: Params | None = None) -> Params:
     """A starting point for :func:`~pendulum_twin.identify.fit.fit` (see the module docstring)."""
     from ..estimate.calibration import calibrate_accelerometer
     base = base or Params()
-    p = base.replace(RIG_SENSORS).replace(DRIVE_GUESS)
+    p = base.replace(RIG_SENSORS).replace(DRIVE_GUESS).replace(PIVOT_GUESS)
     calib = [r for r in recordings if kind_of(r) == "calibration"]
     if calib:
         p = calibrate_accelerometer(calib).apply(p)

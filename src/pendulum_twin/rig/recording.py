@@ -52,6 +52,8 @@ COUNT_MIN, COUNT_MAX = -2048, 2047
 SPIKE_COUNTS = 300.0
 #: ... and the neighbours differ by less than this fraction of that distance.
 SPIKE_NEIGHBOUR_FRACTION = 0.35
+#: ... or its angle is this far [rad] off the line through its neighbours.
+SPIKE_ANGLE = 0.12
 #: No spike is flagged this long [s] after a pulse: braking really is that violent.
 SPIKE_QUIET_AFTER_PULSE = 0.5
 #: Time between the end of the drive and the first sample after the gap [s] (the
@@ -422,9 +424,21 @@ def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
         idx = np.flatnonzero(spike) + 1
         idx = idx[quiet[idx]]
         flagged[idx] = True
+    if rec.format != "course" and len(rec) >= 3:
+        # the angle of a free rigid rod sampled every 25 ms bends by at most
+        # (g / L_eq) dt^2 ~ 0.03 rad between neighbours: a reading that leaves the line
+        # through its neighbours by more than SPIKE_ANGLE is the rod vibrating, not the
+        # swing (this is not applied right after pulses, where the cart's acceleration
+        # really does move the reading that fast)
+        th = np.arctan2(rec.ax, rec.az)
+        th = np.where(flagged, np.nan, th)
+        d = np.angle(np.exp(1j * (th[1:-1] - th[:-2]))) - 0.5 * np.angle(np.exp(1j * (th[2:] - th[:-2])))
+        idx = np.flatnonzero(np.isfinite(d) & (np.abs(d) > SPIKE_ANGLE)) + 1
+        flagged[idx[quiet[idx]]] = True
     if flagged.any():
-        rec.report.append(Note("masked", f"single-sample spike(s) (> {SPIKE_COUNTS:.0f} counts from both "
-                                         "neighbours, which agree)", [int(x) for x in lines[flagged]]))
+        rec.report.append(Note("masked", f"single-sample spike(s) (> {SPIKE_COUNTS:.0f} counts or > "
+                                         f"{SPIKE_ANGLE} rad off the line through both neighbours)",
+                               [int(x) for x in lines[flagged]]))
         rec.ax[flagged] = np.nan
         rec.az[flagged] = np.nan
 
