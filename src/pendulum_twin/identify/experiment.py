@@ -82,7 +82,7 @@ class Experiment:
         return s0, values["zero"]
 
 
-def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 6.0, dt: float = DT) -> Experiment:
+def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, dt: float = DT) -> Experiment:
     """Set up the simulation of one recording (see the module docstring)."""
     from ..errors import RecordingError
     if rec.format == "course":
@@ -115,7 +115,8 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 6.0, d
             thd0 = 0.0
         names, init = ("theta0", "theta_dot0", "zero"), np.array([th0, thd0, 0.0])
     else:
-        k0 = 0
+        # at rest until the first pulse: nothing to simulate before the last 0.3 s of it
+        k0 = max(first_pulse - 12, 0) if rec.pulses else 0
         names, init = ("theta0", "zero"), np.array([ref, 0.0])
     k1 = len(rec)
     if rec.pulses:

@@ -36,6 +36,7 @@ from scipy.optimize import least_squares
 from ..errors import ParameterError
 from ..physics.params import Params, SECTIONS, all_names
 from ..physics.engine import N_STATE
+from ._blas import limit_blas_threads
 from .experiment import Experiment, head, predict, prepare, wrap
 
 SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
@@ -50,13 +51,19 @@ EQ_LENGTH = "pendulum.equivalent_length"
 #: the fit on both swings drives it to zero anyway.  Coulomb + quadratic drag is the
 #: ball-bearing pivot in air.
 PENDULUM_FREE = (EQ_LENGTH, "pendulum.dry", "pendulum.drag", "sensors.accel_radius")
-DRIVE_FREE = ("motor.k", "drive.pulley_radius", "cart.dry", "drive.bridge_drop")
+#: With the reflected rotor inertia small beside the cart (J / r^2 << M, which the quick
+#: stops demand: freeing r with the datasheet k, R, J gives a 2 kg M_eq and twice the
+#: cost), the cart sees only k / r: stall force (k / r)(V_s - V_d) / R and back-EMF
+#: damping (k / r)^2 / R.  So r stays at the lab1 0.05 m and k carries k / r (a geared
+#: motor's torque constant at the output shaft); the bridge drop separates the stall
+#: force from the damping; cart.dry the stop.
+DRIVE_FREE = ("motor.k", "drive.bridge_drop", "cart.dry")
 DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
 
 FIXED_NOTE = (
     "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines only m l-ratios: the fit reports J_p/(m l) and friction/(m l)); "
     "pendulum.length = 3/4 of the equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; "
-    "cart.mass, motor.resistance, motor.inertia, motor.viscous, motor.inductance and cart.viscous fixed "
+    "cart.mass, drive.pulley_radius, motor.resistance, motor.inertia, motor.viscous, motor.inductance and cart.viscous fixed "
     "(the pulses determine only the drive per effective mass: stall force, back-EMF damping and dry friction; "
     "k, r and the bridge drop carry them); world.g, drive.supply_voltage and the track fixed (known).")
 
@@ -364,7 +371,7 @@ def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
 
 def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
         max_nfev: int = 40, experiments: list[Experiment] | None = None,
-        stages: tuple = (5.0, 12.0, None)) -> FitResult:
+        stages: tuple = (6.0, None)) -> FitResult:
     """Fit the free parameters to recordings (a list of :class:`Recording` or paths).
 
     Parameters
@@ -382,6 +389,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     """
     from ..rig.recording import Recording, load_recording
     t_start = time.perf_counter()
+    limit_blas_threads(1)
     recs = [r if isinstance(r, Recording) else load_recording(r) for r in recordings]
     free = check_free(free)
     if base is None:
