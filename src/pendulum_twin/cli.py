@@ -17,6 +17,8 @@ from .errors import PendulumTwinError
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
+    "fit": ("pendulum_twin.commands.fit", "fit the twin's parameters to rig recordings"),
+    "replay": ("pendulum_twin.commands.replay", "simulate a rig recording from its pulses and compare"),
 }
 
 

@@ -4,8 +4,11 @@ initial state and the sensor's zero offset estimated from the recording.
 :func:`replay` simulates the recording from its recovered pulses (full drive, then brake,
 as the firmware) and returns, per sample, the angle the accelerometer shows and the angle
 the twin predicts it would show, the measured and predicted encoder counts and the
-predicted cart position.  Samples before the simulation starts (a rod held by hand before
-its release) have nan predictions.
+predicted cart position.  The simulation starts at the experiment's first sample ``k0``
+(0.3 s before the first pulse, or once a rod released by hand has fallen 0.3 rad); the rows
+before it are predicted at rest: the state at ``k0`` (before a pulse) or the rod held at
+the angle the recording shows (before a release).  The angle rms counts the simulated
+rows only.
 """
 
 from __future__ import annotations
@@ -149,6 +152,16 @@ def replay(params: Params, recording: Recording | str | Path) -> ReplayResult:
     x_pred[sl] = states[0, :, 0]
     from ..physics.sensors import angle_from_counts
     theta_meas = angle_from_counts(rec.ax, rec.az, params)
+    if exp.k0 > 0:
+        # before k0 the rod is at rest (before the first pulse) or held by hand (before a
+        # release): the twin holds it where the recording says it is held
+        if "theta_dot0" in exp.local_names:
+            held = theta_meas[:exp.k0]
+            theta_pred[:exp.k0] = np.nanmedian(held) if np.isfinite(held).any() else theta_pred[exp.k0]
+        else:
+            theta_pred[:exp.k0] = theta_pred[exp.k0]
+        enc_pred[:exp.k0] = exp.enc0
+        x_pred[:exp.k0] = exp.x0
     score = score_experiment(exp, th[0] + zero, enc[0], dict(zip(exp.local_names, local)))
     return ReplayResult(exp, score.local, rec.time_us, theta_meas, theta_pred, rec.encoder.astype(float),
                         enc_pred, x_pred, score.angle_rms, score.travel)

@@ -430,11 +430,24 @@ def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
         # through its neighbours by more than SPIKE_ANGLE is the rod vibrating, not the
         # swing (this is not applied right after pulses, where the cart's acceleration
         # really does move the reading that fast)
-        th = np.arctan2(rec.ax, rec.az)
-        th = np.where(flagged, np.nan, th)
-        d = np.angle(np.exp(1j * (th[1:-1] - th[:-2]))) - 0.5 * np.angle(np.exp(1j * (th[2:] - th[:-2])))
-        idx = np.flatnonzero(np.isfinite(d) & (np.abs(d) > SPIKE_ANGLE)) + 1
-        flagged[idx[quiet[idx]]] = True
+        th_all = np.arctan2(rec.ax, rec.az)
+        for _ in range(3):
+            # on the samples still valid: the worst offender of each neighbourhood only
+            # (its neighbours are off the line by half as much because of it)
+            keep = np.flatnonzero(np.isfinite(th_all) & ~flagged)
+            if len(keep) < 3:
+                break
+            th = th_all[keep]
+            d = np.zeros(len(keep))
+            d[1:-1] = (np.angle(np.exp(1j * (th[1:-1] - th[:-2])))
+                       - 0.5 * np.angle(np.exp(1j * (th[2:] - th[:-2]))))
+            ad = np.abs(d)
+            peak = np.zeros(len(keep), dtype=bool)
+            peak[1:-1] = (ad[1:-1] >= ad[:-2]) & (ad[1:-1] >= ad[2:])
+            hit = keep[peak & (ad > SPIKE_ANGLE) & quiet[keep]]
+            if not hit.size:
+                break
+            flagged[hit] = True
     if flagged.any():
         rec.report.append(Note("masked", f"single-sample spike(s) (> {SPIKE_COUNTS:.0f} counts or > "
                                          f"{SPIKE_ANGLE} rad off the line through both neighbours)",
