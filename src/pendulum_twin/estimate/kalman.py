@@ -1,0 +1,177 @@
+"""State estimation (Lab 2's ``process_data()``): an extended Kalman filter and
+Rauch-Tung-Striebel smoother on the twin's own model.
+
+The state is the twin's ``[x, x_dot, theta, theta_dot]`` (the motor current follows from
+it with L = 0).  Between two samples the filter propagates the state with the compiled
+core (:func:`pendulum_twin.physics.engine.step`, RK4, the recording's recovered pulses as
+the motor command) and the transition Jacobian by finite differences of the same steps;
+process noise stands for what the model leaves out (strap compliance, vibration),
+as white acceleration noise on both velocities.  Measurements: the cart position from the
+encoder (quantisation noise mpc / sqrt(12)) and the angle from the accelerometer
+(atan2 of the calibrated axes minus the recording's zero offset; masked samples are
+skipped).  The smoother then runs backwards.  The whole loop is one numba function.
+
+:func:`process_data` returns calibrated, filtered signals with 1-sigma uncertainties.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+from ..physics import engine
+from ..physics.params import Params
+from ..rig.recording import Recording, load_recording
+
+
+@nb.njit(cache=True)
+def _propagate(s, p, u, g0, g1, dt):
+    x, xd, th, thd, i = s[0], s[1], s[2], s[3], 0.0
+    for k in range(g0, g1):
+        x, xd, th, thd, i = engine.step(x, xd, th, thd, i, u[k], p, dt, engine.RK4)
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = x, xd, th, thd
+    return out
+
+
+@nb.njit(cache=True)
+def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0):
+    n = grid.shape[0]
+    xs_f = np.zeros((n, 4))
+    Ps_f = np.zeros((n, 4, 4))
+    xs_p = np.zeros((n, 4))
+    Ps_p = np.zeros((n, 4, 4))
+    Fs = np.zeros((n, 4, 4))
+    x = s0.copy()
+    P = P0.copy()
+    eye = np.eye(4)
+    eps = np.array([1e-6, 1e-5, 1e-6, 1e-5])
+    for k in range(n):
+        if k > 0:
+            g0, g1 = grid[k - 1], grid[k]
+            h = (g1 - g0) * dt
+            xn = _propagate(x, p, u, g0, g1, dt)
+            F = np.zeros((4, 4))
+            for j in range(4):
+                xp = x.copy()
+                xp[j] += eps[j]
+                F[:, j] = (_propagate(xp, p, u, g0, g1, dt) - xn) / eps[j]
+            # white acceleration noise on each velocity over h
+            Q = np.zeros((4, 4))
+            Q[0, 0], Q[0, 1], Q[1, 0], Q[1, 1] = q_xd * h ** 3 / 3, q_xd * h ** 2 / 2, q_xd * h ** 2 / 2, q_xd * h
+            Q[2, 2], Q[2, 3], Q[3, 2], Q[3, 3] = q_thd * h ** 3 / 3, q_thd * h ** 2 / 2, q_thd * h ** 2 / 2, q_thd * h
+            x = xn
+            P = F @ P @ F.T + Q
+            Fs[k] = F
+        xs_p[k] = x
+        Ps_p[k] = P
+        # sequential scalar updates: encoder position, then the angle (if valid)
+        if np.isfinite(z_x[k]):
+            y = z_x[k] - x[0]
+            S = P[0, 0] + r_x
+            K = P[:, 0] / S
+            x = x + K * y
+            P = P - np.outer(K, P[0, :])
+        if np.isfinite(z_th[k]):
+            y = z_th[k] - x[2]
+            y = (y + np.pi) % (2 * np.pi) - np.pi
+            S = P[2, 2] + r_th
+            K = P[:, 2] / S
+            x = x + K * y
+            P = P - np.outer(K, P[2, :])
+        P = 0.5 * (P + P.T)
+        xs_f[k] = x
+        Ps_f[k] = P
+    # Rauch-Tung-Striebel smoother
+    xs_s = xs_f.copy()
+    Ps_s = Ps_f.copy()
+    for k in range(n - 2, -1, -1):
+        Pp = Ps_p[k + 1]
+        C = Ps_f[k] @ Fs[k + 1].T @ np.linalg.inv(Pp + 1e-18 * eye)
+        d = xs_s[k + 1] - xs_p[k + 1]
+        xs_s[k] = xs_f[k] + C @ d
+        Ps_s[k] = Ps_f[k] + C @ (Ps_s[k + 1] - Pp) @ C.T
+    return xs_f, Ps_f, xs_s, Ps_s
+
+
+@dataclass
+class Estimate:
+    """Filtered / smoothed states at the samples, with 1-sigma uncertainties.
+
+    t (n,) [s]; x, x_dot, theta, theta_dot (n,) smoothed [m, m/s, rad, rad/s]; sd (n, 4) their
+    standard deviations; filtered (n, 4) the forward (causal) estimate; zero [rad] the
+    sensor zero offset used; time_us the recording's time stamps.
+    """
+
+    t: np.ndarray
+    time_us: np.ndarray
+    x: np.ndarray
+    x_dot: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    sd: np.ndarray
+    filtered: np.ndarray
+    zero: float
+
+    def to_csv(self, path: str | Path) -> None:
+        cols = ["time_us", "t", "x", "x_dot", "theta", "theta_dot", "sd_x", "sd_x_dot", "sd_theta", "sd_theta_dot"]
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(cols)
+            for k in range(len(self.t)):
+                w.writerow([int(self.time_us[k])] + [f"{v:.6g}" for v in
+                           (self.t[k], self.x[k], self.x_dot[k], self.theta[k], self.theta_dot[k], *self.sd[k])])
+
+
+def process_data(recording: Recording | str | Path, params: Params, sigma_theta: float = 0.03,
+                 accel_noise_cart: float = 2.0, accel_noise_rod: float = 2.0, zero: float | None = None) -> Estimate:
+    """Calibrated and filtered signals of a recording (Lab 2's process_data).
+
+    Parameters
+    ----------
+    recording : a Recording or a path (ESP32 format).
+    params : the twin's parameters (``rig`` preset or a fit), sensors calibrated.
+    sigma_theta : angle measurement noise [rad] (vibration, sample-time jitter).
+    accel_noise_cart, accel_noise_rod : process noise, white acceleration spectral density
+        sqrt [m/s^2/sqrt(Hz), rad/s^2/sqrt(Hz)] for what the model leaves out.
+    zero : the sensor's zero offset [rad]; default the median reading of the first rest
+        segment minus the ... (0 if the recording starts moving).
+
+    Returns an :class:`Estimate` (smoothed, filtered, uncertainties).
+    """
+    from ..identify.experiment import prepare
+    from ..physics.sensors import angle_from_counts
+    rec = recording if isinstance(recording, Recording) else load_recording(recording)
+    exp = prepare(rec, params, max_after_last_pulse=np.inf)
+    # the filter runs over every sample from the recording's start
+    from ..identify.experiment import DT
+    from ..rig.recording import pulse_schedule
+    t = rec.t
+    n_steps = int(np.ceil(t[-1] / DT)) + 1
+    u = np.ascontiguousarray(pulse_schedule(rec).commands(n_steps, DT, t0=0.0))
+    grid = np.minimum(np.round(t / DT).astype(np.int64), n_steps)
+    theta_r = angle_from_counts(rec.ax, rec.az, params)
+    if zero is None:
+        from ..estimate.calibration import rest_segments
+        segs = [s for s in rest_segments(rec)]
+        # the rod settles at the end of most recordings; its reading there is the zero
+        # up to the pivot's stiction (a few hundredths of a radian at most)
+        zero = float(np.nanmedian(theta_r[segs[-1][0]:segs[-1][1]])) if segs else 0.0
+        if abs(zero) > 0.1:
+            zero = 0.0
+    mpc = params.sensors.encoder_metres_per_count
+    z_x = -(rec.encoder - rec.encoder[0]) * mpc
+    z_th = theta_r - zero
+    s0 = np.array([z_x[0], 0.0, z_th[0] if np.isfinite(z_th[0]) else 0.0, 0.0])
+    P0 = np.diag([mpc ** 2, 0.05 ** 2, 0.1 ** 2, 1.0 ** 2])
+    p = params.to_array()
+    xs_f, Ps_f, xs_s, Ps_s = _ekf_rts(p, u, grid, DT, np.ascontiguousarray(z_x), np.ascontiguousarray(z_th),
+                                      mpc ** 2 / 12.0, sigma_theta ** 2, accel_noise_cart ** 2,
+                                      accel_noise_rod ** 2, s0, P0)
+    sd = np.sqrt(np.clip(np.einsum("nii->ni", Ps_s), 0, None))
+    del exp
+    return Estimate(t, rec.time_us, xs_s[:, 0], xs_s[:, 1], xs_s[:, 2], xs_s[:, 3], sd, xs_f, zero)
