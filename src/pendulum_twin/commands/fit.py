@@ -28,40 +28,14 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..errors import RecordingError
     from ..identify import fit as F
-    from ..identify.guess import guess_params, kind_of
-    from ..rig.recording import load_recording
-    recs, dyn = [], []
-    for path in args.recordings:
-        try:
-            rec = load_recording(path)
-        except RecordingError as exc:
-            if args.strict:
-                raise
-            print(f"skipped {exc}", file=sys.stderr)
-            continue
-        kind = kind_of(rec)
-        recs.append(rec)
-        if kind in ("swing", "pulses"):
-            dyn.append(rec)
-        elif kind == "course":
-            print(f"skipped {rec.path}: the course format (no z axis, PC time) is not fitted", file=sys.stderr)
-        elif kind == "rest":
-            print(f"skipped {rec.path}: the rod never moves (only its rest angle would be fitted)", file=sys.stderr)
-    if not dyn:
-        raise RecordingError("no usable swing or pulse recording among " + ", ".join(args.recordings))
     base = None
     if args.params or args.preset or args.set:
         from ..cli import params_from_args
         base = params_from_args(args)
-    base = guess_params(recs, base)
-    if args.free:
-        free = F.check_free(args.free.split(","))
-    else:
-        free = F.DEFAULT_FREE if any(r.pulses for r in dyn) else F.PENDULUM_FREE
-    print(f"fitting {len(free)} parameters to {len(dyn)} recordings: " + ", ".join(r.name for r in dyn))
-    res = F.fit(dyn, free=free, base=base, progress=not args.no_progress, max_nfev=args.max_nfev)
+    free = args.free.split(",") if args.free else None
+    res = F.fit_paths(args.recordings, free=free, base=base, strict=args.strict,
+                      progress=not args.no_progress, max_nfev=args.max_nfev)
     print(res.summary())
     if res.success or args.write_failed:
         res.params.save(args.out, header=res.header())

@@ -370,7 +370,7 @@ def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
 
 
 def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
-        max_nfev: int = 40, experiments: list[Experiment] | None = None,
+        max_nfev: int = 25, experiments: list[Experiment] | None = None,
         stages: tuple = (6.0, None)) -> FitResult:
     """Fit the free parameters to recordings (a list of :class:`Recording` or paths).
 
@@ -502,3 +502,43 @@ def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
         if best is None or sol.cost < best[1]:
             best = (problem.unpack(sol.x)[1][0], float(sol.cost))
     return best
+
+
+def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False, progress: bool = True,
+              max_nfev: int = 25, log=print) -> FitResult:
+    """What ``pendulum-twin fit`` does: load, sort, calibrate, fit.
+
+    Unusable files (dead sensor, unknown format, no rows) are skipped with the reason
+    (``strict``: raised); hand-rotation files calibrate the accelerometer, a manifest
+    beside the files with tape readings the encoder; swings and pulse recordings are
+    fitted.  ``free`` None: :data:`DEFAULT_FREE`, or :data:`PENDULUM_FREE` without pulses.
+    """
+    import sys
+    from ..errors import RecordingError
+    from ..rig.recording import load_recording
+    from .guess import guess_params, kind_of
+    recs, dyn = [], []
+    for path in paths:
+        try:
+            rec = load_recording(path)
+        except RecordingError as exc:
+            if strict:
+                raise
+            log(f"skipped {exc}", file=sys.stderr)
+            continue
+        kind = kind_of(rec)
+        recs.append(rec)
+        if kind in ("swing", "pulses"):
+            dyn.append(rec)
+        elif kind == "course":
+            log(f"skipped {rec.path}: the course format (no z axis, PC time) is not fitted", file=sys.stderr)
+        elif kind == "rest":
+            log(f"skipped {rec.path}: the rod never moves", file=sys.stderr)
+    if not dyn:
+        raise RecordingError("no usable swing or pulse recording among " + ", ".join(map(str, paths)))
+    base = guess_params(recs, base)
+    if free is None:
+        free = DEFAULT_FREE if any(r.pulses for r in dyn) else PENDULUM_FREE
+    free = check_free(free)
+    log(f"fitting {len(free)} parameters to {len(dyn)} recordings: " + ", ".join(r.name for r in dyn))
+    return fit(dyn, free=free, base=base, progress=progress, max_nfev=max_nfev)
