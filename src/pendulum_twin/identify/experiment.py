@@ -1,7 +1,7 @@
 """A recording prepared for simulation: time grid, pulse commands, initial-state unknowns.
 
 An :class:`Experiment` turns a cleaned :class:`~pendulum_twin.rig.recording.Recording` into
-what the compiled core needs: a start sample ``k0``, a 1 ms grid from ``t[k0]`` to the
+what the compiled core needs: a start sample ``k0``, a 2 ms grid from ``t[k0]`` to the
 last sample used, one command per step (the recovered pulses: full drive, then brake as
 the firmware), and the grid index of every sample.  It also says which parts of the
 initial state are unknown ("local" parameters of the fit and of replay):
@@ -160,14 +160,21 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     status = np.empty(n_rigs, dtype=np.int64)
     engine.rollout_batch(P, S, U, 1, exp.dt, engine.RK4, out, status)
     g = exp.grid
+    # the accelerometer's reading is older than its time stamp by sensors.accel_delay
+    # (the same for every rig of the batch: it is a sensor constant, not fitted here)
+    delay = params_list[0].sensors.accel_delay
+    ts = exp.t - exp.t[0]
+    ga = np.clip(np.round((ts - delay) / exp.dt).astype(np.int64), 0, exp.n_steps) if delay else g
     states = out[:, g, :]
-    u_s = np.ascontiguousarray(exp.u[np.minimum(g, exp.n_steps - 1)])
+    states_acc = out[:, ga, :] if delay else states
+    x_enc = states[:, :, engine.S_X]
+    u_s = np.ascontiguousarray(exp.u[np.minimum(ga, exp.n_steps - 1)])
     d, sx, sz = sensor_arrays(params_list)
     theta_r = np.empty((n_rigs, len(g)))
     enc = np.empty((n_rigs, len(g)))
     derived = np.empty((len(g), 6))
     for n in range(n_rigs):
-        st = np.ascontiguousarray(states[n])
+        st = np.ascontiguousarray(states_acc[n])
         if status[n] >= 0 and not np.all(np.isfinite(st)):
             theta_r[n] = np.nan
             enc[n] = np.nan
@@ -184,7 +191,7 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
         ax = np.clip(sx[n] * f_w + sp.accel_x_offset, COUNT_MIN, COUNT_MAX)
         az = np.clip(-sz[n] * f_u + sp.accel_z_offset, COUNT_MIN, COUNT_MAX)
         theta_r[n] = angle_from_counts(ax, az, params_list[n])
-        enc[n] = -st[:, engine.S_X] / sp.encoder_metres_per_count
+        enc[n] = -x_enc[n] / sp.encoder_metres_per_count
     return theta_r, enc, states
 
 

@@ -61,11 +61,14 @@ DRIVE_FREE = ("motor.k", "drive.bridge_drop", "cart.dry")
 DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
 
 FIXED_NOTE = (
-    "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines only m l-ratios: the fit reports J_p/(m l) and friction/(m l)); "
-    "pendulum.length = 3/4 of the equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; "
-    "cart.mass, drive.pulley_radius, motor.resistance, motor.inertia, motor.viscous, motor.inductance and cart.viscous fixed "
-    "(the pulses determine only the drive per effective mass: stall force, back-EMF damping and dry friction; "
-    "k, r and the bridge drop carry them); world.g, drive.supply_voltage and the track fixed (known).")
+    "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines "
+    "only m l-ratios: the fit reports J_p/(m l) and friction/(m l), not m); pendulum.length = 3/4 of the "
+    "equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; drive.pulley_radius fixed "
+    "at 0.05 m with motor.resistance, motor.inertia, motor.viscous, motor.inductance, cart.mass and "
+    "cart.viscous (the pulses fix only the drive per effective mass: stall force, back-EMF damping, dry "
+    "friction, and with J/r^2 << M only k/r enters, so motor.k carries it); world.g, "
+    "drive.supply_voltage and the track fixed (known); sensors calibrated from the hand rotations and the "
+    "tape, sensors.accel_delay scanned.")
 
 
 def _typical(name: str) -> float:
@@ -345,6 +348,31 @@ def score_experiment(e: Experiment, theta_pred, enc_pred, local=None) -> Recordi
     return RecordingError_(e.name, arms, erms, travel, local or {})
 
 
+#: Sensor latencies tried [s] (the reading is a few ms older than its time stamp: it shows
+#: in the first sample after a pulse, which still sees the drive's acceleration).
+DELAY_SCAN = (0.0, 0.002, 0.004, 0.006, 0.008, 0.010)
+
+
+def _scan_delay(problem: "Problem", z, free) -> str:
+    """Pick sensors.accel_delay from DELAY_SCAN by the fit's cost (recordings with pulses only).
+
+    The delay moves readings between grid points, so it is scanned, not differentiated;
+    the other parameters and the initial states stay at the fit's values.
+    """
+    if "sensors.accel_delay" in free or not any(e.rec.pulses for e in problem.exps):
+        return ""
+    costs = []
+    base = problem.base
+    for d in DELAY_SCAN:
+        problem.base = base.replace({"sensors.accel_delay": d})
+        r = problem.residuals(z)
+        costs.append(float(np.sum(2 * (np.sqrt(1 + (r / 3.0) ** 2) - 1)) * 9.0 / 2))
+    k = int(np.argmin(costs))
+    problem.base = base.replace({"sensors.accel_delay": DELAY_SCAN[k]})
+    return (f"sensors.accel_delay = {1e3 * DELAY_SCAN[k]:.0f} ms, scanned over "
+            + ", ".join(f"{1e3 * d:.0f}" for d in DELAY_SCAN) + " ms (cost " + ", ".join(f"{c:.4g}" for c in costs) + ")")
+
+
 def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
     n_g = len(problem.free)
     if n_g == 0:
@@ -433,6 +461,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
         if bar is not None:
             bar.close()
     problem.n_eval = n_eval
+    delay_note = _scan_delay(problem, sol.x, free)
     g, locs = problem.unpack(sol.x)
     ok = bool(sol.success) and np.all(np.isfinite(sol.x))
     message = sol.message
@@ -456,7 +485,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     sd = sd_z[:len(free)] * problem.scale_g
     problem.locals = locs
     per = _evaluate(problem, sol.x)
-    ident = _identifiability(problem, J)
+    ident = _identifiability(problem, J) + ([delay_note] if delay_note else [])
     if not ok and sol.status == 0:
         message = f"did not converge within {max_nfev} evaluations ({sol.message})"
     return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, FIXED_NOTE,

@@ -88,6 +88,7 @@ class Sensors:
     accel_x_offset: float = _p(0.0, "counts", "accelerometer x (tangential) offset", lo=-math.inf)
     accel_z_offset: float = _p(0.0, "counts", "accelerometer z (along the rod) offset", lo=-math.inf)
     accel_x_sign: float = _p(1.0, "1", "+1 if x reads +f_w (tangential, increasing theta), -1 otherwise", lo=-1.0, hi=1.0)
+    accel_delay: float = _p(0.0, "s", "age of the accelerometer's reading at its time stamp (sensor latency)", hi=0.05)
     accel_noise: float = _p(3.0, "counts", "accelerometer noise standard deviation", guess=True)
     encoder_metres_per_count: float = _p(0.01 / 7.9, "m/count", "cart travel per encoder count (counts grow towards -x)", lo_open=True)
 

@@ -1,0 +1,80 @@
+"""Parameter recovery: recordings made by the twin with known parameters (sensor noise,
+quantisation, spikes, an I2C garbage row, the firmware's sampling gaps) are fitted back
+within the uncertainty the fit reports.  And the fit's contract (success flag, bad names)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pendulum_twin.errors import ParameterError
+from pendulum_twin.identify import fit as F
+from pendulum_twin.physics.params import preset
+from pendulum_twin.rig.recording import read_text_recording
+from pendulum_twin.rig.synthetic import synthetic_recording
+
+TRUE = preset("rig")
+
+
+def _within(res, truth, k=3.0, floor=0.0):
+    for name, v, s in zip(res.free, res.values, res.sd):
+        true = F.get_value(truth, name)
+        assert np.isfinite(s) and s > 0, f"{name}: no uncertainty"
+        assert abs(v - true) <= k * s + floor * abs(true), f"{name}: {v} vs true {true} (sd {s})"
+
+
+@pytest.fixture(scope="module")
+def swing():
+    text, truth = synthetic_recording(TRUE, 9.0, x0=[0, 0, 1.4, 0], rng=np.random.default_rng(3),
+                                      noise=4.0, spikes=4, garbage_row=True, truncate_last=True)
+    return read_text_recording(text, "synthetic_swing.csv"), truth
+
+
+def test_synthetic_swing_is_cleaned(swing):
+    rec, truth = swing
+    text = " | ".join(str(n) for n in rec.report)
+    assert "12-bit" in text and "spike" in text and "wrong number of fields" in text
+    assert not rec.pulses
+
+
+def test_pendulum_parameters_recovered_within_uncertainty(swing):
+    rec, _ = swing
+    start = F.apply_values(TRUE, F.PENDULUM_FREE, [0.26, 1.0e-3, 1.0e-4, 0.01])  # off by 6 %, 40 %, 40 %
+    res = F.fit([rec], free=F.PENDULUM_FREE, base=start, progress=False)
+    assert res.success, res.message
+    _within(res, TRUE)
+    # the equivalent length is pinned far better than a percent
+    assert res.sd[0] < 0.002 * res.values[0]
+    assert "J_p/(m l) [m]" in res.ratios()
+
+
+def test_drive_parameters_recovered_from_pulses():
+    text, truth = synthetic_recording(TRUE, 7.0, pulses=[(0.8, -200), (3.5, 100)], rng=np.random.default_rng(5),
+                                      noise=4.0)
+    rec = read_text_recording(text, "synthetic_pulses.csv")
+    assert [p.ms for p in rec.pulses] == [-200, 100]
+    served = [ms for _, ms in truth["pulses"]]
+    assert served == [-200, 100]
+    free = ("motor.k", "cart.dry")
+    start = TRUE.replace({"motor.k": 0.8 * TRUE.motor.k, "cart.dry": 1.5 * TRUE.cart.dry})
+    res = F.fit([rec], free=free, base=start, progress=False)
+    assert res.success, res.message
+    _within(res, TRUE, floor=0.01)
+    # final travel reproduced
+    for ms, m, q in res.per_recording[0].travel:
+        assert abs(q - m) <= 2.0
+
+
+def test_unknown_free_name_is_an_error():
+    with pytest.raises(ParameterError, match="unknown parameter 'pendulum.lenght'"):
+        F.check_free(["pendulum.lenght"])
+    with pytest.raises(ParameterError, match="equivalent_length"):
+        F.check_free([F.EQ_LENGTH, "pendulum.length"])
+
+
+def test_a_fit_cut_short_reports_failure(swing):
+    rec, _ = swing
+    start = F.apply_values(TRUE, F.PENDULUM_FREE, [0.30, 1.0e-3, 1.0e-4, 0.05])
+    res = F.fit([rec], free=F.PENDULUM_FREE, base=start, progress=False, max_nfev=1, stages=(None,))
+    assert not res.success
+    assert "did not converge" in res.message
