@@ -13,6 +13,9 @@ The encoder counts grow towards -x (the rig's left): ``-round(x / metres_per_cou
 
 from __future__ import annotations
 
+import math
+
+import numba as nb
 import numpy as np
 
 from .params import Params
@@ -49,3 +52,50 @@ def accelerometer_counts(theta, theta_dot, theta_ddot, x_ddot, params: Params,
 def encoder_counts(x, params: Params, offset: float = 0.0):
     """Encoder count for cart position x [m] (counts grow towards -x, the rig's left)."""
     return -np.round(np.asarray(x) / params.sensors.encoder_metres_per_count) + offset
+
+
+# --- compiled form, for per-step callers (the Gymnasium environments) -----------------
+# The same measurement model as accelerometer_counts / encoder_counts above, for one
+# sample, callable from numba code.  The sensor constants travel as a packed vector so a
+# compiled loop needs no Params object.
+
+#: Layout of :func:`sensor_array` (the ``[sensors]`` fields a reading needs).
+SENSOR_NAMES: tuple[str, ...] = ("accel_radius", "accel_counts_per_g", "accel_x_offset",
+                                 "accel_z_offset", "accel_x_sign", "accel_noise",
+                                 "encoder_metres_per_count")
+(SA_RADIUS, SA_COUNTS_PER_G, SA_X_OFFSET, SA_Z_OFFSET, SA_X_SIGN, SA_NOISE,
+ SA_METRES_PER_COUNT) = range(len(SENSOR_NAMES))
+#: The g that "counts per g" refers to (the accelerometer's unit, not the world's gravity).
+STANDARD_G = 9.80665
+
+
+def sensor_array(params: Params) -> np.ndarray:
+    """The ``[sensors]`` section packed for :func:`accelerometer_reading`, shape (7,)."""
+    return np.array([getattr(params.sensors, n) for n in SENSOR_NAMES], dtype=np.float64)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def accelerometer_reading(theta, theta_dot, theta_ddot, x_ddot, g, sa, noise_x, noise_z, quantize):
+    """One (x_counts, z_counts) sample, as :func:`accelerometer_counts`.
+
+    g [m/s^2] the world's gravity; sa the packed sensor constants (:func:`sensor_array`);
+    noise_x, noise_z standard-normal draws (scaled here by ``accel_noise``; pass 0 for a
+    noise-free reading); quantize: round and clip to the 12-bit range.
+    """
+    d = sa[SA_RADIUS]
+    s, c = math.sin(theta), math.cos(theta)
+    f_u = -d * theta_dot * theta_dot - g * c + x_ddot * s
+    f_w = d * theta_ddot + g * s + x_ddot * c
+    scale = sa[SA_COUNTS_PER_G] / STANDARD_G
+    ax = sa[SA_X_SIGN] * f_w * scale + sa[SA_X_OFFSET] + sa[SA_NOISE] * noise_x
+    az = -f_u * scale + sa[SA_Z_OFFSET] + sa[SA_NOISE] * noise_z
+    if quantize:
+        ax = min(max(np.rint(ax), COUNT_MIN), COUNT_MAX)
+        az = min(max(np.rint(az), COUNT_MIN), COUNT_MAX)
+    return ax, az
+
+
+@nb.njit(cache=True, error_model="numpy")
+def encoder_reading(x, sa):
+    """Encoder count for cart position x [m], as :func:`encoder_counts` (offset 0)."""
+    return -np.rint(x / sa[SA_METRES_PER_COUNT])

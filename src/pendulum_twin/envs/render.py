@@ -1,0 +1,115 @@
+"""Drawing the rig for the environments: pygame surfaces, offscreen or in a window.
+
+pygame is imported lazily (the ``viewer`` extra); ``rgb_array`` rendering only draws on
+``pygame.Surface`` objects and works without a display (``SDL_VIDEODRIVER=dummy``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import require
+
+WIDTH, HEIGHT = 600, 300
+
+
+def _pygame():
+    return require("pygame", "viewer")
+
+
+def draw(surface, state, half_length: float, length: float, caption: str = "") -> None:
+    """Draw the track, the cart and the rod of ``state`` (x, x_dot, theta, ...) on surface.
+
+    The scale fits the track (+/- half_length [m]) and the rod (drawn 2 l long, the Lab-1
+    rod pivoted at its end) into the surface.
+    """
+    pg = _pygame()
+    w, h = surface.get_size()
+    rod = 2.0 * length
+    scale = min(0.9 * w / (2 * half_length + 0.2), 0.42 * h / rod)
+    cx, cy = w / 2, h / 2
+    surface.fill((250, 250, 248))
+    x, th = float(state[0]), float(state[2])
+    track = (60, 60, 60)
+    xs = half_length * scale
+    pg.draw.line(surface, track, (cx - xs - 12, cy), (cx + xs + 12, cy), 2)
+    for sgn in (-1, 1):  # the end stops
+        pg.draw.rect(surface, (170, 40, 40), pg.Rect(cx + sgn * (xs + 12) - 3, cy - 14, 6, 28))
+    px = cx + x * scale
+    pg.draw.rect(surface, (40, 90, 170), pg.Rect(px - 24, cy - 12, 48, 24), border_radius=4)
+    # theta = 0 hangs down (screen +y), positive swings the bob towards +x
+    bx = px + rod * scale * math.sin(th)
+    by = cy + rod * scale * math.cos(th)
+    pg.draw.line(surface, (200, 120, 30), (px, cy), (bx, by), 5)
+    pg.draw.circle(surface, (30, 30, 30), (int(px), int(cy)), 5)
+    if caption and pg.font.get_init():
+        font = pg.font.SysFont(None, 18)
+        surface.blit(font.render(caption, True, (20, 20, 20)), (8, 6))
+
+
+def to_array(surface) -> np.ndarray:
+    """(H, W, 3) uint8 copy of a surface."""
+    pg = _pygame()
+    return np.ascontiguousarray(np.transpose(pg.surfarray.array3d(surface), (1, 0, 2)))
+
+
+class Renderer:
+    """Frames of one or more rigs: offscreen ("rgb_array") or in a window ("human").
+
+    In human mode the window is paced to real time: a frame is shown no earlier than the
+    simulated time it belongs to (``show(..., sim_time)``), like the rig would move.
+    """
+
+    def __init__(self, mode: str, half_length: float, length: float, n: int = 1, title: str = "pendulum-twin"):
+        self.mode, self.half_length, self.length, self.n = mode, half_length, length, n
+        self.title = title
+        self.cols = min(n, 4)
+        self.rows = math.ceil(n / self.cols)
+        self.window = None
+        self.surfaces = None
+        self._wall0 = None
+        self._sim0 = 0.0
+
+    def _ensure(self):
+        if self.surfaces is not None:
+            return
+        pg = _pygame()
+        if self.mode == "human":
+            pg.display.init()
+            pg.font.init()
+            self.window = pg.display.set_mode((WIDTH * self.cols, HEIGHT * self.rows))
+            pg.display.set_caption(self.title)
+        self.surfaces = [pg.Surface((WIDTH, HEIGHT)) for _ in range(self.n)]
+
+    def frames(self, states, captions=None) -> list[np.ndarray]:
+        """Draw every state; return the (H, W, 3) uint8 images."""
+        self._ensure()
+        for k, surf in enumerate(self.surfaces):
+            draw(surf, states[k], self.half_length, self.length, captions[k] if captions else "")
+        return [to_array(s) for s in self.surfaces] if self.mode == "rgb_array" else []
+
+    def show(self, states, sim_time: float, captions=None, reset: bool = False) -> None:
+        """Human mode: draw into the window and wait until real time catches up."""
+        pg = _pygame()
+        self._ensure()
+        for k, surf in enumerate(self.surfaces):
+            draw(surf, states[k], self.half_length, self.length, captions[k] if captions else "")
+            self.window.blit(surf, ((k % self.cols) * WIDTH, (k // self.cols) * HEIGHT))
+        pg.event.pump()
+        pg.display.flip()
+        now = time.perf_counter()
+        if reset or self._wall0 is None or sim_time < self._sim0:
+            self._wall0, self._sim0 = now, sim_time
+        wait = (sim_time - self._sim0) - (now - self._wall0)
+        if wait > 0:
+            time.sleep(min(wait, 1.0))
+
+    def close(self) -> None:
+        if self.window is not None:
+            pg = _pygame()
+            pg.display.quit()
+            self.window = None
+        self.surfaces = None

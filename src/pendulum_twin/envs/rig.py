@@ -1,0 +1,246 @@
+"""The single environments: ``pendulum_twin/RigPulses-v0`` and ``pendulum_twin/Voltage-v0``.
+
+Each ``step`` is one call of a compiled kernel (:mod:`._kernels`) that integrates the full
+model of MODEL.md with RK4 sub-steps of the core engine, integrates the reward and writes
+the observation; the Python side only checks the action and packs the return values.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..errors import ParameterError, SimulationError
+from ..physics import engine
+from ..physics.params import Params
+from . import _kernels as K
+from .config import EnvConfig, build
+from .render import Renderer
+
+_COMMON_DOC = """
+    Parameters
+    ----------
+    task : ``"swingup"`` (start hanging near rest, bring the rod up and keep it there) or
+        ``"balance"`` (start within ``init_spread`` of upright, keep it there).
+    obs_mode : ``"state"`` or ``"sensors"`` (see Observations).
+    params : a preset name, a parameter TOML file or a :class:`Params`; default the
+        preset ``"rig"`` if it ships, else ``"lab1"``.
+    randomize : domain randomisation fraction ``a`` (default 0.03): at every reset each
+        parameter of :data:`~pendulum_twin.envs._kernels.RANDOMIZED` is multiplied by
+        ``1 + a * spread * U(-1, 1)`` (spread 1 for pendulum.length, motor.k and
+        drive.supply_voltage, 2 for the friction terms), drawn from the seed.
+        ``env.unwrapped.episode_params`` is the episode's set.  0 disables it.
+    dt : RK4 step [s] (default 5 ms for RigPulses, 2 ms for Voltage; halved while an
+        inductive motor's L/R is shorter than 2 dt).
+    max_time : episode length [s] after which the episode is truncated (default 15 s for
+        swingup, 10 s for balance).  Truncation is by simulated time, inside the env.
+    angle : ``"cos_sin"`` (default) or ``"wrapped"`` (theta wrapped to [-pi, pi), 0 down).
+    init_spread : half-width of the uniform initial state around the task's start
+        (x [m], x_dot [m/s], theta [rad], theta_dot [rad/s]; default 0.05).
+    theta_limit : balance only: the episode terminates once |theta - pi| (wrapped)
+        exceeds it [rad] (default 0.2).
+    w_x, w_u : swingup reward weights of the cart offset and the voltage (0.1, 0.01).
+    sensor_noise : add the accelerometer's Gaussian noise (``sensors.accel_noise``).
+    render_mode : ``"human"`` (a pygame window paced to real time) or ``"rgb_array"``.
+
+    Observations
+    ------------
+    ``"state"``: float32 ``[x, x_dot, cos theta, sin theta, theta_dot]`` (or
+    ``[x, x_dot, theta, theta_dot]`` with ``angle="wrapped"``), SI units; the velocities
+    are clipped to +/- 5 m/s and +/- 40 rad/s (the bounds of the Box).
+    ``"sensors"``: float32 ``[accel_x, accel_z, encoder]`` counts as the ESP32 streams
+    them: the MMA8452Q model of :mod:`pendulum_twin.physics.sensors` at the sample
+    instant, with the accelerations the core computes there, Gaussian noise, rounded and
+    clipped to the 12-bit range; the encoder count (growing towards -x) rounded.
+
+    Rewards (per step; "rate" per base period, integrated over the step's RK4 steps)
+    -------
+    swingup: rate ``(1 - cos theta) / 2 - w_x (x / x_max)^2 - w_u (v / V_s)^2`` with v the
+    motor terminal voltage: 1 upright and centred, 0 hanging, lower when the cart is off
+    centre or the motor drives.  balance: rate 1 while the episode runs (CartPole-like).
+    A step lasting k base periods earns k times the rate (so the return is a time
+    integral, whatever the step lengths).
+
+    Termination and truncation
+    --------------------------
+    The end stops are physical (the cart hits them, the core models the impact): they do
+    not end an episode.  balance terminates when the rod falls past ``theta_limit``;
+    swingup never terminates.  Both are truncated at ``max_time`` of simulated time.
+    A state that turns non-finite raises :class:`~pendulum_twin.errors.SimulationError`.
+"""
+
+
+class _TwinEnv(gym.Env):
+    """Shared machinery of the two single environments."""
+
+    kind = ""
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
+
+    def __init__(self, task: str = "swingup", obs_mode: str = "state", params=None,
+                 randomize: float = 0.03, dt: float | None = None, max_time: float | None = None,
+                 angle: str = "cos_sin", init_spread: float = 0.05, theta_limit: float = 0.2,
+                 w_x: float = 0.1, w_u: float = 0.01, sensor_noise: bool = True,
+                 render_mode: str | None = None, **extra):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ParameterError(f"render_mode={render_mode!r}: expected one of "
+                                 f"{self.metadata['render_modes']} or None")
+        self.config: EnvConfig = build(self.kind, params, task=task, obs_mode=obs_mode, angle=angle,
+                                       dt=dt, max_time=max_time, randomize=randomize,
+                                       init_spread=init_spread, theta_limit=theta_limit, w_x=w_x,
+                                       w_u=w_u, sensor_noise=sensor_noise, **extra)
+        c = self.config
+        self.observation_space = c.observation_space
+        self.action_space = c.action_space
+        self.render_mode = render_mode
+        # the kernel's working arrays, allocated once
+        self._pnom, self._sa, self._cfg = c.pnom, c.sa, c.cfg
+        self._p = c.pnom.copy()
+        self._s = np.zeros(engine.N_STATE)
+        self._tt = np.zeros(K.N_TT)
+        self._rk = np.zeros(3, dtype=np.uint64)
+        self._obs = np.zeros(c.observation_space.shape, dtype=np.float32)
+        self._key_set = False
+        self._renderer = None
+        self._started = False
+
+    # --- Gymnasium API -------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode.
+
+        ``reset(seed=s)`` starts episode 0 of the key derived from s; every later
+        ``reset()`` starts the next episode of that key (so a seeded sequence of episodes
+        is reproducible, and equals sub-environment ``i`` of a vector environment seeded
+        with ``s - i``).  Without any seed the key is drawn from ``np_random``.
+        """
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rk[K.RK_KEY] = K.key_of_seed(seed)
+            self._rk[K.RK_EPISODE] = 0
+            self._key_set = True
+        elif not self._key_set:
+            self._rk[K.RK_KEY] = np.uint64(self.np_random.integers(0, 2**63, dtype=np.int64))
+            self._rk[K.RK_EPISODE] = 0
+            self._key_set = True
+        elif self._started:
+            self._rk[K.RK_EPISODE] += np.uint64(1)
+        self._started = True
+        K.reset_one(self._pnom, self._p, self._s, self._sa, self._cfg, self._rk, self._tt, self._obs)
+        if self.render_mode == "human":
+            self._show(reset=True)
+        return self._obs.copy(), {}
+
+    def _status(self, status: int) -> None:
+        if status == K.NONFINITE:
+            raise SimulationError(f"{self.spec.id if self.spec else type(self).__name__}: the state turned "
+                                  f"non-finite at t = {self._tt[K.TT_T]:.6g} s (state {self._s}); "
+                                  "a smaller dt or physical parameters usually cure it")
+        raise ParameterError(f"action is not a finite number (nan would mean 'coast' to the motor)")
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self.render_mode == "human":
+            self._show()
+            return None
+        return self._renderer_().frames([self._s], [self._caption()])[0]
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- extras --------------------------------------------------------------------------
+    @property
+    def state(self) -> np.ndarray:
+        """The engine state (5,) ``x, x_dot, theta, theta_dot, current`` (float64 copy)."""
+        return self._s.copy()
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the reset [s]."""
+        return float(self._tt[K.TT_T])
+
+    @property
+    def episode_params(self) -> Params:
+        """The parameters of the current episode (after domain randomisation)."""
+        from ..physics.params import PARAM_NAMES
+        return self.config.params.replace(dict(zip(PARAM_NAMES, map(float, self._p))))
+
+    def _renderer_(self) -> Renderer:
+        if self._renderer is None:
+            self._renderer = Renderer(self.render_mode, float(self._p[engine.P_XMAX]),
+                                      float(self._p[engine.P_L]), title=type(self).__name__)
+        return self._renderer
+
+    def _caption(self) -> str:
+        return f"t = {self._tt[K.TT_T]:6.2f} s   theta = {math.degrees(self._s[2]):7.1f} deg"
+
+    def _show(self, reset: bool = False) -> None:
+        self._renderer_().show([self._s], float(self._tt[K.TT_T]), [self._caption()], reset=reset)
+
+
+class RigPulsesEnv(_TwinEnv):
+    __doc__ = """The rig as the Lab drives it: 9 discrete pulse actions at the firmware's timing.
+
+    Action ``a`` in ``Discrete(9)`` is the Lab's index (:data:`~pendulum_twin.sim.schedule.ACTION_PULSES`):
+    0 nothing, 1-4 left (-x) pulses of 50/100/150/200 ms, 5-8 right (+x) pulses of the same
+    lengths.  A pulse drives the motor at the full supply (less the bridge drop), then the
+    driver brakes (terminals shorted; ``idle="coast"`` opens them instead).
+
+    Timing, as on the rig: the ESP32 samples every 25 ms and blocks while it drives, so no
+    sample is taken during a pulse.  One step is therefore the pulse (if any) followed by
+    one 25 ms sample period with the driver idle; the observation is the sample at its
+    end.  A step lasts ``|pulse| + 25 ms``: 25 ms for action 0, 225 ms for a 200 ms pulse.
+    The base period of the reward is 25 ms.  ``env.unwrapped.time`` is the simulated time.
+""" + _COMMON_DOC
+
+    kind = "rig"
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
+
+    def step(self, action):
+        a = int(action)
+        if not 0 <= a < 9:
+            raise ParameterError(f"action {action!r}: expected a Lab action index 0-8")
+        r, te, tr, st = K.rig_step(self._p, self._s, self._sa, self._cfg, self._rk, self._tt, a, self._obs)
+        if st:
+            self._status(st)
+        if self.render_mode == "human":
+            self._show()
+        return self._obs.copy(), r, te, tr, {}
+
+
+class VoltageEnv(_TwinEnv):
+    __doc__ = """The rig with a continuous motor voltage, a new command every 10 ms.
+
+    Action: ``Box(-V_s, V_s, (1,))`` volts (V_s the preset's supply, 12 V), the PWM
+    voltage asked of the H-bridge for the next 10 ms command period; it is clipped to the
+    Box and the bridge delivers ``u / V_s * (V_s - V_d)`` of the episode's (randomised)
+    supply.  0 V is braking (terminals shorted), as a PWM of zero duty.  With
+    ``normalized_action=True`` the action is the duty cycle in ``Box(-1, 1, (1,))``
+    instead (what Gymnasium's checker recommends).  A nan action raises ParameterError.
+    Each step integrates 10 ms with RK4 steps of ``dt``; the reward's base period is
+    10 ms.  In ``"sensors"`` mode the accelerations of the sample are those under the
+    command just applied (the PWM still drives at the sampling instant).
+""" + _COMMON_DOC
+
+    kind = "voltage"
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
+
+    def __init__(self, *args, normalized_action: bool = False, **kwargs):
+        super().__init__(*args, normalized_action=normalized_action, **kwargs)
+
+    def step(self, action):
+        try:
+            u = float(action[0])
+        except (TypeError, IndexError):
+            u = float(action)
+        r, te, tr, st = K.voltage_step(self._p, self._s, self._sa, self._cfg, self._rk, self._tt, u, self._obs)
+        if st:
+            self._status(st)
+        if self.render_mode == "human":
+            self._show()
+        return self._obs.copy(), r, te, tr, {}

@@ -1,0 +1,226 @@
+"""Vector environments: N rigs stepped in one parallel compiled call per step.
+
+Registered as the ``vector_entry_point`` of both ids, so
+``gymnasium.make_vec("pendulum_twin/Voltage-v0", num_envs=4096)`` builds one of these.
+Autoreset follows Gymnasium 1.x's default, ``AutoresetMode.NEXT_STEP``: the step after
+an environment terminated or was truncated resets it (its observation is the new
+episode's first, reward 0, terminated and truncated False) and ignores its action.
+Sub-environment ``i`` of ``reset(seed=s)`` is, step for step, the single environment
+``reset(seed=s + i)`` followed by plain ``reset()`` calls at every episode end.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..errors import ParameterError, SimulationError
+from ..physics import engine
+from ..physics.params import PARAM_NAMES, Params
+from . import _kernels as K
+from .config import EnvConfig, build
+from .render import Renderer
+
+
+@K._jit
+def _keys_of_seeds(seeds, out):
+    for n in range(seeds.shape[0]):
+        out[n] = K.key_of_seed(seeds[n])
+
+
+class _TwinVectorEnv(VectorEnv):
+    kind = ""
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 40,
+                                "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, task: str = "swingup", obs_mode: str = "state", params=None,
+                 randomize: float = 0.03, dt: float | None = None, max_time: float | None = None,
+                 angle: str = "cos_sin", init_spread: float = 0.05, theta_limit: float = 0.2,
+                 w_x: float = 0.1, w_u: float = 0.01, sensor_noise: bool = True,
+                 render_mode: str | None = None, render_envs: int = 4, **extra):
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ParameterError(f"num_envs={num_envs!r}: expected a positive integer")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ParameterError(f"render_mode={render_mode!r}: expected one of "
+                                 f"{self.metadata['render_modes']} or None")
+        self.config: EnvConfig = build(self.kind, params, task=task, obs_mode=obs_mode, angle=angle,
+                                       dt=dt, max_time=max_time, randomize=randomize,
+                                       init_spread=init_spread, theta_limit=theta_limit, w_x=w_x,
+                                       w_u=w_u, sensor_noise=sensor_noise, **extra)
+        c = self.config
+        n = int(num_envs)
+        self.num_envs = n
+        self.single_observation_space = c.observation_space
+        self.single_action_space = c.action_space
+        self.observation_space = batch_space(c.observation_space, n)
+        self.action_space = batch_space(c.action_space, n)
+        self.render_mode = render_mode
+        self.render_envs = max(1, min(int(render_envs), n))
+        self._pnom, self._sa, self._cfg = c.pnom, c.sa, c.cfg
+        self._P = np.ascontiguousarray(np.broadcast_to(c.pnom, (n, c.pnom.shape[0])))
+        self._S = np.zeros((n, engine.N_STATE))
+        self._TT = np.zeros((n, K.N_TT))
+        self._RK = np.zeros((n, 3), dtype=np.uint64)
+        self._obs = np.zeros((n,) + c.observation_space.shape, dtype=np.float32)
+        self._rew = np.zeros(n)
+        self._term = np.zeros(n, dtype=np.bool_)
+        self._trunc = np.zeros(n, dtype=np.bool_)
+        self._status = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._keyed = False
+        self._started = np.zeros(n, dtype=np.bool_)
+        self._renderer = None
+        self._kernel = K.rig_vector_step if self.kind == "rig" else K.voltage_vector_step
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        """Reset every environment (or those of ``options["reset_mask"]``).
+
+        seed: an int s (environment i gets the key of s + i, episode 0), a list of N ints
+        (None entries keep counting episodes of their key), or None (the next episode of
+        every environment's key; keys drawn from ``np_random`` on the first call).
+        """
+        mask = np.ones(self.num_envs, dtype=np.bool_)
+        if options and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"], dtype=np.bool_)
+            if mask.shape != (self.num_envs,):
+                raise ParameterError(f"reset_mask has shape {mask.shape}; expected ({self.num_envs},)")
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            if len(seed) != self.num_envs:
+                raise ParameterError(f"{len(seed)} seeds for {self.num_envs} environments")
+            super().reset(seed=None)
+            seeded = np.array([s is not None for s in seed])
+            seeds = np.array([0 if s is None else int(s) for s in seed], dtype=np.uint64)
+        elif seed is not None:
+            super().reset(seed=int(seed))
+            seeded = np.ones(self.num_envs, dtype=np.bool_)
+            seeds = (np.uint64(int(seed)) + np.arange(self.num_envs, dtype=np.uint64))
+        else:
+            super().reset(seed=None)
+            seeded = np.zeros(self.num_envs, dtype=np.bool_)
+            seeds = np.zeros(self.num_envs, dtype=np.uint64)
+        if not self._keyed and not seeded.all():
+            # never seeded: random keys from np_random (gymnasium seeds it from the OS)
+            draw = self.np_random.integers(0, 2**63, size=self.num_envs, dtype=np.int64).astype(np.uint64)
+            self._RK[~seeded, K.RK_KEY] = draw[~seeded]
+            self._RK[~seeded, K.RK_EPISODE] = 0
+            fresh = ~seeded
+        else:
+            fresh = np.zeros(self.num_envs, dtype=np.bool_)
+        keys = np.empty(self.num_envs, dtype=np.uint64)
+        _keys_of_seeds(seeds, keys)
+        take = seeded & mask
+        self._RK[take, K.RK_KEY] = keys[take]
+        self._RK[take, K.RK_EPISODE] = 0
+        # environments neither seeded now nor freshly keyed start their key's next episode
+        nxt = mask & ~seeded & ~fresh & self._started
+        self._RK[nxt, K.RK_EPISODE] += np.uint64(1)
+        self._keyed = True
+        self._started |= mask
+        K.vector_reset(self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT, mask, self._obs)
+        self._autoreset[mask] = False
+        if self.render_mode == "human":
+            self._show(reset=True)
+        return self._obs.copy(), {}
+
+    def step(self, actions):
+        actions = self._actions(actions)
+        self._kernel(self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT, self._autoreset,
+                     actions, self._obs, self._rew, self._term, self._trunc, self._status)
+        if self._status.any():
+            self._raise()
+        if self.render_mode == "human":
+            self._show()
+        return self._obs.copy(), self._rew.copy(), self._term.copy(), self._trunc.copy(), {}
+
+    def _raise(self):
+        bad = int(np.flatnonzero(self._status)[0])
+        if self._status[bad] == K.NONFINITE:
+            raise SimulationError(f"environment {bad} of the batch turned non-finite at "
+                                  f"t = {self._TT[bad, K.TT_T]:.6g} s (state {self._S[bad]})")
+        raise ParameterError(f"action of environment {bad} is nan (nan would mean 'coast' to the motor)")
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self.render_mode == "human":
+            self._show()
+            return None
+        return tuple(self._renderer_().frames(self._S[: self.render_envs], self._captions()))
+
+    def close_extras(self, **kwargs):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- extras --------------------------------------------------------------------------
+    @property
+    def states(self) -> np.ndarray:
+        """(N, 5) engine states (copy)."""
+        return self._S.copy()
+
+    @property
+    def times(self) -> np.ndarray:
+        """(N,) simulated time of each environment's episode [s]."""
+        return self._TT[:, K.TT_T].copy()
+
+    def episode_params(self, n: int) -> Params:
+        """The (randomised) parameters of environment n's current episode."""
+        return self.config.params.replace(dict(zip(PARAM_NAMES, map(float, self._P[n]))))
+
+    def _renderer_(self) -> Renderer:
+        if self._renderer is None:
+            self._renderer = Renderer(self.render_mode, float(self._pnom[engine.P_XMAX]),
+                                      float(self._pnom[engine.P_L]), n=self.render_envs,
+                                      title=type(self).__name__)
+        return self._renderer
+
+    def _captions(self):
+        return [f"env {k}  t = {self._TT[k, K.TT_T]:6.2f} s" for k in range(self.render_envs)]
+
+    def _show(self, reset: bool = False):
+        self._renderer_().show(self._S[: self.render_envs], float(self._TT[0, K.TT_T]), self._captions(),
+                               reset=reset)
+
+
+class RigPulsesVectorEnv(_TwinVectorEnv):
+    """N RigPulses-v0 rigs in one compiled call per step (see :class:`~.rig.RigPulsesEnv`).
+
+    actions: (N,) Lab action indices 0-8.  The sub-environments' steps last different
+    simulated times (25-225 ms); ``times`` holds each one's clock.
+    """
+
+    kind = "rig"
+    metadata = dict(_TwinVectorEnv.metadata, render_fps=40)
+
+    def _actions(self, actions):
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs,):
+            a = a.reshape(self.num_envs)
+        a = np.ascontiguousarray(a, dtype=np.int64)
+        if a.min() < 0 or a.max() > 8:
+            raise ParameterError(f"actions must be Lab action indices 0-8; got min {a.min()} max {a.max()}")
+        return a
+
+
+class VoltageVectorEnv(_TwinVectorEnv):
+    """N Voltage-v0 rigs in one compiled call per step (see :class:`~.rig.VoltageEnv`).
+
+    actions: (N, 1) or (N,) volts (or duty cycles with ``normalized_action=True``).
+    """
+
+    kind = "voltage"
+    metadata = dict(_TwinVectorEnv.metadata, render_fps=100)
+
+    def __init__(self, num_envs: int = 1, *args, normalized_action: bool = False, **kwargs):
+        super().__init__(num_envs, *args, normalized_action=normalized_action, **kwargs)
+
+    def _actions(self, actions):
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs,):
+            a = a.reshape(self.num_envs)
+        return np.ascontiguousarray(a)
