@@ -38,10 +38,10 @@ _jit = nb.njit(cache=True, error_model="numpy")
 # --- configuration vector (one per environment kind, shared by all its environments) ---
 CFG_NAMES = ("dt", "base_period", "task", "obs_mode", "angle_mode", "max_time", "theta_limit",
              "w_x", "w_u", "randomize", "init_spread", "idle", "sensor_noise", "x_dot_max",
-             "theta_dot_max", "substeps", "sample_substeps", "u_max",
+             "theta_dot_max", "base_substeps", "u_max",
              "u_scale")
 (C_DT, C_TBASE, C_TASK, C_OBS, C_ANGLE, C_MAXTIME, C_THLIM, C_WX, C_WU, C_RAND, C_INIT,
- C_IDLE, C_NOISE, C_XDMAX, C_THDMAX, C_SUB, C_SAMPLE_SUB, C_UMAX, C_USCALE) = range(len(CFG_NAMES))
+ C_IDLE, C_NOISE, C_XDMAX, C_THDMAX, C_BASE_SUB, C_UMAX, C_USCALE) = range(len(CFG_NAMES))
 N_CFG = len(CFG_NAMES)
 
 TASK_SWINGUP, TASK_BALANCE = 0, 1
@@ -112,35 +112,41 @@ def _wrap(a):
 
 
 @_jit
-def _reward_rate(x, th, u, p, cfg):
-    """Reward per base period at one instant (see the environments' docstrings)."""
-    if cfg[C_TASK] == TASK_BALANCE:
-        return 1.0
-    up = 0.5 * (1.0 - math.cos(th))
-    xn = x / p[P_XMAX]
-    cost = cfg[C_WX] * xn * xn
-    if cfg[C_WU] != 0.0 and not math.isnan(u):
-        v = engine.terminal_voltage(u, p) / p[P_VS]
-        cost += cfg[C_WU] * v * v
-    return up - cost
+def _command_cost(u, p, cfg):
+    """The voltage term w_u (v / V_s)^2 of the swingup reward rate (0 when coasting)."""
+    if cfg[C_TASK] == TASK_BALANCE or cfg[C_WU] == 0.0 or math.isnan(u):
+        return 0.0
+    v = engine.terminal_voltage(u, p) / p[P_VS]
+    return cfg[C_WU] * v * v
 
 
 @_jit
-def _advance(p, s, u, n, cfg):
-    """n RK4 steps of cfg[C_DT] with command u, in place; returns the reward integral.
+def _reward_rate(x, th, command_cost, p, cfg):
+    """Reward per base period at one instant (see the environments' docstrings)."""
+    if cfg[C_TASK] == TASK_BALANCE:
+        return 1.0
+    xn = x / p[P_XMAX]
+    return 0.5 * (1.0 - math.cos(th)) - cfg[C_WX] * xn * xn - command_cost
 
-    The reward is the rectangle-rule integral of :func:`_reward_rate` over the steps (the
-    rate at the end of each step), divided by the base period: a step that lasts k base
-    periods earns k times the rate.
+
+@_jit
+def _advance(p, s, u, n_base, cfg):
+    """n_base base periods of RK4 steps of cfg[C_DT] with command u, in place.
+
+    Returns the reward: the rate of :func:`_reward_rate` at the end of every base period
+    (25 ms for RigPulses, 10 ms for Voltage), summed.
     """
     dt = cfg[C_DT]
+    per_base = int(cfg[C_BASE_SUB])
+    cost = _command_cost(u, p, cfg)
     x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
     acc = 0.0
-    for _ in range(n):
-        x, xd, th, thd, i = engine.step(x, xd, th, thd, i, u, p, dt, engine.RK4)
-        acc += _reward_rate(x, th, u, p, cfg)
+    for _ in range(n_base):
+        for _ in range(per_base):
+            x, xd, th, thd, i = engine.step(x, xd, th, thd, i, u, p, dt, engine.RK4)
+        acc += _reward_rate(x, th, cost, p, cfg)
     s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
-    return acc * dt / cfg[C_TBASE]
+    return acc
 
 
 @_jit
@@ -226,13 +232,12 @@ def rig_step(p, s, sa, cfg, rk, tt, action, obs):
     ms = _PULSE_MS[action]
     idle = cfg[C_IDLE]
     reward = 0.0
-    n_sample = int(cfg[C_SAMPLE_SUB])  # steps per 25 ms (the pulses are multiples of 25 ms)
-    n_pulse = (abs(ms) // 25) * n_sample
+    n_pulse = abs(ms) // 25  # in 25 ms base periods (the pulses are multiples of 25 ms)
     if ms != 0:
         reward += _advance(p, s, math.copysign(math.inf, ms), n_pulse, cfg)
-    reward += _advance(p, s, idle, n_sample, cfg)
+    reward += _advance(p, s, idle, 1, cfg)
     tt[TT_U] = idle
-    duration = (n_pulse + n_sample) * cfg[C_DT]
+    duration = (n_pulse + 1) * cfg[C_BASE_SUB] * cfg[C_DT]
     terminated, truncated, status = _finish(p, s, sa, cfg, rk, tt, idle, duration, obs)
     return reward, terminated, truncated, status
 
@@ -249,10 +254,9 @@ def voltage_step(p, s, sa, cfg, rk, tt, u, obs):
     if math.isnan(u):
         return 0.0, False, False, BAD_ACTION
     u = _clip(u * cfg[C_USCALE], cfg[C_UMAX])
-    n = int(cfg[C_SUB])
-    reward = _advance(p, s, u, n, cfg)
+    reward = _advance(p, s, u, 1, cfg)
     tt[TT_U] = u
-    terminated, truncated, status = _finish(p, s, sa, cfg, rk, tt, u, n * cfg[C_DT], obs)
+    terminated, truncated, status = _finish(p, s, sa, cfg, rk, tt, u, cfg[C_BASE_SUB] * cfg[C_DT], obs)
     return reward, terminated, truncated, status
 
 

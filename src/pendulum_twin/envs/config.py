@@ -151,11 +151,11 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
     if kind == "rig":
         base = SAMPLE_PERIOD
         # the pulses are multiples of 50 ms and the sample period 25 ms: dt must divide 25 ms
-        cfg[K.C_SAMPLE_SUB] = _substeps("the 25 ms sample period", SAMPLE_PERIOD, dt)
+        cfg[K.C_BASE_SUB] = _substeps("the 25 ms sample period", SAMPLE_PERIOD, dt)
         action_space = spaces.Discrete(len(K.ACTION_PULSES))
     else:
         base = COMMAND_PERIOD
-        cfg[K.C_SUB] = _substeps("the 10 ms command period", COMMAND_PERIOD, dt)
+        cfg[K.C_BASE_SUB] = _substeps("the 10 ms command period", COMMAND_PERIOD, dt)
         cfg[K.C_UMAX] = vs
         cfg[K.C_USCALE] = vs if normalized_action else 1.0
         hi = 1.0 if normalized_action else vs
