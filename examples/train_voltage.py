@@ -15,7 +15,8 @@ Policy, from the observation ``[x, x_dot, cos theta, sin theta, theta_dot]``:
   the rod's reaction throws the light cart around);
 * near upright: linear state feedback ``u = -(K1 x + K2 x_dot + K3 phi + K4 theta_dot)``.
 
-Run (about 2-4 minutes on 2 cores, 15 s episodes)::
+Run (a few minutes on this 2-core machine; 30 s episodes: the lab1 motor needs about
+13 s of pumping to bring the rod up)::
 
     PYTHONPATH=src python examples/train_voltage.py --out voltage_policy.json
     PYTHONPATH=src python examples/train_voltage.py --load voltage_policy.json --eval 512
@@ -31,6 +32,7 @@ import argparse
 import json
 import time
 
+import numba
 import numpy as np
 
 import pendulum_twin.envs as envs
@@ -39,9 +41,11 @@ from pendulum_twin.envs.config import resolve_params
 NAMES = ("k_e", "e_ref", "a", "k_x", "k_v", "K1", "K2", "K3", "K4", "switch")
 #: Scale of each parameter: CEM searches z with parameter = scale * z.
 SCALE = np.array([10.0, 2.0, 2.0, 10.0, 10.0, 30.0, 30.0, 300.0, 60.0, 0.4])
-#: Initial mean of z: pump with full gain towards the upright energy, nothing else known
-#: (the balance gains start at 0: CEM has to find them).
-Z0 = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+#: Initial mean of z (std 1 around it): pump towards the upright energy; of the balance
+#: gains only the signs of the obvious ones (move under a falling rod: K3, K4 > 0); the
+#: cart terms K1, K2 start at 0.  CEM finds the magnitudes (an LQR of the linearised twin
+#: gives K = [-32, -49, 461, 94] for comparison; the search does not use it).
+Z0 = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
 
 
 def policy(theta: np.ndarray, obs: np.ndarray, w0: float, v_max: float) -> np.ndarray:
@@ -78,14 +82,18 @@ def main(argv=None) -> int:
     ap.add_argument("--population", type=int, default=48)
     ap.add_argument("--rigs", type=int, default=6, help="randomised rigs per candidate and generation")
     ap.add_argument("--elite", type=float, default=0.2, help="elite fraction")
-    ap.add_argument("--episode", type=float, default=15.0, help="episode length [s]")
+    ap.add_argument("--episode", type=float, default=30.0, help="episode length [s]")
     ap.add_argument("--randomize", type=float, default=0.03, help="domain randomisation fraction")
     ap.add_argument("--eval", type=int, default=256, help="randomised rigs of the final evaluation")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--params", default=None, help="preset or parameter file (default: the env's)")
     ap.add_argument("--out", default=None, help="write the policy (JSON)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="numba threads (default 1: a few hundred rigs per step are too few to "
+                         "pay for thread hand-offs on a shared 2-core machine)")
     ap.add_argument("--load", default=None, help="skip training: evaluate this policy file")
     args = ap.parse_args(argv)
+    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
 
     nominal = resolve_params(args.params)
     w0 = nominal.pendulum.mass * nominal.world.g * nominal.pendulum.length / nominal.J_p  # (rad/s)^2

@@ -268,6 +268,9 @@ def test_vector_reset_mask_and_seed_list():
     assert not np.array_equal(before[mask], after[mask])
     with pytest.raises(ParameterError):
         vec.step(np.full((4, 1), np.nan))
+    one = envs.RigPulsesVectorEnv(1)  # a batch of one is a batch too
+    o, _ = one.reset(seed=0)
+    assert o.shape == (1, 5) and one.step(np.array([8]))[0].shape == (1, 5)
 
 
 def test_bad_arguments_name_the_value():

@@ -31,8 +31,8 @@ SAMPLE_PERIOD = 0.025
 COMMAND_PERIOD = 0.010
 #: Default RK4 step [s] of each kind (see docs/envs.md for the accuracy behind them).
 DEFAULT_DT = {"rig": 5e-3, "voltage": 2e-3}
-#: Default episode length [s] of each task.
-DEFAULT_MAX_TIME = {"swingup": 15.0, "balance": 10.0}
+#: Default episode length [s] of each task (the lab1 motor pumps the rod up in about 13 s).
+DEFAULT_MAX_TIME = {"swingup": 30.0, "balance": 10.0}
 #: Observation bounds of the velocities (the observation is clipped to them).
 X_DOT_MAX, THETA_DOT_MAX = 5.0, 40.0
 

@@ -35,8 +35,8 @@ _COMMON_DOC = """
         ``env.unwrapped.episode_params`` is the episode's set.  0 disables it.
     dt : RK4 step [s] (default 5 ms for RigPulses, 2 ms for Voltage; halved while an
         inductive motor's L/R is shorter than 2 dt).
-    max_time : episode length [s] after which the episode is truncated (default 15 s for
-        swingup, 10 s for balance).  Truncation is by simulated time, inside the env.
+    max_time : episode length [s] after which the episode is truncated (default 30 s for
+        swingup: the lab1 motor needs about 13 s of full pumping; 10 s for balance).  Truncation is by simulated time, inside the env.
     angle : ``"cos_sin"`` (default) or ``"wrapped"`` (theta wrapped to [-pi, pi), 0 down).
     init_spread : half-width of the uniform initial state around the task's start
         (x [m], x_dot [m/s], theta [rad], theta_dot [rad/s]; default 0.05).

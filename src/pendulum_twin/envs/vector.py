@@ -61,7 +61,7 @@ class _TwinVectorEnv(VectorEnv):
         self.render_mode = render_mode
         self.render_envs = max(1, min(int(render_envs), n))
         self._pnom, self._sa, self._cfg = c.pnom, c.sa, c.cfg
-        self._P = np.ascontiguousarray(np.broadcast_to(c.pnom, (n, c.pnom.shape[0])))
+        self._P = np.tile(c.pnom, (n, 1))  # a writable (N, N_PARAMS) copy (the episodes randomise it)
         self._S = np.zeros((n, engine.N_STATE))
         self._TT = np.zeros((n, K.N_TT))
         self._RK = np.zeros((n, 3), dtype=np.uint64)
