@@ -319,3 +319,18 @@ def test_render_rgb_array_and_human_headless():
     frames = vec.render()
     assert isinstance(frames, tuple) and len(frames) == 3 and frames[0].shape == f0.shape
     vec.close()
+
+
+def test_sensor_observation_at_rest_and_pulse_signs():
+    """Hanging at rest the z axis reads +1 g (1024 counts), x reads 0; a right pulse moves
+    the cart to +x, where the encoder counts down (they grow towards the rig's left)."""
+    env = envs.RigPulsesEnv(obs_mode="sensors", init_spread=0.0, sensor_noise=False, randomize=0.0)
+    obs, _ = env.reset(seed=0)
+    g_counts = round(1024 * env.config.params.world.g / sensors.STANDARD_G)
+    assert np.array_equal(obs, np.array([0, g_counts, 0], np.float32))
+    obs, *_ = env.step(8)  # 200 ms right
+    assert env.state[0] > 0 and obs[2] < 0
+    noisy = envs.RigPulsesEnv(obs_mode="sensors", init_spread=0.0, randomize=0.0)
+    readings = np.array([noisy.reset(seed=s)[0] for s in range(200)])
+    assert 1.5 < readings[:, 1].std() < 4.5  # accel_noise = 3 counts, rounded
+    assert np.all(readings[:, 2] == 0)  # the encoder has no noise

@@ -56,13 +56,14 @@ _COMMON_DOC = """
     instant, with the accelerations the core computes there, Gaussian noise, rounded and
     clipped to the 12-bit range; the encoder count (growing towards -x) rounded.
 
-    Rewards (per step; "rate" per base period, integrated over the step's RK4 steps)
+    Rewards
     -------
+    A reward rate is evaluated at the end of every base period (25 ms for RigPulses,
+    10 ms for Voltage) and summed over the step, so a step that lasts k base periods
+    earns k times the rate (the return is a time integral whatever the step lengths).
     swingup: rate ``(1 - cos theta) / 2 - w_x (x / x_max)^2 - w_u (v / V_s)^2`` with v the
-    motor terminal voltage: 1 upright and centred, 0 hanging, lower when the cart is off
-    centre or the motor drives.  balance: rate 1 while the episode runs (CartPole-like).
-    A step lasting k base periods earns k times the rate (so the return is a time
-    integral, whatever the step lengths).
+    motor terminal voltage: 1 upright and centred, 0 hanging at rest, lower when the cart
+    is off centre or the motor drives.  balance: rate 1 while the episode runs.
 
     Termination and truncation
     --------------------------
