@@ -15,6 +15,7 @@ from .errors import PendulumTwinError
 
 #: subcommand -> (module implementing it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "play": ("pendulum_twin.commands.play", "the interactive twin: a window with the rig's keys, live plots, recording, replay"),
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
 }

@@ -97,11 +97,20 @@ def read_csv(path: str | Path, params: Params | None = None) -> Trajectory:
     """Read a CSV written by :meth:`Trajectory.to_csv` (or ``play --record``)."""
     path = Path(path)
     try:
-        with open(path) as fh:
-            header = fh.readline().strip().split(",")
-        data = np.genfromtxt(path, delimiter=",", skip_header=1, invalid_raise=False, ndmin=2)
+        lines = path.read_text().splitlines(keepends=True)
     except FileNotFoundError:
         raise RecordingError(f"{path}: file not found") from None
+    if lines and not lines[-1].endswith("\n"):
+        # a recorder killed mid-write (play --record) leaves a partial last row whose
+        # truncated last field would still parse (e.g. "in" of "inf" -> nan): drop it
+        lines = lines[:-1]
+    if not lines:
+        raise RecordingError(f"{path}: empty file; expected a header row {','.join(COLUMNS)}")
+    header = lines[0].strip().split(",")
+    data = np.genfromtxt(lines[1:], delimiter=",", invalid_raise=False, ndmin=2) if len(lines) > 1 \
+        else np.empty((0, len(header)))
+    if data.size == 0:
+        data = np.empty((0, len(header)))
     missing = [c for c in ("t",) + STATE_NAMES if c not in header]
     if missing:
         raise RecordingError(f"{path}: not a twin trajectory: missing column(s) {', '.join(missing)}; "

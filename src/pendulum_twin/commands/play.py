@@ -1,0 +1,104 @@
+"""``pendulum-twin play``: the interactive twin, in real time, with the rig's keys.
+
+With no display (no DISPLAY / WAYLAND_DISPLAY on Linux) and no ``--headless`` it says
+what to do instead of failing inside SDL.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+from ..cli import add_param_options, params_from_args
+from ..errors import ScheduleError
+from .simulate import add_input_options, schedule_from_args
+
+NO_DISPLAY = (
+    "pendulum-twin play: no display to open a window on ({why}).\n"
+    "  Run it on a desktop session, or add --headless to run the same loop without a window, e.g.\n"
+    "    pendulum-twin play --headless --keys \"0.5:a,1.5:l\" --duration 5 --screenshot play.png\n"
+    "  (--record FILE.csv writes the run; --sequence SEQ.json plays a key sequence file)."
+)
+
+
+def add_arguments(parser) -> None:
+    add_param_options(parser)
+    add_input_options(parser)
+    parser.add_argument("--init", default="", metavar="STATE",
+                        help='initial state by name, the rest zero (default: at rest, hanging), e.g. "theta=3.0"')
+    parser.add_argument("--dt", type=float, default=1e-3, metavar="S", help="physics step (default 0.001)")
+    parser.add_argument("--method", choices=("rk4", "euler"), default="rk4")
+    parser.add_argument("--fps", type=float, default=60.0, help="display frames per second (default 60)")
+    parser.add_argument("--record", metavar="FILE.csv",
+                        help="record from the start to FILE.csv (the key c or F5 toggles recording; "
+                             "later recordings go to FILE-2.csv, FILE-3.csv ...)")
+    parser.add_argument("--replay", metavar="FILE.csv",
+                        help="show a recording (simulate --out or play --record) as a ghost beside the twin")
+    parser.add_argument("--headless", action="store_true",
+                        help="no window (SDL's dummy video driver): for tests and machines with no display")
+    parser.add_argument("--fast", action="store_true",
+                        help="do not wait for the wall clock: 1/fps of sim time per frame, as fast as it goes")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds of sim time (default: until Esc; with --headless 10)")
+    parser.add_argument("--screenshot", metavar="FILE.png", help="save the last frame as FILE.png")
+
+
+def display_problem() -> str | None:
+    """Why no window can open here, or None if one probably can."""
+    if os.environ.get("SDL_VIDEODRIVER"):
+        return None  # the user chose a driver
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return "neither DISPLAY nor WAYLAND_DISPLAY is set"
+    return None
+
+
+def scripted_presses(sched) -> list[tuple[float, str]]:
+    """(start time [s], key) of every pulse of a schedule built from --keys/--actions/--sequence."""
+    from ..sim.schedule import key_for_pulse
+    if sched.times and not sched.pulses:
+        raise ScheduleError("play sends pulses as the rig's keys do; --voltage schedules are for "
+                            "'pendulum-twin simulate' (use --keys, --actions or --sequence)")
+    return [(t, key_for_pulse(ms)) for t, ms in sched.pulses]
+
+
+def run(args) -> int:
+    from ..sim.live import LiveTwin
+    from ..sim.rollout import parse_state
+    params = params_from_args(args)
+    scripted = scripted_presses(schedule_from_args(args))
+    for name in ("fps", "duration"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ScheduleError(f"--{name} {v}: must be a positive number")
+    duration = args.duration if args.duration is not None else (10.0 if args.headless else None)
+    twin = LiveTwin(params, parse_state(args.init), dt=args.dt, method=args.method, idle=args.idle)
+    ghost = None
+    if args.replay:
+        from ..sim.replay import load_replay
+        ghost = load_replay(args.replay, params)
+    if not args.headless:
+        why = display_problem()
+        if why:
+            print(NO_DISPLAY.format(why=why), file=sys.stderr)
+            return 2
+    from ..viz.viewer import run_play
+    try:
+        summary = run_play(twin, headless=args.headless, fast=args.fast, duration=duration, scripted=scripted,
+                           ghost=ghost, record=args.record, screenshot=args.screenshot, fps=args.fps)
+    except Exception as exc:
+        # SDL could not open a window after all (e.g. a DISPLAY that points nowhere)
+        pygame = sys.modules.get("pygame")
+        if pygame is not None and isinstance(exc, pygame.error) and not args.headless:
+            print(NO_DISPLAY.format(why=f"SDL: {exc}"), file=sys.stderr)
+            return 2
+        raise
+    s = summary
+    rt = s.sim_time / s.wall_time if s.wall_time > 0 else math.inf
+    print(f"played {s.sim_time:.3f} s of sim time in {s.wall_time:.3f} s of wall time ({rt:.2f}x real time); "
+          f"{s.frames} frames ({s.fps:.1f} fps), {s.steps_per_frame:.1f} physics steps per frame; "
+          f"{s.presses} presses; final x = {100 * s.final_state[0]:.2f} cm, "
+          f"theta = {math.degrees(s.final_state[2]):.1f} deg")
+    if s.written:
+        print("wrote " + ", ".join(str(p) for p in s.written))
+    return 0

@@ -1,0 +1,735 @@
+"""The interactive twin: a pygame window that runs the rig in real time (``pendulum-twin play``).
+
+One frame of :func:`run_play`'s loop:
+
+1. the sim time the frame must reach is read from the clock (the wall clock, anchored
+   at start / restart / un-pause, so the twin never runs slower than real time; or a
+   virtual clock that adds 1/fps per frame with ``fast=True``);
+2. scripted presses (``--keys``/``--sequence``/``--actions``) due before that time are
+   posted as ordinary pygame KEYDOWN events carrying their exact press time;
+3. the events are handled (rig keys, 0-8, r, p, c/F5, Esc);
+4. the rig advances to the target time with ONE call of the compiled core
+   (:meth:`pendulum_twin.sim.live.LiveTwin.advance`), the recorder writes the block;
+5. the scene, the panels and the strip charts are drawn and the display is flipped
+   (``--headless``: SDL's dummy driver, no window; the drawing is the same).
+
+Everything is drawn through :class:`WorldToScreen`, built from the parameters (track
+half-length, pendulum length and inertia): the physics never sees a pixel.  pygame is
+imported lazily through :func:`pendulum_twin.errors.require` so the rest of the package
+works without it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import RecordingError, require
+from ..physics.params import Params
+from ..sim.live import ACTION_OF_PULSE, CsvRecorder, LiveTwin, numbered_path
+from ..sim.replay import ReplayTrack
+from ..sim.schedule import ACTION_PULSES, KEY_PULSES
+
+# ---- drawing constants (sizes on screen or of drawn parts; none enters the physics) ----
+WINDOW_SIZE = (1280, 800)
+CART_WIDTH = 0.10    # [m] drawn cart body; the end stops are drawn where it touches them
+CART_HEIGHT = 0.05   # [m]
+ROD_WIDTH = 0.012    # [m]
+STRIP_SECONDS = 10.0  # strip charts show the last 10 s
+STRIP_RATE = 200.0   # [samples/s] kept for the strip charts
+INFO_ROWS = 12
+INFO_HEIGHT = 44 + 21 * INFO_ROWS + 14  # [px] the info panel, so the key panel gets the rest
+
+BG = (244, 244, 240)
+PANEL = (255, 255, 255)
+BORDER = (190, 190, 185)
+TEXT = (25, 25, 30)
+MUTED = (110, 110, 120)
+RAIL = (120, 120, 125)
+STOP = (60, 60, 65)
+CART = (70, 110, 160)
+ROD = (30, 50, 90)
+COM = (250, 200, 40)
+TIP = (220, 30, 30)       # unique in the scene: the tests find the tip by this colour
+PIVOT = (20, 170, 90)     # unique in the scene: the tests find the pivot by this colour
+GHOST = (240, 140, 30)
+THETA_LINE = (40, 90, 200)
+X_LINE = (20, 140, 80)
+HIGHLIGHT = (255, 214, 90)
+DRIVING = (255, 150, 60)
+REC = (200, 0, 0)
+
+
+def wrap_angle(theta):
+    """Angle wrapped to (-pi, pi] [rad] (0 hanging, +-pi upright)."""
+    return -((-np.asarray(theta) + np.pi) % (2 * np.pi) - np.pi)
+
+
+@dataclass
+class Layout:
+    """Screen rectangles (x, y, w, h) for a window size."""
+
+    size: tuple[int, int] = WINDOW_SIZE
+
+    def __post_init__(self) -> None:
+        w, h = self.size
+        side = max(320, int(0.3 * w))
+        charts = max(220, int(0.34 * h))
+        self.scene = (0, 0, w - side, h - charts)
+        self.info = (w - side, 0, side, min(INFO_HEIGHT, int(0.6 * (h - charts))))
+        self.keys = (w - side, self.info[3], side, h - charts - self.info[3])
+        half = charts // 2
+        self.chart_theta = (0, h - charts, w, half)
+        self.chart_x = (0, h - charts + half, w, charts - half)
+
+
+class WorldToScreen:
+    """Metres in the rig's plane (x right, y up, pivot height y = 0) -> pixels.
+
+    The scale fits the track (both end stops) and the pendulum's full swing (up and
+    down) into the scene rectangle, from the parameters alone.
+    """
+
+    def __init__(self, params: Params, rect: tuple[int, int, int, int], margin_px: int = 28) -> None:
+        self.params = params
+        x0, y0, w, h = rect
+        self.rod_near, self.rod_far = rod_extent(params)
+        self.stop_x = params.track.half_length + CART_WIDTH / 2
+        half_w = self.stop_x + 0.03
+        half_h = max(self.rod_far, CART_HEIGHT) + 0.02
+        top_px = 36  # the time line at the top of the scene
+        self.scale = min((w - 2 * margin_px) / (2 * half_w), (h - top_px - 2 * margin_px) / (2 * half_h))
+        self.cx = x0 + w / 2
+        self.cy = y0 + top_px + (h - top_px) / 2
+
+    def __call__(self, xw, yw):
+        """(x [m], y [m]) -> (px, py) floats (arrays allowed)."""
+        return self.cx + self.scale * np.asarray(xw), self.cy - self.scale * np.asarray(yw)
+
+    def point(self, xw: float, yw: float) -> tuple[int, int]:
+        px, py = self(xw, yw)
+        return int(round(float(px))), int(round(float(py)))
+
+    def length(self, metres: float, minimum: int = 1) -> int:
+        return max(minimum, int(round(self.scale * metres)))
+
+
+def rod_extent(params: Params) -> tuple[float, float]:
+    """Distances [m] from the pivot to the two ends of the drawn rod.
+
+    The rod is drawn as the uniform rod with the parameters' mass and inertia about its
+    centre of mass (half-length sqrt(3 I / m)) centred on the centre of mass at l; for
+    the Lab-1 rod (0.7 m, l = 0.35 m) it runs from the pivot (0) to the tip (0.7 m).
+    """
+    l = params.pendulum.length
+    m = params.pendulum.mass
+    half = math.sqrt(3 * params.pendulum.inertia / m) if m > 0 else l
+    return l - half, l + half
+
+
+def pendulum_tip(params: Params, x: float, theta: float) -> tuple[float, float]:
+    """World position [m] of the drawn rod's far end (the tip) for cart x, angle theta."""
+    far = rod_extent(params)[1]
+    return x + far * math.sin(theta), -far * math.cos(theta)
+
+
+class Strip:
+    """Ring buffer of (t, theta, x) samples for the strip charts."""
+
+    def __init__(self, capacity: int) -> None:
+        self.data = np.empty((2 * capacity, 3))
+        self.capacity = capacity
+        self.n = 0
+
+    def clear(self) -> None:
+        self.n = 0
+
+    def extend(self, rows: np.ndarray) -> None:
+        rows = rows[-self.capacity:]
+        if self.n + len(rows) > len(self.data):
+            keep = self.capacity - len(rows)
+            self.data[:keep] = self.data[self.n - keep:self.n]
+            self.n = keep
+        self.data[self.n:self.n + len(rows)] = rows
+        self.n += len(rows)
+
+    def since(self, t0: float) -> np.ndarray:
+        d = self.data[:self.n]
+        return d[np.searchsorted(d[:, 0], t0):]
+
+
+@dataclass
+class FrameStats:
+    frames: int = 0
+    steps: int = 0
+    physics_s: float = 0.0
+    draw_s: float = 0.0
+    record_s: float = 0.0
+    capped: int = 0  # frames that could not catch up with the wall clock
+    last_fps: float = 0.0
+
+
+class Viewer:
+    """The window's content and its key handling around one :class:`LiveTwin`.
+
+    Parameters
+    ----------
+    twin : the live rig.
+    surface : the pygame Surface to draw on (the display, or any Surface).
+    ghost : a recording to show beside the twin, or None.
+    record_path : file for recordings (``--record``); the recording key writes here,
+        then to FILE-2.csv, FILE-3.csv ...; None: ``play-YYYYmmdd-HHMMSS.csv``.
+    """
+
+    def __init__(self, twin: LiveTwin, surface, ghost: ReplayTrack | None = None,
+                 record_path: str | Path | None = None) -> None:
+        self.pg = require("pygame", "viewer")
+        pg = self.pg
+        if not pg.font.get_init():
+            pg.font.init()
+        self.twin = twin
+        self.surface = surface
+        self.ghost = ghost
+        self.layout = Layout(surface.get_size())
+        self.world = WorldToScreen(twin.params, self.layout.scene)
+        self.font = pg.font.Font(None, 22)
+        self.font_big = pg.font.Font(None, 28)
+        self.font_small = pg.font.Font(None, 18)
+        self.strip = Strip(int(STRIP_SECONDS * STRIP_RATE * 1.2) + 16)
+        self._stride = max(1, int(round(1.0 / (STRIP_RATE * twin.dt))))
+        self.paused = False
+        self.quit = False
+        self.stats = FrameStats()
+        self.wall_start = time.perf_counter()
+        self.record_path = Path(record_path) if record_path else None
+        self._record_count = 0
+        self.recorder: CsvRecorder | None = None
+        self.written: list[Path] = []
+        self.restarts = 0
+        self._push_strip(np.array([twin.t]), twin.state.reshape(1, -1))
+
+    # -- events --------------------------------------------------------------------------
+    def key_name(self, event) -> str:
+        """The character of a KEYDOWN event ('a', ';', '5', 'escape', 'f5' ...)."""
+        pg = self.pg
+        uni = getattr(event, "unicode", "") or ""
+        if uni and uni.isprintable() and uni != " ":
+            return uni.lower()
+        name = pg.key.name(event.key)
+        if name.startswith("[") and name.endswith("]"):  # keypad digits: "[5]"
+            name = name[1:-1]
+        return name.lower()
+
+    def handle(self, event) -> None:
+        """React to one pygame event (quit, keys)."""
+        pg = self.pg
+        if event.type == pg.QUIT:
+            self.quit = True
+            return
+        if event.type != pg.KEYDOWN:
+            return
+        if event.key == pg.K_ESCAPE:
+            self.quit = True
+            return
+        if event.key == pg.K_F5:
+            self.toggle_recording()
+            return
+        name = self.key_name(event)
+        t = getattr(event, "sim_time", None)  # scripted presses carry their exact time
+        if name in KEY_PULSES:
+            self.twin.press_key(name, t)
+        elif len(name) == 1 and name.isdigit() and int(name) < len(ACTION_PULSES):
+            self.twin.press_action(int(name), t)
+        elif name == "r":
+            self.restart()
+        elif name == "p":
+            self.paused = not self.paused
+        elif name == "c":
+            self.toggle_recording()
+
+    def restart(self) -> None:
+        """Back to the initial state at t = 0; a running recording continues in a new file."""
+        recording = self.recorder is not None
+        self.stop_recording()
+        self.twin.reset()
+        self.strip.clear()
+        self._push_strip(np.array([self.twin.t]), self.twin.state.reshape(1, -1))
+        self.restarts += 1
+        if recording:
+            self.start_recording()
+
+    # -- recording ------------------------------------------------------------------------
+    def start_recording(self) -> Path:
+        if self.recorder is not None:
+            return self.recorder.path
+        self._record_count += 1
+        if self.record_path is not None:
+            path = numbered_path(self.record_path, self._record_count)
+        else:
+            path = Path(time.strftime("play-%Y%m%d-%H%M%S.csv"))
+            n = 1
+            while path.exists():
+                n += 1
+                path = Path(time.strftime(f"play-%Y%m%d-%H%M%S-{n}.csv"))
+        self.recorder = CsvRecorder(path, self.twin.params)
+        return path
+
+    def stop_recording(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.written.append(self.recorder.path)
+            self.recorder = None
+
+    def toggle_recording(self) -> None:
+        if self.recorder is None:
+            self.start_recording()
+        else:
+            self.stop_recording()
+
+    # -- time -----------------------------------------------------------------------------
+    def advance(self, n_steps: int) -> None:
+        """Advance the rig n_steps (one compiled call), record and keep the strip data."""
+        t0 = time.perf_counter()
+        block = self.twin.advance(n_steps)
+        t1 = time.perf_counter()
+        if self.recorder is not None:
+            self.recorder.write_block(block)
+        t2 = time.perf_counter()
+        k0 = self.twin.step_index - len(block)
+        j = np.arange(1, len(block) + 1)
+        keep = j[(k0 + j) % self._stride == 0]
+        if len(keep):
+            self._push_strip(block.t[keep], block.states[keep])
+        self.stats.steps += len(block)
+        self.stats.physics_s += t1 - t0
+        self.stats.record_s += t2 - t1
+
+    def _push_strip(self, t: np.ndarray, states: np.ndarray) -> None:
+        self.strip.extend(np.column_stack([t, states[:, 2], states[:, 0]]))
+
+    # -- drawing --------------------------------------------------------------------------
+    def _text(self, text: str, pos, colour=TEXT, font=None, anchor="topleft") -> None:
+        img = (font or self.font).render(text, True, colour)
+        rect = img.get_rect(**{anchor: pos})
+        self.surface.blit(img, rect)
+
+    def _panel(self, rect) -> None:
+        pg = self.pg
+        x, y, w, h = rect
+        pg.draw.rect(self.surface, PANEL, (x + 6, y + 6, w - 12, h - 12), border_radius=6)
+        pg.draw.rect(self.surface, BORDER, (x + 6, y + 6, w - 12, h - 12), 1, border_radius=6)
+
+    def draw(self) -> None:
+        """Draw the whole frame on the surface (does not flip the display)."""
+        t0 = time.perf_counter()
+        self.surface.fill(BG)
+        self.draw_scene()
+        self.draw_info()
+        self.draw_keys()
+        self.draw_charts()
+        self.stats.draw_s += time.perf_counter() - t0
+
+    def draw_rig(self, surface, x: float, theta: float, colours: dict, outline: bool = False) -> None:
+        """Cart and pendulum at (x, theta) to scale, on ``surface``."""
+        pg, w = self.pg, self.world
+        cw, ch = w.length(CART_WIDTH, 6), w.length(CART_HEIGHT, 4)
+        cx, cy = w.point(x, 0.0)
+        body = pg.Rect(0, 0, cw, ch)
+        body.center = (cx, cy)
+        pg.draw.rect(surface, colours["cart"], body, 2 if outline else 0, border_radius=3)
+        near, far = w.rod_near, w.rod_far
+        s, c = math.sin(theta), math.cos(theta)
+        a = w.point(x + near * s, -near * c)
+        b = w.point(x + far * s, -far * c)
+        pg.draw.line(surface, colours["rod"], a, b, w.length(ROD_WIDTH, 3))
+        if not outline:
+            l = self.twin.params.pendulum.length
+            pg.draw.circle(surface, COM, w.point(x + l * s, -l * c), max(3, w.length(0.012)))
+            pg.draw.circle(surface, TIP, b, 5)
+            pg.draw.circle(surface, PIVOT, (cx, cy), 5)
+
+    def draw_scene(self) -> None:
+        pg, w, surf = self.pg, self.world, self.surface
+        x0, y0, sw, sh = self.layout.scene
+        # track: rail, centimetre ticks, end stops at +/- (x_max + half the drawn cart)
+        xs = w.stop_x
+        left, right = w.point(-xs, 0.0), w.point(xs, 0.0)
+        pg.draw.line(surf, RAIL, left, right, 4)
+        xmax_cm = int(self.twin.params.track.half_length * 100)
+        for cm in range(-xmax_cm, xmax_cm + 1, 10):
+            px, py = w.point(cm / 100.0, 0.0)
+            big = cm % 50 == 0
+            pg.draw.line(surf, RAIL, (px, py - w.length(CART_HEIGHT) // 2 - (9 if big else 5)),
+                         (px, py - w.length(CART_HEIGHT) // 2 - 2), 1)
+            if big:
+                self._text(f"{cm}", (px, py - w.length(CART_HEIGHT) // 2 - 10), MUTED, self.font_small, "midbottom")
+        post = w.length(0.05, 8)
+        for sx in (-xs, xs):
+            px, py = w.point(sx, 0.0)
+            pg.draw.rect(surf, STOP, (px - 3, py - post, 6, 2 * post))
+        self._text("cm", (right[0] + 8, right[1] - w.length(CART_HEIGHT) // 2 - 10), MUTED, self.font_small, "bottomleft")
+        # ghost first, translucent, so the live twin stays on top
+        if self.ghost is not None:
+            # one scene-sized overlay, reused (a new full-window alpha surface per frame
+            # halves the frame rate); the scene starts at the window's origin
+            if getattr(self, "_overlay", None) is None:
+                self._overlay = pg.Surface((x0 + sw, y0 + sh), pg.SRCALPHA)
+            overlay = self._overlay
+            overlay.fill((0, 0, 0, 0))
+            gx, gth = self.ghost.at(self.twin.t)
+            ghost_colours = {"cart": GHOST + (150,), "rod": GHOST + (150,)}
+            self.draw_rig(overlay, gx, gth, ghost_colours, outline=True)
+            surf.blit(overlay, (0, 0))
+        s = self.twin.state
+        self.draw_rig(surf, float(s[0]), float(s[2]), {"cart": CART, "rod": ROD})
+        # time line
+        elapsed = time.perf_counter() - self.wall_start
+        line = (f"sim {self.twin.t:8.3f} s    wall {elapsed:8.3f} s    "
+                f"{self.stats.last_fps:5.1f} fps    {self._steps_per_frame():.1f} steps/frame (dt {self.twin.dt * 1e3:g} ms)")
+        self._text(line, (x0 + 14, y0 + 12), TEXT, self.font)
+        flags = []
+        if self.paused:
+            flags.append(("PAUSED (p)", DRIVING))
+        if self.recorder is not None:
+            flags.append((f"REC {self.recorder.path.name} ({self.recorder.rows} rows)", REC))
+        if self.ghost is not None:
+            end = " (ended)" if self.twin.t > self.ghost.duration else ""
+            flags.append((f"ghost: {self.ghost.name}{end}", GHOST))
+        fy = y0 + 36
+        for text, colour in flags:
+            self._text(text, (x0 + 14, fy), colour, self.font)
+            fy += 22
+
+    def _steps_per_frame(self) -> float:
+        return self.stats.steps / self.stats.frames if self.stats.frames else 0.0
+
+    def draw_info(self) -> None:
+        self._panel(self.layout.info)
+        x, y, w, h = self.layout.info
+        sig = self.twin.signals()
+        u = sig["command"]
+        if math.isnan(u):
+            driver = "coast"
+        elif u == 0.0:
+            driver = "brake"
+        else:
+            driver = "drive " + ("right (+x)" if u > 0 else "left (-x)")
+        active, remaining, queued = self.twin.pulse_state()
+        if active is not None:
+            driver += f", {remaining * 1e3:.0f} ms left"
+        last = self.twin.last_press
+        if last is None:
+            last_text = "none"
+        elif last.ms == 0:
+            last_text = "0: no action"
+        else:
+            key = next(k for k, v in KEY_PULSES.items() if v == last.ms)
+            last_text = f"{key}  {'left' if last.ms < 0 else 'right'} {abs(last.ms)} ms  (action {last.action})"
+        volts = "coast (open)" if math.isnan(sig["voltage"]) else f"{sig['voltage']:+.2f} V"
+        rows = [
+            ("sim time", f"{self.twin.t:.3f} s"),
+            ("wall time", f"{time.perf_counter() - self.wall_start:.3f} s"),
+            ("angle", f"{math.degrees(float(wrap_angle(sig['theta']))):+.1f} deg"),
+            ("angular velocity", f"{sig['theta_dot']:+.3f} rad/s"),
+            ("cart position", f"{100 * sig['x']:+.2f} cm"),
+            ("cart velocity", f"{100 * sig['x_dot']:+.1f} cm/s"),
+            ("motor current", f"{sig['current']:+.3f} A"),
+            ("motor voltage", volts),
+            ("driver", driver),
+            ("last action", last_text),
+            ("presses", f"{len(self.twin.presses)}" + (f"  ({queued} queued)" if queued else "")),
+            ("energy", f"{sig['energy']:+.4f} J"),
+        ]
+        self._text("Rig", (x + 18, y + 14), TEXT, self.font_big)
+        yy = y + 44
+        step = max(16, min(21, (h - 58) // len(rows)))
+        for label, value in rows:
+            self._text(label, (x + 18, yy), MUTED)
+            self._text(value, (x + w - 18, yy), TEXT, anchor="topright")
+            yy += step
+
+    def draw_keys(self) -> None:
+        pg = self.pg
+        self._panel(self.layout.keys)
+        x, y, w, h = self.layout.keys
+        last = self.twin.last_press
+        active, _, _ = self.twin.pulse_state()
+        self._text("Keys (as the rig)", (x + 18, y + 14), TEXT, self.font_big)
+        # row 1: the rig's keys in keyboard order, left pulses then right pulses
+        order = ["a", "s", "d", "f", "j", "k", "l", ";"]
+        gap = 6
+        bw = (w - 36 - gap * 8) // 8
+        bh = 44
+        yy = y + 44
+        for n, key in enumerate(order):
+            ms = KEY_PULSES[key]
+            bx = x + 18 + n * (bw + gap) + (gap * 2 if n >= 4 else 0)
+            fill = PANEL
+            if active is not None and active.ms == ms:
+                fill = DRIVING
+            elif last is not None and last.ms == ms:
+                fill = HIGHLIGHT
+            pg.draw.rect(self.surface, fill, (bx, yy, bw, bh), border_radius=4)
+            pg.draw.rect(self.surface, BORDER, (bx, yy, bw, bh), 1, border_radius=4)
+            self._text(key, (bx + bw // 2, yy + 4), TEXT, self.font_big, "midtop")
+            self._text(f"{'L' if ms < 0 else 'R'}{abs(ms)}", (bx + bw // 2, yy + bh - 3), MUTED,
+                       self.font_small, "midbottom")
+        # row 2: the Lab's action indices 0-8
+        yy += bh + 10
+        bw2 = (w - 36 - gap * 8) // 9
+        for a, ms in enumerate(ACTION_PULSES):
+            bx = x + 18 + a * (bw2 + gap)
+            fill = PANEL
+            if active is not None and active.action == a:
+                fill = DRIVING
+            elif last is not None and last.action == a:
+                fill = HIGHLIGHT
+            pg.draw.rect(self.surface, fill, (bx, yy, bw2, bh), border_radius=4)
+            pg.draw.rect(self.surface, BORDER, (bx, yy, bw2, bh), 1, border_radius=4)
+            self._text(str(a), (bx + bw2 // 2, yy + 4), TEXT, self.font_big, "midtop")
+            label = "none" if ms == 0 else f"{'L' if ms < 0 else 'R'}{abs(ms)}"
+            self._text(label, (bx + bw2 // 2, yy + bh - 3), MUTED, self.font_small, "midbottom")
+        yy += bh + 12
+        for line in ("L/R: pulse to the left (-x) / right (+x), ms;",
+                     "a press during a pulse waits for it (firmware).",
+                     "r restart   p pause   c or F5 record   Esc quit"):
+            if yy + 18 > y + h - 8:
+                break
+            self._text(line, (x + 18, yy), MUTED, self.font_small)
+            yy += 18
+
+    def draw_charts(self) -> None:
+        t_now = self.twin.t
+        t0 = max(0.0, t_now - STRIP_SECONDS) if t_now > STRIP_SECONDS else 0.0
+        data = self.strip.since(t0)
+        ghost = self.ghost.window(t0, t_now + 1e-9) if self.ghost is not None else None
+        xmax = self.twin.params.track.half_length
+        self._chart(self.layout.chart_theta, t0, data[:, 0], np.degrees(wrap_angle(data[:, 1])),
+                    (-180.0, 180.0), (-180, -90, 0, 90, 180), "theta [deg] (0 hanging, +-180 upright)",
+                    THETA_LINE, None if ghost is None else (ghost[0], np.degrees(wrap_angle(ghost[2]))), wraps=True)
+        self._chart(self.layout.chart_x, t0, data[:, 0], 100 * data[:, 2], (-100 * xmax, 100 * xmax),
+                    (-100 * xmax, -50 * xmax, 0, 50 * xmax, 100 * xmax), "x [cm] (end stops at the limits)",
+                    X_LINE, None if ghost is None else (ghost[0], 100 * ghost[1]))
+
+    def _chart(self, rect, t0, t, y, yrange, yticks, title, colour, ghost=None, wraps=False) -> None:
+        pg = self.pg
+        self._panel(rect)
+        x, yy, w, h = rect
+        left, right = x + 64, x + w - 24
+        top, bottom = yy + 28, yy + h - 26
+        lo, hi = yrange
+
+        def px(tv):
+            return left + (np.asarray(tv) - t0) / STRIP_SECONDS * (right - left)
+
+        def py(v):
+            return bottom - (np.asarray(v) - lo) / (hi - lo) * (bottom - top)
+
+        for tick in yticks:
+            ty = float(py(tick))
+            pg.draw.line(self.surface, (228, 228, 224), (left, ty), (right, ty), 1)
+            self._text(f"{tick:g}", (left - 6, ty), MUTED, self.font_small, "midright")
+        for k in range(int(STRIP_SECONDS) + 1):
+            tx = left + k / STRIP_SECONDS * (right - left)
+            pg.draw.line(self.surface, (236, 236, 232), (tx, top), (tx, bottom), 1)
+            self._text(f"{t0 + k:g}", (tx, bottom + 4), MUTED, self.font_small, "midtop")
+        pg.draw.rect(self.surface, BORDER, (left, top, right - left, bottom - top), 1)
+        self._text(title, (left, yy + 10), TEXT, self.font_small)
+        self._text("t [s]", (right, yy + 10), MUTED, self.font_small, "topright")
+        if ghost is not None and len(ghost[0]) > 1:
+            self._polyline(px(ghost[0]), py(np.clip(ghost[1], lo, hi)), GHOST, wraps, hi - lo)
+        if len(t) > 1:
+            self._polyline(px(t), py(np.clip(y, lo, hi)), colour, wraps, bottom - top)
+
+    def _polyline(self, xs, ys, colour, wraps, jump) -> None:
+        # a wrapped angle jumps by 360 deg: break the line there instead of drawing across
+        pts = np.column_stack([xs, ys])
+        cuts = np.flatnonzero(np.abs(np.diff(ys)) > 0.5 * jump) + 1 if wraps else []
+        for seg in np.split(pts, cuts):
+            if len(seg) > 1:
+                self.pg.draw.lines(self.surface, colour, False, seg.tolist(), 2)
+
+    def screenshot(self, path: str | Path) -> Path:
+        path = Path(path)
+        try:
+            self.pg.image.save(self.surface, str(path))
+        except Exception as exc:  # pygame.error: unknown extension, unwritable directory
+            raise RecordingError(f"--screenshot {path}: cannot save the image ({exc})") from None
+        return path
+
+
+@dataclass
+class PlaySummary:
+    sim_time: float
+    wall_time: float
+    frames: int
+    steps: int
+    fps: float
+    steps_per_frame: float
+    physics_ms_per_frame: float
+    draw_ms_per_frame: float
+    record_ms_per_frame: float
+    capped_frames: int
+    presses: int
+    restarts: int
+    final_state: np.ndarray
+    written: list[Path] = field(default_factory=list)
+
+
+def use_dummy_video() -> None:
+    """Select SDL's dummy video driver (no window) unless the user chose a driver."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+
+
+def run_play(twin: LiveTwin, *, headless: bool = False, fast: bool = False, duration: float | None = None,
+             scripted: list[tuple[float, str]] | None = None, ghost: ReplayTrack | None = None,
+             record: str | Path | None = None, screenshot: str | Path | None = None, fps: float = 60.0,
+             size: tuple[int, int] = WINDOW_SIZE, max_catch_up: float = 0.25, on_frame=None) -> PlaySummary:
+    """Run the interactive twin until Esc / window close / ``duration`` of sim time.
+
+    Parameters
+    ----------
+    twin : the live rig (its current state is the start).
+    headless : draw on SDL's dummy driver (no window), same loop.
+    fast : virtual clock, 1/fps of sim time per frame, no sleeping (tests, benchmarks);
+        otherwise the wall clock sets the sim time (real time).
+    duration : stop when the sim time reaches it [s] (None: run until quit).
+    scripted : presses (time [s], key) posted as KEYDOWN events at their exact times
+        (keys: the rig's keys or the digits 0-8).
+    ghost : a recording shown beside the twin.
+    record : start recording to this CSV at once.
+    screenshot : save the last frame as this PNG.
+    fps : frames per second of the display [1/s].
+    max_catch_up : most sim time one frame may advance [s]; a frame that falls further
+        behind the wall clock (e.g. the window was dragged) lets the twin skip ahead.
+    on_frame : optional callback ``f(viewer)`` after each frame (tests, benchmarks).
+    """
+    if headless:
+        use_dummy_video()
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    pg = require("pygame", "viewer")
+    pg.display.init()
+    pg.font.init()
+    try:
+        screen = pg.display.set_mode(size)
+        pg.display.set_caption("pendulum-twin: the Lab-1 rig")
+        viewer = Viewer(twin, screen, ghost=ghost, record_path=record)
+        if record:
+            viewer.start_recording()
+        summary = _loop(pg, viewer, headless, fast, duration, sorted(scripted or []), fps, max_catch_up, on_frame)
+        if screenshot:
+            viewer.draw()
+            summary.written.append(viewer.screenshot(screenshot))
+        return summary
+    finally:
+        if "viewer" in locals():
+            viewer.stop_recording()
+        pg.display.quit()
+
+
+def _loop(pg, viewer: Viewer, headless, fast, duration, scripted, fps, max_catch_up, on_frame) -> PlaySummary:
+    twin = viewer.twin
+    dt = twin.dt
+    frame_dt = 1.0 / fps
+    clock = pg.time.Clock()
+    twin.warm_up()
+    viewer.draw()
+    wall_start = time.perf_counter()
+    viewer.wall_start = wall_start
+    # the clock that sets the sim time: the wall clock, or with fast=True a virtual one
+    # that moves on by exactly 1/fps per frame
+    virtual = [0.0]
+    clock_now = (lambda: virtual[0]) if fast else time.perf_counter
+    anchor_wall, anchor_sim = clock_now(), twin.t
+    next_script = 0
+    was_paused = False
+    restarts = viewer.restarts
+    fps_window: list[float] = []
+    first_end = last_end = None
+    while not viewer.quit:
+        if fast:
+            virtual[0] += frame_dt
+        now = clock_now()
+        # the sim time this frame must reach
+        target = anchor_sim + (now - anchor_wall)
+        if duration is not None:
+            target = min(target, duration)
+        # scripted presses due before the target: the same path as a real key press
+        while next_script < len(scripted) and scripted[next_script][0] < target - 0.5 * dt:
+            t_press, key = scripted[next_script]
+            pg.event.post(_key_event(pg, key, t_press))
+            next_script += 1
+        for event in pg.event.get():
+            viewer.handle(event)
+        if viewer.restarts != restarts:  # restart: sim time and the script start again
+            restarts = viewer.restarts
+            anchor_wall, anchor_sim = clock_now(), twin.t
+            next_script = 0
+            continue
+        if viewer.quit:
+            break
+        if viewer.paused:
+            was_paused = True
+        else:
+            if was_paused:
+                anchor_wall, anchor_sim = now - frame_dt if fast else now, twin.t
+                target = anchor_sim + (now - anchor_wall)
+                was_paused = False
+            n = int(math.floor((target - twin.t) / dt + 0.5))
+            cap = max(1, int(round(max_catch_up / dt)))
+            if n > cap:
+                viewer.stats.capped += 1
+                n = cap
+                anchor_wall, anchor_sim = now, twin.t + n * dt
+            viewer.advance(max(0, n))
+        viewer.draw()
+        if not headless:
+            pg.display.flip()
+        viewer.stats.frames += 1
+        frame_end = last_end = time.perf_counter()
+        if first_end is None:
+            first_end = frame_end
+        fps_window.append(frame_end)
+        if len(fps_window) > 30:
+            fps_window.pop(0)
+        if len(fps_window) > 1:
+            viewer.stats.last_fps = (len(fps_window) - 1) / (fps_window[-1] - fps_window[0])
+        if on_frame is not None:
+            on_frame(viewer)
+        if duration is not None and twin.t >= duration - 0.5 * dt:
+            break
+        if not fast:
+            clock.tick(fps)
+    wall = time.perf_counter() - wall_start
+    st = viewer.stats
+    frames = max(st.frames, 1)
+    # the frame rate of the loop itself: from the first frame's end to the last's
+    loop_fps = (st.frames - 1) / (last_end - first_end) if st.frames > 1 and last_end > first_end else math.nan
+    viewer.stop_recording()
+    return PlaySummary(sim_time=twin.t, wall_time=wall, frames=st.frames, steps=st.steps,
+                       fps=loop_fps, steps_per_frame=st.steps / frames,
+                       physics_ms_per_frame=1e3 * st.physics_s / frames, draw_ms_per_frame=1e3 * st.draw_s / frames,
+                       record_ms_per_frame=1e3 * st.record_s / frames, capped_frames=st.capped,
+                       presses=len(twin.presses), restarts=viewer.restarts, final_state=twin.state.copy(),
+                       written=list(viewer.written))
+
+
+def _key_event(pg, key: str, t_press: float | None = None):
+    """A KEYDOWN event for one of the rig's keys, a digit, or r/p/c (as a keyboard sends it)."""
+    codes = {";": pg.K_SEMICOLON}
+    code = codes.get(key, pg.key.key_code(key) if len(key) == 1 else pg.key.key_code(key))
+    attrs = dict(key=code, unicode=key if len(key) == 1 else "", mod=0, scancode=0)
+    if t_press is not None:
+        attrs["sim_time"] = float(t_press)
+    return pg.event.Event(pg.KEYDOWN, attrs)
+
+
+def key_event(key: str, t_press: float | None = None):
+    """Public form of the KEYDOWN event :func:`run_play` posts for a scripted press."""
+    return _key_event(require("pygame", "viewer"), key, t_press)
