@@ -542,14 +542,18 @@ class Viewer:
         self._text(title, (left, yy + 10), TEXT, self.font_small)
         self._text("t [s]", (right, yy + 10), MUTED, self.font_small, "topright")
         if ghost is not None and len(ghost[0]) > 1:
-            self._polyline(px(ghost[0]), py(np.clip(ghost[1], lo, hi)), GHOST, wraps, hi - lo)
+            self._polyline(px(ghost[0]), py(np.clip(ghost[1], lo, hi)), GHOST, wraps, bottom - top)
         if len(t) > 1:
             self._polyline(px(t), py(np.clip(y, lo, hi)), colour, wraps, bottom - top)
 
     def _polyline(self, xs, ys, colour, wraps, jump) -> None:
         # a wrapped angle jumps by 360 deg: break the line there instead of drawing across
         pts = np.column_stack([xs, ys])
-        cuts = np.flatnonzero(np.abs(np.diff(ys)) > 0.5 * jump) + 1 if wraps else []
+        # no more than about one point per pixel column (a 1 ms recording has 10 000 in 10 s)
+        stride = max(1, int(math.ceil(len(pts) / max(1.0, float(pts[-1, 0] - pts[0, 0])))))
+        if stride > 1:
+            pts = np.vstack([pts[:-1:stride], pts[-1:]])
+        cuts = np.flatnonzero(np.abs(np.diff(pts[:, 1])) > 0.5 * jump) + 1 if wraps else []
         for seg in np.split(pts, cuts):
             if len(seg) > 1:
                 self.pg.draw.lines(self.surface, colour, False, seg.tolist(), 2)

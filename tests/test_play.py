@@ -1,0 +1,308 @@
+"""The interactive twin (``pendulum-twin play``) under SDL's dummy video driver, real pygame.
+
+What is checked against what:
+* key events posted to the real event queue move the rig exactly as
+  :func:`simulate` does for presses at the same times (bit for bit at the end);
+* the pendulum's tip in a screenshot sits at the angle theta says, measured from the
+  pivot's pixel, and the cart's pivot between the drawn end stops where x says;
+* restart returns to the initial state; recordings round-trip through read_csv and
+  match simulate's own CSV byte for byte (apart from the added action column);
+* a recorder killed with SIGKILL leaves a readable file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+pygame = pytest.importorskip("pygame")
+
+from pendulum_twin.cli import main  # noqa: E402
+from pendulum_twin.errors import RecordingError, ScheduleError  # noqa: E402
+from pendulum_twin.physics.params import preset  # noqa: E402
+from pendulum_twin.sim.live import RECORD_COLUMNS, LiveTwin  # noqa: E402
+from pendulum_twin.sim.replay import ReplayTrack, load_replay  # noqa: E402
+from pendulum_twin.sim.rollout import simulate  # noqa: E402
+from pendulum_twin.sim.schedule import KEY_PULSES, from_pulses  # noqa: E402
+from pendulum_twin.sim.trajectory import read_csv  # noqa: E402
+from pendulum_twin.viz import viewer as V  # noqa: E402
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+PARAMS = preset("lab1")
+FPS = 60.0
+
+
+def post_at(frames: dict[int, list[str]]):
+    """An on_frame callback posting KEYDOWN events (as a keyboard does) after given frames."""
+    def on_frame(viewer):
+        for key in frames.get(viewer.stats.frames, []):
+            pygame.event.post(V.key_event(key))
+    return on_frame
+
+
+def assert_same_run(rec, ref, k0=0):
+    """A recording (read back) against simulate's trajectory from step k0 on.
+
+    The CSV's current column is the current under each row's own command (as simulate
+    --out writes it), so it is compared with ``ref.current``, not the state slot."""
+    n = len(rec)
+    np.testing.assert_allclose(rec.t, ref.t[k0:k0 + n], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(rec.states[:, :4], ref.states[k0:k0 + n, :4], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(rec.states[:, 4], ref.current[k0:k0 + n], rtol=1e-8, atol=1e-12)
+    np.testing.assert_array_equal(rec.commands, ref.commands[k0:k0 + n])
+
+
+def run(twin, **kw):
+    kw.setdefault("fps", FPS)
+    return V.run_play(twin, headless=True, fast=True, **kw)
+
+
+def test_posted_keys_move_the_cart_as_simulate_does(tmp_path):
+    x0 = [0.0, 0.0, 0.3, 0.0, 0.0]
+    twin = LiveTwin(PARAMS, x0, dt=1e-3)
+    # 'l' arrives while the 200 ms pulse of 'a' still drives: it must wait for it
+    summary = run(twin, duration=2.0, record=tmp_path / "keys.csv",
+                  on_frame=post_at({10: ["a"], 12: ["l"], 60: ["k"], 90: ["3"], 100: ["0"]}))
+    presses = twin.presses
+    assert [p.ms for p in presses] == [KEY_PULSES["a"], KEY_PULSES["l"], KEY_PULSES["k"], -150, 0]
+    # each press lands at the start of the frame after the one it was posted in
+    for p, frame in zip(presses, (10, 12, 60, 90, 100)):
+        assert abs(p.time - frame / FPS) <= 0.5e-3 + 1e-12
+    assert presses[1].start == pytest.approx(presses[0].start + 0.2)  # queued like the firmware
+    ref = simulate(PARAMS, x0, from_pulses([(p.time, p.ms) for p in presses]), duration=2.0, dt=1e-3)
+    np.testing.assert_array_equal(summary.final_state, ref.states[-1])  # same steps, same bits
+    rec = read_csv(tmp_path / "keys.csv")
+    assert_same_run(rec, ref)
+    end_of_a = int(round((presses[0].start + 0.2) / 1e-3))
+    free = simulate(PARAMS, x0, None, duration=2.0, dt=1e-3)
+    assert rec.x[end_of_a] < free.x[end_of_a] - 0.01  # 'a' drove it left (-x)
+
+
+def test_scripted_keys_equal_simulate_and_the_cli_prints_a_summary(tmp_path, capsys):
+    seq = tmp_path / "seq.json"
+    seq.write_text('{"keys": [[0.25, "s"], [0.3, ";"], [1.1, "j"]]}')
+    out = tmp_path / "sim.csv"
+    assert main(["simulate", "--preset", "lab1", "--sequence", str(seq), "--init", "theta=0.2",
+                 "--duration", "1.5", "--out", str(out), "--plot", "none"]) == 0
+    rec = tmp_path / "play.csv"
+    assert main(["play", "--preset", "lab1", "--headless", "--fast", "--sequence", str(seq), "--init", "theta=0.2",
+                 "--duration", "1.5", "--record", str(rec)]) == 0
+    text = capsys.readouterr().out
+    assert "played 1.500 s of sim time" in text and "3 presses" in text
+    sim_lines = out.read_text().splitlines()
+    play_lines = rec.read_text().splitlines()
+    assert play_lines[0] == sim_lines[0] + ",action"
+    # the same numbers, formatted the same: the recorder is simulate's CSV plus a column
+    assert [ln.rsplit(",", 1)[0] for ln in play_lines[1:]] == sim_lines[1:]
+    actions = read_csv(rec).action
+    starts = np.flatnonzero(actions >= 0)
+    np.testing.assert_array_equal(starts, [250, 400, 1100])  # 's' 150 ms; ';' waits until 0.4 s
+    np.testing.assert_array_equal(actions[starts], [3, 8, 5])
+
+
+def _centroid(img: np.ndarray, colour, rect) -> np.ndarray:
+    x, y, w, h = rect
+    sub = img[x:x + w, y:y + h]
+    xs, ys = np.nonzero(np.all(sub == np.array(colour), axis=-1))
+    assert len(xs) > 5, f"colour {colour} not found in the scene"
+    return np.array([xs.mean() + x, ys.mean() + y])
+
+
+@pytest.mark.parametrize("x_init,theta_init", [(0.12, 2.4), (-0.2, -0.9)])
+def test_screenshot_shows_the_tip_where_theta_says(tmp_path, x_init, theta_init):
+    twin = LiveTwin(PARAMS, [x_init, 0.0, theta_init, 0.0, 0.0], dt=1e-3)
+    shot = tmp_path / "shot.png"
+    summary = run(twin, duration=0.1, screenshot=shot)
+    x, theta = summary.final_state[0], summary.final_state[2]
+    assert abs(theta - theta_init) > 1e-3  # it has moved: the drawing follows the state
+    img = pygame.surfarray.array3d(pygame.image.load(str(shot)))  # (w, h, 3)
+    assert img.shape[:2] == V.WINDOW_SIZE
+    # not blank: many colours, much drawn, the strip charts have their lines
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50
+    assert np.mean(np.any(img != np.array(V.BG), axis=-1)) > 0.3
+    for colour in (V.THETA_LINE, V.X_LINE, V.ROD, V.CART):
+        assert np.any(np.all(img == np.array(colour), axis=-1)), colour
+    scene = V.Layout(V.WINDOW_SIZE).scene
+    tip = _centroid(img, V.TIP, scene)
+    pivot = _centroid(img, V.PIVOT, scene)
+    # the angle measured on screen (y grows downwards): tip - pivot = s L (sin th, cos th)
+    dx, dy = tip - pivot
+    assert math.degrees(abs(math.remainder(math.atan2(dx, dy) - theta, 2 * math.pi))) < 1.0
+    # the cart between the end stops: the posts are at +/- (x_max + half the drawn cart)
+    stops = np.flatnonzero(np.any(np.all(img[:, :scene[3]] == np.array(V.STOP), axis=-1), axis=1))
+    left, right = stops[stops < stops.mean()].mean(), stops[stops > stops.mean()].mean()
+    half_px = (right - left) / 2
+    x_screen = (pivot[0] - (left + right) / 2) / half_px * (PARAMS.track.half_length + V.CART_WIDTH / 2)
+    assert x_screen == pytest.approx(x, abs=0.004)
+    # and to scale: the rod's length on screen over the stops' distance
+    assert math.hypot(dx, dy) / half_px == pytest.approx(
+        V.rod_extent(PARAMS)[1] / (PARAMS.track.half_length + V.CART_WIDTH / 2), rel=0.02)
+    # the transform agrees with the independent measurement
+    w = V.WorldToScreen(PARAMS, scene)
+    np.testing.assert_allclose(tip, w(*V.pendulum_tip(PARAMS, x, theta)), atol=1.0)
+
+
+def test_restart_resets_the_state(tmp_path):
+    x0 = [0.05, 0.0, 0.4, 0.0, 0.0]
+    twin = LiveTwin(PARAMS, x0, dt=1e-3)
+    seen = {}
+
+    def on_frame(viewer):
+        post_at({5: ["a", "l"], 20: ["r"], 30: ["j"]})(viewer)
+        if viewer.restarts and "after" not in seen:
+            seen["after"] = (viewer.twin.t, viewer.twin.state.copy(), len(viewer.twin.presses),
+                             viewer.strip.n)
+
+    summary = run(twin, duration=0.8, on_frame=on_frame)
+    t, state, n_presses, strip_n = seen["after"]
+    assert summary.restarts == 1
+    # the first frame after the restart has run one frame from the initial state
+    ref_frame = simulate(PARAMS, x0, None, duration=t, dt=1e-3)
+    np.testing.assert_array_equal(state, ref_frame.states[-1])
+    assert n_presses == 0 and t <= 1 / FPS + 1e-3 and strip_n <= 5
+    # and the run after the restart is the run from x0 with the press after it
+    assert len(twin.presses) == 1
+    ref = simulate(PARAMS, x0, from_pulses([(p.time, p.ms) for p in twin.presses]), duration=0.8, dt=1e-3)
+    np.testing.assert_array_equal(summary.final_state, ref.states[-1])
+
+
+def test_restart_while_recording_starts_a_new_file(tmp_path):
+    twin = LiveTwin(PARAMS, [0.0, 0.0, 0.5, 0.0, 0.0])
+    summary = run(twin, duration=0.5, record=tmp_path / "run.csv", on_frame=post_at({20: ["r"]}))
+    assert [p.name for p in summary.written] == ["run.csv", "run-2.csv"]
+    first, second = read_csv(tmp_path / "run.csv"), read_csv(tmp_path / "run-2.csv")
+    assert first.t[0] == 0.0 and second.t[0] == 0.0 and second.t[-1] == pytest.approx(0.5)
+    np.testing.assert_array_equal(first.states[0], second.states[0])
+
+
+def test_recording_key_toggles_and_round_trips(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    twin = LiveTwin(PARAMS, [0.0, 0.0, 1.0, 0.0, 0.0])
+    summary = run(twin, duration=1.0, scripted=[(0.4, "f")], on_frame=post_at({15: ["c"], 45: ["c"]}))
+    assert len(summary.written) == 1 and summary.written[0].name.startswith("play-")
+    rec = read_csv(summary.written[0])
+    assert rec.t[0] == pytest.approx(15 / FPS, abs=1e-3) and rec.t[-1] == pytest.approx(45 / FPS, abs=1e-3)
+    ref = simulate(PARAMS, [0.0, 0.0, 1.0, 0.0, 0.0], from_pulses([(0.4, -50)]), duration=1.0)
+    k0 = int(round(rec.t[0] / 1e-3))
+    assert_same_run(rec, ref, k0)
+    assert list(np.flatnonzero(rec.action >= 0) + k0) == [400]
+
+
+def test_a_killed_recorder_leaves_a_readable_file(tmp_path):
+    rec = tmp_path / "f.csv"
+    env = dict(os.environ, PYTHONPATH=str(SRC), SDL_VIDEODRIVER="dummy", PYGAME_HIDE_SUPPORT_PROMPT="1")
+    proc = subprocess.Popen([sys.executable, "-m", "pendulum_twin", "play", "--preset", "lab1", "--headless",
+                             "--record", str(rec), "--duration", "30", "--init", "theta=1.0", "--keys", "0.3:a"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 90  # a cold numba cache compiles first
+        while time.monotonic() < deadline and proc.poll() is None:
+            if rec.exists() and rec.stat().st_size > 20_000:
+                break
+            time.sleep(0.1)
+        time.sleep(1.0)
+        assert proc.poll() is None, proc.stderr.read().decode()
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    lines = rec.read_text().split("\n")
+    assert lines[0] == ",".join(RECORD_COLUMNS)
+    complete = lines[1:-1]  # the text after the last newline is the only possibly partial row
+    assert all(ln.count(",") == len(RECORD_COLUMNS) - 1 for ln in complete)
+    tr = read_csv(rec)
+    assert len(tr) == len(complete) > 1000  # real time: more than a second was written
+    np.testing.assert_allclose(tr.t, np.arange(len(tr)) * 1e-3, atol=1e-12)
+    # one step more than the file holds: row k of the file carries the command of step k
+    ref = simulate(PARAMS, [0.0, 0.0, 1.0, 0.0, 0.0], from_pulses([(0.3, -200)]), duration=len(tr) * 1e-3)
+    assert_same_run(tr, ref)
+
+
+def test_read_csv_drops_a_partial_last_row(tmp_path):
+    twin = LiveTwin(PARAMS, [0.0, 0.0, 0.5, 0.0, 0.0])
+    run(twin, duration=0.2, scripted=[(0.05, ";")], record=tmp_path / "r.csv")
+    text = (tmp_path / "r.csv").read_text()
+    full = read_csv(tmp_path / "r.csv")
+    last_row = text.rstrip("\n").rsplit("\n", 1)[1]
+    body = text.rstrip("\n").rsplit("\n", 1)[0] + "\n"
+    for cut in (1, len(last_row) // 2, len(last_row) - 1):  # killed in the middle of a row
+        (tmp_path / "cut.csv").write_text(body + last_row[:cut])
+        tr = read_csv(tmp_path / "cut.csv")
+        assert len(tr) == len(full) - 1
+        np.testing.assert_array_equal(tr.states, full.states[:-1])
+
+
+def test_replay_ghost_follows_the_recording(tmp_path):
+    twin = LiveTwin(PARAMS, [0.0, 0.0, 1.2, 0.0, 0.0])
+    run(twin, duration=1.0, scripted=[(0.1, "a")], record=tmp_path / "ghost.csv")
+    ghost = load_replay(tmp_path / "ghost.csv")
+    assert ghost.kind == "twin" and ghost.duration == pytest.approx(1.0)
+    tr = read_csv(tmp_path / "ghost.csv")
+    assert ghost.at(0.5) == pytest.approx((tr.x[500], tr.theta[500]))
+    seen = []
+    live = LiveTwin(PARAMS, [0.0, 0.0, 0.0, 0.0, 0.0])
+    shot = tmp_path / "ghost.png"
+    run(live, duration=0.6, ghost=ghost, screenshot=shot, on_frame=lambda v: seen.append(v.twin.t))
+    img = pygame.surfarray.array3d(pygame.image.load(str(shot)))
+    chart = V.Layout(V.WINDOW_SIZE).chart_theta
+    # the ghost's theta trace is drawn in the chart (the live one hangs still at 0)
+    x, y, w, h = chart
+    assert np.sum(np.all(img[x:x + w, y:y + h] == np.array(V.GHOST), axis=-1)) > 50
+
+
+def test_replay_adapter_for_rig_recordings(monkeypatch):
+    rig = FIXTURES / "rig_pulse_L50_head.csv"
+    try:
+        import pendulum_twin.rig.recording  # noqa: F401
+        has_reader = True
+    except ImportError:
+        has_reader = False
+    if not has_reader:
+        with pytest.raises(RecordingError, match="real-rig recording.*pendulum_twin.rig.recording"):
+            load_replay(rig)
+    # the plug-in contract: a module pendulum_twin.rig.recording with replay_track(path, params)
+    fake = types.ModuleType("pendulum_twin.rig.recording")
+    fake.replay_track = lambda path, params: types.SimpleNamespace(
+        name=path.name, t=np.array([0.0, 0.025, 0.05]), x=np.zeros(3), theta=np.array([0.0, 0.1, 0.2]))
+    monkeypatch.setitem(sys.modules, "pendulum_twin.rig.recording", fake)
+    track = load_replay(rig)
+    assert isinstance(track, ReplayTrack) and track.kind == "rig"
+    assert track.at(0.0375)[1] == pytest.approx(0.15)
+
+
+def test_bad_inputs_name_the_problem(tmp_path, capsys):
+    assert main(["play", "--headless", "--voltage", "0:6"]) == 2
+    assert "--voltage schedules are for 'pendulum-twin simulate'" in capsys.readouterr().err
+    assert main(["play", "--headless", "--replay", str(tmp_path / "nope.csv")]) == 2
+    assert "nope.csv: file not found" in capsys.readouterr().err
+    (tmp_path / "odd.csv").write_text("a,b,c\n1,2,3\n")
+    assert main(["play", "--headless", "--replay", str(tmp_path / "odd.csv")]) == 2
+    assert "unknown recording format" in capsys.readouterr().err
+    assert main(["play", "--headless", "--duration", "-1"]) == 2
+    assert "--duration -1" in capsys.readouterr().err
+    with pytest.raises(ScheduleError, match="not one of the rig's keys"):
+        LiveTwin(PARAMS).press_key("x")
+
+
+def test_no_display_says_what_to_do(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}
+    env["PYTHONPATH"] = str(SRC)
+    res = subprocess.run([sys.executable, "-m", "pendulum_twin", "play"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "no display" in res.stderr and "--headless" in res.stderr
+    assert "Traceback" not in res.stderr
