@@ -131,7 +131,8 @@ def test_screenshot_shows_the_tip_where_theta_says(tmp_path, x_init, theta_init)
     img = pygame.surfarray.array3d(pygame.image.load(str(shot)))  # (w, h, 3)
     assert img.shape[:2] == V.WINDOW_SIZE
     # not blank: many colours, much drawn, the strip charts have their lines
-    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50
+    packed = (img[..., 0].astype(np.int64) << 16) | (img[..., 1].astype(np.int64) << 8) | img[..., 2]
+    assert len(np.unique(packed)) > 50
     assert np.mean(np.any(img != np.array(V.BG), axis=-1)) > 0.3
     for colour in (V.THETA_LINE, V.X_LINE, V.ROD, V.CART):
         assert np.any(np.all(img == np.array(colour), axis=-1)), colour

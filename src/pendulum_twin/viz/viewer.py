@@ -58,6 +58,7 @@ COM = (250, 200, 40)
 TIP = (220, 30, 30)       # unique in the scene: the tests find the tip by this colour
 PIVOT = (20, 170, 90)     # unique in the scene: the tests find the pivot by this colour
 GHOST = (240, 140, 30)
+GHOST_ROD = (245, 190, 130)
 THETA_LINE = (40, 90, 200)
 X_LINE = (20, 140, 80)
 HIGHLIGHT = (255, 214, 90)
@@ -200,6 +201,9 @@ class Viewer:
         self.font = pg.font.Font(None, 22)
         self.font_big = pg.font.Font(None, 28)
         self.font_small = pg.font.Font(None, 18)
+        self._text_cache: dict = {}
+        self._background = None  # the static part of the frame, drawn once
+        self._boxes = None
         self.strip = Strip(int(STRIP_SECONDS * STRIP_RATE * 1.2) + 16)
         self._stride = max(1, int(round(1.0 / (STRIP_RATE * twin.dt))))
         self.paused = False
@@ -313,8 +317,15 @@ class Viewer:
         self.strip.extend(np.column_stack([t, states[:, 2], states[:, 0]]))
 
     # -- drawing --------------------------------------------------------------------------
-    def _text(self, text: str, pos, colour=TEXT, font=None, anchor="topleft") -> None:
-        img = (font or self.font).render(text, True, colour)
+    def _text(self, text: str, pos, colour=TEXT, font=None, anchor="topleft", cache=True) -> None:
+        font = font or self.font
+        key = (text, colour, id(font))
+        img = self._text_cache.get(key) if cache else font.render(text, True, colour)
+        if img is None:
+            # labels repeat every frame: render each once (halves the drawing time)
+            if len(self._text_cache) > 2000:
+                self._text_cache.clear()
+            img = self._text_cache[key] = font.render(text, True, colour)
         rect = img.get_rect(**{anchor: pos})
         self.surface.blit(img, rect)
 
@@ -325,9 +336,24 @@ class Viewer:
         pg.draw.rect(self.surface, BORDER, (x + 6, y + 6, w - 12, h - 12), 1, border_radius=6)
 
     def draw(self) -> None:
-        """Draw the whole frame on the surface (does not flip the display)."""
+        """Draw the whole frame on the surface (does not flip the display).
+
+        What never changes (panels, labels, the track, the key boxes, chart frames) is
+        drawn once into a background surface; a frame blits it and draws the rest."""
         t0 = time.perf_counter()
-        self.surface.fill(BG)
+        if self._background is None:
+            target = self.surface
+            self._background = self.pg.Surface(target.get_size())
+            self.surface = self._background
+            try:
+                self.surface.fill(BG)
+                self.draw_scene(static=True)
+                self.draw_info(static=True)
+                self.draw_keys(static=True)
+                self.draw_charts(static=True)
+            finally:
+                self.surface = target
+        self.surface.blit(self._background, (0, 0))
         self.draw_scene()
         self.draw_info()
         self.draw_keys()
@@ -353,45 +379,40 @@ class Viewer:
             pg.draw.circle(surface, TIP, b, 5)
             pg.draw.circle(surface, PIVOT, (cx, cy), 5)
 
-    def draw_scene(self) -> None:
+    def draw_scene(self, static: bool = False) -> None:
         pg, w, surf = self.pg, self.world, self.surface
         x0, y0, sw, sh = self.layout.scene
-        # track: rail, centimetre ticks, end stops at +/- (x_max + half the drawn cart)
-        xs = w.stop_x
-        left, right = w.point(-xs, 0.0), w.point(xs, 0.0)
-        pg.draw.line(surf, RAIL, left, right, 4)
-        xmax_cm = int(self.twin.params.track.half_length * 100)
-        for cm in range(-xmax_cm, xmax_cm + 1, 10):
-            px, py = w.point(cm / 100.0, 0.0)
-            big = cm % 50 == 0
-            pg.draw.line(surf, RAIL, (px, py - w.length(CART_HEIGHT) // 2 - (9 if big else 5)),
-                         (px, py - w.length(CART_HEIGHT) // 2 - 2), 1)
-            if big:
-                self._text(f"{cm}", (px, py - w.length(CART_HEIGHT) // 2 - 10), MUTED, self.font_small, "midbottom")
-        post = w.length(0.05, 8)
-        for sx in (-xs, xs):
-            px, py = w.point(sx, 0.0)
-            pg.draw.rect(surf, STOP, (px - 3, py - post, 6, 2 * post))
-        self._text("cm", (right[0] + 8, right[1] - w.length(CART_HEIGHT) // 2 - 10), MUTED, self.font_small, "bottomleft")
-        # ghost first, translucent, so the live twin stays on top
+        if static:
+            # track: rail, centimetre ticks, end stops at +/- (x_max + half the drawn cart)
+            xs = w.stop_x
+            left, right = w.point(-xs, 0.0), w.point(xs, 0.0)
+            pg.draw.line(surf, RAIL, left, right, 4)
+            above = w.length(CART_HEIGHT) // 2
+            xmax_cm = int(self.twin.params.track.half_length * 100)
+            for cm in range(-xmax_cm, xmax_cm + 1, 10):
+                px, py = w.point(cm / 100.0, 0.0)
+                big = cm % 50 == 0
+                pg.draw.line(surf, RAIL, (px, py - above - (9 if big else 5)), (px, py - above - 2), 1)
+                if big:
+                    self._text(f"{cm}", (px, py - above - 10), MUTED, self.font_small, "midbottom")
+            post = w.length(0.05, 8)
+            for sx in (-xs, xs):
+                px, py = w.point(sx, 0.0)
+                pg.draw.rect(surf, STOP, (px - 3, py - post, 6, 2 * post))
+            self._text("cm", (right[0] + 8, right[1] - above - 10), MUTED, self.font_small, "bottomleft")
+            return
+        # the ghost first, so the live twin stays on top; an outline in light colours
+        # (an alpha overlay would cost more than the rest of the scene)
         if self.ghost is not None:
-            # one scene-sized overlay, reused (a new full-window alpha surface per frame
-            # halves the frame rate); the scene starts at the window's origin
-            if getattr(self, "_overlay", None) is None:
-                self._overlay = pg.Surface((x0 + sw, y0 + sh), pg.SRCALPHA)
-            overlay = self._overlay
-            overlay.fill((0, 0, 0, 0))
             gx, gth = self.ghost.at(self.twin.t)
-            ghost_colours = {"cart": GHOST + (150,), "rod": GHOST + (150,)}
-            self.draw_rig(overlay, gx, gth, ghost_colours, outline=True)
-            surf.blit(overlay, (0, 0))
+            self.draw_rig(surf, gx, gth, {"cart": GHOST, "rod": GHOST_ROD}, outline=True)
         s = self.twin.state
         self.draw_rig(surf, float(s[0]), float(s[2]), {"cart": CART, "rod": ROD})
-        # time line
         elapsed = time.perf_counter() - self.wall_start
         line = (f"sim {self.twin.t:8.3f} s    wall {elapsed:8.3f} s    "
-                f"{self.stats.last_fps:5.1f} fps    {self._steps_per_frame():.1f} steps/frame (dt {self.twin.dt * 1e3:g} ms)")
-        self._text(line, (x0 + 14, y0 + 12), TEXT, self.font)
+                f"{self.stats.last_fps:5.1f} fps    {self._steps_per_frame():.1f} steps/frame "
+                f"(dt {self.twin.dt * 1e3:g} ms)")
+        self._text(line, (x0 + 14, y0 + 12), TEXT, self.font, cache=False)
         flags = []
         if self.paused:
             flags.append(("PAUSED (p)", DRIVING))
@@ -399,18 +420,31 @@ class Viewer:
             flags.append((f"REC {self.recorder.path.name} ({self.recorder.rows} rows)", REC))
         if self.ghost is not None:
             end = " (ended)" if self.twin.t > self.ghost.duration else ""
-            flags.append((f"ghost: {self.ghost.name}{end}", GHOST))
+            flags.append((f"ghost: {self.ghost.name} ({self.ghost.kind}){end}", GHOST))
         fy = y0 + 36
         for text, colour in flags:
-            self._text(text, (x0 + 14, fy), colour, self.font)
+            self._text(text, (x0 + 14, fy), colour, self.font, cache=False)
             fy += 22
 
     def _steps_per_frame(self) -> float:
         return self.stats.steps / self.stats.frames if self.stats.frames else 0.0
 
-    def draw_info(self) -> None:
-        self._panel(self.layout.info)
+    INFO_LABELS = ("sim time", "wall time", "angle", "angular velocity", "cart position", "cart velocity",
+                   "motor current", "motor voltage", "driver", "last action", "presses", "energy")
+
+    def _info_rows(self):
         x, y, w, h = self.layout.info
+        step = max(16, min(21, (h - 58) // len(self.INFO_LABELS)))
+        return [(label, y + 44 + n * step) for n, label in enumerate(self.INFO_LABELS)]
+
+    def draw_info(self, static: bool = False) -> None:
+        x, y, w, h = self.layout.info
+        if static:
+            self._panel(self.layout.info)
+            self._text("Rig", (x + 18, y + 14), TEXT, self.font_big)
+            for label, yy in self._info_rows():
+                self._text(label, (x + 18, yy), MUTED)
+            return
         sig = self.twin.signals()
         u = sig["command"]
         if math.isnan(u):
@@ -431,120 +465,138 @@ class Viewer:
             key = next(k for k, v in KEY_PULSES.items() if v == last.ms)
             last_text = f"{key}  {'left' if last.ms < 0 else 'right'} {abs(last.ms)} ms  (action {last.action})"
         volts = "coast (open)" if math.isnan(sig["voltage"]) else f"{sig['voltage']:+.2f} V"
-        rows = [
-            ("sim time", f"{self.twin.t:.3f} s"),
-            ("wall time", f"{time.perf_counter() - self.wall_start:.3f} s"),
-            ("angle", f"{math.degrees(float(wrap_angle(sig['theta']))):+.1f} deg"),
-            ("angular velocity", f"{sig['theta_dot']:+.3f} rad/s"),
-            ("cart position", f"{100 * sig['x']:+.2f} cm"),
-            ("cart velocity", f"{100 * sig['x_dot']:+.1f} cm/s"),
-            ("motor current", f"{sig['current']:+.3f} A"),
-            ("motor voltage", volts),
-            ("driver", driver),
-            ("last action", last_text),
-            ("presses", f"{len(self.twin.presses)}" + (f"  ({queued} queued)" if queued else "")),
-            ("energy", f"{sig['energy']:+.4f} J"),
-        ]
-        self._text("Rig", (x + 18, y + 14), TEXT, self.font_big)
-        yy = y + 44
-        step = max(16, min(21, (h - 58) // len(rows)))
-        for label, value in rows:
-            self._text(label, (x + 18, yy), MUTED)
-            self._text(value, (x + w - 18, yy), TEXT, anchor="topright")
-            yy += step
+        values = (
+            f"{self.twin.t:.3f} s",
+            f"{time.perf_counter() - self.wall_start:.3f} s",
+            f"{math.degrees(float(wrap_angle(sig['theta']))):+.1f} deg",
+            f"{sig['theta_dot']:+.3f} rad/s",
+            f"{100 * sig['x']:+.2f} cm",
+            f"{100 * sig['x_dot']:+.1f} cm/s",
+            f"{sig['current']:+.3f} A",
+            volts,
+            driver,
+            last_text,
+            f"{len(self.twin.presses)}" + (f"  ({queued} queued)" if queued else ""),
+            f"{sig['energy']:+.4f} J",
+        )
+        for (label, yy), value in zip(self._info_rows(), values):
+            self._text(value, (x + w - 18, yy), TEXT, anchor="topright", cache=False)
 
-    def draw_keys(self) -> None:
-        pg = self.pg
-        self._panel(self.layout.keys)
+    def _key_boxes(self):
+        """(label, sub-label, rect, matches(press)) of every box of the key panel."""
         x, y, w, h = self.layout.keys
-        last = self.twin.last_press
-        active, _, _ = self.twin.pulse_state()
-        self._text("Keys (as the rig)", (x + 18, y + 14), TEXT, self.font_big)
-        # row 1: the rig's keys in keyboard order, left pulses then right pulses
-        order = ["a", "s", "d", "f", "j", "k", "l", ";"]
-        gap = 6
+        gap, bh = 6, 44
         bw = (w - 36 - gap * 8) // 8
-        bh = 44
-        yy = y + 44
-        for n, key in enumerate(order):
+        boxes = []
+        for n, key in enumerate(["a", "s", "d", "f", "j", "k", "l", ";"]):  # keyboard order
             ms = KEY_PULSES[key]
             bx = x + 18 + n * (bw + gap) + (gap * 2 if n >= 4 else 0)
-            fill = PANEL
-            if active is not None and active.ms == ms:
-                fill = DRIVING
-            elif last is not None and last.ms == ms:
-                fill = HIGHLIGHT
-            pg.draw.rect(self.surface, fill, (bx, yy, bw, bh), border_radius=4)
-            pg.draw.rect(self.surface, BORDER, (bx, yy, bw, bh), 1, border_radius=4)
-            self._text(key, (bx + bw // 2, yy + 4), TEXT, self.font_big, "midtop")
-            self._text(f"{'L' if ms < 0 else 'R'}{abs(ms)}", (bx + bw // 2, yy + bh - 3), MUTED,
-                       self.font_small, "midbottom")
-        # row 2: the Lab's action indices 0-8
-        yy += bh + 10
+            boxes.append((key, f"{'L' if ms < 0 else 'R'}{abs(ms)}", (bx, y + 44, bw, bh),
+                          lambda pr, ms=ms: pr.ms == ms))
         bw2 = (w - 36 - gap * 8) // 9
         for a, ms in enumerate(ACTION_PULSES):
             bx = x + 18 + a * (bw2 + gap)
-            fill = PANEL
-            if active is not None and active.action == a:
-                fill = DRIVING
-            elif last is not None and last.action == a:
-                fill = HIGHLIGHT
-            pg.draw.rect(self.surface, fill, (bx, yy, bw2, bh), border_radius=4)
-            pg.draw.rect(self.surface, BORDER, (bx, yy, bw2, bh), 1, border_radius=4)
-            self._text(str(a), (bx + bw2 // 2, yy + 4), TEXT, self.font_big, "midtop")
             label = "none" if ms == 0 else f"{'L' if ms < 0 else 'R'}{abs(ms)}"
-            self._text(label, (bx + bw2 // 2, yy + bh - 3), MUTED, self.font_small, "midbottom")
-        yy += bh + 12
-        for line in ("L/R: pulse to the left (-x) / right (+x), ms;",
-                     "a press during a pulse waits for it (firmware).",
-                     "r restart   p pause   c or F5 record   Esc quit"):
-            if yy + 18 > y + h - 8:
-                break
-            self._text(line, (x + 18, yy), MUTED, self.font_small)
-            yy += 18
+            boxes.append((str(a), label, (bx, y + 44 + bh + 10, bw2, bh), lambda pr, a=a: pr.action == a))
+        return boxes
 
-    def draw_charts(self) -> None:
+    def _key_box(self, label, sub, rect, fill) -> None:
+        pg = self.pg
+        bx, yy, bw, bh = rect
+        pg.draw.rect(self.surface, fill, rect, border_radius=4)
+        pg.draw.rect(self.surface, BORDER, rect, 1, border_radius=4)
+        self._text(label, (bx + bw // 2, yy + 4), TEXT, self.font_big, "midtop")
+        self._text(sub, (bx + bw // 2, yy + bh - 3), MUTED, self.font_small, "midbottom")
+
+    def draw_keys(self, static: bool = False) -> None:
+        if self._boxes is None:
+            self._boxes = self._key_boxes()
+        if static:
+            self._panel(self.layout.keys)
+            x, y, w, h = self.layout.keys
+            self._text("Keys (as the rig)", (x + 18, y + 14), TEXT, self.font_big)
+            for label, sub, rect, _ in self._boxes:
+                self._key_box(label, sub, rect, PANEL)
+            yy = self._boxes[-1][2][1] + self._boxes[-1][2][3] + 12
+            for line in ("L/R: pulse to the left (-x) / right (+x), ms;",
+                         "a press during a pulse waits for it (firmware).",
+                         "r restart   p pause   c or F5 record   Esc quit"):
+                if yy + 18 > y + h - 8:
+                    break
+                self._text(line, (x + 18, yy), MUTED, self.font_small)
+                yy += 18
+            return
+        # only the highlighted boxes are drawn again: the last press, the pulse driving now
+        last = self.twin.last_press
+        active, _, _ = self.twin.pulse_state()
+        for label, sub, rect, matches in self._boxes:
+            if active is not None and matches(active):
+                self._key_box(label, sub, rect, DRIVING)
+            elif last is not None and matches(last):
+                self._key_box(label, sub, rect, HIGHLIGHT)
+
+    def _chart_specs(self):
+        xmax = self.twin.params.track.half_length
+        return (
+            (self.layout.chart_theta, (-180.0, 180.0), (-180, -90, 0, 90, 180),
+             "theta [deg] (0 hanging, +-180 upright)"),
+            (self.layout.chart_x, (-100 * xmax, 100 * xmax), (-100 * xmax, -50 * xmax, 0, 50 * xmax, 100 * xmax),
+             "x [cm] (end stops at the limits)"),
+        )
+
+    def draw_charts(self, static: bool = False) -> None:
+        (rect_th, range_th, ticks_th, title_th), (rect_x, range_x, ticks_x, title_x) = self._chart_specs()
+        if static:
+            for rect, yrange, yticks, title in self._chart_specs():
+                self._chart_frame(rect, yrange, yticks, title)
+            return
         t_now = self.twin.t
-        t0 = max(0.0, t_now - STRIP_SECONDS) if t_now > STRIP_SECONDS else 0.0
+        t0 = t_now - STRIP_SECONDS if t_now > STRIP_SECONDS else 0.0
         data = self.strip.since(t0)
         ghost = self.ghost.window(t0, t_now + 1e-9) if self.ghost is not None else None
-        xmax = self.twin.params.track.half_length
-        self._chart(self.layout.chart_theta, t0, data[:, 0], np.degrees(wrap_angle(data[:, 1])),
-                    (-180.0, 180.0), (-180, -90, 0, 90, 180), "theta [deg] (0 hanging, +-180 upright)",
-                    THETA_LINE, None if ghost is None else (ghost[0], np.degrees(wrap_angle(ghost[2]))), wraps=True)
-        self._chart(self.layout.chart_x, t0, data[:, 0], 100 * data[:, 2], (-100 * xmax, 100 * xmax),
-                    (-100 * xmax, -50 * xmax, 0, 50 * xmax, 100 * xmax), "x [cm] (end stops at the limits)",
-                    X_LINE, None if ghost is None else (ghost[0], 100 * ghost[1]))
+        self._chart(rect_th, range_th, t0, data[:, 0], np.degrees(wrap_angle(data[:, 1])), THETA_LINE,
+                    None if ghost is None else (ghost[0], np.degrees(wrap_angle(ghost[2]))), wraps=True)
+        self._chart(rect_x, range_x, t0, data[:, 0], 100 * data[:, 2], X_LINE,
+                    None if ghost is None else (ghost[0], 100 * ghost[1]))
 
-    def _chart(self, rect, t0, t, y, yrange, yticks, title, colour, ghost=None, wraps=False) -> None:
+    @staticmethod
+    def _plot_area(rect):
+        x, yy, w, h = rect
+        return x + 64, x + w - 24, yy + 28, yy + h - 26  # left, right, top, bottom
+
+    def _chart_frame(self, rect, yrange, yticks, title) -> None:
         pg = self.pg
         self._panel(rect)
-        x, yy, w, h = rect
-        left, right = x + 64, x + w - 24
-        top, bottom = yy + 28, yy + h - 26
+        left, right, top, bottom = self._plot_area(rect)
+        lo, hi = yrange
+        for tick in yticks:
+            ty = bottom - (tick - lo) / (hi - lo) * (bottom - top)
+            pg.draw.line(self.surface, (228, 228, 224), (left, ty), (right, ty), 1)
+            self._text(f"{tick:g}", (left - 6, ty), MUTED, self.font_small, "midright")
+        pg.draw.rect(self.surface, BORDER, (left, top, right - left, bottom - top), 1)
+        self._text(title, (left, rect[1] + 10), TEXT, self.font_small)
+        self._text("t [s]", (right, rect[1] + 10), MUTED, self.font_small, "topright")
+
+    def _chart(self, rect, yrange, t0, t, y, colour, ghost=None, wraps=False) -> None:
+        pg = self.pg
+        left, right, top, bottom = self._plot_area(rect)
         lo, hi = yrange
 
         def px(tv):
             return left + (np.asarray(tv) - t0) / STRIP_SECONDS * (right - left)
 
         def py(v):
-            return bottom - (np.asarray(v) - lo) / (hi - lo) * (bottom - top)
+            return bottom - (np.clip(v, lo, hi) - lo) / (hi - lo) * (bottom - top)
 
-        for tick in yticks:
-            ty = float(py(tick))
-            pg.draw.line(self.surface, (228, 228, 224), (left, ty), (right, ty), 1)
-            self._text(f"{tick:g}", (left - 6, ty), MUTED, self.font_small, "midright")
-        for k in range(int(STRIP_SECONDS) + 1):
-            tx = left + k / STRIP_SECONDS * (right - left)
-            pg.draw.line(self.surface, (236, 236, 232), (tx, top), (tx, bottom), 1)
-            self._text(f"{t0 + k:g}", (tx, bottom + 4), MUTED, self.font_small, "midtop")
-        pg.draw.rect(self.surface, BORDER, (left, top, right - left, bottom - top), 1)
-        self._text(title, (left, yy + 10), TEXT, self.font_small)
-        self._text("t [s]", (right, yy + 10), MUTED, self.font_small, "topright")
+        # whole seconds scroll with the time axis
+        for sec in range(math.ceil(t0 - 1e-9), math.floor(t0 + STRIP_SECONDS + 1e-9) + 1):
+            tx = float(px(sec))
+            pg.draw.line(self.surface, (232, 232, 228), (tx, top + 1), (tx, bottom - 1), 1)
+            self._text(f"{sec:d}", (tx, bottom + 4), MUTED, self.font_small, "midtop")
         if ghost is not None and len(ghost[0]) > 1:
-            self._polyline(px(ghost[0]), py(np.clip(ghost[1], lo, hi)), GHOST, wraps, bottom - top)
+            self._polyline(px(ghost[0]), py(ghost[1]), GHOST, wraps, bottom - top)
         if len(t) > 1:
-            self._polyline(px(t), py(np.clip(y, lo, hi)), colour, wraps, bottom - top)
+            self._polyline(px(t), py(y), colour, wraps, bottom - top)
 
     def _polyline(self, xs, ys, colour, wraps, jump) -> None:
         # a wrapped angle jumps by 360 deg: break the line there instead of drawing across
