@@ -307,3 +307,20 @@ def test_no_display_says_what_to_do(tmp_path):
     assert res.returncode == 2
     assert "no display" in res.stderr and "--headless" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_pause_holds_the_sim_time_and_changes_nothing_else():
+    x0 = [0.0, 0.0, 0.7, 0.0, 0.0]
+    twin = LiveTwin(PARAMS, x0)
+    times = {}
+
+    def on_frame(viewer):
+        post_at({10: ["p"], 25: ["p"]})(viewer)
+        times[viewer.stats.frames] = (viewer.twin.t, viewer.paused)
+
+    summary = run(twin, duration=0.5, scripted=[(0.1, "d")], on_frame=on_frame)
+    paused = [t for t, p in times.values() if p]
+    assert len(paused) == 15 and len(set(paused)) == 1  # 15 frames drawn, the sim stood still
+    assert summary.frames == 30 + 15
+    ref = simulate(PARAMS, x0, from_pulses([(0.1, -100)]), duration=0.5)
+    np.testing.assert_array_equal(summary.final_state, ref.states[-1])

@@ -9,9 +9,10 @@ from __future__ import annotations
 import math
 import os
 import sys
+from pathlib import Path
 
 from ..cli import add_param_options, params_from_args
-from ..errors import ScheduleError
+from ..errors import RecordingError, ScheduleError
 from .simulate import add_input_options, schedule_from_args
 
 NO_DISPLAY = (
@@ -72,6 +73,12 @@ def run(args) -> int:
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ScheduleError(f"--{name} {v}: must be a positive number")
     duration = args.duration if args.duration is not None else (10.0 if args.headless else None)
+    if args.screenshot:  # fail now, not after the run
+        shot = Path(args.screenshot)
+        if shot.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".tga"):
+            raise RecordingError(f"--screenshot {shot}: expected a .png (or .jpg, .bmp, .tga) file name")
+        if not shot.resolve().parent.is_dir():
+            raise RecordingError(f"--screenshot {shot}: the directory {shot.resolve().parent} does not exist")
     twin = LiveTwin(params, parse_state(args.init), dt=args.dt, method=args.method, idle=args.idle)
     ghost = None
     if args.replay:

@@ -693,7 +693,6 @@ def _loop(pg, viewer: Viewer, headless, fast, duration, scripted, fps, max_catch
     twin = viewer.twin
     dt = twin.dt
     frame_dt = 1.0 / fps
-    clock = pg.time.Clock()
     twin.warm_up()
     viewer.draw()
     wall_start = time.perf_counter()
@@ -703,6 +702,7 @@ def _loop(pg, viewer: Viewer, headless, fast, duration, scripted, fps, max_catch
     virtual = [0.0]
     clock_now = (lambda: virtual[0]) if fast else time.perf_counter
     anchor_wall, anchor_sim = clock_now(), twin.t
+    next_deadline = time.perf_counter() + frame_dt
     next_script = 0
     was_paused = False
     restarts = viewer.restarts
@@ -761,7 +761,14 @@ def _loop(pg, viewer: Viewer, headless, fast, duration, scripted, fps, max_catch
         if duration is not None and twin.t >= duration - 0.5 * dt:
             break
         if not fast:
-            clock.tick(fps)
+            # sleep to a deadline schedule (not "1/fps after the last frame"): an oversleep
+            # is made up by the next frame, so the average rate is fps on a busy machine
+            wait = next_deadline - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+                next_deadline += frame_dt
+            else:
+                next_deadline = time.perf_counter() + frame_dt  # behind: do not race to catch up
     wall = time.perf_counter() - wall_start
     st = viewer.stats
     frames = max(st.frames, 1)
