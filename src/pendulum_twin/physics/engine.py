@@ -55,54 +55,71 @@ EULER, RK4 = 0, 1
 _jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
 
+# The per-rig constants the equations use, computed once per step (or once per rig in
+# the batch kernels) from the packed parameter vector, so the hot path multiplies
+# instead of dividing.  A plain tuple; C_* name its slots.
+(C_MEQ, C_ML, C_JP, C_MGL, C_LIN, C_FC, C_CTH, C_TAUC, C_CD, C_KR, C_INVR, C_INVVS, C_VFULL,
+ C_IND, C_INVIND, C_R, C_XMAX, C_REST) = range(18)
+
+
 @_jit
-def terminal_voltage(u, p):
-    """Voltage across the motor terminals for command u [V] (nan: coasting)."""
-    vs = p[P_VS]
-    d = u / vs
+def constants(p):
+    """Derived constants of a parameter vector p (N_PARAMS,), as a tuple indexed by C_*."""
+    r = p[P_RP]
+    ml = p[P_MP] * p[P_L]
+    ind = p[P_IND]
+    return (p[P_M] + p[P_MP] + p[P_J] / (r * r),      # M_eq
+            ml,                                         # m l
+            p[P_I] + ml * p[P_L],                       # J_p
+            ml * p[P_G],                                # m g l
+            p[P_CX] + p[P_B] / (r * r),                 # cart + reflected motor viscous
+            p[P_FC], p[P_CTH], p[P_TAUC], p[P_CD],
+            p[P_K] / r,                                 # force per amp = back-EMF per m/s
+            1.0 / p[P_R],
+            1.0 / p[P_VS],
+            p[P_VS] - p[P_VD],                          # full drive voltage
+            ind, 1.0 / ind if ind > 0.0 else 0.0, p[P_R],
+            p[P_XMAX], p[P_REST])
+
+
+@_jit
+def _voltage_c(u, c):
+    d = u * c[C_INVVS]
     if d > 1.0:
         d = 1.0
     elif d < -1.0:
         d = -1.0
-    return d * (vs - p[P_VD])
+    return d * c[C_VFULL]
 
 
 @_jit
-def motor_current(xd, i_state, u, p):
-    """Armature current [A]: algebraic for L = 0, the state otherwise; 0 when coasting."""
+def _current_c(xd, i_state, u, c):
     if math.isnan(u):
         return 0.0
-    if p[P_IND] > 0.0:
+    if c[C_IND] > 0.0:
         return i_state
-    return (terminal_voltage(u, p) - p[P_K] * xd / p[P_RP]) / p[P_R]
+    return (_voltage_c(u, c) - c[C_KR] * xd) * c[C_INVR]
 
 
 @_jit
-def _rhs(xd, th, thd, i, p, sx, sth):
-    """Right-hand sides and mass matrix of the two equations of motion.
+def _rhs_c(xd, th, thd, i, c, sx, sth):
+    """Mass matrix (a11, a12, a22) and right-hand sides (b1, b2) of MODEL.md's equations.
 
     sx, sth: dry-friction signs (0 for a stuck body: its dry term is left out here).
     """
-    m, l = p[P_MP], p[P_L]
-    r = p[P_RP]
-    s, c = math.sin(th), math.cos(th)
-    ml = m * l
-    a11 = p[P_M] + m + p[P_J] / (r * r)
-    a12 = ml * c
-    a22 = p[P_I] + ml * l
-    f_motor = p[P_K] * i / r
-    b1 = f_motor - (p[P_CX] + p[P_B] / (r * r)) * xd - p[P_FC] * sx + ml * s * thd * thd
-    b2 = -ml * p[P_G] * s - p[P_CTH] * thd - p[P_CD] * thd * abs(thd) - p[P_TAUC] * sth
-    return a11, a12, a22, b1, b2
+    s, co = math.sin(th), math.cos(th)
+    ml = c[C_ML]
+    b1 = c[C_KR] * i - c[C_LIN] * xd - c[C_FC] * sx + ml * s * thd * thd
+    b2 = -c[C_MGL] * s - c[C_CTH] * thd - c[C_CD] * thd * abs(thd) - c[C_TAUC] * sth
+    return c[C_MEQ], ml * co, c[C_JP], b1, b2
 
 
 @_jit
-def accelerations(xd, th, thd, i, p, sx, sth):
-    """(x_ddot, theta_ddot) for friction modes sx, sth in {-1, 0 (stuck), +1}."""
-    a11, a12, a22, b1, b2 = _rhs(xd, th, thd, i, p, sx, sth)
+def _accel_c(xd, th, thd, i, c, sx, sth):
+    a11, a12, a22, b1, b2 = _rhs_c(xd, th, thd, i, c, sx, sth)
     if sx != 0 and sth != 0:
-        det = a11 * a22 - a12 * a12
-        return (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
+        inv_det = 1.0 / (a11 * a22 - a12 * a12)  # > 0 always (MODEL.md)
+        return (a22 * b1 - a12 * b2) * inv_det, (a11 * b2 - a12 * b1) * inv_det
     if sx == 0 and sth != 0:
         return 0.0, b2 / a22
     if sth == 0 and sx != 0:
@@ -116,28 +133,23 @@ def _sign(v):
 
 
 @_jit
-def friction_modes(xd, th, thd, i, p):
-    """Dry-friction modes for the next step: sign of sliding, or 0 for stuck.
-
-    A body with dry friction and zero velocity stays stuck while the force needed to hold
-    it is within the dry limit; otherwise it breaks away in the direction of that force.
-    """
-    sx = 1 if p[P_FC] == 0.0 else _sign(xd)
-    sth = 1 if p[P_TAUC] == 0.0 else _sign(thd)
+def _modes_c(xd, th, thd, i, c):
+    sx = 1 if c[C_FC] == 0.0 else _sign(xd)
+    sth = 1 if c[C_TAUC] == 0.0 else _sign(thd)
     for _ in range(3):
         if sx != 0 and sth != 0:
             break
-        xdd, thdd = accelerations(xd, th, thd, i, p, sx, sth)
-        a11, a12, a22, b1, b2 = _rhs(xd, th, thd, i, p, 0, 0)
+        xdd, thdd = _accel_c(xd, th, thd, i, c, sx, sth)
+        a11, a12, a22, b1, b2 = _rhs_c(xd, th, thd, i, c, 0, 0)
         changed = False
         if sx == 0:
             need = b1 - a12 * thdd  # force the dry friction must supply to hold the cart
-            if abs(need) > p[P_FC]:
+            if abs(need) > c[C_FC]:
                 sx = _sign(need)
                 changed = True
         if sth == 0:
             need = b2 - a12 * xdd  # torque the dry friction must supply to hold the rod
-            if abs(need) > p[P_TAUC]:
+            if abs(need) > c[C_TAUC]:
                 sth = _sign(need)
                 changed = True
         if not changed:
@@ -146,34 +158,33 @@ def friction_modes(xd, th, thd, i, p):
 
 
 @_jit
-def derivatives(x, xd, th, thd, i, u, p, sx, sth):
-    """Time derivatives of the state for command u and fixed friction modes."""
-    cur = motor_current(xd, i, u, p)
-    xdd, thdd = accelerations(xd, th, thd, cur, p, sx, sth)
+def _deriv_c(x, xd, th, thd, i, u, c, sx, sth):
+    cur = _current_c(xd, i, u, c)
+    xdd, thdd = _accel_c(xd, th, thd, cur, c, sx, sth)
     di = 0.0
-    if p[P_IND] > 0.0 and not math.isnan(u):
-        di = (terminal_voltage(u, p) - p[P_R] * i - p[P_K] * xd / p[P_RP]) / p[P_IND]
+    if c[C_IND] > 0.0 and not math.isnan(u):
+        di = (_voltage_c(u, c) - c[C_R] * i - c[C_KR] * xd) * c[C_INVIND]
     return xd, xdd, thd, thdd, di
 
 
 @_jit
-def _integrate(x, xd, th, thd, i, u, p, dt, method, sx, sth):
+def _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth):
     """One step of the chosen method with the friction modes held fixed."""
     if method == EULER:
         # semi-implicit (symplectic) Euler, the Lab-1 scheme: velocities first, then
         # positions with the new velocities
-        _, xdd, _, thdd, di = derivatives(x, xd, th, thd, i, u, p, sx, sth)
+        _, xdd, _, thdd, di = _deriv_c(x, xd, th, thd, i, u, c, sx, sth)
         nxd = xd + dt * xdd
         nthd = thd + dt * thdd
         return x + dt * nxd, nxd, th + dt * nthd, nthd, i + dt * di
-    k1x, k1xd, k1th, k1thd, k1i = derivatives(x, xd, th, thd, i, u, p, sx, sth)
+    k1x, k1xd, k1th, k1thd, k1i = _deriv_c(x, xd, th, thd, i, u, c, sx, sth)
     h = 0.5 * dt
-    k2x, k2xd, k2th, k2thd, k2i = derivatives(x + h * k1x, xd + h * k1xd, th + h * k1th,
-                                              thd + h * k1thd, i + h * k1i, u, p, sx, sth)
-    k3x, k3xd, k3th, k3thd, k3i = derivatives(x + h * k2x, xd + h * k2xd, th + h * k2th,
-                                              thd + h * k2thd, i + h * k2i, u, p, sx, sth)
-    k4x, k4xd, k4th, k4thd, k4i = derivatives(x + dt * k3x, xd + dt * k3xd, th + dt * k3th,
-                                              thd + dt * k3thd, i + dt * k3i, u, p, sx, sth)
+    k2x, k2xd, k2th, k2thd, k2i = _deriv_c(x + h * k1x, xd + h * k1xd, th + h * k1th,
+                                           thd + h * k1thd, i + h * k1i, u, c, sx, sth)
+    k3x, k3xd, k3th, k3thd, k3i = _deriv_c(x + h * k2x, xd + h * k2xd, th + h * k2th,
+                                           thd + h * k2thd, i + h * k2i, u, c, sx, sth)
+    k4x, k4xd, k4th, k4thd, k4i = _deriv_c(x + dt * k3x, xd + dt * k3xd, th + dt * k3th,
+                                           thd + dt * k3thd, i + dt * k3i, u, c, sx, sth)
     w = dt / 6.0
     return (x + w * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
             xd + w * (k1xd + 2.0 * k2xd + 2.0 * k3xd + k4xd),
@@ -191,55 +202,102 @@ def _crossing_fraction(v0, v1, s, dry):
 
 
 @_jit
-def _stop_body(xd, th, thd, p, cart):
+def _stop_body(xd, th, thd, c, cart):
     """Bring one body exactly to rest with a plastic impulse on its own coordinate.
 
     The other velocity changes through the mass matrix so that the impulse acts on that
     body alone; a plastic impulse never adds kinetic energy.
     """
-    a11, a12, a22, _, _ = _rhs(xd, th, thd, 0.0, p, 1, 1)
+    a12 = c[C_ML] * math.cos(th)
     if cart:
-        return 0.0, thd + a12 / a22 * xd
-    return xd + a12 / a11 * thd, 0.0
+        return 0.0, thd + a12 / c[C_JP] * xd
+    return xd + a12 / c[C_MEQ] * thd, 0.0
+
+
+@_jit
+def step_c(x, xd, th, thd, i, u, c, dt, method):
+    """:func:`step` with the constants of :func:`constants` precomputed (the hot path)."""
+    if math.isnan(u) and c[C_IND] > 0.0:
+        i = 0.0
+    sx, sth = _modes_c(xd, th, thd, _current_c(xd, i, u, c), c)
+    nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth)
+    # a sliding body whose velocity changed sign came to rest inside the step: integrate
+    # up to the (linearly located) instant, stop it, then finish the step in the new modes
+    fx = _crossing_fraction(xd, nxd, sx, c[C_FC])
+    fth = _crossing_fraction(thd, nthd, sth, c[C_TAUC])
+    if fx <= 1.0 or fth <= 1.0:
+        cart = fx <= fth
+        frac = fx if cart else fth
+        nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, frac * dt, method, sx, sth)
+        nxd, nthd = _stop_body(nxd, nth, nthd, c, cart)
+        sx, sth = _modes_c(nxd, nth, nthd, _current_c(nxd, ni, u, c), c)
+        nx, nxd, nth, nthd, ni = _integrate(nx, nxd, nth, nthd, ni, u, c, (1.0 - frac) * dt, method, sx, sth)
+        # a second stop in the remainder is resolved to the step's end
+        if _crossing_fraction(0.0, nxd, sx, c[C_FC]) <= 1.0 and sx != 0:
+            nxd, nthd = _stop_body(nxd, nth, nthd, c, True)
+        if _crossing_fraction(0.0, nthd, sth, c[C_TAUC]) <= 1.0 and sth != 0:
+            nxd, nthd = _stop_body(nxd, nth, nthd, c, False)
+    # end stops: put the cart on the stop, impact impulse on the cart
+    xmax = c[C_XMAX]
+    if nx > xmax or nx < -xmax:
+        nx = xmax if nx > 0.0 else -xmax
+        if nxd * nx > 0.0:  # moving into the stop
+            dxd = -(1.0 + c[C_REST]) * nxd
+            nthd -= c[C_ML] * math.cos(nth) / c[C_JP] * dxd
+            nxd += dxd
+    if c[C_IND] == 0.0:
+        ni = _current_c(nxd, 0.0, u, c)
+    elif math.isnan(u):
+        ni = 0.0
+    return nx, nxd, nth, nthd, ni
+
+
+# -- the same functions on the packed parameter vector (the public interface) ---------
+
+@_jit
+def terminal_voltage(u, p):
+    """Voltage across the motor terminals [V] for command u [V] (u must not be nan)."""
+    return _voltage_c(u, constants(p))
+
+
+@_jit
+def motor_current(xd, i_state, u, p):
+    """Armature current [A]: algebraic for L = 0, the state otherwise; 0 when coasting."""
+    return _current_c(xd, i_state, u, constants(p))
+
+
+@_jit
+def _rhs(xd, th, thd, i, p, sx, sth):
+    """(a11, a12, a22, b1, b2): mass matrix and right-hand sides for friction signs sx, sth."""
+    return _rhs_c(xd, th, thd, i, constants(p), sx, sth)
+
+
+@_jit
+def accelerations(xd, th, thd, i, p, sx, sth):
+    """(x_ddot, theta_ddot) for current i and friction modes sx, sth in {-1, 0 (stuck), +1}."""
+    return _accel_c(xd, th, thd, i, constants(p), sx, sth)
+
+
+@_jit
+def friction_modes(xd, th, thd, i, p):
+    """Dry-friction modes for the next step: sign of sliding, or 0 for stuck.
+
+    A body with dry friction and zero velocity stays stuck while the force needed to hold
+    it is within the dry limit; otherwise it breaks away in the direction of that force.
+    """
+    return _modes_c(xd, th, thd, i, constants(p))
+
+
+@_jit
+def derivatives(x, xd, th, thd, i, u, p, sx, sth):
+    """Time derivatives of the state for command u and fixed friction modes."""
+    return _deriv_c(x, xd, th, thd, i, u, constants(p), sx, sth)
 
 
 @_jit
 def step(x, xd, th, thd, i, u, p, dt, method):
     """Advance one physics step of length dt [s] with command u; returns the new state."""
-    if math.isnan(u) and p[P_IND] > 0.0:
-        i = 0.0
-    sx, sth = friction_modes(xd, th, thd, motor_current(xd, i, u, p), p)
-    nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, p, dt, method, sx, sth)
-    # a sliding body whose velocity changed sign came to rest inside the step: integrate
-    # up to the (linearly located) instant, stop it, then finish the step in the new modes
-    fx = _crossing_fraction(xd, nxd, sx, p[P_FC])
-    fth = _crossing_fraction(thd, nthd, sth, p[P_TAUC])
-    if fx <= 1.0 or fth <= 1.0:
-        cart = fx <= fth
-        frac = fx if cart else fth
-        nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, p, frac * dt, method, sx, sth)
-        nxd, nthd = _stop_body(nxd, nth, nthd, p, cart)
-        sx, sth = friction_modes(nxd, nth, nthd, motor_current(nxd, ni, u, p), p)
-        nx, nxd, nth, nthd, ni = _integrate(nx, nxd, nth, nthd, ni, u, p, (1.0 - frac) * dt, method, sx, sth)
-        # a second stop in the remainder is resolved to the step's end
-        if _crossing_fraction(0.0, nxd, sx, p[P_FC]) <= 1.0 and sx != 0:
-            nxd, nthd = _stop_body(nxd, nth, nthd, p, True)
-        if _crossing_fraction(0.0, nthd, sth, p[P_TAUC]) <= 1.0 and sth != 0:
-            nxd, nthd = _stop_body(nxd, nth, nthd, p, False)
-    # end stops: put the cart on the stop, impact impulse on the cart
-    xmax = p[P_XMAX]
-    if nx > xmax or nx < -xmax:
-        nx = xmax if nx > 0.0 else -xmax
-        if nxd * nx > 0.0:  # moving into the stop
-            dxd = -(1.0 + p[P_REST]) * nxd
-            a11, a12, a22, _, _ = _rhs(nxd, nth, nthd, 0.0, p, 1, 1)
-            nxd += dxd
-            nthd -= a12 / a22 * dxd
-    if p[P_IND] == 0.0:
-        ni = motor_current(nxd, 0.0, u, p)
-    elif math.isnan(u):
-        ni = 0.0
-    return nx, nxd, nth, nthd, ni
+    return step_c(x, xd, th, thd, i, u, constants(p), dt, method)
 
 
 @_jit
@@ -256,12 +314,13 @@ def rollout_one(p, s0, u, substeps, dt, method, out):
     command boundary.  Returns the index of the first command period that turned
     non-finite (the rows from there on are nan), or -1.
     """
+    c = constants(p)
     x, xd, th, thd, i = s0[0], s0[1], s0[2], s0[3], s0[4]
     out[0, 0], out[0, 1], out[0, 2], out[0, 3], out[0, 4] = x, xd, th, thd, i
     for k in range(u.shape[0]):
         uk = u[k]
         for _ in range(substeps):
-            x, xd, th, thd, i = step(x, xd, th, thd, i, uk, p, dt, method)
+            x, xd, th, thd, i = step_c(x, xd, th, thd, i, uk, c, dt, method)
         if not _finite(x, xd, th, thd, i):
             out[k + 1:, :] = np.nan
             return k
@@ -288,32 +347,36 @@ def advance_batch(p, s, u, substeps, dt, method):
     environments and the searches, where only the end state of each period matters.
     """
     for n in nb.prange(p.shape[0]):
-        pn = p[n]
+        c = constants(p[n])
         x, xd, th, thd, i = s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4]
         for k in range(u.shape[1]):
             uk = u[n, k]
             for _ in range(substeps):
-                x, xd, th, thd, i = step(x, xd, th, thd, i, uk, pn, dt, method)
+                x, xd, th, thd, i = step_c(x, xd, th, thd, i, uk, c, dt, method)
         s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4] = x, xd, th, thd, i
+
+
+@_jit
+def _energy_c(xd, th, thd, c):
+    co = math.cos(th)
+    return 0.5 * c[C_MEQ] * xd * xd + c[C_ML] * co * xd * thd + 0.5 * c[C_JP] * thd * thd - c[C_MGL] * co
 
 
 @_jit
 def energy_of(xd, th, thd, p):
     """Mechanical energy of MODEL.md [J] (kinetic incl. the motor rotor, plus potential)."""
-    m, l = p[P_MP], p[P_L]
-    r = p[P_RP]
-    meq = p[P_M] + m + p[P_J] / (r * r)
-    jp = p[P_I] + m * l * l
-    c = math.cos(th)
-    return 0.5 * meq * xd * xd + m * l * c * xd * thd + 0.5 * jp * thd * thd - m * p[P_G] * l * c
+    return _energy_c(xd, th, thd, constants(p))
+
+
+@_jit
+def _momentum_c(xd, th, thd, c):
+    return c[C_MEQ] * xd + c[C_ML] * math.cos(th) * thd
 
 
 @_jit
 def momentum_of(xd, th, thd, p):
     """Horizontal momentum of MODEL.md [kg m/s], M_eq x_dot + m l cos(theta) theta_dot."""
-    m, l = p[P_MP], p[P_L]
-    r = p[P_RP]
-    return (p[P_M] + m + p[P_J] / (r * r)) * xd + m * l * math.cos(th) * thd
+    return _momentum_c(xd, th, thd, constants(p))
 
 
 @_jit
@@ -325,18 +388,19 @@ def outputs(states, u, p, out):
     theta_ddot [rad/s^2], energy [J], momentum [kg m/s].  The accelerations are those of
     the friction modes the next step would use.
     """
+    c = constants(p)
     for k in range(states.shape[0]):
         x, xd, th, thd, i = states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4]
         uk = u[k]
-        cur = motor_current(xd, i, uk, p)
-        sx, sth = friction_modes(xd, th, thd, cur, p)
-        xdd, thdd = accelerations(xd, th, thd, cur, p, sx, sth)
-        out[k, 0] = np.nan if math.isnan(uk) else terminal_voltage(uk, p)
+        cur = _current_c(xd, i, uk, c)
+        sx, sth = _modes_c(xd, th, thd, cur, c)
+        xdd, thdd = _accel_c(xd, th, thd, cur, c, sx, sth)
+        out[k, 0] = np.nan if math.isnan(uk) else _voltage_c(uk, c)
         out[k, 1] = cur
         out[k, 2] = xdd
         out[k, 3] = thdd
-        out[k, 4] = energy_of(xd, th, thd, p)
-        out[k, 5] = momentum_of(xd, th, thd, p)
+        out[k, 4] = _energy_c(xd, th, thd, c)
+        out[k, 5] = _momentum_c(xd, th, thd, c)
 
 
 @_jit

@@ -1,0 +1,134 @@
+"""Engine speed, side by side in one run: the compiled core against a numpy-vectorised RK4.
+
+    python benchmarks/bench_engine.py [--rigs 4096] [--steps 2000]
+
+Reports RK4 steps per second of the full model for (a) one long trajectory, 30 s at
+dt = 1 ms, (b) a batch of rigs with different parameters, against (c) a plain numpy
+RK4 of the same equations vectorised over the batch (the baseline the issue asks for;
+it leaves out the stick-slip logic, which only makes it faster), and (d) the compile
+time with a cold cache and the load time of a second process with the cache warm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from pendulum_twin import preset
+from pendulum_twin.physics import engine
+from pendulum_twin.physics.params import (P_B, P_CD, P_CTH, P_CX, P_G, P_I, P_J, P_K, P_L, P_M, P_MP,
+                                          P_R, P_RP, P_VD, P_VS, stack)
+
+
+def numpy_rk4(p, s, u, steps, dt):
+    """Baseline: the same smooth equations (reduced motor, viscous friction), numpy over the batch."""
+    P = {k: p[:, k] for k in (P_M, P_CX, P_MP, P_L, P_I, P_CTH, P_CD, P_K, P_R, P_J, P_B, P_VS, P_VD, P_RP, P_G)}
+    r = P[P_RP]
+    ml = P[P_MP] * P[P_L]
+    a11 = P[P_M] + P[P_MP] + P[P_J] / r ** 2
+    a22 = P[P_I] + ml * P[P_L]
+    v = np.clip(u / P[P_VS], -1, 1) * (P[P_VS] - P[P_VD])
+
+    def f(y):
+        x, xd, th, thd = y
+        sn, cs = np.sin(th), np.cos(th)
+        i = (v - P[P_K] * xd / r) / P[P_R]
+        b1 = P[P_K] * i / r - (P[P_CX] + P[P_B] / r ** 2) * xd + ml * sn * thd ** 2
+        b2 = -ml * P[P_G] * sn - P[P_CTH] * thd - P[P_CD] * thd * np.abs(thd)
+        a12 = ml * cs
+        det = a11 * a22 - a12 ** 2
+        return np.stack([xd, (a22 * b1 - a12 * b2) / det, thd, (a11 * b2 - a12 * b1) / det])
+
+    y = s[:, :4].T.copy()
+    for _ in range(steps):
+        k1 = f(y)
+        k2 = f(y + 0.5 * dt * k1)
+        k3 = f(y + 0.5 * dt * k2)
+        k4 = f(y + dt * k3)
+        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y.T
+
+
+def best_of(fn, repeat=3):
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def compile_times() -> tuple[float, float]:
+    """(cold, warm) seconds for import + first rollout in a fresh process."""
+    code = ("import time; t0 = time.perf_counter(); import numpy as np; "
+            "from pendulum_twin import preset, simulate; "
+            "simulate(preset('lab1'), [0, 0, 1, 0, 0], None, duration=0.01); "
+            "from pendulum_twin.sim.rollout import simulate_batch; "
+            "simulate_batch(preset('lab1'), [0, 0, 1, 0, 0], np.zeros((2, 3)), record=False); "
+            "print(time.perf_counter() - t0)")
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        run = lambda: float(subprocess.check_output([sys.executable, "-c", code], env=env).decode().split()[-1])
+        return run(), run()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rigs", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=2000)
+    args = ap.parse_args()
+    dt = 1e-3
+    base = preset("lab1").replace({"drive.pulley_radius": 0.01, "track.half_length": 100.0})
+    rng = np.random.default_rng(1)
+    n = args.rigs
+    sets = [base.replace({"pendulum.length": 0.3 + 0.1 * rng.random(),
+                          "cart.viscous": 0.05 + 0.1 * rng.random(),
+                          "motor.resistance": 6 + 4 * rng.random()}) for _ in range(n)]
+    p = stack(sets)
+    s0 = np.zeros((n, 5))
+    s0[:, 2] = rng.uniform(-1, 1, n)
+    u = np.full((n, 1), 6.0)
+
+    cold, warm = compile_times()
+
+    # (a) one long trajectory: 30 s at 1 ms, recorded every step
+    n_long = 30000
+    out = np.empty((n_long + 1, 5))
+    u_long = np.full(n_long, 6.0)
+    engine.rollout_one(p[0], s0[0], u_long, 1, dt, engine.RK4, out)  # compiled already; warm call
+    t_long = best_of(lambda: engine.rollout_one(p[0], s0[0], u_long, 1, dt, engine.RK4, out), 5)
+
+    # (b) the batch through the compiled engine
+    s = s0.copy()
+    engine.advance_batch(p, s, u, 1, dt, engine.RK4)
+    t_batch = best_of(lambda: engine.advance_batch(p, s0.copy(), u, args.steps, dt, engine.RK4))
+
+    # (c) the numpy baseline on the same batch (fewer steps: it is slow), and agreement
+    np_steps = max(50, args.steps // 10)
+    t_np = best_of(lambda: numpy_rk4(p, s0, u[:, 0], np_steps, dt), 2)
+    s_nb = s0.copy()
+    engine.advance_batch(p, s_nb, u, np_steps, dt, engine.RK4)
+    agree = np.max(np.abs(numpy_rk4(p, s0, u[:, 0], np_steps, dt) - s_nb[:, :4]))
+
+    rate_batch = n * args.steps / t_batch
+    rate_np = n * np_steps / t_np
+    print(f"threads: {engine.nb.get_num_threads()}  rigs: {n}  dt: {dt} s")
+    print(f"{'what':44s} {'value':>14s}")
+    print(f"{'single trajectory 30 s @ 1 ms (30000 steps)':44s} {t_long * 1e3:11.2f} ms  "
+          f"({n_long / t_long / 1e6:.2f} M steps/s)")
+    print(f"{'batch, compiled engine':44s} {rate_batch / 1e6:11.2f} M RK4 steps/s")
+    print(f"{'batch, numpy-vectorised RK4':44s} {rate_np / 1e6:11.2f} M RK4 steps/s")
+    print(f"{'speed-up over numpy':44s} {rate_batch / rate_np:11.1f} x")
+    print(f"{'max |numpy - engine| after ' + str(np_steps) + ' steps':44s} {agree:14.2e}")
+    print(f"{'compile (cold cache, fresh process)':44s} {cold:11.2f} s")
+    print(f"{'second process (cache warm)':44s} {warm:11.2f} s")
+
+
+if __name__ == "__main__":
+    main()
