@@ -54,20 +54,29 @@ def display_problem() -> str | None:
     return None
 
 
-def scripted_presses(sched) -> list[tuple[float, str]]:
-    """(start time [s], key) of every pulse of a schedule built from --keys/--actions/--sequence."""
-    from ..sim.schedule import key_for_pulse
-    if sched.times and not sched.pulses:
+def scripted_presses(args) -> list[tuple[float, str]]:
+    """(press time [s], key) of --keys / --actions / --sequence, as typed (validated by the
+    schedule parsers first); presses that overlap a pulse queue in the twin, as on the rig."""
+    import json
+    sched = schedule_from_args(args)  # validates every token, with its error messages
+    if args.voltage:
         raise ScheduleError("play sends pulses as the rig's keys do; --voltage schedules are for "
                             "'pendulum-twin simulate' (use --keys, --actions or --sequence)")
-    return [(t, key_for_pulse(ms)) for t, ms in sched.pulses]
+    if args.keys:
+        return [(float(t), key) for t, _, key in (tok.strip().rpartition(":") for tok in args.keys.split(","))]
+    if args.actions:
+        return [(n * args.action_period, tok.strip()) for n, tok in enumerate(args.actions.split(","))]
+    if args.sequence:
+        return [(float(t), str(k)) for t, k in json.loads(Path(args.sequence).read_text())["keys"]]
+    assert not sched.times
+    return []
 
 
 def run(args) -> int:
     from ..sim.live import LiveTwin
     from ..sim.rollout import parse_state
     params = params_from_args(args)
-    scripted = scripted_presses(schedule_from_args(args))
+    scripted = scripted_presses(args)
     for name in ("fps", "duration"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
