@@ -324,3 +324,16 @@ def test_pause_holds_the_sim_time_and_changes_nothing_else():
     assert summary.frames == 30 + 15
     ref = simulate(PARAMS, x0, from_pulses([(0.1, -100)]), duration=0.5)
     np.testing.assert_array_equal(summary.final_state, ref.states[-1])
+
+
+def test_queued_presses_and_no_action_mark_the_action_column():
+    twin = LiveTwin(PARAMS)
+    twin.press_key("a", 0.0)      # drives 0 .. 0.2 s
+    twin.press_key("l", 0.05)     # waits: 0.2 .. 0.35 s
+    twin.press_action(0, 0.1)     # "no action" at 0.1 s, while 'l' still waits
+    assert [p.start for p in twin.presses] == [0.0, 0.2, 0.1]
+    actions = np.concatenate([twin.advance(n).actions for n in (150, 17, 17, 100)])
+    np.testing.assert_array_equal(np.flatnonzero(actions >= 0), [0, 100, 200])
+    np.testing.assert_array_equal(actions[[0, 100, 200]], [4, 0, 7])
+    ref = simulate(PARAMS, None, from_pulses([(0.0, -200), (0.05, 150)]), duration=0.284)
+    np.testing.assert_array_equal(twin.state, ref.states[-1])

@@ -133,14 +133,18 @@ class LiveTwin:
         """(the press whose pulse is driving now or None, its remaining time [s], pulses queued)."""
         t = self.t
         active, remaining, queued = None, 0.0, 0
-        for pr in self.presses:
+        # pulse starts never decrease (presses queue), so scan back from the newest only
+        # as far as the pulse driving now: a long session does not slow the frames down
+        for pr in reversed(self.presses):
             if pr.ms == 0:
                 continue
             end = pr.start + abs(pr.ms) / 1000.0
-            if pr.start <= t < end:
-                active, remaining = pr, end - t
-            elif pr.start > t:
+            if pr.start > t:
                 queued += 1
+            else:
+                if t < end:
+                    active, remaining = pr, end - t
+                break
         return active, remaining, queued
 
     def signals(self) -> dict[str, float]:
@@ -207,10 +211,14 @@ class LiveTwin:
             raise SimulationError(f"the live twin turned non-finite after t = {t[bad]:.6g} s "
                                   f"(last finite state: {s}); a smaller --dt usually cures it")
         actions = np.full(n, -1, dtype=np.int64)
-        for pr in self.presses:
+        for pr in reversed(self.presses):  # the newest first; stop before this block
             # step j's command is sampled at its midpoint: the step a pulse starts in
             j = math.floor(pr.start / self.dt + 0.5) - k0
-            if 0 <= j < n:
+            if j < 0:
+                if pr.ms == 0:  # a "no action" starts at once, maybe before a queued pulse
+                    continue
+                break
+            if j < n:
                 actions[j] = pr.action
         self.state = out[-1].copy()
         self.step_index = k0 + n
