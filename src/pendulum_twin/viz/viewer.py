@@ -196,6 +196,15 @@ class Viewer:
         self.twin = twin
         self.surface = surface
         self.ghost = ghost
+        self._ghost_strip = None
+        if ghost is not None:
+            # the charts need no more than STRIP_RATE samples per second of the recording
+            rel = ghost.t - ghost.t[0]
+            step = float(np.median(np.diff(rel))) if len(rel) > 1 else 1.0
+            k = max(1, int(1.0 / (STRIP_RATE * step)))
+            idx = np.unique(np.append(np.arange(0, len(rel), k), len(rel) - 1))
+            self._ghost_strip = Strip(len(idx))
+            self._ghost_strip.extend(np.column_stack([rel[idx], ghost.theta[idx], ghost.x[idx]]))
         self.layout = Layout(surface.get_size())
         self.world = WorldToScreen(twin.params, self.layout.scene)
         self.font = pg.font.Font(None, 22)
@@ -553,7 +562,11 @@ class Viewer:
         t_now = self.twin.t
         t0 = t_now - STRIP_SECONDS if t_now > STRIP_SECONDS else 0.0
         data = self.strip.since(t0)
-        ghost = self.ghost.window(t0, t_now + 1e-9) if self.ghost is not None else None
+        ghost = None
+        if self._ghost_strip is not None:
+            g = self._ghost_strip.since(t0)
+            g = g[:np.searchsorted(g[:, 0], t_now, side="right")]
+            ghost = (g[:, 0], g[:, 2], g[:, 1])  # t, x, theta
         self._chart(rect_th, range_th, t0, data[:, 0], np.degrees(wrap_angle(data[:, 1])), THETA_LINE,
                     None if ghost is None else (ghost[0], np.degrees(wrap_angle(ghost[2]))), wraps=True)
         self._chart(rect_x, range_x, t0, data[:, 0], 100 * data[:, 2], X_LINE,
