@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import RecordingError, require
 from ..physics.params import Params
-from ..sim.live import ACTION_OF_PULSE, CsvRecorder, LiveTwin, numbered_path
+from ..sim.live import CsvRecorder, LiveTwin, numbered_path
 from ..sim.replay import ReplayTrack
 from ..sim.schedule import ACTION_PULSES, KEY_PULSES
 
@@ -651,8 +651,8 @@ class PlaySummary:
 
 
 def use_dummy_video() -> None:
-    """Select SDL's dummy video driver (no window) unless the user chose a driver."""
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    """Select SDL's dummy video driver: headless means no window, whatever the environment."""
+    os.environ["SDL_VIDEODRIVER"] = "dummy"
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 
