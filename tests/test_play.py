@@ -337,3 +337,11 @@ def test_queued_presses_and_no_action_mark_the_action_column():
     np.testing.assert_array_equal(actions[[0, 100, 200]], [4, 0, 7])
     ref = simulate(PARAMS, None, from_pulses([(0.0, -200), (0.05, 150)]), duration=0.284)
     np.testing.assert_array_equal(twin.state, ref.states[-1])
+
+
+def test_the_window_path_runs_on_the_dummy_driver(tmp_path):
+    # headless=False: the loop flips a real display surface (SDL's dummy driver here)
+    twin = LiveTwin(PARAMS, [0.0, 0.0, 0.5, 0.0, 0.0])
+    summary = V.run_play(twin, headless=False, fast=True, duration=0.2, scripted=[(0.05, "j")],
+                         screenshot=tmp_path / "w.png")
+    assert summary.frames == 12 and summary.presses == 1 and (tmp_path / "w.png").stat().st_size > 10_000
