@@ -114,6 +114,29 @@ def _sign(v):
 
 
 @_jit
+def pendulum_acceleration(xdd, th, thd, p):
+    """theta_ddot [rad/s^2] when the cart's acceleration xdd [m/s^2] is given.
+
+    The second equation of motion alone, ``J_p thdd = -m l cos(theta) xdd - m g l
+    sin(theta) - tau_friction``: the Lab-1 document's Eq. (2)-(5) with MODEL.md's friction
+    (stiction included: a rod at rest stays put while the torque needed to hold it is
+    within the dry limit).  With the coupled solution's xdd it returns the coupled thdd.
+    Used by the Lab-1 kinematic mode, where the cart follows a prescribed profile.
+    """
+    _, a12, a22, _, b2 = _rhs(0.0, th, thd, 0.0, p, 0, 0)
+    need = b2 - a12 * xdd  # torque on the rod without its dry friction
+    tauc = p[P_TAUC]
+    if tauc > 0.0:
+        sth = _sign(thd)
+        if sth == 0:
+            if abs(need) <= tauc:
+                return 0.0
+            sth = _sign(need)
+        need -= tauc * sth
+    return need / a22
+
+
+@_jit
 def friction_modes(xd, th, thd, i, p):
     """Dry-friction modes for the next step: sign of sliding, or 0 for stuck.
 
