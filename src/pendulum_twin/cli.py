@@ -17,6 +17,7 @@ from .errors import PendulumTwinError
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
+    "validate": ("pendulum_twin.commands.validate", "check the twin against theory; write report.md and report.html"),
 }
 
 

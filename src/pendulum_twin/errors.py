@@ -25,6 +25,10 @@ class LinkError(PendulumTwinError, OSError):
     """The serial link to the rig failed (names the port and the reason)."""
 
 
+class OutputError(PendulumTwinError, OSError):
+    """An output path cannot be written (names the path and why, e.g. a file where a folder is needed)."""
+
+
 class MissingExtraError(PendulumTwinError, ImportError):
     """An optional dependency is missing; the message names the extra to install."""
 

@@ -1,0 +1,47 @@
+"""``pendulum-twin validate``: every check against theory -> DIR/report.md and report.html."""
+
+from __future__ import annotations
+
+import time
+
+from ..cli import add_param_options, params_from_args
+
+
+def add_arguments(parser) -> None:
+    add_param_options(parser)
+    parser.add_argument("--out", default="validation", metavar="DIR",
+                        help="folder for report.md, report.html and the figures (default ./validation)")
+    parser.add_argument("--quick", action="store_true",
+                        help="shorter runs, fewer step sizes, no Lab-1 Table 1 (for CI)")
+
+
+def run(args) -> int:
+    from .. import validation as v
+    out = v.prepare_out_dir(args.out)  # a bad --out fails before any work
+    params = params_from_args(args) if (args.params or args.set or args.preset) else v.preset("lab1")
+    t0 = time.perf_counter()
+    rows, figures = v.run_checks(params, quick=args.quick)
+    table1_rows, key_figures = None, {}
+    if not args.quick:
+        from ..lab import compare
+        from ..viz.figures import save_figures
+        import matplotlib.pyplot as plt
+        table1_rows = compare.table1(params)
+        for key, tr in compare.key_trajectories(params).items():
+            stem = "semicolon" if key == ";" else key
+            ms = dict(compare.KEYS)[key]
+            paths = save_figures(tr, out / f"lab1_key_{stem}.png", title=f"Refined model, key '{key}' ({ms} ms)")
+            fig = compare.figure_profiles(params, key, ms)
+            prof = out / f"lab1_key_{stem}_models.png"
+            fig.savefig(prof, dpi=100)
+            plt.close(fig)
+            key_figures[key] = [str(paths[1]), str(paths[0]), str(prof)]
+    note = (f"parameters: {'lab1 preset' if params == v.preset('lab1') else 'as given on the command line'}; "
+            f"{'--quick; ' if args.quick else ''}{time.perf_counter() - t0:.1f} s")
+    md, html = v.write_report(out, rows, figures, table1_rows, key_figures, note)
+    width = max(len(r.name) for r in rows)
+    for r in rows:
+        print(f"{'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  error {r.error:.2e}  tolerance {r.tolerance:g}")
+    failed = [r for r in rows if not r.passed]
+    print(f"{len(rows) - len(failed)} of {len(rows)} checks pass; wrote {md} and {html}")
+    return 1 if failed else 0
