@@ -383,9 +383,77 @@ def check_mirror(ctx: Context) -> list[Check]:
                   relative=False, note="max |state + mirrored state| over 2 s with pulses")]
 
 
+def check_quadratic_drag(ctx: Context) -> list[Check]:
+    """Quadratic air drag c_d thd |thd|, cart held, small swing: with theta = A sin(w t) a
+    period dissipates c_d A^3 w^3 int |cos|^3 = (8/3) c_d A^3 w^2 of E = 1/2 J_p w^2 A^2, so
+    1/A grows by (8/3) c_d / J_p per period."""
+    p = ctx.base.replace({**_NO_FRICTION, **_HELD, "pendulum.drag": 2e-3})
+    theory = 8.0 / 3.0 * p.pendulum.drag / p.J_p
+    n_periods = 6 if ctx.quick else 15
+    tr = ctx.sim(p, [0.0, 0.0, 0.05, 0.0], None, duration=(n_periods + 0.5) * p.small_swing_period,
+                 dt=1e-3, method="rk4", idle="coast")
+    _, yp = _maxima(tr.t, tr.theta)
+    slope = float(np.polyfit(np.arange(len(yp)), 1.0 / yp, 1)[0])
+    return [Check("friction", "quadratic drag: growth of 1/amplitude per period", theory, slope, 1e-2, "1/rad",
+                  note="(8/3) c_d / J_p, c_d = 2e-3 N m s^2; amplitude 0.05 rad")]
+
+
+def check_cart_dry(ctx: Context) -> list[Check]:
+    """Cart dry friction F_c alone (m = 0, coasting): constant deceleration F_c / M_eq, so a
+    cart launched at v0 stops after v0^2 M_eq / (2 F_c) and stays stopped; a motor force
+    below F_c does not start it."""
+    p = ctx.base.replace({**_NO_FRICTION, "pendulum.mass": 0.0, "cart.dry": 0.2, **_LONG_TRACK})
+    v0 = 0.5
+    tr = ctx.sim(p, [0.0, v0, 0.0, 0.0], None, duration=3.0, dt=1e-3, method="rk4", idle="coast")
+    rows = [Check("friction", "cart dry friction: stopping distance from 0.5 m/s", v0 * v0 * p.M_eq / (2 * 0.2),
+                  float(tr.x[-1]), 1e-4, "m", note="v0^2 M_eq / (2 F_c); the stop is resolved to one step")]
+    # k v / (R r) < F_c: the voltage that just fails to move the cart
+    v_hold = 0.95 * p.cart.dry * p.motor.resistance * p.drive.pulley_radius / p.motor.k
+    n = 1000
+    tr = ctx.sim(p, None, np.full(n, v_hold), duration=n * 1e-3, dt=1e-3, method="rk4")
+    rows.append(Check("friction", f"cart stiction: {v_hold:.3g} V (force 0.95 F_c) does not move it", 0.0,
+                      float(np.max(np.abs(tr.x))), 0.0, "m", relative=False, note="max |x| over 1 s"))
+    return rows
+
+
+def check_end_stops(ctx: Context) -> list[Check]:
+    """End stops: an elastic stop (e = 1) keeps the energy (the impulse does no work); with
+    restitution e the cart leaves at -e times its speed (pendulum hanging still)."""
+    p = ctx.base.replace({**_NO_FRICTION, "track.half_length": 0.1, "track.restitution": 1.0})
+    tr = ctx.sim(p, [0.0, 0.5, 0.3, 0.0], None, duration=2.0 if ctx.quick else 5.0, dt=1e-3, method="rk4",
+                 idle="coast")
+    hits = int(np.sum(np.diff(np.sign(tr.x_dot)) != 0))
+    e = tr.energy
+    rows = [Check("end stops", f"elastic end stops (e = 1, {hits} reversals): energy", 0.0,
+                  float(np.max(np.abs(e - e[0])) / abs(e[0] + p.pendulum.mass * p.world.g * p.pendulum.length)),
+                  1e-7, "", relative=False, note="max |E - E0| / kinetic energy")]
+    p = p.replace({"track.restitution": 0.5})
+    tr = ctx.sim(p, [0.0, 0.5, 0.0, 0.0], None, duration=0.5, dt=1e-3, method="rk4", idle="coast")
+    k = int(np.flatnonzero(np.diff(np.sign(tr.x_dot)) != 0)[0])
+    rows.append(Check("end stops", "restitution e = 0.5: speed after / speed before", -0.5,
+                      float(tr.x_dot[k + 1] / tr.x_dot[k]), 1e-9, "", note="cart speed just after / just before"))
+    return rows
+
+
+def check_inductance(ctx: Context) -> list[Check]:
+    """Motor inductance L, cart held, constant voltage: i = v / R (1 - exp(-t R / L))."""
+    p = ctx.base.replace({"motor.inductance": 1e-2, **_HELD})
+    dt, n, u = 1e-5, 20000, 6.0
+    tr = ctx.sim(p, None, np.full(n, u), duration=n * dt, dt=dt, method="rk4")
+    i = tr.states[:, 4]
+    i_ss = u * (p.drive.supply_voltage - p.drive.bridge_drop) / p.drive.supply_voltage / p.motor.resistance
+    target = (1.0 - math.exp(-1.0)) * i_ss
+    k = int(np.flatnonzero(i >= target)[0])
+    tau = float(tr.t[k - 1] + (target - i[k - 1]) * dt / (i[k] - i[k - 1]))
+    return [Check("motor", "current rise time constant, L = 10 mH, cart held", p.motor.inductance / p.motor.resistance,
+                  tau, 1e-4, "s", note="L / R; time to (1 - 1/e) of v / R"),
+            Check("motor", "steady current, L = 10 mH, cart held", i_ss, float(i[-1]), 1e-6, "A", note="v / R")]
+
+
 CHECKS: tuple[Callable[[Context], list[Check]], ...] = (
     check_conservation, check_periods, check_viscous_decay, check_dry_friction, check_cart_response,
-    check_convergence, check_braking, check_mirror,
+    check_convergence, check_braking, check_quadratic_drag, check_cart_dry, check_end_stops, check_inductance,
+    check_mirror,
 )
 
 
