@@ -324,16 +324,16 @@ class DigitalTwin:
 
     def _queue_profile(self, prof: MotorProfile) -> None:
         """Append a profile after what is queued (the firmware's queue), continuing the
-        velocity and angle of the queue's end, so the three lists stay in step."""
-        if self.future_motor_accelerations:
-            w0, phi0 = self.future_motor_velocities[-1], self.future_motor_positions[-1]
-        else:
-            w0, phi0 = 0.0, self.currentmotor_position
+        motor angle of the queue's end, so the three lists stay in step.
+
+        Every profile starts from rest, as in the Lab: a profile's end is where the Lab's
+        model stops the motor (the Eq. (15) listing ends near, not at, omega = 0).
+        """
+        phi0 = self.future_motor_positions[-1] if self.future_motor_positions else self.currentmotor_position
         # sample 0 (t = 0, all zero) is the press itself; step k of the queue ends at t = k delta_t
-        rest = prof.t[1:]
         self.future_motor_accelerations += list(prof.alpha[1:])
-        self.future_motor_velocities += list(w0 + prof.omega[1:])
-        self.future_motor_positions += list(phi0 + w0 * rest + prof.phi[1:])
+        self.future_motor_velocities += list(prof.omega[1:])
+        self.future_motor_positions += list(phi0 + prof.phi[1:])
 
     def check_prediction_lists(self) -> None:
         """Keep the three future lists the same length (the motor at rest when they end)."""
