@@ -112,3 +112,34 @@ def test_table1_numbers_for_one_key():
     assert lab["energy_error"] > 0.1
     # the bare-motor listing (T_q = 0) drives the cart an order of magnitude faster than the coupled core
     assert lab["peak_speed"] > 10 * refined["peak_speed"]
+
+
+def test_the_documents_eq1_sign_slip_is_caught(tmp_path):
+    """A deliberately wrong sign in a test-only copy of the core: the Lab document's Eq. (1)
+    centripetal term, - m l theta_dot^2 sin(theta), instead of MODEL.md's +."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pendulum_twin
+
+    src = Path(pendulum_twin.__file__).resolve().parent
+    copy = tmp_path / "src" / "pendulum_twin"
+    shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    engine_py = copy / "physics" / "engine.py"
+    text = engine_py.read_text()
+    right = "+ ml * s * thd * thd"
+    assert text.count(right) == 1
+    engine_py.write_text(text.replace(right, "- ml * s * thd * thd"))
+    env = dict(os.environ, PYTHONPATH=str(copy.parent))
+    out = subprocess.run([sys.executable, "-m", "pendulum_twin", "validate", "--quick", "--out", str(tmp_path / "r")],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 1, out.stderr
+    failed = [line for line in out.stdout.splitlines() if line.startswith("FAIL")]
+    assert any("momentum, rk4" in f for f in failed)
+    assert any("period, cart free, large swing" in f for f in failed)
+    assert any("braking (L = 0)" in f for f in failed)
+    # the held-cart and motor-only checks do not involve the term and still pass
+    assert not any("cart held" in f or "steady speed" in f for f in failed)
