@@ -309,7 +309,9 @@ def check_dry_friction(ctx: Context) -> list[Check]:
 
 def check_cart_response(ctx: Context) -> list[Check]:
     """Cart alone (m = 0), L = 0, no dry friction, a constant 6 V: first-order speed response."""
-    p = ctx.base.replace({"pendulum.mass": 0.0, "cart.dry": 0.0, "motor.inductance": 0.0, **_LONG_TRACK})
+    # m = 0 decouples the pendulum (its inertia must stay > 0 for a valid parameter set)
+    p = ctx.base.replace({"pendulum.mass": 0.0, "pendulum.inertia": ctx.base.pendulum.inertia or 1e-3,
+                          "cart.dry": 0.0, "motor.inductance": 0.0, **_LONG_TRACK})
     u = 6.0
     v_ss, tau = cart_response(p, u)
     dt = 1e-3
@@ -332,7 +334,8 @@ def check_cart_response(ctx: Context) -> list[Check]:
 def check_convergence(ctx: Context) -> list[Check]:
     """Measured order of each fixed-step integrator against ``method="reference"``:
     a 100 ms full pulse on a 1 rad swing, then braking, 1 s; final-state error vs dt."""
-    p = ctx.base
+    # smooth dynamics: dry friction makes every method first order at its stick-slip events
+    p = ctx.base.replace({"cart.dry": 0.0, "pendulum.dry": 0.0})
     x0 = [0.0, 0.0, 1.0, 0.0]
     sched = from_pulses([(0.1, 100)])
     duration = 1.0
@@ -402,7 +405,8 @@ def check_cart_dry(ctx: Context) -> list[Check]:
     """Cart dry friction F_c alone (m = 0, coasting): constant deceleration F_c / M_eq, so a
     cart launched at v0 stops after v0^2 M_eq / (2 F_c) and stays stopped; a motor force
     below F_c does not start it."""
-    p = ctx.base.replace({**_NO_FRICTION, "pendulum.mass": 0.0, "cart.dry": 0.2, **_LONG_TRACK})
+    p = ctx.base.replace({**_NO_FRICTION, "pendulum.mass": 0.0, "pendulum.inertia": ctx.base.pendulum.inertia or 1e-3,
+                          "cart.dry": 0.2, **_LONG_TRACK})
     v0 = 0.5
     tr = ctx.sim(p, [0.0, v0, 0.0, 0.0], None, duration=3.0, dt=1e-3, method="rk4", idle="coast")
     rows = [Check("friction", "cart dry friction: stopping distance from 0.5 m/s", v0 * v0 * p.M_eq / (2 * 0.2),
@@ -468,7 +472,10 @@ def run_checks(base: Params | None = None, quick: bool = False, sim_params: Para
     sim_params : test hook, ``f(params) -> params`` seen by the simulator only.
     figures : make the matplotlib figures (False: none, faster).
     """
-    ctx = Context(base or preset("lab1"), quick, sim_params)
+    base = base or preset("lab1")
+    # the scenarios use the reduced motor model (L = 0) unless a check sets an inductance:
+    # explicit steps of 1-20 ms need dt well below L / R otherwise
+    ctx = Context(base.replace({"motor.inductance": 0.0}), quick, sim_params)
     rows: list[Check] = []
     for check in CHECKS:
         rows += check(ctx)
