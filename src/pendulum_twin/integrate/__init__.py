@@ -1,6 +1,7 @@
 """Integration methods behind one interface: ``simulate(..., method=NAME)``.
 
-* ``euler``: semi-implicit (symplectic) Euler, the Lab-1 scheme, order 1 (compiled);
+* ``euler``: semi-implicit Euler, the Lab-1 scheme, order 1 (compiled); symplectic only
+  with the cart held (the coupled mass matrix depends on theta);
 * ``rk4``: classic Runge-Kutta, order 4 between switching instants (compiled);
 * ``reference``: scipy's adaptive DOP853 with event handling (:mod:`.reference`).
 

@@ -184,8 +184,9 @@ def step(x, xd, th, thd, i, u, p, dt, method):
         i = 0.0
     sx, sth = friction_modes(xd, th, thd, motor_current(xd, i, u, p), p)
     if method == EULER:
-        # semi-implicit (symplectic) Euler, the Lab-1 scheme: velocities first, then
-        # positions with the new velocities
+        # semi-implicit Euler, the Lab-1 scheme: velocities first, then positions with the
+        # new velocities (symplectic only with the cart held; the coupled mass matrix
+        # depends on theta, so there its energy error grows ~ dt t: see docs/validation.md)
         _, xdd, _, thdd, di = derivatives(x, xd, th, thd, i, u, p, sx, sth)
         nxd = xd + dt * xdd
         nthd = thd + dt * thdd
