@@ -23,7 +23,6 @@ import numpy as np
 from scipy.integrate import quad, simpson
 from scipy.special import ellipk
 
-from .physics import engine
 from .physics.params import Params, preset
 from .sim.rollout import simulate
 from .sim.schedule import from_pulses

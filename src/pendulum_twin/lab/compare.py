@@ -155,7 +155,9 @@ def table1(params: Params | None = None, keys=KEYS, larger_dt=LARGER_DT) -> list
                 row["energy_error"] = kinematic_energy_residual(run, p) / swing_energy(run.theta, run.theta_dot)
                 row["skeleton_travel"] = skeleton_travel(p, ms, model["profile"] == "predefined")
             elif model.get("one_step"):
-                row["energy_error"] = math.nan  # 5 ms samples: a quadrature would measure itself
+                # the same run as simulate at dt = delta_t (one RK4 step per Lab step)
+                tr_big = simulate(p, None, from_pulses([(PRESS_AT, ms)]), duration=DURATION, dt=BASE_DT)
+                row["energy_error"] = coupled_energy_residual(tr_big) / swing_energy(tr_big.theta, tr_big.theta_dot)
                 row["skeleton_travel"] = math.nan
             else:
                 row["energy_error"] = coupled_energy_residual(tr) / swing_energy(tr.theta, tr.theta_dot)

@@ -37,7 +37,7 @@ from scipy.integrate import cumulative_trapezoid
 
 from ..errors import ParameterError, ScheduleError, SimulationError, require
 from ..physics import engine
-from ..physics.engine import N_STATE, S_I, S_TH, S_THD, S_X, S_XD
+from ..physics.engine import N_STATE, S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params, preset
 from ..sim.schedule import ACTION_MAP, KEY_PULSES, from_pulses, idle_command
 
@@ -480,7 +480,8 @@ class DigitalTwin:
         theta = self.theta if theta is None else float(theta)
         x_pivot = self.x_pivot if x_pivot is None else float(x_pivot)
         if self.screen is None:
-            pygame.init()
+            pygame.display.init()
+            pygame.font.init()
             self.screen = pygame.display.set_mode((1000, 600))
             pygame.display.set_caption("pendulum-twin: Lab-1 DigitalTwin")
             self._font = pygame.font.Font(None, 24)
