@@ -453,10 +453,38 @@ def check_inductance(ctx: Context) -> list[Check]:
             Check("motor", "steady current, L = 10 mH, cart held", i_ss, float(i[-1]), 1e-6, "A", note="v / R")]
 
 
+def check_linearize(ctx: Context) -> list[Check]:
+    """``dynamics.linearize`` (what LQR uses) against the hand-linearised equations.
+
+    No friction and a vanishing motor constant: at the top the pendulum's growth rate is
+    sqrt(m g l / (J_p - (m l)^2 / M_eq)), at the bottom the same value is the swing's
+    angular frequency.  With the lab1 motor, L = 0, the voltage enters as the force
+    k v / (R r), so at the top B = k / (R r) [J_p, m l] / (M_eq J_p - (m l)^2) for
+    (x_ddot, theta_ddot).
+    """
+    from .physics.dynamics import linearize
+    p = frictionless(ctx.base).replace({"motor.k": 1e-9})
+    m, l, g = p.pendulum.mass, p.pendulum.length, p.world.g
+    rate = math.sqrt(m * g * l / (p.J_p - (m * l) ** 2 / p.M_eq))
+    top = float(np.max(np.linalg.eigvals(linearize(p, math.pi)[0]).real))
+    bottom = float(np.max(np.linalg.eigvals(linearize(p, 0.0)[0]).imag))
+    q = ctx.base.replace({"motor.inductance": 0.0})
+    _, B = linearize(q, math.pi)
+    m, l = q.pendulum.mass, q.pendulum.length
+    gain = q.motor.k / (q.motor.resistance * q.drive.pulley_radius) / (q.M_eq * q.J_p - (m * l) ** 2)
+    return [Check("linearize", "upright growth rate (no friction)", rate, top, 1e-6, "1/s",
+                  note="sqrt(m g l / (J_p - (m l)^2 / M_eq)); central differences, eps = 1e-6"),
+            Check("linearize", "hanging angular frequency (no friction)", rate, bottom, 1e-6, "rad/s"),
+            Check("linearize", "upright input gain on x_ddot", gain * q.J_p, float(B[1, 0]), 1e-6, "m/s^2/V",
+                  note="k / (R r) J_p / (M_eq J_p - (m l)^2)"),
+            Check("linearize", "upright input gain on theta_ddot", gain * m * l, float(B[3, 0]), 1e-6, "rad/s^2/V",
+                  note="k / (R r) m l / (M_eq J_p - (m l)^2): pushing the cart right tips the upright rod towards +theta")]
+
+
 CHECKS: tuple[Callable[[Context], list[Check]], ...] = (
     check_conservation, check_periods, check_viscous_decay, check_dry_friction, check_cart_response,
     check_convergence, check_braking, check_quadratic_drag, check_cart_dry, check_end_stops, check_inductance,
-    check_mirror,
+    check_linearize, check_mirror,
 )
 
 
