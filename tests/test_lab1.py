@@ -193,3 +193,23 @@ def test_pendulum_acceleration_matches_the_coupled_solution():
     xd, th, thd, i = 0.3, 1.1, -0.4, 0.5
     xdd, thdd = engine.accelerations(xd, th, thd, i, p, 1, 1)
     assert engine.pendulum_acceleration(xdd, th, thd, p) == pytest.approx(thdd, rel=1e-13)
+
+
+def test_lab1_integrators_forward_euler_pumps_energy_as_theory_says():
+    """Free small swing, cart still: forward Euler multiplies the energy of a linear
+    oscillator by (1 + (w dt)^2) every step; semi-implicit Euler keeps it bounded."""
+    p = preset("lab1").replace({"pendulum.viscous": 0.0})
+    w2 = p.pendulum.mass * p.world.g * p.pendulum.length / p.J_p
+    n, dt = 400, 0.005
+
+    def energy_ratio(integrator: str) -> float:
+        twin = DigitalTwin(p, mode="lab1", integrator=integrator, delta_t=dt)
+        twin.theta = 1e-3
+        e = lambda: 0.5 * p.J_p * twin.theta_dot ** 2 + 0.5 * p.J_p * w2 * twin.theta ** 2
+        e0 = e()
+        for _ in range(n):
+            twin.step()
+        return e() / e0
+
+    assert energy_ratio("forward") == pytest.approx((1 + w2 * dt * dt) ** n, rel=1e-4)
+    assert abs(energy_ratio("semi-implicit") - 1.0) < 2 * math.sqrt(w2) * dt
