@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "play": ("pendulum_twin.commands.play", "the interactive twin: a window with the rig's keys, live plots, recording, replay"),
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
+    "validate": ("pendulum_twin.commands.validate", "check the twin against theory; write report.md and report.html"),
 }
 
 

@@ -171,8 +171,9 @@ def _deriv_c(x, xd, th, thd, i, u, c, sx, sth):
 def _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth):
     """One step of the chosen method with the friction modes held fixed."""
     if method == EULER:
-        # semi-implicit (symplectic) Euler, the Lab-1 scheme: velocities first, then
-        # positions with the new velocities
+        # semi-implicit Euler, the Lab-1 scheme: velocities first, then positions with the
+        # new velocities (symplectic only with the cart held; the coupled mass matrix
+        # depends on theta, so there its energy error grows ~ dt t: see docs/validation.md)
         _, xdd, _, thdd, di = _deriv_c(x, xd, th, thd, i, u, c, sx, sth)
         nxd = xd + dt * xdd
         nthd = thd + dt * thdd
@@ -276,6 +277,30 @@ def _rhs(xd, th, thd, i, p, sx, sth):
 def accelerations(xd, th, thd, i, p, sx, sth):
     """(x_ddot, theta_ddot) for current i and friction modes sx, sth in {-1, 0 (stuck), +1}."""
     return _accel_c(xd, th, thd, i, constants(p), sx, sth)
+
+
+@_jit
+def pendulum_acceleration(xdd, th, thd, p):
+    """theta_ddot [rad/s^2] when the cart's acceleration xdd [m/s^2] is given.
+
+    The second equation of motion alone, ``J_p thdd = -m l cos(theta) xdd - m g l
+    sin(theta) - tau_friction``: the Lab-1 document's Eq. (2)-(5) with MODEL.md's friction
+    (stiction included: a rod at rest stays put while the torque needed to hold it is
+    within the dry limit).  With the coupled solution's xdd it returns the coupled thdd.
+    Used by the Lab-1 kinematic mode, where the cart follows a prescribed profile.
+    """
+    c = constants(p)
+    _, a12, a22, _, b2 = _rhs_c(0.0, th, thd, 0.0, c, 0, 0)
+    need = b2 - a12 * xdd  # torque on the rod without its dry friction
+    tauc = c[C_TAUC]
+    if tauc > 0.0:
+        sth = _sign(thd)
+        if sth == 0:
+            if abs(need) <= tauc:
+                return 0.0
+            sth = _sign(need)
+        need -= tauc * sth
+    return need / a22
 
 
 @_jit
