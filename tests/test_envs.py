@@ -322,12 +322,14 @@ def test_render_rgb_array_and_human_headless():
 
 
 def test_sensor_observation_at_rest_and_pulse_signs():
-    """Hanging at rest the z axis reads +1 g (1024 counts), x reads 0; a right pulse moves
-    the cart to +x, where the encoder counts down (they grow towards the rig's left)."""
+    """Hanging at rest the z axis reads +1 g (1024 counts per g) plus its offset, x only its
+    offset; a right pulse moves the cart to +x, where the encoder counts down (they grow
+    towards the rig's left)."""
     env = envs.RigPulsesEnv(obs_mode="sensors", init_spread=0.0, sensor_noise=False, randomize=0.0)
     obs, _ = env.reset(seed=0)
-    g_counts = round(1024 * env.config.params.world.g / sensors.STANDARD_G)
-    assert np.array_equal(obs, np.array([0, g_counts, 0], np.float32))
+    sp, g = env.config.params.sensors, env.config.params.world.g
+    expected = [round(sp.accel_x_offset), round(sp.accel_counts_per_g * g / sensors.STANDARD_G + sp.accel_z_offset), 0]
+    assert np.array_equal(obs, np.array(expected, np.float32))
     obs, *_ = env.step(8)  # 200 ms right
     assert env.state[0] > 0 and obs[2] < 0
     noisy = envs.RigPulsesEnv(obs_mode="sensors", init_spread=0.0, randomize=0.0)

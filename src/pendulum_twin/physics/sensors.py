@@ -62,16 +62,19 @@ def encoder_counts(x, params: Params, offset: float = 0.0):
 #: Layout of :func:`sensor_array` (the ``[sensors]`` fields a reading needs).
 SENSOR_NAMES: tuple[str, ...] = ("accel_radius", "accel_counts_per_g", "accel_x_offset",
                                  "accel_z_offset", "accel_x_sign", "accel_noise",
-                                 "encoder_metres_per_count")
+                                 "encoder_metres_per_count", "accel_x_gain_ratio")
 (SA_RADIUS, SA_COUNTS_PER_G, SA_X_OFFSET, SA_Z_OFFSET, SA_X_SIGN, SA_NOISE,
- SA_METRES_PER_COUNT) = range(len(SENSOR_NAMES))
+ SA_METRES_PER_COUNT, SA_X_GAIN_RATIO) = range(len(SENSOR_NAMES))
+#: Fields a [sensors] section may lack (the x/z gain ratio comes with the calibration).
+_SENSOR_DEFAULTS = {"accel_x_gain_ratio": 1.0}
 #: The g that "counts per g" refers to (the accelerometer's unit, not the world's gravity).
 STANDARD_G = 9.80665
 
 
 def sensor_array(params: Params) -> np.ndarray:
-    """The ``[sensors]`` section packed for :func:`accelerometer_reading`, shape (7,)."""
-    return np.array([getattr(params.sensors, n) for n in SENSOR_NAMES], dtype=np.float64)
+    """The ``[sensors]`` section packed for :func:`accelerometer_reading`, shape (8,)."""
+    return np.array([getattr(params.sensors, n, _SENSOR_DEFAULTS.get(n)) for n in SENSOR_NAMES],
+                    dtype=np.float64)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -87,7 +90,7 @@ def accelerometer_reading(theta, theta_dot, theta_ddot, x_ddot, g, sa, noise_x, 
     f_u = -d * theta_dot * theta_dot - g * c + x_ddot * s
     f_w = d * theta_ddot + g * s + x_ddot * c
     scale = sa[SA_COUNTS_PER_G] / STANDARD_G
-    ax = sa[SA_X_SIGN] * f_w * scale + sa[SA_X_OFFSET] + sa[SA_NOISE] * noise_x
+    ax = sa[SA_X_SIGN] * sa[SA_X_GAIN_RATIO] * f_w * scale + sa[SA_X_OFFSET] + sa[SA_NOISE] * noise_x
     az = -f_u * scale + sa[SA_Z_OFFSET] + sa[SA_NOISE] * noise_z
     if quantize:
         ax = min(max(np.rint(ax), COUNT_MIN), COUNT_MAX)
