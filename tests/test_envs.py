@@ -319,6 +319,10 @@ def test_render_rgb_array_and_human_headless():
     frames = vec.render()
     assert isinstance(frames, tuple) and len(frames) == 3 and frames[0].shape == f0.shape
     vec.close()
+    vh = gym.make_vec(RIG, num_envs=6, render_mode="human", render_envs=4)  # a 4-up window
+    vh.reset(seed=0)
+    vh.step(np.zeros(6, dtype=np.int64))
+    vh.close()
 
 
 def test_sensor_observation_at_rest_and_pulse_signs():

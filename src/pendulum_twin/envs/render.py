@@ -46,8 +46,18 @@ def draw(surface, state, half_length: float, length: float, caption: str = "") -
     pg.draw.line(surface, (200, 120, 30), (px, cy), (bx, by), 5)
     pg.draw.circle(surface, (30, 30, 30), (int(px), int(cy)), 5)
     if caption and pg.font.get_init():
-        font = pg.font.SysFont(None, 18)
+        font = _font(pg)
         surface.blit(font.render(caption, True, (20, 20, 20)), (8, 6))
+
+
+_FONT = None
+
+
+def _font(pg):
+    global _FONT
+    if _FONT is None:
+        _FONT = pg.font.Font(None, 18)  # pygame's bundled default font: no system lookup
+    return _FONT
 
 
 def to_array(surface) -> np.ndarray:
@@ -77,9 +87,12 @@ class Renderer:
         if self.surfaces is not None:
             return
         pg = _pygame()
+        try:
+            pg.font.init()  # captions only; frames are drawn without it if it fails
+        except Exception:  # pragma: no cover - pygame builds without SDL_ttf
+            pass
         if self.mode == "human":
             pg.display.init()
-            pg.font.init()
             self.window = pg.display.set_mode((WIDTH * self.cols, HEIGHT * self.rows))
             pg.display.set_caption(self.title)
         self.surfaces = [pg.Surface((WIDTH, HEIGHT)) for _ in range(self.n)]

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import ParameterError, SimulationError
 from ..physics import engine
-from ..physics.params import Params
+from ..physics.params import P_L, P_XMAX, Params
 from . import _kernels as K
 from .config import EnvConfig, build
 from .render import Renderer
@@ -173,8 +173,8 @@ class _TwinEnv(gym.Env):
 
     def _renderer_(self) -> Renderer:
         if self._renderer is None:
-            self._renderer = Renderer(self.render_mode, float(self._p[engine.P_XMAX]),
-                                      float(self._p[engine.P_L]), title=type(self).__name__)
+            self._renderer = Renderer(self.render_mode, float(self._p[P_XMAX]),
+                                      float(self._p[P_L]), title=type(self).__name__)
         return self._renderer
 
     def _caption(self) -> str:

@@ -20,7 +20,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..errors import ParameterError, SimulationError
 from ..physics import engine
-from ..physics.params import PARAM_NAMES, Params
+from ..physics.params import P_L, P_XMAX, PARAM_NAMES, Params
 from . import _kernels as K
 from .config import EnvConfig, build
 from .render import Renderer
@@ -174,8 +174,8 @@ class _TwinVectorEnv(VectorEnv):
 
     def _renderer_(self) -> Renderer:
         if self._renderer is None:
-            self._renderer = Renderer(self.render_mode, float(self._pnom[engine.P_XMAX]),
-                                      float(self._pnom[engine.P_L]), n=self.render_envs,
+            self._renderer = Renderer(self.render_mode, float(self._pnom[P_XMAX]),
+                                      float(self._pnom[P_L]), n=self.render_envs,
                                       title=type(self).__name__)
         return self._renderer
 
