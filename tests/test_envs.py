@@ -340,3 +340,14 @@ def test_sensor_observation_at_rest_and_pulse_signs():
     readings = np.array([noisy.reset(seed=s)[0] for s in range(200)])
     assert 1.5 < readings[:, 1].std() < 4.5  # accel_noise = 3 counts, rounded
     assert np.all(readings[:, 2] == 0)  # the encoder has no noise
+
+
+def test_missing_gymnasium_names_the_extra():
+    import subprocess
+    import sys
+    code = ("import sys; sys.modules['gymnasium'] = None\n"
+            "from pendulum_twin.errors import MissingExtraError\n"
+            "try:\n    import pendulum_twin.envs\nexcept MissingExtraError as e:\n    print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ))
+    assert "pendulum-twin[rl]" in out.stdout, out.stderr
