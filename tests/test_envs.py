@@ -351,3 +351,12 @@ def test_missing_gymnasium_names_the_extra():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          env=dict(os.environ))
     assert "pendulum-twin[rl]" in out.stdout, out.stderr
+
+
+def test_counter_based_normals_are_standard():
+    key = K.key_of_seed(123)
+    z = np.array([K._normal(key, np.uint64(0), 3, np.uint64(k)) for k in range(20000)])
+    assert abs(z.mean()) < 0.03 and abs(z.std() - 1.0) < 0.03
+    assert abs(np.mean(np.abs(z) < 1.0) - 0.6827) < 0.015  # the normal's one-sigma mass
+    u = np.array([K._uniform(key, np.uint64(1), 2, np.uint64(k)) for k in range(20000)])
+    assert u.min() >= 0.0 and u.max() < 1.0 and abs(u.mean() - 0.5) < 0.01

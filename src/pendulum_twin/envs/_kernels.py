@@ -1,7 +1,7 @@
 """Compiled step / reset kernels of the environments (no gymnasium here, numba only).
 
 One call of :func:`rig_step` / :func:`voltage_step` does a whole environment step: the
-RK4 sub-steps through :func:`pendulum_twin.physics.engine.step`, the reward integral, the
+RK4 sub-steps through :func:`pendulum_twin.physics.engine.step`, the reward, the
 termination test and the observation.  The vector kernels (:func:`rig_vector_step`,
 :func:`voltage_vector_step`) run the same per-environment functions for all environments
 in one parallel compiled loop, with Gymnasium's NEXT_STEP autoreset folded in.
@@ -38,8 +38,7 @@ _jit = nb.njit(cache=True, error_model="numpy")
 # --- configuration vector (one per environment kind, shared by all its environments) ---
 CFG_NAMES = ("dt", "base_period", "task", "obs_mode", "angle_mode", "max_time", "theta_limit",
              "w_x", "w_u", "randomize", "init_spread", "idle", "sensor_noise", "x_dot_max",
-             "theta_dot_max", "base_substeps", "u_max",
-             "u_scale")
+             "theta_dot_max", "base_substeps", "u_max", "u_scale")
 (C_DT, C_TBASE, C_TASK, C_OBS, C_ANGLE, C_MAXTIME, C_THLIM, C_WX, C_WU, C_RAND, C_INIT,
  C_IDLE, C_NOISE, C_XDMAX, C_THDMAX, C_BASE_SUB, C_UMAX, C_USCALE) = range(len(CFG_NAMES))
 N_CFG = len(CFG_NAMES)
