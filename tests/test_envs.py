@@ -360,3 +360,19 @@ def test_counter_based_normals_are_standard():
     assert abs(np.mean(np.abs(z) < 1.0) - 0.6827) < 0.015  # the normal's one-sigma mass
     u = np.array([K._uniform(key, np.uint64(1), 2, np.uint64(k)) for k in range(20000)])
     assert u.min() >= 0.0 and u.max() < 1.0 and abs(u.mean() - 0.5) < 0.01
+
+
+def test_idle_coast_rolls_further_than_brake():
+    """Braking shorts the motor (back-EMF damping k^2 / (R r^2)); coasting opens it."""
+    travel = {}
+    for idle in ("brake", "coast"):
+        env = envs.RigPulsesEnv(idle=idle, init_spread=0.0, randomize=0.0)
+        env.reset(seed=0)
+        env.step(8)
+        x_end_pulse = env.state[0]
+        for _ in range(10):
+            env.step(0)
+        travel[idle] = env.state[0] - x_end_pulse
+    assert travel["coast"] > travel["brake"] > 0
+    with pytest.raises(ParameterError, match="idle='open'"):
+        envs.RigPulsesEnv(idle="open")
