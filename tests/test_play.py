@@ -302,11 +302,24 @@ def test_bad_inputs_name_the_problem(tmp_path, capsys):
 def test_no_display_says_what_to_do(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}
     env["PYTHONPATH"] = str(SRC)
-    res = subprocess.run([sys.executable, "-m", "pendulum_twin", "play"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-m", "pendulum_twin", "play", "--keys", "0.5:a"], cwd=tmp_path,
+                         env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert "no display" in res.stderr and "--headless" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_bare_play_without_display_runs_the_headless_demo(tmp_path):
+    """The README's first command must do the main job on a fresh machine with no screen."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}
+    env["PYTHONPATH"] = str(SRC)
+    res = subprocess.run([sys.executable, "-m", "pendulum_twin", "play", "--fast"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "no display" in res.stderr and "headless demo" in res.stderr
+    tr = read_csv(tmp_path / "play.csv")
+    assert tr.t[-1] == pytest.approx(6.0, abs=0.05) and np.ptp(tr.x) > 0.01  # the presses moved the cart
+    assert (tmp_path / "play.png").stat().st_size > 10000
 
 
 def test_pause_holds_the_sim_time_and_changes_nothing_else():

@@ -17,10 +17,14 @@ from .simulate import add_input_options, schedule_from_args
 
 NO_DISPLAY = (
     "pendulum-twin play: no display to open a window on ({why}).\n"
-    "  Run it on a desktop session, or add --headless to run the same loop without a window, e.g.\n"
+    "  Run it on a desktop session for the interactive window, or add --headless to run the same\n"
+    "  loop without a window, e.g.\n"
     "    pendulum-twin play --headless --keys \"0.5:a,1.5:l\" --duration 5 --screenshot play.png\n"
     "  (--record FILE.csv writes the run; --sequence SEQ.json plays a key sequence file)."
 )
+#: What a bare ``pendulum-twin play`` does on a machine with no display: the same loop
+#: headless, with a few presses, so the main job still shows what the twin does.
+DEMO = dict(keys="0.5:a,1.1:;,1.8:s,2.5:l", duration=6.0, record="play.csv", screenshot="play.png")
 
 
 def add_arguments(parser) -> None:
@@ -52,6 +56,12 @@ def display_problem() -> str | None:
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         return "neither DISPLAY nor WAYLAND_DISPLAY is set"
     return None
+
+
+def _bare(args) -> bool:
+    """True if play was run with no options that ask for something specific."""
+    asked = ("keys", "actions", "sequence", "record", "replay", "screenshot", "duration", "params")
+    return not any(getattr(args, a, None) for a in asked) and not args.set and not args.init
 
 
 def scripted_presses(args) -> list[tuple[float, str]]:
@@ -97,7 +107,14 @@ def run(args) -> int:
         why = display_problem()
         if why:
             print(NO_DISPLAY.format(why=why), file=sys.stderr)
-            return 2
+            if not _bare(args):
+                return 2
+            # a bare `pendulum-twin play` (the README's first command): show the demo headless
+            print(f"  Running a {DEMO['duration']:g} s headless demo instead (keys {DEMO['keys']}).",
+                  file=sys.stderr)
+            args.headless, duration = True, DEMO["duration"]
+            scripted = [(float(t), k) for t, k in (tok.split(":") for tok in DEMO["keys"].split(","))]
+            args.record, args.screenshot = DEMO["record"], DEMO["screenshot"]
     from ..viz.viewer import run_play
     try:
         summary = run_play(twin, headless=args.headless, fast=args.fast, duration=duration, scripted=scripted,
