@@ -22,36 +22,52 @@ import numpy as np
 
 from pendulum_twin import preset
 from pendulum_twin.physics import engine
-from pendulum_twin.physics.params import (P_B, P_CD, P_CTH, P_CX, P_G, P_I, P_J, P_K, P_L, P_M, P_MP,
-                                          P_R, P_RP, P_VD, P_VS, stack)
+from pendulum_twin.physics.params import (P_B, P_CD, P_CTH, P_CX, P_FC, P_G, P_I, P_J, P_K, P_L, P_M, P_MP,
+                                          P_R, P_RP, P_TAUC, P_VD, P_VS, P_XMAX, stack)
 
 
-def numpy_rk4(p, s, u, steps, dt):
-    """Baseline: the same smooth equations (reduced motor, viscous friction), numpy over the batch."""
-    P = {k: p[:, k] for k in (P_M, P_CX, P_MP, P_L, P_I, P_CTH, P_CD, P_K, P_R, P_J, P_B, P_VS, P_VD, P_RP, P_G)}
+def numpy_rk4(p, s, u, steps, dt, full=False):
+    """Baseline: the same equations as RK4 in numpy, vectorised over the batch.
+
+    full=False: the smooth part only (reduced motor, viscous friction and drag).
+    full=True: also the dry friction with the sign frozen over each step and the end
+    stops (clamp + impact), as masks; still no stiction break-away logic, so it does
+    less than the engine.
+    """
+    P = {k: p[:, k] for k in (P_M, P_CX, P_MP, P_L, P_I, P_CTH, P_CD, P_K, P_R, P_J, P_B, P_VS, P_VD, P_RP,
+                              P_G, P_FC, P_TAUC, P_XMAX)}
     r = P[P_RP]
     ml = P[P_MP] * P[P_L]
     a11 = P[P_M] + P[P_MP] + P[P_J] / r ** 2
     a22 = P[P_I] + ml * P[P_L]
     v = np.clip(u / P[P_VS], -1, 1) * (P[P_VS] - P[P_VD])
 
-    def f(y):
+    def f(y, dry_x, dry_th):
         x, xd, th, thd = y
         sn, cs = np.sin(th), np.cos(th)
         i = (v - P[P_K] * xd / r) / P[P_R]
-        b1 = P[P_K] * i / r - (P[P_CX] + P[P_B] / r ** 2) * xd + ml * sn * thd ** 2
-        b2 = -ml * P[P_G] * sn - P[P_CTH] * thd - P[P_CD] * thd * np.abs(thd)
+        b1 = P[P_K] * i / r - (P[P_CX] + P[P_B] / r ** 2) * xd + ml * sn * thd ** 2 - dry_x
+        b2 = -ml * P[P_G] * sn - P[P_CTH] * thd - P[P_CD] * thd * np.abs(thd) - dry_th
         a12 = ml * cs
         det = a11 * a22 - a12 ** 2
         return np.stack([xd, (a22 * b1 - a12 * b2) / det, thd, (a11 * b2 - a12 * b1) / det])
 
     y = s[:, :4].T.copy()
     for _ in range(steps):
-        k1 = f(y)
-        k2 = f(y + 0.5 * dt * k1)
-        k3 = f(y + 0.5 * dt * k2)
-        k4 = f(y + dt * k3)
+        dry_x = P[P_FC] * np.sign(y[1]) if full else 0.0
+        dry_th = P[P_TAUC] * np.sign(y[3]) if full else 0.0
+        k1 = f(y, dry_x, dry_th)
+        k2 = f(y + 0.5 * dt * k1, dry_x, dry_th)
+        k3 = f(y + 0.5 * dt * k2, dry_x, dry_th)
+        k4 = f(y + dt * k3, dry_x, dry_th)
         y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if full:
+            hit = np.abs(y[0]) > P[P_XMAX]
+            y[0] = np.clip(y[0], -P[P_XMAX], P[P_XMAX])
+            into = hit & (y[1] * y[0] > 0)
+            dxd = np.where(into, -y[1], 0.0)
+            y[3] -= ml * np.cos(y[2]) / a22 * dxd
+            y[1] += dxd
     return y.T
 
 
@@ -84,7 +100,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000)
     args = ap.parse_args()
     dt = 1e-3
-    base = preset("lab1").replace({"drive.pulley_radius": 0.01, "track.half_length": 100.0})
+    # the full model: dry friction on both bodies and the end stops in play
+    base = preset("lab1").replace({"drive.pulley_radius": 0.01, "cart.dry": 0.05, "pendulum.dry": 1e-3})
     rng = np.random.default_rng(1)
     n = args.rigs
     sets = [base.replace({"pendulum.length": 0.3 + 0.1 * rng.random(),
@@ -112,19 +129,26 @@ def main() -> None:
     # (c) the numpy baseline on the same batch (fewer steps: it is slow), and agreement
     np_steps = max(50, args.steps // 10)
     t_np = best_of(lambda: numpy_rk4(p, s0, u[:, 0], np_steps, dt), 2)
+    t_np_full = best_of(lambda: numpy_rk4(p, s0, u[:, 0], np_steps, dt, full=True), 2)
+    smooth = p.copy()  # agreement is checked where both do the same: no dry friction, no stops
+    smooth[:, [P_FC, P_TAUC]] = 0.0
+    smooth[:, P_XMAX] = 1e3
     s_nb = s0.copy()
-    engine.advance_batch(p, s_nb, u, np_steps, dt, engine.RK4)
-    agree = np.max(np.abs(numpy_rk4(p, s0, u[:, 0], np_steps, dt) - s_nb[:, :4]))
+    engine.advance_batch(smooth, s_nb, u, np_steps, dt, engine.RK4)
+    agree = np.max(np.abs(numpy_rk4(smooth, s0, u[:, 0], np_steps, dt) - s_nb[:, :4]))
 
     rate_batch = n * args.steps / t_batch
     rate_np = n * np_steps / t_np
+    rate_np_full = n * np_steps / t_np_full
     print(f"threads: {engine.nb.get_num_threads()}  rigs: {n}  dt: {dt} s")
     print(f"{'what':44s} {'value':>14s}")
     print(f"{'single trajectory 30 s @ 1 ms (30000 steps)':44s} {t_long * 1e3:11.2f} ms  "
           f"({n_long / t_long / 1e6:.2f} M steps/s)")
     print(f"{'batch, compiled engine':44s} {rate_batch / 1e6:11.2f} M RK4 steps/s")
-    print(f"{'batch, numpy-vectorised RK4':44s} {rate_np / 1e6:11.2f} M RK4 steps/s")
-    print(f"{'speed-up over numpy':44s} {rate_batch / rate_np:11.1f} x")
+    print(f"{'batch, numpy RK4, smooth part only':44s} {rate_np / 1e6:11.2f} M RK4 steps/s")
+    print(f"{'batch, numpy RK4, with dry friction + stops':44s} {rate_np_full / 1e6:11.2f} M RK4 steps/s")
+    print(f"{'speed-up over numpy (smooth / with stops)':44s} {rate_batch / rate_np:11.1f} x / "
+          f"{rate_batch / rate_np_full:.1f} x")
     print(f"{'max |numpy - engine| after ' + str(np_steps) + ' steps':44s} {agree:14.2e}")
     print(f"{'compile (cold cache, fresh process)':44s} {cold:11.2f} s")
     print(f"{'second process (cache warm)':44s} {warm:11.2f} s")

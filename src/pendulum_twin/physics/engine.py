@@ -107,7 +107,12 @@ def _rhs_c(xd, th, thd, i, c, sx, sth):
 
     sx, sth: dry-friction signs (0 for a stuck body: its dry term is left out here).
     """
-    s, co = math.sin(th), math.cos(th)
+    return _rhs_sc(xd, math.sin(th), math.cos(th), thd, i, c, sx, sth)
+
+
+@_jit
+def _rhs_sc(xd, s, co, thd, i, c, sx, sth):
+    """:func:`_rhs_c` given sin(theta) and cos(theta)."""
     ml = c[C_ML]
     b1 = c[C_KR] * i - c[C_LIN] * xd - c[C_FC] * sx + ml * s * thd * thd
     b2 = -c[C_MGL] * s - c[C_CTH] * thd - c[C_CD] * thd * abs(thd) - c[C_TAUC] * sth
@@ -116,7 +121,12 @@ def _rhs_c(xd, th, thd, i, c, sx, sth):
 
 @_jit
 def _accel_c(xd, th, thd, i, c, sx, sth):
-    a11, a12, a22, b1, b2 = _rhs_c(xd, th, thd, i, c, sx, sth)
+    return _accel_sc(xd, math.sin(th), math.cos(th), thd, i, c, sx, sth)
+
+
+@_jit
+def _accel_sc(xd, s, co, thd, i, c, sx, sth):
+    a11, a12, a22, b1, b2 = _rhs_sc(xd, s, co, thd, i, c, sx, sth)
     if sx != 0 and sth != 0:
         inv_det = 1.0 / (a11 * a22 - a12 * a12)  # > 0 always (MODEL.md)
         return (a22 * b1 - a12 * b2) * inv_det, (a11 * b2 - a12 * b1) * inv_det
@@ -159,8 +169,28 @@ def _modes_c(xd, th, thd, i, c):
 
 @_jit
 def _deriv_c(x, xd, th, thd, i, u, c, sx, sth):
+    return _deriv_sc(x, xd, math.sin(th), math.cos(th), thd, i, u, c, sx, sth)
+
+
+@_jit
+def _rotate(s, co, d):
+    """(sin, cos) of theta + d from those of theta: exact to rounding for |d| < 0.05.
+
+    The RK4 stages move theta by a small d; a short Taylor series for sin d and cos d
+    (truncation below 1e-17 there) is much cheaper than calling sin and cos again.
+    """
+    if abs(d) >= 0.05:
+        return s * math.cos(d) + co * math.sin(d), co * math.cos(d) - s * math.sin(d)
+    d2 = d * d  # Horner forms of the Taylor series to d^7 and d^8
+    sd = d * (1.0 + d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0))))
+    cd = 1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0))))
+    return s * cd + co * sd, co * cd - s * sd
+
+
+@_jit
+def _deriv_sc(x, xd, s, co, thd, i, u, c, sx, sth):
     cur = _current_c(xd, i, u, c)
-    xdd, thdd = _accel_c(xd, th, thd, cur, c, sx, sth)
+    xdd, thdd = _accel_sc(xd, s, co, thd, cur, c, sx, sth)
     di = 0.0
     if c[C_IND] > 0.0 and not math.isnan(u):
         di = (_voltage_c(u, c) - c[C_R] * i - c[C_KR] * xd) * c[C_INVIND]
@@ -178,14 +208,18 @@ def _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth):
         nxd = xd + dt * xdd
         nthd = thd + dt * thdd
         return x + dt * nxd, nxd, th + dt * nthd, nthd, i + dt * di
-    k1x, k1xd, k1th, k1thd, k1i = _deriv_c(x, xd, th, thd, i, u, c, sx, sth)
+    s1, c1 = math.sin(th), math.cos(th)
+    k1x, k1xd, k1th, k1thd, k1i = _deriv_sc(x, xd, s1, c1, thd, i, u, c, sx, sth)
     h = 0.5 * dt
-    k2x, k2xd, k2th, k2thd, k2i = _deriv_c(x + h * k1x, xd + h * k1xd, th + h * k1th,
-                                           thd + h * k1thd, i + h * k1i, u, c, sx, sth)
-    k3x, k3xd, k3th, k3thd, k3i = _deriv_c(x + h * k2x, xd + h * k2xd, th + h * k2th,
-                                           thd + h * k2thd, i + h * k2i, u, c, sx, sth)
-    k4x, k4xd, k4th, k4thd, k4i = _deriv_c(x + dt * k3x, xd + dt * k3xd, th + dt * k3th,
-                                           thd + dt * k3thd, i + dt * k3i, u, c, sx, sth)
+    s2, c2 = _rotate(s1, c1, h * k1th)
+    k2x, k2xd, k2th, k2thd, k2i = _deriv_sc(x + h * k1x, xd + h * k1xd, s2, c2,
+                                            thd + h * k1thd, i + h * k1i, u, c, sx, sth)
+    s3, c3 = _rotate(s1, c1, h * k2th)
+    k3x, k3xd, k3th, k3thd, k3i = _deriv_sc(x + h * k2x, xd + h * k2xd, s3, c3,
+                                            thd + h * k2thd, i + h * k2i, u, c, sx, sth)
+    s4, c4 = _rotate(s1, c1, dt * k3th)
+    k4x, k4xd, k4th, k4thd, k4i = _deriv_sc(x + dt * k3x, xd + dt * k3xd, s4, c4,
+                                            thd + dt * k3thd, i + dt * k3i, u, c, sx, sth)
     w = dt / 6.0
     return (x + w * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
             xd + w * (k1xd + 2.0 * k2xd + 2.0 * k3xd + k4xd),
