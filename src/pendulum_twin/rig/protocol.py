@@ -1,0 +1,281 @@
+"""The ESP32 rig's serial protocol as pure functions on bytes (no I/O here).
+
+Two firmware variants are in use (shared/data/rig/README.md); both stream one line per
+sample, ``Serial.println`` terminated (``\\r\\n``) at 115200 baud:
+
+``letters`` (the firmware of the recordings in shared/data/rig)
+    line ``xAccl,yAccl,zAccl,encoder,micros``, a sample every 25 ms paced on
+    ``micros()``; a command is one byte per key, ``a s d f`` = left pulses of
+    200 150 100 50 ms, ``; l k j`` = right pulses.  The firmware reads every byte waiting
+    and drives each pulse to its end before it samples again.
+``millis`` (the course firmware)
+    line ``xAccl,yAccl,zAccl,encoder,`` (a trailing comma, no time stamp), one sample
+    per loop of ``delay(25)``; a command is the signed pulse length in ms as text, with
+    no terminator (``b"-200"``: negative = left, as :data:`~pendulum_twin.sim.schedule.
+    KEY_PULSES`).  The firmware reads ONE byte per loop and runs the pulse in the first
+    loop that finds no byte waiting, so a command of n characters starts about
+    n * 25 ms after it is sent, and two commands sent within 25 ms merge into one
+    number.  A newline must not be sent: the firmware takes the first byte of a command
+    as a digit whatever it is (``'\\n' - '0'`` = -38 ms, a ``delay`` of 49 days).
+
+What goes wrong on the wire, and what the functions here make of it:
+
+* a line cut by a reset or an overrun, bytes of noise, the ESP32 boot banner: not a
+  sample; :func:`parse_line` returns a :class:`Garbled` with the reason;
+* an I2C read failure: the firmware prints whatever is in its buffer, e.g. 67110626;
+  the line is well formed, so it is a :class:`Sample` (a recording keeps it, as the real
+  ones do) whose :attr:`Sample.glitch` names the value outside the 12-bit range;
+* a board reset: ``micros`` starts again near 0 and the encoder at 0; :func:`time_step`
+  tells a reset from the 32-bit wrap of ``micros`` (every 71.6 minutes).
+
+The sign of the encoder: counts grow when the cart moves to the rig's left (-x).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from ..errors import LinkError, ScheduleError
+from ..sim.schedule import KEY_PULSES, key_for_pulse
+
+FIRMWARES = ("letters", "millis")
+#: Header of a recording in the format of shared/data/rig (``live --record`` writes it).
+RECORDING_HEADER = ("xAccl", "yAccl", "zAccl", "newPosition", "time", "pcTime")
+#: The 12-bit range of the MMA8452Q's counts.
+ACCEL_MIN, ACCEL_MAX = -2048, 2047
+#: Nominal sample period of both firmwares [s].
+SAMPLE_PERIOD = 0.025
+#: ``micros()`` is an unsigned 32-bit counter.
+MICROS_WRAP = 1 << 32
+#: A line longer than this without a newline is noise, not a sample [bytes].
+MAX_LINE = 120
+
+
+class Sample(NamedTuple):
+    """One well-formed line of the stream.
+
+    Attributes
+    ----------
+    ax, ay, az : int
+        Accelerometer counts (x tangential to the swing, y across it, z along the rod).
+    encoder : int
+        Motor encoder count (grows towards the rig's left, -x).
+    micros : int or None
+        The ESP32's ``micros()`` at the sample [us]; None for the ``millis`` firmware.
+    """
+
+    ax: int
+    ay: int
+    az: int
+    encoder: int
+    micros: int | None
+
+    @property
+    def glitch(self) -> str | None:
+        """Why the accelerometer values cannot be real (an I2C read failure), or None."""
+        for name, v in (("xAccl", self.ax), ("yAccl", self.ay), ("zAccl", self.az)):
+            if not ACCEL_MIN <= v <= ACCEL_MAX:
+                return f"{name} {v} outside the 12-bit range [{ACCEL_MIN}, {ACCEL_MAX}]"
+        return None
+
+    def csv_fields(self) -> list[str]:
+        """The first five fields of a recording row (time empty when the line had none)."""
+        return [str(self.ax), str(self.ay), str(self.az), str(self.encoder),
+                "" if self.micros is None else str(self.micros)]
+
+
+class Garbled(NamedTuple):
+    """A line that is not a sample: ``reason`` says why, ``raw`` is the line as received."""
+
+    reason: str
+    raw: bytes
+
+
+def parse_line(line: bytes, firmware: str | None = None) -> Sample | Garbled:
+    """Parse one line of the stream (with or without its ``\\r\\n``).
+
+    Parameters
+    ----------
+    line : bytes
+        One line as split from the stream.
+    firmware : {"letters", "millis"} or None
+        With a firmware, only its exact shape is a sample (``x,y,z,enc,micros`` /
+        ``x,y,z,enc,``), so a line that lost a field or a comma is caught.  None
+        accepts either shape and also ``x,y,z,enc`` (hand-made files).
+
+    Returns
+    -------
+    Sample or Garbled
+        A :class:`Sample`, or a :class:`Garbled` naming the reason.
+    """
+    if firmware is not None:
+        check_firmware(firmware)
+    raw = bytes(line)
+    body = raw.rstrip(b"\r\n")
+    if not body.strip():
+        return Garbled("empty line", raw)
+    try:
+        text = body.decode("ascii")
+    except UnicodeDecodeError:
+        return Garbled("non-ASCII bytes (noise on the line, or a wrong baud rate)", raw)
+    fields = text.split(",")
+    trailing_comma = len(fields) == 5 and fields[4] == ""
+    if trailing_comma:
+        fields = fields[:4]  # the course firmware ends every line with a comma
+    if firmware == "letters" and len(fields) != 5:
+        return Garbled(f"{len(fields)} fields; the letters firmware sends "
+                       "xAccl,yAccl,zAccl,encoder,micros", raw)
+    if firmware == "millis" and not (len(fields) == 4 and trailing_comma):
+        return Garbled(f"{len(text.split(','))} fields; the millis firmware sends "
+                       "xAccl,yAccl,zAccl,encoder, (with the trailing comma)", raw)
+    if len(fields) not in (4, 5):
+        return Garbled(f"{len(fields)} fields; expected xAccl,yAccl,zAccl,encoder[,micros]", raw)
+    values = []
+    for name, f in zip(("xAccl", "yAccl", "zAccl", "encoder", "micros"), fields):
+        f = f.strip()
+        # int() would accept "+5", "1_000" and unicode digits; the firmware prints none
+        digits = f[1:] if f.startswith("-") else f
+        if not digits.isdigit() or not digits.isascii():
+            return Garbled(f"{name} '{f}' is not an integer", raw)
+        values.append(int(f))
+    micros = values[4] if len(values) == 5 else None
+    if micros is not None and not 0 <= micros < MICROS_WRAP:
+        return Garbled(f"micros {micros} outside the 32-bit range of micros()", raw)
+    return Sample(values[0], values[1], values[2], values[3], micros)
+
+
+class LineSplitter:
+    """Split a byte stream into whole lines, keeping a partial line across reads.
+
+    ``feed(b"1,2,3,4,5\\r\\n6,7")`` returns ``[b"1,2,3,4,5\\r\\n"]`` and keeps ``b"6,7"``
+    until the rest arrives.  A run of more than ``max_line`` bytes without a newline is
+    noise: it is dropped and counted in :attr:`overlong`, so a stream that lost its
+    newlines cannot grow the buffer without bound.
+    """
+
+    def __init__(self, max_line: int = MAX_LINE):
+        self.max_line = max_line
+        self._buf = bytearray()
+        self.overlong = 0
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """Add received bytes; return the lines completed by them (each with its ``\\n``)."""
+        self._buf += data
+        lines = []
+        start = 0
+        while True:
+            end = self._buf.find(b"\n", start)
+            if end < 0:
+                break
+            lines.append(bytes(self._buf[start:end + 1]))
+            start = end + 1
+        del self._buf[:start]
+        if len(self._buf) > self.max_line:
+            self._buf.clear()
+            self.overlong += 1
+        return lines
+
+    @property
+    def pending(self) -> bytes:
+        """The partial line received so far (not a line yet)."""
+        return bytes(self._buf)
+
+    def reset(self) -> bytes:
+        """Drop the partial line (e.g. when the port is reopened); returns what was dropped."""
+        tail = bytes(self._buf)
+        self._buf.clear()
+        return tail
+
+
+def check_firmware(firmware: str) -> str:
+    if firmware not in FIRMWARES:
+        raise LinkError(f"firmware '{firmware}' is not one of {', '.join(FIRMWARES)}")
+    return firmware
+
+
+def format_pulse(ms: int, firmware: str) -> bytes:
+    """The bytes that ask the rig for a pulse of ``ms`` (signed, negative = left) ms.
+
+    ``letters`` can only send the eight key pulses (+/-50, 100, 150, 200 ms); ``millis``
+    sends any non-zero whole number of ms as text, e.g. ``-200`` -> ``b"-200"``.
+    """
+    check_firmware(firmware)
+    if isinstance(ms, float):
+        if not ms.is_integer():
+            raise ScheduleError(f"pulse {ms} ms: the firmware takes whole milliseconds")
+        ms = int(ms)
+    if ms == 0:
+        raise ScheduleError("pulse of 0 ms: nothing to send")
+    if firmware == "letters":
+        return key_for_pulse(ms).encode("ascii")
+    return str(ms).encode("ascii")
+
+
+def format_key(key: str, firmware: str) -> bytes:
+    """The bytes for one of the rig's keys (a s d f ; l k j) in either firmware."""
+    if key not in KEY_PULSES:
+        raise ScheduleError(f"unknown key '{key}'; the rig's keys are {' '.join(KEY_PULSES)}")
+    return format_pulse(KEY_PULSES[key], firmware)
+
+
+def format_sample(sample: Sample, firmware: str) -> bytes:
+    """The line the firmware prints for a sample (used by the virtual rig)."""
+    check_firmware(firmware)
+    head = f"{sample.ax},{sample.ay},{sample.az},{sample.encoder},"
+    if firmware == "letters":
+        return f"{head}{sample.micros}\r\n".encode("ascii")
+    return f"{head}\r\n".encode("ascii")
+
+
+def decode_letters(data: bytes) -> list[int]:
+    """Pulses [signed ms] the ``letters`` firmware runs for received bytes (others ignored)."""
+    keys = {k.encode("ascii")[0]: ms for k, ms in KEY_PULSES.items()}
+    return [keys[b] for b in data if b in keys]
+
+
+@dataclass
+class MillisCommandParser:
+    """The ``millis`` firmware's command reader, byte by byte, as its loop does it.
+
+    :meth:`feed_byte` is a loop that found a byte waiting; :meth:`idle` is a loop that
+    found none, which ends a command in progress and returns its signed length [ms]
+    (None when no command was in progress).  Like the firmware, the first byte of a
+    command is taken as a digit whatever it is, except ``-``; later non-digits are
+    ignored.
+    """
+
+    in_command: bool = False
+    sign: int = 1
+    value: int = 0
+
+    def feed_byte(self, byte: int) -> None:
+        if not self.in_command:
+            if byte == ord("-"):
+                self.sign, self.value = -1, 0
+            else:
+                self.sign, self.value = 1, byte - ord("0")
+            self.in_command = True
+        elif ord("0") <= byte <= ord("9"):
+            self.value = self.value * 10 + (byte - ord("0"))
+
+    def idle(self) -> int | None:
+        if not self.in_command:
+            return None
+        self.in_command = False
+        return self.sign * self.value
+
+
+def time_step(prev_micros: int, micros: int, wrap_window: int = 10_000_000) -> tuple[int, bool]:
+    """Time from one sample to the next [us], and whether the board was reset between.
+
+    ``micros()`` wraps at 2**32: a step that goes back from within ``wrap_window`` us
+    of the top to within ``wrap_window`` of zero is a wrap (the step is returned mod
+    2**32); any other step back is a reset (the returned step is then meaningless).
+    """
+    d = micros - prev_micros
+    if d >= 0:
+        return d, False
+    if prev_micros > MICROS_WRAP - wrap_window and micros < wrap_window:
+        return d % MICROS_WRAP, False
+    return d, True

@@ -1,0 +1,436 @@
+"""A virtual ESP32 rig: the twin's physics behind the rig's serial protocol, on a pty.
+
+:class:`RigModel` is the rig without I/O: the cart-pendulum advanced by the compiled
+engine in whole milliseconds, read through MODEL.md's measurement model
+(:func:`~pendulum_twin.physics.sensors.accelerometer_counts`: noise, quantisation,
+clipping to 12 bits; :func:`~pendulum_twin.physics.sensors.encoder_counts`), plus
+the faults of the real board: I2C read failures (a garbage value such as 67110626 in
+xAccl, the other axes stale, as the firmware prints its uninitialised buffer), noise on
+the line, a reboot (the ROM banner, ``micros`` and the encoder from zero).
+
+:class:`VirtualRig` puts a :class:`RigModel` behind a pseudo-terminal (``os.openpty``)
+and runs it in real time (or ``speed`` times faster) as the firmware does:
+
+``letters``
+    a line every 25 ms paced on ``micros``; every byte waiting is read at once and each
+    key's pulse is driven to its end (drive at full supply, then brake) before the next
+    sample, so a pulse shows as a gap of its length plus 0-25 ms in ``time``.
+``millis``
+    one loop per 25 ms: it reads ONE byte of a command, or, when none is waiting and a
+    command was being read, drives that pulse; then it samples.
+
+Between pulses the bridge brakes (both inputs LOW), as after the firmware's setup.
+The pty's slave end is what a client opens (``VirtualRig.port``, e.g. /dev/pts/5).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import sys
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import LinkError, SimulationError
+from ..physics import engine
+from ..physics.params import Params
+from ..physics.sensors import accelerometer_counts, encoder_counts
+from .protocol import (FIRMWARES, MICROS_WRAP, MillisCommandParser, Sample, check_firmware,
+                       decode_letters, format_sample)
+
+#: ``micros()`` at the first sample after power-on: the recordings in shared/data/rig all
+#: start near 346570 us (boot, then the firmware's setup with its delay(300)).
+BOOT_MICROS = 346_570
+#: How long a reboot keeps the board silent [ms] (ROM boot + setup), as BOOT_MICROS.
+BOOT_MS = 347
+#: What an ESP32 prints at 115200 baud when it boots (the ROM's banner), line by line.
+BOOT_BANNER = (
+    b"ets Jun  8 2016 00:22:57\r\n",
+    b"\r\n",
+    b"rst:0x1 (POWERON_RESET),boot:0x13 (SPI_FAST_FLASH_BOOT)\r\n",
+    b"configsip: 0, SPIWP:0xee\r\n",
+    b"mode:DIO, clock div:1\r\n",
+    b"load:0x3fff0030,len:1344\r\n",
+    b"entry 0x400805f0\r\n",
+)
+#: Sample period of both firmwares [ms].
+PERIOD_MS = 25
+
+
+@dataclass
+class RigModel:
+    """The rig's physics and sensors, advanced in whole milliseconds (no I/O).
+
+    Parameters
+    ----------
+    params : Params
+        The rig's "true" parameters (dynamics and sensors).
+    firmware : {"letters", "millis"}
+        The line format printed by :meth:`sample_line`.
+    glitch_rate : float
+        Probability per sample of an I2C read failure (a well-formed line with a garbage
+        xAccl and stale yAccl, zAccl).
+    noise_rate : float
+        Probability per sample that the line is corrupted on the wire (bytes of noise
+        inserted, or a span with a comma lost): never a well-formed line.
+    seed : int or None
+        Seed of the noise generator.
+    state : array (5,) or None
+        Initial state ``[x, x_dot, theta, theta_dot, current]``; default hanging at rest.
+    steps_per_ms : int
+        Physics steps (RK4) per millisecond.
+    accel_y_offset : float
+        Reading of the y axis (across the swing) [counts]: the planar model has no force
+        there, the real rig reads a mounting-tilt offset (40-100 counts) plus noise.
+    """
+
+    params: Params
+    firmware: str = "letters"
+    glitch_rate: float = 0.0
+    noise_rate: float = 0.0
+    seed: int | None = None
+    state: np.ndarray | None = None
+    steps_per_ms: int = 1
+    accel_y_offset: float = 0.0
+    tick: int = 0  #: rig time [ms] since the first sample after power-on
+    pulses: list = field(default_factory=list)  #: (start tick [ms], signed ms) driven
+
+    def __post_init__(self):
+        check_firmware(self.firmware)
+        for name in ("glitch_rate", "noise_rate"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise LinkError(f"{name.replace('_', '-')} {v}: expected a probability in [0, 1]")
+        self._p = self.params.to_array()
+        s = np.zeros(engine.N_STATE) if self.state is None else np.array(self.state, float)
+        self.s = np.ascontiguousarray(s)
+        self.rng = np.random.default_rng(self.seed)
+        self._out = np.empty((2, engine.N_STATE))
+        self._outputs = np.empty((1, 6))
+        self._u = np.empty(1)
+        self._micros_base = BOOT_MICROS  # micros() at tick == _tick_base
+        self._tick_base = 0
+        self._encoder_offset = 0.0
+        self._last_axes = (0, 0, 0)  # what the firmware's I2C buffer held last
+
+    # -- physics --------------------------------------------------------------------
+    def _advance(self, ms: int, u: float) -> None:
+        if ms <= 0:
+            return
+        self._u[0] = u
+        status = engine.rollout_one(self._p, self.s, self._u, ms * self.steps_per_ms,
+                                    1e-3 / self.steps_per_ms, engine.RK4, self._out)
+        if status >= 0:
+            raise SimulationError(f"virtual rig: the physics turned non-finite at rig time "
+                                  f"{self.tick / 1000:.3f} s (state {self.s})")
+        self.s[:] = self._out[1]
+        self.tick += ms
+
+    def advance_to(self, tick: int) -> None:
+        """Brake (the bridge's idle state) until rig time ``tick`` [ms]."""
+        self._advance(int(tick) - self.tick, 0.0)
+
+    def drive(self, ms: int) -> None:
+        """Drive a pulse of ``ms`` ms (signed, negative = left = -x) at full supply."""
+        self.pulses.append((self.tick, int(ms)))
+        self._advance(abs(int(ms)), math.copysign(math.inf, ms))
+
+    def warm_up(self) -> None:
+        """Load (or compile) the engine's machine code now, so the first line is on time."""
+        s, rng_state = self.s.copy(), self.rng.bit_generator.state
+        self._u[0] = 0.0
+        engine.rollout_one(self._p, s, self._u, 1, 1e-3, engine.RK4, self._out)
+        self.read()
+        self.rng.bit_generator.state = rng_state
+        self._last_axes = (0, 0, 0)
+
+    # -- sensors --------------------------------------------------------------------
+    @property
+    def micros(self) -> int:
+        return (self._micros_base + (self.tick - self._tick_base) * 1000) % MICROS_WRAP
+
+    def read(self) -> Sample:
+        """Read the sensors now (noise, quantisation, clipping, I2C failures)."""
+        p = self.params
+        self._u[0] = 0.0
+        engine.outputs(self.s[None, :], self._u, self._p, self._outputs)
+        xdd, thdd = self._outputs[0, 2], self._outputs[0, 3]
+        x, _, th, thd, _ = self.s
+        ax, az = accelerometer_counts(th, thd, thdd, xdd, p, rng=self.rng)
+        ay = np.clip(np.round(self.accel_y_offset + self.rng.normal(0.0, p.sensors.accel_noise)),
+                     -2048, 2047)
+        enc = int(encoder_counts(x, p, offset=self._encoder_offset))
+        if self.glitch_rate and self.rng.random() < self.glitch_rate:
+            # a failed I2C read leaves the firmware's buffer as it was: uninitialised
+            # bytes (in the real stream an address-like 67110626) in xAccl, stale y, z
+            axes = (int(self.rng.integers(0x3FF0_0000, 0x4010_0000)) // 16,
+                    self._last_axes[1], self._last_axes[2])
+        else:
+            axes = (int(ax), int(ay), int(az))
+            self._last_axes = axes
+        micros = self.micros if self.firmware == "letters" else None
+        return Sample(axes[0], axes[1], axes[2], enc, micros)
+
+    def sample_line(self) -> tuple[bytes, str]:
+        """The next line on the wire and its kind: "sample", "glitch" or "noise"."""
+        sample = self.read()
+        line = format_sample(sample, self.firmware)
+        if self.noise_rate and self.rng.random() < self.noise_rate:
+            return self._corrupt(line), "noise"
+        return line, "glitch" if sample.glitch else "sample"
+
+    def _corrupt(self, line: bytes) -> bytes:
+        body = bytearray(line.rstrip(b"\r\n"))
+        if self.rng.random() < 0.5:
+            # bytes of noise (a bad cable, a ground loop): never ASCII
+            for _ in range(int(self.rng.integers(1, 4))):
+                pos = int(self.rng.integers(0, len(body) + 1))
+                body[pos:pos] = bytes([int(self.rng.integers(0x80, 0x100))])
+        else:
+            # an overrun: a span with at least one comma is lost
+            commas = [i for i, b in enumerate(body) if b == ord(",")]
+            c = commas[int(self.rng.integers(0, len(commas)))]
+            lo = int(self.rng.integers(max(0, c - 4), c + 1))
+            hi = int(self.rng.integers(c + 1, min(len(body), c + 5) + 1))
+            del body[lo:hi]
+        return bytes(body) + b"\r\n"
+
+    def reboot(self) -> None:
+        """Reset the board: micros and the encoder count start again; the cart stays put."""
+        self._encoder_offset = -encoder_counts(self.s[0], self.params, offset=0.0)
+        self.advance_to(self.tick + BOOT_MS)
+        self._micros_base = BOOT_MICROS
+        self._tick_base = self.tick
+
+
+class VirtualRig:
+    """A :class:`RigModel` behind a pseudo-terminal, paced like the ESP32.
+
+    Parameters
+    ----------
+    model : RigModel
+        The rig (physics, sensors, firmware variant, faults).
+    speed : float
+        Rig time runs ``speed`` times faster than the wall clock (1: real time).
+    link : str or None
+        Also make a symlink at this path pointing to the pty (a stable port name).
+    keep_log : bool
+        Keep every line written whole in :attr:`sent` as (kind, line) pairs.
+
+    Notes
+    -----
+    The rig keeps the slave end open itself, so a client may close and reopen the port
+    (the rig keeps streaming, as a real board on a USB adapter).  Writes never block:
+    when no client reads and the pty's buffer is full, lines are dropped (counted in
+    :attr:`dropped`), as a UART drops bytes nobody reads.
+    """
+
+    def __init__(self, model: RigModel, speed: float = 1.0, link: str | None = None,
+                 keep_log: bool = False):
+        if not (math.isfinite(speed) and speed > 0):
+            raise LinkError(f"--speed {speed}: expected a positive factor")
+        self.model = model
+        model.warm_up()
+        self.speed = float(speed)
+        self.keep_log = keep_log
+        self.sent: list[tuple[str, bytes]] = []
+        self.counts = {"sample": 0, "glitch": 0, "noise": 0, "banner": 0}
+        self.dropped = 0
+        self.ignored_commands: list[int] = []
+        self._inbox = bytearray()
+        self._parser = MillisCommandParser()
+        self._stop = threading.Event()
+        self._reboot = threading.Event()
+        self._lock = threading.Lock()
+        self.master, self._slave = os.openpty()
+        # raw: no echo of our own output back to us, no \n -> \r\n mapping, no line editing
+        tty.setraw(self._slave)
+        tty.setraw(self.master)
+        os.set_blocking(self.master, False)
+        self.port = os.ttyname(self._slave)
+        self.link = link
+        if link:
+            try:
+                if os.path.islink(link):
+                    os.unlink(link)
+                os.symlink(self.port, link)
+            except OSError as exc:
+                self.close()
+                raise LinkError(f"cannot make the link {link} -> {self.port}: {exc.strerror}") from None
+        self._t0 = time.monotonic()
+        self._next_sample = 0  # letters: rig tick of the next sample [ms]
+        self._next_loop = 0  # millis: rig tick of the next loop iteration [ms]
+        self._closed = False
+
+    # -- clock ------------------------------------------------------------------------
+    def _now_tick(self) -> float:
+        return (time.monotonic() - self._t0) * self.speed * 1000.0
+
+    def _sleep_until(self, tick: float) -> None:
+        while not self._stop.is_set():
+            dt = (tick - self._now_tick()) / (1000.0 * self.speed)
+            if dt <= 0:
+                return
+            self._stop.wait(min(dt, 0.05))
+
+    # -- I/O --------------------------------------------------------------------------
+    def _write(self, line: bytes, kind: str) -> None:
+        try:
+            n = os.write(self.master, line)
+        except BlockingIOError:
+            self.dropped += 1
+            return
+        except OSError:
+            return
+        if n < len(line):  # the rest is lost, as on a UART nobody reads
+            self.dropped += 1
+            return
+        self.counts[kind] += 1
+        if self.keep_log:
+            with self._lock:
+                self.sent.append((kind, line))
+
+    def _read_input(self, timeout: float) -> bytes:
+        try:
+            r, _, _ = select.select([self.master], [], [], max(0.0, timeout))
+            if r:
+                return os.read(self.master, 4096)
+        except BlockingIOError:
+            pass
+        except OSError:
+            # EIO: no client has the port open right now (we keep the slave, so rare)
+            self._stop.wait(min(timeout, 0.01))
+        return b""
+
+    def _emit_sample(self) -> None:
+        line, kind = self.model.sample_line()
+        self._write(line, kind)
+
+    def _do_reboot(self) -> None:
+        self._reboot.clear()
+        for line in BOOT_BANNER:
+            self._write(line, "banner")
+        self.model.reboot()
+        self._inbox.clear()
+        self._parser = MillisCommandParser()
+        self._sleep_until(self.model.tick)
+
+    # -- the firmware loops -------------------------------------------------------------
+    def serve(self, duration: float | None = None) -> None:
+        """Run the firmware loop until :meth:`stop` (or ``duration`` s of wall time)."""
+        if self._closed:
+            raise LinkError("the virtual rig is closed")
+        end = None if duration is None else time.monotonic() + duration
+        self._t0 = time.monotonic() - self.model.tick / (1000.0 * self.speed)
+        loop = self._serve_letters if self.model.firmware == "letters" else self._serve_millis
+        while not self._stop.is_set() and (end is None or time.monotonic() < end):
+            if self._reboot.is_set():
+                self._do_reboot()
+            loop()
+
+    def _serve_letters(self) -> None:
+        m = self.model
+        if self._next_sample < m.tick:
+            self._next_sample = m.tick
+        now = self._now_tick()
+        if now >= self._next_sample:
+            m.advance_to(self._next_sample)
+            self._emit_sample()
+            self._next_sample = m.tick + PERIOD_MS
+            return
+        data = self._read_input((self._next_sample - now) / (1000.0 * self.speed))
+        ran = False
+        while data and not self._stop.is_set():
+            for ms in decode_letters(data):
+                m.advance_to(max(m.tick, int(self._now_tick())))
+                m.drive(ms)
+                self._sleep_until(m.tick)  # the firmware blocks: no line during a pulse
+                ran = True
+            # the firmware's while (Serial.available()) reads what came in meanwhile
+            data = self._read_input(0.0)
+        if ran:
+            self._next_sample = m.tick  # the loop after the pulse finds 25 ms elapsed
+
+    def _serve_millis(self) -> None:
+        m = self.model
+        if self._next_loop < m.tick:
+            self._next_loop = m.tick
+        while not self._stop.is_set():
+            now = self._now_tick()
+            if now >= self._next_loop:
+                break
+            self._inbox += self._read_input((self._next_loop - now) / (1000.0 * self.speed))
+        if self._stop.is_set():
+            return
+        self._inbox += self._read_input(0.0)
+        m.advance_to(self._next_loop)
+        if self._inbox:
+            self._parser.feed_byte(self._inbox.pop(0))
+        else:
+            ms = self._parser.idle()
+            if ms is not None and self._parser.sign > 0 and ms < 0:
+                # a first byte below '0' (e.g. a newline) makes the firmware call
+                # delay() with a negative number: the real board hangs for ~49 days
+                self.ignored_commands.append(ms)
+                print(f"virtual rig: ignored a command that would hang the firmware "
+                      f"(delay({ms}))", file=sys.stderr)
+            elif ms:
+                m.drive(ms)
+                self._sleep_until(m.tick)  # the firmware blocks: no line during a pulse
+        self._emit_sample()
+        self._next_loop = m.tick + PERIOD_MS
+
+    # -- control from other threads ---------------------------------------------------
+    def stop(self) -> None:
+        """Ask :meth:`serve` to return (thread-safe)."""
+        self._stop.set()
+
+    def request_reboot(self) -> None:
+        """Reboot the board at the next loop (thread-safe)."""
+        self._reboot.set()
+
+    def write_raw(self, data: bytes) -> None:
+        """Put bytes on the wire as they are (tests: a line cut off by a pulled cable)."""
+        try:
+            os.write(self.master, data)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        """Close both ends of the pty: for a client the port vanishes."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if self.link and os.path.islink(self.link):
+            try:
+                os.unlink(self.link)
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def start_in_thread(rig: VirtualRig) -> threading.Thread:
+    """Run ``rig.serve()`` in a daemon thread (tests, and ``live --virtual``)."""
+    t = threading.Thread(target=rig.serve, name="virtual-rig", daemon=True)
+    t.start()
+    return t
+
+
+__all__ = ["RigModel", "VirtualRig", "start_in_thread", "BOOT_BANNER", "BOOT_MICROS",
+           "PERIOD_MS", "FIRMWARES"]
