@@ -17,6 +17,8 @@ from .errors import PendulumTwinError
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
+    "virtual-rig": ("pendulum_twin.commands.virtual_rig", "a virtual ESP32 rig on a pseudo-terminal"),
+    "live": ("pendulum_twin.commands.live", "connect to the rig: send keys, record, shadow twin"),
 }
 
 

@@ -86,8 +86,13 @@ class Sample(NamedTuple):
 
 
 class Garbled(NamedTuple):
-    """A line that is not a sample: ``reason`` says why, ``raw`` is the line as received."""
+    """A line that is not a sample.
 
+    ``kind`` is a short class ("empty", "non-ascii", "fields", "not-integer",
+    "micros-range"), ``reason`` says why in words, ``raw`` is the line as received.
+    """
+
+    kind: str
     reason: str
     raw: bytes
 
@@ -114,34 +119,34 @@ def parse_line(line: bytes, firmware: str | None = None) -> Sample | Garbled:
     raw = bytes(line)
     body = raw.rstrip(b"\r\n")
     if not body.strip():
-        return Garbled("empty line", raw)
+        return Garbled("empty", "empty line", raw)
     try:
         text = body.decode("ascii")
     except UnicodeDecodeError:
-        return Garbled("non-ASCII bytes (noise on the line, or a wrong baud rate)", raw)
+        return Garbled("non-ascii", "non-ASCII bytes (noise on the line, or a wrong baud rate)", raw)
     fields = text.split(",")
     trailing_comma = len(fields) == 5 and fields[4] == ""
     if trailing_comma:
         fields = fields[:4]  # the course firmware ends every line with a comma
     if firmware == "letters" and len(fields) != 5:
-        return Garbled(f"{len(fields)} fields; the letters firmware sends "
+        return Garbled("fields", f"{len(fields)} fields; the letters firmware sends "
                        "xAccl,yAccl,zAccl,encoder,micros", raw)
     if firmware == "millis" and not (len(fields) == 4 and trailing_comma):
-        return Garbled(f"{len(text.split(','))} fields; the millis firmware sends "
+        return Garbled("fields", f"{len(text.split(','))} fields; the millis firmware sends "
                        "xAccl,yAccl,zAccl,encoder, (with the trailing comma)", raw)
     if len(fields) not in (4, 5):
-        return Garbled(f"{len(fields)} fields; expected xAccl,yAccl,zAccl,encoder[,micros]", raw)
+        return Garbled("fields", f"{len(fields)} fields; expected xAccl,yAccl,zAccl,encoder[,micros]", raw)
     values = []
     for name, f in zip(("xAccl", "yAccl", "zAccl", "encoder", "micros"), fields):
         f = f.strip()
         # int() would accept "+5", "1_000" and unicode digits; the firmware prints none
         digits = f[1:] if f.startswith("-") else f
         if not digits.isdigit() or not digits.isascii():
-            return Garbled(f"{name} '{f}' is not an integer", raw)
+            return Garbled("not-integer", f"{name} '{f}' is not an integer", raw)
         values.append(int(f))
     micros = values[4] if len(values) == 5 else None
     if micros is not None and not 0 <= micros < MICROS_WRAP:
-        return Garbled(f"micros {micros} outside the 32-bit range of micros()", raw)
+        return Garbled("micros-range", f"micros {micros} outside the 32-bit range of micros()", raw)
     return Sample(values[0], values[1], values[2], values[3], micros)
 
 

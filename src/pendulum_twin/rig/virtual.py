@@ -390,6 +390,10 @@ class VirtualRig:
         """Ask :meth:`serve` to return (thread-safe)."""
         self._stop.set()
 
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
     def request_reboot(self) -> None:
         """Reboot the board at the next loop (thread-safe)."""
         self._reboot.set()

@@ -1,0 +1,286 @@
+"""``pendulum-twin live``: the rig over its serial port, recorded, with the twin alongside.
+
+Sends key commands (``--keys`` at times from the start), records the raw stream in the
+format of shared/data/rig (``--record``, every whole line flushed as it arrives), and
+runs the twin in shadow mode: the same commands, clocked by the rig's samples, compared
+with the measurements (``--track`` keeps it on them).  Garbled lines are counted and
+skipped, silence and a vanished port are reported and survived (reconnect attempts for
+``--reconnect-timeout`` s, then a clear message); the report at the end says what
+happened.  ``--virtual`` runs a virtual rig in-process instead of opening a port.
+
+The play window of the interactive twin plugs in through :class:`ShadowDisplay`; until
+it does, ``--headless`` prints a status line every ``--status-every`` s.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from collections import Counter
+from typing import Protocol
+
+from ..cli import add_param_options, params_from_args
+from ..errors import LinkError, MissingExtraError, ScheduleError
+
+
+def add_arguments(parser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--port", help="the rig's serial port, e.g. /dev/ttyUSB0 or a virtual rig's /dev/pts/N")
+    src.add_argument("--virtual", action="store_true",
+                     help="run a virtual rig in this process (its true parameters: --rig-params, "
+                          "default the twin's)")
+    parser.add_argument("--baud", type=int, default=115200, help="(default 115200)")
+    parser.add_argument("--firmware", choices=("letters", "millis"), default="letters",
+                        help="letters: one byte per key, lines x,y,z,enc,micros (default); "
+                             "millis: the course firmware, signed ms as text, lines x,y,z,enc,")
+    parser.add_argument("--record", metavar="FILE.csv",
+                        help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime)")
+    parser.add_argument("--headless", action="store_true", help="no window: status lines on stdout")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument("--keys", default="",
+                        help='key presses at times [s] from the start, e.g. "1:a,3:l" '
+                             "(a s d f left 200 150 100 50 ms, ; l k j right)")
+    parser.add_argument("--track", action="store_true",
+                        help="keep the twin on the measurements (a complementary atan2/encoder "
+                             "tracker until the calibration's estimator is merged)")
+    parser.add_argument("--silence", type=float, default=1.0, metavar="S",
+                        help="report silence after S s without data (default 1)")
+    parser.add_argument("--reconnect-timeout", type=float, default=5.0, metavar="S",
+                        help="keep reopening a vanished port for S s, then stop (default 5)")
+    parser.add_argument("--status-every", type=float, default=1.0, metavar="S",
+                        help="headless status line period (default 1 s; 0: none)")
+    g = parser.add_argument_group("virtual rig (--virtual)")
+    g.add_argument("--rig-params", metavar="P.toml", help="the virtual rig's true parameters")
+    g.add_argument("--glitch-rate", type=float, default=0.0, metavar="R")
+    g.add_argument("--noise-rate", type=float, default=0.0, metavar="R")
+    g.add_argument("--seed", type=int, default=None)
+    add_param_options(parser)
+
+
+class ShadowDisplay(Protocol):
+    """What ``live`` needs of a display: the play window implements it (issue 4)."""
+
+    def update(self, status: "LiveStatus") -> list[str]:
+        """Show the latest state; return the keys the user pressed since the last call."""
+
+    def close(self) -> None: ...
+
+
+class HeadlessDisplay:
+    """Status lines on stdout every ``every`` seconds."""
+
+    def __init__(self, every: float):
+        self.every = every
+        self._next = every
+
+    def update(self, status: "LiveStatus") -> list[str]:
+        if self.every > 0 and status.t >= self._next:
+            self._next += self.every
+            print(status.line(), flush=True)
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+class LiveStatus:
+    """Counters of a live session and the latest rig/twin comparison."""
+
+    def __init__(self):
+        self.t = 0.0
+        self.samples = 0
+        self.glitches = 0
+        self.garbled = Counter()  # Garbled.kind -> count
+        self.examples = {}  # Garbled.kind -> the first such line
+        self.other_firmware = 0  # garbled lines that the other firmware's shape accepts
+        self.resets = 0
+        self.commands_sent = 0
+        self.commands_failed = 0
+        self.last = None  # Comparison
+
+    def line(self) -> str:
+        s = f"t {self.t:6.1f} s  rows {self.samples:5d}"
+        c = self.last
+        if c is not None:
+            s += (f"  x rig {c.x_rig * 100:+6.1f} twin {c.x_twin * 100:+6.1f} cm"
+                  f"  angle rig {math.degrees(c.angle_rig):+6.1f} twin {math.degrees(c.theta_twin):+6.1f} deg")
+        n_bad = sum(self.garbled.values())
+        if n_bad or self.glitches:
+            s += f"  garbled {n_bad} glitches {self.glitches}"
+        return s
+
+
+def _make_display(args) -> ShadowDisplay:
+    if args.headless:
+        return HeadlessDisplay(args.status_every)
+    try:
+        from ..viz import viewer  # the play window (issue 4)
+    except ImportError:
+        viewer = None
+    if viewer is None or not hasattr(viewer, "ShadowWindow"):
+        raise MissingExtraError("the play window for shadow mode (pendulum_twin.viz.viewer.ShadowWindow) "
+                                "is not available in this build; run with --headless")
+    return viewer.ShadowWindow()  # pragma: no cover - wired up when the viewer lands
+
+
+def _check_positive(name: str, v: float | None, allow_zero: bool = False) -> None:
+    if v is None:
+        return
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ScheduleError(f"--{name} {v}: expected a {'non-negative' if allow_zero else 'positive'} "
+                            "number of seconds")
+
+
+def run(args) -> int:
+    from ..errors import require
+    from ..physics.params import load_params
+    from ..rig.link import SerialLink, StreamRecorder
+    from ..rig.protocol import Garbled, format_pulse, parse_line, time_step
+    from ..rig.shadow import ComplementaryTracker, ShadowTwin
+    from ..sim.schedule import parse_keys
+
+    require("serial", "rig")
+    _check_positive("duration", args.duration)
+    _check_positive("silence", args.silence)
+    _check_positive("reconnect-timeout", args.reconnect_timeout, allow_zero=True)
+    _check_positive("status-every", args.status_every, allow_zero=True)
+    params = params_from_args(args)
+    schedule = parse_keys(args.keys) if args.keys else None
+    key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
+    # fail on a key the firmware cannot send before touching the port
+    for _, ms in key_queue:
+        format_pulse(ms, args.firmware)
+    display = _make_display(args)
+
+    rig = rig_thread = None
+    port = args.port
+    if args.virtual:
+        from ..rig.virtual import RigModel, VirtualRig, start_in_thread
+        rig_params = load_params(args.rig_params) if args.rig_params else params
+        rig = VirtualRig(RigModel(rig_params, firmware=args.firmware, glitch_rate=args.glitch_rate,
+                                  noise_rate=args.noise_rate, seed=args.seed))
+        rig_thread = start_in_thread(rig)
+        port = rig.port
+
+    def on_event(ev):
+        print(f"live: {ev.t:7.2f} s  {ev.message}", file=sys.stderr, flush=True)
+
+    link = SerialLink(port, args.baud, silence=args.silence, reconnect_timeout=args.reconnect_timeout,
+                      on_event=on_event)
+    stop = {"flag": False}
+
+    def _terminate(signum, frame):
+        stop["flag"] = True
+
+    old_term = signal.signal(signal.SIGTERM, _terminate)
+    recorder = None
+    status = LiveStatus()
+    twin = ShadowTwin(params, ComplementaryTracker() if args.track else None)
+    exit_code, why = 0, "duration reached"
+    last_micros = None
+    try:
+        link.open()
+        recorder = StreamRecorder(args.record) if args.record else None
+        print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
+              + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)
+        while not stop["flag"]:
+            now = link.now()
+            status.t = now
+            if args.duration is not None and now >= args.duration:
+                break
+            while key_queue and key_queue[0][0] <= now:
+                _, ms = key_queue.pop(0)
+                if link.send(format_pulse(ms, args.firmware)):
+                    status.commands_sent += 1
+                    twin.command(ms, link.now())
+                else:
+                    status.commands_failed += 1
+            for pc_t, line in link.read_lines():
+                res = parse_line(line, args.firmware)
+                if isinstance(res, Garbled):
+                    status.garbled[res.kind] += 1
+                    status.examples.setdefault(res.kind, res)
+                    if not isinstance(parse_line(line), Garbled):
+                        status.other_firmware += 1
+                    continue
+                if res.micros is not None:
+                    if last_micros is not None and time_step(last_micros, res.micros)[1]:
+                        status.resets += 1
+                        twin.rig_reset()
+                        where = ""
+                        if recorder:
+                            where = f"; recording goes on in {recorder.new_segment()}"
+                        print(f"live: {pc_t:7.2f} s  the rig was reset (micros {last_micros} -> "
+                              f"{res.micros}){where}", file=sys.stderr, flush=True)
+                    last_micros = res.micros
+                if recorder:
+                    recorder.write(res, pc_t, None if res.micros is not None else round(pc_t * 1e6))
+                status.samples += 1
+                if res.glitch:
+                    status.glitches += 1
+                c = twin.observe(res, pc_t)
+                if c is not None:
+                    status.last = c
+            for key in display.update(status):
+                from ..sim.schedule import KEY_PULSES
+                if key in KEY_PULSES and link.send(format_pulse(KEY_PULSES[key], args.firmware)):
+                    status.commands_sent += 1
+                    twin.command(KEY_PULSES[key], link.now())
+        if stop["flag"]:
+            why = "stopped by a signal"
+    except KeyboardInterrupt:
+        why = "stopped by Ctrl-C"
+    except LinkError as exc:
+        why = str(exc)
+        exit_code = 1
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        link.close()
+        if recorder:
+            recorder.close()
+        display.close()
+        if rig is not None:
+            rig.stop()
+            rig_thread.join(timeout=2)
+            rig.close()
+    _report(args, why, status, link, recorder, twin)
+    return exit_code
+
+
+def _report(args, why, status, link, recorder, twin) -> None:
+    out = sys.stdout
+    print(f"live: {why}", file=sys.stderr if why.startswith("serial port") else out)
+    n_bad = sum(status.garbled.values())
+    print(f"received {status.samples} rows in {status.t:.1f} s ({link.bytes_in} bytes); "
+          f"{status.glitches} rows with I2C garbage (kept, as the real recordings do); "
+          f"{n_bad} garbled lines skipped; {link.partial_dropped} partial lines cut off; "
+          f"{link.reconnects} reconnects; {status.resets} board resets", file=out)
+    for kind, n in status.garbled.most_common():
+        ex = status.examples[kind]
+        print(f"  garbled x{n} ({kind}), e.g. {ex.raw!r}: {ex.reason}", file=out)
+    if n_bad and status.other_firmware > 0.5 * n_bad:
+        other = "millis" if args.firmware == "letters" else "letters"
+        print(f"  hint: {status.other_firmware} of the garbled lines have the shape of the {other} "
+              f"firmware's lines: try --firmware {other}", file=out)
+    silences = [e for e in link.events if e.kind == "silence"]
+    if silences:
+        print(f"  silent {len(silences)} times (first at {silences[0].t:.1f} s)", file=out)
+    print(f"commands sent {status.commands_sent}, failed {status.commands_failed}", file=out)
+    if recorder:
+        print(f"recorded {recorder.rows} rows to {', '.join(str(f) for f in recorder.files)}", file=out)
+    s = twin.summary()
+    if s:
+        mode = "tracked (complementary atan2/encoder tracker)" if args.track else "open loop"
+        line = (f"shadow twin ({mode}): cart rig {s['x_final_rig_cm']:+.2f} cm, twin {s['x_final_twin_cm']:+.2f} cm;"
+                f" |x rig - x twin| rms {s['dx_rms_cm']:.2f} cm, max {s['dx_max_cm']:.2f} cm; ")
+        if "rest_angle_rms_deg" in s:
+            line += (f"rest angle (atan2) - twin rms {s['rest_angle_rms_deg']:.2f} deg, "
+                     f"max {s['rest_angle_max_deg']:.2f} deg over {s['rest_samples']} rest samples; ")
+        line += (f"accelerometer counts - twin's prediction rms x {s['counts_residual_rms'][0]:.1f}, "
+                 f"z {s['counts_residual_rms'][1]:.1f}; pulses placed {s['pulses_placed']}, "
+                 f"unmatched {s['pulses_expired'] + s['pulses_pending']}")
+        print(line, file=out)
+    out.flush()

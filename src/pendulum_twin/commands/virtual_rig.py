@@ -1,0 +1,90 @@
+"""``pendulum-twin virtual-rig``: the twin's physics behind the ESP32's protocol on a pty.
+
+Prints the pseudo-terminal's path; open it as the rig's serial port (``pendulum-twin
+live --port PATH``, the course software, ``screen PATH 115200``).  Runs until Ctrl-C,
+SIGTERM or ``--duration``.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+
+from ..cli import add_param_options, params_from_args
+from ..errors import LinkError
+
+
+def add_arguments(parser) -> None:
+    add_param_options(parser)
+    parser.add_argument("--firmware", choices=("letters", "millis"), default="letters",
+                        help="letters: one byte per key, lines x,y,z,enc,micros (the recordings' "
+                             "firmware, default); millis: the course firmware, signed ms as text, "
+                             "lines x,y,z,enc,")
+    parser.add_argument("--glitch-rate", type=float, default=0.0, metavar="R",
+                        help="probability per sample of an I2C read failure (xAccl garbage such as "
+                             "67110626, y and z stale; default 0)")
+    parser.add_argument("--noise-rate", type=float, default=0.0, metavar="R",
+                        help="probability per sample of a line corrupted on the wire (default 0)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the sensor noise and faults")
+    parser.add_argument("--init", default="",
+                        help='initial state by name, the rest zero (default hanging at rest), e.g. "theta=0.5"')
+    parser.add_argument("--speed", type=float, default=1.0, metavar="F",
+                        help="rig time runs F times faster than the wall clock (default 1: real time)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds of wall time (default: run until Ctrl-C)")
+    parser.add_argument("--reboot-every", type=float, default=None, metavar="S",
+                        help="reboot the board every S seconds of wall time (tests a client's "
+                             "handling of resets)")
+    parser.add_argument("--link", default=None, metavar="PATH",
+                        help="also make a symlink PATH -> the pty, a stable port name (e.g. /tmp/rig)")
+    parser.add_argument("--y-offset", type=float, default=0.0, metavar="COUNTS",
+                        help="yAccl reading (across the swing; the planar model has none; default 0)")
+
+
+def run(args) -> int:
+    from ..rig.virtual import RigModel, VirtualRig
+    from ..sim.rollout import parse_state
+
+    params = params_from_args(args)
+    for name in ("duration", "reboot_every"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise LinkError(f"--{name.replace('_', '-')} {v}: expected a positive number of seconds")
+    model = RigModel(params, firmware=args.firmware, glitch_rate=args.glitch_rate,
+                     noise_rate=args.noise_rate, seed=args.seed, state=parse_state(args.init),
+                     accel_y_offset=args.y_offset)
+    rig = VirtualRig(model, speed=args.speed, link=args.link)
+
+    def _terminate(signum, frame):  # SIGTERM ends the loop like Ctrl-C
+        rig.stop()
+
+    signal.signal(signal.SIGTERM, _terminate)
+    # stdout: the port alone (for scripts); stderr: what it is
+    print(rig.port, flush=True)
+    where = f"{rig.port} (link {args.link})" if args.link else rig.port
+    print(f"virtual rig ({args.firmware} firmware, {args.speed:g}x real time) on {where}; "
+          "Ctrl-C to stop", file=sys.stderr, flush=True)
+    try:
+        if args.reboot_every:
+            import time
+            end = None if args.duration is None else time.monotonic() + args.duration
+            while not rig.stopped and (end is None or time.monotonic() < end):
+                left = args.reboot_every if end is None else min(args.reboot_every, end - time.monotonic())
+                rig.serve(duration=left)
+                if end is None or time.monotonic() < end:
+                    rig.request_reboot()
+        else:
+            rig.serve(duration=args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rig.close()
+    c = rig.counts
+    pulses = rig.model.pulses
+    print(f"virtual rig stopped after {rig.model.tick / 1000:.2f} s of rig time: {c['sample']} lines, "
+          f"{c['glitch']} with I2C garbage, {c['noise']} corrupted, {rig.dropped} dropped (no reader); "
+          f"{len(pulses)} pulses driven" + (f" ({', '.join(f'{ms:+d} ms' for _, ms in pulses[:12])}"
+                                            f"{' ...' if len(pulses) > 12 else ''})" if pulses else ""),
+          file=sys.stderr)
+    return 0

@@ -1,0 +1,286 @@
+"""Shadow mode: the twin runs alongside the rig with the same commands.
+
+The twin runs on the rig's clock, not the PC's: it is advanced from one received sample
+to the next by the time between them (``micros`` for the letters firmware, the PC's
+receive time for the millis firmware, which sends no time stamp).  A command sent to the
+rig is queued; the firmware drives a pulse and then samples at once, so the first gap in
+the stream that can hold the queued pulse is where it ran, and it ended at the sample
+that closes the gap.  The twin brakes for the rest of that gap and drives the pulse
+into that sample: the twin's pulse and the rig's are then aligned to the physics step.
+
+The comparison (:class:`Comparison`, one per sample) is made both ways MODEL.md allows:
+
+* the measurement model: the counts the twin's state would read (no noise) against the
+  counts received -- valid during motion;
+* the rest angle: ``atan2`` of the raw axes against the twin's angle -- the true angle
+  only when the rod is at rest, so :meth:`ShadowTwin.summary` reports it on the samples
+  where the twin is at rest;
+* the cart position: the encoder against the twin's ``x``.
+
+``track=True`` keeps the twin on the measurements with :class:`ComplementaryTracker`, a
+stand-in until the calibration issue's estimator is merged (see docs/live.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..physics import engine
+from ..physics.params import Params
+from ..physics.sensors import accelerometer_counts
+from .protocol import Sample, time_step
+
+#: A queued pulse is placed in the first gap at least this much shorter than expected [ms].
+GAP_TOLERANCE_MS = 5.0
+#: The twin is "at rest" (atan2 is then the angle) below this swing amplitude [rad] ...
+REST_AMPLITUDE = math.radians(0.5)
+#: ... and this cart speed [m/s].
+REST_SPEED = 0.002
+#: A queued pulse that found no gap within this long after it was sent is dropped [s].
+PULSE_EXPIRY = 1.0
+
+
+def measured_angle(sample: Sample, params: Params) -> float:
+    """``atan2`` of the tangential and along-rod axes, offsets removed [rad].
+
+    The true angle only when the rod is at rest (MODEL.md, Sensors).
+    """
+    sp = params.sensors
+    return math.atan2(sp.accel_x_sign * (sample.ax - sp.accel_x_offset), sample.az - sp.accel_z_offset)
+
+
+def measured_position(sample: Sample, params: Params, encoder_zero: float = 0.0) -> float:
+    """Cart position from the encoder [m] (counts grow towards -x)."""
+    return -(sample.encoder - encoder_zero) * params.sensors.encoder_metres_per_count
+
+
+def wrap_angle(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass
+class Comparison:
+    """Rig against twin at one sample (SI units; counts for the accelerometer)."""
+
+    t: float  # rig time since the first sample [s]
+    x_rig: float
+    x_twin: float
+    angle_rig: float  # atan2 of the raw axes (the true angle only at rest)
+    theta_twin: float
+    ax_rig: int
+    az_rig: int
+    ax_twin: float
+    az_twin: float
+    twin_at_rest: bool
+    pulses: tuple  # signed ms of the pulses placed in the gap that ends here
+
+    @property
+    def dx(self) -> float:
+        return self.x_rig - self.x_twin
+
+    @property
+    def dangle(self) -> float:
+        return wrap_angle(self.angle_rig - self.theta_twin)
+
+
+class ComplementaryTracker:
+    """Pull the twin towards the measurements (a simple complementary filter).
+
+    Each valid sample moves the twin's ``x`` a fraction ``k_x`` of the way to the
+    encoder, and its ``theta`` a fraction of the way to ``atan2`` weighted by how close
+    the measured acceleration is to 1 g (``atan2`` is the angle only near rest).  The
+    velocities get the same correction divided by the sample period, so a twin that
+    lags keeps up instead of being pulled back every sample.
+    """
+
+    def __init__(self, k_x: float = 0.3, k_theta: float = 0.2, g_window: float = 0.05,
+                 k_v: float = 0.1):
+        self.k_x, self.k_theta, self.g_window, self.k_v = k_x, k_theta, g_window, k_v
+
+    def correct(self, s: np.ndarray, x_meas: float, angle_meas: float, accel_mag_g: float,
+                dt: float) -> None:
+        """Correct the state ``s`` (N_STATE,) in place."""
+        ex = x_meas - s[engine.S_X]
+        s[engine.S_X] += self.k_x * ex
+        w = self.k_theta * math.exp(-((accel_mag_g - 1.0) / self.g_window) ** 2)
+        # unwrap: the twin keeps theta unwrapped, the measurement is in (-pi, pi]
+        eth = wrap_angle(angle_meas - s[engine.S_TH])
+        s[engine.S_TH] += w * eth
+        if dt > 0:  # an alpha-beta filter: the velocity follows a persistent error
+            s[engine.S_XD] += self.k_v * ex / dt
+            s[engine.S_THD] += self.k_v * (w / self.k_theta) * eth / dt
+
+
+class ShadowTwin:
+    """The twin, fed the rig's commands and clocked by the rig's samples.
+
+    Parameters
+    ----------
+    params : Params
+        The twin's parameters.
+    tracker : ComplementaryTracker or None
+        Keep the twin on the measurements (``live --track``); None: open loop.
+    steps_per_ms : int
+        Physics steps (RK4) per millisecond.
+    """
+
+    def __init__(self, params: Params, tracker: ComplementaryTracker | None = None,
+                 steps_per_ms: int = 1):
+        self.params = params
+        self.tracker = tracker
+        self.steps_per_ms = steps_per_ms
+        self._p = params.to_array()
+        self.s = np.zeros(engine.N_STATE)
+        self._u = np.empty(1)
+        self._out = np.empty((2, engine.N_STATE))
+        self._outputs = np.empty((1, 6))
+        self.pending: deque[tuple[float, int]] = deque()  # (pc time sent [s], signed ms)
+        self.placed: list[tuple[float, int]] = []  # (rig time of the pulse start [s], ms)
+        self.expired: list[tuple[float, int]] = []
+        self.history: list[Comparison] = []
+        self.started = False
+        self._t_us = 0.0  # rig time of the last sample [us], unwrapped
+        self._t0_us = 0.0
+        self._twin_ms = 0  # the twin's time on its 1 ms grid
+        self._last_micros = None
+        self._last_pc = 0.0
+        self._encoder_zero = 0.0
+
+    # -- inputs ---------------------------------------------------------------------------
+    def command(self, ms: int, pc_time: float) -> None:
+        """A pulse of ``ms`` (signed) was sent to the rig at PC time ``pc_time`` [s]."""
+        self.pending.append((pc_time, int(ms)))
+
+    def rig_reset(self) -> None:
+        """The board rebooted: its clock and encoder restart; the twin keeps its state."""
+        self._last_micros = None
+        self._encoder_zero = None  # re-anchored at the next sample
+
+    # -- physics ----------------------------------------------------------------------
+    def _advance(self, ms: int, u: float) -> None:
+        if ms <= 0:
+            return
+        self._u[0] = u
+        engine.rollout_one(self._p, self.s, self._u, ms * self.steps_per_ms,
+                           1e-3 / self.steps_per_ms, engine.RK4, self._out)
+        if np.all(np.isfinite(self._out[1])):
+            self.s[:] = self._out[1]
+        self._twin_ms += ms
+
+    def _predicted_counts(self) -> tuple[float, float]:
+        self._u[0] = 0.0
+        engine.outputs(self.s[None, :], self._u, self._p, self._outputs)
+        ax, az = accelerometer_counts(self.s[engine.S_TH], self.s[engine.S_THD], self._outputs[0, 3],
+                                      self._outputs[0, 2], self.params, rng=None, quantize=False)
+        return float(ax), float(az)
+
+    def swing_amplitude(self) -> float:
+        """Amplitude [rad] of the twin's swing about hanging, from its swing energy.
+
+        A turning point of a swing has zero angular velocity but is not rest: the
+        tangential reading there carries the angular acceleration (MODEL.md, Sensors).
+        """
+        p = self.params
+        th, thd = self.s[engine.S_TH], self.s[engine.S_THD]
+        mgl = p.pendulum.mass * p.world.g * p.pendulum.length
+        e = 0.5 * p.J_p * thd * thd + mgl * (1.0 - math.cos(th))
+        c = 1.0 - e / mgl
+        return math.pi if c <= -1.0 else math.acos(min(1.0, c))
+
+    # -- one sample ---------------------------------------------------------------------
+    def observe(self, sample: Sample, pc_time: float) -> Comparison | None:
+        """Advance the twin to this sample and compare; None for a glitched sample
+        that cannot be compared (the clock still advances)."""
+        p = self.params
+        # the rig's clock: micros (unwrapped) or, without it, the PC's receive time
+        if sample.micros is not None:
+            if self._last_micros is None:
+                # first sample, or the first after a reset: the PC's clock bridges the gap
+                step_us = 0.0 if not self.started else (pc_time - self._last_pc) * 1e6
+            else:
+                step_us, _ = time_step(self._last_micros, sample.micros)
+            self._last_micros = sample.micros
+            t_us = self._t_us + step_us
+        else:
+            t_us = pc_time * 1e6
+        self._last_pc = pc_time
+        if self._encoder_zero is None:  # after a reset: the new count 0 is where the twin is
+            self._encoder_zero = sample.encoder + self.s[engine.S_X] / p.sensors.encoder_metres_per_count
+        glitch = sample.glitch is not None
+        if not self.started:
+            if glitch:
+                return None
+            self.started = True
+            self._t0_us = t_us
+            self._t_us = t_us
+            self._encoder_zero = float(sample.encoder)
+            self.s[:] = 0.0
+            self.s[engine.S_X] = 0.0
+            self.s[engine.S_TH] = measured_angle(sample, p)
+            pulses = ()
+        else:
+            gap_ms = (t_us - self._t_us) / 1000.0
+            self._t_us = t_us
+            target_ms = int(math.floor((t_us - self._t0_us) / 1000.0))
+            pulses = self._place_pulses(gap_ms, pc_time)
+            drive_ms = sum(abs(ms) for ms in pulses)
+            self._advance(target_ms - drive_ms - self._twin_ms, 0.0)
+            for ms in pulses:
+                self.placed.append(((self._twin_ms) / 1000.0, ms))
+                self._advance(abs(ms), math.copysign(math.inf, ms))
+            self._advance(target_ms - self._twin_ms, 0.0)
+        if glitch:
+            return None
+        x_meas = measured_position(sample, p, self._encoder_zero)
+        angle = measured_angle(sample, p)
+        if self.tracker is not None and len(self.history) > 0:
+            sp = p.sensors
+            mag = math.hypot(sample.ax - sp.accel_x_offset, sample.az - sp.accel_z_offset)
+            self.tracker.correct(self.s, x_meas, angle, mag / sp.accel_counts_per_g * 9.80665 / p.world.g,
+                                 0.025)
+        ax_t, az_t = self._predicted_counts()
+        at_rest = self.swing_amplitude() < REST_AMPLITUDE and abs(self.s[engine.S_XD]) < REST_SPEED
+        c = Comparison((t_us - self._t0_us) / 1e6, x_meas, float(self.s[engine.S_X]), angle,
+                       float(self.s[engine.S_TH]), sample.ax, sample.az, ax_t, az_t, at_rest,
+                       tuple(pulses))
+        self.history.append(c)
+        return c
+
+    def _place_pulses(self, gap_ms: float, pc_time: float) -> list[int]:
+        """The queued pulses the rig ran in a gap of ``gap_ms`` (oldest first)."""
+        while self.pending and pc_time - self.pending[0][0] > PULSE_EXPIRY + abs(self.pending[0][1]) / 1000:
+            self.expired.append(self.pending.popleft())
+        placed, total = [], 0.0
+        while self.pending and total + abs(self.pending[0][1]) <= gap_ms + GAP_TOLERANCE_MS:
+            ms = self.pending.popleft()[1]
+            placed.append(ms)
+            total += abs(ms)
+        return placed
+
+    # -- report -----------------------------------------------------------------------------
+    def summary(self) -> dict:
+        """Divergence statistics over the run (empty dict before any sample)."""
+        h = self.history
+        if not h:
+            return {}
+        dx = np.array([c.dx for c in h])
+        rest = [c for c in h if c.twin_at_rest]
+        dang = np.array([c.dangle for c in rest])
+        res = np.array([(c.ax_rig - c.ax_twin, c.az_rig - c.az_twin) for c in h])
+        out = {
+            "samples": len(h),
+            "x_final_rig_cm": h[-1].x_rig * 100, "x_final_twin_cm": h[-1].x_twin * 100,
+            "dx_rms_cm": float(np.sqrt(np.mean(dx**2)) * 100), "dx_max_cm": float(np.max(np.abs(dx)) * 100),
+            "rest_samples": len(rest),
+            "counts_residual_rms": (float(np.sqrt(np.mean(res[:, 0] ** 2))), float(np.sqrt(np.mean(res[:, 1] ** 2)))),
+            "pulses_placed": len(self.placed), "pulses_expired": len(self.expired),
+            "pulses_pending": len(self.pending),
+        }
+        if rest:
+            out["rest_angle_rms_deg"] = float(np.degrees(np.sqrt(np.mean(dang**2))))
+            out["rest_angle_max_deg"] = float(np.degrees(np.max(np.abs(dang))))
+        return out
