@@ -97,22 +97,27 @@ class ComplementaryTracker:
     lags keeps up instead of being pulled back every sample.
     """
 
-    def __init__(self, k_x: float = 0.3, k_theta: float = 0.2, g_window: float = 0.05,
-                 k_v: float = 0.1):
-        self.k_x, self.k_theta, self.g_window, self.k_v = k_x, k_theta, g_window, k_v
+    def __init__(self, k_x: float = 0.3, k_v: float = 0.1, k_theta: float = 0.2,
+                 k_omega: float = 0.0, g_window: float = 0.05):
+        self.k_x, self.k_v = k_x, k_v
+        self.k_theta, self.k_omega, self.g_window = k_theta, k_omega, g_window
 
     def correct(self, s: np.ndarray, x_meas: float, angle_meas: float, accel_mag_g: float,
                 dt: float) -> None:
-        """Correct the state ``s`` (N_STATE,) in place."""
+        """Correct the state ``s`` (N_STATE,) in place.
+
+        x_meas [m] from the encoder, angle_meas [rad] atan2 of the raw axes,
+        accel_mag_g the measured acceleration magnitude [g], dt the sample period [s].
+        """
         ex = x_meas - s[engine.S_X]
-        s[engine.S_X] += self.k_x * ex
-        w = self.k_theta * math.exp(-((accel_mag_g - 1.0) / self.g_window) ** 2)
-        # unwrap: the twin keeps theta unwrapped, the measurement is in (-pi, pi]
+        w = math.exp(-((accel_mag_g - 1.0) / self.g_window) ** 2)
+        # the twin keeps theta unwrapped, the measurement is in (-pi, pi]
         eth = wrap_angle(angle_meas - s[engine.S_TH])
-        s[engine.S_TH] += w * eth
-        if dt > 0:  # an alpha-beta filter: the velocity follows a persistent error
+        s[engine.S_X] += self.k_x * ex
+        s[engine.S_TH] += self.k_theta * w * eth
+        if dt > 0:  # alpha-beta: the velocity follows a persistent error
             s[engine.S_XD] += self.k_v * ex / dt
-            s[engine.S_THD] += self.k_v * (w / self.k_theta) * eth / dt
+            s[engine.S_THD] += self.k_omega * w * eth / dt
 
 
 class ShadowTwin:

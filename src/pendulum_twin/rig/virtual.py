@@ -247,6 +247,8 @@ class VirtualRig:
         self._stop = threading.Event()
         self._reboot = threading.Event()
         self._lock = threading.Lock()
+        self._closed = False
+        self._serving = None  # the thread in serve(), joined before the fds are closed
         self.master, self._slave = os.openpty()
         # raw: no echo of our own output back to us, no \n -> \r\n mapping, no line editing
         tty.setraw(self._slave)
@@ -265,7 +267,6 @@ class VirtualRig:
         self._t0 = time.monotonic()
         self._next_sample = 0  # letters: rig tick of the next sample [ms]
         self._next_loop = 0  # millis: rig tick of the next loop iteration [ms]
-        self._closed = False
 
     # -- clock ------------------------------------------------------------------------
     def _now_tick(self) -> float:
@@ -325,6 +326,7 @@ class VirtualRig:
         """Run the firmware loop until :meth:`stop` (or ``duration`` s of wall time)."""
         if self._closed:
             raise LinkError("the virtual rig is closed")
+        self._serving = threading.current_thread()
         end = None if duration is None else time.monotonic() + duration
         self._t0 = time.monotonic() - self.model.tick / (1000.0 * self.speed)
         loop = self._serve_letters if self.model.firmware == "letters" else self._serve_millis
@@ -398,19 +400,25 @@ class VirtualRig:
         """Reboot the board at the next loop (thread-safe)."""
         self._reboot.set()
 
-    def write_raw(self, data: bytes) -> None:
-        """Put bytes on the wire as they are (tests: a line cut off by a pulled cable)."""
-        try:
-            os.write(self.master, data)
-        except OSError:
-            pass
+    def close(self, partial: bytes = b"") -> None:
+        """Stop serving, then close both ends of the pty: for a client the port vanishes.
 
-    def close(self) -> None:
-        """Close both ends of the pty: for a client the port vanishes."""
+        ``partial``: bytes written last, e.g. half a line, as when a cable is pulled in
+        the middle of a line.
+        """
         if self._closed:
             return
-        self._closed = True
         self._stop.set()
+        t = self._serving
+        if t is not None and t is not threading.current_thread() and t.is_alive():
+            # the serving thread must not write to a closed (possibly reused) fd number
+            t.join(timeout=5.0)
+        self._closed = True
+        if partial:
+            try:
+                os.write(self.master, partial)
+            except OSError:
+                pass
         for fd in (self.master, self._slave):
             try:
                 os.close(fd)
