@@ -38,6 +38,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--record", metavar="FILE.csv",
                         help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime)")
     parser.add_argument("--headless", action="store_true", help="no window: status lines on stdout")
+    parser.add_argument("--report", metavar="FILE.json", help="also write the end-of-run report as JSON")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until Ctrl-C)")
     parser.add_argument("--keys", default="",
@@ -183,6 +184,11 @@ def run(args) -> int:
     last_micros = None
     try:
         link.open()
+    except LinkError:
+        if rig is not None:
+            rig.close()
+        raise
+    try:
         recorder = StreamRecorder(args.record) if args.record else None
         print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
               + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)
@@ -246,13 +252,13 @@ def run(args) -> int:
             rig.stop()
             rig_thread.join(timeout=2)
             rig.close()
-    _report(args, why, status, link, recorder, twin)
+    _report(args, why, exit_code, status, link, recorder, twin)
     return exit_code
 
 
-def _report(args, why, status, link, recorder, twin) -> None:
+def _report(args, why, exit_code, status, link, recorder, twin) -> None:
     out = sys.stdout
-    print(f"live: {why}", file=sys.stderr if why.startswith("serial port") else out)
+    print(f"live: {why}", file=sys.stderr if exit_code else out)
     n_bad = sum(status.garbled.values())
     print(f"received {status.samples} rows in {status.t:.1f} s ({link.bytes_in} bytes); "
           f"{status.glitches} rows with I2C garbage (kept, as the real recordings do); "
@@ -284,3 +290,20 @@ def _report(args, why, status, link, recorder, twin) -> None:
                  f"unmatched {s['pulses_expired'] + s['pulses_pending']}")
         print(line, file=out)
     out.flush()
+    if args.report:
+        import json
+        data = {
+            "ended": why, "exit_code": exit_code, "seconds": status.t, "rows": status.samples,
+            "glitch_rows": status.glitches, "garbled": dict(status.garbled),
+            "partial_lines_cut": link.partial_dropped, "reconnects": link.reconnects,
+            "resets": status.resets, "silences": sum(e.kind == "silence" for e in link.events),
+            "commands_sent": status.commands_sent, "commands_failed": status.commands_failed,
+            "recorded_rows": recorder.rows if recorder else 0,
+            "files": [str(f) for f in recorder.files] if recorder else [],
+            "shadow": s, "tracked": bool(args.track),
+        }
+        try:
+            with open(args.report, "w") as fh:
+                json.dump(data, fh, indent=1)
+        except OSError as exc:
+            print(f"live: cannot write the report {args.report}: {exc.strerror}", file=sys.stderr)

@@ -349,7 +349,9 @@ class VirtualRig:
         ran = False
         while data and not self._stop.is_set():
             for ms in decode_letters(data):
-                m.advance_to(max(m.tick, int(self._now_tick())))
+                # the byte came before the next sample was due (else the loop had
+                # sampled first): a late wake-up of this thread must not move it later
+                m.advance_to(min(max(m.tick, int(self._now_tick())), self._next_sample))
                 m.drive(ms)
                 self._sleep_until(m.tick)  # the firmware blocks: no line during a pulse
                 ran = True
@@ -419,6 +421,9 @@ class VirtualRig:
                 os.write(self.master, partial)
             except OSError:
                 pass
+            # Linux discards a pty's unread input when the master closes: give the
+            # client time to read the bytes that "went through before the cable went"
+            time.sleep(0.1)
         for fd in (self.master, self._slave):
             try:
                 os.close(fd)

@@ -1,0 +1,327 @@
+"""End to end over a real pseudo-terminal with pyserial: the virtual rig, ``live``.
+
+The virtual rig runs in a thread of the test process (or the ``virtual-rig`` command in
+a subprocess); the client is pyserial or the ``live`` command.  Accelerated pacing
+(``speed``) is used where the client's own clock does not matter.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+serial = pytest.importorskip("serial")
+
+from pendulum_twin.cli import main  # noqa: E402
+from pendulum_twin.physics.params import preset, preset_names  # noqa: E402
+from pendulum_twin.rig.protocol import (RECORDING_HEADER, LineSplitter, Sample,  # noqa: E402
+                                        parse_line)
+from pendulum_twin.rig.virtual import BOOT_MICROS, RigModel, VirtualRig, start_in_thread  # noqa: E402
+from pendulum_twin.sim.schedule import KEY_PULSES  # noqa: E402
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+FIX = Path(__file__).resolve().parent / "fixtures" / "rig_stream"
+LAB1 = preset("lab1")
+
+
+@contextmanager
+def running_rig(speed=1.0, params=LAB1, **model_kw):
+    rig = VirtualRig(RigModel(params, **model_kw), speed=speed, keep_log=True)
+    thread = start_in_thread(rig)
+    try:
+        yield rig
+    finally:
+        rig.close()
+        thread.join(timeout=5)
+
+
+def read_for(ser, seconds, splitter, firmware="letters"):
+    """(receive time, parsed line) for every line within ``seconds``."""
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for line in splitter.feed(ser.read(max(1, ser.in_waiting))):
+            out.append((time.monotonic(), parse_line(line, firmware)))
+    return out
+
+
+def whole_rows(rig, kinds=("sample", "glitch")):
+    """The well-formed lines the rig wrote whole, as recording fields (no pcTime)."""
+    return [line.decode().rstrip("\r\n").rstrip(",").split(",") for kind, line in rig.sent if kind in kinds]
+
+
+def read_recording(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], rows[1:]
+
+
+def run_live(capsys, *argv):
+    code = main(["live", "--headless", "--status-every", "0", *map(str, argv)])
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    return code, out, err
+
+
+# --- the virtual rig over pyserial ----------------------------------------------------------
+
+
+def test_letters_keys_give_the_real_rigs_gaps_and_encoder_directions():
+    """Each key: a gap of its pulse length + 0..25 ms in `time`, no line during the pulse,
+    the encoder moving the key's way (counts grow for a s d f), as in the real recordings
+    (tests/test_rig_protocol.py checks the same rule on the real rig's file)."""
+    keys = ["a", ";", "s", "l", "d", "k", "f", "j"]  # alternate: the cart stays off the end stops
+    speed = 8.0
+    with running_rig(speed=speed, seed=1) as rig:
+        ser = serial.Serial(rig.port, 115200, timeout=0.01)
+        sp = LineSplitter()
+        got = read_for(ser, 0.1, sp)
+        for key in keys:  # one press per rig-second
+            ser.write(key.encode())
+            got += read_for(ser, 1.0 / speed, sp)
+        ser.close()
+    samples = [s for _, s in got if isinstance(s, Sample)]
+    assert len(samples) == len(got) > 300
+    t = np.array([s.micros for s in samples])
+    enc = np.array([s.encoder for s in samples])
+    assert t[0] >= BOOT_MICROS
+    d = np.diff(t) / 1000.0
+    gaps = np.flatnonzero(d > 40)
+    assert len(gaps) == len(keys)
+    for g, key in zip(gaps, keys):
+        ms = KEY_PULSES[key]
+        assert abs(ms) <= d[g] <= abs(ms) + 25.0, (key, d[g])
+        # the pulse changes the cart's velocity its way (counts grow for left keys);
+        # lab1's cart has no dry friction and rolls on for seconds, so compare rates
+        rate_before = enc[g] - enc[g - 4]
+        rate_after = enc[g + 5] - enc[g + 1]
+        assert np.sign(rate_after - rate_before) == -np.sign(ms), (key, rate_before, rate_after)
+    assert np.all(np.delete(d, gaps) == 25.0)
+    assert np.max(np.abs(enc)) * LAB1.sensors.encoder_metres_per_count < LAB1.track.half_length
+    assert [ms for _, ms in rig.model.pulses] == [KEY_PULSES[k] for k in keys]
+
+
+@pytest.mark.skipif("rig" not in preset_names(), reason="needs the calibrated rig preset (issue 5's rig.toml)")
+def test_virtual_rig_with_the_rig_preset_moves_the_cart_as_far_as_the_real_one():
+    """The real file's six presses replayed into the virtual rig (no pty: the model)."""
+    rows = list(csv.reader(open(FIX / "pulses_L200_R150_L150_R100_L100_R50.csv")))[1:]
+    t = np.array([int(r[4]) for r in rows])
+    enc = np.array([int(r[3]) for r in rows])
+    gaps = np.flatnonzero(np.diff(t) > 40_000)
+    pulses = [-200, 150, -150, 100, -100, 50]
+    m = RigModel(preset("rig"), seed=0)
+    real, virtual = [], []
+    for k, (g, ms) in enumerate(zip(gaps, pulses)):
+        start_tick = (t[g + 1] - t[0]) // 1000 - abs(ms)
+        m.advance_to(start_tick)
+        e0 = int(m.read().encoder)
+        m.drive(ms)
+        end = gaps[k + 1] if k + 1 < len(gaps) else len(t) - 1
+        m.advance_to((t[end] - t[0]) // 1000)
+        virtual.append(int(m.read().encoder) - e0)
+        real.append(enc[end] - enc[g])
+    real, virtual = np.array(real), np.array(virtual)
+    assert np.all(np.sign(real) == np.sign(virtual))
+    assert np.all(np.abs(virtual - real) <= 0.3 * np.abs(real) + 8), (real, virtual)
+
+
+def test_millis_firmware_reads_one_byte_per_loop_then_drives():
+    speed = 4.0
+    with running_rig(speed=speed, firmware="millis", seed=2) as rig:
+        ser = serial.Serial(rig.port, 115200, timeout=0.01)
+        sp = LineSplitter()
+        got = read_for(ser, 0.1, sp, "millis")
+        ser.write(b"-200")
+        sent_tick = rig._now_tick()
+        got += read_for(ser, 0.8, sp, "millis")
+        ser.close()
+    assert all(isinstance(s, Sample) and s.micros is None for _, s in got)
+    [(start, ms)] = rig.model.pulses
+    assert ms == -200
+    # 4 bytes, one per 25 ms loop, then the loop that finds none drives
+    assert 75 <= start - sent_tick <= 150
+    arrivals = np.array([t for t, _ in got])
+    assert np.max(np.diff(arrivals)) * speed * 1000 >= 200 * 0.9
+    enc = [s.encoder for _, s in got]
+    assert enc[0] == 0 and enc[-1] > 50  # left: counts grow
+
+
+def test_virtual_rig_command_prints_its_port_and_serves_it(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    proc = subprocess.Popen([sys.executable, "-m", "pendulum_twin", "virtual-rig", "--preset", "lab1",
+                             "--speed", "4", "--duration", "20", "--seed", "3"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
+    try:
+        port = proc.stdout.readline().strip()
+        assert port.startswith("/dev/")
+        ser = serial.Serial(port, 115200, timeout=0.01)
+        sp = LineSplitter()
+        got = read_for(ser, 0.2, sp)
+        ser.write(b"d")
+        got += read_for(ser, 0.4, sp)
+        ser.close()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and "1 pulses driven (-100 ms)" in err
+    t = np.array([s.micros for _, s in got if isinstance(s, Sample)])
+    d = np.diff(t) / 1000
+    assert np.sum(d > 40) == 1 and 100 <= d.max() <= 125
+
+
+# --- live: recording, faults ------------------------------------------------------------------
+
+
+def test_glitches_noise_and_a_pulled_cable_lose_no_whole_line(tmp_path, capsys):
+    rec, report = tmp_path / "run.csv", tmp_path / "run.json"
+    with running_rig(glitch_rate=0.3, noise_rate=0.2, seed=5) as rig:
+        # the cable is pulled 1.2 s in, in the middle of a line
+        pull = threading.Timer(1.2, rig.close, kwargs={"partial": b"-12,101,10"})
+        pull.start()
+        code, out, err = run_live(capsys, "--port", rig.port, "--duration", "5", "--record", rec,
+                                  "--reconnect-timeout", "0.3", "--keys", "0.3:a", "--report", report)
+        pull.join()
+    assert code == 1
+    assert "vanished" in err and "did not come back within 0.3 s" in err
+    header, rows = read_recording(rec)
+    assert tuple(header) == RECORDING_HEADER
+    sent = whole_rows(rig)
+    first = sent.index(rows[0][:5])  # lines written before the port was opened were flushed
+    assert first <= 3
+    assert [r[:5] for r in rows] == sent[first:]  # every whole line, in order, none invented
+    rep = json.loads(report.read_text())
+    assert rep["recorded_rows"] == len(rows) > 20
+    kinds = [k for k, _ in rig.sent if k in ("sample", "glitch")][first:]
+    assert rep["glitch_rows"] == kinds.count("glitch") > 3
+    n_noise = sum(k == "noise" for k, _ in rig.sent if k in ("noise",))
+    assert 0 < sum(rep["garbled"].values()) <= n_noise
+    assert rep["partial_lines_cut"] == 1
+    assert sum(abs(int(r[0])) > 2047 for r in rows) == rep["glitch_rows"]  # kept, as the real files
+    # readable as a rig recording: 6 fields, time rising in steps of 25 ms (more where a
+    # corrupted line was skipped) except across the pulse, which sits in a gap >= 200 ms
+    assert all(len(r) == 6 for r in rows)
+    t = np.array([int(r[4]) for r in rows])
+    d = np.diff(t) / 1000
+    [(start, ms)] = rig.model.pulses
+    end = BOOT_MICROS + (start + abs(ms)) * 1000
+    i = int(np.searchsorted(t, end))
+    assert t[i] - t[i - 1] >= 200_000
+    assert np.all(d > 0) and np.all(np.delete(d, i - 1) % 25 == 0)
+    assert np.all(np.diff([float(r[5]) for r in rows]) >= 0)
+
+
+def test_killed_live_keeps_every_row_it_received(tmp_path):
+    rec = tmp_path / "kill.csv"
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    with running_rig(seed=7, glitch_rate=0.1) as rig:
+        proc = subprocess.Popen([sys.executable, "-m", "pendulum_twin", "live", "--port", rig.port,
+                                 "--headless", "--status-every", "0", "--record", str(rec),
+                                 "--preset", "lab1"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        try:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:
+                if rec.exists() and rec.read_bytes().count(b"\n") > 30:
+                    break
+                time.sleep(0.05)
+            n_sent = len(rig.sent)
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=5)
+        finally:
+            proc.kill()
+        data = rec.read_bytes()
+    assert data.endswith(b"\n")  # only whole rows
+    header, rows = read_recording(rec)
+    assert tuple(header) == RECORDING_HEADER and len(rows) > 30
+    sent = whole_rows(rig)
+    first = sent.index(rows[0][:5])
+    assert [r[:5] for r in rows] == sent[first:first + len(rows)]
+    # at most the few lines still in the pty's buffer at the kill were not received
+    assert len(rows) >= n_sent - first - 3
+
+
+def test_board_reset_starts_a_new_recording_file(tmp_path, capsys):
+    rec, report = tmp_path / "reset.csv", tmp_path / "reset.json"
+    with running_rig(seed=8) as rig:
+        timer = threading.Timer(0.8, rig.request_reboot)
+        timer.start()
+        code, out, err = run_live(capsys, "--port", rig.port, "--duration", "1.8", "--record", rec,
+                                  "--report", report)
+        timer.join()
+    assert code == 0
+    rep = json.loads(report.read_text())
+    assert rep["resets"] == 1 and rep["files"] == [str(rec), str(tmp_path / "reset.2.csv")]
+    assert rep["garbled"] and sum(rep["garbled"].values()) == 7  # the boot banner's lines
+    assert "the rig was reset" in err
+    for f in rep["files"]:
+        header, rows = read_recording(f)
+        t = np.array([int(r[4]) for r in rows])
+        assert tuple(header) == RECORDING_HEADER and np.all(np.diff(t) == 25_000)
+    _, rows2 = read_recording(rep["files"][1])
+    assert int(rows2[0][4]) == BOOT_MICROS and int(rows2[0][3]) == 0
+
+
+def test_silence_is_reported_and_survived(capsys):
+    rig = VirtualRig(RigModel(LAB1))  # never served: the board is silent
+    try:
+        code, out, err = run_live(capsys, "--port", rig.port, "--duration", "1.0", "--silence", "0.3")
+    finally:
+        rig.close()
+    assert code == 0
+    assert f"no data from {rig.port} for 0.3 s" in err
+    assert "received 0 rows" in out
+
+
+def test_a_missing_port_is_one_clear_line(capsys):
+    code = main(["live", "--port", "/dev/no-such-rig", "--headless", "--duration", "1"])
+    out, err = capsys.readouterr()
+    assert code == 2
+    assert "cannot open serial port /dev/no-such-rig" in err and "Traceback" not in err
+
+
+def test_wrong_firmware_gives_a_hint(capsys):
+    with running_rig(firmware="millis", speed=2.0) as rig:
+        code, out, err = run_live(capsys, "--port", rig.port, "--duration", "0.6", "--firmware", "letters")
+    assert code == 0 and "try --firmware millis" in out
+
+
+# --- shadow mode ------------------------------------------------------------------------------
+
+
+def shadow(capsys, tmp_path, *extra):
+    report = tmp_path / f"shadow{len(list(tmp_path.iterdir()))}.json"
+    code, out, err = run_live(capsys, "--virtual", "--preset", "lab1", "--duration", "1.5",
+                              "--keys", "0.3:a", "--seed", "4", "--report", report, *extra)
+    assert code == 0, err
+    return json.loads(report.read_text())["shadow"], out
+
+
+def test_shadow_twin_follows_a_rig_with_its_own_parameters_and_not_a_different_one(tmp_path, capsys):
+    same, out = shadow(capsys, tmp_path)
+    assert "shadow twin (open loop)" in out
+    # same parameters, same pulse placed at the same physics step: only noise and the
+    # encoder's quantisation (1.3 mm) remain
+    assert same["pulses_placed"] == 1 and same["pulses_pending"] == same["pulses_expired"] == 0
+    assert same["x_final_rig_cm"] < -10  # key a: left, towards -x
+    assert same["dx_max_cm"] < 0.3
+    assert max(same["counts_residual_rms"]) < 5.0  # the noise is 3 counts
+    other = tmp_path / "other.toml"
+    LAB1.replace({"motor.k": 1.5 * LAB1.motor.k}).save(other)
+    diff, _ = shadow(capsys, tmp_path, "--rig-params", other)
+    assert diff["dx_max_cm"] > 3.0
+    tracked, out = shadow(capsys, tmp_path, "--rig-params", other, "--track")
+    assert "tracked" in out
+    assert tracked["dx_max_cm"] < 0.5 * diff["dx_max_cm"]
