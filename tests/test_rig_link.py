@@ -253,13 +253,15 @@ def test_killed_live_keeps_every_row_it_received(tmp_path):
     assert len(rows) >= n_sent - first - 3
 
 
-def test_board_reset_starts_a_new_recording_file(tmp_path, capsys):
+@pytest.mark.parametrize("firmware", ["letters", "millis"])
+def test_board_reset_starts_a_new_recording_file(tmp_path, capsys, firmware):
+    """letters: micros goes back; millis (no time stamp): the ROM's boot banner shows it."""
     rec, report = tmp_path / "reset.csv", tmp_path / "reset.json"
-    with running_rig(seed=8) as rig:
+    with running_rig(seed=8, firmware=firmware) as rig:
         timer = threading.Timer(0.8, rig.request_reboot)
         timer.start()
         code, out, err = run_live(capsys, "--port", rig.port, "--duration", "1.8", "--record", rec,
-                                  "--report", report)
+                                  "--report", report, "--firmware", firmware, "--keys", "0.1:k")
         timer.join()
     assert code == 0
     rep = json.loads(report.read_text())
@@ -269,9 +271,16 @@ def test_board_reset_starts_a_new_recording_file(tmp_path, capsys):
     for f in rep["files"]:
         header, rows = read_recording(f)
         t = np.array([int(r[4]) for r in rows])
-        assert tuple(header) == RECORDING_HEADER and np.all(np.diff(t) == 25_000)
+        assert tuple(header) == RECORDING_HEADER and len(rows) > 10
+        d = np.diff(t)
+        assert np.all((d == 25_000) | (d >= 100_000)) if firmware == "letters" else np.all(d > 0)
     _, rows2 = read_recording(rep["files"][1])
-    assert int(rows2[0][4]) == BOOT_MICROS and int(rows2[0][3]) == 0
+    assert int(rows2[0][3]) == 0  # the encoder restarts
+    if firmware == "letters":
+        assert int(rows2[0][4]) == BOOT_MICROS
+    # the twin is re-anchored to the restarted encoder where it is, so the cart it
+    # follows (rolling on after the pulse, through the reboot) stays in step
+    assert rep["shadow"]["dx_max_cm"] < 0.3 and rep["shadow"]["x_final_rig_cm"] > 5
 
 
 def test_silence_is_reported_and_survived(capsys):

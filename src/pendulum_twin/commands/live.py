@@ -139,7 +139,7 @@ def run(args) -> int:
     from ..errors import require
     from ..physics.params import load_params
     from ..rig.link import SerialLink, StreamRecorder
-    from ..rig.protocol import Garbled, format_pulse, parse_line, time_step
+    from ..rig.protocol import Garbled, format_pulse, is_boot_banner, parse_line, time_step
     from ..rig.shadow import ComplementaryTracker, ShadowTwin
     from ..sim.schedule import parse_keys
 
@@ -180,8 +180,10 @@ def run(args) -> int:
     recorder = None
     status = LiveStatus()
     twin = ShadowTwin(params, ComplementaryTracker() if args.track else None)
+    twin.warm_up()
     exit_code, why = 0, "duration reached"
     last_micros = None
+    banner = False  # a boot banner was seen since the last sample
     try:
         link.open()
     except LinkError:
@@ -207,21 +209,28 @@ def run(args) -> int:
             for pc_t, line in link.read_lines():
                 res = parse_line(line, args.firmware)
                 if isinstance(res, Garbled):
+                    if is_boot_banner(line):
+                        banner = True
                     status.garbled[res.kind] += 1
                     status.examples.setdefault(res.kind, res)
                     if not isinstance(parse_line(line), Garbled):
                         status.other_firmware += 1
                     continue
-                if res.micros is not None:
-                    if last_micros is not None and time_step(last_micros, res.micros)[1]:
-                        status.resets += 1
-                        twin.rig_reset()
-                        where = ""
-                        if recorder:
-                            where = f"; recording goes on in {recorder.new_segment()}"
-                        print(f"live: {pc_t:7.2f} s  the rig was reset (micros {last_micros} -> "
-                              f"{res.micros}){where}", file=sys.stderr, flush=True)
-                    last_micros = res.micros
+                # a reset shows as the ROM's banner and (letters) micros going back
+                went_back = (res.micros is not None and last_micros is not None
+                             and time_step(last_micros, res.micros)[1])
+                if (banner and status.samples) or went_back:  # (a banner before any
+                    # sample is the reset that opening the port gives many ESP32 boards)
+                    status.resets += 1
+                    twin.rig_reset()
+                    where = ""
+                    if recorder and recorder.rows_in_file:
+                        where = f"; recording goes on in {recorder.new_segment()}"
+                    clock = f" (micros {last_micros} -> {res.micros})" if went_back else ""
+                    print(f"live: {pc_t:7.2f} s  the rig was reset{clock}{where}",
+                          file=sys.stderr, flush=True)
+                banner = False
+                last_micros = res.micros
                 if recorder:
                     recorder.write(res, pc_t, None if res.micros is not None else round(pc_t * 1e6))
                 status.samples += 1

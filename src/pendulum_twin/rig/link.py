@@ -102,7 +102,7 @@ class SerialLink:
         if isinstance(res, Exception):
             raise LinkError(f"cannot open serial port {self.port}: {_reason(res)}")
         self._ser = res
-        self._last_byte = time.monotonic()
+        self._t0 = self._last_byte = time.monotonic()  # pcTime counts from here
         return self
 
     def close(self) -> None:
@@ -222,6 +222,7 @@ class StreamRecorder:
         self.path = Path(path)
         self.files: list[Path] = []
         self.rows = 0
+        self.rows_in_file = 0
         self._fh = None
         self._open(self.path)
 
@@ -247,6 +248,7 @@ class StreamRecorder:
         self._fh.write(",".join(fields) + "\n")
         self._fh.flush()
         self.rows += 1
+        self.rows_in_file += 1
 
     def new_segment(self) -> Path:
         """Close the current file and go on in the next one (after a board reset)."""
@@ -254,6 +256,7 @@ class StreamRecorder:
         n = len(self.files) + 1
         path = self.path.with_name(f"{self.path.stem}.{n}{self.path.suffix}")
         self._open(path)
+        self.rows_in_file = 0
         return path
 
     def close(self) -> None:

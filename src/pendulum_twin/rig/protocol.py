@@ -25,8 +25,9 @@ What goes wrong on the wire, and what the functions here make of it:
 * an I2C read failure: the firmware prints whatever is in its buffer, e.g. 67110626;
   the line is well formed, so it is a :class:`Sample` (a recording keeps it, as the real
   ones do) whose :attr:`Sample.glitch` names the value outside the 12-bit range;
-* a board reset: ``micros`` starts again near 0 and the encoder at 0; :func:`time_step`
-  tells a reset from the 32-bit wrap of ``micros`` (every 71.6 minutes).
+* a board reset: the ROM prints its banner (:func:`is_boot_banner`), ``micros`` starts
+  again near 0 and the encoder at 0; :func:`time_step` tells a reset from the 32-bit
+  wrap of ``micros`` (every 71.6 minutes).
 
 The sign of the encoder: counts grow when the cart moves to the rig's left (-x).
 """
@@ -269,6 +270,15 @@ class MillisCommandParser:
             return None
         self.in_command = False
         return self.sign * self.value
+
+
+def is_boot_banner(line: bytes) -> bool:
+    """True for the first lines an ESP32 prints when it boots (``ets ...``, ``rst:0x..``).
+
+    The millis firmware sends no time stamp, so its banner is how a reset shows.
+    """
+    body = line.lstrip(b"\x00\xff")
+    return body.startswith(b"ets ") or body.startswith(b"rst:0x")
 
 
 def time_step(prev_micros: int, micros: int, wrap_window: int = 10_000_000) -> tuple[int, bool]:

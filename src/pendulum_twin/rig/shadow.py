@@ -155,6 +155,14 @@ class ShadowTwin:
         self._last_pc = 0.0
         self._encoder_zero = 0.0
 
+    def warm_up(self) -> None:
+        """Load (or compile) the engine's machine code before the first sample arrives,
+        so that the first samples are not held up (and a stall not taken for a pulse)."""
+        s = self.s.copy()
+        self._u[0] = 0.0
+        engine.rollout_one(self._p, s, self._u, 1, 1e-3, engine.RK4, self._out)
+        self._predicted_counts()
+
     # -- inputs ---------------------------------------------------------------------------
     def command(self, ms: int, pc_time: float) -> None:
         """A pulse of ``ms`` (signed) was sent to the rig at PC time ``pc_time`` [s]."""
@@ -213,8 +221,6 @@ class ShadowTwin:
         else:
             t_us = pc_time * 1e6
         self._last_pc = pc_time
-        if self._encoder_zero is None:  # after a reset: the new count 0 is where the twin is
-            self._encoder_zero = sample.encoder + self.s[engine.S_X] / p.sensors.encoder_metres_per_count
         glitch = sample.glitch is not None
         if not self.started:
             if glitch:
@@ -238,6 +244,8 @@ class ShadowTwin:
                 self.placed.append(((self._twin_ms) / 1000.0, ms))
                 self._advance(abs(ms), math.copysign(math.inf, ms))
             self._advance(target_ms - self._twin_ms, 0.0)
+        if self._encoder_zero is None:  # after a reset: the new count is where the twin is now
+            self._encoder_zero = sample.encoder + self.s[engine.S_X] / p.sensors.encoder_metres_per_count
         if glitch:
             return None
         x_meas = measured_position(sample, p, self._encoder_zero)
