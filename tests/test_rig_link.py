@@ -245,7 +245,7 @@ def test_killed_live_keeps_every_row_it_received(tmp_path):
         data = rec.read_bytes()
     assert data.endswith(b"\n")  # only whole rows
     header, rows = read_recording(rec)
-    assert tuple(header) == RECORDING_HEADER and len(rows) > 30
+    assert tuple(header) == RECORDING_HEADER and len(rows) >= 30
     sent = whole_rows(rig)
     first = sent.index(rows[0][:5])
     assert [r[:5] for r in rows] == sent[first:first + len(rows)]

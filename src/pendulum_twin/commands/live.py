@@ -17,8 +17,6 @@ from __future__ import annotations
 import math
 import signal
 import sys
-import time
-from collections import Counter
 from typing import Protocol
 
 from ..cli import add_param_options, params_from_args
@@ -64,8 +62,9 @@ def add_arguments(parser) -> None:
 class ShadowDisplay(Protocol):
     """What ``live`` needs of a display: the play window implements it (issue 4)."""
 
-    def update(self, status: "LiveStatus") -> list[str]:
-        """Show the latest state; return the keys the user pressed since the last call."""
+    def update(self, status) -> list[str]:
+        """Show the latest state (a :class:`~pendulum_twin.rig.session.LiveStatus`, whose
+        ``last`` is the latest rig/twin comparison); return the keys pressed since."""
 
     def close(self) -> None: ...
 
@@ -77,7 +76,7 @@ class HeadlessDisplay:
         self.every = every
         self._next = every
 
-    def update(self, status: "LiveStatus") -> list[str]:
+    def update(self, status) -> list[str]:
         if self.every > 0 and status.t >= self._next:
             self._next += self.every
             print(status.line(), flush=True)
@@ -85,33 +84,6 @@ class HeadlessDisplay:
 
     def close(self) -> None:
         pass
-
-
-class LiveStatus:
-    """Counters of a live session and the latest rig/twin comparison."""
-
-    def __init__(self):
-        self.t = 0.0
-        self.samples = 0
-        self.glitches = 0
-        self.garbled = Counter()  # Garbled.kind -> count
-        self.examples = {}  # Garbled.kind -> the first such line
-        self.other_firmware = 0  # garbled lines that the other firmware's shape accepts
-        self.resets = 0
-        self.commands_sent = 0
-        self.commands_failed = 0
-        self.last = None  # Comparison
-
-    def line(self) -> str:
-        s = f"t {self.t:6.1f} s  rows {self.samples:5d}"
-        c = self.last
-        if c is not None:
-            s += (f"  x rig {c.x_rig * 100:+6.1f} twin {c.x_twin * 100:+6.1f} cm"
-                  f"  angle rig {math.degrees(c.angle_rig):+6.1f} twin {math.degrees(c.theta_twin):+6.1f} deg")
-        n_bad = sum(self.garbled.values())
-        if n_bad or self.glitches:
-            s += f"  garbled {n_bad} glitches {self.glitches}"
-        return s
 
 
 def _make_display(args) -> ShadowDisplay:
@@ -139,7 +111,8 @@ def run(args) -> int:
     from ..errors import require
     from ..physics.params import load_params
     from ..rig.link import SerialLink, StreamRecorder
-    from ..rig.protocol import Garbled, format_pulse, is_boot_banner, parse_line, time_step
+    from ..rig.protocol import format_pulse
+    from ..rig.session import LiveSession
     from ..rig.shadow import ComplementaryTracker, ShadowTwin
     from ..sim.schedule import parse_keys
 
@@ -151,19 +124,20 @@ def run(args) -> int:
     params = params_from_args(args)
     schedule = parse_keys(args.keys) if args.keys else None
     key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
-    # fail on a key the firmware cannot send before touching the port
-    for _, ms in key_queue:
+    for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens
         format_pulse(ms, args.firmware)
     display = _make_display(args)
+    twin = ShadowTwin(params, ComplementaryTracker() if args.track else None)
+    twin.warm_up()
 
-    rig = rig_thread = None
+    rig = None
     port = args.port
     if args.virtual:
         from ..rig.virtual import RigModel, VirtualRig, start_in_thread
         rig_params = load_params(args.rig_params) if args.rig_params else params
         rig = VirtualRig(RigModel(rig_params, firmware=args.firmware, glitch_rate=args.glitch_rate,
                                   noise_rate=args.noise_rate, seed=args.seed))
-        rig_thread = start_in_thread(rig)
+        start_in_thread(rig)
         port = rig.port
 
     def on_event(ev):
@@ -171,79 +145,34 @@ def run(args) -> int:
 
     link = SerialLink(port, args.baud, silence=args.silence, reconnect_timeout=args.reconnect_timeout,
                       on_event=on_event)
-    stop = {"flag": False}
-
-    def _terminate(signum, frame):
-        stop["flag"] = True
-
-    old_term = signal.signal(signal.SIGTERM, _terminate)
-    recorder = None
-    status = LiveStatus()
-    twin = ShadowTwin(params, ComplementaryTracker() if args.track else None)
-    twin.warm_up()
-    exit_code, why = 0, "duration reached"
-    last_micros = None
-    banner = False  # a boot banner was seen since the last sample
     try:
         link.open()
     except LinkError:
         if rig is not None:
             rig.close()
         raise
+    stop = {"flag": False}
+
+    def _terminate(signum, frame):
+        stop["flag"] = True
+
+    old_term = signal.signal(signal.SIGTERM, _terminate)
+    exit_code, why = 0, "duration reached"
+    session = None
     try:
         recorder = StreamRecorder(args.record) if args.record else None
+        session = LiveSession(link, args.firmware, twin, recorder)
         print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
               + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)
         while not stop["flag"]:
             now = link.now()
-            status.t = now
             if args.duration is not None and now >= args.duration:
                 break
             while key_queue and key_queue[0][0] <= now:
-                _, ms = key_queue.pop(0)
-                if link.send(format_pulse(ms, args.firmware)):
-                    status.commands_sent += 1
-                    twin.command(ms, link.now())
-                else:
-                    status.commands_failed += 1
-            for pc_t, line in link.read_lines():
-                res = parse_line(line, args.firmware)
-                if isinstance(res, Garbled):
-                    if is_boot_banner(line):
-                        banner = True
-                    status.garbled[res.kind] += 1
-                    status.examples.setdefault(res.kind, res)
-                    if not isinstance(parse_line(line), Garbled):
-                        status.other_firmware += 1
-                    continue
-                # a reset shows as the ROM's banner and (letters) micros going back
-                went_back = (res.micros is not None and last_micros is not None
-                             and time_step(last_micros, res.micros)[1])
-                if (banner and status.samples) or went_back:  # (a banner before any
-                    # sample is the reset that opening the port gives many ESP32 boards)
-                    status.resets += 1
-                    twin.rig_reset()
-                    where = ""
-                    if recorder and recorder.rows_in_file:
-                        where = f"; recording goes on in {recorder.new_segment()}"
-                    clock = f" (micros {last_micros} -> {res.micros})" if went_back else ""
-                    print(f"live: {pc_t:7.2f} s  the rig was reset{clock}{where}",
-                          file=sys.stderr, flush=True)
-                banner = False
-                last_micros = res.micros
-                if recorder:
-                    recorder.write(res, pc_t, None if res.micros is not None else round(pc_t * 1e6))
-                status.samples += 1
-                if res.glitch:
-                    status.glitches += 1
-                c = twin.observe(res, pc_t)
-                if c is not None:
-                    status.last = c
-            for key in display.update(status):
-                from ..sim.schedule import KEY_PULSES
-                if key in KEY_PULSES and link.send(format_pulse(KEY_PULSES[key], args.firmware)):
-                    status.commands_sent += 1
-                    twin.command(KEY_PULSES[key], link.now())
+                session.send_pulse(key_queue.pop(0)[1])
+            session.poll()
+            for key in display.update(session.status):
+                session.press(key)
         if stop["flag"]:
             why = "stopped by a signal"
     except KeyboardInterrupt:
@@ -253,19 +182,20 @@ def run(args) -> int:
         exit_code = 1
     finally:
         signal.signal(signal.SIGTERM, old_term)
+        if session is not None:
+            session.close()
         link.close()
-        if recorder:
-            recorder.close()
         display.close()
         if rig is not None:
-            rig.stop()
-            rig_thread.join(timeout=2)
             rig.close()
-    _report(args, why, exit_code, status, link, recorder, twin)
+    _report(args, why, exit_code, session, link, twin)
     return exit_code
 
 
-def _report(args, why, exit_code, status, link, recorder, twin) -> None:
+def _report(args, why, exit_code, session, link, twin) -> None:
+    from ..rig.session import LiveStatus
+    status = session.status if session else LiveStatus()
+    recorder = session.recorder if session else None
     out = sys.stdout
     print(f"live: {why}", file=sys.stderr if exit_code else out)
     n_bad = sum(status.garbled.values())
