@@ -334,3 +334,16 @@ def test_shadow_twin_follows_a_rig_with_its_own_parameters_and_not_a_different_o
     tracked, out = shadow(capsys, tmp_path, "--rig-params", other, "--track")
     assert "tracked" in out
     assert tracked["dx_max_cm"] < 0.5 * diff["dx_max_cm"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["virtual-rig", "--glitch-rate", "2"], "glitch_rate (--glitch-rate) 2.0: expected a probability in [0, 1]"),
+    (["virtual-rig", "--speed", "0"], "--speed 0.0: expected a positive factor"),
+    (["live", "--virtual", "--headless", "--keys", "1:q"], "unknown key 'q'"),
+    (["live", "--virtual", "--headless", "--record", "/nonexistent/x.csv"], "cannot write the recording /nonexistent/x.csv"),
+    (["live", "--virtual", "--headless", "--duration", "-1"], "--duration -1.0"),
+])
+def test_bad_input_is_one_clear_line(capsys, argv, message):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

@@ -147,7 +147,9 @@ def run(args) -> int:
                       on_event=on_event)
     try:
         link.open()
+        recorder = StreamRecorder(args.record) if args.record else None
     except LinkError:
+        link.close()
         if rig is not None:
             rig.close()
         raise
@@ -160,7 +162,6 @@ def run(args) -> int:
     exit_code, why = 0, "duration reached"
     session = None
     try:
-        recorder = StreamRecorder(args.record) if args.record else None
         session = LiveSession(link, args.firmware, twin, recorder)
         print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
               + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)

@@ -105,7 +105,7 @@ class RigModel:
         for name in ("glitch_rate", "noise_rate"):
             v = getattr(self, name)
             if not (0.0 <= v <= 1.0):
-                raise LinkError(f"{name.replace('_', '-')} {v}: expected a probability in [0, 1]")
+                raise LinkError(f"{name} (--{name.replace('_', '-')}) {v}: expected a probability in [0, 1]")
         self._p = self.params.to_array()
         s = np.zeros(engine.N_STATE) if self.state is None else np.array(self.state, float)
         self.s = np.ascontiguousarray(s)
