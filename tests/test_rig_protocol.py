@@ -174,3 +174,43 @@ def test_real_recording_gaps_are_pulse_length_plus_up_to_25_ms():
         # the encoder moves with the key: counts grow for left keys (negative ms)
         assert np.sign(enc[g + 8] - enc[g]) == -np.sign(ms)
     assert np.all(np.abs(np.delete(d, gaps) - 25.0) < 1.0)
+
+
+@pytest.mark.parametrize("firmware", ["letters", "millis"])
+def test_virtual_rig_faults_have_the_rates_and_shapes_asked_for(firmware):
+    """RigModel without a pty: I2C failures are well-formed lines with garbage xAccl and
+    the previous y, z; wire noise is never a well-formed line."""
+    from pendulum_twin.physics.params import preset
+    from pendulum_twin.rig.virtual import RigModel
+
+    n, rate_g, rate_n = 4000, 0.1, 0.05
+    m = RigModel(preset("lab1"), firmware=firmware, glitch_rate=rate_g, noise_rate=rate_n, seed=11)
+    kinds, stale, checked = [], (0, 0), 0  # the buffer holds zeros before the first read
+    for _ in range(n):
+        line, kind = m.sample_line()
+        kinds.append(kind)
+        res = parse_line(line, firmware)
+        if kind == "noise":
+            assert isinstance(res, Garbled)
+            stale = None  # the read behind a corrupted line is unknown here
+        else:
+            assert isinstance(res, Sample)
+            assert (res.glitch is not None) == (kind == "glitch")
+            if kind == "glitch":
+                assert res.ax > 2047
+                if stale is not None:
+                    assert (res.ay, res.az) == stale
+                    checked += 1
+            else:
+                stale = (res.ay, res.az)
+        m.advance_to(m.tick + 25)
+    assert checked > 100
+    # binomial: within 4 standard deviations
+    for kind, p in (("noise", rate_n), ("glitch", (1 - rate_n) * rate_g)):
+        k = kinds.count(kind)
+        assert abs(k - n * p) < 4 * np.sqrt(n * p * (1 - p)), (kind, k)
+    # hanging at rest: z reads 1 g, x the offset (0), within the 3-count noise
+    clean = [parse_line(format_sample(m.read(), firmware)) for _ in range(50)]
+    clean = [s for s in clean if s.glitch is None]
+    assert abs(np.mean([s.az for s in clean]) - 1024 * 9.81 / 9.80665) < 2
+    assert abs(np.mean([s.ax for s in clean])) < 2

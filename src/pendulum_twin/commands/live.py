@@ -53,9 +53,11 @@ def add_arguments(parser) -> None:
                         help="headless status line period (default 1 s; 0: none)")
     g = parser.add_argument_group("virtual rig (--virtual)")
     g.add_argument("--rig-params", metavar="P.toml", help="the virtual rig's true parameters")
-    g.add_argument("--glitch-rate", type=float, default=0.0, metavar="R")
-    g.add_argument("--noise-rate", type=float, default=0.0, metavar="R")
-    g.add_argument("--seed", type=int, default=None)
+    g.add_argument("--glitch-rate", type=float, default=0.0, metavar="R",
+                   help="probability per sample of an I2C read failure (default 0)")
+    g.add_argument("--noise-rate", type=float, default=0.0, metavar="R",
+                   help="probability per sample of a line corrupted on the wire (default 0)")
+    g.add_argument("--seed", type=int, default=None, help="seed of the virtual rig's noise and faults")
     add_param_options(parser)
 
 
