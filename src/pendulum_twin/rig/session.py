@@ -16,7 +16,7 @@ from typing import Callable
 
 from ..sim.schedule import KEY_PULSES
 from .link import SerialLink, StreamRecorder
-from .protocol import Garbled, check_firmware, format_pulse, is_boot_banner, parse_line, time_step
+from .protocol import SAMPLE_PERIOD, Garbled, check_firmware, format_pulse, is_boot_banner, parse_line, time_step
 from .shadow import Comparison, ShadowTwin
 
 
@@ -80,6 +80,7 @@ class LiveSession:
         self.status = LiveStatus()
         self._last_micros = None
         self._banner = False  # a boot banner was seen since the last sample
+        self._pc_us = None  # the last `time` given to a sample without micros [us]
 
     # -- commands ---------------------------------------------------------------------
     def send_pulse(self, ms: int) -> bool:
@@ -99,15 +100,22 @@ class LiveSession:
     def poll(self) -> list[Comparison]:
         """Handle the lines that have arrived; the new rig/twin comparisons."""
         new = []
-        for pc_t, line in self.link.read_lines():
-            c = self.handle_line(line, pc_t)
+        batch = self.link.read_lines()
+        for j, (pc_t, line) in enumerate(batch):
+            # lines that came in one read left the rig one loop (>= 25 ms) apart: spread
+            # them back from the arrival, so a clock without micros still rises
+            c = self.handle_line(line, pc_t, pc_t - (len(batch) - 1 - j) * SAMPLE_PERIOD)
             if c is not None:
                 new.append(c)
         self.status.t = self.link.now()
         return new
 
-    def handle_line(self, line: bytes, pc_t: float) -> Comparison | None:
-        """One whole line received at PC time ``pc_t`` [s]."""
+    def handle_line(self, line: bytes, pc_t: float, sent_t: float | None = None) -> Comparison | None:
+        """One whole line received at PC time ``pc_t`` [s].
+
+        ``sent_t`` [s, PC clock]: when the rig sent it, if known better than ``pc_t``;
+        the clock of a firmware without time stamps (``time`` in the recording).
+        """
         st = self.status
         res = parse_line(line, self.firmware)
         if isinstance(res, Garbled):
@@ -126,13 +134,18 @@ class LiveSession:
             self._reset(pc_t, res.micros if went_back else None)
         self._banner = False
         self._last_micros = res.micros
+        time_us = None
+        if res.micros is None:
+            # the millis firmware sends no time stamp: its `time` is the PC's [us],
+            # strictly rising like a real micros column
+            t = round((pc_t if sent_t is None else sent_t) * 1e6)
+            time_us = self._pc_us = t if self._pc_us is None else max(t, self._pc_us + 1)
         if self.recorder:
-            # the millis firmware sends no time stamp: its `time` is the PC's [us]
-            self.recorder.write(res, pc_t, None if res.micros is not None else round(pc_t * 1e6))
+            self.recorder.write(res, pc_t, time_us)
         st.samples += 1
         if res.glitch:
             st.glitches += 1
-        c = self.twin.observe(res, pc_t)
+        c = self.twin.observe(res, pc_t, time_us)
         if c is not None:
             st.last = c
         return c

@@ -205,9 +205,14 @@ class ShadowTwin:
         return math.pi if c <= -1.0 else math.acos(min(1.0, c))
 
     # -- one sample ---------------------------------------------------------------------
-    def observe(self, sample: Sample, pc_time: float) -> Comparison | None:
-        """Advance the twin to this sample and compare; None for a glitched sample
-        that cannot be compared (the clock still advances)."""
+    def observe(self, sample: Sample, pc_time: float, time_us: float | None = None) -> Comparison | None:
+        """Advance the twin to this sample and compare.
+
+        ``pc_time`` [s] is when the line arrived; ``time_us`` the sample's time on the
+        PC's clock [us] for a firmware without time stamps (default ``pc_time``).
+        Returns None for a glitched sample, which cannot be compared (the twin's clock
+        still advances).
+        """
         p = self.params
         # the rig's clock: micros (unwrapped) or, without it, the PC's receive time
         if sample.micros is not None:
@@ -219,7 +224,7 @@ class ShadowTwin:
             self._last_micros = sample.micros
             t_us = self._t_us + step_us
         else:
-            t_us = pc_time * 1e6
+            t_us = pc_time * 1e6 if time_us is None else float(time_us)
         self._last_pc = pc_time
         glitch = sample.glitch is not None
         if not self.started:
