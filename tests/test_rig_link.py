@@ -347,3 +347,67 @@ def test_bad_input_is_one_clear_line(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+# --- the shadow window (pygame on SDL's dummy driver) -------------------------------------------
+
+
+def test_shadow_window_sends_pressed_keys_and_draws_rig_and_twin_together(tmp_path, monkeypatch):
+    pg = pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    from pendulum_twin.rig.link import SerialLink
+    from pendulum_twin.rig.session import LiveSession
+    from pendulum_twin.rig.shadow import ShadowTwin
+    from pendulum_twin.viz.shadow_window import ShadowWindow
+    from pendulum_twin.viz.viewer import GHOST, PIVOT
+
+    window = ShadowWindow(LAB1)
+    try:
+        with running_rig(seed=9) as rig:
+            session = LiveSession(SerialLink(rig.port).open(), "letters", ShadowTwin(LAB1))
+            end = time.monotonic() + 1.4
+            pressed = False
+            while time.monotonic() < end:
+                session.poll()
+                if not pressed and session.status.samples > 5:
+                    # a real key event through pygame's queue, as a keyboard makes it
+                    pg.event.post(pg.event.Event(pg.KEYDOWN, key=pg.K_a, unicode="a", mod=0))
+                    pressed = True
+                for key in window.update(session.status):
+                    session.press(key)
+            session.close()
+        assert session.status.commands_sent == 1 and [ms for _, ms in rig.model.pulses] == [-200]
+        assert window.frames > 10 and not window.closed
+        shot = window.screenshot(tmp_path / "shadow.png", session.status)
+        img = pg.surfarray.array3d(pg.image.load(str(shot)))  # (w, h, 3)
+    finally:
+        window.close()
+    c = session.status.last
+    assert c.x_rig < -0.1  # key a: the cart went left
+
+    sx, sy, sw, sh = window.scene_rect  # (the charts draw the rig's trace in GHOST too)
+    scene = img[sx:sx + sw, sy:sy + sh]
+
+    def centroid_x(colour):
+        xs, _ = np.nonzero(np.all(scene == colour, axis=-1))
+        assert len(xs) > 5, colour
+        return xs.mean()
+
+    # the twin's pivot (solid) sits inside the rig's cart outline (measured), both left
+    # of the track's centre, where the world-to-screen map puts the cart
+    expected = window.world.point(c.x_twin, 0.0)[0]
+    assert abs(centroid_x(PIVOT) - expected) < 3
+    assert abs(centroid_x(GHOST) - window.world.point(c.x_rig, 0.0)[0]) < 3
+    assert abs(centroid_x(GHOST) - centroid_x(PIVOT)) < 4
+    assert expected < window.world.point(0.0, 0.0)[0] - 20
+
+
+def test_live_window_screenshot_from_the_command_line(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    shot = tmp_path / "live.png"
+    code = main(["live", "--virtual", "--preset", "lab1", "--duration", "0.8", "--keys", "0.2:l",
+                 "--screenshot", str(shot)])
+    out, err = capsys.readouterr()
+    assert code == 0 and shot.exists() and shot.stat().st_size > 10_000
+    assert "Traceback" not in out + err

@@ -8,8 +8,9 @@ skipped, silence and a vanished port are reported and survived (reconnect attemp
 ``--reconnect-timeout`` s, then a clear message); the report at the end says what
 happened.  ``--virtual`` runs a virtual rig in-process instead of opening a port.
 
-The play window of the interactive twin plugs in through :class:`ShadowDisplay`; until
-it does, ``--headless`` prints a status line every ``--status-every`` s.
+The window (:class:`~pendulum_twin.viz.shadow_window.ShadowWindow`, pygame) shows the
+rig as measured beside the twin and returns the keys pressed; ``--headless`` prints a
+status line every ``--status-every`` s instead.  Both implement :class:`ShadowDisplay`.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import sys
 from typing import Protocol
 
 from ..cli import add_param_options, params_from_args
-from ..errors import LinkError, MissingExtraError, ScheduleError
+from ..errors import LinkError, ScheduleError
 
 
 def add_arguments(parser) -> None:
@@ -36,6 +37,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--record", metavar="FILE.csv",
                         help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime)")
     parser.add_argument("--headless", action="store_true", help="no window: status lines on stdout")
+    parser.add_argument("--screenshot", metavar="FILE.png", help="save the window's last frame")
     parser.add_argument("--report", metavar="FILE.json", help="also write the end-of-run report as JSON")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until Ctrl-C)")
@@ -62,7 +64,9 @@ def add_arguments(parser) -> None:
 
 
 class ShadowDisplay(Protocol):
-    """What ``live`` needs of a display: the play window implements it (issue 4)."""
+    """What ``live`` needs of a display (``closed`` True ends the session)."""
+
+    closed: bool
 
     def update(self, status) -> list[str]:
         """Show the latest state (a :class:`~pendulum_twin.rig.session.LiveStatus`, whose
@@ -77,6 +81,7 @@ class HeadlessDisplay:
     def __init__(self, every: float):
         self.every = every
         self._next = every
+        self.closed = False
 
     def update(self, status) -> list[str]:
         if self.every > 0 and status.t >= self._next:
@@ -88,17 +93,14 @@ class HeadlessDisplay:
         pass
 
 
-def _make_display(args) -> ShadowDisplay:
+def _make_display(args, params) -> ShadowDisplay:
     if args.headless:
+        if args.screenshot:
+            raise ScheduleError("--screenshot needs the window (drop --headless; with no display "
+                                "set SDL_VIDEODRIVER=dummy)")
         return HeadlessDisplay(args.status_every)
-    try:
-        from ..viz import viewer  # the play window (issue 4)
-    except ImportError:
-        viewer = None
-    if viewer is None or not hasattr(viewer, "ShadowWindow"):
-        raise MissingExtraError("the play window for shadow mode (pendulum_twin.viz.viewer.ShadowWindow) "
-                                "is not available in this build; run with --headless")
-    return viewer.ShadowWindow()  # pragma: no cover - wired up when the viewer lands
+    from ..viz.shadow_window import ShadowWindow  # pygame (the 'viewer' extra)
+    return ShadowWindow(params)
 
 
 def _check_positive(name: str, v: float | None, allow_zero: bool = False) -> None:
@@ -128,7 +130,7 @@ def run(args) -> int:
     key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
     for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens
         format_pulse(ms, args.firmware)
-    display = _make_display(args)
+    display = _make_display(args, params)
     twin = ShadowTwin(params, ComplementaryTracker() if args.track else None)
     twin.warm_up()
 
@@ -176,8 +178,13 @@ def run(args) -> int:
             session.poll()
             for key in display.update(session.status):
                 session.press(key)
+            if display.closed:
+                why = "window closed"
+                break
         if stop["flag"]:
             why = "stopped by a signal"
+        if args.screenshot:
+            print(f"live: wrote {display.screenshot(args.screenshot, session.status)}", file=sys.stderr)
     except KeyboardInterrupt:
         why = "stopped by Ctrl-C"
     except LinkError as exc:
