@@ -411,3 +411,41 @@ def test_live_window_screenshot_from_the_command_line(tmp_path, capsys, monkeypa
     out, err = capsys.readouterr()
     assert code == 0 and shot.exists() and shot.stat().st_size > 10_000
     assert "Traceback" not in out + err
+
+
+def test_live_reconnects_when_the_port_comes_back(tmp_path, capsys):
+    """The cable is pulled and plugged in again (same port name, via --link): live
+    reopens it, and the board's fresh clock starts a new file; no whole line is lost."""
+    link = str(tmp_path / "rig")
+    rec, report = tmp_path / "re.csv", tmp_path / "re.json"
+    rig1 = VirtualRig(RigModel(LAB1, seed=1), link=link, keep_log=True)
+    start_in_thread(rig1)
+    rigs = [rig1]
+
+    def replug():
+        rig1.close()
+        time.sleep(0.3)
+        rig2 = VirtualRig(RigModel(LAB1, seed=2), link=link, keep_log=True)
+        rigs.append(rig2)
+        start_in_thread(rig2)
+
+    timer = threading.Timer(0.7, replug)
+    timer.start()
+    try:
+        code, out, err = run_live(capsys, "--port", link, "--duration", "2.0", "--record", rec,
+                                  "--reconnect-timeout", "2", "--report", report)
+    finally:
+        timer.join()
+        for r in rigs:
+            r.close()
+    assert code == 0, err
+    rep = json.loads(report.read_text())
+    assert rep["reconnects"] == 1 and rep["resets"] == 1 and len(rep["files"]) == 2
+    assert "is back" in err
+    for f, rig in zip(rep["files"], rigs):
+        _, rows = read_recording(f)
+        sent = whole_rows(rig)
+        first = sent.index(rows[0][:5])
+        assert len(rows) > 10 and [r[:5] for r in rows] == sent[first:first + len(rows)]
+    _, rows1 = read_recording(rep["files"][0])
+    assert [r[:5] for r in rows1][-1] == whole_rows(rigs[0])[-1]  # up to rig 1's last line
