@@ -19,6 +19,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
     "validate": ("pendulum_twin.commands.validate", "check the twin against theory; write report.md and report.html"),
+    "virtual-rig": ("pendulum_twin.commands.virtual_rig", "a virtual ESP32 rig on a pseudo-terminal"),
+    "live": ("pendulum_twin.commands.live", "connect to the rig: send keys, record, shadow twin"),
 }
 
 
