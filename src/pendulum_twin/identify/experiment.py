@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics import engine
+from ..physics import engine, sensors
 from ..physics.engine import N_STATE
-from ..physics.params import P_G, Params
-from ..physics.sensors import COUNT_MAX, COUNT_MIN, angle_from_counts
+from ..physics.params import Params
+from ..physics.sensors import angle_from_counts
 from ..rig.recording import Recording, pulse_schedule
 
 #: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's
@@ -134,15 +134,6 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, d
                       -enc0 * mpc, names, init, enc0, dt)
 
 
-def sensor_arrays(params_list: list[Params]):
-    """Per-rig sensor constants as arrays (N,): d, scale_x, scale_z, x_offset, z_offset, sign."""
-    d = np.array([p.sensors.accel_radius for p in params_list])
-    sx = np.array([p.sensors.accel_x_sign * p.sensors.accel_x_gain_ratio * p.sensors.accel_counts_per_g / 9.80665
-                   for p in params_list])
-    sz = np.array([p.sensors.accel_counts_per_g / 9.80665 for p in params_list])
-    return d, sx, sz
-
-
 def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     """Predicted readings of N rigs at the experiment's samples.
 
@@ -162,36 +153,17 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     g = exp.grid
     # the accelerometer's reading is older than its time stamp by sensors.accel_delay
     # (the same for every rig of the batch: it is a sensor constant, not fitted here)
-    delay = params_list[0].sensors.accel_delay
-    ts = exp.t - exp.t[0]
-    ga = np.clip(np.round((ts - delay) / exp.dt).astype(np.int64), 0, exp.n_steps) if delay else g
+    ga = sensors.delayed_rows(exp.t - exp.t[0], params_list[0].sensors.accel_delay, exp.dt, exp.n_steps)
     states = out[:, g, :]
-    states_acc = out[:, ga, :] if delay else states
-    x_enc = states[:, :, engine.S_X]
     u_s = np.ascontiguousarray(exp.u[np.minimum(ga, exp.n_steps - 1)])
-    d, sx, sz = sensor_arrays(params_list)
-    theta_r = np.empty((n_rigs, len(g)))
-    enc = np.empty((n_rigs, len(g)))
-    derived = np.empty((len(g), 6))
+    theta_r = np.full((n_rigs, len(g)), np.nan)
+    enc = np.full((n_rigs, len(g)), np.nan)
     for n in range(n_rigs):
-        st = np.ascontiguousarray(states_acc[n])
+        st = np.ascontiguousarray(out[n, ga, :])
         if status[n] >= 0 and not np.all(np.isfinite(st)):
-            theta_r[n] = np.nan
-            enc[n] = np.nan
             continue
-        engine.outputs(st, u_s, P[n], derived)
-        th, thd = st[:, engine.S_TH], st[:, engine.S_THD]
-        xdd, thdd = derived[:, 2], derived[:, 3]
-        gg = P[n, P_G]
-        s, c = np.sin(th), np.cos(th)
-        f_u = -d[n] * thd * thd - gg * c + xdd * s
-        f_w = d[n] * thdd + gg * s + xdd * c
-        # the calibrated axes (offsets removed, x gain and sign undone) of the clipped counts
-        sp = params_list[n].sensors
-        ax = np.clip(sx[n] * f_w + sp.accel_x_offset, COUNT_MIN, COUNT_MAX)
-        az = np.clip(-sz[n] * f_u + sp.accel_z_offset, COUNT_MIN, COUNT_MAX)
-        theta_r[n] = angle_from_counts(ax, az, params_list[n])
-        enc[n] = -x_enc[n] / sp.encoder_metres_per_count
+        sensors.angles_along(st, u_s, P[n], sensors.sensor_array(params_list[n]), theta_r[n])
+        enc[n] = -states[n, :, engine.S_X] / params_list[n].sensors.encoder_metres_per_count
     return theta_r, enc, states
 
 

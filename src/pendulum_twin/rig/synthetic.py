@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..physics.params import Params
-from ..physics.sensors import accelerometer_from_states
+from ..physics import sensors
 from .recording import PULSE_END_LAG, SAMPLE_PERIOD
 
 
@@ -58,12 +58,13 @@ def synthetic_recording(params: Params, duration: float, pulses=(), x0=None, rng
     tr = simulate(params, x0, sched, duration=float(ts0[-1]) + 2 * dt, dt=dt)
     idx = np.minimum(np.round(ts0 / dt).astype(int), len(tr.t) - 1)
     states = tr.states[idx]
-    u = tr.commands[idx]
     sp = params.sensors
-    ax, az = accelerometer_from_states(states, u, params, quantize=False)
+    # the reading is sensors.accel_delay old at its time stamp
+    ida = sensors.delayed_rows(ts0, sp.accel_delay, dt, len(tr.t) - 1)
     sigma = sp.accel_noise if noise is None else noise
-    ax = np.clip(np.round(ax + rng.normal(0, sigma, len(ax))), -2048, 2047).astype(int)
-    az = np.clip(np.round(az + rng.normal(0, sigma, len(az))), -2048, 2047).astype(int)
+    ax, az = sensors.accelerometer_from_states(tr.states[ida], tr.commands[ida],
+                                               params.replace({"sensors.accel_noise": sigma}), rng, quantize=True)
+    ax, az = ax.astype(int), az.astype(int)
     ay = np.round(rng.normal(90, sigma, len(ax))).astype(int)
     enc = (-np.round(states[:, 0] / sp.encoder_metres_per_count)).astype(int)
     spike_rows = []

@@ -1,0 +1,258 @@
+"""``pendulum-twin live``: the rig over its serial port, recorded, with the twin alongside.
+
+Sends key commands (``--keys`` at times from the start), records the raw stream in the
+format of shared/data/rig (``--record``, every whole line flushed as it arrives), and
+runs the twin in shadow mode: the same commands, clocked by the rig's samples, compared
+with the measurements (``--track`` keeps it on them).  Garbled lines are counted and
+skipped, silence and a vanished port are reported and survived (reconnect attempts for
+``--reconnect-timeout`` s, then a clear message); the report at the end says what
+happened.  ``--virtual`` runs a virtual rig in-process instead of opening a port.
+
+The window (:class:`~pendulum_twin.viz.shadow_window.ShadowWindow`, pygame) shows the
+rig as measured beside the twin and returns the keys pressed; ``--headless`` prints a
+status line every ``--status-every`` s instead.  Both implement :class:`ShadowDisplay`.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+from typing import Protocol
+
+from ..cli import add_param_options, params_from_args
+from ..errors import LinkError, ScheduleError
+
+
+def add_arguments(parser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--port", help="the rig's serial port, e.g. /dev/ttyUSB0 or a virtual rig's /dev/pts/N")
+    src.add_argument("--virtual", action="store_true",
+                     help="run a virtual rig in this process (its true parameters: --rig-params, "
+                          "default the twin's)")
+    parser.add_argument("--baud", type=int, default=115200, help="(default 115200)")
+    parser.add_argument("--firmware", choices=("letters", "millis"), default="letters",
+                        help="letters: one byte per key, lines x,y,z,enc,micros (default); "
+                             "millis: the course firmware, signed ms as text, lines x,y,z,enc,")
+    parser.add_argument("--record", metavar="FILE.csv",
+                        help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime)")
+    parser.add_argument("--headless", action="store_true", help="no window: status lines on stdout")
+    parser.add_argument("--screenshot", metavar="FILE.png", help="save the window's last frame")
+    parser.add_argument("--report", metavar="FILE.json", help="also write the end-of-run report as JSON")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument("--keys", default="",
+                        help='key presses at times [s] from the start, e.g. "1:a,3:l" '
+                             "(a s d f left 200 150 100 50 ms, ; l k j right)")
+    parser.add_argument("--track", action="store_true",
+                        help="keep the twin on the measurements (a complementary atan2/encoder "
+                             "tracker until the calibration's estimator is merged)")
+    parser.add_argument("--silence", type=float, default=1.0, metavar="S",
+                        help="report silence after S s without data (default 1)")
+    parser.add_argument("--reconnect-timeout", type=float, default=5.0, metavar="S",
+                        help="keep reopening a vanished port for S s, then stop (default 5)")
+    parser.add_argument("--status-every", type=float, default=1.0, metavar="S",
+                        help="headless status line period (default 1 s; 0: none)")
+    g = parser.add_argument_group("virtual rig (--virtual)")
+    g.add_argument("--rig-params", metavar="P.toml", help="the virtual rig's true parameters")
+    g.add_argument("--glitch-rate", type=float, default=0.0, metavar="R",
+                   help="probability per sample of an I2C read failure (default 0)")
+    g.add_argument("--noise-rate", type=float, default=0.0, metavar="R",
+                   help="probability per sample of a line corrupted on the wire (default 0)")
+    g.add_argument("--seed", type=int, default=None, help="seed of the virtual rig's noise and faults")
+    add_param_options(parser)
+
+
+class ShadowDisplay(Protocol):
+    """What ``live`` needs of a display (``closed`` True ends the session)."""
+
+    closed: bool
+
+    def update(self, status) -> list[str]:
+        """Show the latest state (a :class:`~pendulum_twin.rig.session.LiveStatus`, whose
+        ``last`` is the latest rig/twin comparison); return the keys pressed since."""
+
+    def close(self) -> None: ...
+
+
+class HeadlessDisplay:
+    """Status lines on stdout every ``every`` seconds."""
+
+    def __init__(self, every: float):
+        self.every = every
+        self._next = every
+        self.closed = False
+
+    def update(self, status) -> list[str]:
+        if self.every > 0 and status.t >= self._next:
+            self._next += self.every
+            print(status.line(), flush=True)
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+def _make_display(args, params) -> ShadowDisplay:
+    if args.headless:
+        if args.screenshot:
+            raise ScheduleError("--screenshot needs the window (drop --headless; with no display "
+                                "set SDL_VIDEODRIVER=dummy)")
+        return HeadlessDisplay(args.status_every)
+    from ..viz.shadow_window import ShadowWindow  # pygame (the 'viewer' extra)
+    return ShadowWindow(params)
+
+
+def _check_positive(name: str, v: float | None, allow_zero: bool = False) -> None:
+    if v is None:
+        return
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ScheduleError(f"--{name} {v}: expected a {'non-negative' if allow_zero else 'positive'} "
+                            "number of seconds")
+
+
+def run(args) -> int:
+    from ..errors import require
+    from ..physics.params import load_params
+    from ..rig.link import SerialLink, StreamRecorder
+    from ..rig.protocol import format_pulse
+    from ..rig.session import LiveSession
+    from ..rig.shadow import ComplementaryTracker, ShadowTwin
+    from ..sim.schedule import parse_keys
+
+    require("serial", "rig")
+    _check_positive("duration", args.duration)
+    _check_positive("silence", args.silence)
+    _check_positive("reconnect-timeout", args.reconnect_timeout, allow_zero=True)
+    _check_positive("status-every", args.status_every, allow_zero=True)
+    params = params_from_args(args)
+    schedule = parse_keys(args.keys) if args.keys else None
+    key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
+    for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens
+        format_pulse(ms, args.firmware)
+    display = _make_display(args, params)
+    twin = ShadowTwin(params, ComplementaryTracker() if args.track else None)
+    twin.warm_up()
+
+    rig = None
+    port = args.port
+    if args.virtual:
+        from ..rig.virtual import RigModel, VirtualRig, start_in_thread
+        rig_params = load_params(args.rig_params) if args.rig_params else params
+        rig = VirtualRig(RigModel(rig_params, firmware=args.firmware, glitch_rate=args.glitch_rate,
+                                  noise_rate=args.noise_rate, seed=args.seed))
+        start_in_thread(rig)
+        port = rig.port
+
+    def on_event(ev):
+        print(f"live: {ev.t:7.2f} s  {ev.message}", file=sys.stderr, flush=True)
+
+    link = SerialLink(port, args.baud, silence=args.silence, reconnect_timeout=args.reconnect_timeout,
+                      on_event=on_event)
+    try:
+        link.open()
+        recorder = StreamRecorder(args.record) if args.record else None
+    except LinkError:
+        link.close()
+        if rig is not None:
+            rig.close()
+        raise
+    stop = {"flag": False}
+
+    def _terminate(signum, frame):
+        stop["flag"] = True
+
+    old_term = signal.signal(signal.SIGTERM, _terminate)
+    exit_code, why = 0, "duration reached"
+    session = None
+    try:
+        session = LiveSession(link, args.firmware, twin, recorder)
+        print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
+              + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)
+        while not stop["flag"]:
+            now = link.now()
+            if args.duration is not None and now >= args.duration:
+                break
+            while key_queue and key_queue[0][0] <= now:
+                session.send_pulse(key_queue.pop(0)[1])
+            session.poll()
+            for key in display.update(session.status):
+                session.press(key)
+            if display.closed:
+                why = "window closed"
+                break
+        if stop["flag"]:
+            why = "stopped by a signal"
+        if args.screenshot:
+            print(f"live: wrote {display.screenshot(args.screenshot, session.status)}", file=sys.stderr)
+    except KeyboardInterrupt:
+        why = "stopped by Ctrl-C"
+    except LinkError as exc:
+        why = str(exc)
+        exit_code = 1
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        if session is not None:
+            session.close()
+        link.close()
+        display.close()
+        if rig is not None:
+            rig.close()
+    _report(args, why, exit_code, session, link, twin)
+    return exit_code
+
+
+def _report(args, why, exit_code, session, link, twin) -> None:
+    from ..rig.session import LiveStatus
+    status = session.status if session else LiveStatus()
+    recorder = session.recorder if session else None
+    out = sys.stdout
+    print(f"live: {why}", file=sys.stderr if exit_code else out)
+    n_bad = sum(status.garbled.values())
+    print(f"received {status.samples} rows in {status.t:.1f} s ({link.bytes_in} bytes); "
+          f"{status.glitches} rows with I2C garbage (kept, as the real recordings do); "
+          f"{n_bad} garbled lines skipped; {link.partial_dropped} partial lines cut off; "
+          f"{link.reconnects} reconnects; {status.resets} board resets", file=out)
+    for kind, n in status.garbled.most_common():
+        ex = status.examples[kind]
+        print(f"  garbled x{n} ({kind}), e.g. {ex.raw!r}: {ex.reason}", file=out)
+    if n_bad and status.other_firmware > 0.5 * n_bad:
+        other = "millis" if args.firmware == "letters" else "letters"
+        print(f"  hint: {status.other_firmware} of the garbled lines have the shape of the {other} "
+              f"firmware's lines: try --firmware {other}", file=out)
+    silences = [e for e in link.events if e.kind == "silence"]
+    if silences:
+        print(f"  silent {len(silences)} times (first at {silences[0].t:.1f} s)", file=out)
+    print(f"commands sent {status.commands_sent}, failed {status.commands_failed}", file=out)
+    if recorder:
+        print(f"recorded {recorder.rows} rows to {', '.join(str(f) for f in recorder.files)}", file=out)
+    s = twin.summary()
+    if s:
+        mode = "tracked (complementary atan2/encoder tracker)" if args.track else "open loop"
+        line = (f"shadow twin ({mode}): cart rig {s['x_final_rig_cm']:+.2f} cm, twin {s['x_final_twin_cm']:+.2f} cm;"
+                f" |x rig - x twin| rms {s['dx_rms_cm']:.2f} cm, max {s['dx_max_cm']:.2f} cm; ")
+        if "rest_angle_rms_deg" in s:
+            line += (f"rest angle (atan2) - twin rms {s['rest_angle_rms_deg']:.2f} deg, "
+                     f"max {s['rest_angle_max_deg']:.2f} deg over {s['rest_samples']} rest samples; ")
+        line += (f"accelerometer counts - twin's prediction rms x {s['counts_residual_rms'][0]:.1f}, "
+                 f"z {s['counts_residual_rms'][1]:.1f}; pulses placed {s['pulses_placed']}, "
+                 f"unmatched {s['pulses_expired'] + s['pulses_pending']}")
+        print(line, file=out)
+    out.flush()
+    if args.report:
+        import json
+        data = {
+            "ended": why, "exit_code": exit_code, "seconds": status.t, "rows": status.samples,
+            "glitch_rows": status.glitches, "garbled": dict(status.garbled),
+            "partial_lines_cut": link.partial_dropped, "reconnects": link.reconnects,
+            "resets": status.resets, "silences": sum(e.kind == "silence" for e in link.events),
+            "commands_sent": status.commands_sent, "commands_failed": status.commands_failed,
+            "recorded_rows": recorder.rows if recorder else 0,
+            "files": [str(f) for f in recorder.files] if recorder else [],
+            "shadow": s, "tracked": bool(args.track),
+        }
+        try:
+            with open(args.report, "w") as fh:
+                json.dump(data, fh, indent=1)
+        except OSError as exc:
+            print(f"live: cannot write the report {args.report}: {exc.strerror}", file=sys.stderr)
