@@ -168,3 +168,21 @@ def test_pulse_from_a_gap_and_the_encoder_direction(tmp_path):
     rec = load_recording(write(tmp_path, lines))
     assert [(p.ms, p.key) for p in rec.pulses] == [(100, "k")]  # counts fall: right, +x
     assert rec.pulses[0].travel == -42
+
+
+@pytest.mark.parametrize("pulses", [[(1.0, -200), (1.22, 50)], [(1.0, 200), (1.22, -50)],
+                                    [(1.0, -200), (1.22, -50)], [(1.0, -150), (1.2, 50), (1.4, -50)]])
+def test_pulse_direction_while_the_cart_still_rolls(pulses):
+    """A short pulse against a cart still rolling from the previous one: the cart keeps
+    moving its old way across the gap, yet the pulse is read as the way it pushed (the
+    velocity change, not the displacement)."""
+    from pendulum_twin.physics.params import preset
+    from pendulum_twin.rig.recording import read_text_recording
+    from pendulum_twin.rig.synthetic import synthetic_recording
+    text, truth = synthetic_recording(preset("rig"), 2.5, pulses=pulses, rng=np.random.default_rng(1))
+    rec = read_text_recording(text, "rolling.csv")
+    assert [p.ms for p in rec.pulses] == [ms for _, ms in pulses]
+    # the case that makes it hard: displacement across the second gap against the pulse
+    g = rec.pulses[1].index
+    if pulses[1][1] * pulses[0][1] < 0:
+        assert np.sign(rec.encoder[g + 1] - rec.encoder[g]) == -np.sign(pulses[0][1])  # counts grow: left

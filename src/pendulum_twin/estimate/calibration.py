@@ -182,12 +182,13 @@ def encoder_scale(pairs: list[tuple[str, float, float]]) -> EncoderCalibration:
 
 
 def calibrate_encoder(directory: str | Path) -> EncoderCalibration:
-    """Encoder metres per count from the single-pulse files listed in the manifest with a tape reading."""
+    """Encoder metres per count from the single-pulse files listed in the manifest with a
+    tape reading (those present in the directory)."""
     directory = Path(directory)
     pairs = []
     for row in load_manifest(directory):
         tape = (row.get("tape_cm") or "").strip()
-        if not tape or row.get("kind") != "pulse":
+        if not tape or row.get("kind") != "pulse" or not (directory / row["file"]).exists():
             continue
         rec = load_recording(directory / row["file"])
         counts = rec.encoder[-1] - rec.encoder[0]

@@ -8,8 +8,10 @@ the motor command) and the transition Jacobian by finite differences of the same
 process noise stands for what the model leaves out (strap compliance, vibration),
 as white acceleration noise on both velocities.  Measurements: the cart position from the
 encoder (quantisation noise mpc / sqrt(12)) and the angle from the accelerometer
-(atan2 of the calibrated axes minus the recording's zero offset; masked samples are
-skipped).  The smoother then runs backwards.  The whole loop is one numba function.
+(atan2 of the calibrated axes minus the recording's zero offset, compared with the
+reading the twin's measurement model, physics/sensors.py, gives for the state, with the
+cart's and the rod's accelerations from the core and the sensor's latency; masked and
+saturated samples are skipped).  The smoother then runs backwards.  The whole loop is one numba function.
 
 :func:`process_data` returns calibrated, filtered signals with 1-sigma uncertainties.
 """
@@ -23,9 +25,9 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from ..physics import engine
-from ..physics.params import Params
-from ..rig.recording import Recording, load_recording
+from ..physics import engine, sensors
+from ..physics.params import P_G, Params
+from ..rig.recording import SAMPLE_PERIOD, Recording, load_recording
 
 
 @nb.njit(cache=True)
@@ -39,7 +41,35 @@ def _propagate(s, p, u, g0, g1, dt):
 
 
 @nb.njit(cache=True)
-def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0):
+def _reading(s, uk, p, sa, delay, sx, sth):
+    """The angle the accelerometer shows for state s under command uk, and whether an
+    axis is clipped: the measurement model of :mod:`pendulum_twin.physics.sensors` on the
+    core's accelerations.  The reading is ``delay`` [s] old, so the state is first taken
+    back by one Euler step of that length.  Dry-friction modes sx, sth are given (held
+    fixed while differentiating: the stick/slip switch is not a slope)."""
+    xd, th, thd = s[1], s[2], s[3]
+    if delay > 0.0:
+        xdd, thdd = engine.accelerations(xd, th, thd, engine.motor_current(xd, 0.0, uk, p), p, sx, sth)
+        xd, th, thd = xd - delay * xdd, th - delay * thd, thd - delay * thdd
+    xdd, thdd = engine.accelerations(xd, th, thd, engine.motor_current(xd, 0.0, uk, p), p, sx, sth)
+    return sensors.predicted_angle(th, thd, thdd, xdd, p[P_G], sa)
+
+
+@nb.njit(cache=True)
+def _reading_modes(s, uk, p, hold):
+    """Dry-friction modes for the reading at state s: a body slower than its dry friction
+    stops within ``hold`` [s] counts as stopped.  The estimate's velocity is never exactly
+    0; taken literally, a cart estimated at 1 mm/s would be read as decelerating at the
+    full F_c / M_eq (about 0.5 g on the tangential axis), and the filter would chase that."""
+    a_x = abs(engine.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0])   # F_c / M_eq
+    a_th = abs(engine.accelerations(0.0, 0.0, 0.0, 0.0, p, 0, 1)[1])  # tau_c / J_p
+    xd = 0.0 if abs(s[1]) < a_x * hold else s[1]
+    thd = 0.0 if abs(s[3]) < a_th * hold else s[3]
+    return engine.friction_modes(xd, s[2], thd, engine.motor_current(xd, 0.0, uk, p), p)
+
+
+@nb.njit(cache=True)
+def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, delay, hold):
     n = grid.shape[0]
     xs_f = np.zeros((n, 4))
     Ps_f = np.zeros((n, 4, 4))
@@ -77,12 +107,26 @@ def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0):
             x = x + K * y
             P = P - np.outer(K, P[0, :])
         if np.isfinite(z_th[k]):
-            y = z_th[k] - x[2]
-            y = (y + np.pi) % (2 * np.pi) - np.pi
-            S = P[2, 2] + r_th
-            K = P[:, 2] / S
-            x = x + K * y
-            P = P - np.outer(K, P[2, :])
+            # the reading's own model (it sees the cart's and the rod's accelerations);
+            # a saturated axis carries no angle: skip it
+            uk = u[min(grid[k], u.shape[0] - 1)]
+            sx, sth = _reading_modes(x, uk, p, hold)
+            h0, sat = _reading(x, uk, p, sa, delay, sx, sth)
+            if not sat:
+                H = np.zeros(4)
+                for j in range(4):
+                    xp = x.copy()
+                    xp[j] += eps[j]
+                    hj, _ = _reading(xp, uk, p, sa, delay, sx, sth)
+                    dh = (hj - h0 + np.pi) % (2 * np.pi) - np.pi
+                    H[j] = dh / eps[j]
+                y = z_th[k] - h0
+                y = (y + np.pi) % (2 * np.pi) - np.pi
+                PH = P @ H
+                S = H @ PH + r_th
+                K = PH / S
+                x = x + K * y
+                P = P - np.outer(K, PH)
         P = 0.5 * (P + P.T)
         xs_f[k] = x
         Ps_f[k] = P
@@ -144,7 +188,6 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     Returns an :class:`Estimate` (smoothed, filtered, uncertainties).
     """
     from ..identify.experiment import prepare
-    from ..physics.sensors import angle_from_counts
     rec = recording if isinstance(recording, Recording) else load_recording(recording)
     exp = prepare(rec, params, max_after_last_pulse=np.inf)
     # the filter runs over every sample from the recording's start
@@ -154,7 +197,7 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     n_steps = int(np.ceil(t[-1] / DT)) + 1
     u = np.ascontiguousarray(pulse_schedule(rec).commands(n_steps, DT, t0=0.0))
     grid = np.minimum(np.round(t / DT).astype(np.int64), n_steps)
-    theta_r = angle_from_counts(rec.ax, rec.az, params)
+    theta_r = sensors.angle_from_counts(rec.ax, rec.az, params)
     if zero is None:
         from ..estimate.calibration import rest_segments
         segs = [s for s in rest_segments(rec)]
@@ -171,7 +214,8 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     p = params.to_array()
     xs_f, Ps_f, xs_s, Ps_s = _ekf_rts(p, u, grid, DT, np.ascontiguousarray(z_x), np.ascontiguousarray(z_th),
                                       mpc ** 2 / 12.0, sigma_theta ** 2, accel_noise_cart ** 2,
-                                      accel_noise_rod ** 2, s0, P0)
+                                      accel_noise_rod ** 2, s0, P0, sensors.sensor_array(params),
+                                      params.sensors.accel_delay, 0.5 * SAMPLE_PERIOD)
     sd = np.sqrt(np.clip(np.einsum("nii->ni", Ps_s), 0, None))
     del exp
     return Estimate(t, rec.time_us, xs_s[:, 0], xs_s[:, 1], xs_s[:, 2], xs_s[:, 3], sd, xs_f, zero)

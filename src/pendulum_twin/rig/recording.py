@@ -457,6 +457,36 @@ def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
 
 
 # -- pulses --------------------------------------------------------------------------
+def _velocity_change(t, enc, g, nxt) -> float:
+    """Change of the encoder's velocity [counts/s] that the pulse in the gap after sample
+    g made: the velocity just after the gap minus the one braking alone would have left.
+
+    Velocities are finite differences of neighbouring samples (t [s], enc counts), taken
+    at the middle of their interval.  Without a pulse the shorted motor only brakes: it
+    slows the cart towards 0 (at most at the deceleration seen before the gap, never
+    through 0); so a reversal, a speed-up, or a slow-down beyond braking is the pulse's
+    doing, whichever way the cart was rolling.  nxt is the index of the next gap's
+    first sample (the interval after it is not clean).  Returns 0.0 when the change is
+    below half a count per sample period (nothing to tell).
+    """
+    def vel(i):
+        return (enc[i + 1] - enc[i]) / (t[i + 1] - t[i]), 0.5 * (t[i] + t[i + 1])
+
+    vb, tb = vel(g - 1) if g >= 1 else (0.0, t[g])
+    decel = 0.0  # braking deceleration before the gap [counts/s^2], >= 0
+    if g >= 2 and vb != 0.0:
+        v2, t2 = vel(g - 2)
+        decel = max(0.0, (abs(v2) - abs(vb)) / (tb - t2)) if v2 * vb > 0 else 0.0
+    # first the interval just after the gap; if that shows nothing (the cart stopped
+    # inside the gap), the gap's own mean velocity
+    for i in ((g + 1, g) if g + 2 < len(t) and g + 1 < nxt else (g,)):
+        va, ta = vel(i)
+        dv = va - math.copysign(max(0.0, abs(vb) - decel * (ta - tb)), vb)
+        if abs(dv) >= 0.5 / SAMPLE_PERIOD:
+            return dv
+    return 0.0
+
+
 def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
     """The motor pulses of an ESP32 recording, from its sampling gaps.
 
@@ -465,8 +495,10 @@ def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
     as soon as the drive ends, and the key arrives anywhere in the 25 ms after the last
     sample); otherwise gap - 12.5 ms rounded, flagged.  The drive is placed to end
     PULSE_END_LAG before the first sample after the gap.  The direction is that of the
-    encoder across the gap (counts growing: left, -x); a pulse that moves nothing is
-    flagged and taken as the direction the pendulum's x axis jumps.
+    change of the encoder's velocity across the gap (:func:`_velocity_change`; counts
+    growing: left, -x), not of its displacement: a cart still rolling from the previous
+    pulse can keep moving its way through a short pulse against it.  A pulse that changes
+    nothing is flagged and taken as the direction the pendulum's x axis jumps.
     """
     t = rec.t
     if len(t) < 2:
@@ -495,8 +527,8 @@ def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
         e0 = rec.encoder[g]
         seg = rec.encoder[g + 1:stop + 1]
         travel = float(seg[-1] - e0) if seg.size else 0.0
-        moved = seg[np.flatnonzero(seg != e0)[0]] - e0 if np.any(seg != e0) else 0.0
-        if moved == 0:
+        dv = _velocity_change(t, rec.encoder, g, nxt)
+        if dv == 0.0:
             unknown.append(g)
             # the rod's tangential axis jumps against the cart's acceleration
             a = rec.ax
@@ -504,7 +536,7 @@ def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
             before = a[g] if np.isfinite(a[g]) else 0.0
             sign = 1 if after - before < 0 else -1
         else:
-            sign = -1 if moved > 0 else 1  # counts grow towards -x (left)
+            sign = -1 if dv > 0 else 1  # counts grow towards -x (left)
         pulses.append(Pulse(float(start), sign * ms, gap, int(g), travel, standard))
     if unknown:
         rec.report.append(Note("flagged", "pulse(s) that did not move the encoder: direction taken from "
