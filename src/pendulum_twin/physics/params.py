@@ -82,12 +82,19 @@ class World:
 class Sensors:
     """Measurement-model parameters (not used by the dynamics)."""
 
-    accel_radius: float = _p(0.3, "m", "distance from the pivot to the accelerometer along the rod towards the bob (d; negative: above the pivot)", lo=-math.inf, guess=True)
+    # d is a signed coordinate on the rod's axis u (pivot -> bob): MODEL.md's specific
+    # force holds for any point on that line.  Negative is a sensor on the hub or a stub
+    # above the pivot axis, as on the course rig: at the bottom of a fast swing its
+    # reading's magnitude dips below 1 g (|f_u| = g + d thd^2 with d < 0), about -5 mm
+    # from either swing recording, and the fit puts it at about -1.6 cm.
+    accel_radius: float = _p(0.3, "m", "signed distance from the pivot to the accelerometer along the rod, towards the bob (d; negative: above the pivot axis)", lo=-0.1, hi=1.0, guess=True)
     accel_counts_per_g: float = _p(1024.0, "counts/g", "accelerometer gain (z axis, along the rod)", lo_open=True)
-    accel_x_gain_ratio: float = _p(1.0, "1", "x-axis gain over z-axis gain (hand-rotation calibration)", lo_open=True)
+    accel_x_gain_ratio: float = _p(1.0, "1", "x-axis gain over z-axis gain (hand-rotation calibration)", lo=0.5, hi=2.0)
     accel_x_offset: float = _p(0.0, "counts", "accelerometer x (tangential) offset", lo=-math.inf)
     accel_z_offset: float = _p(0.0, "counts", "accelerometer z (along the rod) offset", lo=-math.inf)
     accel_x_sign: float = _p(1.0, "1", "+1 if x reads +f_w (tangential, increasing theta), -1 otherwise", lo=-1.0, hi=1.0)
+    # the MMA8452Q's output data rate and the firmware's read order make a sample older
+    # than its micros() stamp; the fit scans it (identify.fit.DELAY_SCAN)
     accel_delay: float = _p(0.0, "s", "age of the accelerometer's reading at its time stamp (sensor latency)", hi=0.05)
     accel_noise: float = _p(3.0, "counts", "accelerometer noise standard deviation", guess=True)
     encoder_metres_per_count: float = _p(0.01 / 7.9, "m/count", "cart travel per encoder count (counts grow towards -x)", lo_open=True)
