@@ -16,7 +16,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--free", default=None, metavar="NAMES",
                         help="comma-separated parameters to fit (default: the identifiable set, "
                              "pendulum.equivalent_length,pendulum.dry,pendulum.drag,sensors.accel_radius,"
-                             "motor.k,drive.bridge_drop,cart.dry; pulse-free recordings drop the drive)")
+                             "motor.k,cart.mass,cart.dry; pulse-free recordings drop the drive)")
     parser.add_argument("--strict", action="store_true",
                         help="an unusable recording is an error (default: skip it and say why)")
     parser.add_argument("--write-failed", action="store_true",

@@ -53,21 +53,27 @@ EQ_LENGTH = "pendulum.equivalent_length"
 PENDULUM_FREE = (EQ_LENGTH, "pendulum.dry", "pendulum.drag", "sensors.accel_radius")
 #: With the reflected rotor inertia small beside the cart (J / r^2 << M, which the quick
 #: stops demand: freeing r with the datasheet k, R, J gives a 2 kg M_eq and twice the
-#: cost), the cart sees only k / r: stall force (k / r)(V_s - V_d) / R and back-EMF
-#: damping (k / r)^2 / R.  So r stays at the lab1 0.05 m and k carries k / r (a geared
-#: motor's torque constant at the output shaft); the bridge drop separates the stall
-#: force from the damping; cart.dry the stop.
-DRIVE_FREE = ("motor.k", "drive.bridge_drop", "cart.dry")
+#: cost), the braked or driven cart obeys, per unit of its effective mass M_eq,
+#: xdd = F_s / M_eq - (D / M_eq) xd - (F_c / M_eq) sign(xd) with stall force
+#: F_s = (k / r) V_s / R and back-EMF damping D = (k / r)^2 / R: three ratios, three free
+#: names.  r stays at the lab1 0.05 m and k carries k / r (a geared motor's torque
+#: constant at the output shaft); cart.mass sets the time constant M_eq / D (the rig
+#: stops within ~60 ms); cart.dry the stop.  The bridge drop is fixed at 0: freed, it
+#: went to that bound (the pulses ask for more stall force per damping than V_s r / k
+#: allows at the lab1 cart mass), and with cart.mass free it would only trade off
+#: against k.  The pendulum's mass m stays fixed: it sets the scale (M_eq / m is what
+#: the coupling could tell, and these recordings hardly do).
+DRIVE_FREE = ("motor.k", "cart.mass", "cart.dry")
 DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
 
 FIXED_NOTE = (
     "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines "
     "only m l-ratios: the fit reports J_p/(m l) and friction/(m l), not m); pendulum.length = 3/4 of the "
     "equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; drive.pulley_radius fixed "
-    "at 0.05 m with motor.resistance, motor.inertia, motor.viscous, motor.inductance, cart.mass and "
-    "cart.viscous (the pulses fix only the drive per effective mass: stall force, back-EMF damping, dry "
-    "friction, and with J/r^2 << M only k/r enters, so motor.k carries it); world.g, "
-    "drive.supply_voltage and the track fixed (known); sensors calibrated from the hand rotations and the "
+    "at 0.05 m with motor.resistance, motor.inertia, motor.viscous, motor.inductance, drive.bridge_drop "
+    "(0) and cart.viscous (the pulses fix the drive per effective mass: stall force, back-EMF damping, dry "
+    "friction; with J/r^2 << M only k/r enters, so motor.k carries it, and cart.mass the time constant); "
+    "world.g, drive.supply_voltage and the track fixed (known); sensors calibrated from the hand rotations and the "
     "tape, sensors.accel_delay scanned.")
 
 
@@ -83,8 +89,6 @@ def _bounds(name: str, base: Params) -> tuple[float, float]:
         return 0.02, 5.0
     if name == "drive.bridge_drop":
         return 0.0, 0.9 * base.drive.supply_voltage
-    if name == "sensors.accel_radius":
-        return -1.0, 3.0
     section, key = name.split(".")
     import dataclasses
     f = {f.name: f for f in dataclasses.fields(SECTIONS[section])}[key]

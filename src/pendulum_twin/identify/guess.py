@@ -29,8 +29,10 @@ RIG_SENSORS = {"sensors.accel_x_offset": -16.8, "sensors.accel_z_offset": 7.0,
 
 #: Drive starting point: a geared motor seen through a small effective pulley radius
 #: (the lab1 k = 0.0174 N m/A at r = 0.05 m moves the cart a few cm per 200 ms pulse; the rig
-#: moves ~18 cm and stops within ~50 ms: k / r must be ~15 times larger).
-DRIVE_GUESS = {"motor.k": 0.25, "drive.pulley_radius": 0.05, "cart.dry": 2.5, "drive.bridge_drop": 1.0}
+#: moves ~18 cm and stops within ~60 ms: k / r must be ~15 times larger, and the effective
+#: mass about half the lab1 cart's).
+DRIVE_GUESS = {"motor.k": 0.24, "drive.pulley_radius": 0.05, "cart.dry": 3.0, "drive.bridge_drop": 0.0,
+               "cart.mass": 0.25}
 #: Pivot friction starting point (Coulomb + air drag, no viscous term: see identify.fit).
 PIVOT_GUESS = {"pendulum.viscous": 0.0, "pendulum.dry": 1.5e-3, "pendulum.drag": 5e-5}
 
