@@ -260,8 +260,11 @@ def test_board_reset_starts_a_new_recording_file(tmp_path, capsys, firmware):
     with running_rig(seed=8, firmware=firmware) as rig:
         timer = threading.Timer(0.8, rig.request_reboot)
         timer.start()
+        # the twin models the virtual rig's parameters (the default preset is "rig" once
+        # issue 5's calibration ships)
         code, out, err = run_live(capsys, "--port", rig.port, "--duration", "1.8", "--record", rec,
-                                  "--report", report, "--firmware", firmware, "--keys", "0.1:k")
+                                  "--report", report, "--firmware", firmware, "--keys", "0.1:k",
+                                  "--preset", "lab1")
         timer.join()
     assert code == 0
     rep = json.loads(report.read_text())

@@ -171,12 +171,6 @@ class Recording:
                 f"{p.ms:+d} ms at {p.start:.3f} s ({p.travel:+.0f} counts)" for p in self.pulses))
         return "\n".join(lines)
 
-    def raw_angle(self, x_offset: float = 0.0, z_offset: float = 0.0, x_sign: float = 1.0) -> np.ndarray:
-        """atan2 of the accelerometer axes [rad] (the true angle only at rest)."""
-        if self.format == "course":
-            return np.arcsin(np.clip(x_sign * (self.ax - x_offset) / 1016.0, -1.0, 1.0))
-        return np.arctan2(x_sign * (self.ax - x_offset), self.az - z_offset)
-
 
 # -- parsing -------------------------------------------------------------------------
 def _parse_number(text: str) -> float:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics import engine
+from ..physics import engine, sensors
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts
 from .protocol import Sample, time_step
@@ -45,12 +45,12 @@ PULSE_EXPIRY = 1.0
 
 
 def measured_angle(sample: Sample, params: Params) -> float:
-    """``atan2`` of the tangential and along-rod axes, offsets removed [rad].
+    """``atan2`` of the calibrated tangential and along-rod axes [rad]
+    (:func:`pendulum_twin.physics.sensors.reading_angle`).
 
     The true angle only when the rod is at rest (MODEL.md, Sensors).
     """
-    sp = params.sensors
-    return math.atan2(sp.accel_x_sign * (sample.ax - sp.accel_x_offset), sample.az - sp.accel_z_offset)
+    return sensors.reading_angle(float(sample.ax), float(sample.az), sensors.sensor_array(params))
 
 
 def measured_position(sample: Sample, params: Params, encoder_zero: float = 0.0) -> float:

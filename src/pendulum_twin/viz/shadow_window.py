@@ -22,6 +22,7 @@ from collections import deque
 from pathlib import Path
 
 from ..errors import require
+from ..physics import sensors
 from ..physics.params import Params
 from ..sim.schedule import KEY_PULSES
 from .viewer import (BG, BORDER, CART, CART_HEIGHT, CART_WIDTH, COM, GHOST, GHOST_ROD, MUTED, PANEL,
@@ -57,6 +58,7 @@ class ShadowWindow:
         self.screen = pg.display.set_mode(size)
         pg.display.set_caption(title)
         self.params = params
+        self._sa = sensors.sensor_array(params)
         w, h = size
         self.scene_rect = (0, 0, int(w * 0.7), int(h * 0.62))
         self.info_rect = (self.scene_rect[2], 0, w - self.scene_rect[2], self.scene_rect[3])
@@ -78,10 +80,9 @@ class ShadowWindow:
         keys = self._events()
         c = status.last
         if c is not None and (not self.history or c.t > self.history[-1][0]):
-            sp = self.params.sensors
             # the twin's angle as the accelerometer would show it (atan2 of its predicted
             # counts): the like-for-like trace to the rig's atan2 during a swing
-            seen = math.atan2(sp.accel_x_sign * (c.ax_twin - sp.accel_x_offset), c.az_twin - sp.accel_z_offset)
+            seen = sensors.reading_angle(float(c.ax_twin), float(c.az_twin), self._sa)
             self.history.append((c.t, c.x_rig, c.x_twin, c.angle_rig, c.theta_twin, seen))
             while self.history and self.history[0][0] < c.t - STRIP_SECONDS:
                 self.history.popleft()
