@@ -55,8 +55,9 @@ def test_drive_parameters_recovered_from_pulses():
     assert [p.ms for p in rec.pulses] == [-200, 100]
     served = [ms for _, ms in truth["pulses"]]
     assert served == [-200, 100]
-    free = ("motor.k", "cart.dry")
-    start = TRUE.replace({"motor.k": 0.8 * TRUE.motor.k, "cart.dry": 1.5 * TRUE.cart.dry})
+    free = F.DRIVE_FREE  # motor.k, cart.mass, cart.dry: the three ratios the pulses fix
+    start = TRUE.replace({"motor.k": 0.8 * TRUE.motor.k, "cart.mass": 1.3 * TRUE.cart.mass,
+                          "cart.dry": 1.5 * TRUE.cart.dry})
     res = F.fit([rec], free=free, base=start, progress=False)
     assert res.success, res.message
     _within(res, TRUE, floor=0.01)
@@ -78,3 +79,22 @@ def test_a_fit_cut_short_reports_failure(swing):
     res = F.fit([rec], free=F.PENDULUM_FREE, base=start, progress=False, max_nfev=1, stages=(None,))
     assert not res.success
     assert "did not converge" in res.message
+
+
+def test_fit_command_that_does_not_converge_writes_no_file(tmp_path):
+    """Exit status 1, the reason on stderr, no parameter file (unless --write-failed)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "rig.toml"
+    cmd = [sys.executable, "-m", "pendulum_twin", "fit", str(root / "tests" / "fixtures" / "rig" / "swing_90deg_b.csv"),
+           "--out", str(out), "--no-progress", "--max-nfev", "1", "--preset", "lab1"]
+    env = {**os.environ, "PYTHONPATH": str(root / "src")}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "did not converge" in proc.stderr and "no parameter file written" in proc.stderr
+    assert not out.exists()
+    proc = subprocess.run(cmd + ["--write-failed"], capture_output=True, text=True, env=env)
+    assert proc.returncode == 1 and out.exists()

@@ -41,6 +41,10 @@ from .experiment import Experiment, head, predict, prepare, wrap
 
 SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
 SIGMA_ENCODER = 1.0  # counts
+#: Relative tolerance on the cost and the step of the global fit.  The drive's three
+#: parameters lie along a curved valley (k and cart.mass trade off until the stop time
+#: tells them apart); at 1e-6 the solver stopped halfway along it.
+TOL = 1e-9
 #: the pendulum's equivalent length J_p / (m l): a virtual free name (sets length and inertia)
 EQ_LENGTH = "pendulum.equivalent_length"
 
@@ -427,6 +431,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     if base is None:
         base = initial_guess(recs)
     exps = experiments or [prepare(r, base) for r in recs]
+    init0 = [e.local_init.copy() for e in exps]  # the measured guesses (see prepare)
     # start every recording's initial state from its best fit under the starting values
     for e in exps:
         e.local_init = estimate_initial_state(e, base, max_nfev=15)[0]
@@ -434,7 +439,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     if progress:
         try:
             from tqdm import tqdm
-            bar = tqdm(total=max_nfev * len(stages), desc="fit", unit="jac", leave=False)
+            bar = tqdm(total=max_nfev * (len(stages) + 1), desc="fit", unit="jac", leave=False)
         except ImportError:
             bar = None
     # staged: the first seconds of every recording, then longer, then all of it, each
@@ -442,8 +447,18 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     # is easily caught in a neighbouring minimum, off by a swing)
     current = base
     n_eval = 0
+    # and a last pass over everything with each recording's initial state estimated
+    # afresh (from its measured guess) under the fitted parameters: the states estimated
+    # under the starting values
+    # can hold the solver in a neighbouring minimum (a drive started 20-50 % off stops
+    # there at twice the cost)
+    passes = list(stages) + [None]
     try:
-        for stage in stages:
+        for n_pass, stage in enumerate(passes):
+            if n_pass == len(stages):
+                for e, z in zip(exps, init0):
+                    e.local_init = estimate_initial_state(dataclasses.replace(e, local_init=z), current,
+                                                          max_nfev=15)[0]
             sub = [head(e, stage) if stage else e for e in exps]
             problem = Problem(sub, current, free)
             problem.progress = bar
@@ -452,7 +467,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
             z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
             sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
                                 loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
-                                xtol=1e-6, ftol=1e-6)
+                                xtol=TOL, ftol=TOL)
             n_eval += problem.n_eval
             g, locs = problem.unpack(sol.x)
             try:
