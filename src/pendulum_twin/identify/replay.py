@@ -7,8 +7,9 @@ the twin predicts it would show, the measured and predicted encoder counts and t
 predicted cart position.  The simulation starts at the experiment's first sample ``k0``
 (0.3 s before the first pulse, or once a rod released by hand has fallen 0.3 rad); the rows
 before it are predicted at rest: the state at ``k0`` (before a pulse) or the rod held at
-the angle the recording shows (before a release).  The angle rms counts the simulated
-rows only.
+the angle the recording shows (before a release); it runs to the recording's last sample.
+The angle rms counts the simulated rows only; :meth:`ReplayResult.angle_rms_outside_braking`
+is the same without the ~0.1 s of hard braking after each pulse (a diagnostic).
 """
 
 from __future__ import annotations
@@ -24,6 +25,10 @@ from ..physics.params import Params
 from ..rig.recording import Recording, load_recording
 from .experiment import Experiment, predict, prepare, wrap
 from .fit import estimate_initial_state, score_experiment
+
+
+#: The hard stop after a pulse [s] (the cart stops within ~60 ms; its ringing follows).
+BRAKING_TRANSIENT = 0.12
 
 
 @dataclass
@@ -42,6 +47,18 @@ class ReplayResult:
     @property
     def name(self) -> str:
         return self.exp.name
+
+    def angle_rms_outside_braking(self, after: float = BRAKING_TRANSIENT) -> float:
+        """Angle rms [rad] without the samples within ``after`` [s] of each pulse's end: the
+        hard stop of the braked cart, where the rig's reading rings (belt and rod
+        compliance, the sensor's sampling of a 2 g step) and a rigid twin cannot follow
+        sample by sample.  A diagnostic beside :attr:`angle_rms`, which keeps them."""
+        t = self.exp.rec.t
+        keep = np.isfinite(self.theta_pred) & np.isfinite(self.theta_meas)
+        for p in self.exp.rec.pulses:
+            keep &= ~((t > p.end) & (t < p.end + after))
+        d = wrap(self.theta_pred[keep] - self.theta_meas[keep])
+        return float(np.sqrt(np.mean(d * d))) if d.size else math.nan
 
     def travel_errors(self) -> list[float]:
         """Relative final-travel error of each pulse (predicted / measured - 1)."""
@@ -72,6 +89,9 @@ class ReplayResult:
     def summary(self) -> str:
         lines = [f"{self.name}: angle rms {self.angle_rms:.4f} rad over {np.count_nonzero(np.isfinite(self.theta_pred) & np.isfinite(self.theta_meas))} samples "
                  f"(initial state: " + ", ".join(f"{k} = {v:.4g}" for k, v in self.local.items()) + ")"]
+        if self.exp.rec.pulses:
+            lines.append(f"  angle rms outside the {BRAKING_TRANSIENT:.2f} s of braking after each pulse: "
+                         f"{self.angle_rms_outside_braking():.4f} rad")
         for (ms, m, q), err in zip(self.travel, self.travel_errors()):
             lines.append(f"  pulse {ms:+d} ms: final travel measured {m:+.0f} counts, predicted {q:+.1f} "
                          f"({100 * err:+.1f} %)")
@@ -138,7 +158,8 @@ def swing_frequency(t, theta, pulses=(), lo: float = 0.08, hi: float = 0.4) -> f
 def replay(params: Params, recording: Recording | str | Path) -> ReplayResult:
     """Replay one recording (see the module docstring)."""
     rec = recording if isinstance(recording, Recording) else load_recording(recording)
-    exp = prepare(rec, params)
+    # the whole recording, to its last sample (the fit stops 5 s after the last pulse)
+    exp = prepare(rec, params, max_after_last_pulse=math.inf)
     local, _ = estimate_initial_state(exp, params)
     s0, zero = exp.initial_state(local)
     th, enc, states = predict(exp, [params], s0[None, :])
