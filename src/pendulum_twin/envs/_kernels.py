@@ -2,9 +2,8 @@
 
 One call of :func:`rig_step` / :func:`voltage_step` does a whole environment step: the
 RK4 sub-steps through :func:`pendulum_twin.physics.engine.step`, the reward, the
-termination test and the observation.  The vector kernels (:func:`rig_vector_step`,
-:func:`voltage_vector_step`) run the same per-environment functions for all environments
-in one parallel compiled loop, with Gymnasium's NEXT_STEP autoreset folded in.
+termination test and the observation.  The vector kernel :func:`vector_step` runs the
+same per-environment functions for all environments in one parallel compiled loop, with Gymnasium's NEXT_STEP autoreset folded in.
 
 Randomness (domain randomisation, initial states, sensor noise) is counter based: every
 draw is a hash of (episode key, episode index, stream, draw index), so an environment's
@@ -261,8 +260,9 @@ def voltage_step(p, s, sa, cfg, rk, tt, u, obs):
 
 # --- vector kernels: all environments in one parallel compiled call ----------------------
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def rig_vector_step(pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status):
-    """Step N RigPulses environments (NEXT_STEP autoreset).
+def vector_step(rig, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status):
+    """Step N environments (NEXT_STEP autoreset): RigPulses if ``rig`` (actions (N,) the
+    Lab's indices), else Voltage (actions (N,) [V]).
 
     An environment whose previous step ended (``autoreset[n]``) is reset instead of
     stepped: its observation is the new episode's first, reward 0, not terminated, not
@@ -274,21 +274,10 @@ def rig_vector_step(pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, t
             reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
             rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
         else:
-            r, te, tr, st = rig_step(P[n], S[n], sa, cfg, RK[n], TT[n], actions[n], obs[n])
-            rew[n], term[n], trunc[n], status[n] = r, te, tr, st
-        autoreset[n] = term[n] or trunc[n]
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def voltage_vector_step(pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status):
-    """Step N Voltage environments (NEXT_STEP autoreset); actions (N,) [V]."""
-    for n in nb.prange(P.shape[0]):
-        if autoreset[n]:
-            RK[n, RK_EPISODE] += np.uint64(1)
-            reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
-            rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
-        else:
-            r, te, tr, st = voltage_step(P[n], S[n], sa, cfg, RK[n], TT[n], actions[n], obs[n])
+            if rig:
+                r, te, tr, st = rig_step(P[n], S[n], sa, cfg, RK[n], TT[n], int(actions[n]), obs[n])
+            else:
+                r, te, tr, st = voltage_step(P[n], S[n], sa, cfg, RK[n], TT[n], float(actions[n]), obs[n])
             rew[n], term[n], trunc[n], status[n] = r, te, tr, st
         autoreset[n] = term[n] or trunc[n]
 

@@ -74,7 +74,7 @@ class _TwinVectorEnv(VectorEnv):
         self._keyed = False
         self._started = np.zeros(n, dtype=np.bool_)
         self._renderer = None
-        self._kernel = K.rig_vector_step if self.kind == "rig" else K.voltage_vector_step
+        self._rig = self.kind == "rig"
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
         """Reset every environment (or those of ``options["reset_mask"]``).
@@ -128,8 +128,8 @@ class _TwinVectorEnv(VectorEnv):
 
     def step(self, actions):
         actions = self._actions(actions)
-        self._kernel(self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT, self._autoreset,
-                     actions, self._obs, self._rew, self._term, self._trunc, self._status)
+        K.vector_step(self._rig, self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT,
+                      self._autoreset, actions, self._obs, self._rew, self._term, self._trunc, self._status)
         if self._status.any():
             self._raise()
         if self.render_mode == "human":
