@@ -150,6 +150,14 @@ def main() -> None:
     print(f"{'speed-up over numpy (smooth / with stops)':44s} {rate_batch / rate_np:11.1f} x / "
           f"{rate_batch / rate_np_full:.1f} x")
     print(f"{'max |numpy - engine| after ' + str(np_steps) + ' steps':44s} {agree:14.2e}")
+    # numpy's per-call overhead is amortised over the batch: at 4096 rigs it is near its
+    # best, at a small batch (a search's population) the compiled engine is far ahead
+    k = 64
+    t_small = best_of(lambda: engine.advance_batch(p[:k], s0[:k].copy(), u[:k], args.steps, dt, engine.RK4))
+    t_small_np = best_of(lambda: numpy_rk4(p[:k], s0[:k], u[:k, 0], np_steps, dt, full=True), 2)
+    print(f"{'batch of 64: engine / numpy with stops':44s} {k * args.steps / t_small / 1e6:11.2f} / "
+          f"{k * np_steps / t_small_np / 1e6:.2f} M RK4 steps/s "
+          f"({(k * args.steps / t_small) / (k * np_steps / t_small_np):.0f} x)")
     print(f"{'compile (cold cache, fresh process)':44s} {cold:11.2f} s")
     print(f"{'second process (cache warm)':44s} {warm:11.2f} s")
 
