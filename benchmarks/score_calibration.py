@@ -15,7 +15,9 @@ state and the sensor zero of the replayed recording):
 4. the fit on all of DATA_DIR through the command line (`pendulum-twin fit DATA_DIR/*.csv`),
    wall time < 30 s.
 
-Prints one table; exit status 0 whatever the outcome (it measures, it does not gate).
+Prints one table: target, measure, measured value, limit, met (yes / NO; "-" for the
+diagnostic rows, which are not targets).  Exit status 0 whatever the outcome (it
+measures, it does not gate).  Timings are wall times on whatever else the machine runs.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from pendulum_twin.identify import fit as F  # noqa: E402
 from pendulum_twin.identify.guess import guess_params, kind_of  # noqa: E402
-from pendulum_twin.identify.replay import replay  # noqa: E402
+from pendulum_twin.identify.replay import BRAKING_TRANSIENT, replay  # noqa: E402
 from pendulum_twin.rig.recording import load_recording  # noqa: E402
 from pendulum_twin.errors import RecordingError  # noqa: E402
 
@@ -110,10 +112,10 @@ def main(argv=None) -> int:
         rows.append(("cart: single pulses, leave one out", "rms of relative final-travel errors [%]",
                      100 * rms_rel, 8.0, rms_rel <= 0.08))
         ratio = float(np.sqrt(np.mean(np.square(abs_err))) / np.sqrt(np.mean(np.square(travels))))
-        rows.append(("", "rms travel error / rms travel [%]", 100 * ratio, 8.0, ratio <= 0.08))
+        rows.append(("", "diagnostic: rms travel error / rms travel [%]", 100 * ratio, 8.0, None))
         without = [x for x, m in zip(rel, travels) if abs(m) > 5]
         r2 = float(np.sqrt(np.mean(np.square(without))))
-        rows.append(("", "rms relative error, pulses > 5 counts [%]", 100 * r2, 8.0, r2 <= 0.08))
+        rows.append(("", "diagnostic: rms relative error, pulses > 5 counts [%]", 100 * r2, 8.0, None))
 
     # 3. the six-press file, fitted without it ------------------------------------------
     for m6 in multi:
@@ -122,6 +124,8 @@ def main(argv=None) -> int:
         rr = replay(res.params, m6)
         rows.append((f"pulses + pendulum: {m6.name} (fitted without it)", "angle rms [rad]", rr.angle_rms, 0.05,
                      rr.angle_rms <= 0.05))
+        rows.append(("", f"diagnostic: angle rms outside the {BRAKING_TRANSIENT:.2f} s of braking per pulse",
+                     rr.angle_rms_outside_braking(), 0.05, None))
         terr = rr.travel_errors()
         rows.append(("", "its final-travel errors [%]: " + " ".join(f"{100 * e:+.0f}" for e in terr),
                      100 * float(np.sqrt(np.mean(np.square(terr)))), 8.0, None))
@@ -146,7 +150,7 @@ def main(argv=None) -> int:
     print()
     print(f"{'target':62s} {'measure':52s} {'value':>9s} {'limit':>7s}  met")
     for what, measure, value, limit, met in rows:
-        flag = "" if met is None else ("yes" if met else "NO")
+        flag = "-" if met is None else ("yes" if met else "NO")
         print(f"{what:62s} {measure:52s} {value:9.4f} {limit:7.3g}  {flag}")
     return 0
 

@@ -36,6 +36,20 @@ def test_swing_replay_meets_the_targets(swing90):
     assert np.nanmax(np.abs(swing90.encoder_pred - swing90.encoder_meas)) < 1
 
 
+def test_swing_fitted_on_the_other_recording_meets_the_targets():
+    """Held out: the pendulum fitted on the 180-degree swing alone replays the 90-degree one."""
+    from pendulum_twin.identify import fit as F
+    from pendulum_twin.identify.guess import guess_params
+    calib = [load_recording(FIX / f) for f in ("calib_hand_rotation_down.csv", "calib_hand_rotation_up.csv")]
+    train = load_recording(FIX / "swing_180deg_b.csv")
+    res = F.fit([train], free=F.PENDULUM_FREE, base=guess_params(calib + [train]), progress=False)
+    assert res.success, res.message
+    held = replay(res.params, FIX / "swing_90deg_b.csv")
+    assert held.angle_rms <= 0.04
+    meas, pred = held.frequencies()
+    assert abs(pred / meas - 1) <= 0.003
+
+
 @pytest.mark.parametrize("name", ["pulse_L200_17.7cm.csv", "pulse_R100_7.1cm.csv"])
 def test_single_pulse_final_travel_within_8_percent(name):
     res = replay(RIG, FIX / name)
