@@ -179,10 +179,13 @@ def test_pulse_direction_while_the_cart_still_rolls(pulses):
     from pendulum_twin.physics.params import preset
     from pendulum_twin.rig.recording import read_text_recording
     from pendulum_twin.rig.synthetic import synthetic_recording
-    text, truth = synthetic_recording(preset("rig"), 2.5, pulses=pulses, rng=np.random.default_rng(1))
+    # a heavier, freer cart than the rig's, so that it still rolls fast at the next press
+    rolling = preset("rig").replace({"cart.mass": 0.6, "cart.dry": 2.0})
+    text, truth = synthetic_recording(rolling, 2.5, pulses=pulses, rng=np.random.default_rng(1))
     rec = read_text_recording(text, "rolling.csv")
     assert [p.ms for p in rec.pulses] == [ms for _, ms in pulses]
-    # the case that makes it hard: displacement across the second gap against the pulse
+    # the case that makes it hard (and that these presses must produce, or the test tests
+    # nothing): the displacement across the second gap is against the pulse
     g = rec.pulses[1].index
     if pulses[1][1] * pulses[0][1] < 0:
         assert np.sign(rec.encoder[g + 1] - rec.encoder[g]) == -np.sign(pulses[0][1])  # counts grow: left

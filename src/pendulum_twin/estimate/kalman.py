@@ -11,7 +11,9 @@ encoder (quantisation noise mpc / sqrt(12)) and the angle from the accelerometer
 (atan2 of the calibrated axes minus the recording's zero offset, compared with the
 reading the twin's measurement model, physics/sensors.py, gives for the state, with the
 cart's and the rod's accelerations from the core and the sensor's latency; masked and
-saturated samples are skipped).  The smoother then runs backwards.  The whole loop is one numba function.
+saturated samples are skipped).  The smoother then runs backwards.  The whole loop is one
+numba function.  The filter's state has no current: the reduced motor model
+(``motor.inductance = 0``, as the rig's fit) is assumed.
 
 :func:`process_data` returns calibrated, filtered signals with 1-sigma uncertainties.
 """
