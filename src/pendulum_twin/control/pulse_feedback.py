@@ -1,0 +1,138 @@
+"""Balance with the rig's own actuator: a signed pulse at each 25 ms sample, sampling blocked.
+
+The course firmware samples every 25 ms and, given a command, drives the motor at full
+supply for N ms (any N), then brakes; it blocks while it drives, so no sample is taken
+(and no new decision is possible) during a pulse.  :class:`PulseBalance` is that loop:
+
+* at a sample time t_s it measures the state (optionally as the rig would: the encoder's
+  quantised position, the accelerometer angle with noise, velocities by differencing the
+  previous sample), and chooses a signed pulse length from a discrete-time LQR designed
+  for the sampling period (average voltage over the frame as input);
+* after ``latency`` [s] (the link delay; 0 for a controller on the ESP32) it drives for
+  the pulse, then brakes;
+* the next sample is at ``max(t_s + sample_period, end of the pulse)``.
+
+Mapping voltage to pulse: a frame of the next sample period with a pulse of length L
+then braking has the average terminal voltage ``V L / max(T, L)``; the pulse is
+``L = T |v| / V`` (capped at ``max_pulse``), rounded to whole milliseconds as the
+firmware takes them.  Braking is 0 V, exactly as the model's brake.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import linalg
+
+from ..errors import ParameterError
+from ..physics.dynamics import linearize
+from ..physics.engine import S_TH, S_X
+from ..physics.params import Params
+from .lqr import DEFAULT_SCALES, riccati_residual
+from .search import wrap
+
+
+def discretize(A: np.ndarray, B: np.ndarray, T: float):
+    """Zero-order-hold discretisation (Ad, Bd) of ``dx/dt = A x + B u`` with period T [s]."""
+    n, m = A.shape[0], B.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A * T, B * T
+    E = linalg.expm(M)
+    return E[:n, :n], E[:n, n:]
+
+
+def discrete_lqr(params: Params, period: float, scales=DEFAULT_SCALES, u_scale: float | None = None):
+    """Discrete LQR about upright for a sampling period [s]: (K (1, 4), poles (4,), residual).
+
+    Uses the reduced model state [x, x_dot, theta, theta_dot] (with an inductive motor the
+    current is left to settle within the period: its linearisation is dropped here).
+    """
+    A, B = linearize(params.replace({"motor.inductance": 0.0}), math.pi)
+    Ad, Bd = discretize(A, B, period)
+    Q = np.diag(1.0 / np.asarray(scales[:4], dtype=float) ** 2) * period
+    R = np.array([[period / (u_scale or params.drive.supply_voltage) ** 2]])
+    P = linalg.solve_discrete_are(Ad, Bd, Q, R)
+    K = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+    res = Ad.T @ P @ Ad - P - Ad.T @ P @ Bd @ K + Q
+    residual = float(np.linalg.norm(res) / max(np.linalg.norm(Q), np.linalg.norm(Ad.T @ P @ Ad)))
+    poles = np.linalg.eigvals(Ad - Bd @ K)
+    return K, poles, residual
+
+
+class PulseBalance:
+    """The rig's sampled pulse loop as a controller ``f(t, state) -> command`` for
+    :func:`~pendulum_twin.sim.rollout.simulate`; call it every physics step
+    (``control_dt = dt``, 1 ms: pulses are whole milliseconds).
+
+    Parameters
+    ----------
+    params : the model the gains are designed for.
+    sample_period : firmware sampling period [s] (25 ms).
+    max_pulse : longest pulse it sends [s].
+    latency : delay from a sample to the start of its pulse [s].
+    measured : if True the controller sees what the rig measures (encoder counts, noisy
+        angle, differenced velocities) instead of the true state.
+    seed : noise seed (measured mode).
+    scales : LQR Bryson scales (see :data:`~pendulum_twin.control.lqr.DEFAULT_SCALES`).
+
+    Attributes
+    ----------
+    pulses : list of (start [s], signed ms) it sent.  K : (1, 4) gains.  poles : discrete
+    closed-loop poles (|z| < 1 is stable for the averaged linear model).
+    """
+
+    def __init__(self, params: Params, sample_period: float = 0.025, max_pulse: float = 0.025,
+                 latency: float = 0.0, measured: bool = False, seed: int = 0, scales=DEFAULT_SCALES):
+        for name, v in (("sample_period", sample_period), ("max_pulse", max_pulse)):
+            if not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"{name} = {v!r} s: must be a positive number")
+        if not (math.isfinite(latency) and latency >= 0):
+            raise ParameterError(f"latency = {latency!r} s: must be >= 0")
+        self.params = params
+        self.T, self.max_pulse, self.latency, self.measured = sample_period, max_pulse, latency, measured
+        self.K, self.poles, self.residual = discrete_lqr(params, sample_period, scales)
+        self.v_drive = params.drive.supply_voltage - params.drive.bridge_drop
+        self.rng = np.random.default_rng(seed)
+        s = params.sensors
+        self.angle_noise = s.accel_noise / s.accel_counts_per_g  # rad, small-angle of the tangential axis
+        self.count = s.encoder_metres_per_count
+        self.pulses: list[tuple[float, int]] = []
+        self._next_sample = 0.0
+        self._pulse = (-math.inf, -math.inf, 0.0)  # start, end, sign of the last pulse
+        self._last: tuple[float, float, float] | None = None  # t, x, theta measured
+
+    def _measure(self, t: float, state: np.ndarray) -> np.ndarray:
+        x, th = float(state[S_X]), float(wrap(state[S_TH] - math.pi))
+        if not self.measured:
+            return np.array([x, state[1], th, state[3]])
+        x = round(x / self.count) * self.count
+        th = th + self.angle_noise * self.rng.standard_normal()
+        if self._last is None:
+            xd = thd = 0.0
+        else:
+            t0, x0, th0 = self._last
+            xd, thd = (x - x0) / (t - t0), float(wrap(th - th0)) / (t - t0)
+        self._last = (t, x, th)
+        return np.array([x, xd, th, thd])
+
+    def pulse_for(self, deviation: np.ndarray) -> int:
+        """Signed pulse length [ms] for a state deviation [x, x_dot, theta_err, theta_dot]."""
+        v = -float(self.K[0] @ deviation)
+        length = min(self.T * abs(v) / self.v_drive, self.max_pulse)
+        return int(math.copysign(round(1000 * length), v))
+
+    def __call__(self, t: float, state: np.ndarray) -> float:
+        eps = 1e-9
+        if t + eps >= self._next_sample and t + eps >= self._pulse[1]:
+            ms = self.pulse_for(self._measure(t, state))
+            start = t + self.latency
+            end = start + abs(ms) / 1000
+            self._pulse = (start, end, math.copysign(1.0, ms))
+            if ms:
+                self.pulses.append((round(start, 6), ms))
+            self._next_sample = max(t + self.T, end if ms else t)
+        start, end, sign = self._pulse
+        if start - eps <= t < end - eps:
+            return sign * math.inf
+        return 0.0
