@@ -17,6 +17,7 @@ from .errors import PendulumTwinError
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
+    "control": ("pendulum_twin.commands.control", "swing-up key sequences, LQR and pulse balance"),
 }
 
 

@@ -247,6 +247,8 @@ class SearchResult:
     history : (n, 3) rows ``[evaluations, best cost so far, wall seconds]``, one per
         generation.
     seconds : wall time of the search [s].
+    cpu_seconds : processor time of the search, all threads [s] (on a shared machine the
+        wall time also counts the other jobs).
     """
 
     method: str
@@ -254,6 +256,7 @@ class SearchResult:
     cost: float
     history: np.ndarray
     seconds: float
+    cpu_seconds: float = math.nan
 
 
 class _Tracker:
@@ -261,7 +264,7 @@ class _Tracker:
         self.problem, self.fitness = problem, fitness
         self.best_cost, self.best = math.inf, None
         self.rows: list[list[float]] = []
-        self.t0 = time.perf_counter()
+        self.t0, self.c0 = time.perf_counter(), time.process_time()
         self.used = 0
 
     def __call__(self, pop: np.ndarray) -> np.ndarray:
@@ -277,7 +280,7 @@ class _Tracker:
 
     def result(self, method: str) -> SearchResult:
         return SearchResult(method, self.best, self.best_cost, np.array(self.rows),
-                            time.perf_counter() - self.t0)
+                            time.perf_counter() - self.t0, time.process_time() - self.c0)
 
 
 def _initial(problem: PulseProblem, rng: np.random.Generator, n: int, init: np.ndarray | None,
@@ -468,3 +471,10 @@ def action_indices(problem: PulseProblem, genome: np.ndarray) -> list[int]:
 def schedule_of(pulses: list[tuple[float, int]]):
     """The :class:`~pendulum_twin.sim.schedule.Schedule` of a pulse list."""
     return from_pulses(pulses)
+
+
+def first_upright(t: np.ndarray, states: np.ndarray) -> float:
+    """First time [s] a trajectory (t (n,), states (n, N_STATE)) is in the upright box, or inf."""
+    err = np.abs(wrap(states[:, S_TH] - math.pi))
+    inside = (err < UPRIGHT_ANGLE) & (np.abs(states[:, S_THD]) < UPRIGHT_RATE)
+    return float(t[inside.argmax()]) if inside.any() else math.inf

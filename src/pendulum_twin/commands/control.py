@@ -1,0 +1,317 @@
+"""``pendulum-twin control``: swing-up sequences for the rig's keys, LQR balance, pulse balance.
+
+Subcommands:
+
+* ``swingup``: search a key sequence (at most N presses, or a Lab-4 action list) that
+  takes the pendulum from rest to upright as early as possible; check it on sampled
+  parameter sets, refine it for robustness if asked; write ``{"keys": [[t, key], ...],
+  "time_to_upright": ...}`` for ``simulate --sequence``.
+* ``balance``: energy swing-up with a switch to LQR, continuous voltage (PWM).
+* ``pulse-balance``: LQR-derived pulse at each 25 ms sample with blocked sampling, as the
+  rig's firmware allows.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+from ..cli import add_param_options, params_from_args
+from ..errors import ScheduleError
+
+
+def _positive(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise ScheduleError(f"{name} {value}: must be a positive number")
+    return value
+
+
+def add_arguments(parser) -> None:
+    sub = parser.add_subparsers(dest="control_command", metavar="WHAT", required=True)
+
+    s = sub.add_parser("swingup", help="search a key sequence from rest to upright",
+                       description="Search the rig's key pulses (or a Lab-4 action list) that swing the "
+                                   "pendulum from rest to upright as early as possible.")
+    add_param_options(s)
+    s.add_argument("--encoding", choices=("presses", "actions"), default="presses",
+                   help="presses: at most --max-presses keys at free times (Lab 1); actions: one Lab "
+                        "action every --action-period (Lab 4) (default presses)")
+    s.add_argument("--max-presses", type=int, default=10, metavar="N", help="(default 10)")
+    s.add_argument("--action-period", type=float, default=0.2, metavar="S", help="(default 0.2)")
+    s.add_argument("--method", choices=("cem", "ga", "de", "lab-ga"), default="cem",
+                   help="cross-entropy, genetic algorithm, differential evolution, or the Lab's GA "
+                        "(scores max |theta|, stops at pi) (default cem)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--evaluations", type=int, default=20000, metavar="N",
+                   help="search budget in rollouts of one candidate (default 20000)")
+    s.add_argument("--pop-size", type=int, default=None, metavar="N",
+                   help="population per generation (default: the method's, see docs/control.md)")
+    s.add_argument("--horizon", type=float, default=4.0, metavar="S",
+                   help="upright must be reached before this simulated time (default 4)")
+    s.add_argument("--robust", type=int, default=0, metavar="K",
+                   help="then refine for robustness: mean cost over K sampled parameter sets (default 0: off)")
+    s.add_argument("--robust-evaluations", type=int, default=2000, metavar="N",
+                   help="candidates of the robust refinement, each run K times (default 2000)")
+    s.add_argument("--spread", type=float, default=0.03,
+                   help="relative standard deviation of the sampled parameter sets (default 0.03)")
+    s.add_argument("--test-sets", type=int, default=100, metavar="N",
+                   help="parameter sets the result is checked on (default 100, seeded)")
+    s.add_argument("--out", default="seq.json", metavar="SEQ.json", help="(default seq.json)")
+    s.add_argument("--plot", default="none", metavar="FILE.png", help="convergence figure (default none)")
+
+    b = sub.add_parser("balance", help="energy swing-up + LQR balance with continuous voltage",
+                       description="Energy-based swing-up with a switch to LQR balance, voltage within the "
+                                   "supply (PWM), from rest (or --init); reports the LQR design.")
+    add_param_options(b)
+    b.add_argument("--init", default="", help='initial state by name (default rest), e.g. "theta=3.1"')
+    b.add_argument("--duration", type=float, default=35.0, metavar="S", help="(default 35)")
+    b.add_argument("--control-dt", type=float, default=0.005, metavar="S", help="controller period (default 0.005)")
+    b.add_argument("--u-max", type=float, default=12.0, metavar="V", help="voltage bound (default 12)")
+    b.add_argument("--disturbance", action="store_true",
+                   help="also find the largest theta_dot kick at upright the balance rejects")
+    b.add_argument("--out", default="none", metavar="FILE.csv", help="trajectory CSV (default none)")
+    b.add_argument("--plot", default="none", metavar="FILE.png", help="figure (default none)")
+
+    p = sub.add_parser("pulse-balance", help="balance with signed pulses at each 25 ms sample (the rig's actuator)",
+                       description="Balance upright with the firmware's actuator: a signed pulse chosen at "
+                                   "each sample, sampling blocked during the pulse.")
+    add_param_options(p)
+    p.add_argument("--init", default="theta=3.19", help='initial state (default "theta=3.19", 0.05 rad off)')
+    p.add_argument("--duration", type=float, default=30.0, metavar="S", help="(default 30)")
+    p.add_argument("--sample-period", type=float, default=0.025, metavar="S", help="(default 0.025)")
+    p.add_argument("--max-pulse", type=float, default=0.025, metavar="S", help="longest pulse (default 0.025)")
+    p.add_argument("--latency", type=float, default=0.0, metavar="S",
+                   help="delay from sample to pulse, e.g. the PC link (default 0)")
+    p.add_argument("--measured", action="store_true",
+                   help="control from what the rig measures (encoder counts, noisy angle, differenced velocities)")
+    p.add_argument("--robust", type=int, default=0, metavar="N",
+                   help="also run on N parameter sets sampled around the preset (default 0)")
+    p.add_argument("--spread", type=float, default=0.03, help="(default 0.03)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="none", metavar="FILE.csv", help="trajectory CSV (default none)")
+
+
+def run(args) -> int:
+    return {"swingup": run_swingup, "balance": run_balance, "pulse-balance": run_pulse_balance}[
+        args.control_command](args)
+
+
+def _dump(data: dict) -> str:
+    """JSON with one key press per line."""
+    body = json.dumps({k: v for k, v in data.items() if k != "keys"}, indent=1)[1:]
+    keys = ",\n  ".join(json.dumps(k) for k in data["keys"])
+    return "{\n " + f'"keys": [\n  {keys}\n ],' + body + "\n"
+
+
+def _source(args) -> str:
+    from ..cli import default_preset
+    src = args.params or f"preset {args.preset or default_preset()}"
+    return src + "".join(f" --set {a}" for a in args.set)
+
+
+# -- swingup ----------------------------------------------------------------------------
+
+def run_swingup(args) -> int:
+    import numpy as np
+
+    from ..control import search as S
+    from ..physics.params import stack
+    from ..sim.rollout import simulate
+
+    params = params_from_args(args)
+    if args.evaluations < 1 or args.test_sets < 1 or args.robust < 0:
+        raise ScheduleError("--evaluations and --test-sets must be >= 1, --robust >= 0")
+    _positive("--horizon", args.horizon)
+    problem = S.PulseProblem(params, encoding=args.encoding, max_presses=args.max_presses,
+                             horizon=args.horizon, action_period=args.action_period)
+    options = {} if args.pop_size is None else {"pop_size": args.pop_size}
+    if args.pop_size is not None and args.pop_size < 4:
+        raise ScheduleError(f"--pop-size {args.pop_size}: must be >= 4")
+    result = S.search(problem, args.method, seed=args.seed, evaluations=args.evaluations, **options)
+    results = [result]
+    test = S.sample_params(params, args.test_sets, args.spread, seed=10_000 + args.seed)
+    plain = S.replay(problem, result.genome, test)
+    print(f"{result.method}: {result.history[-1, 0]:.0f} rollouts in {result.seconds:.1f} s "
+          f"({result.cpu_seconds:.1f} s CPU); "
+          f"cost {result.cost:.3f}; robust success {100 * plain.rate:.0f} % on {len(test)} sets "
+          f"(spread {100 * args.spread:g} %)")
+    chosen, chosen_rep = result, plain
+    if args.robust:
+        train = S.sample_params(params, args.robust, args.spread, seed=20_000 + args.seed)
+        rproblem = S.PulseProblem(params, encoding=args.encoding, max_presses=args.max_presses,
+                                  horizon=args.horizon, action_period=args.action_period,
+                                  param_sets=stack(train))
+        method = "cem" if args.method in ("lab-ga", "de") else args.method
+        robust = S.search(rproblem, method, seed=args.seed, evaluations=args.robust_evaluations,
+                          pop_size=100, init=result.genome)
+        robust.method = f"{method} robust (K={args.robust})"
+        results.append(robust)
+        rep = S.replay(problem, robust.genome, test)
+        print(f"{robust.method}: {robust.history[-1, 0]:.0f} candidates x {args.robust} sets in "
+              f"{robust.seconds:.1f} s; robust success {100 * rep.rate:.0f} % on {len(test)} held-out sets")
+        if rep.rate >= plain.rate:
+            chosen, chosen_rep = robust, rep
+    seconds = sum(r.seconds for r in results)
+    cpu = sum(r.cpu_seconds for r in results)
+    # the nominal prediction and its check through the ordinary simulate path
+    nominal = S.replay(problem, chosen.genome, [params])
+    t_up = float(nominal.time_to_upright[0])
+    pulses = problem.pulses(chosen.genome, until=t_up if math.isfinite(t_up) else None)
+    tr = simulate(params, None, S.schedule_of(pulses), duration=args.horizon, dt=1e-3)
+    t_check = S.first_upright(tr.t, tr.states)
+    data = {
+        "keys": S.keys_of(pulses),
+        "time_to_upright": t_up if math.isfinite(t_up) else None,
+        "time_to_upright_simulate": t_check if math.isfinite(t_check) else None,
+        "presses": len(pulses),
+        "encoding": args.encoding,
+        "method": chosen.method,
+        "seed": args.seed,
+        "params": _source(args),
+        "robust_success": chosen_rep.rate,
+        "robust_sets": len(test),
+        "spread": args.spread,
+        "search_seconds": round(seconds, 2),
+        "search_cpu_seconds": round(cpu, 2),
+    }
+    if args.encoding == "actions":
+        data["action_period"] = args.action_period
+        actions = S.action_indices(problem, chosen.genome)
+        n_used = sum(1 for j in range(len(actions)) if j * args.action_period < (t_up if math.isfinite(t_up) else math.inf))
+        data["actions"] = ",".join(str(a) for a in actions[:n_used])  # for simulate --actions
+    Path(args.out).write_text(_dump(data))
+    if args.plot and args.plot != "none":
+        from ..viz.control_figures import convergence_figure
+        convergence_figure({r.method: r for r in results}, args.plot,
+                           title=f"swing-up search ({args.encoding}), {_source(args)}")
+    if math.isfinite(t_up):
+        print(f"upright at {t_up:.3f} s with {len(pulses)} presses (simulate: {t_check:.3f} s); "
+              f"search {seconds:.1f} s wall, {cpu:.1f} s CPU; robust success {100 * chosen_rep.rate:.0f} %")
+    else:
+        print(f"no sequence reached upright within {args.horizon:g} s (best cost {chosen.cost:.3f}); "
+              f"the best one found is written")
+    keys = " ".join(f"{t:g}:{k}" for t, k in data["keys"])
+    print(f"keys: {keys}\nwrote {args.out}" + (f", {args.plot}" if args.plot != "none" else ""))
+    return 0 if math.isfinite(t_up) else 1
+
+
+# -- balance ------------------------------------------------------------------------------
+
+def _kick_rejected(params, controller_factory, kick: float, duration: float, control_dt: float,
+                   margin: float) -> bool:
+    """True if the controller, started upright with theta_dot = kick, stays balanced."""
+    from ..control.lqr import hold_time, track_clearance
+    from ..errors import SimulationError
+    from ..sim.rollout import simulate
+    ctrl = controller_factory()
+    try:
+        tr = simulate(params, [0.0, 0.0, math.pi, kick], ctrl, duration=duration, dt=1e-3, control_dt=control_dt)
+    except SimulationError:
+        return False
+    t_in, _ = hold_time(tr.t, tr.states)
+    err = abs(((tr.theta - math.pi + math.pi) % (2 * math.pi)) - math.pi)
+    return bool(math.isfinite(t_in) and t_in < duration - 2.0 and err.max() < 0.8
+                and track_clearance(tr.states, params) > margin)
+
+
+def largest_kick(params, controller_factory, control_dt: float, duration: float = 8.0,
+                 margin: float = 0.02, hi: float = 20.0, tol: float = 0.02) -> float:
+    """Largest initial theta_dot [rad/s] at upright the controller rejects (bisection,
+    checking both signs)."""
+    ok = lambda k: all(_kick_rejected(params, controller_factory, s * k, duration, control_dt, margin)
+                       for s in (1.0, -1.0))
+    lo = 0.0
+    if ok(hi):
+        return hi
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def run_balance(args) -> int:
+    import numpy as np
+
+    from ..control.lqr import LQRBalance, SwingUpBalance, design_lqr, hold_time, track_clearance
+    from ..sim.rollout import parse_state, simulate
+
+    params = params_from_args(args)
+    _positive("--duration", args.duration)
+    _positive("--control-dt", args.control_dt)
+    _positive("--u-max", args.u_max)
+    design = design_lqr(params)
+    print(design.summary())
+    if not design.stable:
+        print("warning: the LQR closed loop of the linear model is not stable")
+    ctrl = SwingUpBalance(params, design, u_max=args.u_max)
+    t0 = time.perf_counter()
+    tr = simulate(params, parse_state(args.init), ctrl, duration=args.duration, dt=1e-3, control_dt=args.control_dt)
+    t_in, held = hold_time(tr.t, tr.states)
+    clear = track_clearance(tr.states, params)
+    vmax = float(np.nanmax(np.abs(np.clip(tr.commands, -args.u_max, args.u_max))))
+    catch = next((t for t, m in ctrl.switches if m == "balance"), math.inf)
+    print(f"switch to LQR at {catch:.3f} s; upright (|theta - pi| < 0.1 rad, |theta_dot| < 1 rad/s) for good "
+          f"from {t_in:.3f} s, held {held:.2f} s of {args.duration:g} s; closest to a stop {100 * clear:.1f} cm; "
+          f"max |u| {vmax:.2f} V; ({time.perf_counter() - t0:.1f} s wall)")
+    if args.disturbance:
+        lqr_only = largest_kick(params, lambda: LQRBalance(params, design, args.u_max), args.control_dt)
+        full = largest_kick(params, lambda: SwingUpBalance(params, design, u_max=args.u_max), args.control_dt)
+        print(f"largest theta_dot kick at upright rejected: LQR alone {lqr_only:.2f} rad/s, "
+              f"with swing-up recovery {full:.2f} rad/s (back upright within 6 s, cart off the stops)")
+    if args.out != "none":
+        tr.to_csv(args.out)
+        print(f"wrote {args.out}")
+    if args.plot != "none":
+        from ..viz.control_figures import control_figure
+        control_figure(tr, args.plot, title=f"energy swing-up + LQR, {_source(args)}")
+        print(f"wrote {args.plot}")
+    return 0 if math.isfinite(t_in) else 1
+
+
+# -- pulse-balance ------------------------------------------------------------------------
+
+def run_pulse_balance(args) -> int:
+    import numpy as np
+
+    from ..control import search as S
+    from ..control.lqr import hold_time, track_clearance
+    from ..control.pulse_feedback import PulseBalance
+    from ..errors import SimulationError
+    from ..sim.rollout import parse_state, simulate
+
+    params = params_from_args(args)
+    _positive("--duration", args.duration)
+    x0 = parse_state(args.init)
+
+    def one(model, plant, seed):
+        ctrl = PulseBalance(model, args.sample_period, args.max_pulse, args.latency, args.measured, seed)
+        try:
+            tr = simulate(plant, x0, ctrl, duration=args.duration, dt=1e-3, control_dt=1e-3)
+        except SimulationError:
+            return ctrl, None, False
+        t_in, held = hold_time(tr.t, tr.states)
+        ok = math.isfinite(t_in) and held > args.duration - 5.0 and track_clearance(tr.states, plant) > 0.02
+        return ctrl, tr, ok
+
+    ctrl, tr, ok = one(params, params, args.seed)
+    print(f"discrete LQR at {1000 * args.sample_period:g} ms: gains {np.round(ctrl.K[0], 3).tolist()}, "
+          f"largest |pole| {np.abs(ctrl.poles).max():.3f}, Riccati residual {ctrl.residual:.1e}")
+    if tr is not None:
+        t_in, held = hold_time(tr.t, tr.states)
+        err = np.abs(S.wrap(tr.theta - math.pi))
+        print(f"{'balanced' if ok else 'NOT balanced'}: held {held:.2f} s of {args.duration:g} s; "
+              f"max |theta - pi| after 2 s {err[tr.t >= 2].max():.3f} rad; cart within "
+              f"{100 * np.abs(tr.x).max():.1f} cm of centre; {len(ctrl.pulses)} pulses")
+    else:
+        print("NOT balanced: the run diverged")
+    if args.robust:
+        sets = S.sample_params(params, args.robust, args.spread, seed=30_000 + args.seed)
+        wins = sum(one(params, q, args.seed + i)[2] for i, q in enumerate(sets))
+        print(f"robust: balanced on {wins} of {len(sets)} parameter sets (spread {100 * args.spread:g} %), "
+              "controller designed on the nominal set")
+    if args.out != "none" and tr is not None:
+        tr.to_csv(args.out)
+        print(f"wrote {args.out}")
+    return 0 if ok else 1

@@ -1,0 +1,76 @@
+"""matplotlib figures of the control work: search convergence, a controlled run.
+
+Agg backend (no display needed), as :mod:`pendulum_twin.viz.figures`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def convergence_figure(results: dict, path: str | Path | None = None, title: str = "", horizon: float | None = None):
+    """Best cost so far against rollouts for several searches.
+
+    results : {label: SearchResult} (``history`` rows: evaluations, best cost, seconds),
+        or {label: [SearchResult, ...]} for several seeds (median line, min-max band).
+    Costs below the horizon are times to upright [s]; above it the sequence failed.
+    """
+    fig, ax = plt.subplots(figsize=(8, 4.8), constrained_layout=True)
+    for label, res in results.items():
+        runs = res if isinstance(res, (list, tuple)) else [res]
+        finite = [r for r in runs if r.history.size and np.isfinite(r.history[:, 1]).any()]
+        if not finite:
+            continue
+        grid = np.unique(np.concatenate([r.history[:, 0] for r in finite]))
+        curves = np.array([np.interp(grid, r.history[:, 0], r.history[:, 1], left=np.nan, right=r.history[-1, 1])
+                           for r in finite])
+        line, = ax.plot(grid, np.nanmedian(curves, axis=0), lw=2,
+                        label=f"{label} (best {min(r.cost for r in finite):.3f})")
+        if len(finite) > 1:
+            ax.fill_between(grid, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), color=line.get_color(),
+                            alpha=0.2)
+    if horizon is not None:
+        ax.axhline(horizon, color="k", lw=0.8, ls="--")
+        ax.text(ax.get_xlim()[0], horizon, "  horizon: above it no upright", va="bottom", fontsize=9)
+    ax.set_xlabel("rollouts evaluated")
+    ax.set_ylabel("best cost: time to upright [s]")
+    ax.set_title(title or "search convergence")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+    return fig
+
+
+def control_figure(tr, path: str | Path | None = None, title: str = ""):
+    """Angle error from upright, cart position and command voltage of a controlled run."""
+    err = (tr.theta - math.pi + math.pi) % (2 * math.pi) - math.pi
+    v = np.clip(tr.commands, -tr.params.drive.supply_voltage, tr.params.drive.supply_voltage)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    axes[0].plot(tr.t, err, lw=1.2)
+    axes[0].axhspan(-0.1, 0.1, color="g", alpha=0.15, label="upright box")
+    axes[0].set_ylabel("theta - pi (wrapped) [rad]")
+    axes[0].legend(loc="upper right")
+    axes[1].plot(tr.t, 100 * tr.x, lw=1.2)
+    xm = 100 * tr.params.track.half_length
+    for s in (-1, 1):
+        axes[1].axhline(s * xm, color="r", lw=0.8, ls="--")
+    axes[1].set_ylabel("cart x [cm] (stops dashed)")
+    axes[2].plot(tr.t, v, lw=0.8)
+    axes[2].set_ylabel("command [V]")
+    axes[2].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].set_title(title)
+    if path is not None:
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+    return fig
