@@ -68,7 +68,7 @@ def main(argv=None) -> int:
                 rep = S.replay(prob, res.genome, test)
                 presses = len(prob.pulses(res.genome, t_up if math.isfinite(t_up) else None))
                 row = dict(encoding=encoding, method=method, seed=seed, time_to_upright=t_up, presses=presses,
-                           first_upright_after=first_success(res, prob.horizon), rollouts=int(res.history[-1, 0]),
+                           first_upright_after=first_success(res, prob.horizon) if method != "lab-ga" else None, rollouts=int(res.history[-1, 0]),
                            wall_s=round(res.seconds, 2), cpu_s=round(res.cpu_seconds, 2), robust_success=rep.rate)
                 numbers["rows"].append(row)
                 print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)

@@ -214,7 +214,7 @@ def test_discrete_lqr_is_stable_for_the_sampled_model(rig):
 
 
 def test_pulse_balance_holds_with_blocked_sampling(rig):
-    ctrl = PulseBalance(rig, measured=True, seed=0)
+    ctrl = PulseBalance(rig, sensing="ideal", seed=0)
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.05, 0.0], ctrl, duration=10.0, control_dt=1e-3)
     t_in, held = hold_time(tr.t, tr.states)
     assert held > 9.0 and track_clearance(tr.states, rig) > 0.05

@@ -18,6 +18,8 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ..cli import add_param_options, params_from_args
 from ..errors import ScheduleError
 
@@ -84,8 +86,10 @@ def add_arguments(parser) -> None:
     p.add_argument("--max-pulse", type=float, default=0.025, metavar="S", help="longest pulse (default 0.025)")
     p.add_argument("--latency", type=float, default=0.0, metavar="S",
                    help="delay from sample to pulse, e.g. the PC link (default 0)")
-    p.add_argument("--measured", action="store_true",
-                   help="control from what the rig measures (encoder counts, noisy angle, differenced velocities)")
+    p.add_argument("--sensing", choices=("true", "ideal", "accelerometer"), default="true",
+                   help="true state; ideal: encoder counts + true angle with the accelerometer's noise, "
+                        "differenced velocities; accelerometer: the angle as atan2 of the modelled "
+                        "accelerometer counts (default true)")
     p.add_argument("--robust", type=int, default=0, metavar="N",
                    help="also run on N parameter sets sampled around the preset (default 0)")
     p.add_argument("--spread", type=float, default=0.03, help="(default 0.03)")
@@ -200,27 +204,30 @@ def run_swingup(args) -> int:
 # -- balance ------------------------------------------------------------------------------
 
 def _kick_rejected(params, controller_factory, kick: float, duration: float, control_dt: float,
-                   margin: float) -> bool:
-    """True if the controller, started upright with theta_dot = kick, stays balanced."""
+                   margin: float, allow_fall: bool) -> bool:
+    """True if the controller, started upright with theta_dot = kick, is upright for good
+    before ``duration - 2`` s with the cart never within ``margin`` of a stop; unless
+    ``allow_fall``, the angle error must also stay below 0.8 rad (no re-swing)."""
     from ..control.lqr import hold_time, track_clearance
+    from ..control.search import wrap
     from ..errors import SimulationError
     from ..sim.rollout import simulate
-    ctrl = controller_factory()
     try:
-        tr = simulate(params, [0.0, 0.0, math.pi, kick], ctrl, duration=duration, dt=1e-3, control_dt=control_dt)
+        tr = simulate(params, [0.0, 0.0, math.pi, kick], controller_factory(), duration=duration, dt=1e-3,
+                      control_dt=control_dt)
     except SimulationError:
         return False
     t_in, _ = hold_time(tr.t, tr.states)
-    err = abs(((tr.theta - math.pi + math.pi) % (2 * math.pi)) - math.pi)
-    return bool(math.isfinite(t_in) and t_in < duration - 2.0 and err.max() < 0.8
+    fell = np.abs(wrap(tr.theta - math.pi)).max() >= 0.8
+    return bool(math.isfinite(t_in) and t_in < duration - 2.0 and (allow_fall or not fell)
                 and track_clearance(tr.states, params) > margin)
 
 
-def largest_kick(params, controller_factory, control_dt: float, duration: float = 8.0,
-                 margin: float = 0.02, hi: float = 20.0, tol: float = 0.02) -> float:
-    """Largest initial theta_dot [rad/s] at upright the controller rejects (bisection,
-    checking both signs)."""
-    ok = lambda k: all(_kick_rejected(params, controller_factory, s * k, duration, control_dt, margin)
+def largest_kick(params, controller_factory, control_dt: float, duration: float = 8.0, margin: float = 0.02,
+                 hi: float = 20.0, tol: float = 0.02, allow_fall: bool = False) -> float:
+    """Largest initial theta_dot [rad/s] at upright the controller rejects, both signs
+    (bisection; assumes rejection is monotone in the kick, which the docs check by a scan)."""
+    ok = lambda k: all(_kick_rejected(params, controller_factory, s * k, duration, control_dt, margin, allow_fall)
                        for s in (1.0, -1.0))
     lo = 0.0
     if ok(hi):
@@ -232,8 +239,6 @@ def largest_kick(params, controller_factory, control_dt: float, duration: float 
 
 
 def run_balance(args) -> int:
-    import numpy as np
-
     from ..control.lqr import LQRBalance, SwingUpBalance, design_lqr, hold_time, track_clearance
     from ..sim.rollout import parse_state, simulate
 
@@ -257,9 +262,11 @@ def run_balance(args) -> int:
           f"max |u| {vmax:.2f} V; ({time.perf_counter() - t0:.1f} s wall)")
     if args.disturbance:
         lqr_only = largest_kick(params, lambda: LQRBalance(params, design, args.u_max), args.control_dt)
-        full = largest_kick(params, lambda: SwingUpBalance(params, design, u_max=args.u_max), args.control_dt)
-        print(f"largest theta_dot kick at upright rejected: LQR alone {lqr_only:.2f} rad/s, "
-              f"with swing-up recovery {full:.2f} rad/s (back upright within 6 s, cart off the stops)")
+        full = largest_kick(params, lambda: SwingUpBalance(params, design, u_max=args.u_max), args.control_dt,
+                            duration=12.0, allow_fall=True)
+        print(f"largest theta_dot kick at upright rejected (both signs, cart never within 2 cm of a stop): "
+              f"LQR alone {lqr_only:.2f} rad/s (back in the box within 6 s, never 0.8 rad off); "
+              f"swing-up + LQR {full:.2f} rad/s (may fall and swing up again, upright for good within 10 s)")
     if args.out != "none":
         tr.to_csv(args.out)
         print(f"wrote {args.out}")
@@ -286,7 +293,7 @@ def run_pulse_balance(args) -> int:
     x0 = parse_state(args.init)
 
     def one(model, plant, seed):
-        ctrl = PulseBalance(model, args.sample_period, args.max_pulse, args.latency, args.measured, seed)
+        ctrl = PulseBalance(model, args.sample_period, args.max_pulse, args.latency, args.sensing, seed)
         try:
             tr = simulate(plant, x0, ctrl, duration=args.duration, dt=1e-3, control_dt=1e-3)
         except SimulationError:

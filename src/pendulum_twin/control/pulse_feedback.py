@@ -26,11 +26,16 @@ import numpy as np
 from scipy import linalg
 
 from ..errors import ParameterError
-from ..physics.dynamics import linearize
+from ..physics.dynamics import derivatives, linearize
+from ..physics.sensors import accelerometer_counts
 from ..physics.engine import S_TH, S_X
 from ..physics.params import Params
 from .lqr import DEFAULT_SCALES, riccati_residual
 from .search import wrap
+
+
+#: What a :class:`PulseBalance` controller may see (see its ``sensing``).
+SENSING = ("true", "ideal", "accelerometer")
 
 
 def discretize(A: np.ndarray, B: np.ndarray, T: float):
@@ -71,10 +76,15 @@ class PulseBalance:
     sample_period : firmware sampling period [s] (25 ms).
     max_pulse : longest pulse it sends [s].
     latency : delay from a sample to the start of its pulse [s].
-    measured : if True the controller sees what the rig measures (encoder counts, noisy
-        angle, differenced velocities) instead of the true state.
-    seed : noise seed (measured mode).
+    sensing : what the controller sees.  ``"true"``: the state.  ``"ideal"``: the
+        encoder's quantised position and the true angle plus the accelerometer's noise
+        level, velocities by differencing successive samples.  ``"accelerometer"``: as
+        ``"ideal"`` but the angle is atan2 of the accelerometer counts from the measurement
+        model (noise, 12 bits, and the bias of the cart's and rod's accelerations: near
+        the centre of percussion the tangential axis hardly sees the angle at all).
+    seed : noise seed (sensing other than "true").
     scales : LQR Bryson scales (see :data:`~pendulum_twin.control.lqr.DEFAULT_SCALES`).
+    compensate : predict the state over the latency with the linear model (braking).
 
     Attributes
     ----------
@@ -83,19 +93,28 @@ class PulseBalance:
     """
 
     def __init__(self, params: Params, sample_period: float = 0.025, max_pulse: float = 0.025,
-                 latency: float = 0.0, measured: bool = False, seed: int = 0, scales=DEFAULT_SCALES):
+                 latency: float = 0.0, sensing: str = "true", seed: int = 0, scales=DEFAULT_SCALES,
+                 compensate: bool = True):
         for name, v in (("sample_period", sample_period), ("max_pulse", max_pulse)):
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name} = {v!r} s: must be a positive number")
         if not (math.isfinite(latency) and latency >= 0):
             raise ParameterError(f"latency = {latency!r} s: must be >= 0")
         self.params = params
-        self.T, self.max_pulse, self.latency, self.measured = sample_period, max_pulse, latency, measured
-        self.K, self.poles, self.residual = discrete_lqr(params, sample_period, scales)
+        if sensing not in SENSING:
+            raise ParameterError(f"sensing '{sensing}' is not one of {', '.join(SENSING)}")
+        self.T, self.max_pulse, self.latency, self.sensing = sample_period, max_pulse, latency, sensing
+        # with a latency longer than the sampling period the loop waits for its pulse, so a
+        # decision is taken every max(T, latency) at least: design for that period
+        self.design_period = max(sample_period, latency)
+        self.K, self.poles, self.residual = discrete_lqr(params, self.design_period, scales)
+        # the motor brakes (0 V) between a sample and its pulse: predict the state at the
+        # pulse start with the linear model, exp(A latency) (identity without latency)
+        A, _ = linearize(params.replace({"motor.inductance": 0.0}), math.pi)
+        self.predictor = linalg.expm(A * latency) if compensate else np.eye(4)
         self.v_drive = params.drive.supply_voltage - params.drive.bridge_drop
         self.rng = np.random.default_rng(seed)
         s = params.sensors
-        self.angle_noise = s.accel_noise / s.accel_counts_per_g  # rad, small-angle of the tangential axis
         self.count = s.encoder_metres_per_count
         self.pulses: list[tuple[float, int]] = []
         self._next_sample = 0.0
@@ -104,10 +123,21 @@ class PulseBalance:
 
     def _measure(self, t: float, state: np.ndarray) -> np.ndarray:
         x, th = float(state[S_X]), float(wrap(state[S_TH] - math.pi))
-        if not self.measured:
+        if self.sensing == "true":
             return np.array([x, state[1], th, state[3]])
         x = round(x / self.count) * self.count
-        th = th + self.angle_noise * self.rng.standard_normal()
+        sp = self.params.sensors
+        if self.sensing == "ideal":
+            # a perfect angle sensor with the accelerometer's noise level (counts -> rad)
+            th += sp.accel_noise / sp.accel_counts_per_g * self.rng.standard_normal()
+        else:
+            # what the rig gets: atan2 of the accelerometer's tangential and axial counts
+            # (measurement model: noise, 12 bits, and the bias of the cart's and rod's
+            # accelerations), the axes' offsets known
+            d = derivatives(state, 0.0, self.params)  # braking at the sample, as the firmware
+            ax, az = accelerometer_counts(state[S_TH], state[3], d[3], d[1], self.params, self.rng)
+            th = float(wrap(math.atan2(sp.accel_x_sign * (ax - sp.accel_x_offset), az - sp.accel_z_offset)
+                            - math.pi))
         if self._last is None:
             xd = thd = 0.0
         else:
@@ -119,13 +149,13 @@ class PulseBalance:
     def pulse_for(self, deviation: np.ndarray) -> int:
         """Signed pulse length [ms] for a state deviation [x, x_dot, theta_err, theta_dot]."""
         v = -float(self.K[0] @ deviation)
-        length = min(self.T * abs(v) / self.v_drive, self.max_pulse)
+        length = min(self.design_period * abs(v) / self.v_drive, self.max_pulse)
         return int(math.copysign(round(1000 * length), v))
 
     def __call__(self, t: float, state: np.ndarray) -> float:
         eps = 1e-9
         if t + eps >= self._next_sample and t + eps >= self._pulse[1]:
-            ms = self.pulse_for(self._measure(t, state))
+            ms = self.pulse_for(self.predictor @ self._measure(t, state))
             start = t + self.latency
             end = start + abs(ms) / 1000
             self._pulse = (start, end, math.copysign(1.0, ms))
