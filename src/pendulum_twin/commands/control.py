@@ -266,7 +266,7 @@ def run_balance(args) -> int:
                             duration=12.0, allow_fall=True)
         print(f"largest theta_dot kick at upright rejected (both signs, cart never within 2 cm of a stop): "
               f"LQR alone {lqr_only:.2f} rad/s (back in the box within 6 s, never 0.8 rad off); "
-              f"swing-up + LQR {full:.2f} rad/s (may fall and swing up again, upright for good within 10 s)")
+              f"swing-up + LQR {'>= ' if full >= 20.0 else ''}{full:.2f} rad/s (may fall and swing up again, upright for good within 10 s)")
     if args.out != "none":
         tr.to_csv(args.out)
         print(f"wrote {args.out}")
@@ -279,11 +279,24 @@ def run_balance(args) -> int:
 
 # -- pulse-balance ------------------------------------------------------------------------
 
+#: Pulse balance counts as balanced while |wrap(theta - pi)| stays below this [rad] (after 2 s).
+BALANCED_ANGLE = 0.2
+
+
+def balanced(tr, params, settle: float = 2.0) -> bool:
+    """After ``settle`` s the angle error stays below BALANCED_ANGLE and the cart never comes
+    within 2 cm of a stop."""
+    from ..control.lqr import track_clearance
+    from ..control.search import wrap
+    err = np.abs(wrap(tr.theta - math.pi))[tr.t >= settle]
+    return bool(err.size and err.max() < BALANCED_ANGLE and track_clearance(tr.states, params) > 0.02)
+
+
 def run_pulse_balance(args) -> int:
     import numpy as np
 
     from ..control import search as S
-    from ..control.lqr import hold_time, track_clearance
+    from ..control.lqr import upright_mask
     from ..control.pulse_feedback import PulseBalance
     from ..errors import SimulationError
     from ..sim.rollout import parse_state, simulate
@@ -298,19 +311,18 @@ def run_pulse_balance(args) -> int:
             tr = simulate(plant, x0, ctrl, duration=args.duration, dt=1e-3, control_dt=1e-3)
         except SimulationError:
             return ctrl, None, False
-        t_in, held = hold_time(tr.t, tr.states)
-        ok = math.isfinite(t_in) and held > args.duration - 5.0 and track_clearance(tr.states, plant) > 0.02
-        return ctrl, tr, ok
+        return ctrl, tr, balanced(tr, plant)
 
     ctrl, tr, ok = one(params, params, args.seed)
     print(f"discrete LQR at {1000 * args.sample_period:g} ms: gains {np.round(ctrl.K[0], 3).tolist()}, "
           f"largest |pole| {np.abs(ctrl.poles).max():.3f}, Riccati residual {ctrl.residual:.1e}")
     if tr is not None:
-        t_in, held = hold_time(tr.t, tr.states)
         err = np.abs(S.wrap(tr.theta - math.pi))
-        print(f"{'balanced' if ok else 'NOT balanced'}: held {held:.2f} s of {args.duration:g} s; "
-              f"max |theta - pi| after 2 s {err[tr.t >= 2].max():.3f} rad; cart within "
-              f"{100 * np.abs(tr.x).max():.1f} cm of centre; {len(ctrl.pulses)} pulses")
+        box = upright_mask(tr.states)[tr.t >= 2].mean()
+        print(f"{'balanced' if ok else 'NOT balanced'} (after 2 s |theta - pi| < {BALANCED_ANGLE} rad throughout, "
+              f"cart off the stops): max |theta - pi| after 2 s {err[tr.t >= 2].max():.3f} rad; "
+              f"{100 * box:.0f} % of the time in the upright box; cart within {100 * np.abs(tr.x).max():.1f} cm "
+              f"of centre; {len(ctrl.pulses)} pulses")
     else:
         print("NOT balanced: the run diverged")
     if args.robust:
