@@ -15,6 +15,7 @@ import pytest
 from scipy import linalg
 
 from pendulum_twin.cli import main
+from pendulum_twin.commands.control import balanced
 from pendulum_twin.control import search as S
 from pendulum_twin.control.lqr import (LQRBalance, SwingUpBalance, design_lqr, hold_time, lqr,
                                        riccati_residual, track_clearance)
@@ -216,13 +217,20 @@ def test_discrete_lqr_is_stable_for_the_sampled_model(rig):
 def test_pulse_balance_holds_with_blocked_sampling(rig):
     ctrl = PulseBalance(rig, sensing="ideal", seed=0)
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.05, 0.0], ctrl, duration=10.0, control_dt=1e-3)
-    t_in, held = hold_time(tr.t, tr.states)
-    assert held > 9.0 and track_clearance(tr.states, rig) > 0.05
+    assert balanced(tr, rig)  # never 0.2 rad off after 2 s, cart off the stops
+    assert np.abs(S.wrap(tr.theta - math.pi))[tr.t > 2].max() < 0.1
+    assert track_clearance(tr.states, rig) > 0.05
     # pulses are whole milliseconds, at most 25 ms, never overlapping a sample
     starts = np.array([t for t, _ in ctrl.pulses])
     lengths = np.array([abs(ms) for _, ms in ctrl.pulses]) / 1000
     assert lengths.max() <= 0.025 + 1e-12
     assert np.all(np.diff(starts) >= np.maximum(lengths[:-1], 0.025) - 1e-9)
+
+
+def test_pulse_balance_without_feedback_falls(rig):
+    ctrl = PulseBalance(rig, max_pulse=1e-9)  # every pulse rounds to 0 ms: no control at all
+    tr = simulate(rig, [0.0, 0.0, math.pi + 0.05, 0.0], ctrl, duration=4.0, control_dt=1e-3)
+    assert not ctrl.pulses and not balanced(tr, rig)
 
 
 def test_cli_errors_are_one_line(capsys):
