@@ -15,8 +15,12 @@ from .errors import PendulumTwinError
 
 #: subcommand -> (module implementing it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "play": ("pendulum_twin.commands.play", "the interactive twin: a window with the rig's keys, live plots, recording, replay"),
     "simulate": ("pendulum_twin.commands.simulate", "simulate a run and write its CSV and figures"),
     "params": ("pendulum_twin.commands.params", "print a parameter set as TOML"),
+    "validate": ("pendulum_twin.commands.validate", "check the twin against theory; write report.md and report.html"),
+    "virtual-rig": ("pendulum_twin.commands.virtual_rig", "a virtual ESP32 rig on a pseudo-terminal"),
+    "live": ("pendulum_twin.commands.live", "connect to the rig: send keys, record, shadow twin"),
     "control": ("pendulum_twin.commands.control", "swing-up key sequences, LQR and pulse balance"),
 }
 
