@@ -5,13 +5,18 @@ method (the Lab's GA scoring max |theta|, the GA with the time-to-upright cost, 
 cross-entropy method, scipy's differential evolution) and seed: best time to upright,
 rollouts to the first upright sequence, wall and CPU seconds, and success of the found
 sequence on 100 parameter sets sampled around the preset.  Then a robust refinement of
-the best press sequence and its success against the spread of the parameter sets.
-Writes the convergence figure and a JSON of all numbers.
+the best press sequence and its success against the spread of the parameter sets; the
+voltage swing-up + LQR from rest (35 s) and the largest kick it rejects; the pulse
+balance at 25 ms on the nominal and the sampled sets.  Ends with one line per target of
+issue 6 with the measured number.  Writes the convergence figure and a JSON of all
+numbers.
 
 Run::
 
     PYTHONPATH=src python benchmarks/control_search.py [--preset rig | --set ...] \\
-        [--evaluations 20000] [--seeds 2] [--out-dir docs/figures]
+        [--evaluations 20000] [--seeds 2] [--out-dir docs/figures] [--tag NAME]
+
+Wall times are of a machine shared with other jobs (2 cores): CPU seconds are printed too.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robust", type=int, default=16)
     ap.add_argument("--robust-evaluations", type=int, default=2000)
     ap.add_argument("--out-dir", default="docs/figures")
+    ap.add_argument("--tag", default="", help="suffix of the output files, e.g. lab1")
     args = ap.parse_args(argv)
     params = params_from_args(args)
     out = Path(args.out_dir)
@@ -78,15 +84,16 @@ def main(argv=None) -> int:
                     res.history[:, 1] = np.nan
                     res.history[-1, 1] = res.cost = float(nominal.cost[0])
                 runs.append(res)
-                if encoding == "presses" and math.isfinite(t_up) and (best_presses is None or t_up < best_presses[1]):
+                if encoding == "presses" and method != "lab-ga" and math.isfinite(t_up) and (best_presses is None or t_up < best_presses[1]):
                     best_presses = (res.genome, t_up, method, seed)
             curves[method] = runs
         _panel(ax, curves, S.PulseProblem(params, encoding=encoding).horizon,
                f"{'at most 10 presses, free times' if encoding == 'presses' else 'Lab-4 actions every 0.2 s'}")
     fig.suptitle(f"swing-up search from rest: best time to upright vs rollouts ({args.seeds} seeds, "
                  f"median and range)")
-    fig.savefig(out / "control_convergence.png", dpi=110)
-    print(f"wrote {out / 'control_convergence.png'}")
+    tag = f"_{args.tag}" if args.tag else ""
+    fig.savefig(out / f"control_convergence{tag}.png", dpi=110)
+    print(f"wrote {out / f'control_convergence{tag}.png'}")
 
     if best_presses is not None and args.robust:
         genome, t_up, method, seed = best_presses
@@ -105,9 +112,88 @@ def main(argv=None) -> int:
                                  robust_wall_s=round(rob.seconds, 2), robust_cpu_s=round(rob.cpu_seconds, 2),
                                  train_sets=args.robust, candidates=args.robust_evaluations, **curve)
         print("robust refinement:", numbers["robust"], flush=True)
-    (out / "control_search.json").write_text(json.dumps(numbers, indent=1))
-    print(f"wrote {out / 'control_search.json'}")
+    numbers["balance"] = _balance(params)
+    numbers["pulse_balance"] = _pulse_balance(params, args.spread)
+    (out / f"control_search{tag}.json").write_text(json.dumps(numbers, indent=1, default=float))
+    print(f"wrote {out / f'control_search{tag}.json'}")
+    _targets(numbers, args.spread)
     return 0
+
+
+def _balance(params) -> dict:
+    """Energy swing-up + LQR from rest for 35 s, and the largest theta_dot kick rejected."""
+    from pendulum_twin.commands.control import largest_kick
+    from pendulum_twin.control.lqr import LQRBalance, SwingUpBalance, design_lqr, hold_time, track_clearance
+    from pendulum_twin.sim.rollout import simulate
+    design = design_lqr(params)
+    print(design.summary())
+    ctrl = SwingUpBalance(params, design, u_max=12.0)
+    tr = simulate(params, None, ctrl, duration=35.0, dt=1e-3, control_dt=0.005)
+    t_in, held = hold_time(tr.t, tr.states)
+    row = dict(upright_from=t_in, held=held, duration=35.0, clearance_m=track_clearance(tr.states, params),
+               max_abs_command=float(np.abs(tr.commands).max()), max_theta=float(np.abs(tr.theta).max()),
+               lqr_stable=design.stable, riccati_residual=design.residual,
+               poles=[complex(z) for z in design.poles])
+    row["kick_lqr"] = largest_kick(params, lambda: LQRBalance(params, design, 12.0), 0.005)
+    row["kick_swingup_lqr"] = largest_kick(params, lambda: SwingUpBalance(params, design, u_max=12.0), 0.005,
+                                           duration=12.0, allow_fall=True)
+    print("balance:", {k: v for k, v in row.items() if k != "poles"}, flush=True)
+    row["poles"] = [[z.real, z.imag] for z in row["poles"]]
+    return row
+
+
+def _pulse_balance(params, spread: float) -> dict:
+    """Pulse balance at 25 ms from 0.05 rad off upright, 30 s, nominal and 100 sampled sets."""
+    from pendulum_twin.commands.control import balanced
+    from pendulum_twin.control.pulse_feedback import PulseBalance
+    from pendulum_twin.errors import SimulationError
+    from pendulum_twin.sim.rollout import simulate
+    x0 = [0.0, 0.0, math.pi + 0.05, 0.0]
+    row = {}
+    for sensing in ("true", "ideal", "accelerometer"):
+        wins = []
+        for i, plant in enumerate([params] + S.sample_params(params, 100, spread, seed=30_000)):
+            try:
+                tr = simulate(plant, x0, PulseBalance(params, sensing=sensing, seed=i), duration=30.0, dt=1e-3,
+                              control_dt=1e-3)
+                wins.append(balanced(tr, plant))
+            except SimulationError:
+                wins.append(False)
+        row[sensing] = dict(nominal=wins[0], sampled_rate=float(np.mean(wins[1:])))
+    print("pulse balance (30 s from 0.05 rad):", row, flush=True)
+    return row
+
+
+def _targets(n: dict, spread: float) -> None:
+    """One line per target of issue 6, the measured number and whether it is met."""
+    rows = [r for r in n["rows"] if r["encoding"] == "presses" and r["method"] != "lab-ga"]
+    ok = [r for r in rows if math.isfinite(r["time_to_upright"]) and r["presses"] <= 10]
+    best = min(ok, key=lambda r: r["time_to_upright"]) if ok else min(rows, key=lambda r: r["time_to_upright"])
+    t = best["time_to_upright"]
+    line = lambda good, text: print(f"TARGET {'MET ' if good else 'MISS'} {text}")
+    print("== targets of issue 6 ==")
+    line(bool(ok) and t <= 4.0, f"<= 10 presses, upright within 4 s: best {best['presses']} presses, upright at "
+         f"{t:.3f} s ({best['method']} seed {best['seed']})")
+    line(best["wall_s"] < 60, f"search < 60 s wall: that search {best['wall_s']:.1f} s wall, {best['cpu_s']:.1f} s CPU "
+         f"({best['rollouts']} rollouts); slowest search of the table {max(r['wall_s'] for r in n['rows']):.1f} s")
+    plain = best["robust_success"]
+    rob = n.get("robust")
+    i = rob["spread"].index(spread) if rob and spread in rob["spread"] else None
+    robust_rate = rob["robust"][i] if i is not None else math.nan
+    line(max(plain, robust_rate if i is not None else 0) >= 0.9,
+         f"robust success >= 90 % on 100 sets (spread {100 * spread:g} %): plain optimum {100 * plain:.0f} %"
+         + (f", robust refinement {100 * robust_rate:.0f} % (upright at {rob['robust_time']:.3f} s nominal, "
+            f"{rob['robust_wall_s']:.1f} s wall)" if i is not None else ""))
+    b = n["balance"]
+    line(b["upright_from"] <= 5.0 and b["held"] >= 30.0,
+         f"voltage swing-up + LQR (|u| <= 12 V): upright for good from {b['upright_from']:.3f} s, held "
+         f"{b['held']:.1f} s of 35 s, max |command| {b['max_abs_command']:.2f}, closest to a stop "
+         f"{100 * b['clearance_m']:.1f} cm")
+    print(f"REPORT largest theta_dot kick at upright rejected: LQR alone {b['kick_lqr']:.2f} rad/s, "
+          f"swing-up + LQR {b['kick_swingup_lqr']:.2f} rad/s (both signs, 2 cm off the stops)")
+    pb = n["pulse_balance"]
+    print("REPORT pulse balance at 25 ms, 30 s from 0.05 rad, balanced on nominal / 100 sampled sets: "
+          + "; ".join(f"{k}: {'yes' if v['nominal'] else 'no'} / {100 * v['sampled_rate']:.0f} %" for k, v in pb.items()))
 
 
 def _panel(ax, curves, horizon, title):
