@@ -190,6 +190,17 @@ def test_lqr_stabilises_the_nonlinear_twin(rig, x0):
     assert track_clearance(tr.states, rig) > 0.05
 
 
+@pytest.mark.parametrize("x0", [[0.0, 0.0, math.pi + 0.03, 0.0], [0.02, 0.0, math.pi - 0.02, 0.1]])
+def test_lqr_stabilises_lab1_from_small_offsets(x0):
+    # lab1's drive (50 mm pulley) gives about a ninth of the rig's force: only small offsets are
+    # caught within 12 V, but the design is the same code on the other parameter set
+    p = preset("lab1")
+    tr = simulate(p, x0, LQRBalance(p), duration=6.0, control_dt=0.005)
+    t_in, held = hold_time(tr.t, tr.states)
+    assert t_in < 2.0 and held > 4.0
+    assert np.abs(S.wrap(tr.theta - math.pi))[tr.t > 4].max() < 0.02
+
+
 def test_no_control_falls(rig):
     # the test above could not pass for a rig that balances by itself
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.1, 0.0], None, duration=3.0)
