@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     if best_presses is not None and args.robust:
         genome, t_up, method, seed = best_presses
         train = S.sample_params(params, args.robust, args.spread, seed=20_000)
-        rprob = S.PulseProblem(params, param_sets=stack(train))
+        rprob = S.PulseProblem(params, param_sets=stack([params] + train))  # the nominal set too: the pick must work there
         rob = S.search(rprob, "cem", seed=0, evaluations=args.robust_evaluations, pop_size=100, init=genome)
         prob = S.PulseProblem(params)
         t_rob = float(S.replay(prob, rob.genome, [params]).time_to_upright[0])
@@ -112,7 +112,7 @@ def main(argv=None) -> int:
                                  robust_wall_s=round(rob.seconds, 2), robust_cpu_s=round(rob.cpu_seconds, 2),
                                  train_sets=args.robust, candidates=args.robust_evaluations, **curve)
         print("robust refinement:", numbers["robust"], flush=True)
-    numbers["balance"] = _balance(params)
+    numbers["balance"] = _balance(params, args.spread)
     numbers["pulse_balance"] = _pulse_balance(params, args.spread)
     (out / f"control_search{tag}.json").write_text(json.dumps(numbers, indent=1, default=float))
     print(f"wrote {out / f'control_search{tag}.json'}")
@@ -120,8 +120,9 @@ def main(argv=None) -> int:
     return 0
 
 
-def _balance(params) -> dict:
-    """Energy swing-up + LQR from rest for 35 s, and the largest theta_dot kick rejected."""
+def _balance(params, spread: float) -> dict:
+    """Energy swing-up + LQR from rest for 35 s, the largest theta_dot kick rejected, and the
+    closed loop (designed on the nominal set) on the 100 sampled sets of the search."""
     from pendulum_twin.commands.control import largest_kick
     from pendulum_twin.control.lqr import LQRBalance, SwingUpBalance, design_lqr, hold_time, track_clearance
     from pendulum_twin.sim.rollout import simulate
@@ -137,6 +138,13 @@ def _balance(params) -> dict:
     row["kick_lqr"] = largest_kick(params, lambda: LQRBalance(params, design, 12.0), 0.005)
     row["kick_swingup_lqr"] = largest_kick(params, lambda: SwingUpBalance(params, design, u_max=12.0), 0.005,
                                            duration=12.0, allow_fall=True)
+    wins = []
+    for i, plant in enumerate(S.sample_params(params, 100, spread, seed=10_000)):
+        trq = simulate(plant, None, SwingUpBalance(params, design, u_max=12.0), duration=15.0, dt=1e-3,
+                       control_dt=0.005)
+        t_q, held_q = hold_time(trq.t, trq.states)
+        wins.append(t_q <= 5.0 and track_clearance(trq.states, plant) > 0.0)
+    row["sampled_rate_upright_5s_held_to_15s"] = float(np.mean(wins))
     print("balance:", {k: v for k, v in row.items() if k != "poles"}, flush=True)
     row["poles"] = [[z.real, z.imag] for z in row["poles"]]
     return row
@@ -190,7 +198,10 @@ def _targets(n: dict, spread: float) -> None:
          f"{b['held']:.1f} s of 35 s, max |command| {b['max_abs_command']:.2f}, closest to a stop "
          f"{100 * b['clearance_m']:.1f} cm")
     print(f"REPORT largest theta_dot kick at upright rejected: LQR alone {b['kick_lqr']:.2f} rad/s, "
-          f"swing-up + LQR {b['kick_swingup_lqr']:.2f} rad/s (both signs, 2 cm off the stops)")
+          f"swing-up + LQR {'>= ' if b['kick_swingup_lqr'] >= 20 else ''}{b['kick_swingup_lqr']:.2f} rad/s "
+          f"(both signs, 2 cm off the stops; 20 is the top of the bisection)")
+    print(f"REPORT voltage swing-up + LQR designed on the nominal set, on the 100 sampled sets: upright within 5 s "
+          f"and held to 15 s on {100 * b['sampled_rate_upright_5s_held_to_15s']:.0f} %")
     pb = n["pulse_balance"]
     print("REPORT pulse balance at 25 ms, 30 s from 0.05 rad, balanced on nominal / 100 sampled sets: "
           + "; ".join(f"{k}: {'yes' if v['nominal'] else 'no'} / {100 * v['sampled_rate']:.0f} %" for k, v in pb.items()))

@@ -146,7 +146,7 @@ def run_swingup(args) -> int:
         train = S.sample_params(params, args.robust, args.spread, seed=20_000 + args.seed)
         rproblem = S.PulseProblem(params, encoding=args.encoding, max_presses=args.max_presses,
                                   horizon=args.horizon, action_period=args.action_period,
-                                  param_sets=stack(train))
+                                  param_sets=stack([params] + train))  # the nominal set too: the pick must work there
         method = "cem" if args.method in ("lab-ga", "de") else args.method
         robust = S.search(rproblem, method, seed=args.seed, evaluations=args.robust_evaluations,
                           pop_size=100, init=result.genome)
@@ -155,7 +155,7 @@ def run_swingup(args) -> int:
         rep = S.replay(problem, robust.genome, test)
         print(f"{robust.method}: {robust.history[-1, 0]:.0f} candidates x {args.robust} sets in "
               f"{robust.seconds:.1f} s; robust success {100 * rep.rate:.0f} % on {len(test)} held-out sets")
-        if rep.rate >= plain.rate:
+        if rep.rate >= plain.rate and math.isfinite(S.replay(problem, robust.genome, [params]).time_to_upright[0]):
             chosen, chosen_rep = robust, rep
     seconds = sum(r.seconds for r in results)
     cpu = sum(r.cpu_seconds for r in results)

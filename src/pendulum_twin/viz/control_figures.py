@@ -6,6 +6,7 @@ Agg backend (no display needed), as :mod:`pendulum_twin.viz.figures`.
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -41,7 +42,7 @@ def convergence_figure(results: dict, path: str | Path | None = None, title: str
         ax.text(ax.get_xlim()[0], horizon, "  horizon: above it no upright", va="bottom", fontsize=9)
     ax.set_xlabel("rollouts evaluated")
     ax.set_ylabel("best cost: time to upright [s]")
-    ax.set_title(title or "search convergence")
+    ax.set_title(textwrap.fill(title or "search convergence", 80), fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     if path is not None:
@@ -69,7 +70,7 @@ def control_figure(tr, path: str | Path | None = None, title: str = ""):
     axes[2].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
-    axes[0].set_title(title)
+    axes[0].set_title(textwrap.fill(title, 80), fontsize=10)  # --set lists can be long
     if path is not None:
         fig.savefig(path, dpi=120)
         plt.close(fig)
