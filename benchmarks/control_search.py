@@ -4,8 +4,9 @@ For both encodings (at most 10 presses at free times; a Lab-4 action list) and f
 method (the Lab's GA scoring max |theta|, the GA with the time-to-upright cost, the
 cross-entropy method, scipy's differential evolution) and seed: best time to upright,
 rollouts to the first upright sequence, wall and CPU seconds, and success of the found
-sequence on 100 parameter sets sampled around the preset.  Then a robust refinement of
-the best press sequence and its success against the spread of the parameter sets; the
+sequence on 100 parameter sets sampled around the preset.  Then a robust search (mean
+cost over the nominal and 31 sampled sets: from scratch, and as a refinement started at
+the best plain press sequence) and the success against the spread of the parameter sets; the
 voltage swing-up + LQR from rest (35 s) and the largest kick it rejects; the pulse
 balance at 25 ms on the nominal and the sampled sets.  Ends with one line per target of
 issue 6 with the measured number.  Writes the convergence figure and a JSON of all
@@ -49,8 +50,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--methods", default="lab-ga,ga,cem,de")
     ap.add_argument("--spread", type=float, default=0.03)
-    ap.add_argument("--robust", type=int, default=16)
-    ap.add_argument("--robust-evaluations", type=int, default=2000)
+    ap.add_argument("--robust", type=int, default=31, help="sampled training sets of the robust search (plus the nominal)")
+    ap.add_argument("--robust-evaluations", type=int, default=3000)
     ap.add_argument("--out-dir", default="docs/figures")
     ap.add_argument("--tag", default="", help="suffix of the output files, e.g. lab1")
     args = ap.parse_args(argv)
@@ -99,19 +100,35 @@ def main(argv=None) -> int:
         genome, t_up, method, seed = best_presses
         train = S.sample_params(params, args.robust, args.spread, seed=20_000)
         rprob = S.PulseProblem(params, param_sets=stack([params] + train))  # the nominal set too: the pick must work there
-        rob = S.search(rprob, "cem", seed=0, evaluations=args.robust_evaluations, pop_size=100, init=genome)
+        refined = S.search(rprob, "cem", seed=0, evaluations=args.robust_evaluations, pop_size=100, init=genome)
+        rob = S.search(rprob, "cem", seed=0, evaluations=args.robust_evaluations, pop_size=100)  # from scratch
         prob = S.PulseProblem(params)
         t_rob = float(S.replay(prob, rob.genome, [params]).time_to_upright[0])
         spreads = [0.005, 0.01, 0.02, 0.03, 0.05]
-        curve = {"spread": spreads, "plain": [], "robust": []}
+        curve = {"spread": spreads, "plain": [], "robust": [], "refined": []}
         for sp in spreads:
             sets = S.sample_params(params, 100, sp, seed=10_000)
             curve["plain"].append(S.replay(prob, genome, sets).rate)
             curve["robust"].append(S.replay(prob, rob.genome, sets).rate)
+            curve["refined"].append(S.replay(prob, refined.genome, sets).rate)
         numbers["robust"] = dict(from_method=method, from_seed=seed, plain_time=t_up, robust_time=t_rob,
                                  robust_wall_s=round(rob.seconds, 2), robust_cpu_s=round(rob.cpu_seconds, 2),
+                                 refined_time=float(S.replay(prob, refined.genome, [params]).time_to_upright[0]),
                                  train_sets=args.robust, candidates=args.robust_evaluations, **curve)
-        print("robust refinement:", numbers["robust"], flush=True)
+        print("robust search:", numbers["robust"], flush=True)
+        fig, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+        for key, label in (("plain", f"plain optimum ({method}, upright {t_up:.2f} s)"),
+                           ("refined", "robust refinement of it"),
+                           ("robust", f"robust search from scratch (upright {t_rob:.2f} s)")):
+            ax.plot(100 * np.array(spreads), 100 * np.array(curve[key]), "o-", label=label)
+        ax.axhline(90, color="k", lw=0.8, ls="--")
+        ax.set_xlabel("relative spread of length, friction, drive [%] (1 sigma)")
+        ax.set_ylabel("success on 100 sampled sets [%]")
+        ax.set_ylim(0, 100)
+        ax.set_title("open-loop press sequence: robustness", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.savefig(out / f"control_robustness{tag}.png", dpi=110)
     numbers["balance"] = _balance(params, args.spread)
     numbers["pulse_balance"] = _pulse_balance(params, args.spread)
     (out / f"control_search{tag}.json").write_text(json.dumps(numbers, indent=1, default=float))
@@ -188,10 +205,12 @@ def _targets(n: dict, spread: float) -> None:
     rob = n.get("robust")
     i = rob["spread"].index(spread) if rob and spread in rob["spread"] else None
     robust_rate = rob["robust"][i] if i is not None else math.nan
+    refined_rate = rob["refined"][i] if i is not None else math.nan
     line(max(plain, robust_rate if i is not None else 0) >= 0.9,
          f"robust success >= 90 % on 100 sets (spread {100 * spread:g} %): plain optimum {100 * plain:.0f} %"
-         + (f", robust refinement {100 * robust_rate:.0f} % (upright at {rob['robust_time']:.3f} s nominal, "
-            f"{rob['robust_wall_s']:.1f} s wall)" if i is not None else ""))
+         + (f", robust search {100 * robust_rate:.0f} % (upright at {rob['robust_time']:.3f} s nominal, "
+            f"{rob['robust_wall_s']:.1f} s wall, {rob['robust_cpu_s']:.1f} s CPU), refinement of the plain optimum "
+            f"{100 * refined_rate:.0f} %" if i is not None else ""))
     b = n["balance"]
     line(b["upright_from"] <= 5.0 and b["held"] >= 30.0,
          f"voltage swing-up + LQR (|u| <= 12 V): upright for good from {b['upright_from']:.3f} s, held "

@@ -4,7 +4,7 @@ Subcommands:
 
 * ``swingup``: search a key sequence (at most N presses, or a Lab-4 action list) that
   takes the pendulum from rest to upright as early as possible; check it on sampled
-  parameter sets, refine it for robustness if asked; write ``{"keys": [[t, key], ...],
+  parameter sets, search again for robustness if asked; write ``{"keys": [[t, key], ...],
   "time_to_upright": ...}`` for ``simulate --sequence``.
 * ``balance``: energy swing-up with a switch to LQR, continuous voltage (PWM).
 * ``pulse-balance``: LQR-derived pulse at each 25 ms sample with blocked sampling, as the
@@ -53,9 +53,10 @@ def add_arguments(parser) -> None:
     s.add_argument("--horizon", type=float, default=4.0, metavar="S",
                    help="upright must be reached before this simulated time (default 4)")
     s.add_argument("--robust", type=int, default=0, metavar="K",
-                   help="then refine for robustness: mean cost over K sampled parameter sets (default 0: off)")
-    s.add_argument("--robust-evaluations", type=int, default=2000, metavar="N",
-                   help="candidates of the robust refinement, each run K times (default 2000)")
+                   help="then search again for robustness: mean cost over the nominal set and K sampled "
+                        "parameter sets, from scratch (default 0: off)")
+    s.add_argument("--robust-evaluations", type=int, default=3000, metavar="N",
+                   help="candidates of the robust search, each run K + 1 times (default 3000)")
     s.add_argument("--spread", type=float, default=0.03,
                    help="relative standard deviation of the sampled parameter sets (default 0.03)")
     s.add_argument("--test-sets", type=int, default=100, metavar="N",
@@ -148,12 +149,13 @@ def run_swingup(args) -> int:
                                   horizon=args.horizon, action_period=args.action_period,
                                   param_sets=stack([params] + train))  # the nominal set too: the pick must work there
         method = "cem" if args.method in ("lab-ga", "de") else args.method
-        robust = S.search(rproblem, method, seed=args.seed, evaluations=args.robust_evaluations,
-                          pop_size=100, init=result.genome)
+        # from scratch: started at the plain optimum, the search stays at its fragile edge
+        # (docs/control.md: refinement 23 %, fresh search 46 % on the held-out sets)
+        robust = S.search(rproblem, method, seed=args.seed, evaluations=args.robust_evaluations, pop_size=100)
         robust.method = f"{method} robust (K={args.robust})"
         results.append(robust)
         rep = S.replay(problem, robust.genome, test)
-        print(f"{robust.method}: {robust.history[-1, 0]:.0f} candidates x {args.robust} sets in "
+        print(f"{robust.method}: {robust.history[-1, 0]:.0f} candidates x {args.robust + 1} sets in "
               f"{robust.seconds:.1f} s; robust success {100 * rep.rate:.0f} % on {len(test)} held-out sets")
         if rep.rate >= plain.rate and math.isfinite(S.replay(problem, robust.genome, [params]).time_to_upright[0]):
             chosen, chosen_rep = robust, rep
