@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "validate": ("pendulum_twin.commands.validate", "check the twin against theory; write report.md and report.html"),
     "virtual-rig": ("pendulum_twin.commands.virtual_rig", "a virtual ESP32 rig on a pseudo-terminal"),
     "live": ("pendulum_twin.commands.live", "connect to the rig: send keys, record, shadow twin"),
+    "control": ("pendulum_twin.commands.control", "swing-up key sequences, LQR and pulse balance"),
 }
 
 
