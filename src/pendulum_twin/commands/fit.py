@@ -38,7 +38,7 @@ def run(args) -> int:
                       progress=not args.no_progress, max_nfev=args.max_nfev)
     print(res.summary())
     if res.success or args.write_failed:
-        res.params.save(args.out, header=res.header())
+        res.params.save(args.out, header=res.header(), fitted=res.fitted_names())
         print(f"wrote {Path(args.out)}")
     else:
         print(f"no parameter file written (the fit did not converge: {res.message}); "

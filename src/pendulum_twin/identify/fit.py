@@ -169,6 +169,13 @@ class FitResult:
     n_evaluations: int = 0
     correlation: np.ndarray | None = None
 
+    def fitted_names(self) -> tuple[str, ...]:
+        """The ``section.key`` fields the fit set (the equivalent length sets l and I)."""
+        names = [n for n in self.free if n != EQ_LENGTH]
+        if EQ_LENGTH in self.free:
+            names += ["pendulum.length", "pendulum.inertia"]
+        return tuple(names)
+
     def ratios(self) -> dict:
         """The identifiable pendulum combinations: J_p/(m l) and friction per m l."""
         p = self.params

@@ -239,19 +239,24 @@ class Params:
         return np.array([self.get(n) for n in PARAM_NAMES], dtype=np.float64)
 
     # -- TOML ----------------------------------------------------------------------
-    def to_toml(self, header: str = "") -> str:
-        """The whole set as TOML with units as comments; round-trips through :func:`load_params`."""
+    def to_toml(self, header: str = "", fitted: tuple[str, ...] = ()) -> str:
+        """The whole set as TOML with units as comments; round-trips through :func:`load_params`.
+
+        fitted: ``section.key`` names determined from data, marked "(fitted)" instead of
+        the lab1 preset's "(a guess)".
+        """
         lines = [f"# {h}" for h in header.splitlines()] if header else []
         for s, cls in SECTIONS.items():
             lines.append(f"\n[{s}]" if lines else f"[{s}]")
             for f in dataclasses.fields(cls):
                 value = getattr(getattr(self, s), f.name)
-                note = f"{f.metadata['unit']}: {f.metadata['doc']}" + (" (a guess)" if f.metadata["guess"] else "")
-                lines.append(f"{f.name} = {value!r}  # {note}")
+                mark = (" (fitted)" if f"{s}.{f.name}" in fitted else
+                        " (a guess)" if f.metadata["guess"] else "")
+                lines.append(f"{f.name} = {value!r}  # {f.metadata['unit']}: {f.metadata['doc']}{mark}")
         return "\n".join(lines) + "\n"
 
-    def save(self, path: str | Path, header: str = "") -> None:
-        Path(path).write_text(self.to_toml(header))
+    def save(self, path: str | Path, header: str = "", fitted: tuple[str, ...] = ()) -> None:
+        Path(path).write_text(self.to_toml(header, fitted))
 
 
 def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str = "") -> Params:
