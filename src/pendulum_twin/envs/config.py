@@ -100,7 +100,7 @@ class EnvConfig:
     kind: str
     params: Params          # the nominal (not randomised) parameters
     pnom: np.ndarray        # (N_PARAMS,) packed nominal parameters
-    sa: np.ndarray          # (7,) packed sensor constants
+    sa: np.ndarray          # (len(SENSOR_NAMES),) packed sensor constants (physics.sensors)
     cfg: np.ndarray         # (N_CFG,) configuration vector
     task: str
     obs_mode: str

@@ -244,8 +244,15 @@ def _stop_body(xd, th, thd, c, cart):
     body alone; a plastic impulse never adds kinetic energy.
     """
     a12 = c[C_ML] * math.cos(th)
+    # the other body, if it is held by static friction (velocity exactly 0 with a dry
+    # term), stays held: its friction takes up the (tiny) impulse.  Passing it on would
+    # set it sliding at ~1e-6 m/s, and the two stops would then kick each other every step.
     if cart:
+        if thd == 0.0 and c[C_TAUC] > 0.0:
+            return 0.0, 0.0
         return 0.0, thd + a12 / c[C_JP] * xd
+    if xd == 0.0 and c[C_FC] > 0.0:
+        return 0.0, 0.0
     return xd + a12 / c[C_MEQ] * thd, 0.0
 
 

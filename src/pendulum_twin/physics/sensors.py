@@ -6,8 +6,11 @@ Specific force at distance d along the rod, on the rod axes u (pivot -> bob) and
     f_u = -d thd^2 - g cos(theta) + xdd sin(theta)
     f_w =  d thdd  + g sin(theta) + xdd cos(theta)
 
-The rig's z axis reads -f_u, its x axis reads ``accel_x_sign * f_w``.  Counts are
-``round(f / g * counts_per_g + offset)``, clipped to the 12-bit range [-2048, 2047].
+The rig's z axis reads -f_u, its x axis reads ``accel_x_sign * accel_x_gain_ratio * f_w``.
+Counts are ``round(f / g * counts_per_g + offset)``, clipped to the 12-bit range
+[-2048, 2047] (+/-2 g).  The reading is ``accel_delay`` old at its time stamp: callers that
+compare with a recording take the state that much earlier (a trajectory-level shift,
+:func:`delayed_rows`).
 The encoder counts grow towards -x (the rig's left): ``-round(x / metres_per_count)``.
 """
 
@@ -18,45 +21,16 @@ import math
 import numba as nb
 import numpy as np
 
-from .params import Params
+from . import engine
+from .params import P_G, Params
 
 COUNT_MIN, COUNT_MAX = -2048, 2047
+#: The g that "counts per g" refers to (the accelerometer's unit, not the world's gravity).
+STANDARD_G = 9.80665
 
-
-def specific_force(theta, theta_dot, theta_ddot, x_ddot, d: float, g: float):
-    """(f_u, f_w) [m/s^2] at distance d [m] from the pivot; arrays broadcast."""
-    s, c = np.sin(theta), np.cos(theta)
-    f_u = -d * np.square(theta_dot) - g * c + x_ddot * s
-    f_w = d * theta_ddot + g * s + x_ddot * c
-    return f_u, f_w
-
-
-def accelerometer_counts(theta, theta_dot, theta_ddot, x_ddot, params: Params,
-                         rng: np.random.Generator | None = None, quantize: bool = True):
-    """(x_counts, z_counts) the MMA8452Q reads; noise only if a generator is given."""
-    sp = params.sensors
-    g = params.world.g
-    f_u, f_w = specific_force(theta, theta_dot, theta_ddot, x_ddot, sp.accel_radius, g)
-    scale = sp.accel_counts_per_g / 9.80665
-    ax = sp.accel_x_sign * f_w * scale + sp.accel_x_offset
-    az = -f_u * scale + sp.accel_z_offset
-    if rng is not None and sp.accel_noise > 0:
-        ax = ax + rng.normal(0.0, sp.accel_noise, np.shape(ax))
-        az = az + rng.normal(0.0, sp.accel_noise, np.shape(az))
-    if quantize:
-        ax = np.clip(np.round(ax), COUNT_MIN, COUNT_MAX)
-        az = np.clip(np.round(az), COUNT_MIN, COUNT_MAX)
-    return ax, az
-
-
-def encoder_counts(x, params: Params, offset: float = 0.0):
-    """Encoder count for cart position x [m] (counts grow towards -x, the rig's left)."""
-    return -np.round(np.asarray(x) / params.sensors.encoder_metres_per_count) + offset
-
-
-# --- compiled form, for per-step callers (the Gymnasium environments) -----------------
-# The same measurement model as accelerometer_counts / encoder_counts above, for one
-# sample, callable from numba code.  The sensor constants travel as a packed vector so a
+# One measurement model, compiled: the scalar functions below are the model; the numpy
+# functions further down and every caller (Gymnasium environments, virtual rig, fit,
+# Kalman filter) go through them.  The sensor constants travel as a packed vector so a
 # compiled loop needs no Params object.
 
 #: Layout of :func:`sensor_array` (the ``[sensors]`` fields a reading needs).
@@ -65,40 +39,140 @@ SENSOR_NAMES: tuple[str, ...] = ("accel_radius", "accel_counts_per_g", "accel_x_
                                  "encoder_metres_per_count", "accel_x_gain_ratio")
 (SA_RADIUS, SA_COUNTS_PER_G, SA_X_OFFSET, SA_Z_OFFSET, SA_X_SIGN, SA_NOISE,
  SA_METRES_PER_COUNT, SA_X_GAIN_RATIO) = range(len(SENSOR_NAMES))
-#: Fields a [sensors] section may lack (the x/z gain ratio comes with the calibration).
-_SENSOR_DEFAULTS = {"accel_x_gain_ratio": 1.0}
-#: The g that "counts per g" refers to (the accelerometer's unit, not the world's gravity).
-STANDARD_G = 9.80665
 
 
 def sensor_array(params: Params) -> np.ndarray:
-    """The ``[sensors]`` section packed for :func:`accelerometer_reading`, shape (8,)."""
-    return np.array([getattr(params.sensors, n, _SENSOR_DEFAULTS.get(n)) for n in SENSOR_NAMES],
-                    dtype=np.float64)
+    """The ``[sensors]`` section packed for the compiled readings, shape (len(SENSOR_NAMES),)."""
+    return np.array([getattr(params.sensors, n) for n in SENSOR_NAMES], dtype=np.float64)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def specific_force(theta, theta_dot, theta_ddot, x_ddot, d, g):
+    """(f_u, f_w) [m/s^2] at distance d [m] from the pivot along the rod (MODEL.md)."""
+    s, c = math.sin(theta), math.cos(theta)
+    return (-d * theta_dot * theta_dot - g * c + x_ddot * s,
+            d * theta_ddot + g * s + x_ddot * c)
 
 
 @nb.njit(cache=True, error_model="numpy")
 def accelerometer_reading(theta, theta_dot, theta_ddot, x_ddot, g, sa, noise_x, noise_z, quantize):
-    """One (x_counts, z_counts) sample, as :func:`accelerometer_counts`.
+    """One (x_counts, z_counts) sample of the MMA8452Q, clipped to its 12-bit range (+/-2 g).
 
     g [m/s^2] the world's gravity; sa the packed sensor constants (:func:`sensor_array`);
     noise_x, noise_z standard-normal draws (scaled here by ``accel_noise``; pass 0 for a
-    noise-free reading); quantize: round and clip to the 12-bit range.
+    noise-free reading); quantize: round to whole counts (False keeps the reading
+    continuous, for fits and filters; it is clipped either way).
     """
-    d = sa[SA_RADIUS]
-    s, c = math.sin(theta), math.cos(theta)
-    f_u = -d * theta_dot * theta_dot - g * c + x_ddot * s
-    f_w = d * theta_ddot + g * s + x_ddot * c
+    f_u, f_w = specific_force(theta, theta_dot, theta_ddot, x_ddot, sa[SA_RADIUS], g)
     scale = sa[SA_COUNTS_PER_G] / STANDARD_G
     ax = sa[SA_X_SIGN] * sa[SA_X_GAIN_RATIO] * f_w * scale + sa[SA_X_OFFSET] + sa[SA_NOISE] * noise_x
     az = -f_u * scale + sa[SA_Z_OFFSET] + sa[SA_NOISE] * noise_z
     if quantize:
-        ax = min(max(np.rint(ax), COUNT_MIN), COUNT_MAX)
-        az = min(max(np.rint(az), COUNT_MIN), COUNT_MAX)
-    return ax, az
+        ax, az = np.rint(ax), np.rint(az)
+    return min(max(ax, COUNT_MIN), COUNT_MAX), min(max(az, COUNT_MIN), COUNT_MAX)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def reading_angle(ax, az, sa):
+    """The angle the accelerometer shows [rad]: atan2 of the calibrated axes (offsets
+    removed, x sign and gain ratio undone).  The true angle only when the rod is at rest."""
+    return math.atan2(sa[SA_X_SIGN] * (ax - sa[SA_X_OFFSET]) / sa[SA_X_GAIN_RATIO], az - sa[SA_Z_OFFSET])
+
+
+@nb.njit(cache=True, error_model="numpy")
+def predicted_angle(theta, theta_dot, theta_ddot, x_ddot, g, sa):
+    """(angle the noise-free, clipped reading shows [rad], whether an axis is clipped)."""
+    ax, az = accelerometer_reading(theta, theta_dot, theta_ddot, x_ddot, g, sa, 0.0, 0.0, False)
+    sat = ax <= COUNT_MIN or ax >= COUNT_MAX or az <= COUNT_MIN or az >= COUNT_MAX
+    return reading_angle(ax, az, sa), sat
 
 
 @nb.njit(cache=True, error_model="numpy")
 def encoder_reading(x, sa):
-    """Encoder count for cart position x [m], as :func:`encoder_counts` (offset 0)."""
+    """Encoder count for cart position x [m] (offset 0; counts grow towards -x)."""
     return -np.rint(x / sa[SA_METRES_PER_COUNT])
+
+
+@nb.njit(cache=True)
+def _readings(theta, theta_dot, theta_ddot, x_ddot, g, sa, nx, nz, quantize, out):
+    for k in range(theta.shape[0]):
+        out[0, k], out[1, k] = accelerometer_reading(theta[k], theta_dot[k], theta_ddot[k], x_ddot[k], g, sa,
+                                                     nx[k], nz[k], quantize)
+
+
+@nb.njit(cache=True)
+def _angles(ax, az, sa, out):
+    for k in range(ax.shape[0]):
+        out[k] = reading_angle(ax[k], az[k], sa)
+
+
+@nb.njit(cache=True)
+def angles_along(states, u, p, sa, out):
+    """The angle the accelerometer shows along a trajectory, noise-free and continuous.
+
+    states (n, N_STATE), u (n,) the command applied from each row on, p the packed
+    parameters; out (n,) [rad].  The accelerations come from the core
+    (:func:`pendulum_twin.physics.engine.outputs`), so the reading includes the cart's
+    acceleration while driving and braking, the rod's angular acceleration, the
+    centripetal term and the clipping at +/-2 g.
+    """
+    derived = np.empty((states.shape[0], 6))
+    engine.outputs(states, u, p, derived)
+    g = p[P_G]
+    for k in range(states.shape[0]):
+        out[k], _ = predicted_angle(states[k, 2], states[k, 3], derived[k, 3], derived[k, 2], g, sa)
+
+
+# --- numpy front ends (arrays broadcast) ------------------------------------------------
+
+def accelerometer_counts(theta, theta_dot, theta_ddot, x_ddot, params: Params,
+                         rng: np.random.Generator | None = None, quantize: bool = True):
+    """(x_counts, z_counts) the MMA8452Q reads; noise only if a generator is given."""
+    arrs = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (theta, theta_dot, theta_ddot, x_ddot)))
+    shape = arrs[0].shape
+    flat = [np.ascontiguousarray(a).ravel() for a in arrs]
+    n = flat[0].size
+    sa = sensor_array(params)
+    if rng is not None and params.sensors.accel_noise > 0:
+        nx, nz = rng.normal(size=n), rng.normal(size=n)
+    else:
+        nx = nz = np.zeros(n)
+    out = np.empty((2, n))
+    _readings(*flat, params.world.g, sa, nx, nz, quantize, out)
+    return out[0].reshape(shape), out[1].reshape(shape)
+
+
+def encoder_counts(x, params: Params, offset: float = 0.0):
+    """Encoder count for cart position x [m] (counts grow towards -x, the rig's left)."""
+    return -np.rint(np.asarray(x) / params.sensors.encoder_metres_per_count) + offset
+
+
+def accelerometer_from_states(states, u, params: Params, rng: np.random.Generator | None = None,
+                              quantize: bool = False):
+    """(x_counts, z_counts) the accelerometer reads along a simulated trajectory.
+
+    states (n, N_STATE), u (n,) the command applied from each row on; the accelerations
+    come from the compiled core.  Noise (``accel_noise``) only if a generator is given;
+    ``quantize=False`` keeps the counts continuous.
+    """
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    derived = np.empty((states.shape[0], 6))
+    engine.outputs(states, np.ascontiguousarray(u, dtype=np.float64), params.to_array(), derived)
+    return accelerometer_counts(states[:, 2], states[:, 3], derived[:, 3], derived[:, 2], params, rng, quantize)
+
+
+def angle_from_counts(ax, az, params: Params):
+    """The angle the accelerometer shows [rad] for counts ax, az (arrays broadcast):
+    :func:`reading_angle`.  The true angle only at rest; during swings and braking compare
+    this for measured and simulated readings alike (MODEL.md "Sensors")."""
+    ax, az = np.broadcast_arrays(np.asarray(ax, dtype=np.float64), np.asarray(az, dtype=np.float64))
+    out = np.empty(ax.size)
+    _angles(np.ascontiguousarray(ax).ravel(), np.ascontiguousarray(az).ravel(), sensor_array(params), out)
+    return out.reshape(ax.shape)
+
+
+def delayed_rows(t, delay: float, dt: float, n_steps: int) -> np.ndarray:
+    """Rows of a trajectory on a grid of step dt [s] whose state the accelerometer shows at
+    sample times t [s] (from the trajectory's start): ``accel_delay`` earlier, clipped to
+    [0, n_steps]."""
+    return np.clip(np.round((np.asarray(t, dtype=float) - delay) / dt).astype(np.int64), 0, n_steps)

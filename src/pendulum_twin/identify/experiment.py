@@ -1,0 +1,179 @@
+"""A recording prepared for simulation: time grid, pulse commands, initial-state unknowns.
+
+An :class:`Experiment` turns a cleaned :class:`~pendulum_twin.rig.recording.Recording` into
+what the compiled core needs: a start sample ``k0``, a 2 ms grid from ``t[k0]`` to the
+last sample used, one command per step (the recovered pulses: full drive, then brake as
+the firmware), and the grid index of every sample.  It also says which parts of the
+initial state are unknown ("local" parameters of the fit and of replay):
+
+* a recording that starts at rest (the rod still, the cart still): the rod's true angle
+  ``theta0`` and the sensor's zero offset ``zero`` [rad] (they differ: the pivot's dry
+  friction holds the rod slightly off vertical);
+* a recording that starts with a release by hand (the rod moves before any pulse): the
+  simulation starts two samples before the motion with ``theta0``, ``theta_dot0`` and
+  ``zero`` unknown.
+
+:func:`predict` runs N parameter sets / initial states of one experiment in one parallel
+compiled call and returns the predicted readings at the samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..physics import engine, sensors
+from ..physics.engine import N_STATE
+from ..physics.params import Params
+from ..physics.sensors import angle_from_counts
+from ..rig.recording import Recording, pulse_schedule
+
+#: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's
+#: accuracy needs, dry-friction stops are located inside the step by the core, and a
+#: pulse keeps its length exactly (its start moves by at most 1 ms).
+DT = 2e-3
+#: Motion threshold [rad] that marks a release by hand.
+MOVE_THRESHOLD = 0.05
+#: A release by hand is simulated from the first sample this far [rad] from the start.
+START_ANGLE = 0.3
+
+
+def wrap(a):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class Experiment:
+    rec: Recording
+    k0: int                 # first sample simulated
+    k1: int                 # one past the last sample used
+    u: np.ndarray           # (n_steps,) commands [V]
+    grid: np.ndarray        # (k1 - k0,) grid index of each sample used
+    theta_meas: np.ndarray  # (k1 - k0,) atan2 of the calibrated axes [rad] (nan: masked)
+    enc_meas: np.ndarray    # (k1 - k0,) encoder counts
+    x0: float               # cart position at k0 [m] (from the encoder)
+    local_names: tuple
+    local_init: np.ndarray
+    enc0: float             # encoder count at k0
+    dt: float = DT          # physics step [s]
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.u)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.rec.t[self.k0:self.k1]
+
+    @property
+    def name(self) -> str:
+        return self.rec.name
+
+    def initial_state(self, local: np.ndarray) -> tuple[np.ndarray, float]:
+        """(s0 (N_STATE,), sensor zero [rad]) for the local parameters."""
+        values = dict(zip(self.local_names, local))
+        s0 = np.zeros(N_STATE)
+        s0[engine.S_X] = self.x0
+        s0[engine.S_TH] = values["theta0"]
+        s0[engine.S_THD] = values.get("theta_dot0", 0.0)
+        return s0, values["zero"]
+
+
+def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, dt: float = DT) -> Experiment:
+    """Set up the simulation of one recording (see the module docstring)."""
+    from ..errors import RecordingError
+    if rec.format == "course":
+        raise RecordingError(f"{rec.path}: the course format (no z axis, PC time stamps) cannot be replayed "
+                             "or fitted; use the ESP32 stream")
+    theta = angle_from_counts(rec.ax, rec.az, params)
+    valid = np.isfinite(theta)
+    if np.count_nonzero(valid) < 10:
+        raise RecordingError(f"{rec.path}: fewer than 10 valid accelerometer samples")
+    first = np.flatnonzero(valid)[:5]
+    ref = float(np.median(theta[first]))
+    moved = np.flatnonzero(valid & (np.abs(wrap(theta - ref)) > MOVE_THRESHOLD))
+    first_pulse = rec.pulses[0].index if rec.pulses else len(rec)
+    if moved.size and moved[0] < first_pulse:
+        # released by hand: start once the motion is well under way (away from the
+        # release, where the fall time hangs on micro-radians near upright), angle and
+        # rate unknown, started from the measured angle and its central difference
+        away = np.flatnonzero(valid & (np.abs(wrap(theta - ref)) > START_ANGLE))
+        away = away[(away > 0) & (away < len(rec) - 1)]
+        k0 = int(away[0]) if away.size else max(int(moved[0]) - 2, 0)
+        th0 = float(theta[k0])
+        win = np.arange(max(k0 - 3, 0), min(k0 + 4, len(rec)))
+        win = win[valid[win]]
+        if len(win) >= 3:
+            # slope of a quadratic through the unwrapped angles around k0
+            tw = rec.t[win] - rec.t[k0]
+            aw = th0 + wrap(theta[win] - th0)
+            thd0 = float(np.polyfit(tw, aw, 2)[1])
+        else:
+            thd0 = 0.0
+        names, init = ("theta0", "theta_dot0", "zero"), np.array([th0, thd0, 0.0])
+    else:
+        # at rest until the first pulse: nothing to simulate before the last 0.3 s of it
+        k0 = max(first_pulse - 12, 0) if rec.pulses else 0
+        names, init = ("theta0", "zero"), np.array([ref, 0.0])
+    k1 = len(rec)
+    if rec.pulses:
+        t_end = rec.pulses[-1].end + max_after_last_pulse
+        k1 = min(k1, int(np.searchsorted(rec.t, t_end)) + 1)
+    t0 = rec.t[k0]
+    ts = rec.t[k0:k1] - t0
+    n_steps = int(math.ceil(ts[-1] / dt)) + 1
+    sched = pulse_schedule(rec)
+    u = sched.commands(n_steps, dt, t0=t0)
+    grid = np.minimum(np.round(ts / dt).astype(np.int64), n_steps)
+    mpc = params.sensors.encoder_metres_per_count
+    enc0 = float(rec.encoder[k0])
+    return Experiment(rec, k0, k1, np.ascontiguousarray(u), grid, theta[k0:k1], rec.encoder[k0:k1].astype(float),
+                      -enc0 * mpc, names, init, enc0, dt)
+
+
+def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
+    """Predicted readings of N rigs at the experiment's samples.
+
+    params_list : N Params; s0 : (N, N_STATE) initial states.
+    Returns (theta_reading (N, n), encoder (N, n), states (N, n, N_STATE)): the angle the
+    accelerometer would show (atan2 of the simulated, clipped counts, calibrated like the
+    measured ones), the continuous encoder count, the simulated states at the samples.
+    Rigs that turned non-finite get nan rows.
+    """
+    n_rigs = len(params_list)
+    P = np.ascontiguousarray(np.stack([p.to_array() for p in params_list]))
+    S = np.ascontiguousarray(s0, dtype=np.float64).reshape(n_rigs, N_STATE)
+    U = np.ascontiguousarray(np.broadcast_to(exp.u, (n_rigs, exp.n_steps)))
+    out = np.empty((n_rigs, exp.n_steps + 1, N_STATE))
+    status = np.empty(n_rigs, dtype=np.int64)
+    engine.rollout_batch(P, S, U, 1, exp.dt, engine.RK4, out, status)
+    g = exp.grid
+    # the accelerometer's reading is older than its time stamp by sensors.accel_delay
+    # (the same for every rig of the batch: it is a sensor constant, not fitted here)
+    ga = sensors.delayed_rows(exp.t - exp.t[0], params_list[0].sensors.accel_delay, exp.dt, exp.n_steps)
+    states = out[:, g, :]
+    u_s = np.ascontiguousarray(exp.u[np.minimum(ga, exp.n_steps - 1)])
+    theta_r = np.full((n_rigs, len(g)), np.nan)
+    enc = np.full((n_rigs, len(g)), np.nan)
+    for n in range(n_rigs):
+        st = np.ascontiguousarray(out[n, ga, :])
+        if status[n] >= 0 and not np.all(np.isfinite(st)):
+            continue
+        sensors.angles_along(st, u_s, P[n], sensors.sensor_array(params_list[n]), theta_r[n])
+        enc[n] = -states[n, :, engine.S_X] / params_list[n].sensors.encoder_metres_per_count
+    return theta_r, enc, states
+
+
+def head(exp: Experiment, seconds: float) -> Experiment:
+    """The first ``seconds`` of an experiment (samples and commands), for staged fits."""
+    import dataclasses
+    k = int(np.searchsorted(exp.t, exp.t[0] + seconds))
+    if k >= len(exp.grid):
+        return exp
+    k = max(k, 2)
+    n_steps = int(exp.grid[k - 1]) + 1
+    return dataclasses.replace(exp, k1=exp.k0 + k, grid=exp.grid[:k], theta_meas=exp.theta_meas[:k],
+                               enc_meas=exp.enc_meas[:k], u=np.ascontiguousarray(exp.u[:n_steps]))

@@ -1,0 +1,599 @@
+"""Parameter identification: many recordings at once, simulated readings vs readings.
+
+:func:`fit` adjusts the free physical parameters (shared by all recordings) and the
+initial-state unknowns of each recording (see :mod:`.experiment`) with
+``scipy.optimize.least_squares`` (trust-region reflective, soft-L1 loss so the odd
+vibration sample does not pull).  Residuals, per sample:
+
+* angle: the angle the accelerometer shows (atan2 of the calibrated axes) minus the one
+  the twin predicts it would show (same atan2 of the simulated, clipped counts, plus the
+  recording's zero offset), wrapped, over ``SIGMA_THETA``;
+* encoder: measured minus predicted count over ``SIGMA_ENCODER``.
+
+Each recording's residuals are weighted by sqrt(n_mean / n_rec) so a long file does not
+outvote a short one.  The Jacobian is by forward differences, one parallel compiled batch
+per recording (the base run plus one run per global and local parameter): no Python
+per-step loop anywhere.
+
+What is identifiable (MODEL.md): motion fixes the pendulum's equivalent length
+J_p / (m l) and each pivot friction term per m l, not m or l themselves; the cart's
+response fixes the drive per effective mass.  :data:`FIXED_NOTE` lists what the fit keeps
+fixed and why; the fit reports the rest with 1-sigma uncertainties from the Jacobian
+(scaled by the residual variance), and the singular values of the scaled Jacobian say
+which combinations the data determine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..errors import ParameterError
+from ..physics.params import Params, SECTIONS, all_names
+from ..physics.engine import N_STATE
+from ._blas import limit_blas_threads
+from .experiment import Experiment, head, predict, prepare, wrap
+
+SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
+SIGMA_ENCODER = 1.0  # counts
+#: Relative tolerance on the cost and the step of the global fit.  The drive's three
+#: parameters lie along a curved valley (k and cart.mass trade off until the stop time
+#: tells them apart); at 1e-6 the solver stopped halfway along it.
+TOL = 1e-9
+#: the pendulum's equivalent length J_p / (m l): a virtual free name (sets length and inertia)
+EQ_LENGTH = "pendulum.equivalent_length"
+
+#: Free parameters of the default fit and their typical scale (for the optimizer).
+#: The pivot's viscous term is left out by default (fixed at 0, free it with --free): over
+#: these swings it trades off against dry friction and drag, and a fit on the 90-degree
+#: swing with it extrapolates worse to the 180-degree one (angle rms 0.12 vs 0.07 rad);
+#: the fit on both swings drives it to zero anyway.  Coulomb + quadratic drag is the
+#: ball-bearing pivot in air.
+PENDULUM_FREE = (EQ_LENGTH, "pendulum.dry", "pendulum.drag", "sensors.accel_radius")
+#: With the reflected rotor inertia small beside the cart (J / r^2 << M, which the quick
+#: stops demand: freeing r with the datasheet k, R, J gives a 2 kg M_eq and twice the
+#: cost), the braked or driven cart obeys, per unit of its effective mass M_eq,
+#: xdd = F_s / M_eq - (D / M_eq) xd - (F_c / M_eq) sign(xd) with stall force
+#: F_s = (k / r) V_s / R and back-EMF damping D = (k / r)^2 / R: three ratios, three free
+#: names.  r stays at the lab1 0.05 m and k carries k / r (a geared motor's torque
+#: constant at the output shaft); cart.mass sets the time constant M_eq / D (the rig
+#: stops within ~60 ms); cart.dry the stop.  The bridge drop is fixed at 0: freed, it
+#: went to that bound (the pulses ask for more stall force per damping than V_s r / k
+#: allows at the lab1 cart mass), and with cart.mass free it would only trade off
+#: against k.  The pendulum's mass m stays fixed: it sets the scale (M_eq / m is what
+#: the coupling could tell, and these recordings hardly do).
+DRIVE_FREE = ("motor.k", "cart.mass", "cart.dry")
+DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
+
+FIXED_NOTE = (
+    "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines "
+    "only m l-ratios: the fit reports J_p/(m l) and friction/(m l), not m); pendulum.length = 3/4 of the "
+    "equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; drive.pulley_radius fixed "
+    "at 0.05 m with motor.resistance, motor.inertia, motor.viscous, motor.inductance, drive.bridge_drop "
+    "(0) and cart.viscous (the pulses fix the drive per effective mass: stall force, back-EMF damping, dry "
+    "friction; with J/r^2 << M only k/r enters, so motor.k carries it, and cart.mass the time constant); "
+    "world.g, drive.supply_voltage and the track fixed (known); sensors calibrated from the hand rotations and the "
+    "tape, sensors.accel_delay scanned.")
+
+
+def _typical(name: str) -> float:
+    return {EQ_LENGTH: 0.3, "pendulum.viscous": 1e-4, "pendulum.dry": 1e-3, "pendulum.drag": 1e-4,
+            "sensors.accel_radius": 0.3, "motor.k": 0.02, "drive.pulley_radius": 0.005, "cart.dry": 1.0,
+            "drive.bridge_drop": 1.0, "cart.viscous": 1.0, "motor.inertia": 1e-6, "motor.resistance": 5.0,
+            "motor.inductance": 1e-3, "cart.mass": 0.5}.get(name, 1.0)
+
+
+def _bounds(name: str, base: Params) -> tuple[float, float]:
+    if name == EQ_LENGTH:
+        return 0.02, 5.0
+    if name == "drive.bridge_drop":
+        return 0.0, 0.9 * base.drive.supply_voltage
+    section, key = name.split(".")
+    import dataclasses
+    f = {f.name: f for f in dataclasses.fields(SECTIONS[section])}[key]
+    lo, hi = f.metadata["lo"], f.metadata["hi"]
+    if f.metadata["lo_open"]:
+        lo = max(lo, 1e-9)
+    return lo, hi
+
+
+def check_free(free) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(n.strip() for n in free if n.strip()))
+    valid = set(all_names()) | {EQ_LENGTH}
+    for n in names:
+        if n not in valid:
+            import difflib
+            close = difflib.get_close_matches(n, sorted(valid), n=3, cutoff=0.5)
+            raise ParameterError(f"--free: unknown parameter '{n}'" +
+                                 (f"; did you mean {', '.join(close)}?" if close else ""))
+    if EQ_LENGTH in names and ("pendulum.length" in names or "pendulum.inertia" in names):
+        raise ParameterError(f"--free: {EQ_LENGTH} sets pendulum.length and pendulum.inertia; do not free them too")
+    return names
+
+
+def get_value(p: Params, name: str) -> float:
+    return p.equivalent_length if name == EQ_LENGTH else p.get(name)
+
+
+def apply_values(base: Params, names, values) -> Params:
+    """``base`` with the free parameters set (the equivalent length sets l and I)."""
+    changes = {}
+    for n, v in zip(names, values):
+        v = float(v)
+        if n == EQ_LENGTH:
+            l = 0.75 * v
+            changes["pendulum.length"] = l
+            changes["pendulum.inertia"] = base.pendulum.mass * l * l / 3.0
+        else:
+            changes[n] = v
+    return base.replace(changes)
+
+
+@dataclass
+class RecordingError_:
+    name: str
+    angle_rms: float          # rad, over the valid samples simulated
+    encoder_rms: float        # counts
+    travel: list = field(default_factory=list)  # (pulse ms, measured counts, predicted counts)
+    local: dict = field(default_factory=dict)
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit`.
+
+    success / message : whether least_squares converged, and why it stopped.
+    params : the fitted parameter set; free : the names fitted; values, sd : their values
+    and 1-sigma uncertainties (nan when not determined); cost : least_squares' final cost
+    (1/2 sum of the robust loss of the weighted residuals); per_recording :
+    :class:`RecordingError_` per recording; identifiable : text on which combinations the
+    data determine; fixed : what was kept fixed and why; seconds : wall time.
+    """
+
+    success: bool
+    message: str
+    params: Params
+    free: tuple
+    values: np.ndarray
+    sd: np.ndarray
+    cost: float
+    per_recording: list
+    identifiable: list
+    fixed: str
+    seconds: float
+    n_evaluations: int = 0
+    correlation: np.ndarray | None = None
+
+    def fitted_names(self) -> tuple[str, ...]:
+        """The ``section.key`` fields the fit set (the equivalent length sets l and I)."""
+        names = [n for n in self.free if n != EQ_LENGTH]
+        if EQ_LENGTH in self.free:
+            names += ["pendulum.length", "pendulum.inertia"]
+        return tuple(names)
+
+    def ratios(self) -> dict:
+        """The identifiable pendulum combinations: J_p/(m l) and friction per m l."""
+        p = self.params
+        ml = p.pendulum.mass * p.pendulum.length
+        return {"J_p/(m l) [m]": p.equivalent_length, "c_theta/(m l) [m/s]": p.pendulum.viscous / ml,
+                "tau_c/(m l) [m/s^2]": p.pendulum.dry / ml, "c_d/(m l) [m]": p.pendulum.drag / ml,
+                "stall force F_s = k (V_s - V_d)/(R r) [N]": p.motor.k * (p.drive.supply_voltage - p.drive.bridge_drop)
+                / (p.motor.resistance * p.drive.pulley_radius),
+                "back-EMF damping k^2/(R r^2) [N s/m]": p.back_emf_damping, "M_eq [kg]": p.M_eq,
+                "small-swing period [s]": p.small_swing_period}
+
+    def summary(self) -> str:
+        lines = [f"fit {'converged' if self.success else 'FAILED'}: {self.message} "
+                 f"(cost {self.cost:.4g}, {self.n_evaluations} evaluations, {self.seconds:.1f} s)"]
+        for n, v, s in zip(self.free, self.values, self.sd):
+            lines.append(f"  {n:28s} = {v:.6g} +/- {s:.2g}")
+        lines.append("  identifiable combinations:")
+        lines += [f"    {k} = {v:.6g}" for k, v in self.ratios().items()]
+        lines += [f"  {t}" for t in self.identifiable]
+        lines.append("  per recording:")
+        for r in self.per_recording:
+            trav = "; ".join(f"{ms:+d} ms: {m:+.0f} vs {q:+.1f} counts" for ms, m, q in r.travel)
+            lines.append(f"    {r.name:44s} angle rms {r.angle_rms:.4f} rad, encoder rms {r.encoder_rms:.2f}"
+                         + (f"  [{trav}]" if trav else ""))
+        lines.append(f"  fixed: {self.fixed}")
+        return "\n".join(lines)
+
+    def header(self) -> str:
+        """Comment header for the parameter file."""
+        out = [f"pendulum-twin fit: {'converged' if self.success else 'NOT converged'} ({self.message})",
+               f"recordings: {', '.join(r.name for r in self.per_recording)}",
+               "free parameters (value +/- 1 sigma from the Jacobian):"]
+        out += [f"  {n} = {v:.6g} +/- {s:.2g}" for n, v, s in zip(self.free, self.values, self.sd)]
+        out.append("identifiable combinations:")
+        out += [f"  {k} = {v:.6g}" for k, v in self.ratios().items()]
+        out += self.identifiable
+        out.append("per-recording angle rms [rad] / encoder rms [counts]:")
+        out += [f"  {r.name}: {r.angle_rms:.4f} / {r.encoder_rms:.2f}" for r in self.per_recording]
+        out += ["fixed: " + self.fixed]
+        return "\n".join(out)
+
+
+class Problem:
+    """The stacked least-squares problem over several experiments."""
+
+    def __init__(self, experiments: list[Experiment], base: Params, free, fit_local: bool = True,
+                 sigma_theta: float = SIGMA_THETA, sigma_encoder: float = SIGMA_ENCODER):
+        self.exps = experiments
+        self.base = base
+        self.free = tuple(free)
+        self.fit_local = fit_local
+        self.sig_th, self.sig_enc = sigma_theta, sigma_encoder
+        self.scale_g = np.array([_typical(n) for n in self.free])
+        self.local_slices = []
+        k = len(self.free)
+        self.local_scale = []
+        for e in experiments:
+            n = len(e.local_names) if fit_local else 0
+            self.local_slices.append(slice(k, k + n))
+            k += n
+            self.local_scale += [0.05 if nm != "theta_dot0" else 0.2 for nm in e.local_names][:n]
+        self.n_vars = k
+        sizes = [np.count_nonzero(np.isfinite(e.theta_meas)) + len(e.enc_meas) for e in experiments]
+        mean = float(np.mean(sizes))
+        self.weights = [math.sqrt(mean / s) for s in sizes]
+        self.locals = [e.local_init.copy() for e in experiments]
+        self.n_eval = 0
+        self.progress = None
+
+    # vectors are scaled: z = value / typical
+    def x0(self) -> np.ndarray:
+        g = np.array([get_value(self.base, n) for n in self.free]) / self.scale_g
+        loc = np.concatenate([self.locals[j] / self._lscale(j) for j in range(len(self.exps))]) \
+            if self.fit_local else np.zeros(0)
+        return np.concatenate([g, loc])
+
+    def _lscale(self, j):
+        e = self.exps[j]
+        return np.array([0.05 if nm != "theta_dot0" else 0.2 for nm in e.local_names])
+
+    def bounds(self):
+        lo = [(_bounds(n, self.base)[0]) / s for n, s in zip(self.free, self.scale_g)]
+        hi = [(_bounds(n, self.base)[1]) / s for n, s in zip(self.free, self.scale_g)]
+        nloc = self.n_vars - len(self.free)
+        return np.array(lo + [-np.inf] * nloc), np.array(hi + [np.inf] * nloc)
+
+    def unpack(self, z):
+        g = z[:len(self.free)] * self.scale_g
+        locs = [z[sl] * self._lscale(j) if self.fit_local else self.locals[j]
+                for j, sl in enumerate(self.local_slices)]
+        return g, locs
+
+    def params_of(self, g) -> Params:
+        return apply_values(self.base, self.free, g)
+
+    def _residual_rows(self, j, theta_r, enc, zero):
+        e = self.exps[j]
+        w = self.weights[j]
+        ok = np.isfinite(e.theta_meas)
+        ra = wrap(theta_r[:, ok] + zero[:, None] - e.theta_meas[ok]) / self.sig_th
+        re = (enc - e.enc_meas) / self.sig_enc
+        r = np.concatenate([ra, re], axis=1) * w
+        return np.where(np.isfinite(r), r, 1e3)
+
+    def _batch(self, j, g_list, loc_list):
+        e = self.exps[j]
+        plist, s0s, zeros = [], [], []
+        for g, loc in zip(g_list, loc_list):
+            plist.append(self.params_of(g))
+            s0, zr = e.initial_state(loc)
+            s0s.append(s0)
+            zeros.append(zr)
+        theta_r, enc, _ = predict(e, plist, np.array(s0s))
+        self.n_eval += len(plist)
+        return self._residual_rows(j, theta_r, enc, np.array(zeros))
+
+    def residuals(self, z):
+        g, locs = self.unpack(z)
+        out = [self._batch(j, [g], [locs[j]])[0] for j in range(len(self.exps))]
+        return np.concatenate(out)
+
+    def jacobian(self, z, h=1e-3):
+        g, locs = self.unpack(z)
+        n_g = len(self.free)
+        lo, hi = self.bounds()
+        blocks = []
+        for j, e in enumerate(self.exps):
+            sl = self.local_slices[j]
+            n_l = sl.stop - sl.start
+            g_list, l_list, steps = [g], [locs[j]], []
+            for i in range(n_g):
+                dz = h * max(abs(z[i]), 1.0)
+                if z[i] + dz > hi[i]:
+                    dz = -dz
+                gg = g.copy()
+                gg[i] += dz * self.scale_g[i]
+                g_list.append(gg)
+                l_list.append(locs[j])
+                steps.append(dz)
+            ls = self._lscale(j)
+            for i in range(n_l):
+                dz = h * max(abs(z[sl.start + i]), 1.0)
+                ll = locs[j].copy()
+                ll[i] += dz * ls[i]
+                g_list.append(g)
+                l_list.append(ll)
+                steps.append(dz)
+            r = self._batch(j, g_list, l_list)
+            d = (r[1:] - r[0]) / np.array(steps)[:, None]
+            block = np.zeros((r.shape[1], self.n_vars))
+            block[:, :n_g] = d[:n_g].T
+            if n_l:
+                block[:, sl] = d[n_g:].T
+            blocks.append(block)
+        if self.progress is not None:
+            self.progress.update(1)
+        return np.vstack(blocks)
+
+
+def _evaluate(problem: Problem, z) -> list[RecordingError_]:
+    g, locs = problem.unpack(z)
+    p = problem.params_of(g)
+    out = []
+    for j, e in enumerate(problem.exps):
+        s0, zero = e.initial_state(locs[j])
+        th, enc, _ = predict(e, [p], s0[None, :])
+        out.append(score_experiment(e, th[0] + zero, enc[0], dict(zip(e.local_names, locs[j]))))
+    return out
+
+
+def score_experiment(e: Experiment, theta_pred, enc_pred, local=None) -> RecordingError_:
+    """Angle rms [rad], encoder rms [counts] and the final travel of every pulse."""
+    ok = np.isfinite(e.theta_meas) & np.isfinite(theta_pred)
+    arms = float(np.sqrt(np.mean(wrap(theta_pred[ok] - e.theta_meas[ok]) ** 2))) if ok.any() else math.nan
+    erms = float(np.sqrt(np.mean((enc_pred - e.enc_meas) ** 2)))
+    travel = []
+    pulses = e.rec.pulses
+    for i, pl in enumerate(pulses):
+        j0 = pl.index - e.k0
+        if j0 < 0 or j0 >= len(e.enc_meas):
+            continue
+        nxt = pulses[i + 1].index - e.k0 if i + 1 < len(pulses) else len(e.enc_meas) - 1
+        j1 = min(nxt, len(e.enc_meas) - 1)
+        travel.append((pl.ms, float(e.enc_meas[j1] - e.enc_meas[j0]), float(enc_pred[j1] - enc_pred[j0])))
+    return RecordingError_(e.name, arms, erms, travel, local or {})
+
+
+#: Sensor latencies tried [s] (the reading is a few ms older than its time stamp: it shows
+#: in the first sample after a pulse, which still sees the drive's acceleration).
+DELAY_SCAN = (0.0, 0.002, 0.004, 0.006, 0.008, 0.010)
+
+
+def _scan_delay(problem: "Problem", z, free) -> str:
+    """Pick sensors.accel_delay from DELAY_SCAN by the fit's cost (recordings with pulses only).
+
+    The delay moves readings between grid points, so it is scanned, not differentiated;
+    the other parameters and the initial states stay at the fit's values.
+    """
+    if "sensors.accel_delay" in free or not any(e.rec.pulses for e in problem.exps):
+        return ""
+    costs = []
+    base = problem.base
+    for d in DELAY_SCAN:
+        problem.base = base.replace({"sensors.accel_delay": d})
+        r = problem.residuals(z)
+        costs.append(float(np.sum(2 * (np.sqrt(1 + (r / 3.0) ** 2) - 1)) * 9.0 / 2))
+    k = int(np.argmin(costs))
+    problem.base = base.replace({"sensors.accel_delay": DELAY_SCAN[k]})
+    return (f"sensors.accel_delay = {1e3 * DELAY_SCAN[k]:.0f} ms, scanned over "
+            + ", ".join(f"{1e3 * d:.0f}" for d in DELAY_SCAN) + " ms (cost " + ", ".join(f"{c:.4g}" for c in costs) + ")")
+
+
+def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
+    n_g = len(problem.free)
+    if n_g == 0:
+        return []
+    # scaled global block after projecting out the local parameters
+    Jg = jac[:, :n_g]
+    Jl = jac[:, n_g:]
+    if Jl.shape[1]:
+        q, _ = np.linalg.qr(Jl)
+        Jg = Jg - q @ (q.T @ Jg)
+    cn = np.linalg.norm(Jg, axis=0)
+    cn[cn == 0] = 1.0
+    u, s, vt = np.linalg.svd(Jg / cn, full_matrices=False)
+    lines = ["singular values of the column-normalised Jacobian (global block): "
+             + ", ".join(f"{v:.3g}" for v in s)]
+    weak = np.flatnonzero(s < 1e-3 * s[0])
+    for k in weak:
+        comb = " + ".join(f"{vt[k, i]:+.2f}*{problem.free[i]}" for i in np.argsort(-np.abs(vt[k]))[:3])
+        lines.append(f"poorly determined combination (sv {s[k]:.2g}): {comb}")
+    if not weak.size:
+        lines.append("every free parameter is determined by the data (no singular value below 1e-3 of the largest)")
+    return lines
+
+
+def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
+        max_nfev: int = 25, experiments: list[Experiment] | None = None,
+        stages: tuple = (6.0, None)) -> FitResult:
+    """Fit the free parameters to recordings (a list of :class:`Recording` or paths).
+
+    Parameters
+    ----------
+    recordings : cleaned recordings or paths (ESP32 format).
+    free : names to fit (``section.key`` or ``pendulum.equivalent_length``).
+    base : starting / fixed values (default: the lab1 preset with the sensors calibrated
+        by :func:`initial_guess`).
+    progress : show a tqdm progress bar (the optional extra 'progress') if installed.
+    max_nfev : the most Jacobian evaluations per stage.
+    stages : seconds of each recording fitted in each stage (None: all of it).
+
+    Returns a :class:`FitResult`; ``success`` is False (with the reason) when the solver
+    does not converge or the result is not finite.
+    """
+    from ..rig.recording import Recording, load_recording
+    t_start = time.perf_counter()
+    limit_blas_threads(1)
+    recs = [r if isinstance(r, Recording) else load_recording(r) for r in recordings]
+    free = check_free(free)
+    if base is None:
+        base = initial_guess(recs)
+    exps = experiments or [prepare(r, base) for r in recs]
+    init0 = [e.local_init.copy() for e in exps]  # the measured guesses (see prepare)
+    # start every recording's initial state from its best fit under the starting values
+    for e in exps:
+        e.local_init = estimate_initial_state(e, base, max_nfev=15)[0]
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+            bar = tqdm(total=max_nfev * (len(stages) + 1), desc="fit", unit="jac", leave=False)
+        except ImportError:
+            bar = None
+    # staged: the first seconds of every recording, then longer, then all of it, each
+    # stage starting from the last (an oscillation fitted over its whole length at once
+    # is easily caught in a neighbouring minimum, off by a swing)
+    current = base
+    n_eval = 0
+    # and a last pass over everything with each recording's initial state estimated
+    # afresh (from its measured guess) under the fitted parameters: the states estimated
+    # under the starting values
+    # can hold the solver in a neighbouring minimum (a drive started 20-50 % off stops
+    # there at twice the cost)
+    passes = list(stages) + [None]
+    try:
+        for n_pass, stage in enumerate(passes):
+            if n_pass == len(stages):
+                for e, z in zip(exps, init0):
+                    e.local_init = estimate_initial_state(dataclasses.replace(e, local_init=z), current,
+                                                          max_nfev=15)[0]
+            sub = [head(e, stage) if stage else e for e in exps]
+            problem = Problem(sub, current, free)
+            problem.progress = bar
+            z0 = problem.x0()
+            lo, hi = problem.bounds()
+            z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
+            sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
+                                loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
+                                xtol=TOL, ftol=TOL)
+            n_eval += problem.n_eval
+            g, locs = problem.unpack(sol.x)
+            try:
+                current = problem.params_of(g)
+            except ParameterError:
+                break
+            for e, loc in zip(exps, locs):
+                e.local_init = loc.copy()
+    finally:
+        if bar is not None:
+            bar.close()
+    problem.n_eval = n_eval
+    delay_note = _scan_delay(problem, sol.x, free)
+    g, locs = problem.unpack(sol.x)
+    ok = bool(sol.success) and np.all(np.isfinite(sol.x))
+    message = sol.message
+    try:
+        params = problem.params_of(g)
+    except ParameterError as exc:
+        params, ok, message = base, False, f"fitted values are not physical: {exc}"
+    # uncertainties: Gauss-Newton covariance scaled by the residual variance
+    J = sol.jac
+    r = sol.fun
+    dof = max(len(r) - len(sol.x), 1)
+    s2 = float(r @ r) / dof
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2
+        sd_z = np.sqrt(np.clip(np.diag(cov), 0, None))
+        dg = np.sqrt(np.clip(np.diag(cov)[:len(free)], 1e-300, None))
+        corr = cov[:len(free), :len(free)] / np.outer(dg, dg)
+    except np.linalg.LinAlgError:
+        sd_z = np.full(len(sol.x), np.nan)
+        corr = None
+    sd = sd_z[:len(free)] * problem.scale_g
+    problem.locals = locs
+    per = _evaluate(problem, sol.x)
+    ident = _identifiability(problem, J) + ([delay_note] if delay_note else [])
+    if not ok and sol.status == 0:
+        message = f"did not converge within {max_nfev} evaluations ({sol.message})"
+    return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, FIXED_NOTE,
+                     time.perf_counter() - t_start, problem.n_eval, corr)
+
+
+def initial_guess(recordings, base: Params | None = None) -> Params:
+    """Starting values: the lab1 preset, sensors calibrated where the recordings allow,
+    the equivalent length from the small-swing frequency, a drive that moves the rig's cart
+    about as far as its pulses do (a geared motor: small effective pulley radius)."""
+    from .guess import guess_params
+    return guess_params(recordings, base)
+
+
+def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
+                           window: float | None = 3.0) -> tuple[np.ndarray, float]:
+    """The recording's initial-state unknowns (and sensor zero) for fixed parameters.
+
+    A least-squares fit of only the local parameters (see :mod:`.experiment`), started
+    from a few initial rates (the measured one scaled by 0.7, 1 and 1.3) for a release by
+    hand, where a wrong start can end in a neighbouring swing; on the first ``window``
+    seconds first, then on the whole recording.  Returns (local values, cost).
+    """
+    best = None
+    starts = [exp.local_init]
+    if window is not None and exp.t[-1] - exp.t[0] > 2 * window:
+        # first the start alone (a model that drifts in phase later on must not pull the
+        # initial state to a neighbouring swing), then the whole recording from there
+        local, _ = estimate_initial_state(head(exp, window), params, max_nfev, window=None)
+        starts = [local]
+    if "theta_dot0" in exp.local_names:
+        i = exp.local_names.index("theta_dot0")
+        for f in (0.7, 1.3):
+            z = exp.local_init.copy()
+            z[i] *= f
+            starts.append(z)
+    for init in starts:
+        problem = Problem([exp], params, ())
+        problem.locals = [init.copy()]
+        z0 = problem.x0()
+        sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), loss="soft_l1",
+                            f_scale=3.0, x_scale="jac", max_nfev=max_nfev, xtol=1e-6, ftol=1e-6)
+        if best is None or sol.cost < best[1]:
+            best = (problem.unpack(sol.x)[1][0], float(sol.cost))
+    return best
+
+
+def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False, progress: bool = True,
+              max_nfev: int = 25, log=print) -> FitResult:
+    """What ``pendulum-twin fit`` does: load, sort, calibrate, fit.
+
+    Unusable files (dead sensor, unknown format, no rows) are skipped with the reason
+    (``strict``: raised); hand-rotation files calibrate the accelerometer, a manifest
+    beside the files with tape readings the encoder; swings and pulse recordings are
+    fitted.  ``free`` None: :data:`DEFAULT_FREE`, or :data:`PENDULUM_FREE` without pulses.
+    """
+    import sys
+    from ..errors import RecordingError
+    from ..rig.recording import load_recording
+    from .guess import guess_params, kind_of
+    recs, dyn = [], []
+    for path in paths:
+        try:
+            rec = load_recording(path)
+        except RecordingError as exc:
+            if strict:
+                raise
+            log(f"skipped {exc}", file=sys.stderr)
+            continue
+        kind = kind_of(rec)
+        recs.append(rec)
+        if kind in ("swing", "pulses"):
+            dyn.append(rec)
+        elif kind == "course":
+            log(f"skipped {rec.path}: the course format (no z axis, PC time) is not fitted", file=sys.stderr)
+        elif kind == "rest":
+            log(f"skipped {rec.path}: the rod never moves", file=sys.stderr)
+    if not dyn:
+        raise RecordingError("no usable swing or pulse recording among " + ", ".join(map(str, paths)))
+    base = guess_params(recs, base)
+    if free is None:
+        free = DEFAULT_FREE if any(r.pulses for r in dyn) else PENDULUM_FREE
+    free = check_free(free)
+    log(f"fitting {len(free)} parameters to {len(dyn)} recordings: " + ", ".join(r.name for r in dyn))
+    return fit(dyn, free=free, base=base, progress=progress, max_nfev=max_nfev)
