@@ -1,8 +1,8 @@
 """Control in the twin: pulse-sequence search, LQR balance, energy swing-up, pulse balance.
 
-The parameter set is the calibrated ``rig`` preset when it is shipped, else a provisional
-rig-like set (lab1 with a 10 mm pulley and friction fitted to the rig's pulse travels:
-a 200 ms pulse moves the cart about 17 cm, as the recordings' tape measurements).
+The parameter set is the calibrated ``rig`` preset (the CLI default).  The provisional
+rig-like set used before it was shipped (lab1 with a 10 mm pulley and friction fitted to
+the rig's pulse travels) is kept for docs/control.md's secondary numbers and checked here.
 """
 
 from __future__ import annotations
@@ -22,25 +22,22 @@ from pendulum_twin.control.lqr import (LQRBalance, SwingUpBalance, design_lqr, h
 from pendulum_twin.control.pulse_feedback import PulseBalance, discrete_lqr
 from pendulum_twin.errors import ParameterError, ScheduleError
 from pendulum_twin.physics.dynamics import linearize
-from pendulum_twin.physics.params import preset, preset_names
+from pendulum_twin.physics.params import preset
 from pendulum_twin.sim.rollout import simulate
 from pendulum_twin.sim.schedule import from_pulses, load_sequence
 from pendulum_twin.sim.trajectory import read_csv
 
 PROVISIONAL = {"pendulum.length": 0.19, "pendulum.inertia": 0.1 * 0.4 ** 2 / 12, "drive.pulley_radius": 0.01,
                "motor.k": 0.0313, "cart.viscous": 1.29, "cart.dry": 0.90}
-PROVISIONAL_SET = [f"{k}={v!r}" for k, v in PROVISIONAL.items()]
 
 
 @pytest.fixture(scope="module")
 def rig():
-    return preset("rig") if "rig" in preset_names() else preset("lab1").replace(PROVISIONAL)
+    return preset("rig")
 
 
 def _param_args():
-    if "rig" in preset_names():
-        return ["--preset", "rig"]
-    return [a for kv in PROVISIONAL_SET for a in ("--set", kv)]
+    return ["--preset", "rig"]
 
 
 def test_provisional_set_moves_like_the_rig():
