@@ -27,7 +27,7 @@ from scipy import linalg
 
 from ..errors import ParameterError
 from ..physics.dynamics import derivatives, linearize
-from ..physics.sensors import accelerometer_counts
+from ..physics.sensors import accelerometer_counts, angle_from_counts
 from ..physics.engine import S_TH, S_X
 from ..physics.params import Params
 from .lqr import DEFAULT_SCALES, riccati_residual
@@ -136,8 +136,7 @@ class PulseBalance:
             # accelerations), the axes' offsets known
             d = derivatives(state, 0.0, self.params)  # braking at the sample, as the firmware
             ax, az = accelerometer_counts(state[S_TH], state[3], d[3], d[1], self.params, self.rng)
-            th = float(wrap(math.atan2(sp.accel_x_sign * (ax - sp.accel_x_offset), az - sp.accel_z_offset)
-                            - math.pi))
+            th = float(wrap(angle_from_counts(ax, az, self.params) - math.pi))
         if self._last is None:
             xd = thd = 0.0
         else:

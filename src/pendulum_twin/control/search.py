@@ -45,6 +45,7 @@ from ..physics.engine import S_TH, S_THD, S_X
 from ..physics.params import P_XMAX, Params, stack
 from ..sim.rollout import simulate_batch
 from ..sim.schedule import ACTION_PULSES, from_pulses, key_for_pulse
+from ..physics.dynamics import wrap_angle as wrap
 
 #: Upright box: |wrap(theta - pi)| below this [rad] ...
 UPRIGHT_ANGLE = 0.1
@@ -56,11 +57,6 @@ PULSE_UNIT_MS = 50
 MAX_LEVEL = 4
 #: Cost of coming within the track margin of a stop [s per metre of intrusion].
 STOP_PENALTY = 100.0
-
-
-def wrap(angle):
-    """Angle wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass

@@ -29,6 +29,7 @@ from ..physics.engine import N_STATE
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
 from ..rig.recording import Recording, pulse_schedule
+from ..physics.dynamics import wrap_angle as wrap
 
 #: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's
 #: accuracy needs, dry-friction stops are located inside the step by the core, and a
@@ -38,11 +39,6 @@ DT = 2e-3
 MOVE_THRESHOLD = 0.05
 #: A release by hand is simulated from the first sample this far [rad] from the start.
 START_ANGLE = 0.3
-
-
-def wrap(a):
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass

@@ -14,6 +14,11 @@ from .engine import N_STATE
 from .params import P_FC, P_TAUC, Params
 
 
+def wrap_angle(angle):
+    """Angle(s) [rad] wrapped to [-pi, pi) (for theta - pi: the distance from upright)."""
+    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+
+
 def energy(states: np.ndarray, params: Params) -> np.ndarray:
     """Mechanical energy of MODEL.md [J] for states (..., N_STATE)."""
     s = np.asarray(states, dtype=float).reshape(-1, N_STATE)
