@@ -45,8 +45,9 @@ def add_arguments(parser) -> None:
                         help='key presses at times [s] from the start, e.g. "1:a,3:l" '
                              "(a s d f left 200 150 100 50 ms, ; l k j right)")
     parser.add_argument("--track", action="store_true",
-                        help="keep the twin on the measurements (a complementary atan2/encoder "
-                             "tracker until the calibration's estimator is merged)")
+                        help="keep the twin on the measurements: the calibration's extended Kalman "
+                             "filter, one sample at a time (encoder and accelerometer through the "
+                             "measurement model; needs motor.inductance = 0)")
     parser.add_argument("--silence", type=float, default=1.0, metavar="S",
                         help="report silence after S s without data (default 1)")
     parser.add_argument("--reconnect-timeout", type=float, default=5.0, metavar="S",
@@ -117,7 +118,7 @@ def run(args) -> int:
     from ..rig.link import SerialLink, StreamRecorder
     from ..rig.protocol import format_pulse
     from ..rig.session import LiveSession
-    from ..rig.shadow import ComplementaryTracker, ShadowTwin
+    from ..rig.shadow import ShadowTwin
     from ..sim.schedule import parse_keys
 
     require("serial", "rig")
@@ -131,7 +132,7 @@ def run(args) -> int:
     for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens
         format_pulse(ms, args.firmware)
     display = _make_display(args, params)
-    twin = ShadowTwin(params, ComplementaryTracker() if args.track else None)
+    twin = ShadowTwin(params, track=args.track)
     twin.warm_up()
 
     rig = None
@@ -228,7 +229,7 @@ def _report(args, why, exit_code, session, link, twin) -> None:
         print(f"recorded {recorder.rows} rows to {', '.join(str(f) for f in recorder.files)}", file=out)
     s = twin.summary()
     if s:
-        mode = "tracked (complementary atan2/encoder tracker)" if args.track else "open loop"
+        mode = "tracked (EKF; divergence of its forecast, before each update)" if args.track else "open loop"
         line = (f"shadow twin ({mode}): cart rig {s['x_final_rig_cm']:+.2f} cm, twin {s['x_final_twin_cm']:+.2f} cm;"
                 f" |x rig - x twin| rms {s['dx_rms_cm']:.2f} cm, max {s['dx_max_cm']:.2f} cm; ")
         if "rest_angle_rms_deg" in s:

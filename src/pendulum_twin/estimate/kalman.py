@@ -12,10 +12,13 @@ encoder (quantisation noise mpc / sqrt(12)) and the angle from the accelerometer
 reading the twin's measurement model, physics/sensors.py, gives for the state, with the
 cart's and the rod's accelerations from the core and the sensor's latency; masked and
 saturated samples are skipped).  The smoother then runs backwards.  The whole loop is one
-numba function.  The filter's state has no current: the reduced motor model
-(``motor.inductance = 0``, as the rig's fit) is assumed.
+numba function, built on the per-sample compiled predict and update.  The filter's state
+has no current: the reduced motor model (``motor.inductance = 0``, as the rig's fit) is
+assumed.
 
 :func:`process_data` returns calibrated, filtered signals with 1-sigma uncertainties.
+:class:`OnlineEKF` runs the same compiled predict and update (:func:`ekf_predict`,
+:func:`ekf_update`) one sample at a time: the live twin's tracker (``live --track``).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import numba as nb
 import numpy as np
 
 from ..physics import engine, sensors
+from ..errors import ParameterError
 from ..physics.params import P_G, Params
 from ..rig.recording import SAMPLE_PERIOD, Recording, load_recording
 
@@ -70,6 +74,84 @@ def _reading_modes(s, uk, p, hold):
     return engine.friction_modes(xd, s[2], thd, engine.motor_current(xd, 0.0, uk, p), p)
 
 
+#: Finite-difference steps of the Jacobians [m, m/s, rad, rad/s].
+FD_EPS = np.array([1e-6, 1e-5, 1e-6, 1e-5])
+#: Default angle measurement noise [rad] (vibration, sample-time jitter).
+SIGMA_THETA = 0.03
+#: Default process noise: white acceleration spectral density sqrt on the cart
+#: [m/s^2/sqrt(Hz)] and on the rod [rad/s^2/sqrt(Hz)], for what the model leaves out.
+ACCEL_NOISE_CART = 2.0
+ACCEL_NOISE_ROD = 2.0
+
+
+def initial_covariance(params: Params) -> np.ndarray:
+    """Covariance (4, 4) of a start from rest at the first sample's encoder and reading."""
+    return np.diag([params.sensors.encoder_metres_per_count ** 2, 0.05 ** 2, 0.1 ** 2, 1.0 ** 2])
+
+
+@nb.njit(cache=True)
+def ekf_predict(x, P, p, u, g0, g1, dt, q_xd, q_thd, eps):
+    """The filter's prediction from one sample to the next: (x (4,), P (4, 4), F (4, 4)).
+
+    x (4,) ``[x, x_dot, theta, theta_dot]`` and P (4, 4) at grid step g0; the state is
+    advanced to step g1 by the compiled core (RK4, ``u[g0:g1]`` the commands, dt [s] the
+    step), the transition Jacobian F by finite differences (steps eps (4,)) of the same
+    steps; Q is white acceleration noise of densities q_xd [m^2/s^3], q_thd [rad^2/s^3]
+    on the velocities over the interval.
+    """
+    h = (g1 - g0) * dt
+    xn = _propagate(x, p, u, g0, g1, dt)
+    F = np.zeros((4, 4))
+    for j in range(4):
+        xp = x.copy()
+        xp[j] += eps[j]
+        F[:, j] = (_propagate(xp, p, u, g0, g1, dt) - xn) / eps[j]
+    # white acceleration noise on each velocity over h
+    Q = np.zeros((4, 4))
+    Q[0, 0], Q[0, 1], Q[1, 0], Q[1, 1] = q_xd * h ** 3 / 3, q_xd * h ** 2 / 2, q_xd * h ** 2 / 2, q_xd * h
+    Q[2, 2], Q[2, 3], Q[3, 2], Q[3, 3] = q_thd * h ** 3 / 3, q_thd * h ** 2 / 2, q_thd * h ** 2 / 2, q_thd * h
+    return xn, F @ P @ F.T + Q, F
+
+
+@nb.njit(cache=True)
+def ekf_update(x, P, z_x, z_th, r_x, r_th, uk, p, sa, delay, hold, eps):
+    """The filter's update with one sample: (x (4,), P (4, 4)).
+
+    Sequential scalar updates: the encoder position z_x [m] (variance r_x [m^2]), then the
+    accelerometer's angle z_th [rad] (variance r_th [rad^2]) against the reading the
+    measurement model gives for the state (:func:`_reading`, command uk, packed sensors
+    sa, latency delay [s], dry-friction hold [s]); a NaN measurement, or a reading
+    with a clipped axis, is skipped.  H by finite differences (steps eps).
+    """
+    if np.isfinite(z_x):
+        y = z_x - x[0]
+        S = P[0, 0] + r_x
+        K = P[:, 0] / S
+        x = x + K * y
+        P = P - np.outer(K, P[0, :])
+    if np.isfinite(z_th):
+        # the reading's own model (it sees the cart's and the rod's accelerations);
+        # a saturated axis carries no angle: skip it
+        sx, sth = _reading_modes(x, uk, p, hold)
+        h0, sat = _reading(x, uk, p, sa, delay, sx, sth)
+        if not sat:
+            H = np.zeros(4)
+            for j in range(4):
+                xp = x.copy()
+                xp[j] += eps[j]
+                hj, _ = _reading(xp, uk, p, sa, delay, sx, sth)
+                dh = (hj - h0 + np.pi) % (2 * np.pi) - np.pi
+                H[j] = dh / eps[j]
+            y = z_th - h0
+            y = (y + np.pi) % (2 * np.pi) - np.pi
+            PH = P @ H
+            S = H @ PH + r_th
+            K = PH / S
+            x = x + K * y
+            P = P - np.outer(K, PH)
+    return x, 0.5 * (P + P.T)
+
+
 @nb.njit(cache=True)
 def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, delay, hold):
     n = grid.shape[0]
@@ -81,55 +163,13 @@ def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, dela
     x = s0.copy()
     P = P0.copy()
     eye = np.eye(4)
-    eps = np.array([1e-6, 1e-5, 1e-6, 1e-5])
     for k in range(n):
         if k > 0:
-            g0, g1 = grid[k - 1], grid[k]
-            h = (g1 - g0) * dt
-            xn = _propagate(x, p, u, g0, g1, dt)
-            F = np.zeros((4, 4))
-            for j in range(4):
-                xp = x.copy()
-                xp[j] += eps[j]
-                F[:, j] = (_propagate(xp, p, u, g0, g1, dt) - xn) / eps[j]
-            # white acceleration noise on each velocity over h
-            Q = np.zeros((4, 4))
-            Q[0, 0], Q[0, 1], Q[1, 0], Q[1, 1] = q_xd * h ** 3 / 3, q_xd * h ** 2 / 2, q_xd * h ** 2 / 2, q_xd * h
-            Q[2, 2], Q[2, 3], Q[3, 2], Q[3, 3] = q_thd * h ** 3 / 3, q_thd * h ** 2 / 2, q_thd * h ** 2 / 2, q_thd * h
-            x = xn
-            P = F @ P @ F.T + Q
-            Fs[k] = F
+            x, P, Fs[k] = ekf_predict(x, P, p, u, grid[k - 1], grid[k], dt, q_xd, q_thd, FD_EPS)
         xs_p[k] = x
         Ps_p[k] = P
-        # sequential scalar updates: encoder position, then the angle (if valid)
-        if np.isfinite(z_x[k]):
-            y = z_x[k] - x[0]
-            S = P[0, 0] + r_x
-            K = P[:, 0] / S
-            x = x + K * y
-            P = P - np.outer(K, P[0, :])
-        if np.isfinite(z_th[k]):
-            # the reading's own model (it sees the cart's and the rod's accelerations);
-            # a saturated axis carries no angle: skip it
-            uk = u[min(grid[k], u.shape[0] - 1)]
-            sx, sth = _reading_modes(x, uk, p, hold)
-            h0, sat = _reading(x, uk, p, sa, delay, sx, sth)
-            if not sat:
-                H = np.zeros(4)
-                for j in range(4):
-                    xp = x.copy()
-                    xp[j] += eps[j]
-                    hj, _ = _reading(xp, uk, p, sa, delay, sx, sth)
-                    dh = (hj - h0 + np.pi) % (2 * np.pi) - np.pi
-                    H[j] = dh / eps[j]
-                y = z_th[k] - h0
-                y = (y + np.pi) % (2 * np.pi) - np.pi
-                PH = P @ H
-                S = H @ PH + r_th
-                K = PH / S
-                x = x + K * y
-                P = P - np.outer(K, PH)
-        P = 0.5 * (P + P.T)
+        x, P = ekf_update(x, P, z_x[k], z_th[k], r_x, r_th, u[min(grid[k], u.shape[0] - 1)], p, sa, delay, hold,
+                          FD_EPS)
         xs_f[k] = x
         Ps_f[k] = P
     # Rauch-Tung-Striebel smoother
@@ -142,6 +182,62 @@ def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, dela
         xs_s[k] = xs_f[k] + C @ d
         Ps_s[k] = Ps_f[k] + C @ (Ps_s[k + 1] - Pp) @ C.T
     return xs_f, Ps_f, xs_s, Ps_s
+
+
+class OnlineEKF:
+    """The batch filter, one sample at a time: the estimator of ``live --track``.
+
+    The same compiled :func:`ekf_predict` and :func:`ekf_update` as :func:`process_data`
+    (forward pass only: a live twin cannot wait for the smoother).  The caller gives the
+    commands between two samples (the twin's pulse placement) and each sample's encoder
+    position and accelerometer angle.
+
+    Parameters
+    ----------
+    params : the twin's parameters (``motor.inductance`` must be 0: the filter's state
+        has no current).
+    sigma_theta, accel_noise_cart, accel_noise_rod : as :func:`process_data`.
+
+    Attributes: ``x`` (4,) the estimate ``[x, x_dot, theta, theta_dot]`` [m, m/s, rad,
+    rad/s] and ``P`` (4, 4) its covariance, None before :meth:`start`.
+    """
+
+    def __init__(self, params: Params, sigma_theta: float = SIGMA_THETA,
+                 accel_noise_cart: float = ACCEL_NOISE_CART, accel_noise_rod: float = ACCEL_NOISE_ROD):
+        if params.motor.inductance != 0.0:
+            raise ParameterError(f"motor.inductance = {params.motor.inductance} H: the estimator needs the "
+                                 "reduced motor model (motor.inductance = 0), as the rig's fit")
+        self.params = params
+        self._p = params.to_array()
+        self._sa = sensors.sensor_array(params)
+        self._r_x = params.sensors.encoder_metres_per_count ** 2 / 12.0
+        self._r_th = sigma_theta ** 2
+        self._q = (accel_noise_cart ** 2, accel_noise_rod ** 2)
+        self.x: np.ndarray | None = None
+        self.P: np.ndarray | None = None
+
+    def start(self, x0) -> None:
+        """Start at x0 (4,) with :func:`initial_covariance`."""
+        self.x = np.array(x0[:4], dtype=np.float64)
+        self.P = initial_covariance(self.params)
+
+    def predict(self, u: np.ndarray, dt: float) -> None:
+        """Advance by ``len(u)`` steps of dt [s] under the commands u (n,) [V]."""
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        if u.shape[0] > 0:
+            self.x, self.P, _ = ekf_predict(self.x, self.P, self._p, u, 0, u.shape[0], dt, self._q[0],
+                                            self._q[1], FD_EPS)
+
+    def update(self, z_x: float, z_th: float, u: float = 0.0) -> None:
+        """Correct with the encoder position z_x [m] and the accelerometer angle z_th [rad]
+        (NaN: not measured, e.g. an I2C garbage row); u [V] the command at the sample."""
+        self.x, self.P = ekf_update(self.x, self.P, z_x, z_th, self._r_x, self._r_th, u, self._p, self._sa,
+                                    self.params.sensors.accel_delay, 0.5 * SAMPLE_PERIOD, FD_EPS)
+
+    @property
+    def sd(self) -> np.ndarray:
+        """1-sigma uncertainties (4,) of ``x``."""
+        return np.sqrt(np.clip(np.diag(self.P), 0.0, None))
 
 
 @dataclass
@@ -173,8 +269,9 @@ class Estimate:
                            (self.t[k], self.x[k], self.x_dot[k], self.theta[k], self.theta_dot[k], *self.sd[k])])
 
 
-def process_data(recording: Recording | str | Path, params: Params, sigma_theta: float = 0.03,
-                 accel_noise_cart: float = 2.0, accel_noise_rod: float = 2.0, zero: float | None = None) -> Estimate:
+def process_data(recording: Recording | str | Path, params: Params, sigma_theta: float = SIGMA_THETA,
+                 accel_noise_cart: float = ACCEL_NOISE_CART, accel_noise_rod: float = ACCEL_NOISE_ROD,
+                 zero: float | None = None) -> Estimate:
     """Calibrated and filtered signals of a recording (Lab 2's process_data).
 
     Parameters
@@ -212,7 +309,7 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     z_x = -(rec.encoder - rec.encoder[0]) * mpc
     z_th = theta_r - zero
     s0 = np.array([z_x[0], 0.0, z_th[0] if np.isfinite(z_th[0]) else 0.0, 0.0])
-    P0 = np.diag([mpc ** 2, 0.05 ** 2, 0.1 ** 2, 1.0 ** 2])
+    P0 = initial_covariance(params)
     p = params.to_array()
     xs_f, Ps_f, xs_s, Ps_s = _ekf_rts(p, u, grid, DT, np.ascontiguousarray(z_x), np.ascontiguousarray(z_th),
                                       mpc ** 2 / 12.0, sigma_theta ** 2, accel_noise_cart ** 2,

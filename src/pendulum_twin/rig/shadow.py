@@ -17,8 +17,12 @@ The comparison (:class:`Comparison`, one per sample) is made both ways MODEL.md 
   where the twin is at rest;
 * the cart position: the encoder against the twin's ``x``.
 
-``track=True`` keeps the twin on the measurements with :class:`ComplementaryTracker`, a
-stand-in until the calibration issue's estimator is merged (see docs/live.md).
+``track=True`` (``live --track``) keeps the twin on the measurements with the
+calibration's estimator, :class:`~pendulum_twin.estimate.kalman.OnlineEKF`: the twin's
+state is the filter's, predicted from sample to sample through the same commands by the
+same compiled code as the batch EKF/RTS, and updated with each sample's encoder position
+and accelerometer angle (through the measurement model).  The comparison is made before
+the update: it is the twin's forecast of the sample, 25 ms (a gap: a pulse) ahead.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import numpy as np
 from ..physics import engine, sensors
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts
+from ..estimate.kalman import OnlineEKF
 from .protocol import Sample, time_step
 
 #: A queued pulse is placed in the first gap at least this much shorter than expected [ms].
@@ -87,39 +92,6 @@ class Comparison:
         return wrap_angle(self.angle_rig - self.theta_twin)
 
 
-class ComplementaryTracker:
-    """Pull the twin towards the measurements (a simple complementary filter).
-
-    Each valid sample moves the twin's ``x`` a fraction ``k_x`` of the way to the
-    encoder, and its ``theta`` a fraction of the way to ``atan2`` weighted by how close
-    the measured acceleration is to 1 g (``atan2`` is the angle only near rest).  The
-    velocities get the same correction divided by the sample period, so a twin that
-    lags keeps up instead of being pulled back every sample.
-    """
-
-    def __init__(self, k_x: float = 0.3, k_v: float = 0.1, k_theta: float = 0.2,
-                 k_omega: float = 0.0, g_window: float = 0.05):
-        self.k_x, self.k_v = k_x, k_v
-        self.k_theta, self.k_omega, self.g_window = k_theta, k_omega, g_window
-
-    def correct(self, s: np.ndarray, x_meas: float, angle_meas: float, accel_mag_g: float,
-                dt: float) -> None:
-        """Correct the state ``s`` (N_STATE,) in place.
-
-        x_meas [m] from the encoder, angle_meas [rad] atan2 of the raw axes,
-        accel_mag_g the measured acceleration magnitude [g], dt the sample period [s].
-        """
-        ex = x_meas - s[engine.S_X]
-        w = math.exp(-((accel_mag_g - 1.0) / self.g_window) ** 2)
-        # the twin keeps theta unwrapped, the measurement is in (-pi, pi]
-        eth = wrap_angle(angle_meas - s[engine.S_TH])
-        s[engine.S_X] += self.k_x * ex
-        s[engine.S_TH] += self.k_theta * w * eth
-        if dt > 0:  # alpha-beta: the velocity follows a persistent error
-            s[engine.S_XD] += self.k_v * ex / dt
-            s[engine.S_THD] += self.k_omega * w * eth / dt
-
-
 class ShadowTwin:
     """The twin, fed the rig's commands and clocked by the rig's samples.
 
@@ -127,16 +99,17 @@ class ShadowTwin:
     ----------
     params : Params
         The twin's parameters.
-    tracker : ComplementaryTracker or None
-        Keep the twin on the measurements (``live --track``); None: open loop.
+    track : bool
+        Keep the twin on the measurements with an
+        :class:`~pendulum_twin.estimate.kalman.OnlineEKF` (``live --track``; it needs
+        ``motor.inductance = 0``); False: open loop.
     steps_per_ms : int
         Physics steps (RK4) per millisecond.
     """
 
-    def __init__(self, params: Params, tracker: ComplementaryTracker | None = None,
-                 steps_per_ms: int = 1):
+    def __init__(self, params: Params, track: bool = False, steps_per_ms: int = 1):
         self.params = params
-        self.tracker = tracker
+        self.tracker = OnlineEKF(params) if track else None
         self.steps_per_ms = steps_per_ms
         self._p = params.to_array()
         self.s = np.zeros(engine.N_STATE)
@@ -150,7 +123,8 @@ class ShadowTwin:
         self.started = False
         self._t_us = 0.0  # rig time of the last sample [us], unwrapped
         self._t0_us = 0.0
-        self._twin_ms = 0  # the twin's time on its 1 ms grid
+        self._twin_ms = 0  # the twin's time on its 1 ms grid (queued commands included)
+        self._segments: list[tuple[int, float]] = []  # (ms, command [V]) not yet run
         self._last_micros = None
         self._last_pc = 0.0
         self._encoder_zero = 0.0
@@ -162,6 +136,10 @@ class ShadowTwin:
         self._u[0] = 0.0
         engine.rollout_one(self._p, s, self._u, 1, 1e-3, engine.RK4, self._out)
         self._predicted_counts()
+        if self.tracker is not None:
+            self.tracker.start(s)
+            self.tracker.predict(np.zeros(2), 1e-3)
+            self.tracker.update(0.0, 0.0)
 
     # -- inputs ---------------------------------------------------------------------------
     def command(self, ms: int, pc_time: float) -> None:
@@ -175,14 +153,35 @@ class ShadowTwin:
 
     # -- physics ----------------------------------------------------------------------
     def _advance(self, ms: int, u: float) -> None:
+        """Queue ``ms`` milliseconds of command u [V] (run by :meth:`_run`)."""
         if ms <= 0:
             return
-        self._u[0] = u
-        engine.rollout_one(self._p, self.s, self._u, ms * self.steps_per_ms,
-                           1e-3 / self.steps_per_ms, engine.RK4, self._out)
-        if np.all(np.isfinite(self._out[1])):
-            self.s[:] = self._out[1]
+        self._segments.append((ms, u))
         self._twin_ms += ms
+
+    def _run(self) -> None:
+        """Advance the twin through the queued commands: open loop, or the tracker's
+        prediction (state and covariance) over the same steps."""
+        segs, self._segments = self._segments, []
+        if not segs:
+            return
+        n = self.steps_per_ms
+        if self.tracker is not None:
+            self.tracker.predict(np.repeat([u for _, u in segs], [ms * n for ms, _ in segs]), 1e-3 / n)
+            self._take_estimate(segs[-1][1])
+            return
+        for ms, u in segs:
+            self._u[0] = u
+            engine.rollout_one(self._p, self.s, self._u, ms * n, 1e-3 / n, engine.RK4, self._out)
+            if np.all(np.isfinite(self._out[1])):
+                self.s[:] = self._out[1]
+
+    def _take_estimate(self, u: float) -> None:
+        """The twin's state from the tracker's (the current slot: algebraic, L = 0)."""
+        x = self.tracker.x
+        if np.all(np.isfinite(x)):
+            self.s[:4] = x
+            self.s[engine.S_I] = engine.motor_current(x[1], 0.0, u, self._p)
 
     def _predicted_counts(self) -> tuple[float, float]:
         self._u[0] = 0.0
@@ -237,6 +236,8 @@ class ShadowTwin:
             self.s[:] = 0.0
             self.s[engine.S_X] = 0.0
             self.s[engine.S_TH] = measured_angle(sample, p)
+            if self.tracker is not None:
+                self.tracker.start(self.s)
             pulses = ()
         else:
             gap_ms = (t_us - self._t_us) / 1000.0
@@ -249,24 +250,30 @@ class ShadowTwin:
                 self.placed.append(((self._twin_ms) / 1000.0, ms))
                 self._advance(abs(ms), math.copysign(math.inf, ms))
             self._advance(target_ms - self._twin_ms, 0.0)
+            self._run()
         if self._encoder_zero is None:  # after a reset: the new count is where the twin is now
             self._encoder_zero = sample.encoder + self.s[engine.S_X] / p.sensors.encoder_metres_per_count
-        if glitch:
-            return None
         x_meas = measured_position(sample, p, self._encoder_zero)
+        if glitch:
+            if self.tracker is not None:  # the encoder is read; the accelerometer's axes are not
+                self._correct(x_meas, math.nan)
+            return None
         angle = measured_angle(sample, p)
-        if self.tracker is not None and len(self.history) > 0:
-            sp = p.sensors
-            mag = math.hypot(sample.ax - sp.accel_x_offset, sample.az - sp.accel_z_offset)
-            self.tracker.correct(self.s, x_meas, angle, mag / sp.accel_counts_per_g * 9.80665 / p.world.g,
-                                 0.025)
+        # compared before the correction: the twin's forecast of this sample
         ax_t, az_t = self._predicted_counts()
         at_rest = self.swing_amplitude() < REST_AMPLITUDE and abs(self.s[engine.S_XD]) < REST_SPEED
         c = Comparison((t_us - self._t0_us) / 1e6, x_meas, float(self.s[engine.S_X]), angle,
                        float(self.s[engine.S_TH]), sample.ax, sample.az, ax_t, az_t, at_rest,
                        tuple(pulses))
         self.history.append(c)
+        if self.tracker is not None:
+            self._correct(x_meas, angle)
         return c
+
+    def _correct(self, x_meas: float, angle: float) -> None:
+        # between pulses the bridge brakes: the command at a sample is 0
+        self.tracker.update(x_meas, angle, 0.0)
+        self._take_estimate(0.0)
 
     def _place_pulses(self, gap_ms: float, pc_time: float) -> list[int]:
         """The queued pulses the rig ran in a gap of ``gap_ms`` (oldest first)."""
