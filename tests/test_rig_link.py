@@ -339,6 +339,117 @@ def test_shadow_twin_follows_a_rig_with_its_own_parameters_and_not_a_different_o
     assert tracked["dx_max_cm"] < 0.5 * diff["dx_max_cm"]
 
 
+# --- the tracked twin and the round trip through fit (LiveSession over a real pty) -----------
+RIG = preset("rig") if "rig" in preset_names() else None
+needs_rig = pytest.mark.skipif(RIG is None, reason="needs the calibrated rig preset (issue 5's rig.toml)")
+
+
+class LoggedRig(RigModel):
+    """A virtual rig that keeps its true state at every reading (by rig time [ms])."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.truth = {}
+
+    def read(self):
+        self.truth[self.tick] = self.s.copy()
+        return super().read()
+
+
+def run_session(model, twin, keys, until, recorder=None, speed=4.0):
+    """Drive a LiveSession on a virtual rig (``speed`` x real time) over a pty: press each
+    (rig time [s], key) of ``keys`` when the stream reaches it, stop at rig time ``until``.
+    The link is open before the rig starts, so the twin's first sample is the rig's tick 0."""
+    from pendulum_twin.rig.link import SerialLink
+    from pendulum_twin.rig.session import LiveSession
+    rig = VirtualRig(model, speed=speed)
+    twin.warm_up()
+    session = LiveSession(SerialLink(rig.port).open(), "letters", twin, recorder, on_message=lambda m: None)
+    thread = start_in_thread(rig)
+    keys = list(keys)
+    deadline = time.monotonic() + 2 * until / speed + 5
+    try:
+        while time.monotonic() < deadline:
+            session.poll()
+            h = twin.history
+            if h and keys and h[-1].t >= keys[0][0]:
+                assert session.press(keys.pop(0)[1])
+            if h and h[-1].t >= until:
+                break
+    finally:
+        session.close()
+        rig.close()
+        thread.join(timeout=5)
+    assert twin.history and twin.history[-1].t >= until, "the stream stopped early"
+    return rig
+
+
+@needs_rig
+def test_tracked_twin_stays_on_a_rig_with_other_parameters_while_the_open_loop_one_drifts():
+    """The rig's rod is 5 % longer, its pivot friction 1.5 x and its motor 1.1 x the twin's.
+    The open-loop twin's swing drifts out of phase (its error grows); the tracked twin
+    (the EKF, compared *before* each update: its 25 ms forecast) stays on the true angle."""
+    from pendulum_twin.rig.shadow import ShadowTwin
+    true = RIG.replace({"pendulum.length": 1.05 * RIG.pendulum.length, "pendulum.dry": 1.5 * RIG.pendulum.dry,
+                        "motor.k": 1.1 * RIG.motor.k})
+    err = {}
+    for track in (False, True):
+        model = LoggedRig(true, seed=1, state=np.array([0.0, 0.0, 0.5, 0.0, 0.0]))  # released at rest
+        twin = ShadowTwin(RIG, track=track)
+        run_session(model, twin, [(3.0, "s")], 8.0)
+        h = twin.history
+        t = np.array([c.t for c in h])
+        truth = np.array([model.truth[round(c.t * 1000)] for c in h])
+        dth = np.degrees(np.abs(np.array([c.theta_twin for c in h]) - truth[:, 2]))
+        dx = np.abs([c.x_twin - s[0] for c, s in zip(h, truth)])
+        rms = lambda a, b: float(np.sqrt(np.mean(dth[(t >= a) & (t < b)] ** 2)))  # noqa: E731
+        err[track] = (rms(0, 1), rms(6, 8), float(np.max(dx[t >= 6])))
+        assert [ms for _, ms in twin.placed] == [ms for _, ms in model.pulses] == [-150]
+    (open_early, open_late, open_dx), (trk_early, trk_late, trk_dx) = err[False], err[True]
+    assert open_late > 2.5 * open_early and open_late > 4.0  # deg: the open loop drifts
+    assert max(trk_early, trk_late) < 1.0 and trk_late < 0.1 * open_late
+    # the stronger motor moved the rig's cart further: the open-loop twin keeps the
+    # difference, the tracked one is on the encoder (1.3 mm a count)
+    assert open_dx > 0.004 and trk_dx < 0.0015
+
+
+@needs_rig
+def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
+    """A virtual rig with known true parameters (the rig preset with the rod 3 % longer,
+    1.3 x the pivot's dry friction, the motor 0.92 x, the cart 1.1 x heavier with 1.15 x
+    its dry friction) driven by the rig's keys and left to swing, recorded through live's
+    recorder and fitted from the file: the fit recovers the truth within 3 of its sigmas
+    (plus the 1 % the fit's own synthetic drive test allows, tests/test_identify.py: the
+    minimum sits 0.5-1.5 % off the truth in the drive and the pivot friction whether the
+    fit starts there or not), each sigma under 10 % of the value.  Free: what pulses and
+    swings determine (the equivalent length, the pivot's dry friction, the drive's three
+    ratios); the sensors' latency is 0 in both (the virtual rig reads the present state)."""
+    from pendulum_twin.identify import fit as F
+    from pendulum_twin.identify.experiment import prepare
+    from pendulum_twin.rig.link import StreamRecorder
+    from pendulum_twin.rig.recording import load_recording
+    from pendulum_twin.rig.shadow import ShadowTwin
+    base = RIG.replace({"sensors.accel_delay": 0.0})
+    free = (F.EQ_LENGTH, "pendulum.dry", "motor.k", "cart.mass", "cart.dry")
+    factors = (1.03, 1.3, 0.92, 1.1, 1.15)
+    true = F.apply_values(base, free, [f * F.get_value(base, n) for n, f in zip(free, factors)])
+    path = tmp_path / "live_round_trip.csv"
+    keys = [(1.0, "a"), (3.0, ";"), (5.0, "d"), (6.0, "k"), (7.0, "s"), (8.5, "l")]
+    model = RigModel(true, seed=7)
+    run_session(model, ShadowTwin(base), keys, 13.6, recorder=StreamRecorder(path))
+    rec = load_recording(path)
+    assert [p.ms for p in rec.pulses] == [ms for _, ms in model.pulses] == [KEY_PULSES[k] for _, k in keys]
+    # on the virtual rig's clock of whole milliseconds: the default 2 ms grid would round
+    # every other sample time (and pulse edge) by 1 ms, a bias of ~1 % in the drive
+    res = F.fit([rec], free=free, base=base, progress=False, experiments=[prepare(rec, base, dt=1e-3)])
+    assert res.success, res.message
+    for name, v, sd in zip(res.free, res.values, res.sd):
+        truth, start = F.get_value(true, name), F.get_value(base, name)
+        assert 0 < sd < 0.1 * abs(truth), f"{name}: sd {sd} of {truth}"
+        assert abs(v - truth) <= 3 * sd + 0.01 * abs(truth), f"{name}: fitted {v} +/- {sd}, true {truth}"
+        assert abs(start - truth) > 3 * sd + 0.01 * abs(truth)  # the start was off: the fit moved it
+
+
 @pytest.mark.parametrize("argv, message", [
     (["virtual-rig", "--glitch-rate", "2"], "glitch_rate (--glitch-rate) 2.0: expected a probability in [0, 1]"),
     (["virtual-rig", "--speed", "0"], "--speed 0.0: expected a positive factor"),

@@ -19,7 +19,7 @@ What is identifiable (MODEL.md): motion fixes the pendulum's equivalent length
 J_p / (m l) and each pivot friction term per m l, not m or l themselves; the cart's
 response fixes the drive per effective mass.  :data:`FIXED_NOTE` lists what the fit keeps
 fixed and why; the fit reports the rest with 1-sigma uncertainties from the Jacobian
-(scaled by the residual variance), and the singular values of the scaled Jacobian say
+(Newey-West: scaled by the residuals' variance and serial correlation), and the singular values of the scaled Jacobian say
 which combinations the data determine.
 """
 
@@ -365,6 +365,10 @@ def score_experiment(e: Experiment, theta_pred, enc_pred, local=None) -> Recordi
 
 #: Sensor latencies tried [s] (the reading is a few ms older than its time stamp: it shows
 #: in the first sample after a pulse, which still sees the drive's acceleration).
+#: Lags of the uncertainty's serial correlation [samples]: 2 s (two small swings; a rest
+#: between pulses).
+HAC_LAGS = 80
+
 DELAY_SCAN = (0.0, 0.002, 0.004, 0.006, 0.008, 0.010)
 
 
@@ -410,6 +414,36 @@ def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
     if not weak.size:
         lines.append("every free parameter is determined by the data (no singular value below 1e-3 of the largest)")
     return lines
+
+
+def _series_sizes(problem: "Problem") -> list[int]:
+    """Lengths of the residual vector's time series, in order (per experiment: the valid
+    angles, then the encoder)."""
+    out = []
+    for e in problem.exps:
+        out += [int(np.count_nonzero(np.isfinite(e.theta_meas))), len(e.enc_meas)]
+    return out
+
+
+def _hac_covariance(J: np.ndarray, r: np.ndarray, sizes, lags: int) -> np.ndarray:
+    """Covariance (n_vars, n_vars) of the least-squares estimate with serially correlated
+    residuals: Newey-West, ``(J'J)^-1 B (J'J)^-1`` with B the scores' ``J_t r_t`` covariance
+    summed over lags up to ``lags`` samples (Bartlett weights) within each series of
+    ``sizes`` (rows of J (n, n_vars) and r (n,) in order).  With independent residuals it
+    is the usual ``(J'J)^-1 r'r / dof``.  Why: the encoder's quantisation error and the
+    model's misfit persist for many samples (a cart at rest reads one count for seconds)."""
+    A = np.linalg.pinv(J.T @ J)
+    G = J * r[:, None]  # per-row scores
+    B = G.T @ G
+    start = 0
+    for n in sizes:
+        g = G[start:start + n]
+        for lag in range(1, min(lags, n - 1) + 1):
+            c = g[lag:].T @ g[:-lag]
+            B += (1.0 - lag / (lags + 1.0)) * (c + c.T)
+        start += n
+    dof = max(len(r) - J.shape[1], 1)
+    return A @ B @ A * (len(r) / dof)
 
 
 def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
@@ -495,13 +529,13 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
         params = problem.params_of(g)
     except ParameterError as exc:
         params, ok, message = base, False, f"fitted values are not physical: {exc}"
-    # uncertainties: Gauss-Newton covariance scaled by the residual variance
+    # uncertainties: the Gauss-Newton covariance with the residuals' serial correlation
+    # (the residual variance alone assumes every sample independent: the sd came out up
+    # to 10 x too small on a simulated recording, the truth 3-5 of them away)
     J = sol.jac
     r = sol.fun
-    dof = max(len(r) - len(sol.x), 1)
-    s2 = float(r @ r) / dof
     try:
-        cov = np.linalg.pinv(J.T @ J) * s2
+        cov = _hac_covariance(J, r, _series_sizes(problem), HAC_LAGS)
         sd_z = np.sqrt(np.clip(np.diag(cov), 0, None))
         dg = np.sqrt(np.clip(np.diag(cov)[:len(free)], 1e-300, None))
         corr = cov[:len(free), :len(free)] / np.outer(dg, dg)
