@@ -126,3 +126,26 @@ class Renderer:
             pg.display.quit()
             self.window = None
         self.surfaces = None
+
+
+class RenderMixin:
+    """``render()`` and the window's closing, shared by the single and the vector
+    environments.  The class supplies ``render_mode``, ``_show()`` (draw into the window)
+    and ``_frames()`` (the rgb_array result: one frame, or a tuple of them)."""
+
+    _renderer: Renderer | None = None
+
+    def render(self):
+        if self.render_mode is None:
+            from gymnasium import logger
+            logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self.render_mode == "human":
+            self._show()
+            return None
+        return self._frames()
+
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

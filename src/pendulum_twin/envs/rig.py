@@ -18,7 +18,7 @@ from ..physics import engine
 from ..physics.params import P_L, P_XMAX, Params
 from . import _kernels as K
 from .config import EnvConfig, build
-from .render import Renderer
+from .render import RenderMixin, Renderer
 
 _COMMON_DOC = """
     Parameters
@@ -74,7 +74,7 @@ _COMMON_DOC = """
 """
 
 
-class _TwinEnv(gym.Env):
+class _TwinEnv(RenderMixin, gym.Env):
     """Shared machinery of the two single environments."""
 
     kind = ""
@@ -140,19 +140,11 @@ class _TwinEnv(gym.Env):
                                   "a smaller dt or physical parameters usually cure it")
         raise ParameterError(f"action is not a finite number (nan would mean 'coast' to the motor)")
 
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        if self.render_mode == "human":
-            self._show()
-            return None
+    def _frames(self):
         return self._renderer_().frames([self._s], [self._caption()])[0]
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._close_renderer()
 
     # --- extras --------------------------------------------------------------------------
     @property

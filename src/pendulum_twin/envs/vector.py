@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -23,7 +22,7 @@ from ..physics import engine
 from ..physics.params import P_L, P_XMAX, PARAM_NAMES, Params
 from . import _kernels as K
 from .config import EnvConfig, build
-from .render import Renderer
+from .render import RenderMixin, Renderer
 
 
 @K._jit
@@ -32,7 +31,7 @@ def _keys_of_seeds(seeds, out):
         out[n] = K.key_of_seed(seeds[n])
 
 
-class _TwinVectorEnv(VectorEnv):
+class _TwinVectorEnv(RenderMixin, VectorEnv):
     kind = ""
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 40,
                                 "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -143,19 +142,11 @@ class _TwinVectorEnv(VectorEnv):
                                   f"t = {self._TT[bad, K.TT_T]:.6g} s (state {self._S[bad]})")
         raise ParameterError(f"action of environment {bad} is nan (nan would mean 'coast' to the motor)")
 
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        if self.render_mode == "human":
-            self._show()
-            return None
+    def _frames(self):
         return tuple(self._renderer_().frames(self._S[: self.render_envs], self._captions()))
 
     def close_extras(self, **kwargs):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._close_renderer()
 
     # --- extras --------------------------------------------------------------------------
     @property
