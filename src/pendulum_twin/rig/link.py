@@ -132,14 +132,20 @@ class SerialLink:
         if self._ser is None:
             self._reconnect("port not open")
         serial = self._serial_mod
+        data = b""
         try:
             data = self._ser.read(max(1, self._ser.in_waiting))
             if data and self._ser.in_waiting:
                 data += self._ser.read(self._ser.in_waiting)
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-            # TypeError/AttributeError: pyserial racing a closed fd inside read()
+            # TypeError/AttributeError: pyserial racing a closed fd inside read().
+            # The lines completed by what the first read got arrived whole: keep them.
+            t = self.now()
+            lines = self._splitter.feed(data) if data else []
+            self.bytes_in += len(data)
+            self.lines_in += len(lines)
             self._lost(_reason(exc))
-            return []
+            return [(t, line) for line in lines]
         t = self.now()
         if data:
             self.bytes_in += len(data)
