@@ -87,10 +87,12 @@ def add_arguments(parser) -> None:
     p.add_argument("--max-pulse", type=float, default=0.025, metavar="S", help="longest pulse (default 0.025)")
     p.add_argument("--latency", type=float, default=0.0, metavar="S",
                    help="delay from sample to pulse, e.g. the PC link (default 0)")
-    p.add_argument("--sensing", choices=("true", "ideal", "accelerometer"), default="true",
+    # the choices of control.pulse_feedback.SENSING (not imported: the CLI starts without scipy)
+    p.add_argument("--sensing", choices=("true", "ideal", "accelerometer", "estimator"), default="true",
                    help="true state; ideal: encoder counts + true angle with the accelerometer's noise, "
                         "differenced velocities; accelerometer: the angle as atan2 of the modelled "
-                        "accelerometer counts (default true)")
+                        "accelerometer counts; estimator: encoder and accelerometer counts through the "
+                        "calibration's EKF (default true)")
     p.add_argument("--robust", type=int, default=0, metavar="N",
                    help="also run on N parameter sets sampled around the preset (default 0)")
     p.add_argument("--spread", type=float, default=0.03, help="(default 0.03)")

@@ -8,6 +8,10 @@ supply for N ms (any N), then brakes; it blocks while it drives, so no sample is
   quantised position, the accelerometer angle with noise, velocities by differencing the
   previous sample), and chooses a signed pulse length from a discrete-time LQR designed
   for the sampling period (average voltage over the frame as input);
+* with ``sensing="estimator"`` the encoder and accelerometer counts go to the
+  calibration's extended Kalman filter (:class:`~pendulum_twin.estimate.kalman.OnlineEKF`,
+  with its dry-friction stick/slip handling), predicted through the exact commands the
+  loop applied (pulse, then brake), and the pulse law acts on its estimate;
 * after ``latency`` [s] (the link delay; 0 for a controller on the ESP32) it drives for
   the pulse, then brakes;
 * the next sample is at ``max(t_s + sample_period, end of the pulse)``.
@@ -26,6 +30,7 @@ import numpy as np
 from scipy import linalg
 
 from ..errors import ParameterError
+from ..estimate.kalman import OnlineEKF
 from ..physics.dynamics import derivatives, linearize
 from ..physics.sensors import accelerometer_counts, angle_from_counts
 from ..physics.engine import S_TH, S_X
@@ -35,7 +40,10 @@ from .search import wrap
 
 
 #: What a :class:`PulseBalance` controller may see (see its ``sensing``).
-SENSING = ("true", "ideal", "accelerometer")
+SENSING = ("true", "ideal", "accelerometer", "estimator")
+
+#: Step [s] of the estimator's prediction: pulses are whole milliseconds.
+EKF_STEP = 1e-3
 
 
 def discretize(A: np.ndarray, B: np.ndarray, T: float):
@@ -82,6 +90,9 @@ class PulseBalance:
         ``"ideal"`` but the angle is atan2 of the accelerometer counts from the measurement
         model (noise, 12 bits, and the bias of the cart's and rod's accelerations: near
         the centre of percussion the tangential axis hardly sees the angle at all).
+        ``"estimator"``: the same encoder and accelerometer counts, fed to an
+        :class:`~pendulum_twin.estimate.kalman.OnlineEKF` on ``params`` predicted through
+        the commands applied; the state is its estimate (needs ``motor.inductance = 0``).
     seed : noise seed (sensing other than "true").
     scales : LQR Bryson scales (see :data:`~pendulum_twin.control.lqr.DEFAULT_SCALES`).
     compensate : predict the state over the latency with the linear model (braking).
@@ -120,23 +131,49 @@ class PulseBalance:
         self._next_sample = 0.0
         self._pulse = (-math.inf, -math.inf, 0.0)  # start, end, sign of the last pulse
         self._last: tuple[float, float, float] | None = None  # t, x, theta measured
+        self.ekf = OnlineEKF(params, pick_cart_mode=True) if sensing == "estimator" else None
+
+    def _accelerometer_angle(self, state: np.ndarray) -> float:
+        """The angle [rad, model convention] as atan2 of the accelerometer's tangential and
+        axial counts (measurement model: noise, 12 bits, and the bias of the cart's and
+        rod's accelerations), the axes' offsets known; the bridge brakes at a sample."""
+        d = derivatives(state, 0.0, self.params)
+        ax, az = accelerometer_counts(state[S_TH], state[3], d[3], d[1], self.params, self.rng)
+        return float(angle_from_counts(ax, az, self.params))
+
+    def _estimate(self, t: float, x: float, state: np.ndarray) -> np.ndarray:
+        """The EKF's [x, x_dot, theta - pi, theta_dot] after predicting from the last sample
+        through the commands this loop applied (its pulse, then brake) and correcting with
+        the encoder position x [m] and the accelerometer angle at t."""
+        z_th = self._accelerometer_angle(state)
+        ekf = self.ekf
+        if self._last is None:
+            ekf.start([x, 0.0, z_th, 0.0])
+        else:
+            t0 = self._last[0]
+            n = int(round((t - t0) / EKF_STEP))
+            grid = t0 + EKF_STEP * np.arange(n)
+            start, end, sign = self._pulse
+            u = np.where((grid >= start - 1e-9) & (grid < end - 1e-9), sign * math.inf, 0.0)
+            ekf.predict(u, EKF_STEP)
+        ekf.update(x, z_th, 0.0)
+        self._last = (t, x, z_th)
+        e = ekf.x
+        return np.array([e[0], e[1], float(wrap(e[2] - math.pi)), e[3]])
 
     def _measure(self, t: float, state: np.ndarray) -> np.ndarray:
         x, th = float(state[S_X]), float(wrap(state[S_TH] - math.pi))
         if self.sensing == "true":
             return np.array([x, state[1], th, state[3]])
         x = round(x / self.count) * self.count
+        if self.ekf is not None:
+            return self._estimate(t, x, state)
         sp = self.params.sensors
         if self.sensing == "ideal":
             # a perfect angle sensor with the accelerometer's noise level (counts -> rad)
             th += sp.accel_noise / sp.accel_counts_per_g * self.rng.standard_normal()
         else:
-            # what the rig gets: atan2 of the accelerometer's tangential and axial counts
-            # (measurement model: noise, 12 bits, and the bias of the cart's and rod's
-            # accelerations), the axes' offsets known
-            d = derivatives(state, 0.0, self.params)  # braking at the sample, as the firmware
-            ax, az = accelerometer_counts(state[S_TH], state[3], d[3], d[1], self.params, self.rng)
-            th = float(wrap(angle_from_counts(ax, az, self.params) - math.pi))
+            th = float(wrap(self._accelerometer_angle(state) - math.pi))
         if self._last is None:
             xd = thd = 0.0
         else:

@@ -103,9 +103,15 @@ def ekf_predict(x, P, p, u, g0, g1, dt, q_xd, q_thd, eps):
     xn = _propagate(x, p, u, g0, g1, dt)
     F = np.zeros((4, 4))
     for j in range(4):
+        # a velocity within its step of 0 (a body stuck by dry friction, or about to be) is
+        # perturbed towards where it goes: a step across 0 switches the friction's sign for
+        # the whole first engine step, a jump that the difference would take for a slope
+        e = eps[j]
+        if j % 2 == 1 and abs(x[j]) < e and xn[j] < x[j]:
+            e = -e
         xp = x.copy()
-        xp[j] += eps[j]
-        F[:, j] = (_propagate(xp, p, u, g0, g1, dt) - xn) / eps[j]
+        xp[j] += e
+        F[:, j] = (_propagate(xp, p, u, g0, g1, dt) - xn) / e
     # white acceleration noise on each velocity over h
     Q = np.zeros((4, 4))
     Q[0, 0], Q[0, 1], Q[1, 0], Q[1, 1] = q_xd * h ** 3 / 3, q_xd * h ** 2 / 2, q_xd * h ** 2 / 2, q_xd * h
@@ -123,16 +129,31 @@ def ekf_update(x, P, z_x, z_th, r_x, r_th, uk, p, sa, delay, hold, eps):
     sa, latency delay [s], dry-friction hold [s]); a NaN measurement, or a reading
     with a clipped axis, is skipped.  H by finite differences (steps eps).
     """
+    x, P = encoder_update(x, P, z_x, r_x)
+    sx, sth = _reading_modes(x, uk, p, hold)
+    return reading_update(x, P, z_th, r_th, uk, p, sa, delay, sx, sth, eps)
+
+
+@nb.njit(cache=True)
+def encoder_update(x, P, z_x, r_x):
+    """Scalar update (x (4,), P (4, 4)) with the encoder position z_x [m] (variance r_x
+    [m^2]; NaN: skipped)."""
     if np.isfinite(z_x):
         y = z_x - x[0]
         S = P[0, 0] + r_x
         K = P[:, 0] / S
         x = x + K * y
         P = P - np.outer(K, P[0, :])
+    return x, P
+
+
+@nb.njit(cache=True)
+def reading_update(x, P, z_th, r_th, uk, p, sa, delay, sx, sth, eps):
+    """Scalar update (x (4,), P (4, 4)) with the accelerometer's angle z_th [rad] for the
+    dry-friction modes sx, sth of the reading (see :func:`ekf_update`)."""
     if np.isfinite(z_th):
         # the reading's own model (it sees the cart's and the rod's accelerations);
         # a saturated axis carries no angle: skip it
-        sx, sth = _reading_modes(x, uk, p, hold)
         h0, sat = _reading(x, uk, p, sa, delay, sx, sth)
         if not sat:
             H = np.zeros(4)
@@ -150,6 +171,26 @@ def ekf_update(x, P, z_x, z_th, r_x, r_th, uk, p, sa, delay, hold, eps):
             x = x + K * y
             P = P - np.outer(K, PH)
     return x, 0.5 * (P + P.T)
+
+
+@nb.njit(cache=True)
+def likeliest_cart_mode(x, z_th, uk, p, sa, delay, hold):
+    """Dry-friction modes (sx, sth) of the reading z_th [rad] at state x: the cart's mode
+    is whichever of stuck (0) and sliding with the estimate's velocity (its sign; either
+    sign for a cart slower than its friction stops within ``hold`` [s]) gives the reading
+    closer to z_th.  Sliding tilts the reading by F_c / M_eq (up to 0.8 g on ``rig``):
+    the reading itself tells stick from slip better than a velocity estimate near 0."""
+    sx, sth = _reading_modes(x, uk, p, hold)
+    slow = abs(x[1]) < abs(engine.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0]) * hold
+    best, best_err = sx, np.inf
+    for cand in (0, 1, -1):
+        if not slow and cand != 0 and (cand > 0) != (x[1] > 0):
+            continue
+        h, sat = _reading(x, uk, p, sa, delay, cand, sth)
+        err = abs((z_th - h + np.pi) % (2 * np.pi) - np.pi)
+        if not sat and err < best_err:
+            best, best_err = cand, err
+    return best, sth
 
 
 @nb.njit(cache=True)
@@ -197,13 +238,18 @@ class OnlineEKF:
     params : the twin's parameters (``motor.inductance`` must be 0: the filter's state
         has no current).
     sigma_theta, accel_noise_cart, accel_noise_rod : as :func:`process_data`.
+    hold : dry-friction hold [s] of the reading's model (:func:`ekf_update`; default half
+        the rig's sampling period, for a recording's uncertain sample times).
+    pick_cart_mode : take the cart's stick/slip mode at a reading from the reading
+        itself (:func:`likeliest_cart_mode`) rather than from the hold rule.
 
     Attributes: ``x`` (4,) the estimate ``[x, x_dot, theta, theta_dot]`` [m, m/s, rad,
     rad/s] and ``P`` (4, 4) its covariance, None before :meth:`start`.
     """
 
     def __init__(self, params: Params, sigma_theta: float = SIGMA_THETA,
-                 accel_noise_cart: float = ACCEL_NOISE_CART, accel_noise_rod: float = ACCEL_NOISE_ROD):
+                 accel_noise_cart: float = ACCEL_NOISE_CART, accel_noise_rod: float = ACCEL_NOISE_ROD,
+                 hold: float = 0.5 * SAMPLE_PERIOD, pick_cart_mode: bool = False):
         if params.motor.inductance != 0.0:
             raise ParameterError(f"motor.inductance = {params.motor.inductance} H: the estimator needs the "
                                  "reduced motor model (motor.inductance = 0), as the rig's fit")
@@ -213,6 +259,7 @@ class OnlineEKF:
         self._r_x = params.sensors.encoder_metres_per_count ** 2 / 12.0
         self._r_th = sigma_theta ** 2
         self._q = (accel_noise_cart ** 2, accel_noise_rod ** 2)
+        self.hold, self.pick_cart_mode = hold, pick_cart_mode
         self.x: np.ndarray | None = None
         self.P: np.ndarray | None = None
 
@@ -231,8 +278,15 @@ class OnlineEKF:
     def update(self, z_x: float, z_th: float, u: float = 0.0) -> None:
         """Correct with the encoder position z_x [m] and the accelerometer angle z_th [rad]
         (NaN: not measured, e.g. an I2C garbage row); u [V] the command at the sample."""
-        self.x, self.P = ekf_update(self.x, self.P, z_x, z_th, self._r_x, self._r_th, u, self._p, self._sa,
-                                    self.params.sensors.accel_delay, 0.5 * SAMPLE_PERIOD, FD_EPS)
+        delay = self.params.sensors.accel_delay
+        if not self.pick_cart_mode:
+            self.x, self.P = ekf_update(self.x, self.P, z_x, z_th, self._r_x, self._r_th, u, self._p, self._sa,
+                                        delay, self.hold, FD_EPS)
+            return
+        x, P = encoder_update(self.x, self.P, z_x, self._r_x)
+        sx, sth = likeliest_cart_mode(x, z_th, u, self._p, self._sa, delay, self.hold) if np.isfinite(z_th) \
+            else (0, 0)
+        self.x, self.P = reading_update(x, P, z_th, self._r_th, u, self._p, self._sa, delay, sx, sth, FD_EPS)
 
     @property
     def sd(self) -> np.ndarray:
