@@ -175,7 +175,7 @@ def _pulse_balance(params, spread: float) -> dict:
     from pendulum_twin.sim.rollout import simulate
     x0 = [0.0, 0.0, math.pi + 0.05, 0.0]
     row = {}
-    for sensing in ("true", "ideal", "accelerometer"):
+    for sensing in ("true", "ideal", "accelerometer", "estimator"):
         wins = []
         for i, plant in enumerate([params] + S.sample_params(params, 100, spread, seed=30_000)):
             try:

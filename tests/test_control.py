@@ -235,6 +235,33 @@ def test_pulse_balance_holds_with_blocked_sampling(rig):
     assert np.all(np.diff(starts) >= np.maximum(lengths[:-1], 0.025) - 1e-9)
 
 
+def test_pulse_balance_with_the_estimator_holds_where_the_raw_accelerometer_falls(rig):
+    # the raw atan2 of the counts carries the cart's dry-friction deceleration (up to 0.8 g
+    # on rig): the loop falls; the EKF on the same counts, predicted through the pulses
+    # the loop applied, keeps it up
+    x0 = [0.0, 0.0, math.pi + 0.05, 0.0]
+    runs = {}
+    for sensing in ("accelerometer", "estimator"):
+        ctrl = PulseBalance(rig, sensing=sensing, seed=0)
+        runs[sensing] = ctrl, simulate(rig, x0, ctrl, duration=10.0, control_dt=1e-3)
+    assert not balanced(runs["accelerometer"][1], rig)
+    ctrl, tr = runs["estimator"]
+    assert balanced(tr, rig) and track_clearance(tr.states, rig) > 0.05
+    # the estimate it acted on is the state's: the EKF's final angle within 0.05 rad
+    assert abs(S.wrap(ctrl.ekf.x[2] - tr.theta[-1])) < 0.05
+
+
+def test_ekf_prediction_from_a_stuck_cart_keeps_a_bounded_covariance(rig):
+    # the cart stuck (x_dot exactly 0), the rod moving; a velocity step across 0 flips the
+    # dry friction for a whole engine step, which a finite difference would read as a
+    # slope of ~1/eps: the predicted spread must stay of the order of the pulse's effect
+    from pendulum_twin.estimate.kalman import OnlineEKF
+    ekf = OnlineEKF(rig)
+    ekf.start([0.0, 0.0, math.pi + 0.05, 0.01])
+    ekf.predict(np.r_[np.full(13, -np.inf), np.zeros(12)], 1e-3)
+    assert ekf.sd[1] < 0.5 and ekf.sd[3] < 2.0
+
+
 def test_pulse_balance_without_feedback_falls(rig):
     ctrl = PulseBalance(rig, max_pulse=1e-9)  # every pulse rounds to 0 ms: no control at all
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.05, 0.0], ctrl, duration=4.0, control_dt=1e-3)
