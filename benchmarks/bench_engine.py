@@ -71,7 +71,7 @@ def numpy_rk4(p, s, u, steps, dt, full=False):
     return y.T
 
 
-def best_of(fn, repeat=3):
+def best_of(fn, repeat=5):
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -128,8 +128,8 @@ def main() -> None:
 
     # (c) the numpy baseline on the same batch (fewer steps: it is slow), and agreement
     np_steps = max(50, args.steps // 10)
-    t_np = best_of(lambda: numpy_rk4(p, s0, u[:, 0], np_steps, dt), 2)
-    t_np_full = best_of(lambda: numpy_rk4(p, s0, u[:, 0], np_steps, dt, full=True), 2)
+    t_np = best_of(lambda: numpy_rk4(p, s0, u[:, 0], np_steps, dt))
+    t_np_full = best_of(lambda: numpy_rk4(p, s0, u[:, 0], np_steps, dt, full=True))
     smooth = p.copy()  # agreement is checked where both do the same: no dry friction, no stops
     smooth[:, [P_FC, P_TAUC]] = 0.0
     smooth[:, P_XMAX] = 1e3
@@ -154,7 +154,7 @@ def main() -> None:
     # best, at a small batch (a search's population) the compiled engine is far ahead
     k = 64
     t_small = best_of(lambda: engine.advance_batch(p[:k], s0[:k].copy(), u[:k], args.steps, dt, engine.RK4))
-    t_small_np = best_of(lambda: numpy_rk4(p[:k], s0[:k], u[:k, 0], np_steps, dt, full=True), 2)
+    t_small_np = best_of(lambda: numpy_rk4(p[:k], s0[:k], u[:k, 0], np_steps, dt, full=True))
     print(f"{'batch of 64: engine / numpy with stops':44s} {k * args.steps / t_small / 1e6:11.2f} / "
           f"{k * np_steps / t_small_np / 1e6:.2f} M RK4 steps/s "
           f"({(k * args.steps / t_small) / (k * np_steps / t_small_np):.0f} x)")
