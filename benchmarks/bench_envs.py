@@ -122,6 +122,7 @@ def main(argv=None) -> int:
     # --- vector environments --------------------------------------------------------
     n = args.num_envs
     vector_cases = [("CartPole-v1", {}), ("pendulum_twin/RigPulses-v0", {}),
+                    ("pendulum_twin/RigPulses-v0", {"dt": 12.5e-3}),
                     ("pendulum_twin/Voltage-v0", {}), ("pendulum_twin/Voltage-v0", {"dt": 5e-3})]
     envs, vactions = [], []
     for env_id, kw in vector_cases:
@@ -176,7 +177,7 @@ def accuracy() -> None:
     x0 = [0, 0, 0.3, 0, 0]
     ref = rollout.simulate(p, x0, sched, t, dt=1e-4)
     print(f"\nAccuracy against dt = 0.1 ms (max |error| of x [m], theta [rad], theta_dot [rad/s])")
-    for dt in (1e-3, 2.5e-3, 5e-3, 25e-3):
+    for dt in (1e-3, 2.5e-3, 5e-3, 12.5e-3, 25e-3):
         tr = rollout.simulate(p, x0, sched, t, dt=dt)
         e = np.abs(tr.states[:, :4] - ref.states[:: round(dt / 1e-4), :4]).max(axis=0)
         print(f"  RigPulses, {len(pulses)} random actions ({t:.1f} s, end-stop hits: "

@@ -158,6 +158,23 @@ def test_convergence_order(base, method, order):
     assert slope == pytest.approx(order, abs=0.3), (errs, slope)
 
 
+def test_rk4_keeps_fourth_order_through_dry_friction_stops(base):
+    """A sliding cart comes to rest under dry friction and stays stuck, while the rod,
+    with dry friction at its pivot, reverses three times: each stop is located inside its
+    step (linear guess + Newton), so the error at the end still falls as dt^4 (a
+    linearly located stop alone gives an O(dt^2) error per event)."""
+    p = base.replace({"drive.pulley_radius": 0.01, "cart.dry": 2.0, "pendulum.dry": 0.004,
+                      "pendulum.drag": 0.0, "track.half_length": 10.0})
+    x0 = [0, 0.6, 1.0, 0, 0]
+    ref = simulate(p, x0, None, duration=1.5, dt=1e-4, idle="coast")
+    assert np.sum(np.diff(np.sign(ref.theta_dot)) != 0) >= 3 and ref.x_dot[-1] == 0.0
+    dts = [0.01, 0.005, 0.0025, 0.00125]
+    errs = [np.max(np.abs(simulate(p, x0, None, duration=1.5, dt=dt, idle="coast").states[-1, :4]
+                          - ref.states[-1, :4])) for dt in dts]
+    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
+    assert slope > 3.5, (errs, slope)
+
+
 def test_batched_equals_looped_bit_for_bit(base):
     rng = np.random.default_rng(0)
     n = 16

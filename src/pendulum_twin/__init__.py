@@ -1,5 +1,9 @@
 """pendulum-twin: a digital twin of the Lab-1 cart-pendulum rig (see README.md)."""
 
+from ._numba_cache import configure as _configure_numba_cache
+
+_configure_numba_cache()  # before any compiled module is imported
+
 from .errors import ParameterError, RecordingError, ScheduleError, SimulationError
 from .physics.params import Params, load_params, preset
 from .physics.dynamics import energy, linearize, momentum

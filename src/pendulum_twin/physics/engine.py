@@ -23,10 +23,11 @@ instants):
   acceleration is zero and the friction force is whatever holds it).  At the start of a
   step a stuck body breaks away when the force needed to hold it exceeds the dry limit,
   in the direction of that force.  When a sliding body's velocity changes sign inside a
-  step, the step is redone in two parts: up to the instant of zero velocity (located by
-  linear interpolation of the velocity), where a plastic impulse on that body brings it
-  exactly to rest, then the rest of the step in the new modes.  The switching instant
-  is thus located to second order in dt, and no energy is created there.  With a dry
+  step, the step is redone in two parts: up to the instant of zero velocity (linear
+  interpolation of the velocity, then two Newton iterations on the sub-step length for
+  RK4: :func:`_locate_stop`), where a plastic impulse on that body brings it exactly to
+  rest, then the rest of the step in the new modes.  The switching instant is thus
+  located to well inside RK4's own order, and no energy is created there.  With a dry
   coefficient of 0 none of this happens.
 * End stops: after a step that takes the cart past +/- x_max the cart is put on the stop
   and an impact impulse on the cart reverses its velocity (restitution e); the pendulum's
@@ -51,6 +52,9 @@ S_X, S_XD, S_TH, S_THD, S_I = range(N_STATE)
 
 METHODS = {"euler": 0, "rk4": 1}
 EULER, RK4 = 0, 1
+#: Stops (a sliding body reaching zero velocity) located inside one step; more are
+#: resolved at the step's end (only a body chattering at rest gets there).
+MAX_STOPS_PER_STEP = 3
 
 _jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
@@ -237,6 +241,32 @@ def _crossing_fraction(v0, v1, s, dry):
 
 
 @_jit
+def _locate_stop(x, xd, th, thd, i, u, c, dt, method, sx, sth, cart, frac):
+    """Refine the fraction of the step at which the stopping body's velocity is zero.
+
+    ``frac`` comes from linear interpolation of the velocity over the step, O(dt) off as a
+    fraction (the velocity is not linear in time), which would leave an O(dt^2) state
+    error at every stop.  Newton's method on the sub-step length (the body's velocity
+    after integrating frac*dt, its acceleration there from the same mode's vector field)
+    squares that error at each iteration, so two keep the stop instant well inside RK4's
+    own O(dt^4).  Euler's velocity is linear in the sub-step: the linear fraction is exact.
+    """
+    if method == EULER:
+        return frac
+    for _ in range(2):
+        nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, frac * dt, method, sx, sth)
+        _, xdd, _, thdd, _ = _deriv_c(nx, nxd, nth, nthd, ni, u, c, sx, sth)
+        v, a = (nxd, xdd) if cart else (nthd, thdd)
+        if a == 0.0:
+            break
+        new = frac - v / (a * dt)
+        if not 0.0 <= new <= 1.0:
+            break
+        frac = new
+    return frac
+
+
+@_jit
 def _stop_body(xd, th, thd, c, cart):
     """Bring one body exactly to rest with a plastic impulse on its own coordinate.
 
@@ -262,23 +292,28 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
     if math.isnan(u) and c[C_IND] > 0.0:
         i = 0.0
     sx, sth = _modes_c(xd, th, thd, _current_c(xd, i, u, c), c)
-    nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth)
-    # a sliding body whose velocity changed sign came to rest inside the step: integrate
-    # up to the (linearly located) instant, stop it, then finish the step in the new modes
-    fx = _crossing_fraction(xd, nxd, sx, c[C_FC])
-    fth = _crossing_fraction(thd, nthd, sth, c[C_TAUC])
-    if fx <= 1.0 or fth <= 1.0:
+    # A sliding body whose velocity changes sign inside the step comes to rest there:
+    # integrate up to that instant, stop it, choose the modes again and go on with the
+    # rest of the step; both bodies can stop (or one stop and reverse) in one step.
+    h = dt
+    for split in range(MAX_STOPS_PER_STEP + 1):
+        nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, h, method, sx, sth)
+        fx = _crossing_fraction(xd, nxd, sx, c[C_FC])
+        fth = _crossing_fraction(thd, nthd, sth, c[C_TAUC])
+        if fx > 1.0 and fth > 1.0:
+            break
+        if split == MAX_STOPS_PER_STEP:  # more stops than that: resolved at the step's end
+            if fx <= 1.0:
+                nxd, nthd = _stop_body(nxd, nth, nthd, c, True)
+            if fth <= 1.0:
+                nxd, nthd = _stop_body(nxd, nth, nthd, c, False)
+            break
         cart = fx <= fth
-        frac = fx if cart else fth
-        nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, frac * dt, method, sx, sth)
-        nxd, nthd = _stop_body(nxd, nth, nthd, c, cart)
-        sx, sth = _modes_c(nxd, nth, nthd, _current_c(nxd, ni, u, c), c)
-        nx, nxd, nth, nthd, ni = _integrate(nx, nxd, nth, nthd, ni, u, c, (1.0 - frac) * dt, method, sx, sth)
-        # a second stop in the remainder is resolved to the step's end
-        if _crossing_fraction(0.0, nxd, sx, c[C_FC]) <= 1.0 and sx != 0:
-            nxd, nthd = _stop_body(nxd, nth, nthd, c, True)
-        if _crossing_fraction(0.0, nthd, sth, c[C_TAUC]) <= 1.0 and sth != 0:
-            nxd, nthd = _stop_body(nxd, nth, nthd, c, False)
+        frac = _locate_stop(x, xd, th, thd, i, u, c, h, method, sx, sth, cart, fx if cart else fth)
+        x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
+        xd, thd = _stop_body(xd, th, thd, c, cart)
+        h *= 1.0 - frac
+        sx, sth = _modes_c(xd, th, thd, _current_c(xd, i, u, c), c)
     # end stops: put the cart on the stop, impact impulse on the cart
     xmax = c[C_XMAX]
     if nx > xmax or nx < -xmax:

@@ -1,0 +1,49 @@
+"""Where numba caches the compiled core: a folder keyed by a hash of this package's source.
+
+numba's own cache (``cache=True``, in ``__pycache__``) is invalidated only by a change of
+the file that defines the cached function, not of the files it calls into: after an edit
+or a ``git pull`` that changes ``physics/engine.py`` alone, the environments', the
+estimator's and the fitter's kernels (other files, with the engine inlined) would load
+stale machine code and silently run the old equations (numba issue #1833).  Keying the
+cache folder by the whole package's source makes any change start a fresh cache.
+
+``NUMBA_CACHE_DIR``, if the user sets it, wins (numba reads it itself).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent
+
+
+def source_key() -> str:
+    """A short hash of every .py file of the package (paths and contents)."""
+    h = hashlib.sha1()
+    for f in sorted(PACKAGE.rglob("*.py")):
+        h.update(str(f.relative_to(PACKAGE)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def configure() -> None:
+    """Point numba's cache at ``$XDG_CACHE_HOME/pendulum-twin/numba-<key>`` (before any
+    cached function of the package is defined); stale siblings are removed."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    import numba
+
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pendulum-twin"
+    folder = root / f"numba-{source_key()}"
+    try:
+        if not folder.is_dir():
+            folder.mkdir(parents=True)
+            for old in root.glob("numba-*"):
+                if old != folder:
+                    shutil.rmtree(old, ignore_errors=True)
+    except OSError:
+        return  # not writable: numba's default (__pycache__) stays
+    numba.config.CACHE_DIR = str(folder)
