@@ -175,6 +175,25 @@ def test_rk4_keeps_fourth_order_through_dry_friction_stops(base):
     assert slope > 3.5, (errs, slope)
 
 
+def test_rk4_keeps_fourth_order_from_rest_into_an_end_stop():
+    """The rig at rest at 0.3 rad gets a 200 ms left pulse: both bodies break away from
+    rest together (the rod the way the cart's acceleration swings it, not the way gravity
+    alone would), the cart hits the stop 6 cm away (plastic), is held there by the pulse,
+    and leaves it.  Every event is located inside its step, so RK4 stays 4th order
+    (break-away directions chosen without the coupling, or an impact put at the step's
+    end, each gave order 1)."""
+    p = preset("rig").replace({"track.half_length": 0.06, "track.restitution": 0.0})
+    x0 = [0, 0, 0.3, 0, 0]
+    keys = parse_keys("0:a")
+    ref = simulate(p, x0, keys, duration=0.6, dt=1e-4)
+    assert ref.x.min() == -0.06 and ref.theta_dot[1] > 0
+    dts = [0.004, 0.002, 0.001, 0.0005]
+    errs = [np.max(np.abs(simulate(p, x0, keys, duration=0.6, dt=dt).states[-1, :4] - ref.states[-1, :4]))
+            for dt in dts]
+    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
+    assert slope > 3.5, (errs, slope)
+
+
 def test_batched_equals_looped_bit_for_bit(base):
     rng = np.random.default_rng(0)
     n = 16

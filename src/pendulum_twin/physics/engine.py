@@ -23,15 +23,16 @@ instants):
   acceleration is zero and the friction force is whatever holds it).  At the start of a
   step a stuck body breaks away when the force needed to hold it exceeds the dry limit,
   in the direction of that force.  When a sliding body's velocity changes sign inside a
-  step, the step is redone in two parts: up to the instant of zero velocity (linear
-  interpolation of the velocity, then two Newton iterations on the sub-step length for
-  RK4: :func:`_locate_stop`), where a plastic impulse on that body brings it exactly to
-  rest, then the rest of the step in the new modes.  The switching instant is thus
-  located to well inside RK4's own order, and no energy is created there.  With a dry
+  step, the step is split there (linear interpolation of the velocity, then two Newton
+  iterations on the sub-step length for RK4: :func:`_locate`): a plastic impulse on that
+  body brings it exactly to rest, the modes are chosen again, and the rest of the step
+  follows.  The switching instant is thus located well inside RK4's own order, and no
+  energy is created there.  With a dry
   coefficient of 0 none of this happens.
-* End stops: after a step that takes the cart past +/- x_max the cart is put on the stop
-  and an impact impulse on the cart reverses its velocity (restitution e); the pendulum's
-  velocity changes by the impulsive coupling, -(m l cos theta / J_p) * delta x_dot.
+* End stops: a step that takes the cart past +/- x_max is split at the instant it reaches
+  the stop (located as the stops above), where an impact impulse on the cart reverses its
+  velocity (restitution e) and the pendulum's velocity changes by the impulsive coupling,
+  -(m l cos theta / J_p) * delta x_dot; a cart resting on a stop and pushed into it stays.
 * Inductance: the current is a state, di/dt = (v - R i - k x_dot / r) / L.  Explicit
   integrators need dt well below L / R; coasting sets i = 0 at once (flyback diodes).
 """
@@ -52,9 +53,9 @@ S_X, S_XD, S_TH, S_THD, S_I = range(N_STATE)
 
 METHODS = {"euler": 0, "rk4": 1}
 EULER, RK4 = 0, 1
-#: Stops (a sliding body reaching zero velocity) located inside one step; more are
-#: resolved at the step's end (only a body chattering at rest gets there).
-MAX_STOPS_PER_STEP = 3
+#: Events (a sliding body reaching zero velocity, the cart reaching an end stop) located
+#: inside one step; more are resolved at the step's end (only chattering gets there).
+MAX_EVENTS_PER_STEP = 4
 
 _jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
@@ -147,27 +148,39 @@ def _sign(v):
 
 
 @_jit
-def _modes_c(xd, th, thd, i, c):
+def _modes_c(x, xd, th, thd, i, c):
+    """Dry-friction modes (sx, sth) for a step from this state: the sign of a sliding
+    body's velocity, or, for a body at rest, 0 (held) or the way it breaks away.
+
+    A body at rest is held while the force (torque) that holds it, given the other body's
+    acceleration in the same modes, is within its dry limit; otherwise it slides the way
+    that force points, which is then also the sign of its acceleration.  The bodies are
+    coupled (the other's acceleration depends on whether this one moves), so the choice is
+    iterated to a consistent pair.  A cart at rest on an end stop is also held when that
+    force points into the stop (the stop takes it, whatever the dry limit).
+    """
+    wall = 0
+    if xd == 0.0 and abs(x) >= c[C_XMAX]:
+        wall = 1 if x > 0.0 else -1
+    x_rest = xd == 0.0 and (c[C_FC] > 0.0 or wall != 0)
+    th_rest = c[C_TAUC] > 0.0 and thd == 0.0
     sx = 1 if c[C_FC] == 0.0 else _sign(xd)
     sth = 1 if c[C_TAUC] == 0.0 else _sign(thd)
-    for _ in range(3):
-        if sx != 0 and sth != 0:
-            break
+    if not (x_rest or th_rest):
+        return sx, sth
+    a11, a12, a22, b1, b2 = _rhs_c(xd, th, thd, i, c, 0, 0)
+    for _ in range(4):
         xdd, thdd = _accel_c(xd, th, thd, i, c, sx, sth)
-        a11, a12, a22, b1, b2 = _rhs_c(xd, th, thd, i, c, 0, 0)
-        changed = False
-        if sx == 0:
-            need = b1 - a12 * thdd  # force the dry friction must supply to hold the cart
-            if abs(need) > c[C_FC]:
-                sx = _sign(need)
-                changed = True
-        if sth == 0:
+        nx, nth = sx, sth
+        if x_rest:
+            need = b1 - a12 * thdd  # force the dry friction (or a stop) must supply to hold the cart
+            nx = _sign(need) if abs(need) > c[C_FC] and _sign(need) != wall else 0
+        if th_rest:
             need = b2 - a12 * xdd  # torque the dry friction must supply to hold the rod
-            if abs(need) > c[C_TAUC]:
-                sth = _sign(need)
-                changed = True
-        if not changed:
+            nth = _sign(need) if abs(need) > c[C_TAUC] else 0
+        if nx == sx and nth == sth:
             break
+        sx, sth = nx, nth
     return sx, sth
 
 
@@ -241,29 +254,41 @@ def _crossing_fraction(v0, v1, s, dry):
 
 
 @_jit
-def _locate_stop(x, xd, th, thd, i, u, c, dt, method, sx, sth, cart, frac):
-    """Refine the fraction of the step at which the stopping body's velocity is zero.
+def _locate(x, xd, th, thd, i, u, c, dt, method, sx, sth, which, target, frac):
+    """Refine the fraction of the step at which state component ``which`` reaches
+    ``target``: a velocity its zero (a stop), or x an end stop (an impact).
 
-    ``frac`` comes from linear interpolation of the velocity over the step, O(dt) off as a
-    fraction (the velocity is not linear in time), which would leave an O(dt^2) state
-    error at every stop.  Newton's method on the sub-step length (the body's velocity
-    after integrating frac*dt, its acceleration there from the same mode's vector field)
-    squares that error at each iteration, so two keep the stop instant well inside RK4's
-    own O(dt^4).  Euler's velocity is linear in the sub-step: the linear fraction is exact.
+    ``frac`` comes from linear interpolation over the step, O(dt) off as a fraction (the
+    component is not linear in time), which would leave an O(dt^2) state error at every
+    event.  Newton's method on the sub-step length (the component after integrating
+    frac*dt, its rate there from the same modes' vector field) squares that error at each
+    iteration, so two keep the event well inside RK4's own O(dt^4).  Euler is first order
+    anyway and keeps the linear fraction (exact for its velocities, linear in the sub-step).
     """
     if method == EULER:
         return frac
     for _ in range(2):
-        nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, frac * dt, method, sx, sth)
-        _, xdd, _, thdd, _ = _deriv_c(nx, nxd, nth, nthd, ni, u, c, sx, sth)
-        v, a = (nxd, xdd) if cart else (nthd, thdd)
-        if a == 0.0:
+        y = _integrate(x, xd, th, thd, i, u, c, frac * dt, method, sx, sth)
+        rate = _deriv_c(y[0], y[1], y[2], y[3], y[4], u, c, sx, sth)[which] * dt
+        if rate == 0.0:
             break
-        new = frac - v / (a * dt)
+        new = frac - (y[which] - target) / rate
         if not 0.0 <= new <= 1.0:
             break
         frac = new
     return frac
+
+
+@_jit
+def _impact(x, xd, th, thd, c):
+    """The cart on an end stop (x = +/- x_max): if it moves into the stop, the impact
+    impulse on the cart reverses its velocity with restitution e, and the rod's velocity
+    changes through the impulsive coupling -(m l cos theta / J_p) * delta x_dot."""
+    if xd * x > 0.0:
+        dxd = -(1.0 + c[C_REST]) * xd
+        thd -= c[C_ML] * math.cos(th) / c[C_JP] * dxd
+        xd += dxd
+    return xd, thd
 
 
 @_jit
@@ -291,37 +316,47 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
     """:func:`step` with the constants of :func:`constants` precomputed (the hot path)."""
     if math.isnan(u) and c[C_IND] > 0.0:
         i = 0.0
-    sx, sth = _modes_c(xd, th, thd, _current_c(xd, i, u, c), c)
-    # A sliding body whose velocity changes sign inside the step comes to rest there:
-    # integrate up to that instant, stop it, choose the modes again and go on with the
-    # rest of the step; both bodies can stop (or one stop and reverse) in one step.
+    sx, sth = _modes_c(x, xd, th, thd, _current_c(xd, i, u, c), c)
+    # Events inside the step, earliest first: a sliding body's velocity changes sign (it
+    # comes to rest), or the cart reaches an end stop from inside the track.  Integrate up
+    # to the event, apply it (stop the body / the impact), choose the modes again and go on
+    # with the rest of the step: both bodies can stop, or stop and reverse, in one step.
+    xmax = c[C_XMAX]
     h = dt
-    for split in range(MAX_STOPS_PER_STEP + 1):
+    for split in range(MAX_EVENTS_PER_STEP + 1):
         nx, nxd, nth, nthd, ni = _integrate(x, xd, th, thd, i, u, c, h, method, sx, sth)
         fx = _crossing_fraction(xd, nxd, sx, c[C_FC])
         fth = _crossing_fraction(thd, nthd, sth, c[C_TAUC])
-        if fx > 1.0 and fth > 1.0:
+        fwall, wall = 2.0, 0.0
+        if abs(x) < xmax < abs(nx):
+            wall = xmax if nx > 0.0 else -xmax
+            fwall = (wall - x) / (nx - x)
+        first = min(fx, fth, fwall)
+        if first > 1.0:
             break
-        if split == MAX_STOPS_PER_STEP:  # more stops than that: resolved at the step's end
+        if split == MAX_EVENTS_PER_STEP:  # more events than that: resolved at the step's end
             if fx <= 1.0:
                 nxd, nthd = _stop_body(nxd, nth, nthd, c, True)
             if fth <= 1.0:
                 nxd, nthd = _stop_body(nxd, nth, nthd, c, False)
             break
-        cart = fx <= fth
-        frac = _locate_stop(x, xd, th, thd, i, u, c, h, method, sx, sth, cart, fx if cart else fth)
-        x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
-        xd, thd = _stop_body(xd, th, thd, c, cart)
+        if fwall == first:
+            frac = _locate(x, xd, th, thd, i, u, c, h, method, sx, sth, S_X, wall, fwall)
+            x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
+            x = wall
+            xd, thd = _impact(x, xd, th, thd, c)
+        else:
+            cart = fx <= fth
+            frac = _locate(x, xd, th, thd, i, u, c, h, method, sx, sth, S_XD if cart else S_THD, 0.0,
+                           fx if cart else fth)
+            x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
+            xd, thd = _stop_body(xd, th, thd, c, cart)
         h *= 1.0 - frac
-        sx, sth = _modes_c(xd, th, thd, _current_c(xd, i, u, c), c)
-    # end stops: put the cart on the stop, impact impulse on the cart
-    xmax = c[C_XMAX]
+        sx, sth = _modes_c(x, xd, th, thd, _current_c(xd, i, u, c), c)
+    # a cart that starts on an end stop and is pushed into it stays on it
     if nx > xmax or nx < -xmax:
         nx = xmax if nx > 0.0 else -xmax
-        if nxd * nx > 0.0:  # moving into the stop
-            dxd = -(1.0 + c[C_REST]) * nxd
-            nthd -= c[C_ML] * math.cos(nth) / c[C_JP] * dxd
-            nxd += dxd
+        nxd, nthd = _impact(nx, nxd, nth, nthd, c)
     if c[C_IND] == 0.0:
         ni = _current_c(nxd, 0.0, u, c)
     elif math.isnan(u):
@@ -386,7 +421,7 @@ def friction_modes(xd, th, thd, i, p):
     A body with dry friction and zero velocity stays stuck while the force needed to hold
     it is within the dry limit; otherwise it breaks away in the direction of that force.
     """
-    return _modes_c(xd, th, thd, i, constants(p))
+    return _modes_c(0.0, xd, th, thd, i, constants(p))
 
 
 @_jit
@@ -494,7 +529,7 @@ def outputs(states, u, p, out):
         x, xd, th, thd, i = states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4]
         uk = u[k]
         cur = _current_c(xd, i, uk, c)
-        sx, sth = _modes_c(xd, th, thd, cur, c)
+        sx, sth = _modes_c(x, xd, th, thd, cur, c)
         xdd, thdd = _accel_c(xd, th, thd, cur, c, sx, sth)
         out[k, 0] = np.nan if math.isnan(uk) else _voltage_c(uk, c)
         out[k, 1] = cur
