@@ -409,7 +409,7 @@ def check_cart_dry(ctx: Context) -> list[Check]:
     v0 = 0.5
     tr = ctx.sim(p, [0.0, v0, 0.0, 0.0], None, duration=3.0, dt=1e-3, method="rk4", idle="coast")
     rows = [Check("friction", "cart dry friction: stopping distance from 0.5 m/s", v0 * v0 * p.M_eq / (2 * 0.2),
-                  float(tr.x[-1]), 1e-4, "m", note="v0^2 M_eq / (2 F_c); the stop is resolved to one step")]
+                  float(tr.x[-1]), 1e-4, "m", note="v0^2 M_eq / (2 F_c); the stop is located inside its step")]
     # k v / (R r) < F_c: the voltage that just fails to move the cart
     v_hold = 0.95 * p.cart.dry * p.motor.resistance * p.drive.pulley_radius / p.motor.k
     n = 1000
