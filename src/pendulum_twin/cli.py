@@ -49,7 +49,9 @@ def default_preset() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pendulum-twin", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="pendulum-twin",
+                                     description="A digital twin of the Lab-1 cart-pendulum rig. "
+                                                 "Run `pendulum-twin COMMAND -h` for a command's options.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_, description=help_)
