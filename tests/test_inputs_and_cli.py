@@ -119,3 +119,26 @@ def test_params_cli_prints_every_settable_name(capsys):
     names = [f"{s}.{k}" for s, t in data.items() for k in t]
     assert parse_assignments([f"{n}={Params().get(n)}" for n in names])  # all accepted by --set
     assert "pendulum.length" in names and "motor.k" in names
+
+
+def test_numba_cache_folder_is_keyed_by_the_source(tmp_path):
+    """The compiled core is cached under a folder named by a hash of the package's source
+    (numba alone would keep stale inlined code of other files); NUMBA_CACHE_DIR wins."""
+    import os
+    import subprocess
+    import sys
+
+    from pendulum_twin import _numba_cache
+
+    code = "import pendulum_twin, numba; print(numba.config.CACHE_DIR)"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    out = subprocess.check_output([sys.executable, "-c", code], env=dict(env, XDG_CACHE_HOME=str(tmp_path)),
+                                  text=True).strip()
+    assert out == str(tmp_path / "pendulum-twin" / f"numba-{_numba_cache.source_key()}")
+    (tmp_path / "pendulum-twin" / "numba-0000stale").mkdir()
+    (tmp_path / "pendulum-twin" / f"numba-{_numba_cache.source_key()}").rmdir()
+    subprocess.check_call([sys.executable, "-c", code], env=dict(env, XDG_CACHE_HOME=str(tmp_path)))
+    assert not (tmp_path / "pendulum-twin" / "numba-0000stale").exists()  # a stale key is removed
+    mine = str(tmp_path / "mine")
+    out = subprocess.check_output([sys.executable, "-c", code], env=dict(env, NUMBA_CACHE_DIR=mine), text=True)
+    assert out.strip() == mine

@@ -36,14 +36,14 @@ def configure() -> None:
         return
     import numba
 
-    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pendulum-twin"
-    folder = root / f"numba-{source_key()}"
     try:
+        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pendulum-twin"
+        folder = root / f"numba-{source_key()}"
         if not folder.is_dir():
             folder.mkdir(parents=True)
             for old in root.glob("numba-*"):
                 if old != folder:
                     shutil.rmtree(old, ignore_errors=True)
-    except OSError:
-        return  # not writable: numba's default (__pycache__) stays
+    except (OSError, RuntimeError):
+        return  # no home, or not writable: numba's default (__pycache__) stays
     numba.config.CACHE_DIR = str(folder)
