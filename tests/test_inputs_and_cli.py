@@ -125,6 +125,7 @@ def test_numba_cache_folder_is_keyed_by_the_source(tmp_path):
     """The compiled core is cached under a folder named by a hash of the package's source
     (numba alone would keep stale inlined code of other files); NUMBA_CACHE_DIR wins."""
     import os
+    import shutil
     import subprocess
     import sys
 
@@ -136,7 +137,7 @@ def test_numba_cache_folder_is_keyed_by_the_source(tmp_path):
                                   text=True).strip()
     assert out == str(tmp_path / "pendulum-twin" / f"numba-{_numba_cache.source_key()}")
     (tmp_path / "pendulum-twin" / "numba-0000stale").mkdir()
-    (tmp_path / "pendulum-twin" / f"numba-{_numba_cache.source_key()}").rmdir()
+    shutil.rmtree(tmp_path / "pendulum-twin" / f"numba-{_numba_cache.source_key()}")
     subprocess.check_call([sys.executable, "-c", code], env=dict(env, XDG_CACHE_HOME=str(tmp_path)))
     assert not (tmp_path / "pendulum-twin" / "numba-0000stale").exists()  # a stale key is removed
     mine = str(tmp_path / "mine")
