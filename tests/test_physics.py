@@ -194,6 +194,24 @@ def test_rk4_keeps_fourth_order_from_rest_into_an_end_stop():
     assert slope > 3.5, (errs, slope)
 
 
+def test_rk4_keeps_fourth_order_through_break_away(base):
+    """A swinging rod pushes its cart, held by dry friction, loose four times in 1.5 s
+    (the holding force crosses the limit smoothly, inside steps): each break-away is
+    located inside its step, so RK4 stays 4th order (detected at step starts only, the
+    measured order was 1.6 and the error 2000x larger)."""
+    p = base.replace({"drive.pulley_radius": 0.01, "cart.dry": 0.6, "pendulum.dry": 0.0,
+                      "pendulum.drag": 0.0, "track.half_length": 10.0})
+    x0 = [0, 0, 1.5, 0, 0]
+    ref = simulate(p, x0, None, duration=1.5, dt=1e-4, idle="coast")
+    held = ref.x_dot == 0.0
+    assert np.sum(held[:-1] & ~held[1:]) >= 3
+    dts = [0.01, 0.005, 0.0025, 0.00125]
+    errs = [np.max(np.abs(simulate(p, x0, None, duration=1.5, dt=dt, idle="coast").states[-1, :4]
+                          - ref.states[-1, :4])) for dt in dts]
+    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
+    assert slope > 3.5, (errs, slope)
+
+
 def test_batched_equals_looped_bit_for_bit(base):
     rng = np.random.default_rng(0)
     n = 16

@@ -22,7 +22,8 @@ instants):
   step, so the vector field is smooth and RK4 is 4th order), or stuck (the body's
   acceleration is zero and the friction force is whatever holds it).  At the start of a
   step a stuck body breaks away when the force needed to hold it exceeds the dry limit,
-  in the direction of that force.  When a sliding body's velocity changes sign inside a
+  in the direction of that force (both bodies' modes chosen together); when that happens
+  inside a step, the instant is located (:func:`_locate_breakaway`) and the step split.  When a sliding body's velocity changes sign inside a
   step, the step is split there (linear interpolation of the velocity, then two Newton
   iterations on the sub-step length for RK4: :func:`_locate`): a plastic impulse on that
   body brings it exactly to rest, the modes are chosen again, and the rest of the step
@@ -159,9 +160,7 @@ def _modes_c(x, xd, th, thd, i, c):
     iterated to a consistent pair.  A cart at rest on an end stop is also held when that
     force points into the stop (the stop takes it, whatever the dry limit).
     """
-    wall = 0
-    if xd == 0.0 and abs(x) >= c[C_XMAX]:
-        wall = 1 if x > 0.0 else -1
+    wall = _wall_side(x, xd, c)
     x_rest = xd == 0.0 and (c[C_FC] > 0.0 or wall != 0)
     th_rest = c[C_TAUC] > 0.0 and thd == 0.0
     sx = 1 if c[C_FC] == 0.0 else _sign(xd)
@@ -182,6 +181,66 @@ def _modes_c(x, xd, th, thd, i, c):
             break
         sx, sth = nx, nth
     return sx, sth
+
+
+@_jit
+def _wall_side(x, xd, c):
+    """+1 / -1 for a cart at rest on the +x / -x end stop, else 0."""
+    if xd == 0.0 and abs(x) >= c[C_XMAX]:
+        return 1 if x > 0.0 else -1
+    return 0
+
+
+@_jit
+def _hold_margins(x, xd, th, thd, i, c, sx, sth):
+    """How far each held body is from breaking away, in the modes (sx, sth): the force
+    (torque) that would set it free less its dry limit; <= 0 while held, and -1 for a
+    sliding body.  Also the signs the held bodies would break away with.
+
+    A cart held on an end stop is set free only by a force away from the stop."""
+    mx, mth, dx, dth = -1.0, -1.0, 0, 0
+    if sx != 0 and sth != 0:
+        return mx, mth, dx, dth
+    a11, a12, a22, b1, b2 = _rhs_c(xd, th, thd, i, c, 0, 0)
+    xdd, thdd = _accel_c(xd, th, thd, i, c, sx, sth)
+    if sx == 0:
+        need = b1 - a12 * thdd
+        wall = _wall_side(x, xd, c)
+        mx = (-wall * need if wall != 0 else abs(need)) - c[C_FC]
+        dx = _sign(need)
+    if sth == 0:
+        need = b2 - a12 * xdd
+        mth = abs(need) - c[C_TAUC]
+        dth = _sign(need)
+    return mx, mth, dx, dth
+
+
+@_jit
+def _locate_breakaway(x, xd, th, thd, i, u, c, dt, method, sx, sth, cart, m0, m1):
+    """Fraction of the step at which a held body's margin (:func:`_hold_margins`) crosses
+    zero, m0 <= 0 at the start and m1 > 0 at the end: regula falsi (Illinois), two
+    iterations for RK4 (a break-away found only at step starts is up to a step late)."""
+    lo, hi, glo, ghi = 0.0, 1.0, m0, m1
+    frac = m0 / (m0 - m1)
+    if method == EULER:
+        return frac
+    side = 0
+    for _ in range(2):
+        y = _integrate(x, xd, th, thd, i, u, c, frac * dt, method, sx, sth)
+        mx, mth, _, _ = _hold_margins(y[0], y[1], y[2], y[3], _current_c(y[1], y[4], u, c), c, sx, sth)
+        g = mx if cart else mth
+        if g > 0.0:
+            hi, ghi = frac, g
+            if side == 1:
+                glo *= 0.5
+            side = 1
+        else:
+            lo, glo = frac, g
+            if side == -1:
+                ghi *= 0.5
+            side = -1
+        frac = lo - glo * (hi - lo) / (ghi - glo)
+    return frac
 
 
 @_jit
@@ -331,7 +390,17 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
         if abs(x) < xmax < abs(nx):
             wall = xmax if nx > 0.0 else -xmax
             fwall = (wall - x) / (nx - x)
-        first = min(fx, fth, fwall)
+        fbx = fbth = 2.0  # a held body breaks away inside the step
+        m0x = m0th = m1x = m1th = 0.0
+        if sx == 0 or sth == 0:
+            m1x, m1th, _, _ = _hold_margins(nx, nxd, nth, nthd, _current_c(nxd, ni, u, c), c, sx, sth)
+            if m1x > 0.0 or m1th > 0.0:
+                m0x, m0th, _, _ = _hold_margins(x, xd, th, thd, _current_c(xd, i, u, c), c, sx, sth)
+                if m1x > 0.0 >= m0x:
+                    fbx = m0x / (m0x - m1x)
+                if m1th > 0.0 >= m0th:
+                    fbth = m0th / (m0th - m1th)
+        first = min(fx, fth, fwall, fbx, fbth)
         if first > 1.0:
             break
         if split == MAX_EVENTS_PER_STEP:  # more events than that: resolved at the step's end
@@ -340,6 +409,17 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
             if fth <= 1.0:
                 nxd, nthd = _stop_body(nxd, nth, nthd, c, False)
             break
+        if fbx == first or fbth == first:
+            cart = fbx == first
+            frac = _locate_breakaway(x, xd, th, thd, i, u, c, h, method, sx, sth, cart,
+                                     m0x if cart else m0th, m1x if cart else m1th)
+            x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
+            h *= 1.0 - frac
+            _, _, dx, dth = _hold_margins(x, xd, th, thd, _current_c(xd, i, u, c), c, sx, sth)
+            nsx, nsth = _modes_c(x, xd, th, thd, _current_c(xd, i, u, c), c)
+            # at the located instant the margin is 0 to rounding: the body breaks away now
+            sx, sth = (dx, nsth) if cart and nsx == 0 else ((nsx, dth) if not cart and nsth == 0 else (nsx, nsth))
+            continue
         if fwall == first:
             frac = _locate(x, xd, th, thd, i, u, c, h, method, sx, sth, S_X, wall, fwall)
             x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
