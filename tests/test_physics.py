@@ -212,6 +212,41 @@ def test_rk4_keeps_fourth_order_through_break_away(base):
     assert slope > 3.5, (errs, slope)
 
 
+def test_break_away_modes_are_consistent():
+    """From rest, the chosen dry-friction modes are a consistent pair: a body set sliding
+    accelerates the way it slides, a held one stays held (a heavy rod on the rig's cart,
+    random motor commands; choosing each body's mode from the other's acceleration in the
+    current guess gave a sliding rod accelerating backwards, about 1 % of such states)."""
+    p = preset("rig").replace({"pendulum.mass": 0.5, "cart.dry": 4.7344256346869615,
+                               "pendulum.dry": 0.07298621695176308})
+    pa = p.to_array()
+    rng = np.random.default_rng(3)
+    bad = 0
+    for th, u in zip(rng.uniform(-math.pi, math.pi, 3000), rng.uniform(-12, 12, 3000)):
+        i = engine.motor_current(0.0, 0.0, u, pa)
+        sx, sth = engine.friction_modes(0.0, th, 0.0, i, pa)
+        xdd, thdd = engine.accelerations(0.0, th, 0.0, i, pa, sx, sth)
+        bad += (sx != 0 and xdd * sx <= 0) or (sth != 0 and thdd * sth <= 0)
+    assert bad == 0
+    # the state the scan first found: the rod must stay held, the cart slide left
+    th, u = -3.031741887347713, -8.563122633924534
+    tr = simulate(p, [0, 0, th, 0, 0], np.full(3, u), duration=0.003, dt=1e-3)
+    assert np.all(tr.theta == th) and np.all(tr.theta_dot == 0.0) and tr.x_dot[1] < 0
+
+
+def test_a_cart_pushed_into_an_elastic_stop_comes_to_rest_on_it():
+    """Restitution 0.5, no dry friction, the motor pushing into the stop: the bounces
+    (a Zeno sequence) end in the step where the push would bring the rebound back, and
+    the cart then rests on the stop (it used to keep a rebound speed at every step)."""
+    p = preset("rig").replace({"cart.dry": 0.0, "track.restitution": 0.5, "track.half_length": 0.1})
+    tr = simulate(p, [0, 0, 0, 0, 0], np.full(2000, 6.0), duration=2.0, dt=1e-3)
+    on = np.abs(tr.x) >= 0.1
+    assert on.sum() > 1000 and np.all(tr.x_dot[on] == 0.0)
+    e = simulate(p.replace({"track.restitution": 1.0}), [0, 0.5, 0, 0, 0], None, duration=2.0, dt=1e-3,
+                 idle="coast").energy
+    assert np.max(np.diff(e)) < 1e-9  # an elastic stop and a rebound made plastic add no energy
+
+
 def test_batched_equals_looped_bit_for_bit(base):
     rng = np.random.default_rng(0)
     n = 16

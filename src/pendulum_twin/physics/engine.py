@@ -149,16 +149,39 @@ def _sign(v):
 
 
 @_jit
+def _modes_consistent(xd, th, thd, i, c, sx, sth, x_rest, th_rest, wall, b1, b2, a12):
+    """Whether the modes (sx, sth) are consistent for the bodies at rest: a held body's
+    holding force (torque) within its limit (or, for the cart on a stop, pointing into
+    it), a sliding one accelerating the way it slides (never into a stop)."""
+    xdd, thdd = _accel_c(xd, th, thd, i, c, sx, sth)
+    if x_rest:
+        if sx == 0:
+            need = b1 - a12 * thdd  # force the dry friction (or a stop) must supply to hold the cart
+            if abs(need) > c[C_FC] and not (wall != 0 and _sign(need) == wall):
+                return False
+        elif sx == wall or xdd * sx <= 0.0:
+            return False
+    if th_rest:
+        if sth == 0:
+            need = b2 - a12 * xdd  # torque the dry friction must supply to hold the rod
+            if abs(need) > c[C_TAUC]:
+                return False
+        elif thdd * sth <= 0.0:
+            return False
+    return True
+
+
+@_jit
 def _modes_c(x, xd, th, thd, i, c):
     """Dry-friction modes (sx, sth) for a step from this state: the sign of a sliding
     body's velocity, or, for a body at rest, 0 (held) or the way it breaks away.
 
-    A body at rest is held while the force (torque) that holds it, given the other body's
-    acceleration in the same modes, is within its dry limit; otherwise it slides the way
-    that force points, which is then also the sign of its acceleration.  The bodies are
-    coupled (the other's acceleration depends on whether this one moves), so the choice is
-    iterated to a consistent pair.  A cart at rest on an end stop is also held when that
-    force points into the stop (the stop takes it, whatever the dry limit).
+    For the bodies at rest the first consistent pair is taken (:func:`_modes_consistent`,
+    held preferred): held while the force that holds it, given the other body's
+    acceleration in the same modes, is within the limit, else sliding the way it then
+    accelerates.  The bodies are coupled (the other's acceleration depends on whether this
+    one moves), hence the search over pairs.  A cart at rest on an end stop is also held
+    when that force points into the stop (the stop takes it, whatever the dry limit).
     """
     wall = _wall_side(x, xd, c)
     x_rest = xd == 0.0 and (c[C_FC] > 0.0 or wall != 0)
@@ -168,18 +191,22 @@ def _modes_c(x, xd, th, thd, i, c):
     if not (x_rest or th_rest):
         return sx, sth
     a11, a12, a22, b1, b2 = _rhs_c(xd, th, thd, i, c, 0, 0)
-    for _ in range(4):
-        xdd, thdd = _accel_c(xd, th, thd, i, c, sx, sth)
-        nx, nth = sx, sth
-        if x_rest:
-            need = b1 - a12 * thdd  # force the dry friction (or a stop) must supply to hold the cart
-            nx = _sign(need) if abs(need) > c[C_FC] and _sign(need) != wall else 0
-        if th_rest:
-            need = b2 - a12 * xdd  # torque the dry friction must supply to hold the rod
-            nth = _sign(need) if abs(need) > c[C_TAUC] else 0
-        if nx == sx and nth == sth:
-            break
-        sx, sth = nx, nth
+    choices = (0, 1, -1)
+    for kx in range(3 if x_rest else 1):
+        cx = choices[kx] if x_rest else sx
+        for kth in range(3 if th_rest else 1):
+            cth = choices[kth] if th_rest else sth
+            if _modes_consistent(xd, th, thd, i, c, cx, cth, x_rest, th_rest, wall, b1, b2, a12):
+                return cx, cth
+    # no consistent pair (a Painleve-like corner of the coupled friction): hold the bodies
+    # at rest whose holding force is within the limit with the others held too
+    xdd, thdd = _accel_c(xd, th, thd, i, c, 0 if x_rest else sx, 0 if th_rest else sth)
+    if x_rest:
+        need = b1 - a12 * thdd
+        sx = 0 if abs(need) <= c[C_FC] or (wall != 0 and _sign(need) == wall) else _sign(need)
+    if th_rest:
+        need = b2 - a12 * xdd
+        sth = 0 if abs(need) <= c[C_TAUC] else _sign(need)
     return sx, sth
 
 
@@ -339,12 +366,12 @@ def _locate(x, xd, th, thd, i, u, c, dt, method, sx, sth, which, target, frac):
 
 
 @_jit
-def _impact(x, xd, th, thd, c):
+def _impact(x, xd, th, thd, c, e):
     """The cart on an end stop (x = +/- x_max): if it moves into the stop, the impact
     impulse on the cart reverses its velocity with restitution e, and the rod's velocity
     changes through the impulsive coupling -(m l cos theta / J_p) * delta x_dot."""
     if xd * x > 0.0:
-        dxd = -(1.0 + c[C_REST]) * xd
+        dxd = -(1.0 + e) * xd
         thd -= c[C_ML] * math.cos(th) / c[C_JP] * dxd
         xd += dxd
     return xd, thd
@@ -424,7 +451,14 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
             frac = _locate(x, xd, th, thd, i, u, c, h, method, sx, sth, S_X, wall, fwall)
             x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
             x = wall
-            xd, thd = _impact(x, xd, th, thd, c)
+            rxd, rthd = _impact(x, xd, th, thd, c, c[C_REST])
+            # a rebound that the push on the cart would bring back within this step is
+            # plastic: the bounces of a cart pushed into a stop would otherwise pile up
+            # (a Zeno sequence) with a spurious rebound speed left at every step's end
+            push = _deriv_c(x, rxd, th, rthd, i, u, c, _sign(rxd) if c[C_FC] > 0.0 else sx, sth)[1]
+            if c[C_REST] > 0.0 and abs(rxd) < abs(push) * (1.0 - frac) * h and push * x > 0.0:
+                rxd, rthd = _impact(x, xd, th, thd, c, 0.0)
+            xd, thd = rxd, rthd
         else:
             cart = fx <= fth
             frac = _locate(x, xd, th, thd, i, u, c, h, method, sx, sth, S_XD if cart else S_THD, 0.0,
@@ -436,7 +470,7 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
     # a cart that starts on an end stop and is pushed into it stays on it
     if nx > xmax or nx < -xmax:
         nx = xmax if nx > 0.0 else -xmax
-        nxd, nthd = _impact(nx, nxd, nth, nthd, c)
+        nxd, nthd = _impact(nx, nxd, nth, nthd, c, 0.0)
     if c[C_IND] == 0.0:
         ni = _current_c(nxd, 0.0, u, c)
     elif math.isnan(u):
