@@ -158,6 +158,14 @@ def test_convergence_order(base, method, order):
     assert slope == pytest.approx(order, abs=0.3), (errs, slope)
 
 
+def _rk4_order(p, x0, inputs, duration, dts, **kw):
+    """(reference run at dt = 0.1 ms, errors of the end state per dt, fitted order)."""
+    ref = simulate(p, x0, inputs, duration=duration, dt=1e-4, **kw)
+    errs = [np.max(np.abs(simulate(p, x0, inputs, duration=duration, dt=dt, **kw).states[-1, :4]
+                          - ref.states[-1, :4])) for dt in dts]
+    return ref, errs, np.polyfit(np.log(dts), np.log(errs), 1)[0]
+
+
 def test_rk4_keeps_fourth_order_through_dry_friction_stops(base):
     """A sliding cart comes to rest under dry friction and stays stuck, while the rod,
     with dry friction at its pivot, reverses three times: each stop is located inside its
@@ -165,13 +173,9 @@ def test_rk4_keeps_fourth_order_through_dry_friction_stops(base):
     linearly located stop alone gives an O(dt^2) error per event)."""
     p = base.replace({"drive.pulley_radius": 0.01, "cart.dry": 2.0, "pendulum.dry": 0.004,
                       "pendulum.drag": 0.0, "track.half_length": 10.0})
-    x0 = [0, 0.6, 1.0, 0, 0]
-    ref = simulate(p, x0, None, duration=1.5, dt=1e-4, idle="coast")
+    ref, errs, slope = _rk4_order(p, [0, 0.6, 1.0, 0, 0], None, 1.5, [0.01, 0.005, 0.0025, 0.00125],
+                                  idle="coast")
     assert np.sum(np.diff(np.sign(ref.theta_dot)) != 0) >= 3 and ref.x_dot[-1] == 0.0
-    dts = [0.01, 0.005, 0.0025, 0.00125]
-    errs = [np.max(np.abs(simulate(p, x0, None, duration=1.5, dt=dt, idle="coast").states[-1, :4]
-                          - ref.states[-1, :4])) for dt in dts]
-    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert slope > 3.5, (errs, slope)
 
 
@@ -183,14 +187,8 @@ def test_rk4_keeps_fourth_order_from_rest_into_an_end_stop():
     (break-away directions chosen without the coupling, or an impact put at the step's
     end, each gave order 1)."""
     p = preset("rig").replace({"track.half_length": 0.06, "track.restitution": 0.0})
-    x0 = [0, 0, 0.3, 0, 0]
-    keys = parse_keys("0:a")
-    ref = simulate(p, x0, keys, duration=0.6, dt=1e-4)
+    ref, errs, slope = _rk4_order(p, [0, 0, 0.3, 0, 0], parse_keys("0:a"), 0.6, [0.004, 0.002, 0.001, 0.0005])
     assert ref.x.min() == -0.06 and ref.theta_dot[1] > 0
-    dts = [0.004, 0.002, 0.001, 0.0005]
-    errs = [np.max(np.abs(simulate(p, x0, keys, duration=0.6, dt=dt).states[-1, :4] - ref.states[-1, :4]))
-            for dt in dts]
-    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert slope > 3.5, (errs, slope)
 
 
@@ -201,14 +199,10 @@ def test_rk4_keeps_fourth_order_through_break_away(base):
     measured order was 1.6 and the error 2000x larger)."""
     p = base.replace({"drive.pulley_radius": 0.01, "cart.dry": 0.6, "pendulum.dry": 0.0,
                       "pendulum.drag": 0.0, "track.half_length": 10.0})
-    x0 = [0, 0, 1.5, 0, 0]
-    ref = simulate(p, x0, None, duration=1.5, dt=1e-4, idle="coast")
+    ref, errs, slope = _rk4_order(p, [0, 0, 1.5, 0, 0], None, 1.5, [0.01, 0.005, 0.0025, 0.00125],
+                                  idle="coast")
     held = ref.x_dot == 0.0
     assert np.sum(held[:-1] & ~held[1:]) >= 3
-    dts = [0.01, 0.005, 0.0025, 0.00125]
-    errs = [np.max(np.abs(simulate(p, x0, None, duration=1.5, dt=dt, idle="coast").states[-1, :4]
-                          - ref.states[-1, :4])) for dt in dts]
-    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert slope > 3.5, (errs, slope)
 
 

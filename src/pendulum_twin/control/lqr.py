@@ -22,7 +22,7 @@ import numpy as np
 from scipy import linalg
 
 from ..errors import ParameterError
-from ..physics.dynamics import linearize
+from ..physics.dynamics import derivatives, linearize, swing_energy
 from ..physics.engine import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
 from .search import UPRIGHT_ANGLE, UPRIGHT_RATE, wrap
@@ -164,9 +164,7 @@ class EnergySwingUp:
         self.k_e, self.centring, self.zeta, self.overshoot = k_e, centring, zeta, overshoot
         self.u_max = min(u_max or p.drive.supply_voltage, p.drive.supply_voltage - p.drive.bridge_drop)
         self.mgl = p.pendulum.mass * p.world.g * p.pendulum.length
-        self.ml = p.pendulum.mass * p.pendulum.length
         r, k, R = p.drive.pulley_radius, p.motor.k, p.motor.resistance
-        self._drag = p.cart.viscous + p.motor.viscous / r ** 2
         a_drive = max((k * self.u_max / (R * r) - p.cart.dry) / p.M_eq, 0.0)
         self.a_max = a_drive if a_max is None else a_max
         self.a_pump = a_drive if a_pump is None else a_pump
@@ -174,7 +172,7 @@ class EnergySwingUp:
 
     def energy(self, state: np.ndarray) -> float:
         """Pendulum energy about the pivot, J_p thd^2 / 2 - m g l cos(theta) [J]."""
-        return 0.5 * self.params.J_p * state[S_THD] ** 2 - self.mgl * math.cos(state[S_TH])
+        return float(swing_energy(state[S_TH], state[S_THD], self.params)) - self.mgl
 
     def acceleration(self, state: np.ndarray) -> float:
         """Reference cart acceleration [m/s^2] at ``state``."""
@@ -188,18 +186,19 @@ class EnergySwingUp:
         return float(np.clip(a, -self.a_max, self.a_max))
 
     def voltage_for(self, state: np.ndarray, a: float) -> float:
-        """Terminal voltage [V] that gives cart acceleration ``a`` [m/s^2] at ``state``."""
-        p = self.params
-        th, thd, xd = state[S_TH], state[S_THD], state[S_XD]
-        r, k, R = p.drive.pulley_radius, p.motor.k, p.motor.resistance
-        s, c = math.sin(th), math.cos(th)
-        jp, ml = p.J_p, self.ml
-        # the pendulum equation gives theta_ddot in terms of x_ddot; put it in the cart's
-        pivot = p.pendulum.viscous * thd + p.pendulum.drag * thd * abs(thd)
-        m_eff = p.M_eq - (ml * c) ** 2 / jp
-        dry = p.cart.dry * float(np.sign(xd if xd != 0 else a))
-        force = m_eff * a - ml * c * (self.mgl * s + pivot) / jp - ml * s * thd ** 2 + self._drag * xd + dry
-        v = R * r * force / k + k * xd / r
+        """Terminal voltage [V] that gives cart acceleration ``a`` [m/s^2] at ``state``.
+
+        The core's accelerations are affine in the command while the friction modes stay
+        the same, so two evaluations of the model (``dynamics.derivatives``, the one copy of
+        the equations) at commands on the side of ``a`` give the command for ``a``; a cart
+        that even the full supply cannot move gets the full supply."""
+        s = np.asarray(state, dtype=float)
+        side = 1.0 if a >= derivatives(s, 0.0, self.params)[1] else -1.0
+        u1, u2 = 0.5 * side * self.u_max * self._scale, side * self.u_max * self._scale
+        a1, a2 = derivatives(s, u1, self.params)[1], derivatives(s, u2, self.params)[1]
+        if a1 == a2:
+            return side * self.u_max
+        v = (u1 + (a - a1) * (u2 - u1) / (a2 - a1)) / self._scale
         return float(np.clip(v, -self.u_max, self.u_max))
 
     def __call__(self, t: float, state: np.ndarray) -> float:

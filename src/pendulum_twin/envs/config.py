@@ -112,6 +112,12 @@ class EnvConfig:
     base_period: float
 
 
+def check_render_mode(render_mode, metadata) -> None:
+    """ParameterError unless render_mode is None or one of ``metadata["render_modes"]``."""
+    if render_mode is not None and render_mode not in metadata["render_modes"]:
+        raise ParameterError(f"render_mode={render_mode!r}: expected one of {metadata['render_modes']} or None")
+
+
 def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state",
           angle: str = "cos_sin", dt: float | None = None, max_time: float | None = None,
           randomize: float = 0.03, init_spread: float = 0.05, theta_limit: float = 0.2,

@@ -17,7 +17,7 @@ from ..errors import ParameterError, SimulationError
 from ..physics import engine
 from ..physics.params import P_L, P_XMAX, Params
 from . import _kernels as K
-from .config import EnvConfig, build
+from .config import EnvConfig, build, check_render_mode
 from .render import RenderMixin, Renderer
 
 _COMMON_DOC = """
@@ -85,9 +85,7 @@ class _TwinEnv(RenderMixin, gym.Env):
                  angle: str = "cos_sin", init_spread: float = 0.05, theta_limit: float = 0.2,
                  w_x: float = 0.1, w_u: float = 0.01, sensor_noise: bool = True,
                  render_mode: str | None = None, **extra):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ParameterError(f"render_mode={render_mode!r}: expected one of "
-                                 f"{self.metadata['render_modes']} or None")
+        check_render_mode(render_mode, self.metadata)
         self.config: EnvConfig = build(self.kind, params, task=task, obs_mode=obs_mode, angle=angle,
                                        dt=dt, max_time=max_time, randomize=randomize,
                                        init_spread=init_spread, theta_limit=theta_limit, w_x=w_x,

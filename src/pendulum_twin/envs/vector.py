@@ -21,7 +21,7 @@ from ..errors import ParameterError, SimulationError
 from ..physics import engine
 from ..physics.params import P_L, P_XMAX, PARAM_NAMES, Params
 from . import _kernels as K
-from .config import EnvConfig, build
+from .config import EnvConfig, build, check_render_mode
 from .render import RenderMixin, Renderer
 
 
@@ -36,20 +36,15 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 40,
                                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, task: str = "swingup", obs_mode: str = "state", params=None,
-                 randomize: float = 0.03, dt: float | None = None, max_time: float | None = None,
-                 angle: str = "cos_sin", init_spread: float = 0.05, theta_limit: float = 0.2,
-                 w_x: float = 0.1, w_u: float = 0.01, sensor_noise: bool = True,
-                 render_mode: str | None = None, render_envs: int = 4, **extra):
+    def __init__(self, num_envs: int = 1, *, render_mode: str | None = None, render_envs: int = 4,
+                 **options):
+        """num_envs environments; ``options`` (task, obs_mode, params, randomize, dt, ...)
+        as the single environment's (:class:`~.rig.RigPulsesEnv`), checked by the same
+        :func:`~.config.build`; ``render_envs``: how many of them a render shows."""
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ParameterError(f"num_envs={num_envs!r}: expected a positive integer")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ParameterError(f"render_mode={render_mode!r}: expected one of "
-                                 f"{self.metadata['render_modes']} or None")
-        self.config: EnvConfig = build(self.kind, params, task=task, obs_mode=obs_mode, angle=angle,
-                                       dt=dt, max_time=max_time, randomize=randomize,
-                                       init_spread=init_spread, theta_limit=theta_limit, w_x=w_x,
-                                       w_u=w_u, sensor_noise=sensor_noise, **extra)
+        check_render_mode(render_mode, self.metadata)
+        self.config: EnvConfig = build(self.kind, **options)
         c = self.config
         n = int(num_envs)
         self.num_envs = n
@@ -206,9 +201,6 @@ class VoltageVectorEnv(_TwinVectorEnv):
 
     kind = "voltage"
     metadata = dict(_TwinVectorEnv.metadata, render_fps=100)
-
-    def __init__(self, num_envs: int = 1, *args, normalized_action: bool = False, **kwargs):
-        super().__init__(num_envs, *args, normalized_action=normalized_action, **kwargs)
 
     def _actions(self, actions):
         a = np.asarray(actions, dtype=np.float64)

@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
@@ -76,7 +77,7 @@ def small_swing_period(rec: Recording, params: Params) -> tuple[float, float] | 
     a = th - rest
     # local amplitude: rolling max of |a| over ~1.5 s
     win = 60
-    amp = np.array([np.max(np.abs(a[max(0, k - win // 2):k + win // 2])) for k in range(len(a))])
+    amp = maximum_filter1d(np.abs(a), size=2 * (win // 2), mode="nearest")
     sel = (amp > 0.03) & (amp < 0.6)
     if np.count_nonzero(sel) < 2 * win:
         return None

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from ..physics.params import Params
 from ..rig.recording import Recording, load_recording
@@ -124,7 +125,7 @@ def swing_frequency(t, theta, pulses=(), lo: float = 0.08, hi: float = 0.4) -> f
     rest = float(np.median(theta[-40:]))
     a = wrap(theta - rest)
     half = 30
-    env = np.array([np.max(np.abs(a[max(0, k - half):k + half])) for k in range(len(a))])
+    env = maximum_filter1d(np.abs(a), size=2 * half, mode="nearest")  # rolling max of |a|
     sel = np.flatnonzero((env >= lo) & (env <= hi))
     if sel.size < 2:
         return None

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.integrate import simpson, trapezoid
 
 from ..physics import engine
+from ..physics.dynamics import swing_energy
 from ..physics.params import Params, preset
 from ..sim.rollout import simulate
 from ..sim.schedule import from_pulses
@@ -134,13 +135,11 @@ def skeleton_travel(params: Params, press_ms: int, predefined: bool, delta_t: fl
 def table1(params: Params | None = None, keys=KEYS, larger_dt=LARGER_DT) -> list[dict]:
     """Rows of Table 1: one per (key, model), the metrics as floats (SI, angles in degrees)."""
     p = params or preset("lab1")
-    mgl = p.pendulum.mass * p.world.g * p.pendulum.length
     rows = []
 
-    def swing_energy(theta, theta_dot):
+    def largest_swing_energy(theta, theta_dot):
         # the pendulum's energy in the cart's frame above rest, at its largest [J]
-        e = 0.5 * p.J_p * theta_dot ** 2 + mgl * (1.0 - np.cos(theta))
-        return float(np.max(e))
+        return float(np.max(swing_energy(theta, theta_dot, p)))
 
     for key, ms in keys:
         tr = simulate(p, None, from_pulses([(PRESS_AT, ms)]), duration=DURATION, dt=1e-3)
@@ -152,15 +151,15 @@ def table1(params: Params | None = None, keys=KEYS, larger_dt=LARGER_DT) -> list
                        swing_deg=math.degrees(float(np.max(np.abs(run.theta)))),
                        through_stops=bool(np.max(np.abs(run.x)) > p.track.half_length))
             if model["mode"] == "lab1":
-                row["energy_error"] = kinematic_energy_residual(run, p) / swing_energy(run.theta, run.theta_dot)
+                row["energy_error"] = kinematic_energy_residual(run, p) / largest_swing_energy(run.theta, run.theta_dot)
                 row["skeleton_travel"] = skeleton_travel(p, ms, model["profile"] == "predefined")
             elif model.get("one_step"):
                 # the same run as simulate at dt = delta_t (one RK4 step per Lab step)
                 tr_big = simulate(p, None, from_pulses([(PRESS_AT, ms)]), duration=DURATION, dt=BASE_DT)
-                row["energy_error"] = coupled_energy_residual(tr_big) / swing_energy(tr_big.theta, tr_big.theta_dot)
+                row["energy_error"] = coupled_energy_residual(tr_big) / largest_swing_energy(tr_big.theta, tr_big.theta_dot)
                 row["skeleton_travel"] = math.nan
             else:
-                row["energy_error"] = coupled_energy_residual(tr) / swing_energy(tr.theta, tr.theta_dot)
+                row["energy_error"] = coupled_energy_residual(tr) / largest_swing_energy(tr.theta, tr.theta_dot)
                 row["skeleton_travel"] = math.nan
             for dt in larger_dt:
                 big, _ = run_twin(p, model, ms, delta_t=dt)

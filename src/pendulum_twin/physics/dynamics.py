@@ -19,20 +19,31 @@ def wrap_angle(angle):
     return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
+def swing_energy(theta, theta_dot, params: Params):
+    """The rod's own energy about its pivot, above hanging at rest [J] (the cart held):
+    ``J_p theta_dot^2 / 2 + m g l (1 - cos theta)``; arrays broadcast.  What a swing-up
+    pumps and what sets a swing's amplitude; :func:`energy` is the whole rig's."""
+    p = params
+    mgl = p.pendulum.mass * p.world.g * p.pendulum.length
+    return 0.5 * p.J_p * np.square(theta_dot) + mgl * (1.0 - np.cos(theta))
+
+
+def _outputs(states, params: Params) -> np.ndarray:
+    """engine.outputs for states (..., N_STATE): one compiled loop, (n, 6)."""
+    s = np.ascontiguousarray(np.asarray(states, dtype=float).reshape(-1, N_STATE))
+    out = np.empty((s.shape[0], 6))
+    engine.outputs(s, np.zeros(s.shape[0]), params.to_array(), out)
+    return out
+
+
 def energy(states: np.ndarray, params: Params) -> np.ndarray:
     """Mechanical energy of MODEL.md [J] for states (..., N_STATE)."""
-    s = np.asarray(states, dtype=float).reshape(-1, N_STATE)
-    p = params.to_array()
-    e = np.array([engine.energy_of(r[1], r[2], r[3], p) for r in s])
-    return e.reshape(np.shape(states)[:-1])
+    return _outputs(states, params)[:, 4].reshape(np.shape(states)[:-1])
 
 
 def momentum(states: np.ndarray, params: Params) -> np.ndarray:
     """Horizontal momentum of MODEL.md, M_eq x_dot + m l cos(theta) theta_dot [kg m/s]."""
-    s = np.asarray(states, dtype=float).reshape(-1, N_STATE)
-    p = params.to_array()
-    out = np.array([engine.momentum_of(r[1], r[2], r[3], p) for r in s])
-    return out.reshape(np.shape(states)[:-1])
+    return _outputs(states, params)[:, 5].reshape(np.shape(states)[:-1])
 
 
 def derivatives(state, command: float, params: Params) -> np.ndarray:

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..physics import engine, sensors
+from ..physics.dynamics import swing_energy
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts
 from ..estimate.kalman import OnlineEKF
@@ -199,8 +200,7 @@ class ShadowTwin:
         p = self.params
         th, thd = self.s[engine.S_TH], self.s[engine.S_THD]
         mgl = p.pendulum.mass * p.world.g * p.pendulum.length
-        e = 0.5 * p.J_p * thd * thd + mgl * (1.0 - math.cos(th))
-        c = 1.0 - e / mgl
+        c = 1.0 - float(swing_energy(th, thd, p)) / mgl
         return math.pi if c <= -1.0 else math.acos(min(1.0, c))
 
     # -- one sample ---------------------------------------------------------------------
