@@ -441,7 +441,10 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     assert [p.ms for p in rec.pulses] == [ms for _, ms in model.pulses] == [KEY_PULSES[k] for _, k in keys]
     # on the virtual rig's clock of whole milliseconds: the default 2 ms grid would round
     # every other sample time (and pulse edge) by 1 ms, a bias of ~1 % in the drive
-    res = F.fit([rec], free=free, base=base, progress=False, experiments=[prepare(rec, base, dt=1e-3)])
+    # (a budget above the default: the pty run's timing varies the data, and with it the
+    # number of Jacobian evaluations the fit needs; under load 25 were once too few)
+    res = F.fit([rec], free=free, base=base, progress=False, max_nfev=60,
+                experiments=[prepare(rec, base, dt=1e-3)])
     assert res.success, res.message
     for name, v, sd in zip(res.free, res.values, res.sd):
         truth, start = F.get_value(true, name), F.get_value(base, name)
