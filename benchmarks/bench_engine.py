@@ -18,12 +18,13 @@ import sys
 import tempfile
 import time
 
+import numba as nb
 import numpy as np
 
 from pendulum_twin import preset
-from pendulum_twin.physics import engine
-from pendulum_twin.physics.params import (P_B, P_CD, P_CTH, P_CX, P_FC, P_G, P_I, P_J, P_K, P_L, P_M, P_MP,
-                                          P_R, P_RP, P_TAUC, P_VD, P_VS, P_XMAX, stack)
+from pendulum_twin.integrate import batch, fixed_step
+from pendulum_twin.physics.params import stack
+from pendulum_twin.physics.layout import P_B, P_CD, P_CTH, P_CX, P_FC, P_G, P_I, P_J, P_K, P_L, P_M, P_MP, P_R, P_RP, P_TAUC, P_VD, P_VS, P_XMAX
 
 
 def numpy_rk4(p, s, u, steps, dt, full=False):
@@ -118,13 +119,13 @@ def main() -> None:
     n_long = 30000
     out = np.empty((n_long + 1, 5))
     u_long = np.full(n_long, 6.0)
-    engine.rollout_one(p[0], s0[0], u_long, 1, dt, engine.RK4, out)  # compiled already; warm call
-    t_long = best_of(lambda: engine.rollout_one(p[0], s0[0], u_long, 1, dt, engine.RK4, out), 5)
+    batch.rollout_one(p[0], s0[0], u_long, 1, dt, fixed_step.RK4, out)  # compiled already; warm call
+    t_long = best_of(lambda: batch.rollout_one(p[0], s0[0], u_long, 1, dt, fixed_step.RK4, out), 5)
 
     # (b) the batch through the compiled engine
     s = s0.copy()
-    engine.advance_batch(p, s, u, 1, dt, engine.RK4)
-    t_batch = best_of(lambda: engine.advance_batch(p, s0.copy(), u, args.steps, dt, engine.RK4))
+    batch.advance_batch(p, s, u, 1, dt, fixed_step.RK4)
+    t_batch = best_of(lambda: batch.advance_batch(p, s0.copy(), u, args.steps, dt, fixed_step.RK4))
 
     # (c) the numpy baseline on the same batch (fewer steps: it is slow), and agreement
     np_steps = max(50, args.steps // 10)
@@ -134,13 +135,13 @@ def main() -> None:
     smooth[:, [P_FC, P_TAUC]] = 0.0
     smooth[:, P_XMAX] = 1e3
     s_nb = s0.copy()
-    engine.advance_batch(smooth, s_nb, u, np_steps, dt, engine.RK4)
+    batch.advance_batch(smooth, s_nb, u, np_steps, dt, fixed_step.RK4)
     agree = np.max(np.abs(numpy_rk4(smooth, s0, u[:, 0], np_steps, dt) - s_nb[:, :4]))
 
     rate_batch = n * args.steps / t_batch
     rate_np = n * np_steps / t_np
     rate_np_full = n * np_steps / t_np_full
-    print(f"threads: {engine.nb.get_num_threads()}  rigs: {n}  dt: {dt} s")
+    print(f"threads: {nb.get_num_threads()}  rigs: {n}  dt: {dt} s")
     print(f"{'what':44s} {'value':>14s}")
     print(f"{'single trajectory 30 s @ 1 ms (30000 steps)':44s} {t_long * 1e3:11.2f} ms  "
           f"({n_long / t_long / 1e6:.2f} M steps/s)")
@@ -153,7 +154,7 @@ def main() -> None:
     # numpy's per-call overhead is amortised over the batch: at 4096 rigs it is near its
     # best, at a small batch (a search's population) the compiled engine is far ahead
     k = 64
-    t_small = best_of(lambda: engine.advance_batch(p[:k], s0[:k].copy(), u[:k], args.steps, dt, engine.RK4))
+    t_small = best_of(lambda: batch.advance_batch(p[:k], s0[:k].copy(), u[:k], args.steps, dt, fixed_step.RK4))
     t_small_np = best_of(lambda: numpy_rk4(p[:k], s0[:k], u[:k, 0], np_steps, dt, full=True))
     print(f"{'batch of 64: engine / numpy with stops':44s} {k * args.steps / t_small / 1e6:11.2f} / "
           f"{k * np_steps / t_small_np / 1e6:.2f} M RK4 steps/s "

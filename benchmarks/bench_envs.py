@@ -176,7 +176,7 @@ def accuracy() -> None:
     sched = schedule.from_pulses(pulses)
     x0 = [0, 0, 0.3, 0, 0]
     ref = rollout.simulate(p, x0, sched, t, dt=1e-4)
-    print(f"\nAccuracy against dt = 0.1 ms (max |error| of x [m], theta [rad], theta_dot [rad/s])")
+    print("\nAccuracy against dt = 0.1 ms (max |error| of x [m], theta [rad], theta_dot [rad/s])")
     for dt in (1e-3, 2.5e-3, 5e-3, 12.5e-3, 25e-3):
         tr = rollout.simulate(p, x0, sched, t, dt=dt)
         e = np.abs(tr.states[:, :4] - ref.states[:: round(dt / 1e-4), :4]).max(axis=0)

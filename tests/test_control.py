@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy import linalg
 
+from pendulum_twin.physics.conventions import wrap_angle
 from pendulum_twin.cli import main
 from pendulum_twin.commands.control import balanced
 from pendulum_twin.control import search as S
@@ -182,7 +183,7 @@ def test_lqr_stabilises_the_nonlinear_twin(rig, x0):
     tr = simulate(rig, x0, LQRBalance(rig), duration=6.0, control_dt=0.005)
     t_in, held = hold_time(tr.t, tr.states)
     assert t_in < 2.0 and held > 4.0
-    err = np.abs(S.wrap(tr.theta - math.pi))
+    err = np.abs(wrap_angle(tr.theta - math.pi))
     assert err[tr.t > 4].max() < 0.02  # settles close to upright (dry friction leaves a little)
     assert track_clearance(tr.states, rig) > 0.05
 
@@ -195,13 +196,13 @@ def test_lqr_stabilises_lab1_from_small_offsets(x0):
     tr = simulate(p, x0, LQRBalance(p), duration=6.0, control_dt=0.005)
     t_in, held = hold_time(tr.t, tr.states)
     assert t_in < 2.0 and held > 4.0
-    assert np.abs(S.wrap(tr.theta - math.pi))[tr.t > 4].max() < 0.02
+    assert np.abs(wrap_angle(tr.theta - math.pi))[tr.t > 4].max() < 0.02
 
 
 def test_no_control_falls(rig):
     # the test above could not pass for a rig that balances by itself
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.1, 0.0], None, duration=3.0)
-    assert np.abs(S.wrap(tr.theta - math.pi)).max() > 1.0
+    assert np.abs(wrap_angle(tr.theta - math.pi)).max() > 1.0
 
 
 def test_energy_swing_up_then_lqr_from_rest(rig):
@@ -226,7 +227,7 @@ def test_pulse_balance_holds_with_blocked_sampling(rig):
     ctrl = PulseBalance(rig, sensing="ideal", seed=0)
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.05, 0.0], ctrl, duration=10.0, control_dt=1e-3)
     assert balanced(tr, rig)  # never 0.2 rad off after 2 s, cart off the stops
-    assert np.abs(S.wrap(tr.theta - math.pi))[tr.t > 2].max() < 0.1
+    assert np.abs(wrap_angle(tr.theta - math.pi))[tr.t > 2].max() < 0.1
     assert track_clearance(tr.states, rig) > 0.05
     # pulses are whole milliseconds, at most 25 ms, never overlapping a sample
     starts = np.array([t for t, _ in ctrl.pulses])
@@ -248,7 +249,7 @@ def test_pulse_balance_with_the_estimator_holds_where_the_raw_accelerometer_fall
     ctrl, tr = runs["estimator"]
     assert balanced(tr, rig) and track_clearance(tr.states, rig) > 0.05
     # the estimate it acted on is the state's: the EKF's final angle within 0.05 rad
-    assert abs(S.wrap(ctrl.ekf.x[2] - tr.theta[-1])) < 0.05
+    assert abs(wrap_angle(ctrl.ekf.x[2] - tr.theta[-1])) < 0.05
 
 
 def test_ekf_prediction_from_a_stuck_cart_keeps_a_bounded_covariance(rig):

@@ -18,7 +18,7 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode  # noqa: E402
 from pendulum_twin.envs import _kernels as K  # noqa: E402
 from pendulum_twin.errors import ParameterError  # noqa: E402
-from pendulum_twin.physics import engine, sensors  # noqa: E402
+from pendulum_twin.physics import dynamics, sensors  # noqa: E402
 from pendulum_twin.physics.params import preset  # noqa: E402
 from pendulum_twin.sim import schedule  # noqa: E402
 from pendulum_twin.sim.rollout import simulate  # noqa: E402
@@ -156,7 +156,7 @@ def test_rig_pulses_trajectory_and_sensors_equal_simulate():
     # driver, because the sample is taken before the next pulse starts
     st = np.ascontiguousarray(traj.states[rows])
     der = np.empty((len(rows), 6))
-    engine.outputs(st, np.zeros(len(rows)), p_ep.to_array(), der)
+    dynamics.outputs(st, np.zeros(len(rows)), p_ep.to_array(), der)
     ax, az = sensors.accelerometer_counts(st[:, 2], st[:, 3], der[:, 3], der[:, 2], p_ep)
     enc = sensors.encoder_counts(st[:, 0], p_ep)
     assert np.array_equal(np.array(obs), np.stack([ax, az, enc], axis=1).astype(np.float32))
@@ -194,7 +194,7 @@ def test_rewards_and_termination():
     while not term:  # a hard push topples it: the episode terminates past theta_limit
         _, _, term, trunc, _ = env.step(8)
         assert not trunc
-    assert abs(K._wrap(env.state[2] - np.pi)) > 0.2
+    assert abs(K.wrap_scalar(env.state[2] - np.pi)) > 0.2
     # truncation by simulated time
     env = envs.VoltageEnv(max_time=0.1)
     env.reset(seed=0)

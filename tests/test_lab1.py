@@ -13,7 +13,7 @@ import pytest
 from pendulum_twin import preset, simulate
 from pendulum_twin.errors import MissingExtraError, ParameterError, ScheduleError
 from pendulum_twin.lab import DigitalTwin
-from pendulum_twin.physics import engine
+from pendulum_twin.physics import dynamics
 from pendulum_twin.sim.schedule import from_pulses
 
 pygame = pytest.importorskip("pygame")
@@ -191,8 +191,8 @@ def test_render_without_pygame_names_the_extra(monkeypatch):
 def test_pendulum_acceleration_matches_the_coupled_solution():
     p = preset("lab1").to_array()
     xd, th, thd, i = 0.3, 1.1, -0.4, 0.5
-    xdd, thdd = engine.accelerations(xd, th, thd, i, p, 1, 1)
-    assert engine.pendulum_acceleration(xdd, th, thd, p) == pytest.approx(thdd, rel=1e-13)
+    xdd, thdd = dynamics.accelerations(xd, th, thd, i, p, 1, 1)
+    assert dynamics.pendulum_acceleration(xdd, th, thd, p) == pytest.approx(thdd, rel=1e-13)
 
 
 def test_lab1_integrators_forward_euler_pumps_energy_as_theory_says():

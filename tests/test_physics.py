@@ -7,7 +7,8 @@ import pytest
 from scipy.special import ellipk
 
 from pendulum_twin import preset, simulate, simulate_batch
-from pendulum_twin.physics import engine
+from pendulum_twin.physics import dynamics
+from pendulum_twin.integrate import batch, fixed_step
 from pendulum_twin.physics.dynamics import derivatives, linearize
 from pendulum_twin.sim.schedule import parse_keys, parse_voltage
 
@@ -217,9 +218,9 @@ def test_break_away_modes_are_consistent():
     rng = np.random.default_rng(3)
     bad = 0
     for th, u in zip(rng.uniform(-math.pi, math.pi, 3000), rng.uniform(-12, 12, 3000)):
-        i = engine.motor_current(0.0, 0.0, u, pa)
-        sx, sth = engine.friction_modes(0.0, th, 0.0, i, pa)
-        xdd, thdd = engine.accelerations(0.0, th, 0.0, i, pa, sx, sth)
+        i = dynamics.motor_current(0.0, 0.0, u, pa)
+        sx, sth = dynamics.friction_modes(0.0, 0.0, th, 0.0, i, pa)
+        xdd, thdd = dynamics.accelerations(0.0, th, 0.0, i, pa, sx, sth)
         bad += (sx != 0 and xdd * sx <= 0) or (sth != 0 and thdd * sth <= 0)
     assert bad == 0
     # the state the scan first found: the rod must stay held, the cart slide left
@@ -249,21 +250,21 @@ def test_batched_equals_looped_bit_for_bit(base):
             for _ in range(n)]
     x0 = np.column_stack([np.zeros(n), np.zeros(n), rng.uniform(-1, 1, n), np.zeros(n), np.zeros(n)])
     u = np.where(rng.random((n, 400)) < 0.3, np.inf * np.sign(rng.random((n, 400)) - 0.5), 0.0)
-    batch = simulate_batch(sets, x0, u, dt=1e-3, substeps=5)
+    batched = simulate_batch(sets, x0, u, dt=1e-3, substeps=5)
     for j in range(n):
         one = np.empty((401, 5))
-        engine.rollout_one(sets[j].to_array(), x0[j], u[j], 5, 1e-3, engine.RK4, one)
-        assert np.array_equal(batch[j], one)
+        batch.rollout_one(sets[j].to_array(), x0[j], u[j], 5, 1e-3, fixed_step.RK4, one)
+        assert np.array_equal(batched[j], one)
     final = simulate_batch(sets, x0, u, dt=1e-3, substeps=5, record=False)
-    assert np.array_equal(final, batch[:, -1])
+    assert np.array_equal(final, batched[:, -1])
 
 
 def test_single_trajectory_equals_batch_row(base):
     sched = parse_keys("0.1:a,0.6:l")
     tr = simulate(base, [0, 0, 0.2, 0, 0], sched, duration=1.0)
     u = sched.commands(1000, 1e-3)
-    batch = simulate_batch(base, [0, 0, 0.2, 0, 0], u[None, :], dt=1e-3)
-    assert np.array_equal(batch[0], tr.states)
+    batched = simulate_batch(base, [0, 0, 0.2, 0, 0], u[None, :], dt=1e-3)
+    assert np.array_equal(batched[0], tr.states)
 
 
 def _stiction_params(base):

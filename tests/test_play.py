@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-import types
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +29,10 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 pygame = pytest.importorskip("pygame")
 
 from pendulum_twin.cli import main  # noqa: E402
-from pendulum_twin.errors import RecordingError, ScheduleError  # noqa: E402
+from pendulum_twin.errors import ScheduleError  # noqa: E402
 from pendulum_twin.physics.params import preset  # noqa: E402
 from pendulum_twin.sim.live import RECORD_COLUMNS, LiveTwin  # noqa: E402
-from pendulum_twin.sim.replay import ReplayTrack, load_replay  # noqa: E402
+from pendulum_twin.data.tracks import ReplayTrack, load_replay  # noqa: E402
 from pendulum_twin.sim.rollout import simulate  # noqa: E402
 from pendulum_twin.sim.schedule import KEY_PULSES, from_pulses  # noqa: E402
 from pendulum_twin.sim.trajectory import read_csv  # noqa: E402
@@ -265,24 +264,18 @@ def test_replay_ghost_follows_the_recording(tmp_path):
     assert np.sum(np.all(img[x:x + w, y:y + h] == np.array(V.GHOST), axis=-1)) > 50
 
 
-def test_replay_adapter_for_rig_recordings(monkeypatch):
-    rig = FIXTURES / "rig_pulse_L50_head.csv"
-    try:
-        import pendulum_twin.rig.recording  # noqa: F401
-        has_reader = True
-    except ImportError:
-        has_reader = False
-    if not has_reader:
-        with pytest.raises(RecordingError, match="real-rig recording.*pendulum_twin.rig.recording"):
-            load_replay(rig)
-    # the plug-in contract: a module pendulum_twin.rig.recording with replay_track(path, params)
-    fake = types.ModuleType("pendulum_twin.rig.recording")
-    fake.replay_track = lambda path, params: types.SimpleNamespace(
-        name=path.name, t=np.array([0.0, 0.025, 0.05]), x=np.zeros(3), theta=np.array([0.0, 0.1, 0.2]))
-    monkeypatch.setitem(sys.modules, "pendulum_twin.rig.recording", fake)
-    track = load_replay(rig)
+@pytest.mark.parametrize("name", ["swing_90deg_b.csv", "course_format_recording.csv"])
+def test_play_replays_a_real_rig_recording_as_a_ghost(tmp_path, name):
+    """``play --headless --replay`` of a real recording (raw counts) runs and draws the ghost."""
+    rec = FIXTURES / "rig" / name
+    track = load_replay(rec)
     assert isinstance(track, ReplayTrack) and track.kind == "rig"
-    assert track.at(0.0375)[1] == pytest.approx(0.15)
+    assert np.all(np.isfinite(track.theta)) and np.all(np.isfinite(track.x))
+    shot = tmp_path / "ghost.png"
+    assert main(["play", "--headless", "--replay", str(rec), "--duration", "1.5", "--screenshot", str(shot)]) == 0
+    img = pygame.surfarray.array3d(pygame.image.load(str(shot)))
+    x, y, w, h = V.Layout(V.WINDOW_SIZE).chart_theta
+    assert np.sum(np.all(img[x:x + w, y:y + h] == np.array(V.GHOST), axis=-1)) > 20
 
 
 def test_bad_inputs_name_the_problem(tmp_path, capsys):

@@ -425,9 +425,9 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     swings determine (the equivalent length, the pivot's dry friction, the drive's three
     ratios); the sensors' latency is 0 in both (the virtual rig reads the present state)."""
     from pendulum_twin.identify import fit as F
-    from pendulum_twin.identify.experiment import prepare
+    from pendulum_twin.data.experiment import prepare
     from pendulum_twin.rig.link import StreamRecorder
-    from pendulum_twin.rig.recording import load_recording
+    from pendulum_twin.data.recording import load_recording
     from pendulum_twin.rig.shadow import ShadowTwin
     base = RIG.replace({"sensors.accel_delay": 0.0})
     free = (F.EQ_LENGTH, "pendulum.dry", "motor.k", "cart.mass", "cart.dry")

@@ -128,7 +128,7 @@ def test_the_documents_eq1_sign_slip_is_caught(tmp_path):
     src = Path(pendulum_twin.__file__).resolve().parent
     copy = tmp_path / "src" / "pendulum_twin"
     shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    engine_py = copy / "physics" / "engine.py"
+    engine_py = copy / "physics" / "equations.py"
     text = engine_py.read_text()
     right = "+ ml * s * thd * thd"
     assert text.count(right) == 1

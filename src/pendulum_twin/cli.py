@@ -27,27 +27,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def add_param_options(parser: argparse.ArgumentParser) -> None:
-    """--preset / --params / --set, shared by every subcommand that runs the twin."""
-    g = parser.add_argument_group("parameters")
-    src = g.add_mutually_exclusive_group()
-    src.add_argument("--preset", default=None, help="named parameter set (default: rig if shipped, else lab1)")
-    src.add_argument("--params", metavar="FILE.toml", help="parameter file (missing entries from lab1)")
-    g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override one parameter (repeatable), e.g. --set pendulum.length=0.3")
-
-
-def params_from_args(args: argparse.Namespace):
-    from .physics.params import load_params, parse_assignments, preset
-    p = load_params(args.params) if args.params else preset(args.preset or default_preset())
-    return p.replace(parse_assignments(args.set)) if args.set else p
-
-
-def default_preset() -> str:
-    from .physics.params import preset_names
-    return "rig" if "rig" in preset_names() else "lab1"
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pendulum-twin",
                                      description="A digital twin of the Lab-1 cart-pendulum rig. "

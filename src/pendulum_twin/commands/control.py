@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 from ..errors import ScheduleError
+from ..physics.conventions import wrap_angle
 
 
 def _positive(name: str, value: float) -> float:
@@ -113,7 +114,7 @@ def _dump(data: dict) -> str:
 
 
 def _source(args) -> str:
-    from ..cli import default_preset
+    from ..physics.params import default_preset
     src = args.params or f"preset {args.preset or default_preset()}"
     return src + "".join(f" --set {a}" for a in args.set)
 
@@ -121,7 +122,6 @@ def _source(args) -> str:
 # -- swingup ----------------------------------------------------------------------------
 
 def run_swingup(args) -> int:
-    import numpy as np
 
     from ..control import search as S
     from ..physics.params import stack
@@ -213,7 +213,6 @@ def _kick_rejected(params, controller_factory, kick: float, duration: float, con
     before ``duration - 2`` s with the cart never within ``margin`` of a stop; unless
     ``allow_fall``, the angle error must also stay below 0.8 rad (no re-swing)."""
     from ..control.lqr import hold_time, track_clearance
-    from ..control.search import wrap
     from ..errors import SimulationError
     from ..sim.rollout import simulate
     try:
@@ -222,7 +221,7 @@ def _kick_rejected(params, controller_factory, kick: float, duration: float, con
     except SimulationError:
         return False
     t_in, _ = hold_time(tr.t, tr.states)
-    fell = np.abs(wrap(tr.theta - math.pi)).max() >= 0.8
+    fell = np.abs(wrap_angle(tr.theta - math.pi)).max() >= 0.8
     return bool(math.isfinite(t_in) and t_in < duration - 2.0 and (allow_fall or not fell)
                 and track_clearance(tr.states, params) > margin)
 
@@ -283,7 +282,7 @@ def run_balance(args) -> int:
 
 # -- pulse-balance ------------------------------------------------------------------------
 
-#: Pulse balance counts as balanced while |wrap(theta - pi)| stays below this [rad] (after 2 s).
+#: Pulse balance counts as balanced while |wrap_angle(theta - pi)| stays below this [rad] (after 2 s).
 BALANCED_ANGLE = 0.2
 
 
@@ -291,8 +290,7 @@ def balanced(tr, params, settle: float = 2.0) -> bool:
     """After ``settle`` s the angle error stays below BALANCED_ANGLE and the cart never comes
     within 2 cm of a stop."""
     from ..control.lqr import track_clearance
-    from ..control.search import wrap
-    err = np.abs(wrap(tr.theta - math.pi))[tr.t >= settle]
+    err = np.abs(wrap_angle(tr.theta - math.pi))[tr.t >= settle]
     return bool(err.size and err.max() < BALANCED_ANGLE and track_clearance(tr.states, params) > 0.02)
 
 
@@ -321,7 +319,7 @@ def run_pulse_balance(args) -> int:
     print(f"discrete LQR at {1000 * args.sample_period:g} ms: gains {np.round(ctrl.K[0], 3).tolist()}, "
           f"largest |pole| {np.abs(ctrl.poles).max():.3f}, Riccati residual {ctrl.residual:.1e}")
     if tr is not None:
-        err = np.abs(S.wrap(tr.theta - math.pi))
+        err = np.abs(wrap_angle(tr.theta - math.pi))
         box = upright_mask(tr.states)[tr.t >= 2].mean()
         print(f"{'balanced' if ok else 'NOT balanced'} (after 2 s |theta - pi| < {BALANCED_ANGLE} rad throughout, "
               f"cart off the stops): max |theta - pi| after 2 s {err[tr.t >= 2].max():.3f} rad; "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..cli import add_param_options
+from ._options import add_param_options, params_from_args
 
 
 def add_arguments(parser) -> None:
@@ -31,7 +31,6 @@ def run(args) -> int:
     from ..identify import fit as F
     base = None
     if args.params or args.preset or args.set:
-        from ..cli import params_from_args
         base = params_from_args(args)
     free = args.free.split(",") if args.free else None
     res = F.fit_paths(args.recordings, free=free, base=base, strict=args.strict,

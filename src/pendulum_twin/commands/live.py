@@ -20,7 +20,7 @@ import signal
 import sys
 from typing import Protocol
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 from ..errors import LinkError, ScheduleError
 
 

@@ -1,6 +1,6 @@
 """``pendulum-twin params``: print a parameter set as TOML (the names --set takes)."""
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 
 
 def add_arguments(parser) -> None:

@@ -11,7 +11,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 from ..errors import RecordingError, ScheduleError
 from .simulate import add_input_options, schedule_from_args
 
@@ -101,7 +101,7 @@ def run(args) -> int:
     twin = LiveTwin(params, parse_state(args.init), dt=args.dt, method=args.method, idle=args.idle)
     ghost = None
     if args.replay:
-        from ..sim.replay import load_replay
+        from ..data.tracks import load_replay
         ghost = load_replay(args.replay, params)
     if not args.headless:
         why = display_problem()

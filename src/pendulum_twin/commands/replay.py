@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 
 
 def add_arguments(parser) -> None:
@@ -18,7 +18,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from ..identify.replay import replay
-    from ..rig.recording import load_recording
+    from ..data.recording import load_recording
     params = params_from_args(args)
     rec = load_recording(args.recording)
     for note in rec.report:

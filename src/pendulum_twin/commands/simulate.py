@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 from ..errors import ScheduleError
 
 

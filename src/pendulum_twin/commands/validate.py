@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 
 
 def add_arguments(parser) -> None:

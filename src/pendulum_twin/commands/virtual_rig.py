@@ -11,7 +11,7 @@ import math
 import signal
 import sys
 
-from ..cli import add_param_options, params_from_args
+from ._options import add_param_options, params_from_args
 from ..errors import LinkError
 
 

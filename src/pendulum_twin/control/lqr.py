@@ -23,9 +23,10 @@ from scipy import linalg
 
 from ..errors import ParameterError
 from ..physics.dynamics import derivatives, linearize, swing_energy
-from ..physics.engine import S_TH, S_THD, S_X, S_XD
+from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
-from .search import UPRIGHT_ANGLE, UPRIGHT_RATE, wrap
+from ..physics.conventions import wrap_angle
+from .search import UPRIGHT_ANGLE, UPRIGHT_RATE
 
 #: Bryson's-rule scales of the default LQR weights: the deviations that cost as much as
 #: the full supply voltage: x [m], x_dot [m/s], theta [rad], theta_dot [rad/s], current [A].
@@ -112,7 +113,7 @@ def _command_of_voltage(params: Params) -> float:
 def deviation(state: np.ndarray, n: int) -> np.ndarray:
     """State deviation from upright at the track centre, (n,) with theta wrapped."""
     d = np.array(state[:n], dtype=float)
-    d[S_TH] = wrap(state[S_TH] - math.pi)
+    d[S_TH] = wrap_angle(state[S_TH] - math.pi)
     return d
 
 
@@ -208,7 +209,7 @@ class EnergySwingUp:
 class SwingUpBalance:
     """Energy swing-up, switching to LQR near upright (and back if the pendulum falls).
 
-    Switches to balance when ``|wrap(theta - pi)| < catch_angle`` and
+    Switches to balance when ``|wrap_angle(theta - pi)| < catch_angle`` and
     ``|theta_dot| < catch_rate``; back to swing-up when the angle error exceeds
     ``drop_angle``.  ``mode`` is the current mode ("swing" or "balance"); ``switches``
     lists (t, mode) changes.
@@ -223,7 +224,7 @@ class SwingUpBalance:
         self.switches: list[tuple[float, str]] = []
 
     def __call__(self, t: float, state: np.ndarray) -> float:
-        err = abs(float(wrap(state[S_TH] - math.pi)))
+        err = abs(float(wrap_angle(state[S_TH] - math.pi)))
         if self.mode == "swing" and err < self.catch_angle and abs(state[S_THD]) < self.catch_rate:
             self.mode = "balance"
             self.switches.append((t, self.mode))
@@ -237,7 +238,7 @@ class SwingUpBalance:
 
 def upright_mask(states: np.ndarray) -> np.ndarray:
     """(n,) True where the pendulum is in the upright box of the issue."""
-    err = np.abs(wrap(states[:, S_TH] - math.pi))
+    err = np.abs(wrap_angle(states[:, S_TH] - math.pi))
     return (err < UPRIGHT_ANGLE) & (np.abs(states[:, S_THD]) < UPRIGHT_RATE)
 
 

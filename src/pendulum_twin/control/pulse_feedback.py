@@ -33,10 +33,10 @@ from ..errors import ParameterError
 from ..estimate.kalman import OnlineEKF
 from ..physics.dynamics import derivatives, linearize
 from ..physics.sensors import accelerometer_counts, angle_from_counts
-from ..physics.engine import S_TH, S_X
+from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
-from .lqr import DEFAULT_SCALES, riccati_residual
-from .search import wrap
+from .lqr import DEFAULT_SCALES
+from ..physics.conventions import wrap_angle
 
 
 #: What a :class:`PulseBalance` controller may see (see its ``sensing``).
@@ -159,10 +159,10 @@ class PulseBalance:
         ekf.update(x, z_th, 0.0)
         self._last = (t, x, z_th)
         e = ekf.x
-        return np.array([e[0], e[1], float(wrap(e[2] - math.pi)), e[3]])
+        return np.array([e[0], e[1], float(wrap_angle(e[2] - math.pi)), e[3]])
 
     def _measure(self, t: float, state: np.ndarray) -> np.ndarray:
-        x, th = float(state[S_X]), float(wrap(state[S_TH] - math.pi))
+        x, th = float(state[S_X]), float(wrap_angle(state[S_TH] - math.pi))
         if self.sensing == "true":
             return np.array([x, state[1], th, state[3]])
         x = round(x / self.count) * self.count
@@ -173,12 +173,12 @@ class PulseBalance:
             # a perfect angle sensor with the accelerometer's noise level (counts -> rad)
             th += sp.accel_noise / sp.accel_counts_per_g * self.rng.standard_normal()
         else:
-            th = float(wrap(self._accelerometer_angle(state) - math.pi))
+            th = float(wrap_angle(self._accelerometer_angle(state) - math.pi))
         if self._last is None:
             xd = thd = 0.0
         else:
             t0, x0, th0 = self._last
-            xd, thd = (x - x0) / (t - t0), float(wrap(th - th0)) / (t - t0)
+            xd, thd = (x - x0) / (t - t0), float(wrap_angle(th - th0)) / (t - t0)
         self._last = (t, x, th)
         return np.array([x, xd, th, thd])
 

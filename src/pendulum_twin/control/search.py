@@ -19,8 +19,8 @@ that divides it.  A whole population (times the robustness parameter sets) is on
 of the compiled batched engine (:func:`pendulum_twin.sim.rollout.simulate_batch`).
 
 Objective (minimised): the first time the pendulum is *upright*,
-``|wrap(theta - pi)| < 0.1 rad`` and ``|theta_dot| < 1 rad/s``; a sequence that never
-gets there scores ``horizon + min_t d(t)`` with ``d = max(|wrap(theta - pi)| / 0.1,
+``|wrap_angle(theta - pi)| < 0.1 rad`` and ``|theta_dot| < 1 rad/s``; a sequence that never
+gets there scores ``horizon + min_t d(t)`` with ``d = max(|wrap_angle(theta - pi)| / 0.1,
 |theta_dot| / 1)`` (>= 1 outside the upright box), so near misses rank above far misses.
 A cart that comes within ``track_margin`` of an end stop before reaching upright is
 penalised (1 s per cm) and does not count as a success: the rig must not hit its stops.
@@ -41,13 +41,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParameterError, ScheduleError
-from ..physics.engine import S_TH, S_THD, S_X
-from ..physics.params import P_XMAX, Params, stack
+from ..physics.layout import S_TH, S_THD, S_X
+from ..physics.params import Params, stack
+from ..physics.layout import P_XMAX
 from ..sim.rollout import simulate_batch
 from ..sim.schedule import ACTION_PULSES, from_pulses, key_for_pulse
-from ..physics.dynamics import wrap_angle as wrap
+from ..physics.conventions import wrap_angle
 
-#: Upright box: |wrap(theta - pi)| below this [rad] ...
+#: Upright box: |wrap_angle(theta - pi)| below this [rad] ...
 UPRIGHT_ANGLE = 0.1
 #: ... and |theta_dot| below this [rad/s].
 UPRIGHT_RATE = 1.0
@@ -195,7 +196,7 @@ class PulseProblem:
         [s, inf if never], max |theta| (M,))."""
         xmax = self.params.track.half_length if xmax is None else xmax
         xmax = np.broadcast_to(np.asarray(xmax, dtype=float), states.shape[:1])
-        err = np.abs(wrap(states[:, :, S_TH] - math.pi))
+        err = np.abs(wrap_angle(states[:, :, S_TH] - math.pi))
         d = np.maximum(err / UPRIGHT_ANGLE, np.abs(states[:, :, S_THD]) / UPRIGHT_RATE)
         inside = d < 1.0
         reached = inside.any(axis=1)
@@ -471,6 +472,6 @@ def schedule_of(pulses: list[tuple[float, int]]):
 
 def first_upright(t: np.ndarray, states: np.ndarray) -> float:
     """First time [s] a trajectory (t (n,), states (n, N_STATE)) is in the upright box, or inf."""
-    err = np.abs(wrap(states[:, S_TH] - math.pi))
+    err = np.abs(wrap_angle(states[:, S_TH] - math.pi))
     inside = (err < UPRIGHT_ANGLE) & (np.abs(states[:, S_THD]) < UPRIGHT_RATE)
     return float(t[inside.argmax()]) if inside.any() else math.inf

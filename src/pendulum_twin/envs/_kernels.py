@@ -1,7 +1,7 @@
 """Compiled step / reset kernels of the environments (no gymnasium here, numba only).
 
 One call of :func:`rig_step` / :func:`voltage_step` does a whole environment step: the
-RK4 sub-steps through :func:`pendulum_twin.physics.engine.step`, the reward, the
+RK4 sub-steps through :func:`pendulum_twin.integrate.fixed_step.step`, the reward, the
 termination test and the observation.  The vector kernel :func:`vector_step` runs the
 same per-environment functions for all environments in one parallel compiled loop, with Gymnasium's NEXT_STEP autoreset folded in.
 
@@ -27,8 +27,10 @@ import math
 import numba as nb
 import numpy as np
 
-from ..physics import engine
-from ..physics.params import P_G, P_VS, P_XMAX, PARAM_NAMES
+from ..physics import dynamics
+from ..integrate import fixed_step
+from ..physics.layout import PARAM_NAMES, P_G, P_VS, P_XMAX
+from ..physics.conventions import wrap_scalar
 from ..physics.sensors import accelerometer_reading, encoder_reading
 from ..sim.schedule import ACTION_PULSES
 
@@ -103,10 +105,6 @@ def _normal(key, episode, stream, index):
 
 
 # --- pieces of a step --------------------------------------------------------------------
-@_jit
-def _wrap(a):
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @_jit
@@ -114,7 +112,7 @@ def _command_cost(u, p, cfg):
     """The voltage term w_u (v / V_s)^2 of the swingup reward rate (0 when coasting)."""
     if cfg[C_TASK] == TASK_BALANCE or cfg[C_WU] == 0.0 or math.isnan(u):
         return 0.0
-    v = engine.terminal_voltage(u, p) / p[P_VS]
+    v = dynamics.terminal_voltage(u, p) / p[P_VS]
     return cfg[C_WU] * v * v
 
 
@@ -141,7 +139,7 @@ def _advance(p, s, u, n_base, cfg):
     acc = 0.0
     for _ in range(n_base):
         for _ in range(per_base):
-            x, xd, th, thd, i = engine.step(x, xd, th, thd, i, u, p, dt, engine.RK4)
+            x, xd, th, thd, i = fixed_step.step(x, xd, th, thd, i, u, p, dt, fixed_step.RK4)
         acc += _reward_rate(x, th, cost, p, cfg)
     s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
     return acc
@@ -157,9 +155,9 @@ def _observe(p, s, sa, cfg, rk, u, obs):
     """Write the observation of state s (command u in effect) into obs (float32)."""
     x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
     if cfg[C_OBS] == OBS_SENSORS:
-        cur = engine.motor_current(xd, i, u, p)
-        sx, sth = engine.friction_modes(xd, th, thd, cur, p)
-        xdd, thdd = engine.accelerations(xd, th, thd, cur, p, sx, sth)
+        cur = dynamics.motor_current(xd, i, u, p)
+        sx, sth = dynamics.friction_modes(x, xd, th, thd, cur, p)
+        xdd, thdd = dynamics.accelerations(xd, th, thd, cur, p, sx, sth)
         nx, nz = 0.0, 0.0
         if cfg[C_NOISE] != 0.0:
             k = rk[RK_DRAWS]
@@ -178,7 +176,7 @@ def _observe(p, s, sa, cfg, rk, u, obs):
         obs[3] = math.sin(th)
         obs[4] = _clip(thd, cfg[C_THDMAX])
     else:
-        obs[2] = _wrap(th)  # float32 rounding may give float32(pi), the Box's (closed) bound
+        obs[2] = wrap_scalar(th)  # float32 rounding may give float32(pi), the Box's (closed) bound
         obs[3] = _clip(thd, cfg[C_THDMAX])
 
 
@@ -193,7 +191,7 @@ def _finish(p, s, sa, cfg, rk, tt, u_obs, duration, obs):
     _observe(p, s, sa, cfg, rk, u_obs, obs)
     terminated = False
     if cfg[C_TASK] == TASK_BALANCE:
-        terminated = abs(_wrap(s[2] - math.pi)) > cfg[C_THLIM]
+        terminated = abs(wrap_scalar(s[2] - math.pi)) > cfg[C_THLIM]
     truncated = (not terminated) and tt[TT_T] >= cfg[C_MAXTIME] - 1e-9
     return terminated, truncated, OK
 

@@ -16,7 +16,7 @@ from gymnasium import spaces
 
 from ..errors import ParameterError
 from ..physics import sensors
-from ..physics.params import Params, load_params, preset, preset_names
+from ..physics.params import Params, default_preset, load_params, preset, preset_names
 from . import _kernels as K
 
 KINDS = ("rig", "voltage")
@@ -35,11 +35,6 @@ DEFAULT_DT = {"rig": 5e-3, "voltage": 2e-3}
 DEFAULT_MAX_TIME = {"swingup": 30.0, "balance": 10.0}
 #: Observation bounds of the velocities (the observation is clipped to them).
 X_DOT_MAX, THETA_DOT_MAX = 5.0, 40.0
-
-
-def default_preset() -> str:
-    """``"rig"`` (the calibrated twin of the real rig) if it ships, else ``"lab1"``."""
-    return "rig" if "rig" in preset_names() else "lab1"
 
 
 def resolve_params(params: Params | str | Path | None) -> Params:

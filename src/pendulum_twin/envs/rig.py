@@ -14,8 +14,9 @@ import gymnasium as gym
 import numpy as np
 
 from ..errors import ParameterError, SimulationError
-from ..physics import engine
-from ..physics.params import P_L, P_XMAX, Params
+from ..physics import layout
+from ..physics.params import Params
+from ..physics.layout import P_L, P_XMAX
 from . import _kernels as K
 from .config import EnvConfig, build, check_render_mode
 from .render import RenderMixin, Renderer
@@ -97,7 +98,7 @@ class _TwinEnv(RenderMixin, gym.Env):
         # the kernel's working arrays, allocated once
         self._pnom, self._sa, self._cfg = c.pnom, c.sa, c.cfg
         self._p = c.pnom.copy()
-        self._s = np.zeros(engine.N_STATE)
+        self._s = np.zeros(layout.N_STATE)
         self._tt = np.zeros(K.N_TT)
         self._rk = np.zeros(3, dtype=np.uint64)
         self._obs = np.zeros(c.observation_space.shape, dtype=np.float32)
@@ -136,7 +137,7 @@ class _TwinEnv(RenderMixin, gym.Env):
             raise SimulationError(f"{self.spec.id if self.spec else type(self).__name__}: the state turned "
                                   f"non-finite at t = {self._tt[K.TT_T]:.6g} s (state {self._s}); "
                                   "a smaller dt or physical parameters usually cure it")
-        raise ParameterError(f"action is not a finite number (nan would mean 'coast' to the motor)")
+        raise ParameterError("action is not a finite number (nan would mean 'coast' to the motor)")
 
     def _frames(self):
         return self._renderer_().frames([self._s], [self._caption()])[0]
@@ -158,7 +159,7 @@ class _TwinEnv(RenderMixin, gym.Env):
     @property
     def episode_params(self) -> Params:
         """The parameters of the current episode (after domain randomisation)."""
-        from ..physics.params import PARAM_NAMES
+        from ..physics.layout import PARAM_NAMES
         return self.config.params.replace(dict(zip(PARAM_NAMES, map(float, self._p))))
 
     def _renderer_(self) -> Renderer:

@@ -18,8 +18,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..errors import ParameterError, SimulationError
-from ..physics import engine
-from ..physics.params import P_L, P_XMAX, PARAM_NAMES, Params
+from ..physics import layout
+from ..physics.params import Params
+from ..physics.layout import PARAM_NAMES, P_L, P_XMAX
 from . import _kernels as K
 from .config import EnvConfig, build, check_render_mode
 from .render import RenderMixin, Renderer
@@ -56,7 +57,7 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
         self.render_envs = max(1, min(int(render_envs), n))
         self._pnom, self._sa, self._cfg = c.pnom, c.sa, c.cfg
         self._P = np.tile(c.pnom, (n, 1))  # a writable (N, N_PARAMS) copy (the episodes randomise it)
-        self._S = np.zeros((n, engine.N_STATE))
+        self._S = np.zeros((n, layout.N_STATE))
         self._TT = np.zeros((n, K.N_TT))
         self._RK = np.zeros((n, 3), dtype=np.uint64)
         self._obs = np.zeros((n,) + c.observation_space.shape, dtype=np.float32)

@@ -22,7 +22,7 @@ from scipy.optimize import least_squares
 
 from ..errors import RecordingError
 from ..physics.params import Params
-from ..rig.recording import Recording, load_recording
+from ..data.recording import Recording, load_recording
 
 
 @dataclass

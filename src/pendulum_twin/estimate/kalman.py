@@ -3,7 +3,7 @@ Rauch-Tung-Striebel smoother on the twin's own model.
 
 The state is the twin's ``[x, x_dot, theta, theta_dot]`` (the motor current follows from
 it with L = 0).  Between two samples the filter propagates the state with the compiled
-core (:func:`pendulum_twin.physics.engine.step`, RK4, the recording's recovered pulses as
+core (:func:`pendulum_twin.integrate.fixed_step.step`, RK4, the recording's recovered pulses as
 the motor command) and the transition Jacobian by finite differences of the same steps;
 process noise stands for what the model leaves out (strap compliance, vibration),
 as white acceleration noise on both velocities.  Measurements: the cart position from the
@@ -30,17 +30,20 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from ..physics import engine, sensors
+from ..physics.conventions import wrap_scalar
+from ..physics import dynamics, sensors
+from ..integrate import fixed_step
 from ..errors import ParameterError
-from ..physics.params import P_G, Params
-from ..rig.recording import SAMPLE_PERIOD, Recording, load_recording
+from ..physics.params import Params
+from ..physics.layout import P_G
+from ..data.recording import SAMPLE_PERIOD, Recording, load_recording
 
 
 @nb.njit(cache=True)
 def _propagate(s, p, u, g0, g1, dt):
     x, xd, th, thd, i = s[0], s[1], s[2], s[3], 0.0
     for k in range(g0, g1):
-        x, xd, th, thd, i = engine.step(x, xd, th, thd, i, u[k], p, dt, engine.RK4)
+        x, xd, th, thd, i = fixed_step.step(x, xd, th, thd, i, u[k], p, dt, fixed_step.RK4)
     out = np.empty(4)
     out[0], out[1], out[2], out[3] = x, xd, th, thd
     return out
@@ -55,9 +58,9 @@ def _reading(s, uk, p, sa, delay, sx, sth):
     fixed while differentiating: the stick/slip switch is not a slope)."""
     xd, th, thd = s[1], s[2], s[3]
     if delay > 0.0:
-        xdd, thdd = engine.accelerations(xd, th, thd, engine.motor_current(xd, 0.0, uk, p), p, sx, sth)
+        xdd, thdd = dynamics.accelerations(xd, th, thd, dynamics.motor_current(xd, 0.0, uk, p), p, sx, sth)
         xd, th, thd = xd - delay * xdd, th - delay * thd, thd - delay * thdd
-    xdd, thdd = engine.accelerations(xd, th, thd, engine.motor_current(xd, 0.0, uk, p), p, sx, sth)
+    xdd, thdd = dynamics.accelerations(xd, th, thd, dynamics.motor_current(xd, 0.0, uk, p), p, sx, sth)
     return sensors.predicted_angle(th, thd, thdd, xdd, p[P_G], sa)
 
 
@@ -67,11 +70,11 @@ def _reading_modes(s, uk, p, hold):
     stops within ``hold`` [s] counts as stopped.  The estimate's velocity is never exactly
     0; taken literally, a cart estimated at 1 mm/s would be read as decelerating at the
     full F_c / M_eq (about 0.5 g on the tangential axis), and the filter would chase that."""
-    a_x = abs(engine.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0])   # F_c / M_eq
-    a_th = abs(engine.accelerations(0.0, 0.0, 0.0, 0.0, p, 0, 1)[1])  # tau_c / J_p
+    a_x = abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0])   # F_c / M_eq
+    a_th = abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 0, 1)[1])  # tau_c / J_p
     xd = 0.0 if abs(s[1]) < a_x * hold else s[1]
     thd = 0.0 if abs(s[3]) < a_th * hold else s[3]
-    return engine.friction_modes(xd, s[2], thd, engine.motor_current(xd, 0.0, uk, p), p)
+    return dynamics.friction_modes(s[0], xd, s[2], thd, dynamics.motor_current(xd, 0.0, uk, p), p)
 
 
 #: Finite-difference steps of the Jacobians [m, m/s, rad, rad/s].
@@ -161,10 +164,10 @@ def reading_update(x, P, z_th, r_th, uk, p, sa, delay, sx, sth, eps):
                 xp = x.copy()
                 xp[j] += eps[j]
                 hj, _ = _reading(xp, uk, p, sa, delay, sx, sth)
-                dh = (hj - h0 + np.pi) % (2 * np.pi) - np.pi
+                dh = wrap_scalar(hj - h0)
                 H[j] = dh / eps[j]
             y = z_th - h0
-            y = (y + np.pi) % (2 * np.pi) - np.pi
+            y = wrap_scalar(y)
             PH = P @ H
             S = H @ PH + r_th
             K = PH / S
@@ -181,13 +184,13 @@ def likeliest_cart_mode(x, z_th, uk, p, sa, delay, hold):
     closer to z_th.  Sliding tilts the reading by F_c / M_eq (up to 0.8 g on ``rig``):
     the reading itself tells stick from slip better than a velocity estimate near 0."""
     sx, sth = _reading_modes(x, uk, p, hold)
-    slow = abs(x[1]) < abs(engine.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0]) * hold
+    slow = abs(x[1]) < abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0]) * hold
     best, best_err = sx, np.inf
     for cand in (0, 1, -1):
         if not slow and cand != 0 and (cand > 0) != (x[1] > 0):
             continue
         h, sat = _reading(x, uk, p, sa, delay, cand, sth)
-        err = abs((z_th - h + np.pi) % (2 * np.pi) - np.pi)
+        err = abs(wrap_scalar(z_th - h))
         if not sat and err < best_err:
             best, best_err = cand, err
     return best, sth
@@ -340,12 +343,12 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
 
     Returns an :class:`Estimate` (smoothed, filtered, uncertainties).
     """
-    from ..identify.experiment import prepare
+    from ..data.experiment import prepare
     rec = recording if isinstance(recording, Recording) else load_recording(recording)
     exp = prepare(rec, params, max_after_last_pulse=np.inf)
     # the filter runs over every sample from the recording's start
-    from ..identify.experiment import DT
-    from ..rig.recording import pulse_schedule
+    from ..data.experiment import DT
+    from ..data.recording import pulse_schedule
     t = rec.t
     n_steps = int(np.ceil(t[-1] / DT)) + 1
     u = np.ascontiguousarray(pulse_schedule(rec).commands(n_steps, DT, t0=0.0))

@@ -34,10 +34,12 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ..errors import ParameterError
-from ..physics.params import Params, SECTIONS, all_names
-from ..physics.engine import N_STATE
+from ..physics.params import Params
 from ._blas import limit_blas_threads
-from .experiment import Experiment, head, predict, prepare, wrap
+from .free import (DEFAULT_FREE, DRIVE_FREE, EQ_LENGTH, PENDULUM_FREE, _bounds, _typical,  # noqa: F401
+                   apply_values, check_free, get_value)
+from ..physics.conventions import wrap_angle
+from ..data.experiment import Experiment, head, predict, prepare
 
 SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
 SIGMA_ENCODER = 1.0  # counts
@@ -45,31 +47,6 @@ SIGMA_ENCODER = 1.0  # counts
 #: parameters lie along a curved valley (k and cart.mass trade off until the stop time
 #: tells them apart); at 1e-6 the solver stopped halfway along it.
 TOL = 1e-9
-#: the pendulum's equivalent length J_p / (m l): a virtual free name (sets length and inertia)
-EQ_LENGTH = "pendulum.equivalent_length"
-
-#: Free parameters of the default fit and their typical scale (for the optimizer).
-#: The pivot's viscous term is left out by default (fixed at 0, free it with --free): over
-#: these swings it trades off against dry friction and drag, and a fit on the 90-degree
-#: swing with it extrapolates worse to the 180-degree one (angle rms 0.12 vs 0.07 rad);
-#: the fit on both swings drives it to zero anyway.  Coulomb + quadratic drag is the
-#: ball-bearing pivot in air.
-PENDULUM_FREE = (EQ_LENGTH, "pendulum.dry", "pendulum.drag", "sensors.accel_radius")
-#: With the reflected rotor inertia small beside the cart (J / r^2 << M, which the quick
-#: stops demand: freeing r with the datasheet k, R, J gives a 2 kg M_eq and twice the
-#: cost), the braked or driven cart obeys, per unit of its effective mass M_eq,
-#: xdd = F_s / M_eq - (D / M_eq) xd - (F_c / M_eq) sign(xd) with stall force
-#: F_s = (k / r) V_s / R and back-EMF damping D = (k / r)^2 / R: three ratios, three free
-#: names.  r stays at the lab1 0.05 m and k carries k / r (a geared motor's torque
-#: constant at the output shaft); cart.mass sets the time constant M_eq / D (the rig
-#: stops within ~60 ms); cart.dry the stop.  The bridge drop is fixed at 0: freed, it
-#: went to that bound (the pulses ask for more stall force per damping than V_s r / k
-#: allows at the lab1 cart mass), and with cart.mass free it would only trade off
-#: against k.  The pendulum's mass m stays fixed: it sets the scale (M_eq / m is what
-#: the coupling could tell, and these recordings hardly do).
-DRIVE_FREE = ("motor.k", "cart.mass", "cart.dry")
-DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
-
 FIXED_NOTE = (
     "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines "
     "only m l-ratios: the fit reports J_p/(m l) and friction/(m l), not m); pendulum.length = 3/4 of the "
@@ -79,59 +56,6 @@ FIXED_NOTE = (
     "friction; with J/r^2 << M only k/r enters, so motor.k carries it, and cart.mass the time constant); "
     "world.g, drive.supply_voltage and the track fixed (known); sensors calibrated from the hand rotations and the "
     "tape, sensors.accel_delay scanned.")
-
-
-def _typical(name: str) -> float:
-    return {EQ_LENGTH: 0.3, "pendulum.viscous": 1e-4, "pendulum.dry": 1e-3, "pendulum.drag": 1e-4,
-            "sensors.accel_radius": 0.3, "motor.k": 0.02, "drive.pulley_radius": 0.005, "cart.dry": 1.0,
-            "drive.bridge_drop": 1.0, "cart.viscous": 1.0, "motor.inertia": 1e-6, "motor.resistance": 5.0,
-            "motor.inductance": 1e-3, "cart.mass": 0.5}.get(name, 1.0)
-
-
-def _bounds(name: str, base: Params) -> tuple[float, float]:
-    if name == EQ_LENGTH:
-        return 0.02, 5.0
-    if name == "drive.bridge_drop":
-        return 0.0, 0.9 * base.drive.supply_voltage
-    section, key = name.split(".")
-    import dataclasses
-    f = {f.name: f for f in dataclasses.fields(SECTIONS[section])}[key]
-    lo, hi = f.metadata["lo"], f.metadata["hi"]
-    if f.metadata["lo_open"]:
-        lo = max(lo, 1e-9)
-    return lo, hi
-
-
-def check_free(free) -> tuple[str, ...]:
-    names = tuple(dict.fromkeys(n.strip() for n in free if n.strip()))
-    valid = set(all_names()) | {EQ_LENGTH}
-    for n in names:
-        if n not in valid:
-            import difflib
-            close = difflib.get_close_matches(n, sorted(valid), n=3, cutoff=0.5)
-            raise ParameterError(f"--free: unknown parameter '{n}'" +
-                                 (f"; did you mean {', '.join(close)}?" if close else ""))
-    if EQ_LENGTH in names and ("pendulum.length" in names or "pendulum.inertia" in names):
-        raise ParameterError(f"--free: {EQ_LENGTH} sets pendulum.length and pendulum.inertia; do not free them too")
-    return names
-
-
-def get_value(p: Params, name: str) -> float:
-    return p.equivalent_length if name == EQ_LENGTH else p.get(name)
-
-
-def apply_values(base: Params, names, values) -> Params:
-    """``base`` with the free parameters set (the equivalent length sets l and I)."""
-    changes = {}
-    for n, v in zip(names, values):
-        v = float(v)
-        if n == EQ_LENGTH:
-            l = 0.75 * v
-            changes["pendulum.length"] = l
-            changes["pendulum.inertia"] = base.pendulum.mass * l * l / 3.0
-        else:
-            changes[n] = v
-    return base.replace(changes)
 
 
 @dataclass
@@ -275,7 +199,7 @@ class Problem:
         e = self.exps[j]
         w = self.weights[j]
         ok = np.isfinite(e.theta_meas)
-        ra = wrap(theta_r[:, ok] + zero[:, None] - e.theta_meas[ok]) / self.sig_th
+        ra = wrap_angle(theta_r[:, ok] + zero[:, None] - e.theta_meas[ok]) / self.sig_th
         re = (enc - e.enc_meas) / self.sig_enc
         r = np.concatenate([ra, re], axis=1) * w
         return np.where(np.isfinite(r), r, 1e3)
@@ -349,7 +273,7 @@ def _evaluate(problem: Problem, z) -> list[RecordingError_]:
 def score_experiment(e: Experiment, theta_pred, enc_pred, local=None) -> RecordingError_:
     """Angle rms [rad], encoder rms [counts] and the final travel of every pulse."""
     ok = np.isfinite(e.theta_meas) & np.isfinite(theta_pred)
-    arms = float(np.sqrt(np.mean(wrap(theta_pred[ok] - e.theta_meas[ok]) ** 2))) if ok.any() else math.nan
+    arms = float(np.sqrt(np.mean(wrap_angle(theta_pred[ok] - e.theta_meas[ok]) ** 2))) if ok.any() else math.nan
     erms = float(np.sqrt(np.mean((enc_pred - e.enc_meas) ** 2)))
     travel = []
     pulses = e.rec.pulses
@@ -464,7 +388,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     Returns a :class:`FitResult`; ``success`` is False (with the reason) when the solver
     does not converge or the result is not finite.
     """
-    from ..rig.recording import Recording, load_recording
+    from ..data.recording import Recording, load_recording
     t_start = time.perf_counter()
     limit_blas_threads(1)
     recs = [r if isinstance(r, Recording) else load_recording(r) for r in recordings]
@@ -604,7 +528,7 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
     """
     import sys
     from ..errors import RecordingError
-    from ..rig.recording import load_recording
+    from ..data.recording import load_recording
     from .guess import guess_params, kind_of
     recs, dyn = [], []
     for path in paths:

@@ -19,7 +19,8 @@ from scipy.ndimage import maximum_filter1d
 
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
-from ..rig.recording import Recording
+from ..data.recording import Recording
+from .free import EQ_LENGTH, apply_values
 
 #: Sensor calibration of the rig in shared/data/rig (calib_hand_rotation_*.csv, manifest
 #: tape readings); used when a fit is given no calibration recording.
@@ -119,7 +120,6 @@ def guess_params(recordings, base: Params | None = None) -> Params:
         # finite-amplitude correction, then the median over the recordings
         T0 = float(np.median([T / (1.0 + amp * amp / 16.0) for T, amp in periods]))
         leq = p.world.g * (T0 / (2 * math.pi)) ** 2
-        from .fit import EQ_LENGTH, apply_values
         p = apply_values(p, [EQ_LENGTH], [leq])
     return p
 

@@ -23,8 +23,9 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 
 from ..physics.params import Params
-from ..rig.recording import Recording, load_recording
-from .experiment import Experiment, predict, prepare, wrap
+from ..data.recording import Recording, load_recording
+from ..physics.conventions import wrap_angle
+from ..data.experiment import Experiment, predict, prepare
 from .fit import estimate_initial_state, score_experiment
 
 
@@ -58,7 +59,7 @@ class ReplayResult:
         keep = np.isfinite(self.theta_pred) & np.isfinite(self.theta_meas)
         for p in self.exp.rec.pulses:
             keep &= ~((t > p.end) & (t < p.end + after))
-        d = wrap(self.theta_pred[keep] - self.theta_meas[keep])
+        d = wrap_angle(self.theta_pred[keep] - self.theta_meas[keep])
         return float(np.sqrt(np.mean(d * d))) if d.size else math.nan
 
     def travel_errors(self) -> list[float]:
@@ -123,7 +124,7 @@ def swing_frequency(t, theta, pulses=(), lo: float = 0.08, hi: float = 0.4) -> f
     if len(t) < 80:
         return None
     rest = float(np.median(theta[-40:]))
-    a = wrap(theta - rest)
+    a = wrap_angle(theta - rest)
     half = 30
     env = maximum_filter1d(np.abs(a), size=2 * half, mode="nearest")  # rolling max of |a|
     sel = np.flatnonzero((env >= lo) & (env <= hi))
@@ -169,7 +170,7 @@ def replay(params: Params, recording: Recording | str | Path) -> ReplayResult:
     enc_pred = np.full(n, np.nan)
     x_pred = np.full(n, np.nan)
     sl = slice(exp.k0, exp.k1)
-    theta_pred[sl] = wrap(th[0] + zero)
+    theta_pred[sl] = wrap_angle(th[0] + zero)
     enc_pred[sl] = enc[0]
     x_pred[sl] = states[0, :, 0]
     from ..physics.sensors import angle_from_counts

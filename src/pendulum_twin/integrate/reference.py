@@ -2,7 +2,7 @@
 
 Used to validate the fixed-step integrators (convergence order) and as
 ``method="reference"``.  It evaluates the very same compiled derivative as RK4
-(:func:`pendulum_twin.physics.engine.derivative_vector`), and resolves the switching
+(:func:`pendulum_twin.physics.dynamics.derivative_vector`), and resolves the switching
 instants exactly instead of to one step:
 
 * the command is piecewise constant: every interval of constant command is integrated
@@ -20,9 +20,10 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ..physics import engine
-from ..physics.engine import S_TH, S_THD, S_X, S_XD
-from ..physics.params import P_FC, P_IND, P_REST, P_TAUC, P_XMAX, Params
+from ..physics import dynamics
+from ..physics.layout import S_TH, S_THD, S_X, S_XD
+from ..physics.params import Params
+from ..physics.layout import P_FC, P_IND, P_REST, P_TAUC, P_XMAX
 
 RTOL, ATOL = 1e-11, 1e-12
 
@@ -30,15 +31,15 @@ RTOL, ATOL = 1e-11, 1e-12
 def _holding(state, u, p, sx, sth):
     """Force / torque the dry friction (or the stop) must supply to hold a stuck body."""
     x, xd, th, thd, i = state
-    cur = engine.motor_current(xd, i, u, p)
-    xdd, thdd = engine.accelerations(xd, th, thd, cur, p, sx, sth)
-    a11, a12, a22, b1, b2 = engine._rhs(xd, th, thd, cur, p, 0, 0)
+    cur = dynamics.motor_current(xd, i, u, p)
+    xdd, thdd = dynamics.accelerations(xd, th, thd, cur, p, sx, sth)
+    a11, a12, a22, b1, b2 = dynamics.rhs(xd, th, thd, cur, p, 0, 0)
     return b1 - a12 * thdd, b2 - a12 * xdd
 
 
 def _modes(state, u, p, held):
     x, xd, th, thd, i = state
-    sx, sth = engine.friction_modes(xd, th, thd, engine.motor_current(xd, i, u, p), p)
+    sx, sth = dynamics.friction_modes(x, xd, th, thd, dynamics.motor_current(xd, i, u, p), p)
     if held:
         need_x, _ = _holding(state, u, p, 0, sth)
         if need_x * math.copysign(1.0, x) > 0.0:  # still pressed against the stop
@@ -74,7 +75,7 @@ def solve_reference(params: Params, s0: np.ndarray, u: np.ndarray, dt: float) ->
         while True:
             sx, sth, held = _modes(state, uk, p, held)
             events = _events(p, uk, sx, sth, held, state)
-            sol = solve_ivp(lambda _t, y: engine.derivative_vector(y, uk, p, sx, sth), (t, t_end), state,
+            sol = solve_ivp(lambda _t, y: dynamics.derivative_vector(y, uk, p, sx, sth), (t, t_end), state,
                             method="DOP853", rtol=RTOL, atol=ATOL, dense_output=True,
                             events=[e for e, _ in events] or None)
             t_stop = sol.t[-1]
@@ -95,7 +96,7 @@ def solve_reference(params: Params, s0: np.ndarray, u: np.ndarray, dt: float) ->
         k = m
     if p[P_IND] == 0.0:  # algebraic current, stored as the engine does (under the step's command)
         for j in range(1, n + 1):
-            out[j, 4] = engine.motor_current(out[j, S_XD], 0.0, float(u[j - 1]), p)
+            out[j, 4] = dynamics.motor_current(out[j, S_XD], 0.0, float(u[j - 1]), p)
     return out
 
 
@@ -136,7 +137,7 @@ def _apply_event(kind: str, state: np.ndarray, p: np.ndarray, held: bool) -> boo
         state[S_X] = xmax if kind == "hits_right" else -xmax
         # the same impact as the engine's (see its module docstring)
         dxd = -(1.0 + p[P_REST]) * state[S_XD]
-        a11, a12, a22, _, _ = engine._rhs(state[S_XD], state[S_TH], state[S_THD], 0.0, p, 1, 1)
+        a11, a12, a22, _, _ = dynamics.rhs(state[S_XD], state[S_TH], state[S_THD], 0.0, p, 1, 1)
         state[S_XD] += dxd
         state[S_THD] -= a12 / a22 * dxd
         held = abs(state[S_XD]) < 1e-12

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import simpson, trapezoid
 
-from ..physics import engine
+from ..physics import dynamics
 from ..physics.dynamics import swing_energy
 from ..physics.params import Params, preset
 from ..sim.rollout import simulate
@@ -115,7 +115,7 @@ def coupled_energy_residual(tr) -> float:
             continue
         seg = slice(a, b + 1)
         xd, w = tr.x_dot[seg], tr.theta_dot[seg]
-        cur = np.array([engine.motor_current(v, i, float(u[a]), pa) for v, i in zip(xd, tr.states[seg, 4])])
+        cur = np.array([dynamics.motor_current(v, i, float(u[a]), pa) for v, i in zip(xd, tr.states[seg, 4])])
         power = (p.motor.k * cur / r * xd - (p.cart.viscous + p.motor.viscous / r ** 2) * xd * xd
                  - p.cart.dry * np.abs(xd) - p.pendulum.viscous * w * w - p.pendulum.dry * np.abs(w)
                  - p.pendulum.drag * np.abs(w) ** 3)

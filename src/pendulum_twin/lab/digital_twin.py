@@ -36,8 +36,9 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from ..errors import ParameterError, ScheduleError, SimulationError, require
-from ..physics import engine
-from ..physics.engine import N_STATE, S_TH, S_THD, S_X, S_XD
+from ..physics import dynamics
+from ..integrate import batch, fixed_step
+from ..physics.layout import N_STATE, S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params, preset
 from ..sim.schedule import ACTION_MAP, KEY_PULSES, from_pulses, idle_command
 
@@ -136,8 +137,8 @@ class DigitalTwin:
                                      (integrator, INTEGRATORS, "integrator")):
             if value not in allowed:
                 raise ParameterError(f"DigitalTwin: {what} '{value}' is not one of {', '.join(allowed)}")
-        if method not in engine.METHODS:
-            raise ParameterError(f"DigitalTwin: method '{method}' is not one of {', '.join(engine.METHODS)}")
+        if method not in fixed_step.METHODS:
+            raise ParameterError(f"DigitalTwin: method '{method}' is not one of {', '.join(fixed_step.METHODS)}")
         self.mode = mode
         self.profile = profile
         self.integrator = integrator
@@ -246,10 +247,10 @@ class DigitalTwin:
         Gravity, the pivot's viscous and dry friction and the cart term
         ``-(m l / J_p) x_ddot cos(theta)`` with the cart's present acceleration
         (:attr:`cart_acceleration`), from the core's second equation of motion
-        (:func:`pendulum_twin.physics.engine.pendulum_acceleration`).  In physical mode
+        (:func:`pendulum_twin.physics.dynamics.pendulum_acceleration`).  In physical mode
         at the present state it equals the coupled solution's theta_ddot.
         """
-        return float(engine.pendulum_acceleration(self.cart_acceleration, float(theta), float(theta_dot), self._p))
+        return float(dynamics.pendulum_acceleration(self.cart_acceleration, float(theta), float(theta_dot), self._p))
 
     def update_motor_accelerations(self, direction: str, duration: float) -> MotorProfile:
         """The initial model's predefined profile, Eq. (6), for a press of ``duration`` [s].
@@ -396,7 +397,7 @@ class DigitalTwin:
         n, dt = self._substeps()
         u = self._schedule.commands(n, dt, t0=self.time)
         out = np.empty((n + 1, N_STATE))
-        bad = engine.rollout_one(self._p, self._state, u, 1, dt, engine.METHODS[self.method], out)
+        bad = batch.rollout_one(self._p, self._state, u, 1, dt, fixed_step.METHODS[self.method], out)
         if bad >= 0:
             raise SimulationError(f"DigitalTwin: the state turned non-finite at t = {self.time:.6g} s; "
                                   f"a smaller max_physics_dt or physical parameters usually cure it")
@@ -442,7 +443,7 @@ class DigitalTwin:
 
     def _core_outputs(self, states: np.ndarray, u: np.ndarray) -> np.ndarray:
         out = np.empty((len(states), 6))
-        engine.outputs(np.ascontiguousarray(states), np.ascontiguousarray(u, dtype=float), self._p, out)
+        dynamics.outputs(np.ascontiguousarray(states), np.ascontiguousarray(u, dtype=float), self._p, out)
         return out
 
     def _predict(self) -> None:
@@ -455,7 +456,7 @@ class DigitalTwin:
         n, dt = self._substeps()
         u = self._schedule.commands(n_steps * n, dt, t0=self.time)
         out = np.empty((n_steps * n + 1, N_STATE))
-        engine.rollout_one(self._p, self._state, u, 1, dt, engine.METHODS[self.method], out)
+        batch.rollout_one(self._p, self._state, u, 1, dt, fixed_step.METHODS[self.method], out)
         ends = out[n::n]
         u_next = np.array([self._schedule.value_at(self.time + (j + 1) * self._delta_t) for j in range(n_steps)])
         d = self._core_outputs(ends, u_next)

@@ -8,7 +8,7 @@ naming the parameter, the value and the allowed range.
 
 The compiled engine does not see these objects: :meth:`Params.to_array` packs the
 physical parameters into a float64 vector whose layout is given by :data:`PARAM_NAMES`
-(and the ``P_*`` index constants), so a batch of N parameter sets is an ``(N, N_PARAMS)``
+(and the ``P_*`` index constants of :mod:`.layout`), so a batch of N parameter sets is an ``(N, N_PARAMS)``
 array.
 """
 
@@ -25,6 +25,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..errors import ParameterError
+from .layout import N_PARAMS, PARAM_NAMES
 
 
 def _p(default: float, unit: str, doc: str, lo: float = 0.0, hi: float = math.inf,
@@ -38,7 +39,9 @@ def _p(default: float, unit: str, doc: str, lo: float = 0.0, hi: float = math.in
 class Cart:
     mass: float = _p(0.5, "kg", "cart mass plus everything that moves with it (M)", lo_open=True, guess=True)
     viscous: float = _p(0.1, "N s/m", "cart viscous friction: bearings, strap (c_x)", guess=True)
-    dry: float = _p(0.0, "N", "cart dry (Coulomb) friction force (F_c)")
+    dry: float = _p(0.0, "N", "cart dry (Coulomb) friction force while sliding (F_c)")
+    static_ratio: float = _p(1.0, "1", "static over kinetic dry friction (F_s / F_c; 1: plain Coulomb, no Stribeck dip)", lo=1.0, hi=10.0)
+    stribeck_velocity: float = _p(0.01, "m/s", "speed over which the dry force falls from F_s to F_c (v_s)", lo_open=True, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -47,7 +50,9 @@ class Pendulum:
     length: float = _p(0.35, "m", "pivot to pendulum centre of mass (l)", lo_open=True)
     inertia: float = _p(0.1 * 0.7**2 / 12, "kg m^2", "inertia about the centre of mass (I): a 0.7 m rod", guess=True)
     viscous: float = _p(1.0e-3, "N m s/rad", "pivot + air viscous friction (c_theta)", guess=True)
-    dry: float = _p(0.0, "N m", "pivot dry (Coulomb) friction torque (tau_c)")
+    dry: float = _p(0.0, "N m", "pivot dry (Coulomb) friction torque while sliding (tau_c)")
+    static_ratio: float = _p(1.0, "1", "static over kinetic dry friction (tau_s / tau_c; 1: plain Coulomb)", lo=1.0, hi=10.0)
+    stribeck_velocity: float = _p(0.05, "rad/s", "angular speed over which the dry torque falls from tau_s to tau_c", lo_open=True, hi=100.0)
     drag: float = _p(0.0, "N m s^2/rad^2", "quadratic air drag on the rod (c_d)")
 
 
@@ -113,27 +118,19 @@ LAB1_NAMES = {
     "world.g": "g",
 }
 
-#: Layout of the packed parameter vector the compiled engine reads (sensors excluded).
-PARAM_NAMES: tuple[str, ...] = (
-    "cart.mass", "cart.viscous", "cart.dry",
-    "pendulum.mass", "pendulum.length", "pendulum.inertia", "pendulum.viscous", "pendulum.dry", "pendulum.drag",
-    "motor.k", "motor.resistance", "motor.inductance", "motor.inertia", "motor.viscous",
-    "drive.supply_voltage", "drive.bridge_drop", "drive.pulley_radius",
-    "track.half_length", "track.restitution", "world.g",
-)
-N_PARAMS = len(PARAM_NAMES)
-(P_M, P_CX, P_FC, P_MP, P_L, P_I, P_CTH, P_TAUC, P_CD, P_K, P_R, P_IND, P_J, P_B,
- P_VS, P_VD, P_RP, P_XMAX, P_REST, P_G) = range(N_PARAMS)
-
-
 def all_names() -> list[str]:
     """Every valid ``section.key`` name, in file order."""
     return [f"{s}.{f.name}" for s, cls in SECTIONS.items() for f in dataclasses.fields(cls)]
 
 
+def suggest(name: str, valid) -> str:
+    """"; did you mean a, b?" for the valid names closest to ``name`` ("" if none is close)."""
+    close = difflib.get_close_matches(name, sorted(valid), n=3, cutoff=0.5)
+    return f"; did you mean {', '.join(close)}?" if close else ""
+
+
 def _unknown(name: str, where: str) -> ParameterError:
-    close = difflib.get_close_matches(name, all_names(), n=3, cutoff=0.5)
-    hint = f"; did you mean {', '.join(close)}?" if close else f"; valid names: {', '.join(all_names())}"
+    hint = suggest(name, all_names()) or f"; valid names: {', '.join(all_names())}"
     return ParameterError(f"{where}unknown parameter '{name}'{hint}")
 
 
@@ -304,6 +301,12 @@ def parse_assignments(items: Iterable[str]) -> dict[str, float]:
 
 
 _PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+
+
+def default_preset() -> str:
+    """The preset used wherever the user does not choose: ``"rig"`` (the calibrated twin of
+    the real rig) if it ships, else ``"lab1"``."""
+    return "rig" if "rig" in preset_names() else "lab1"
 
 
 def preset_names() -> list[str]:

@@ -21,8 +21,9 @@ import math
 import numba as nb
 import numpy as np
 
-from . import engine
-from .params import P_G, Params
+from . import dynamics
+from .params import Params
+from .layout import P_G
 
 COUNT_MIN, COUNT_MAX = -2048, 2047
 #: The g that "counts per g" refers to (the accelerometer's unit, not the world's gravity).
@@ -112,12 +113,12 @@ def angles_along(states, u, p, sa, out):
 
     states (n, N_STATE), u (n,) the command applied from each row on, p the packed
     parameters; out (n,) [rad].  The accelerations come from the core
-    (:func:`pendulum_twin.physics.engine.outputs`), so the reading includes the cart's
+    (:func:`pendulum_twin.physics.dynamics.outputs`), so the reading includes the cart's
     acceleration while driving and braking, the rod's angular acceleration, the
     centripetal term and the clipping at +/-2 g.
     """
     derived = np.empty((states.shape[0], 6))
-    engine.outputs(states, u, p, derived)
+    dynamics.outputs(states, u, p, derived)
     g = p[P_G]
     for k in range(states.shape[0]):
         out[k], _ = predicted_angle(states[k, 2], states[k, 3], derived[k, 3], derived[k, 2], g, sa)
@@ -157,7 +158,7 @@ def accelerometer_from_states(states, u, params: Params, rng: np.random.Generato
     """
     states = np.ascontiguousarray(states, dtype=np.float64)
     derived = np.empty((states.shape[0], 6))
-    engine.outputs(states, np.ascontiguousarray(u, dtype=np.float64), params.to_array(), derived)
+    dynamics.outputs(states, np.ascontiguousarray(u, dtype=np.float64), params.to_array(), derived)
     return accelerometer_counts(states[:, 2], states[:, 3], derived[:, 3], derived[:, 2], params, rng, quantize)
 
 

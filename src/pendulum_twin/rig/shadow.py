@@ -33,11 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics import engine, sensors
+from ..physics import dynamics, layout, sensors
+from ..integrate import batch, fixed_step
 from ..physics.dynamics import swing_energy
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts
 from ..estimate.kalman import OnlineEKF
+from ..physics.conventions import wrap_angle
 from .protocol import Sample, time_step
 
 #: A queued pulse is placed in the first gap at least this much shorter than expected [ms].
@@ -63,9 +65,6 @@ def measured_position(sample: Sample, params: Params, encoder_zero: float = 0.0)
     """Cart position from the encoder [m] (counts grow towards -x)."""
     return -(sample.encoder - encoder_zero) * params.sensors.encoder_metres_per_count
 
-
-def wrap_angle(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass
@@ -113,9 +112,9 @@ class ShadowTwin:
         self.tracker = OnlineEKF(params) if track else None
         self.steps_per_ms = steps_per_ms
         self._p = params.to_array()
-        self.s = np.zeros(engine.N_STATE)
+        self.s = np.zeros(layout.N_STATE)
         self._u = np.empty(1)
-        self._out = np.empty((2, engine.N_STATE))
+        self._out = np.empty((2, layout.N_STATE))
         self._outputs = np.empty((1, 6))
         self.pending: deque[tuple[float, int]] = deque()  # (pc time sent [s], signed ms)
         self.placed: list[tuple[float, int]] = []  # (rig time of the pulse start [s], ms)
@@ -135,7 +134,7 @@ class ShadowTwin:
         so that the first samples are not held up (and a stall not taken for a pulse)."""
         s = self.s.copy()
         self._u[0] = 0.0
-        engine.rollout_one(self._p, s, self._u, 1, 1e-3, engine.RK4, self._out)
+        batch.rollout_one(self._p, s, self._u, 1, 1e-3, fixed_step.RK4, self._out)
         self._predicted_counts()
         if self.tracker is not None:
             self.tracker.start(s)
@@ -173,7 +172,7 @@ class ShadowTwin:
             return
         for ms, u in segs:
             self._u[0] = u
-            engine.rollout_one(self._p, self.s, self._u, ms * n, 1e-3 / n, engine.RK4, self._out)
+            batch.rollout_one(self._p, self.s, self._u, ms * n, 1e-3 / n, fixed_step.RK4, self._out)
             if np.all(np.isfinite(self._out[1])):
                 self.s[:] = self._out[1]
 
@@ -182,12 +181,12 @@ class ShadowTwin:
         x = self.tracker.x
         if np.all(np.isfinite(x)):
             self.s[:4] = x
-            self.s[engine.S_I] = engine.motor_current(x[1], 0.0, u, self._p)
+            self.s[layout.S_I] = dynamics.motor_current(x[1], 0.0, u, self._p)
 
     def _predicted_counts(self) -> tuple[float, float]:
         self._u[0] = 0.0
-        engine.outputs(self.s[None, :], self._u, self._p, self._outputs)
-        ax, az = accelerometer_counts(self.s[engine.S_TH], self.s[engine.S_THD], self._outputs[0, 3],
+        dynamics.outputs(self.s[None, :], self._u, self._p, self._outputs)
+        ax, az = accelerometer_counts(self.s[layout.S_TH], self.s[layout.S_THD], self._outputs[0, 3],
                                       self._outputs[0, 2], self.params, rng=None, quantize=False)
         return float(ax), float(az)
 
@@ -198,7 +197,7 @@ class ShadowTwin:
         tangential reading there carries the angular acceleration (MODEL.md, Sensors).
         """
         p = self.params
-        th, thd = self.s[engine.S_TH], self.s[engine.S_THD]
+        th, thd = self.s[layout.S_TH], self.s[layout.S_THD]
         mgl = p.pendulum.mass * p.world.g * p.pendulum.length
         c = 1.0 - float(swing_energy(th, thd, p)) / mgl
         return math.pi if c <= -1.0 else math.acos(min(1.0, c))
@@ -234,8 +233,8 @@ class ShadowTwin:
             self._t_us = t_us
             self._encoder_zero = float(sample.encoder)
             self.s[:] = 0.0
-            self.s[engine.S_X] = 0.0
-            self.s[engine.S_TH] = measured_angle(sample, p)
+            self.s[layout.S_X] = 0.0
+            self.s[layout.S_TH] = measured_angle(sample, p)
             if self.tracker is not None:
                 self.tracker.start(self.s)
             pulses = ()
@@ -252,7 +251,7 @@ class ShadowTwin:
             self._advance(target_ms - self._twin_ms, 0.0)
             self._run()
         if self._encoder_zero is None:  # after a reset: the new count is where the twin is now
-            self._encoder_zero = sample.encoder + self.s[engine.S_X] / p.sensors.encoder_metres_per_count
+            self._encoder_zero = sample.encoder + self.s[layout.S_X] / p.sensors.encoder_metres_per_count
         x_meas = measured_position(sample, p, self._encoder_zero)
         if glitch:
             if self.tracker is not None:  # the encoder is read; the accelerometer's axes are not
@@ -261,9 +260,9 @@ class ShadowTwin:
         angle = measured_angle(sample, p)
         # compared before the correction: the twin's forecast of this sample
         ax_t, az_t = self._predicted_counts()
-        at_rest = self.swing_amplitude() < REST_AMPLITUDE and abs(self.s[engine.S_XD]) < REST_SPEED
-        c = Comparison((t_us - self._t0_us) / 1e6, x_meas, float(self.s[engine.S_X]), angle,
-                       float(self.s[engine.S_TH]), sample.ax, sample.az, ax_t, az_t, at_rest,
+        at_rest = self.swing_amplitude() < REST_AMPLITUDE and abs(self.s[layout.S_XD]) < REST_SPEED
+        c = Comparison((t_us - self._t0_us) / 1e6, x_meas, float(self.s[layout.S_X]), angle,
+                       float(self.s[layout.S_TH]), sample.ax, sample.az, ax_t, az_t, at_rest,
                        tuple(pulses))
         self.history.append(c)
         if self.tracker is not None:

@@ -37,7 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import LinkError, SimulationError
-from ..physics import engine
+from ..physics import dynamics, layout
+from ..integrate import batch, fixed_step
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts, encoder_counts
 from .protocol import (FIRMWARES, MICROS_WRAP, MillisCommandParser, Sample, check_firmware,
@@ -107,10 +108,10 @@ class RigModel:
             if not (0.0 <= v <= 1.0):
                 raise LinkError(f"{name} (--{name.replace('_', '-')}) {v}: expected a probability in [0, 1]")
         self._p = self.params.to_array()
-        s = np.zeros(engine.N_STATE) if self.state is None else np.array(self.state, float)
+        s = np.zeros(layout.N_STATE) if self.state is None else np.array(self.state, float)
         self.s = np.ascontiguousarray(s)
         self.rng = np.random.default_rng(self.seed)
-        self._out = np.empty((2, engine.N_STATE))
+        self._out = np.empty((2, layout.N_STATE))
         self._outputs = np.empty((1, 6))
         self._u = np.empty(1)
         self._micros_base = BOOT_MICROS  # micros() at tick == _tick_base
@@ -123,8 +124,8 @@ class RigModel:
         if ms <= 0:
             return
         self._u[0] = u
-        status = engine.rollout_one(self._p, self.s, self._u, ms * self.steps_per_ms,
-                                    1e-3 / self.steps_per_ms, engine.RK4, self._out)
+        status = batch.rollout_one(self._p, self.s, self._u, ms * self.steps_per_ms,
+                                    1e-3 / self.steps_per_ms, fixed_step.RK4, self._out)
         if status >= 0:
             raise SimulationError(f"virtual rig: the physics turned non-finite at rig time "
                                   f"{self.tick / 1000:.3f} s (state {self.s})")
@@ -144,7 +145,7 @@ class RigModel:
         """Load (or compile) the engine's machine code now, so the first line is on time."""
         s, rng_state = self.s.copy(), self.rng.bit_generator.state
         self._u[0] = 0.0
-        engine.rollout_one(self._p, s, self._u, 1, 1e-3, engine.RK4, self._out)
+        batch.rollout_one(self._p, s, self._u, 1, 1e-3, fixed_step.RK4, self._out)
         self.read()
         self.rng.bit_generator.state = rng_state
         self._last_axes = (0, 0, 0)
@@ -158,7 +159,7 @@ class RigModel:
         """Read the sensors now (noise, quantisation, clipping, I2C failures)."""
         p = self.params
         self._u[0] = 0.0
-        engine.outputs(self.s[None, :], self._u, self._p, self._outputs)
+        dynamics.outputs(self.s[None, :], self._u, self._p, self._outputs)
         xdd, thdd = self._outputs[0, 2], self._outputs[0, 3]
         x, _, th, thd, _ = self.s
         ax, az = accelerometer_counts(th, thd, thdd, xdd, p, rng=self.rng)

@@ -2,7 +2,7 @@
 
 :class:`LiveTwin` is the stateful shell the viewer drives: key presses arrive one at a
 time, each frame advances the rig through a block of physics steps with ONE call of the
-compiled core (:func:`pendulum_twin.physics.engine.rollout_one`), never a Python loop
+compiled core (:func:`pendulum_twin.integrate.batch.rollout_one`), never a Python loop
 over steps.  The motor commands of a block come from the same :class:`Schedule` (and so
 the same midpoint sampling and the same queueing of presses) that
 :func:`pendulum_twin.sim.rollout.simulate` uses, so the same presses at the same times
@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RecordingError, ScheduleError, SimulationError
-from ..physics import engine
-from ..physics.engine import N_STATE, STATE_NAMES
+from ..physics import dynamics
+from ..integrate import batch
+from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params
 from .rollout import _method_code, as_state
 from .schedule import ACTION_PULSES, KEY_PULSES, Schedule, from_pulses, idle_command
@@ -151,7 +152,7 @@ class LiveTwin:
         """Display values now: the state plus voltage [V] (nan: coasting) and current [A]."""
         out = np.empty((1, 6))
         u = np.array([self.command_now()])
-        engine.outputs(self.state.reshape(1, N_STATE), u, self.p, out)
+        dynamics.outputs(self.state.reshape(1, N_STATE), u, self.p, out)
         sig = dict(zip(STATE_NAMES, map(float, self.state)))
         sig.update(voltage=float(out[0, 0]), current=float(out[0, 1]), command=float(u[0]),
                    energy=float(out[0, 4]))
@@ -161,7 +162,7 @@ class LiveTwin:
         """Run the compiled functions once on scratch data (loads or compiles them), so the
         first real frame does not stall; the twin's state is untouched."""
         scratch = np.empty((2, N_STATE))
-        engine.rollout_one(self.p, self.state.copy(), np.zeros(1), 1, self.dt, self._code, scratch)
+        batch.rollout_one(self.p, self.state.copy(), np.zeros(1), 1, self.dt, self._code, scratch)
         self.signals()
 
     # -- input ---------------------------------------------------------------------------
@@ -204,7 +205,7 @@ class LiveTwin:
         t0 = k0 * self.dt
         u = self.schedule.commands(n, self.dt, t0=t0)
         out = np.empty((n + 1, N_STATE))
-        bad = engine.rollout_one(self.p, self.state, u, 1, self.dt, self._code, out)
+        bad = batch.rollout_one(self.p, self.state, u, 1, self.dt, self._code, out)
         t = (k0 + np.arange(n + 1)) * self.dt
         if bad >= 0:
             s = ", ".join(f"{nm}={v:.6g}" for nm, v in zip(STATE_NAMES, out[bad]))

@@ -12,8 +12,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..errors import ScheduleError, SimulationError
-from ..physics import engine
-from ..physics.engine import METHODS, N_STATE, STATE_NAMES
+from ..integrate import batch
+from ..integrate.fixed_step import METHODS
+from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params, stack
 from .schedule import Schedule, idle_command
 from .trajectory import Trajectory
@@ -117,7 +118,7 @@ def simulate(params: Params, x0=None, inputs: Schedule | np.ndarray | Controller
         states = solve_reference(params, s0, u, dt)
     else:
         states = np.empty((n + 1, N_STATE))
-        bad = engine.rollout_one(p, s0, u, 1, dt, _method_code(method), states)
+        bad = batch.rollout_one(p, s0, u, 1, dt, _method_code(method), states)
         if bad >= 0:
             _raise_nonfinite(t, states, bad)
     commands = np.append(u, u[-1] if n else idle_command(idle))
@@ -138,7 +139,7 @@ def _simulate_controller(params, s0, controller, n, dt, method, control_dt, t) -
         m = min(sub, n - k)
         uk = float(controller(t[k], states[k].copy()))
         u[k:k + m] = uk
-        bad = engine.rollout_one(p, states[k], u[k:k + m], 1, dt, code, states[k:k + m + 1])
+        bad = batch.rollout_one(p, states[k], u[k:k + m], 1, dt, code, states[k:k + m + 1])
         if bad >= 0:
             _raise_nonfinite(t, states, k + bad)
         k += m
@@ -169,14 +170,14 @@ def simulate_batch(params, x0, commands: np.ndarray, dt: float = 1e-3, substeps:
     code = _method_code(method)
     if not record:
         s = s.copy()
-        engine.advance_batch(p, s, u, int(substeps), dt, code)
+        batch.advance_batch(p, s, u, int(substeps), dt, code)
         bad = np.flatnonzero(~np.all(np.isfinite(s), axis=1))
         if bad.size:
             raise SimulationError(f"rig {bad[0]} of the batch turned non-finite (final state {s[bad[0]]})")
         return s
     out = np.empty((n_rigs, u.shape[1] + 1, N_STATE))
     status = np.empty(n_rigs, dtype=np.int64)
-    engine.rollout_batch(p, s, u, int(substeps), dt, code, out, status)
+    batch.rollout_batch(p, s, u, int(substeps), dt, code, out, status)
     bad = np.flatnonzero(status >= 0)
     if bad.size:
         r = bad[0]

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RecordingError
-from ..physics import engine
-from ..physics.engine import N_STATE, STATE_NAMES
+from ..physics import dynamics
+from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params
 
 #: CSV columns, in order (SI units; voltage is empty (nan) while the driver coasts).
@@ -49,7 +49,7 @@ class Trajectory:
         """(n, 6): voltage, current, x_ddot, theta_ddot, energy, momentum (from the core)."""
         if self._derived is None:
             out = np.empty((len(self.t), 6))
-            engine.outputs(np.ascontiguousarray(self.states), np.ascontiguousarray(self.commands, dtype=float),
+            dynamics.outputs(np.ascontiguousarray(self.states), np.ascontiguousarray(self.commands, dtype=float),
                            self.params.to_array(), out)
             self._derived = out
         return self._derived

@@ -15,6 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..physics.conventions import wrap_angle  # noqa: E402
+
 
 def convergence_figure(results: dict, path: str | Path | None = None, title: str = "", horizon: float | None = None):
     """Best cost so far against rollouts for several searches.
@@ -53,7 +55,7 @@ def convergence_figure(results: dict, path: str | Path | None = None, title: str
 
 def control_figure(tr, path: str | Path | None = None, title: str = ""):
     """Angle error from upright, cart position and command voltage of a controlled run."""
-    err = (tr.theta - math.pi + math.pi) % (2 * math.pi) - math.pi
+    err = wrap_angle(tr.theta - math.pi)
     v = np.clip(tr.commands, -tr.params.drive.supply_voltage, tr.params.drive.supply_voltage)
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
     axes[0].plot(tr.t, err, lw=1.2)

@@ -32,7 +32,8 @@ import numpy as np
 from ..errors import RecordingError, require
 from ..physics.params import Params
 from ..sim.live import CsvRecorder, LiveTwin, numbered_path
-from ..sim.replay import ReplayTrack
+from ..physics.conventions import wrap_angle
+from ..data.tracks import ReplayTrack
 from ..sim.schedule import ACTION_PULSES, KEY_PULSES
 
 # ---- drawing constants (sizes on screen or of drawn parts; none enters the physics) ----
@@ -64,11 +65,6 @@ X_LINE = (20, 140, 80)
 HIGHLIGHT = (255, 214, 90)
 DRIVING = (255, 150, 60)
 REC = (200, 0, 0)
-
-
-def wrap_angle(theta):
-    """Angle wrapped to (-pi, pi] [rad] (0 hanging, +-pi upright)."""
-    return -((-np.asarray(theta) + np.pi) % (2 * np.pi) - np.pi)
 
 
 @dataclass

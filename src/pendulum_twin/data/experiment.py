@@ -1,6 +1,6 @@
 """A recording prepared for simulation: time grid, pulse commands, initial-state unknowns.
 
-An :class:`Experiment` turns a cleaned :class:`~pendulum_twin.rig.recording.Recording` into
+An :class:`Experiment` turns a cleaned :class:`~pendulum_twin.data.recording.Recording` into
 what the compiled core needs: a start sample ``k0``, a 2 ms grid from ``t[k0]`` to the
 last sample used, one command per step (the recovered pulses: full drive, then brake as
 the firmware), and the grid index of every sample.  It also says which parts of the
@@ -24,12 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics import engine, sensors
-from ..physics.engine import N_STATE
+from ..errors import RecordingError
+from ..physics import layout, sensors
+from ..integrate import batch, fixed_step
+from ..physics.layout import N_STATE
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
-from ..rig.recording import Recording, pulse_schedule
-from ..physics.dynamics import wrap_angle as wrap
+from ..physics.conventions import wrap_angle
+from .recording import Recording, pulse_schedule
 
 #: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's
 #: accuracy needs, dry-friction stops are located inside the step by the core, and a
@@ -72,15 +74,14 @@ class Experiment:
         """(s0 (N_STATE,), sensor zero [rad]) for the local parameters."""
         values = dict(zip(self.local_names, local))
         s0 = np.zeros(N_STATE)
-        s0[engine.S_X] = self.x0
-        s0[engine.S_TH] = values["theta0"]
-        s0[engine.S_THD] = values.get("theta_dot0", 0.0)
+        s0[layout.S_X] = self.x0
+        s0[layout.S_TH] = values["theta0"]
+        s0[layout.S_THD] = values.get("theta_dot0", 0.0)
         return s0, values["zero"]
 
 
 def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, dt: float = DT) -> Experiment:
     """Set up the simulation of one recording (see the module docstring)."""
-    from ..errors import RecordingError
     if rec.format == "course":
         raise RecordingError(f"{rec.path}: the course format (no z axis, PC time stamps) cannot be replayed "
                              "or fitted; use the ESP32 stream")
@@ -90,13 +91,13 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, d
         raise RecordingError(f"{rec.path}: fewer than 10 valid accelerometer samples")
     first = np.flatnonzero(valid)[:5]
     ref = float(np.median(theta[first]))
-    moved = np.flatnonzero(valid & (np.abs(wrap(theta - ref)) > MOVE_THRESHOLD))
+    moved = np.flatnonzero(valid & (np.abs(wrap_angle(theta - ref)) > MOVE_THRESHOLD))
     first_pulse = rec.pulses[0].index if rec.pulses else len(rec)
     if moved.size and moved[0] < first_pulse:
         # released by hand: start once the motion is well under way (away from the
         # release, where the fall time hangs on micro-radians near upright), angle and
         # rate unknown, started from the measured angle and its central difference
-        away = np.flatnonzero(valid & (np.abs(wrap(theta - ref)) > START_ANGLE))
+        away = np.flatnonzero(valid & (np.abs(wrap_angle(theta - ref)) > START_ANGLE))
         away = away[(away > 0) & (away < len(rec) - 1)]
         k0 = int(away[0]) if away.size else max(int(moved[0]) - 2, 0)
         th0 = float(theta[k0])
@@ -105,7 +106,7 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, d
         if len(win) >= 3:
             # slope of a quadratic through the unwrapped angles around k0
             tw = rec.t[win] - rec.t[k0]
-            aw = th0 + wrap(theta[win] - th0)
+            aw = th0 + wrap_angle(theta[win] - th0)
             thd0 = float(np.polyfit(tw, aw, 2)[1])
         else:
             thd0 = 0.0
@@ -145,7 +146,7 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     U = np.ascontiguousarray(np.broadcast_to(exp.u, (n_rigs, exp.n_steps)))
     out = np.empty((n_rigs, exp.n_steps + 1, N_STATE))
     status = np.empty(n_rigs, dtype=np.int64)
-    engine.rollout_batch(P, S, U, 1, exp.dt, engine.RK4, out, status)
+    batch.rollout_batch(P, S, U, 1, exp.dt, fixed_step.RK4, out, status)
     g = exp.grid
     # the accelerometer's reading is older than its time stamp by sensors.accel_delay
     # (the same for every rig of the batch: it is a sensor constant, not fitted here)
@@ -159,7 +160,7 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
         if status[n] >= 0 and not np.all(np.isfinite(st)):
             continue
         sensors.angles_along(st, u_s, P[n], sensors.sensor_array(params_list[n]), theta_r[n])
-        enc[n] = -states[n, :, engine.S_X] / params_list[n].sensors.encoder_metres_per_count
+        enc[n] = -states[n, :, layout.S_X] / params_list[n].sensors.encoder_metres_per_count
     return theta_r, enc, states
 
 

@@ -7,21 +7,14 @@ by the file's header:
 * a twin CSV (``simulate --out`` or ``play --record``: columns ``t, x, theta, ...``) is
   read with :func:`pendulum_twin.sim.trajectory.read_csv`;
 * a real-rig recording (the ESP32 stream ``xAccl,yAccl,zAccl,newPosition,time[,pcTime]``
-  or the course software's ``time,theta,x_pivot``) needs raw counts turned into metres
-  and radians, which is the calibration helper's job.  Its reader module
-  ``pendulum_twin.rig.recording`` plugs in by providing
-
-      def replay_track(path, params) -> ReplayTrack
-
-  (or any object with ``t``, ``x``, ``theta`` arrays and a ``name``).  Until that
-  module exists, such a file raises a clear :class:`RecordingError`.
+  or the course software's ``time,theta,x_pivot``) through :func:`.recording.load_recording`:
+  the cart from the encoder, the angle the accelerometer shows.
 
 More readers can be added with :func:`register_reader` without touching the viewer.
 """
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -29,7 +22,9 @@ from typing import Callable
 import numpy as np
 
 from ..errors import RecordingError
-from ..physics.params import Params
+from ..physics.params import Params, preset
+from ..sim.trajectory import read_csv
+from .recording import load_recording
 
 
 @dataclass
@@ -103,28 +98,21 @@ def register_reader(sniff: Callable[[list[str]], bool],
 
 
 def _read_twin(path: Path, params: Params | None) -> ReplayTrack:
-    from .trajectory import read_csv
     tr = read_csv(path, params)
     return ReplayTrack(path.name, tr.t, tr.x, tr.theta, tr.action, "twin")
 
 
 def _read_rig(path: Path, params: Params | None) -> ReplayTrack:
-    try:
-        recording = importlib.import_module("pendulum_twin.rig.recording")
-    except ImportError:
-        recording = None
-    reader = getattr(recording, "replay_track", None)
-    if reader is None:
-        raise RecordingError(
-            f"{path}: this is a real-rig recording (raw accelerometer and encoder counts); "
-            "replaying it needs the rig recording reader pendulum_twin.rig.recording.replay_track, "
-            "which this build does not have yet. Replay a twin CSV (simulate --out, play --record) instead")
-    track = reader(path, params)
-    if not isinstance(track, ReplayTrack):
-        track = ReplayTrack(getattr(track, "name", path.name), track.t, track.x, track.theta,
-                            getattr(track, "action", None), "rig")
-    track.kind = "rig"
-    return track
+    """A real-rig recording through its reader: the cart from the encoder, the angle the
+    accelerometer shows under the parameters' sensor calibration (``rig`` by default)."""
+    rec = load_recording(path)
+    params = params if params is not None else preset("rig")
+    theta = rec.reading_angle(params)
+    ok = np.isfinite(theta)
+    if not ok.any():
+        raise RecordingError(f"{path}: no sample with a usable accelerometer reading to replay")
+    theta = np.unwrap(np.interp(rec.t, rec.t[ok], theta[ok]))  # masked samples bridged
+    return ReplayTrack(path.name, rec.t, rec.cart_position(params), theta, None, "rig")
 
 
 register_reader(lambda h: all(c in h for c in TWIN_COLUMNS) and "x_pivot" not in h, _read_twin)

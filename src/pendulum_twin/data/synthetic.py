@@ -14,6 +14,8 @@ import numpy as np
 
 from ..physics.params import Params
 from ..physics import sensors
+from ..sim.rollout import simulate
+from ..sim.schedule import from_pulses
 from .recording import PULSE_END_LAG, SAMPLE_PERIOD
 
 
@@ -48,8 +50,6 @@ def synthetic_recording(params: Params, duration: float, pulses=(), x0=None, rng
     noise : accelerometer noise [counts] (default params.sensors.accel_noise).
     truth : t (sample times from 0), states at the samples, the served pulses.
     """
-    from ..sim.rollout import simulate
-    from ..sim.schedule import from_pulses
     rng = rng or np.random.default_rng(0)
     ts, served = sample_times(duration, [(p + 0.3465, ms) for p, ms in pulses])
     ts0 = ts - ts[0]

@@ -40,6 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RecordingError
+from ..physics.sensors import STANDARD_G, angle_from_counts
+from ..sim.schedule import KEY_PULSES, from_pulses
 
 #: Sampling period of the firmware [s].
 SAMPLE_PERIOD = 0.025
@@ -104,7 +106,6 @@ class Pulse:
 
     @property
     def key(self) -> str:
-        from ..sim.schedule import KEY_PULSES
         for k, v in KEY_PULSES.items():
             if v == self.ms:
                 return k
@@ -160,6 +161,22 @@ class Recording:
     @property
     def duration(self) -> float:
         return float(self.t[-1]) if len(self.t) else 0.0
+
+    def reading_angle(self, params) -> np.ndarray:
+        """(n,) the angle the accelerometer shows [rad] under ``params``' sensor calibration:
+        atan2 of both axes, or, in the course format (x axis only), the arcsine of the
+        tangential axis, valid for |theta| < 90 degrees (nan where |x| exceeds 1 g)."""
+        if self.format == "course":
+            s_ = params.sensors
+            one_g = s_.accel_counts_per_g * s_.accel_x_gain_ratio * params.world.g / STANDARD_G
+            q = s_.accel_x_sign * (self.ax - s_.accel_x_offset) / one_g
+            with np.errstate(invalid="ignore"):
+                return np.where(np.abs(q) <= 1.0, np.arcsin(np.clip(q, -1.0, 1.0)), np.nan)
+        return angle_from_counts(self.ax, self.az, params)
+
+    def cart_position(self, params) -> np.ndarray:
+        """(n,) cart position [m] from the encoder, 0 at the first sample (counts grow towards -x)."""
+        return -(self.encoder - self.encoder[0]) * params.sensors.encoder_metres_per_count
 
     def summary(self) -> str:
         """One paragraph: what was read, dropped, masked, and the pulses found."""
@@ -543,7 +560,6 @@ def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
 
 def pulse_schedule(rec: Recording, idle: str = "brake"):
     """The recovered pulses as a :class:`~pendulum_twin.sim.schedule.Schedule` on ``rec.t``."""
-    from ..sim.schedule import from_pulses
     return from_pulses([(p.start, p.ms) for p in rec.pulses], idle)
 
 
