@@ -128,6 +128,7 @@ def test_numba_cache_folder_is_keyed_by_the_source(tmp_path):
     import shutil
     import subprocess
     import sys
+    import time
 
     from pendulum_twin import _numba_cache
 
@@ -136,10 +137,15 @@ def test_numba_cache_folder_is_keyed_by_the_source(tmp_path):
     out = subprocess.check_output([sys.executable, "-c", code], env=dict(env, XDG_CACHE_HOME=str(tmp_path)),
                                   text=True).strip()
     assert out == str(tmp_path / "pendulum-twin" / f"numba-{_numba_cache.source_key()}")
-    (tmp_path / "pendulum-twin" / "numba-0000stale").mkdir()
+    # another checkout's folder (used today) is left alone; one unused for STALE_DAYS goes
+    other, stale = tmp_path / "pendulum-twin" / "numba-0000other", tmp_path / "pendulum-twin" / "numba-0000stale"
+    other.mkdir()
+    stale.mkdir()
+    old = time.time() - (_numba_cache.STALE_DAYS + 1) * 86400
+    os.utime(stale, (old, old))
     shutil.rmtree(tmp_path / "pendulum-twin" / f"numba-{_numba_cache.source_key()}")
     subprocess.check_call([sys.executable, "-c", code], env=dict(env, XDG_CACHE_HOME=str(tmp_path)))
-    assert not (tmp_path / "pendulum-twin" / "numba-0000stale").exists()  # a stale key is removed
+    assert other.exists() and not stale.exists()
     mine = str(tmp_path / "mine")
     out = subprocess.check_output([sys.executable, "-c", code], env=dict(env, NUMBA_CACHE_DIR=mine), text=True)
     assert out.strip() == mine

@@ -7,6 +7,10 @@ estimator's and the fitter's kernels (other files, with the engine inlined) woul
 stale machine code and silently run the old equations (numba issue #1833).  Keying the
 cache folder by the whole package's source makes any change start a fresh cache.
 
+Two checkouts or two virtual environments of different versions each have their own
+folder and never touch the other's: folders are removed only when no process has used
+them for :data:`STALE_DAYS` days (every import touches its own).
+
 ``NUMBA_CACHE_DIR``, if the user sets it, wins (numba reads it itself).
 """
 
@@ -15,9 +19,12 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import time
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent
+#: A cache folder no import has used for this long is removed (another version's).
+STALE_DAYS = 30
 
 
 def source_key() -> str:
@@ -31,7 +38,7 @@ def source_key() -> str:
 
 def configure() -> None:
     """Point numba's cache at ``$XDG_CACHE_HOME/pendulum-twin/numba-<key>`` (before any
-    cached function of the package is defined); stale siblings are removed."""
+    cached function of the package is defined); folders unused for STALE_DAYS are removed."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
     import numba
@@ -41,9 +48,12 @@ def configure() -> None:
         folder = root / f"numba-{source_key()}"
         if not folder.is_dir():
             folder.mkdir(parents=True)
+            cutoff = time.time() - STALE_DAYS * 86400
             for old in root.glob("numba-*"):
-                if old != folder:
+                if old != folder and old.stat().st_mtime < cutoff:
                     shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.utime(folder)  # in use: keeps it from looking stale to other versions
     except (OSError, RuntimeError):
         return  # no home, or not writable: numba's default (__pycache__) stays
     numba.config.CACHE_DIR = str(folder)
