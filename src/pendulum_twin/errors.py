@@ -17,6 +17,10 @@ class SimulationError(PendulumTwinError, RuntimeError):
     """A run turned non-finite; the message names the time and the state."""
 
 
+class ControllerError(PendulumTwinError, RuntimeError):
+    """A controller raised or returned a bad command; the message names the sample."""
+
+
 class RecordingError(PendulumTwinError, ValueError):
     """A recording file cannot be read or is unusable (names the file and the reason)."""
 

@@ -1,0 +1,200 @@
+"""The Controller protocol: what a controller sees at each sample, and what it may send.
+
+A controller drives the rig the way the rig lets itself be driven: at each sample of
+the ESP32 (every 25 ms, none during a pulse) it is given an :class:`Observation` (the
+encoder and accelerometer counts with their time, the command in effect) and answers a
+command: a :class:`Pulse` (a sign and a length, as the firmware takes them), a
+:class:`Voltage` (a PWM voltage held until the next sample, for a twin or a rig with a
+PWM firmware) or ``None`` (nothing: the driver stays idle).  The same object runs in the
+twin (:func:`run`) and, through the serial link, on the rig, so both are driven by
+identical code.  ``reset()`` starts a new run.
+
+A controller that wants the true state (a design study in the twin) reads
+``obs.state``, which is None on the real rig; :class:`StateFeedback` wraps the older
+``f(t, state) -> volts`` controllers that way.
+
+Errors: a controller that raises, or returns anything but a Pulse, a Voltage or None,
+stops the run with a :class:`~pendulum_twin.errors.ControllerError` naming the sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..errors import ControllerError, ParameterError
+from ..integrate import batch, fixed_step
+from ..physics import dynamics, sensors
+from ..physics.layout import N_STATE
+from ..physics.params import Params
+from ..sim.rollout import as_state
+from ..sim.schedule import idle_command
+from ..sim.trajectory import Trajectory
+
+#: The firmware's sampling period [s].
+SAMPLE_PERIOD = 0.025
+
+
+@dataclass(frozen=True)
+class Pulse:
+    """Drive at the full supply for ``abs(ms)`` milliseconds, towards +x if ms > 0, then
+    idle (brake).  The firmware takes no sample while it drives."""
+
+    ms: int
+
+    def __post_init__(self):
+        if isinstance(self.ms, bool) or not isinstance(self.ms, (int, np.integer)):
+            raise ControllerError(f"Pulse(ms={self.ms!r}): expected a whole number of milliseconds")
+
+
+@dataclass(frozen=True)
+class Voltage:
+    """Hold ``volts`` [V] (clipped to the supply; 0 is braking) until the next sample."""
+
+    volts: float
+
+    def __post_init__(self):
+        if not (isinstance(self.volts, (int, float, np.floating)) and math.isfinite(self.volts)):
+            raise ControllerError(f"Voltage(volts={self.volts!r}): expected a finite number of volts "
+                                  "(coasting is not a command: return None to leave the driver idle)")
+
+
+Command = Pulse | Voltage | None
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One sample as the rig gives it.
+
+    t : board time of the sample [s] from the run's start.
+    encoder : encoder count (grows towards -x).
+    accel_x, accel_z : accelerometer counts (tangential, along the rod), 12-bit.
+    last_command : the command sent at the previous sample (None before the first).
+    state : the true state (N_STATE,) in the twin; None on the real rig.
+    """
+
+    t: float
+    encoder: float
+    accel_x: float
+    accel_z: float
+    last_command: Command = None
+    state: np.ndarray | None = None
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Anything with ``reset()`` and ``__call__(obs: Observation) -> Command``."""
+
+    def reset(self) -> None: ...
+
+    def __call__(self, obs: Observation) -> Command: ...
+
+
+class StateFeedback:
+    """A ``f(t [s], state (N_STATE,)) -> volts`` controller as a :class:`Controller`
+    (reads the true state, so it runs in the twin only)."""
+
+    def __init__(self, law: Callable[[float, np.ndarray], float], name: str | None = None):
+        self.law = law
+        self.name = name or type(law).__name__
+
+    def reset(self) -> None:
+        reset = getattr(self.law, "reset", None)
+        if callable(reset):
+            reset()
+
+    def __call__(self, obs: Observation) -> Command:
+        if obs.state is None:
+            raise ControllerError(f"{self.name} needs the true state, which the real rig does not give")
+        return Voltage(float(self.law(obs.t, obs.state)))
+
+
+def check_command(command, t: float, name: str) -> Command:
+    """The command, or a ControllerError naming the controller and the sample time."""
+    if command is None or isinstance(command, (Pulse, Voltage)):
+        return command
+    raise ControllerError(f"{name} returned {command!r} at the sample t = {t:.3f} s; expected a Pulse, "
+                          "a Voltage or None")
+
+
+def run(controller: Controller, params: Params, x0=None, duration: float = 10.0, dt: float = 1e-3,
+        sample_period: float = SAMPLE_PERIOD, idle: str = "brake", noise_seed: int | None = None,
+        max_pulse_ms: int = 1000) -> Trajectory:
+    """Drive the twin with a controller as the firmware would: sample, decide, act.
+
+    At each sample the controller gets the encoder and accelerometer counts of the
+    measurement model (:mod:`pendulum_twin.physics.sensors`; noise when ``noise_seed`` is
+    given) and the true state.  A :class:`Pulse` drives for its length, then the next
+    sample is taken (the firmware blocks while it drives; pulses are whole multiples of
+    ``dt``, 1 ms) and the next sample comes one sample period later, or at the pulse's
+    end if it is longer; a :class:`Voltage` is held for one sample period; None leaves
+    the driver ``idle`` for one sample period.
+
+    Parameters: params, x0 (N_STATE,) or (4,), duration [s], dt physics step [s],
+    sample_period [s], idle "brake" or "coast", noise_seed, max_pulse_ms (longer pulses
+    are refused: a ControllerError).
+    Returns a :class:`~pendulum_twin.sim.trajectory.Trajectory` on the grid ``k dt``.
+    """
+    if not (math.isfinite(dt) and dt > 0):
+        raise ParameterError(f"dt = {dt!r} s: expected a positive number")
+    per_sample = int(round(sample_period / dt))
+    if per_sample < 1 or abs(per_sample * dt - sample_period) > 1e-9:
+        raise ParameterError(f"sample_period = {sample_period!r} s: expected a positive multiple of dt = {dt} s")
+    n = int(round(duration / dt))
+    name = getattr(controller, "name", type(controller).__name__)
+    if not (callable(controller) and callable(getattr(controller, "reset", None))):
+        raise ControllerError(f"{name}: a controller needs reset() and __call__(observation)")
+    p = params.to_array()
+    sa = sensors.sensor_array(params)
+    rng = np.random.default_rng(noise_seed) if noise_seed is not None else None
+    idle_u = idle_command(idle)
+    states = np.empty((n + 1, N_STATE))
+    states[0] = as_state(x0)
+    u = np.full(n, idle_u)
+    controller.reset()
+    last: Command = None
+    k = 0
+    while k < n:
+        s = states[k]
+        t = k * dt
+        xdd, thdd = _accelerations(s, u[k - 1] if k else idle_u, p)
+        nx, nz = (rng.standard_normal(2) if rng is not None else (0.0, 0.0))
+        ax, az = sensors.accelerometer_reading(s[2], s[3], thdd, xdd, params.world.g, sa, nx, nz, True)
+        obs = Observation(t, float(sensors.encoder_reading(s[0], sa)), ax, az, last, s.copy())
+        try:
+            command = controller(obs)
+        except ControllerError:
+            raise
+        except Exception as exc:
+            raise ControllerError(f"{name} raised at the sample t = {t:.3f} s: {exc!r}") from exc
+        command = check_command(command, t, name)
+        if isinstance(command, Pulse):
+            if abs(command.ms) > max_pulse_ms:
+                raise ControllerError(f"{name} asked for a {command.ms} ms pulse at t = {t:.3f} s; "
+                                      f"the longest allowed is {max_pulse_ms} ms")
+            # drive, then idle until the next sample: a sample period after this one, or
+            # the pulse's end if it is longer (no sample while the firmware drives)
+            m_pulse = int(round(abs(command.ms) * 1e-3 / dt))
+            u[k:k + min(m_pulse, n - k)] = math.copysign(math.inf, command.ms)
+            m = min(max(per_sample, m_pulse), n - k)
+        else:
+            m = min(per_sample, n - k)
+            if isinstance(command, Voltage):
+                u[k:k + m] = command.volts
+        last = command
+        bad = batch.rollout_one(p, states[k], u[k:k + m], 1, dt, fixed_step.RK4, states[k:k + m + 1])
+        if bad >= 0:
+            raise ControllerError(f"{name}: the run turned non-finite after t = {(k + bad) * dt:.3f} s")
+        k += m
+    t = np.arange(n + 1) * dt
+    return Trajectory(t, states, np.append(u, u[-1] if n else idle_u), params)
+
+
+def _accelerations(s: np.ndarray, u: float, p: np.ndarray) -> tuple[float, float]:
+    """(x_ddot, theta_ddot) at state s under command u, the contact modes included."""
+    cur = dynamics.motor_current(s[1], s[4], u, p)
+    sx, sth = dynamics.friction_modes(s[0], s[1], s[2], s[3], cur, p)
+    return dynamics.accelerations(s[1], s[2], s[3], cur, p, sx, sth)
