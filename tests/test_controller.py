@@ -111,3 +111,8 @@ def test_state_feedback_refuses_the_real_rig(rig):
     obs = Observation(0.0, 0.0, 0.0, 1024.0)
     with pytest.raises(ControllerError, match="true state"):
         StateFeedback(LQRBalance(rig))(obs)
+
+
+def test_a_feedback_law_returning_nan_is_an_error_not_a_coast(rig):
+    with pytest.raises(ControllerError, match=r"returned nan at t = 0\.01 s"):
+        simulate(rig, None, lambda t, s: math.nan if t > 0.005 else 0.0, duration=0.1, control_dt=0.01)

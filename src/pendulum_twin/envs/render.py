@@ -12,12 +12,27 @@ import time
 import numpy as np
 
 from ..errors import require
+from ..viz.scene import Scene, Style
 
 WIDTH, HEIGHT = 600, 300
+
+#: The environments' look (the scene is painted by :mod:`pendulum_twin.viz.scene`).
+STYLE = Style(background=(250, 250, 248), rail=(60, 60, 60), rail_width=2, stop=(170, 40, 40),
+              stop_shape="post", stop_size=14, cart=(40, 90, 170), cart_size=(48, 24), cart_radius=4,
+              rod=(200, 120, 30), rod_width=5, pivot=(30, 30, 30), pivot_radius=5)
 
 
 def _pygame():
     return require("pygame", "viewer")
+
+
+def _scene(surface, half_length: float, length: float) -> Scene:
+    """The :class:`~pendulum_twin.viz.scene.Scene` of a frame: the track (+/- half_length
+    [m], the end stops 12 px beyond it) and the rod (drawn 2 l long, the Lab-1 rod pivoted
+    at its end) fitted into the whole surface."""
+    w, h = surface.get_size()
+    scale = min(0.9 * w / (2 * half_length + 0.2), 0.42 * h / (2.0 * length))
+    return Scene(half_length, length, (0, 0, w, h), scale=scale, stop_x=half_length + 12 / scale)
 
 
 def draw(surface, state, half_length: float, length: float, caption: str = "") -> None:
@@ -26,25 +41,8 @@ def draw(surface, state, half_length: float, length: float, caption: str = "") -
     The scale fits the track (+/- half_length [m]) and the rod (drawn 2 l long, the Lab-1
     rod pivoted at its end) into the surface.
     """
+    _scene(surface, half_length, length).draw(surface, float(state[0]), float(state[2]), STYLE)
     pg = _pygame()
-    w, h = surface.get_size()
-    rod = 2.0 * length
-    scale = min(0.9 * w / (2 * half_length + 0.2), 0.42 * h / rod)
-    cx, cy = w / 2, h / 2
-    surface.fill((250, 250, 248))
-    x, th = float(state[0]), float(state[2])
-    track = (60, 60, 60)
-    xs = half_length * scale
-    pg.draw.line(surface, track, (cx - xs - 12, cy), (cx + xs + 12, cy), 2)
-    for sgn in (-1, 1):  # the end stops
-        pg.draw.rect(surface, (170, 40, 40), pg.Rect(cx + sgn * (xs + 12) - 3, cy - 14, 6, 28))
-    px = cx + x * scale
-    pg.draw.rect(surface, (40, 90, 170), pg.Rect(px - 24, cy - 12, 48, 24), border_radius=4)
-    # theta = 0 hangs down (screen +y), positive swings the bob towards +x
-    bx = px + rod * scale * math.sin(th)
-    by = cy + rod * scale * math.cos(th)
-    pg.draw.line(surface, (200, 120, 30), (px, cy), (bx, by), 5)
-    pg.draw.circle(surface, (30, 30, 30), (int(px), int(cy)), 5)
     if caption and pg.font.get_init():
         font = _font(pg)
         surface.blit(font.render(caption, True, (20, 20, 20)), (8, 6))

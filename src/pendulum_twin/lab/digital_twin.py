@@ -41,10 +41,16 @@ from ..integrate import batch, fixed_step
 from ..physics.layout import N_STATE, S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params, preset
 from ..sim.schedule import ACTION_MAP, KEY_PULSES, from_pulses, idle_command
+from ..viz.scene import Scene, Style
 
 MODES = ("physical", "lab1")
 PROFILES = ("real", "predefined")
 INTEGRATORS = ("semi-implicit", "forward")
+
+#: The look of :meth:`DigitalTwin.render` (painted by :mod:`pendulum_twin.viz.scene`).
+RENDER_STYLE = Style(background=(255, 255, 255), rail=(0, 0, 0), rail_width=4, stop=(0, 0, 0), stop_shape="dot",
+                     stop_size=8, cart=(40, 40, 160), cart_size=(50, 24), cart_outline=2, cart_radius=0,
+                     rod=(0, 0, 0), rod_width=5, tip=(160, 40, 40), tip_radius=9)
 
 #: Lab-1 attribute -> parameter (section.key) it stands for.  ``c_c`` is the pivot's dry
 #: (Coulomb) torque: the skeleton multiplied it by theta_dot, which is viscous friction.
@@ -487,20 +493,9 @@ class DigitalTwin:
             pygame.display.set_caption("pendulum-twin: Lab-1 DigitalTwin")
             self._font = pygame.font.Font(None, 24)
         scr = self.screen
-        scale = 400.0  # pixels per metre
-        cx, cy = 500, 330
-        scr.fill((255, 255, 255))
-        xmax = self._params.track.half_length
-        pygame.draw.line(scr, (0, 0, 0), (cx - scale * xmax, cy), (cx + scale * xmax, cy), 4)
-        for s in (-1, 1):
-            pygame.draw.circle(scr, (0, 0, 0), (int(cx + s * scale * xmax), cy), 8)
-        px = cx + scale * x_pivot
-        pygame.draw.rect(scr, (40, 40, 160), (px - 25, cy - 12, 50, 24), 2)
-        # screen y grows downwards; the bob is at (x + l sin theta, -l cos theta)
-        rod = 2.0 * self.l
-        bx, by = px + scale * rod * math.sin(theta), cy + scale * rod * math.cos(theta)
-        pygame.draw.line(scr, (0, 0, 0), (px, cy), (bx, by), 5)
-        pygame.draw.circle(scr, (160, 40, 40), (int(bx), int(by)), 9)
+        # 400 pixels per metre, the pivot's height 330 px down; the rod drawn 2 l long
+        scene = Scene(self._params.track.half_length, self.l, (0, 0, 1000, 600), scale=400.0, origin=(500, 330))
+        scene.draw(scr, x_pivot, theta, RENDER_STYLE)
         lines = [f"t = {self.time:.2f} s   mode = {self.mode}",
                  f"theta = {math.degrees(theta) % 360:.1f} deg   theta_dot = {self.theta_dot:.2f} rad/s",
                  f"x = {100 * x_pivot:.1f} cm   motor accel = {self.currentmotor_acceleration:.1f} rad/s^2",

@@ -1,6 +1,6 @@
 """Runs: one rig over time (:func:`simulate`) or many at once (:func:`simulate_batch`).
 
-Both call the compiled core (:mod:`pendulum_twin.physics.engine`); a single long
+Both call the compiled core (:mod:`pendulum_twin.integrate.batch`); a single long
 trajectory is one compiled loop, a batch is one parallel compiled call.
 """
 
@@ -11,7 +11,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import ScheduleError, SimulationError
+from ..errors import ControllerError, ScheduleError, SimulationError
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
 from ..physics.layout import N_STATE, STATE_NAMES
@@ -19,8 +19,10 @@ from ..physics.params import Params, stack
 from .schedule import Schedule, idle_command
 from .trajectory import Trajectory
 
-#: A controller: (t [s], state (N_STATE,)) -> motor command [V] (nan: coast).
-Controller = Callable[[float, np.ndarray], float]
+#: A state-feedback law: (t [s], state (N_STATE,)) -> motor command [V] (+/-inf a full
+#: pulse; nan is an error, not a silent coast).  Controllers that see what the
+#: rig gives instead follow :class:`pendulum_twin.control.base.Controller`.
+FeedbackLaw = Callable[[float, np.ndarray], float]
 
 
 def parse_state(text: str | None) -> np.ndarray:
@@ -77,7 +79,7 @@ def _raise_nonfinite(t: np.ndarray, states: np.ndarray, k: int) -> None:
                           "a smaller dt or physical parameters usually cure it")
 
 
-def simulate(params: Params, x0=None, inputs: Schedule | np.ndarray | Controller | None = None,
+def simulate(params: Params, x0=None, inputs: Schedule | np.ndarray | FeedbackLaw | None = None,
              duration: float = 10.0, dt: float = 1e-3, method: str = "rk4",
              control_dt: float | None = None, idle: str = "brake") -> Trajectory:
     """Simulate one rig.
@@ -138,6 +140,9 @@ def _simulate_controller(params, s0, controller, n, dt, method, control_dt, t) -
     while k < n:
         m = min(sub, n - k)
         uk = float(controller(t[k], states[k].copy()))
+        if math.isnan(uk):
+            raise ControllerError(f"the controller returned nan at t = {t[k]:.6g} s; expected a voltage "
+                                  "(+/-inf a full pulse, 0 brakes; coasting is a schedule's idle='coast')")
         u[k:k + m] = uk
         bad = batch.rollout_one(p, states[k], u[k:k + m], 1, dt, code, states[k:k + m + 1])
         if bad >= 0:

@@ -1,9 +1,9 @@
 """The shadow-mode window of ``pendulum-twin live``: the rig as measured beside the twin.
 
-The scene draws the rig as its sensors show it (cart at the encoder's position, rod at
-the accelerometer's ``atan2`` angle, an orange outline: the ghost of the play window)
-and the twin solid on top, to the scale of :class:`~pendulum_twin.viz.viewer.
-WorldToScreen`; below, strip charts of the cart position and the angle, rig and twin,
+The scene (painted by :mod:`.scene`) draws the rig as its sensors show it (cart at the
+encoder's position, rod at the accelerometer's ``atan2`` angle, an orange outline: the
+ghost of the play window) and the twin solid on top, to the scale of
+:class:`~pendulum_twin.viz.viewer.WorldToScreen`; below, strip charts of the cart position and the angle, rig and twin,
 over the last 10 s; beside, the divergence and the link's counters.  The rig's keys
 (``a s d f`` / ``; l k j``) are returned to ``live``, which sends them to the rig and
 to the twin; Esc or closing the window ends the session.
@@ -25,8 +25,8 @@ from ..errors import require
 from ..physics import sensors
 from ..physics.params import Params
 from ..sim.schedule import KEY_PULSES
-from .viewer import (BG, BORDER, CART, CART_HEIGHT, CART_WIDTH, COM, GHOST, GHOST_ROD, MUTED, PANEL,
-                     PIVOT, RAIL, ROD, ROD_WIDTH, STOP, TEXT, THETA_LINE, TIP, X_LINE, WorldToScreen)
+from .scene import GHOST, Style
+from .viewer import BG, BORDER, MUTED, PANEL, TEXT, THETA_LINE, X_LINE, WorldToScreen
 
 #: Seconds of history in the strip charts.
 STRIP_SECONDS = 10.0
@@ -66,6 +66,10 @@ class ShadowWindow:
         self.chart_x = (0, self.scene_rect[3], w, chart_h)
         self.chart_th = (0, self.scene_rect[3] + chart_h, w, h - self.scene_rect[3] - chart_h)
         self.world = WorldToScreen(params, self.scene_rect)
+        self.style = Style.to_scale(self.world)
+        # the rig's outline is drawn a little larger, so it stays visible around a twin
+        # that sits exactly on it
+        self.rig_style = self.style.as_ghost(grow=8)
         self.font = pg.font.Font(None, 22)
         self.font_small = pg.font.Font(None, 18)
         self.min_frame = 1.0 / fps
@@ -119,38 +123,15 @@ class ShadowWindow:
         img = (font or self.font).render(text, True, colour)
         self.screen.blit(img, img.get_rect(**{anchor: pos}))
 
-    def _rig(self, x: float, theta: float, cart, rod, outline: bool) -> None:
-        pg, w, surf = self.pg, self.world, self.screen
-        body = pg.Rect(0, 0, w.length(CART_WIDTH, 6), w.length(CART_HEIGHT, 4))
-        body.center = w.point(x, 0.0)
-        # the outline (the rig) is drawn a little larger, so it stays visible around a
-        # twin that sits exactly on it
-        pg.draw.rect(surf, cart, body.inflate(8, 8) if outline else body, 2 if outline else 0,
-                     border_radius=3)
-        s, c = math.sin(theta), math.cos(theta)
-        a = w.point(x + w.rod_near * s, -w.rod_near * c)
-        b = w.point(x + w.rod_far * s, -w.rod_far * c)
-        pg.draw.line(surf, rod, a, b, w.length(ROD_WIDTH, 3))
-        if not outline:
-            l = self.params.pendulum.length
-            pg.draw.circle(surf, COM, w.point(x + l * s, -l * c), max(3, w.length(0.012)))
-            pg.draw.circle(surf, TIP, b, 5)
-            pg.draw.circle(surf, PIVOT, body.center, 5)
-
     def draw(self, status) -> None:
-        pg, w, surf = self.pg, self.world, self.screen
+        surf = self.screen
         surf.fill(BG)
-        # track and end stops
-        xs = w.stop_x
-        pg.draw.line(surf, RAIL, w.point(-xs, 0.0), w.point(xs, 0.0), 4)
-        post = w.length(0.05, 8)
-        for sx in (-xs, xs):
-            px, py = w.point(sx, 0.0)
-            pg.draw.rect(surf, STOP, (px - 3, py - post, 6, 2 * post))
         c = status.last
-        if c is not None:
-            self._rig(c.x_rig, c.angle_rig, GHOST, GHOST_ROD, outline=True)
-            self._rig(c.x_twin, c.theta_twin, CART, ROD, outline=False)
+        if c is None:
+            self.world.draw_track(surf, self.style)
+        else:  # the rig (measured) as the outline, the twin solid on top
+            self.world.draw(surf, c.x_twin, c.theta_twin, self.style, ghost=(c.x_rig, c.angle_rig),
+                            ghost_style=self.rig_style)
         x0, y0 = self.scene_rect[:2]
         self._text(f"t {status.t:7.2f} s   rows {status.samples}   rig: orange outline, twin: solid",
                    (x0 + 12, y0 + 10))

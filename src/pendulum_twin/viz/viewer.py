@@ -13,8 +13,9 @@ One frame of :func:`run_play`'s loop:
 5. the scene, the panels and the strip charts are drawn and the display is flipped
    (``--headless``: SDL's dummy driver, no window; the drawing is the same).
 
-Everything is drawn through :class:`WorldToScreen`, built from the parameters (track
-half-length, pendulum length and inertia): the physics never sees a pixel.  pygame is
+The rig (track, end stops, cart, rod, the ghost) is painted by :mod:`.scene` through
+:class:`WorldToScreen` (a :class:`~.scene.Scene` built from the parameters: track
+half-length, pendulum length and inertia); the physics never sees a pixel.  pygame is
 imported lazily through :func:`pendulum_twin.errors.require` so the rest of the package
 works without it.
 """
@@ -24,7 +25,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +36,11 @@ from ..sim.live import CsvRecorder, LiveTwin, numbered_path
 from ..physics.conventions import wrap_angle
 from ..data.tracks import ReplayTrack
 from ..sim.schedule import ACTION_PULSES, KEY_PULSES
+from .scene import (CART, CART_HEIGHT, CART_WIDTH, COM, GHOST, GHOST_ROD, PIVOT, RAIL, ROD,  # noqa: F401
+                    ROD_WIDTH, STOP, TIP, Scene, Style, rod_extent, rod_point)
 
-# ---- drawing constants (sizes on screen or of drawn parts; none enters the physics) ----
+# ---- drawing constants (sizes on screen; none enters the physics; the rig's own: .scene) ----
 WINDOW_SIZE = (1280, 800)
-CART_WIDTH = 0.10    # [m] drawn cart body; the end stops are drawn where it touches them
-CART_HEIGHT = 0.05   # [m]
-ROD_WIDTH = 0.012    # [m]
 STRIP_SECONDS = 10.0  # strip charts show the last 10 s
 STRIP_RATE = 200.0   # [samples/s] kept for the strip charts
 INFO_ROWS = 12
@@ -51,15 +51,6 @@ PANEL = (255, 255, 255)
 BORDER = (190, 190, 185)
 TEXT = (25, 25, 30)
 MUTED = (110, 110, 120)
-RAIL = (120, 120, 125)
-STOP = (60, 60, 65)
-CART = (70, 110, 160)
-ROD = (30, 50, 90)
-COM = (250, 200, 40)
-TIP = (220, 30, 30)       # unique in the scene: the tests find the tip by this colour
-PIVOT = (20, 170, 90)     # unique in the scene: the tests find the pivot by this colour
-GHOST = (240, 140, 30)
-GHOST_ROD = (245, 190, 130)
 THETA_LINE = (40, 90, 200)
 X_LINE = (20, 140, 80)
 HIGHLIGHT = (255, 214, 90)
@@ -85,54 +76,24 @@ class Layout:
         self.chart_x = (0, h - charts + half, w, charts - half)
 
 
-class WorldToScreen:
-    """Metres in the rig's plane (x right, y up, pivot height y = 0) -> pixels.
+class WorldToScreen(Scene):
+    """Metres in the rig's plane (x right, y up, pivot height y = 0) -> pixels: the
+    :class:`~.scene.Scene` of the play and live windows.
 
-    The scale fits the track (both end stops) and the pendulum's full swing (up and
-    down) into the scene rectangle, from the parameters alone.
+    The scale fits the track (both end stops, at +/- (x_max + half the drawn cart)) and
+    the pendulum's full swing (up and down) into the scene rectangle, from the
+    parameters alone.
     """
 
     def __init__(self, params: Params, rect: tuple[int, int, int, int], margin_px: int = 28) -> None:
+        super().__init__(params.track.half_length, params.pendulum.length, rect, rod=rod_extent(params),
+                         stop_x=params.track.half_length + CART_WIDTH / 2, margin_px=margin_px, top_px=36)
         self.params = params
-        x0, y0, w, h = rect
-        self.rod_near, self.rod_far = rod_extent(params)
-        self.stop_x = params.track.half_length + CART_WIDTH / 2
-        half_w = self.stop_x + 0.03
-        half_h = max(self.rod_far, CART_HEIGHT) + 0.02
-        top_px = 36  # the time line at the top of the scene
-        self.scale = min((w - 2 * margin_px) / (2 * half_w), (h - top_px - 2 * margin_px) / (2 * half_h))
-        self.cx = x0 + w / 2
-        self.cy = y0 + top_px + (h - top_px) / 2
-
-    def __call__(self, xw, yw):
-        """(x [m], y [m]) -> (px, py) floats (arrays allowed)."""
-        return self.cx + self.scale * np.asarray(xw), self.cy - self.scale * np.asarray(yw)
-
-    def point(self, xw: float, yw: float) -> tuple[int, int]:
-        px, py = self(xw, yw)
-        return int(round(float(px))), int(round(float(py)))
-
-    def length(self, metres: float, minimum: int = 1) -> int:
-        return max(minimum, int(round(self.scale * metres)))
-
-
-def rod_extent(params: Params) -> tuple[float, float]:
-    """Distances [m] from the pivot to the two ends of the drawn rod.
-
-    The rod is drawn as the uniform rod with the parameters' mass and inertia about its
-    centre of mass (half-length sqrt(3 I / m)) centred on the centre of mass at l; for
-    the Lab-1 rod (0.7 m, l = 0.35 m) it runs from the pivot (0) to the tip (0.7 m).
-    """
-    l = params.pendulum.length
-    m = params.pendulum.mass
-    half = math.sqrt(3 * params.pendulum.inertia / m) if m > 0 else l
-    return l - half, l + half
 
 
 def pendulum_tip(params: Params, x: float, theta: float) -> tuple[float, float]:
     """World position [m] of the drawn rod's far end (the tip) for cart x, angle theta."""
-    far = rod_extent(params)[1]
-    return x + far * math.sin(theta), -far * math.cos(theta)
+    return rod_point(x, theta, rod_extent(params)[1])
 
 
 class Strip:
@@ -203,6 +164,7 @@ class Viewer:
             self._ghost_strip.extend(np.column_stack([rel[idx], ghost.theta[idx], ghost.x[idx]]))
         self.layout = Layout(surface.get_size())
         self.world = WorldToScreen(twin.params, self.layout.scene)
+        self.style = Style.to_scale(self.world)
         self.font = pg.font.Font(None, 22)
         self.font_big = pg.font.Font(None, 28)
         self.font_small = pg.font.Font(None, 18)
@@ -366,32 +328,19 @@ class Viewer:
         self.stats.draw_s += time.perf_counter() - t0
 
     def draw_rig(self, surface, x: float, theta: float, colours: dict, outline: bool = False) -> None:
-        """Cart and pendulum at (x, theta) to scale, on ``surface``."""
-        pg, w = self.pg, self.world
-        cw, ch = w.length(CART_WIDTH, 6), w.length(CART_HEIGHT, 4)
-        cx, cy = w.point(x, 0.0)
-        body = pg.Rect(0, 0, cw, ch)
-        body.center = (cx, cy)
-        pg.draw.rect(surface, colours["cart"], body, 2 if outline else 0, border_radius=3)
-        near, far = w.rod_near, w.rod_far
-        s, c = math.sin(theta), math.cos(theta)
-        a = w.point(x + near * s, -near * c)
-        b = w.point(x + far * s, -far * c)
-        pg.draw.line(surface, colours["rod"], a, b, w.length(ROD_WIDTH, 3))
-        if not outline:
-            l = self.twin.params.pendulum.length
-            pg.draw.circle(surface, COM, w.point(x + l * s, -l * c), max(3, w.length(0.012)))
-            pg.draw.circle(surface, TIP, b, 5)
-            pg.draw.circle(surface, PIVOT, (cx, cy), 5)
+        """Cart and pendulum at (x, theta) to scale, on ``surface`` (``colours``: "cart", "rod";
+        ``outline``: the ghost's look, no markers)."""
+        style = self.style.as_ghost(colours["cart"], colours["rod"]) if outline else \
+            replace(self.style, cart=colours["cart"], rod=colours["rod"])
+        self.world.draw_rig(surface, x, theta, style)
 
     def draw_scene(self, static: bool = False) -> None:
         pg, w, surf = self.pg, self.world, self.surface
         x0, y0, sw, sh = self.layout.scene
         if static:
-            # track: rail, centimetre ticks, end stops at +/- (x_max + half the drawn cart)
-            xs = w.stop_x
-            left, right = w.point(-xs, 0.0), w.point(xs, 0.0)
-            pg.draw.line(surf, RAIL, left, right, 4)
+            # track: rail and end stops at +/- (x_max + half the drawn cart), centimetre ticks
+            w.draw_track(surf, self.style)
+            right = w.point(w.stop_x, 0.0)
             above = w.length(CART_HEIGHT) // 2
             xmax_cm = int(self.twin.params.track.half_length * 100)
             for cm in range(-xmax_cm, xmax_cm + 1, 10):
@@ -400,19 +349,13 @@ class Viewer:
                 pg.draw.line(surf, RAIL, (px, py - above - (9 if big else 5)), (px, py - above - 2), 1)
                 if big:
                     self._text(f"{cm}", (px, py - above - 10), MUTED, self.font_small, "midbottom")
-            post = w.length(0.05, 8)
-            for sx in (-xs, xs):
-                px, py = w.point(sx, 0.0)
-                pg.draw.rect(surf, STOP, (px - 3, py - post, 6, 2 * post))
             self._text("cm", (right[0] + 8, right[1] - above - 10), MUTED, self.font_small, "bottomleft")
             return
         # the ghost first, so the live twin stays on top; an outline in light colours
         # (an alpha overlay would cost more than the rest of the scene)
-        if self.ghost is not None:
-            gx, gth = self.ghost.at(self.twin.t)
-            self.draw_rig(surf, gx, gth, {"cart": GHOST, "rod": GHOST_ROD}, outline=True)
         s = self.twin.state
-        self.draw_rig(surf, float(s[0]), float(s[2]), {"cart": CART, "rod": ROD})
+        w.draw(surf, float(s[0]), float(s[2]), self.style, track=False,
+               ghost=None if self.ghost is None else self.ghost.at(self.twin.t))
         elapsed = time.perf_counter() - self.wall_start
         line = (f"sim {self.twin.t:8.3f} s    wall {elapsed:8.3f} s    "
                 f"{self.stats.last_fps:5.1f} fps    {self._steps_per_frame():.1f} steps/frame "
