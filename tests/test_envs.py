@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 
@@ -376,3 +377,27 @@ def test_idle_coast_rolls_further_than_brake():
     assert travel["coast"] > travel["brake"] > 0
     with pytest.raises(ParameterError, match="idle='open'"):
         envs.RigPulsesEnv(idle="open")
+
+
+@pytest.mark.parametrize("env_id", [RIG, VOLT])
+def test_damp_task_starts_swinging_and_rewards_rest(env_id):
+    """The task added as docs/architecture.md's worked example: a released 0.5 rad swing
+    to bring to rest; the reward is minus the height, so a swing costs and rest is 0."""
+    kwargs = {"normalized_action": True} if env_id == VOLT else {}
+    env = gym.make(env_id, task="damp", randomize=0.0, sensor_noise=False, **kwargs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    env.reset(seed=0)
+    assert abs(env.unwrapped.state[2] - 0.5) <= 0.05
+    zero = 0 if env_id == RIG else np.zeros(1, dtype=np.float32)
+    rewards = []
+    for _ in range(200):
+        _, r, term, trunc, _ = env.step(zero)
+        assert not term
+        rewards.append(r)
+    # a released swing is penalised by its height; it decays, so does the penalty
+    h = 0.5 * (1 - math.cos(0.5))
+    assert -1.2 * h * 10 < np.sum(rewards[:10]) < -0.3 * h * 10
+    assert np.mean(rewards[-10:]) > np.mean(rewards[:10])
+    env.close()

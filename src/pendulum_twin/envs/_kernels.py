@@ -33,6 +33,7 @@ from ..physics.layout import PARAM_NAMES, P_G, P_VS, P_XMAX
 from ..physics.conventions import wrap_scalar
 from ..physics.sensors import accelerometer_reading, encoder_reading
 from ..sim.schedule import ACTION_PULSES
+from . import tasks
 
 _jit = nb.njit(cache=True, error_model="numpy")
 
@@ -44,7 +45,6 @@ CFG_NAMES = ("dt", "base_period", "task", "obs_mode", "angle_mode", "max_time", 
  C_IDLE, C_NOISE, C_XDMAX, C_THDMAX, C_BASE_SUB, C_UMAX, C_USCALE) = range(len(CFG_NAMES))
 N_CFG = len(CFG_NAMES)
 
-TASK_SWINGUP, TASK_BALANCE = 0, 1
 OBS_STATE, OBS_SENSORS = 0, 1
 ANGLE_COS_SIN, ANGLE_WRAPPED = 0, 1
 
@@ -109,20 +109,11 @@ def _normal(key, episode, stream, index):
 
 @_jit
 def _command_cost(u, p, cfg):
-    """The voltage term w_u (v / V_s)^2 of the swingup reward rate (0 when coasting)."""
-    if cfg[C_TASK] == TASK_BALANCE or cfg[C_WU] == 0.0 or math.isnan(u):
+    """The voltage term w_u (v / V_s)^2 of the reward rate (0 when coasting)."""
+    if not tasks.uses_command_cost(int(cfg[C_TASK])) or cfg[C_WU] == 0.0 or math.isnan(u):
         return 0.0
     v = dynamics.terminal_voltage(u, p) / p[P_VS]
     return cfg[C_WU] * v * v
-
-
-@_jit
-def _reward_rate(x, th, command_cost, p, cfg):
-    """Reward per base period at one instant (see the environments' docstrings)."""
-    if cfg[C_TASK] == TASK_BALANCE:
-        return 1.0
-    xn = x / p[P_XMAX]
-    return 0.5 * (1.0 - math.cos(th)) - cfg[C_WX] * xn * xn - command_cost
 
 
 @_jit
@@ -135,12 +126,13 @@ def _advance(p, s, u, n_base, cfg):
     dt = cfg[C_DT]
     per_base = int(cfg[C_BASE_SUB])
     cost = _command_cost(u, p, cfg)
+    task = int(cfg[C_TASK])
     x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
     acc = 0.0
     for _ in range(n_base):
         for _ in range(per_base):
             x, xd, th, thd, i = fixed_step.step(x, xd, th, thd, i, u, p, dt, fixed_step.RK4)
-        acc += _reward_rate(x, th, cost, p, cfg)
+        acc += tasks.reward_rate(task, x, th, cost, p, cfg[C_WX])
     s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
     return acc
 
@@ -189,9 +181,7 @@ def _finish(p, s, sa, cfg, rk, tt, u_obs, duration, obs):
             and math.isfinite(s[3]) and math.isfinite(s[4])):
         return True, False, NONFINITE
     _observe(p, s, sa, cfg, rk, u_obs, obs)
-    terminated = False
-    if cfg[C_TASK] == TASK_BALANCE:
-        terminated = abs(wrap_scalar(s[2] - math.pi)) > cfg[C_THLIM]
+    terminated = tasks.terminated(int(cfg[C_TASK]), s, cfg[C_THLIM])
     truncated = (not terminated) and tt[TT_T] >= cfg[C_MAXTIME] - 1e-9
     return terminated, truncated, OK
 
@@ -210,8 +200,7 @@ def reset_one(pnom, p, s, sa, cfg, rk, tt, obs):
     for j in range(4):
         s[j] = w * (2.0 * _uniform(key, ep, _STREAM_INIT, np.uint64(j)) - 1.0)
     s[4] = 0.0
-    if cfg[C_TASK] == TASK_BALANCE:
-        s[2] += math.pi
+    tasks.start(int(cfg[C_TASK]), s)
     rk[RK_DRAWS] = 0
     tt[TT_T] = 0.0
     tt[TT_U] = cfg[C_IDLE]

@@ -18,9 +18,9 @@ from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.params import Params, default_preset, load_params, preset, preset_names
 from . import _kernels as K
+from .tasks import DEFAULT_MAX_TIME, TASKS
 
 KINDS = ("rig", "voltage")
-TASKS = {"swingup": K.TASK_SWINGUP, "balance": K.TASK_BALANCE}
 OBS_MODES = {"state": K.OBS_STATE, "sensors": K.OBS_SENSORS}
 ANGLES = {"cos_sin": K.ANGLE_COS_SIN, "wrapped": K.ANGLE_WRAPPED}
 IDLES = {"brake": 0.0, "coast": math.nan}
@@ -32,7 +32,6 @@ COMMAND_PERIOD = 0.010
 #: Default RK4 step [s] of each kind (see docs/envs.md for the accuracy behind them).
 DEFAULT_DT = {"rig": 5e-3, "voltage": 2e-3}
 #: Default episode length [s] of each task (the lab1 motor pumps the rod up in about 13 s).
-DEFAULT_MAX_TIME = {"swingup": 30.0, "balance": 10.0}
 #: Observation bounds of the velocities (the observation is clipped to them).
 X_DOT_MAX, THETA_DOT_MAX = 5.0, 40.0
 

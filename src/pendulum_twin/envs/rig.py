@@ -24,8 +24,10 @@ from .render import RenderMixin, Renderer
 _COMMON_DOC = """
     Parameters
     ----------
-    task : ``"swingup"`` (start hanging near rest, bring the rod up and keep it there) or
-        ``"balance"`` (start within ``init_spread`` of upright, keep it there).
+    task : ``"swingup"`` (start hanging near rest, bring the rod up and keep it there),
+        ``"balance"`` (start within ``init_spread`` of upright, keep it there) or
+        ``"damp"`` (start from a 0.5 rad swing, bring the rod to rest hanging); see
+        :mod:`pendulum_twin.envs.tasks`.
     obs_mode : ``"state"`` or ``"sensors"`` (see Observations).
     params : a preset name, a parameter TOML file or a :class:`Params`; default the
         preset ``"rig"`` if it ships, else ``"lab1"``.
