@@ -3,8 +3,8 @@
 The scene (painted by :mod:`.scene`) draws the rig as its sensors show it (cart at the
 encoder's position, rod at the accelerometer's ``atan2`` angle, an orange outline: the
 ghost of the play window) and the twin solid on top, to the scale of
-:class:`~pendulum_twin.viz.viewer.WorldToScreen`; below, strip charts of the cart position and the angle, rig and twin,
-over the last 10 s; beside, the divergence and the link's counters.  The rig's keys
+:class:`~pendulum_twin.viz.viewer.WorldToScreen`; below, strip charts of the cart
+position and the angle, rig and twin, over the last 10 s; beside, the divergence and the link's counters.  The rig's keys
 (``a s d f`` / ``; l k j``) are returned to ``live``, which sends them to the rig and
 to the twin; Esc or closing the window ends the session.
 
