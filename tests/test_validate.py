@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
+import pendulum_twin
 from pendulum_twin import preset
 from pendulum_twin import validation as v
 from pendulum_twin.cli import main
@@ -90,11 +96,23 @@ def test_theory_formulas_agree_with_their_limits():
     # a pendulum with the cart free swings faster: (m l)^2 / M_eq comes off J_p
     assert v.period_free_small(p) < p.small_swing_period
     v_ss, tau = v.cart_response(p.replace({"pendulum.mass": 0.0}), 6.0)
-    k, R, r = p.motor.k, p.motor.resistance, p.drive.pulley_radius
+    k, r = p.motor.k, p.drive.pulley_radius
     assert v_ss == pytest.approx(6.0 / k * r)  # no friction: the back-EMF balances the supply
     assert v.stiction_edge(p.replace({"pendulum.dry": 0.0})) == 0.0
     assert math.isclose(v.dry_loss_per_period(p.replace({"pendulum.dry": 0.01})),
                         0.04 / (p.pendulum.mass * p.world.g * p.pendulum.length))
+    # the linearised cart-free rod: its angular frequency and its small-swing period agree
+    assert v.theory.free_swing_rate(p) == pytest.approx(2 * math.pi / v.period_free_small(p), rel=1e-12)
+    assert v.theory.period_held_small(p) == p.small_swing_period
+
+
+def test_importing_the_checks_leaves_matplotlib_out():
+    """Only writing a report draws figures: the checks and the theory need no matplotlib."""
+    code = ("import sys, pendulum_twin.validation as v; rows, figs = v.run_checks(quick=True, figures=False); "
+            "assert figs == {}; print('matplotlib' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
 
 
 def test_table1_numbers_for_one_key():
@@ -117,14 +135,6 @@ def test_table1_numbers_for_one_key():
 def test_the_documents_eq1_sign_slip_is_caught(tmp_path):
     """A deliberately wrong sign in a test-only copy of the core: the Lab document's Eq. (1)
     centripetal term, - m l theta_dot^2 sin(theta), instead of MODEL.md's +."""
-    import os
-    import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import pendulum_twin
-
     src = Path(pendulum_twin.__file__).resolve().parent
     copy = tmp_path / "src" / "pendulum_twin"
     shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__"))

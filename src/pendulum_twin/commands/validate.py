@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from ..physics.params import preset
 from ._options import add_param_options, params_from_args
 
 
@@ -16,11 +17,13 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from .. import validation as v
-    out = v.prepare_out_dir(args.out)  # a bad --out fails before any work
-    params = params_from_args(args) if (args.params or args.set or args.preset) else v.preset("lab1")
+    # here, not at the top: every command module is imported to build the parser, and the
+    # checks pull in the simulator; called as validation.run_checks so a test can patch it
+    from .. import validation
+    out = validation.prepare_out_dir(args.out)  # a bad --out fails before any work
+    params = params_from_args(args) if (args.params or args.set or args.preset) else preset("lab1")
     t0 = time.perf_counter()
-    rows, figures = v.run_checks(params, quick=args.quick)
+    rows, figures = validation.run_checks(params, quick=args.quick)
     table1_rows, key_figures = None, {}
     if not args.quick:
         from ..lab import compare
@@ -36,9 +39,9 @@ def run(args) -> int:
             fig.savefig(prof, dpi=100)
             plt.close(fig)
             key_figures[key] = [str(paths[1]), str(paths[0]), str(prof)]
-    note = (f"parameters: {'lab1 preset' if params == v.preset('lab1') else 'as given on the command line'}; "
+    note = (f"parameters: {'lab1 preset' if params == preset('lab1') else 'as given on the command line'}; "
             f"{'--quick; ' if args.quick else ''}{time.perf_counter() - t0:.1f} s")
-    md, html = v.write_report(out, rows, figures, table1_rows, key_figures, note)
+    md, html = validation.write_report(out, rows, figures, table1_rows, key_figures, note)
     width = max(len(r.name) for r in rows)
     for r in rows:
         print(f"{'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  error {r.error:.2e}  tolerance {r.tolerance:g}")
