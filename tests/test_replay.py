@@ -101,7 +101,7 @@ def test_accelerometer_calibration_recovers_a_synthetic_ellipse():
     rng = np.random.default_rng(0)
     x = -15 + 1020 * np.sin(ang) + rng.normal(0, 3, ang.size)
     z = 8 + 1004 * np.cos(ang) + rng.normal(0, 3, ang.size)
-    rec = SimpleNamespace(format="esp32", valid=np.ones(ang.size, bool), ax=x, az=z, name="synthetic")
+    rec = SimpleNamespace(format="esp32", has_z=True, valid=np.ones(ang.size, bool), ax=x, az=z, name="synthetic")
     cal = calibrate_accelerometer([rec])
     assert abs(cal.x_offset + 15) < 3 * cal.sd["x_offset"] + 0.5
     assert abs(cal.z_offset - 8) < 3 * cal.sd["z_offset"] + 0.5

@@ -82,9 +82,9 @@ class Experiment:
 
 def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, dt: float = DT) -> Experiment:
     """Set up the simulation of one recording (see the module docstring)."""
-    if rec.format == "course":
-        raise RecordingError(f"{rec.path}: the course format (no z axis, PC time stamps) cannot be replayed "
-                             "or fitted; use the ESP32 stream")
+    if not rec.has_z or rec.clock != "board":
+        raise RecordingError(f"{rec.path}: the {rec.format} format (no z axis, PC time stamps) cannot be "
+                             "replayed or fitted; use the ESP32 stream")
     theta = angle_from_counts(rec.ax, rec.az, params)
     valid = np.isfinite(theta)
     if np.count_nonzero(valid) < 10:

@@ -1,6 +1,6 @@
 """Readers for the rig's recordings (shared/data/rig/README.md) and pulse recovery.
 
-Two formats are read:
+The formats are registered in :mod:`.formats`; the two the course uses:
 
 * ``esp32``: the ESP32 stream as logged on the PC, ``xAccl,yAccl,zAccl,newPosition,time``
   with an optional ``pcTime`` column (columns are found by name; missing optional ones
@@ -42,6 +42,8 @@ import numpy as np
 from ..errors import RecordingError
 from ..physics.sensors import STANDARD_G, angle_from_counts
 from ..sim.schedule import KEY_PULSES, from_pulses
+from . import formats
+from .formats import FIELDS, FORMATS
 
 #: Sampling period of the firmware [s].
 SAMPLE_PERIOD = 0.025
@@ -63,10 +65,6 @@ SPIKE_QUIET_AFTER_PULSE = 0.5
 #: the pulse by 0.36 ms).
 PULSE_END_LAG = 0.3e-3
 
-_ESP32_COLUMNS = {"xaccl": "ax", "yaccl": "ay", "zaccl": "az", "newposition": "encoder",
-                  "time": "time", "pctime": "pc_time"}
-_ESP32_REQUIRED = ("ax", "az", "encoder", "time")
-_COURSE_COLUMNS = {"time": "time", "theta": "ax", "x_pivot": "x_pivot"}
 
 
 @dataclass
@@ -118,7 +116,10 @@ class Recording:
 
     Attributes
     ----------
-    path : the file read; ``format``: 'esp32', 'esp32+pc' or 'course'.
+    path : the file read; ``format``: the :class:`~.formats.Format`'s name ('esp32',
+        'esp32+pc' with the PC's receive time, 'course', ...).
+    has_z, clock : what the format gives (:class:`~.formats.Format`): the axis along the
+        rod, and whether ``time`` is the board's micros() ("board") or the PC's ("pc").
     time_us : (n,) int64 time stamps as in the file (micros(); for the course format the PC
         time in ms times 1000), unwrapped.
     t : (n,) float seconds since the first kept sample.
@@ -142,6 +143,8 @@ class Recording:
     report: list[Note]
     pulses: list[Pulse] = field(default_factory=list)
     n_lines: int = 0
+    has_z: bool = True
+    clock: str = "board"
 
     def __len__(self) -> int:
         return len(self.t)
@@ -154,7 +157,7 @@ class Recording:
     def valid(self) -> np.ndarray:
         """(n,) bool: samples with usable accelerometer x (and z where the format has it)."""
         ok = np.isfinite(self.ax)
-        if self.format != "course":
+        if self.has_z:
             ok &= np.isfinite(self.az)
         return ok
 
@@ -166,7 +169,7 @@ class Recording:
         """(n,) the angle the accelerometer shows [rad] under ``params``' sensor calibration:
         atan2 of both axes, or, in the course format (x axis only), the arcsine of the
         tangential axis, valid for |theta| < 90 degrees (nan where |x| exceeds 1 g)."""
-        if self.format == "course":
+        if not self.has_z:
             s_ = params.sensors
             one_g = s_.accel_counts_per_g * s_.accel_x_gain_ratio * params.world.g / STANDARD_G
             q = s_.accel_x_sign * (self.ax - s_.accel_x_offset) / one_g
@@ -198,7 +201,8 @@ def _parse_number(text: str) -> float:
 
 
 def _read_table(path: Path, text: str):
-    """Header -> column map, and the numeric rows with their line numbers."""
+    """The file's :class:`~.formats.Format`, its canonical columns (file units; the encoder
+    with its sign) and the numeric rows' line numbers, with notes on what was dropped."""
     lines = text.splitlines()
     if not lines or not any(line.strip() for line in lines):
         raise RecordingError(f"{path}: the file is empty (no header, no rows)")
@@ -211,24 +215,21 @@ def _read_table(path: Path, text: str):
     except ValueError:
         numeric_header = False
     if numeric_header:
-        # no header: the ESP32 stream's column order
-        names = ["xaccl", "yaccl", "zaccl", "newposition", "time", "pctime"][:len(header)]
-        if len(header) not in (5, 6):
-            raise RecordingError(f"{path}: unknown format: no header and {len(header)} columns per line "
-                                 "(the ESP32 stream has 5 or 6: xAccl,yAccl,zAccl,newPosition,time[,pcTime])")
-        notes.append(Note("flagged", "no header line: assumed the ESP32 column order "
-                                     "xAccl,yAccl,zAccl,newPosition,time[,pcTime]"))
-        header, start = names, first
+        fmt = next((f for f in FORMATS if f.headerless and len(header) in
+                    (len(f.headerless) - 1, len(f.headerless))), None)
+        if fmt is None:
+            raise RecordingError(f"{path}: unknown format: no header and {len(header)} columns per line; "
+                                 f"expected {formats.expected()}")
+        notes.append(Note("flagged", f"no header line: assumed the {fmt.name} column order "
+                                     f"{','.join(fmt.headerless)}"))
+        header, start = list(fmt.headerless[:len(header)]), first
     else:
         start = first + 1
-    if {"xaccl", "zaccl", "time"} <= set(header) or "newposition" in header:
-        fmt, colmap, required = "esp32", _ESP32_COLUMNS, _ESP32_REQUIRED
-    elif {"time", "theta"} <= set(header):
-        fmt, colmap, required = "course", _COURSE_COLUMNS, ("time", "ax")
-    else:
-        raise RecordingError(f"{path}: unknown format: header {','.join(header)!r}; expected the ESP32 "
-                             "stream (xAccl,yAccl,zAccl,newPosition,time[,pcTime]) or the course format "
-                             "(time,theta,x_pivot)")
+        fmt = next((f for f in FORMATS if f.sniff(set(header))), None)
+        if fmt is None:
+            raise RecordingError(f"{path}: unknown format: header {','.join(header)!r}; expected "
+                                 f"{formats.expected()}")
+    colmap = fmt.columns
     index = {}
     extra = []
     for j, h in enumerate(header):
@@ -237,21 +238,21 @@ def _read_table(path: Path, text: str):
             extra.append(h or f"#{j + 1}")
         else:
             index[key] = j
-    missing = [k for k in required if k not in index]
+    missing = [k for k in fmt.required if k not in index]
     if missing:
         inv = {v: k for k, v in colmap.items()}
-        raise RecordingError(f"{path}: {fmt} format without the column(s) "
+        raise RecordingError(f"{path}: {fmt.name} format without the column(s) "
                              f"{', '.join(inv[m] for m in missing)} (header: {','.join(header)})")
     if extra:
         notes.append(Note("flagged", f"extra column(s) ignored: {', '.join(extra)}"))
-    absent = [k for k in colmap.values() if k not in index and k not in required]
-    if fmt == "esp32" and "ay" not in index:
+    if fmt.has_z and "ay" not in index:
         notes.append(Note("flagged", "no yAccl column (not needed by the twin)"))
     rows, linenos = [], []
     bad_fields, bad_numbers = [], []
     width = len(header)
     # optional trailing columns may be absent from some rows (pcTime in the pulse files)
-    needed = max(index[k] for k in required) + 1
+    needed = max(index[k] for k in fmt.required) + 1
+    keys = list(dict.fromkeys(colmap.values()))
     for n, line in enumerate(lines[start:], start + 1):
         if not line.strip():
             continue
@@ -260,8 +261,8 @@ def _read_table(path: Path, text: str):
             bad_fields.append(n)
             continue
         try:
-            rows.append([_parse_number(fields[index[k]]) if k in index and index[k] < len(fields)
-                         else math.nan for k in colmap.values()])
+            rows.append([_parse_field(fields[index[k]], k) if k in index and index[k] < len(fields)
+                         else math.nan for k in keys])
             linenos.append(n)
         except ValueError:
             bad_numbers.append(n)
@@ -270,13 +271,22 @@ def _read_table(path: Path, text: str):
                                      "a truncated last line, a partial write)", bad_fields))
     if bad_numbers:
         notes.append(Note("dropped", "line(s) with a field that is not a finite number", bad_numbers))
-    del absent
-    keys = list(colmap.values())
     arr = np.array(rows, dtype=np.float64).reshape(-1, len(keys))
     cols = {k: arr[:, j] for j, k in enumerate(keys)}
-    if fmt == "esp32" and "pc_time" in index and np.isfinite(cols["pc_time"]).any():
-        fmt = "esp32+pc"
-    return fmt, cols, np.array(linenos, dtype=np.int64), notes, len(lines) - start, index
+    for k in FIELDS:
+        cols.setdefault(k, np.full(len(rows), np.nan))
+    cols["encoder"] = fmt.encoder_sign * cols["encoder"]
+    name = fmt.name
+    if fmt.clock == "board" and "pc_time" in index and np.isfinite(cols["pc_time"]).any():
+        name += "+pc"
+    return fmt, name, cols, np.array(linenos, dtype=np.int64), notes, len(lines) - start, index
+
+
+def _parse_field(text: str, key: str) -> float:
+    """A number; the recorder's ``sent`` column is empty where nothing was sent (nan)."""
+    if key == "sent" and not text.strip():
+        return math.nan
+    return _parse_number(text)
 
 
 def _keep(cols: dict, lines: np.ndarray, mask: np.ndarray):
@@ -298,14 +308,14 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
         raise RecordingError(f"{path}: recording not found") from None
     except IsADirectoryError:
         raise RecordingError(f"{path}: is a directory, not a recording") from None
-    fmt, cols, lines, notes, n_lines, index = _read_table(path, text)
+    fmt, name, cols, lines, notes, n_lines, index = _read_table(path, text)
     if len(lines) < min_rows:
         raise RecordingError(f"{path}: no usable rows: {len(lines)} parsable data line(s), "
                              f"at least {min_rows} needed")
-    course = fmt == "course"
+    board = fmt.clock == "board"
     # -- time stamps --------------------------------------------------------------------
-    tt = cols["time"] * (1000.0 if course else 1.0)  # -> us
-    if not course:
+    tt = cols["time"] * fmt.time_scale  # -> us
+    if board:
         # micros() wrap-around: a drop by nearly 2**32
         wraps = np.flatnonzero(np.diff(tt) < -MICROS_WRAP / 2)
         if wraps.size:
@@ -326,16 +336,15 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
     cols["time"] = tt
     cols, lines = _keep(cols, lines, keep)
     # -- accelerometer range (I2C failures): mask, keep the row for its time stamp ------
-    acc_keys = ("ax",) if course else ("ax", "ay", "az")
+    acc_keys = ("ax", "ay", "az") if fmt.has_z else ("ax",)
     bad_range = np.zeros(len(lines), dtype=bool)
     for k in acc_keys:
         v = cols[k]
         bad_range |= np.isfinite(v) & ((v < COUNT_MIN) | (v > COUNT_MAX))
-    enc_key = "x_pivot" if course else "encoder"
-    enc = cols[enc_key]
+    enc = cols["encoder"]
     enc_bad = ~np.isfinite(enc) | (np.abs(enc) > 1e6)
     # stale first rows: before the stream settles to its period (not for the PC-timed course log)
-    start = _settled_start(cols["time"], cols, acc_keys, course)
+    start = _settled_start(cols["time"], cols, board)
     if start:
         notes.append(Note("dropped", "stale first row(s) before the stream settled "
                                      "(irregular spacing or a reading held over)", [int(x) for x in lines[:start]]))
@@ -351,23 +360,17 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
         cols, lines = _keep(cols, lines, ~enc_bad)
     if len(lines) < min_rows:
         raise RecordingError(f"{path}: no usable rows: {len(lines)} left after cleaning, at least {min_rows} needed")
-    _refuse_dead_sensor(path, cols, acc_keys, course)
+    _refuse_dead_sensor(path, cols, acc_keys, fmt.has_z)
     tt = cols["time"]
     time_us = np.round(tt).astype(np.int64)
     t = (tt - tt[0]) * 1e-6
-    ax = cols["ax"].copy()
-    n = len(t)
-    nanv = np.full(n, np.nan)
-    if course:
-        encoder = -cols["x_pivot"]
-        ay, az = nanv.copy(), nanv.copy()
-        pc = cols["time"] / 1000.0
+    if board:
+        pc = cols["pc_time"] if np.isfinite(cols["pc_time"]).any() else None
     else:
-        encoder = cols["encoder"].copy()
-        ay, az = cols["ay"].copy(), cols["az"].copy()
-        pc = cols["pc_time"] if fmt == "esp32+pc" else None
-    rec = Recording(path, fmt, time_us, t, ax, ay, az, encoder, pc, notes, [], n_lines)
-    if not course:
+        pc = tt / 1000.0
+    rec = Recording(path, name, time_us, t, cols["ax"].copy(), cols["ay"].copy(), cols["az"].copy(),
+                    cols["encoder"].copy(), pc, notes, [], n_lines, has_z=fmt.has_z, clock=fmt.clock)
+    if board:
         rec.pulses = recover_pulses(rec)
     _mask_spikes(rec, lines)
     if np.count_nonzero(rec.valid) < min_rows:
@@ -376,13 +379,13 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
     return rec
 
 
-def _settled_start(tt: np.ndarray, cols: dict, acc_keys, course: bool) -> int:
+def _settled_start(tt: np.ndarray, cols: dict, board: bool) -> int:
     """Index of the first row of the settled stream (stale rows before it)."""
     n = len(tt)
-    if course:
+    if not board:
         # the course logger writes 0 for theta and x_pivot before the board answers
         k = 0
-        while k < n and all(cols[c][k] == 0 for c in ("ax", "x_pivot")):
+        while k < n and all(cols[c][k] == 0 for c in ("ax", "encoder")):
             k += 1
         return k if k >= 3 else 0
     dt = np.diff(tt) * 1e-6
@@ -393,7 +396,7 @@ def _settled_start(tt: np.ndarray, cols: dict, acc_keys, course: bool) -> int:
     return 0
 
 
-def _refuse_dead_sensor(path: Path, cols: dict, acc_keys, course: bool) -> None:
+def _refuse_dead_sensor(path: Path, cols: dict, acc_keys, has_z: bool) -> None:
     vals = np.column_stack([cols[k] for k in acc_keys if np.isfinite(cols[k]).any()])
     ok = np.all(np.isfinite(vals), axis=1)
     v = vals[ok]
@@ -403,14 +406,14 @@ def _refuse_dead_sensor(path: Path, cols: dict, acc_keys, course: bool) -> None:
     frac = same.mean()
     # a live MMA8452Q has a few counts of noise on every axis: the whole triple repeating
     # sample after sample means the sensor is not being read
-    threshold = 0.97 if course else 0.8
+    threshold = 0.8 if has_z else 0.97  # one axis alone repeats more often
     if frac > threshold:
         uniq, counts = np.unique(v, axis=0, return_counts=True)
         top = tuple(int(x) for x in uniq[np.argmax(counts)])
         raise RecordingError(f"{path}: frozen accelerometer: the same reading {top} repeats in "
                              f"{counts.max()} of {len(v)} samples ({100 * frac:.0f} % of consecutive samples "
                              "identical); the sensor was not read, the recording is unusable")
-    if not course:
+    if has_z:
         mag = np.sqrt(np.square(cols["ax"][ok]) + np.square(cols["az"][ok]))
         if np.median(mag) < 200:
             raise RecordingError(f"{path}: dead accelerometer: median |(x, z)| = {np.median(mag):.0f} counts, "
@@ -435,7 +438,7 @@ def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
         idx = np.flatnonzero(spike) + 1
         idx = idx[quiet[idx]]
         flagged[idx] = True
-    if rec.format != "course" and len(rec) >= 3:
+    if rec.has_z and len(rec) >= 3:
         # the angle of a free rigid rod sampled every 25 ms bends by at most
         # (g / L_eq) dt^2 ~ 0.03 rad between neighbours: a reading that leaves the line
         # through its neighbours by more than SPIKE_ANGLE is the rod vibrating, not the

@@ -64,8 +64,9 @@ def calibrate_accelerometer(recordings: list[Recording]) -> AccelCalibration:
     """
     xs, zs = [], []
     for rec in recordings:
-        if rec.format == "course":
-            raise RecordingError(f"{rec.path}: the course format has no z axis; cannot calibrate from it")
+        if not rec.has_z:
+            raise RecordingError(f"{rec.path}: the {rec.format} format has no z axis; cannot calibrate "
+                                 "the accelerometer from it")
         ok = rec.valid
         xs.append(rec.ax[ok])
         zs.append(rec.az[ok])
@@ -102,7 +103,7 @@ def rest_segments(rec: Recording, min_duration: float = 0.5, max_std: float = 6.
     if n < w:
         return []
     ax = np.where(np.isfinite(rec.ax), rec.ax, np.nan)
-    az = np.where(np.isfinite(rec.az), rec.az, np.nan) if rec.format != "course" else np.zeros(n)
+    az = np.where(np.isfinite(rec.az), rec.az, np.nan) if rec.has_z else np.zeros(n)
     from numpy.lib.stride_tricks import sliding_window_view
     sx = np.nanstd(sliding_window_view(ax, w), axis=1)
     sz = np.nanstd(sliding_window_view(az, w), axis=1)
@@ -134,7 +135,7 @@ def rest_angle(rec: Recording, params: Params, segment: tuple[int, int] | None =
     if not segs:
         raise RecordingError(f"{rec.path}: no rest segment (the rod is never still for 0.5 s)")
     i0, i1 = segs[0]
-    th = angle_from_counts(rec.ax[i0:i1], rec.az[i0:i1] if rec.format != "course" else
+    th = angle_from_counts(rec.ax[i0:i1], rec.az[i0:i1] if rec.has_z else
                            np.full(i1 - i0, params.sensors.accel_counts_per_g), params)
     return float(np.nanmedian(th))
 

@@ -543,8 +543,9 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
         recs.append(rec)
         if kind in ("swing", "pulses"):
             dyn.append(rec)
-        elif kind == "course":
-            log(f"skipped {rec.path}: the course format (no z axis, PC time) is not fitted", file=sys.stderr)
+        elif kind == "x-only":
+            log(f"skipped {rec.path}: the {rec.format} format has no z axis (the angle from x alone "
+                "is not fitted)", file=sys.stderr)
         elif kind == "rest":
             log(f"skipped {rec.path}: the rod never moves", file=sys.stderr)
     if not dyn:

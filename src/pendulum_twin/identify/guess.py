@@ -42,8 +42,8 @@ PIVOT_GUESS = {"pendulum.viscous": 0.0, "pendulum.dry": 1.5e-3, "pendulum.drag":
 def kind_of(rec: Recording, params: Params | None = None) -> str:
     if rec.pulses:
         return "pulses"
-    if rec.format == "course":
-        return "course"
+    if not rec.has_z:
+        return "x-only"
     ok = rec.valid
     x, z = rec.ax[ok], rec.az[ok]
     mag = np.hypot(x, z) / np.median(np.hypot(x, z))
