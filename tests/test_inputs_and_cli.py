@@ -8,6 +8,8 @@ import pytest
 
 from pendulum_twin import ParameterError, ScheduleError, SimulationError, preset, simulate
 from pendulum_twin.cli import main
+from pendulum_twin.errors import PendulumTwinError
+from pendulum_twin.sim.rollout import parse_state
 from pendulum_twin.physics.params import Params, load_params, parse_assignments
 from pendulum_twin.sim.schedule import parse_actions, parse_keys, parse_voltage
 from pendulum_twin.sim.trajectory import COLUMNS, read_csv
@@ -149,3 +151,26 @@ def test_numba_cache_folder_is_keyed_by_the_source(tmp_path):
     mine = str(tmp_path / "mine")
     out = subprocess.check_output([sys.executable, "-c", code], env=dict(env, NUMBA_CACHE_DIR=mine), text=True)
     assert out.strip() == mine
+
+
+@pytest.mark.parametrize("call, library_text, argv, flag_text", [
+    (lambda: parse_keys("1:q"), "keys: token 1 '1:q': unknown key", ["--keys", "1:q"], "error: --keys: token 1"),
+    (lambda: parse_actions("0,9", 0.2), "actions: token 2", ["--actions", "0,9"], "error: --actions: token 2"),
+    (lambda: simulate(preset("lab1"), parse_state("omega=1")), "x0: token 1", ["--init", "omega=1"],
+     "error: --init: token 1"),
+    (lambda: parse_assignments(["cart.mas=1"]), "assignments: 'cart.mas=1'", ["--set", "cart.mas=1"],
+     "error: --set: 'cart.mas=1'"),
+    (lambda: simulate(preset("lab1"), None, None, duration=1, method="rk5"), "method 'rk5'",
+     ["--method", "rk5"], None),
+])
+def test_library_errors_use_library_words_and_the_cli_shows_flags(call, library_text, argv, flag_text,
+                                                                   capsys, tmp_path):
+    """The library names its own arguments ("keys", "x0"); the CLI maps them to its flags."""
+    with pytest.raises(PendulumTwinError) as info:
+        call()
+    assert str(info.value).startswith(library_text) and "--" not in str(info.value)
+    if flag_text is None:  # argparse refuses it before the library sees it
+        return
+    rc = main(["simulate", *argv, "--duration", "0.1", "--out", str(tmp_path / "x.csv"), "--plot", "none"])
+    err = capsys.readouterr().err
+    assert rc == 2 and flag_text in err, err

@@ -27,6 +27,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: Library argument names whose command-line flag is not ``--`` + the name with dashes.
+FLAGS = {"x0": "--init", "assignments": "--set", "free": "--free"}
+
+
+def flag_message(exc: PendulumTwinError) -> str:
+    """The error's message with the library's argument name replaced by its flag
+    (``"keys: token 2 ..."`` -> ``"--keys: token 2 ..."``)."""
+    text = str(exc)
+    arg = getattr(exc, "argument", None)
+    if arg and text.startswith(arg):
+        text = FLAGS.get(arg, "--" + arg.replace("_", "-")) + text[len(arg):]
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pendulum-twin",
                                      description="A digital twin of the Lab-1 cart-pendulum rig. "
@@ -48,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
     except PendulumTwinError as exc:
-        print(f"pendulum-twin {args.command}: error: {exc}", file=sys.stderr)
+        print(f"pendulum-twin {args.command}: error: {flag_message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -2,7 +2,16 @@
 
 
 class PendulumTwinError(Exception):
-    """Base class of every error this package raises on purpose."""
+    """Base class of every error this package raises on purpose.
+
+    ``argument``: the library's name of the argument at fault, when there is one; the
+    message then starts with it (``"keys: token 2 ..."``) and the command line replaces
+    it with its flag (``"--keys: token 2 ..."``, :func:`pendulum_twin.cli.flag_message`).
+    """
+
+    def __init__(self, *args, argument: str | None = None):
+        super().__init__(*args)
+        self.argument = argument
 
 
 class ParameterError(PendulumTwinError, ValueError):

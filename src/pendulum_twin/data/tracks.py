@@ -127,13 +127,13 @@ def load_replay(path: str | Path, params: Params | None = None) -> ReplayTrack:
         with open(path, newline="") as fh:
             first = fh.readline()
     except FileNotFoundError:
-        raise RecordingError(f"--replay {path}: file not found") from None
+        raise RecordingError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"--replay {path}: cannot read it as a CSV ({exc})") from None
+        raise RecordingError(f"{path}: cannot read it as a CSV ({exc})") from None
     header = [h.strip() for h in first.strip().split(",")]
     for sniff, read in _READERS:
         if sniff(header):
             return read(path, params)
     raise RecordingError(
-        f"--replay {path}: unknown recording format (header '{first.strip()[:80]}'); expected a twin CSV "
+        f"{path}: unknown recording format (header '{first.strip()[:80]}'); expected a twin CSV "
         f"with columns {','.join(TWIN_COLUMNS)},... or a rig recording with {','.join(RIG_STREAM_COLUMNS)}")

@@ -62,9 +62,10 @@ def check_free(free) -> tuple[str, ...]:
     valid = set(all_names()) | {EQ_LENGTH}
     for n in names:
         if n not in valid:
-            raise ParameterError(f"free: unknown parameter '{n}'{suggest(n, valid)}")
+            raise ParameterError(f"free: unknown parameter '{n}'{suggest(n, valid)}", argument="free")
     if EQ_LENGTH in names and ("pendulum.length" in names or "pendulum.inertia" in names):
-        raise ParameterError(f"free: {EQ_LENGTH} sets pendulum.length and pendulum.inertia; do not free them too")
+        raise ParameterError(f"free: {EQ_LENGTH} sets pendulum.length and pendulum.inertia; do not free them too",
+                             argument="free")
     return names
 
 

@@ -291,12 +291,16 @@ def parse_assignments(items: Iterable[str]) -> dict[str, float]:
         name, eq, value = item.partition("=")
         name = name.strip()
         if not eq:
-            raise ParameterError(f"--set '{item}': expected section.key=VALUE")
-        Params._split(name, where=f"--set '{item}': ")
+            raise ParameterError(f"assignments: '{item}': expected section.key=VALUE", argument="assignments")
+        try:
+            Params._split(name, where=f"assignments: '{item}': ")
+        except ParameterError as exc:
+            raise ParameterError(str(exc), argument="assignments") from None
         try:
             out[name] = float(value)
         except ValueError:
-            raise ParameterError(f"--set '{item}': value '{value}' is not a number") from None
+            raise ParameterError(f"assignments: '{item}': value '{value}' is not a number",
+                                 argument="assignments") from None
     return out
 
 

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import LinkError, SimulationError
+from ..errors import LinkError, ParameterError, SimulationError
 from ..physics import dynamics, layout
 from ..integrate import batch, fixed_step
 from ..physics.params import Params
@@ -235,7 +235,7 @@ class VirtualRig:
     def __init__(self, model: RigModel, speed: float = 1.0, link: str | None = None,
                  keep_log: bool = False):
         if not (math.isfinite(speed) and speed > 0):
-            raise LinkError(f"--speed {speed}: expected a positive factor")
+            raise ParameterError(f"speed {speed}: expected a positive factor", argument="speed")
         self.model = model
         model.warm_up()
         self.speed = float(speed)

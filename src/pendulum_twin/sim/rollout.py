@@ -11,7 +11,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import ControllerError, ScheduleError, SimulationError
+from ..errors import ControllerError, ParameterError, ScheduleError, SimulationError
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
 from ..physics.layout import N_STATE, STATE_NAMES
@@ -33,14 +33,14 @@ def parse_state(text: str | None) -> np.ndarray:
     for n, tok in enumerate(text.split(","), 1):
         name, eq, value = tok.strip().partition("=")
         if name.strip() not in STATE_NAMES or not eq:
-            raise ScheduleError(f"--init: token {n} '{tok}': expected NAME=VALUE with NAME one of "
-                                f"{', '.join(STATE_NAMES)}")
+            raise ScheduleError(f"x0: token {n} '{tok}': expected NAME=VALUE with NAME one of "
+                                f"{', '.join(STATE_NAMES)}", argument="x0")
         try:
             v = float(value)
         except ValueError:
             v = math.nan
         if not math.isfinite(v):
-            raise ScheduleError(f"--init: token {n} '{tok}': '{value}' is not a finite number")
+            raise ScheduleError(f"x0: token {n} '{tok}': '{value}' is not a finite number", argument="x0")
         state[STATE_NAMES.index(name.strip())] = v
     return state
 
@@ -62,14 +62,15 @@ def _method_code(method: str) -> int:
     try:
         return METHODS[method]
     except KeyError:
-        raise ScheduleError(f"method '{method}' is not one of {', '.join(METHODS)}, reference") from None
+        raise ParameterError(f"method '{method}' is not one of {', '.join(METHODS)}, reference",
+                             argument="method") from None
 
 
 def _check_dt(dt: float, duration: float) -> int:
     if not (math.isfinite(dt) and dt > 0):
-        raise ScheduleError(f"dt = {dt} s: must be a positive number")
+        raise ParameterError(f"dt = {dt} s: must be a positive number", argument="dt")
     if not (math.isfinite(duration) and duration >= 0):
-        raise ScheduleError(f"duration = {duration} s: must be a non-negative number")
+        raise ParameterError(f"duration = {duration} s: must be a non-negative number", argument="duration")
     return int(round(duration / dt))
 
 

@@ -99,11 +99,16 @@ def from_pulses(pulses: list[tuple[float, int]], idle: str = "brake") -> Schedul
     return sched
 
 
+def _bad(argument: str, message: str) -> ScheduleError:
+    """A ScheduleError about ``argument`` (the library's name; the CLI shows its flag)."""
+    return ScheduleError(f"{argument}: {message}", argument=argument)
+
+
 def _tokens(text: str, option: str):
     tokens = [tok.strip() for tok in text.split(",")]
     for n, tok in enumerate(tokens, 1):
         if not tok:
-            raise ScheduleError(f"{option} '{text}': token {n} is empty")
+            raise _bad(option, f"'{text}': token {n} is empty")
         yield n, tok
 
 
@@ -111,38 +116,38 @@ def _time(tstr: str, option: str, n: int, tok: str) -> float:
     try:
         t = float(tstr)
     except ValueError:
-        raise ScheduleError(f"{option}: token {n} '{tok}': time '{tstr}' is not a number") from None
+        raise _bad(option, f"token {n} '{tok}': time '{tstr}' is not a number") from None
     if not math.isfinite(t) or t < 0:
-        raise ScheduleError(f"{option}: token {n} '{tok}': time {t} must be finite and >= 0 s")
+        raise _bad(option, f"token {n} '{tok}': time {t} must be finite and >= 0 s")
     return t
 
 
 def parse_keys(text: str, idle: str = "brake") -> Schedule:
     """``"0.5:a,1.2:l"`` (press times [s] and the rig's keys) -> Schedule."""
     pulses = []
-    for n, tok in _tokens(text, "--keys"):
+    for n, tok in _tokens(text, "keys"):
         tstr, sep, key = tok.rpartition(":")
         if not sep:
-            raise ScheduleError(f"--keys: token {n} '{tok}': expected TIME:KEY, e.g. 0.5:a")
+            raise _bad("keys", f"token {n} '{tok}': expected TIME:KEY, e.g. 0.5:a")
         if key not in KEY_PULSES:
-            raise ScheduleError(f"--keys: token {n} '{tok}': unknown key '{key}'; "
+            raise _bad("keys", f"token {n} '{tok}': unknown key '{key}'; "
                                 f"the rig's keys are {' '.join(KEY_PULSES)}")
-        pulses.append((_time(tstr, "--keys", n, tok), KEY_PULSES[key]))
+        pulses.append((_time(tstr, "keys", n, tok), KEY_PULSES[key]))
     return from_pulses(pulses, idle)
 
 
 def parse_actions(text: str, period: float, idle: str = "brake") -> Schedule:
     """``"0,3,0,7"``: one Lab action index (0-8) at the start of every ``period`` [s]."""
     if not (math.isfinite(period) and period > 0):
-        raise ScheduleError(f"--action-period {period}: must be a positive number of seconds")
+        raise _bad("action_period", f"{period}: must be a positive number of seconds")
     pulses = []
-    for n, tok in _tokens(text, "--actions"):
+    for n, tok in _tokens(text, "actions"):
         try:
             a = int(tok)
         except ValueError:
             a = -1
         if not 0 <= a < len(ACTION_PULSES):
-            raise ScheduleError(f"--actions: token {n} '{tok}': expected an action index 0-8 "
+            raise _bad("actions", f"token {n} '{tok}': expected an action index 0-8 "
                                 "(0 none, 1-4 left 50/100/150/200 ms, 5-8 right 50/100/150/200 ms)")
         pulses.append(((n - 1) * period, ACTION_PULSES[a]))
     return from_pulses(pulses, idle)
@@ -157,23 +162,23 @@ def parse_voltage(text: str, idle: str = "brake") -> Schedule:
     """``"0:6,0.5:0"``: volts from each time [s] on (``brake``/``coast`` allowed as values)."""
     sched = Schedule(idle=idle)
     last = -math.inf
-    for n, tok in _tokens(text, "--voltage"):
+    for n, tok in _tokens(text, "voltage"):
         tstr, sep, vstr = tok.partition(":")
         if not sep:
-            raise ScheduleError(f"--voltage: token {n} '{tok}': expected TIME:VOLTS, e.g. 0:6")
-        t = _time(tstr, "--voltage", n, tok)
+            raise _bad("voltage", f"token {n} '{tok}': expected TIME:VOLTS, e.g. 0:6")
+        t = _time(tstr, "voltage", n, tok)
         if t <= last:
-            raise ScheduleError(f"--voltage: token {n} '{tok}': times must increase (previous {last} s)")
+            raise _bad("voltage", f"token {n} '{tok}': times must increase (previous {last} s)")
         if vstr.strip() in IDLE:
             v = IDLE[vstr.strip()]
         else:
             try:
                 v = float(vstr)
             except ValueError:
-                raise ScheduleError(f"--voltage: token {n} '{tok}': '{vstr}' is not a voltage "
+                raise _bad("voltage", f"token {n} '{tok}': '{vstr}' is not a voltage "
                                     "(a number of volts, 'brake' or 'coast')") from None
             if not math.isfinite(v):
-                raise ScheduleError(f"--voltage: token {n} '{tok}': voltage must be finite")
+                raise _bad("voltage", f"token {n} '{tok}': voltage must be finite")
         sched.times.append(t)
         sched.values.append(v)
         last = t

@@ -55,12 +55,12 @@ def prepare_out_dir(path) -> Path:
     """The report folder, created if missing; a clear OutputError if it cannot be."""
     out = Path(path)
     if out.exists() and not out.is_dir():
-        raise OutputError(f"--out {out}: exists and is not a folder (the report needs a folder for "
-                          "report.md, report.html and the figures)")
+        raise OutputError(f"out {out}: exists and is not a folder (the report needs a folder for "
+                          "report.md, report.html and the figures)", argument="out")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"--out {out}: cannot create the folder ({exc.strerror or exc})") from None
+        raise OutputError(f"out {out}: cannot create the folder ({exc.strerror or exc})", argument="out") from None
     return out
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import RecordingError, require
+from ..errors import OutputError, RecordingError, require
 from ..physics.params import Params
 from ..sim.live import CsvRecorder, LiveTwin, numbered_path
 from ..physics.conventions import wrap_angle
@@ -567,7 +567,7 @@ class Viewer:
         try:
             self.pg.image.save(self.surface, str(path))
         except Exception as exc:  # pygame.error: unknown extension, unwritable directory
-            raise RecordingError(f"--screenshot {path}: cannot save the image ({exc})") from None
+            raise OutputError(f"screenshot {path}: cannot save the image ({exc})", argument="screenshot") from None
         return path
 
 
