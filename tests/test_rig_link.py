@@ -210,9 +210,9 @@ def test_glitches_noise_and_a_pulled_cable_lose_no_whole_line(tmp_path, capsys):
     assert 0 < sum(rep["garbled"].values()) <= n_noise
     assert rep["partial_lines_cut"] == 1
     assert sum(abs(int(r[0])) > 2047 for r in rows) == rep["glitch_rows"]  # kept, as the real files
-    # readable as a rig recording: 6 fields, time rising in steps of 25 ms (more where a
+    # readable as a rig recording: every field of the header, time rising in steps of 25 ms (more where a
     # corrupted line was skipped) except across the pulse, which sits in a gap >= 200 ms
-    assert all(len(r) == 6 for r in rows)
+    assert all(len(r) == len(RECORDING_HEADER) for r in rows)
     t = np.array([int(r[4]) for r in rows])
     d = np.diff(t) / 1000
     [(start, ms)] = rig.model.pulses
@@ -439,6 +439,8 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     run_session(model, ShadowTwin(base), keys, 13.6, recorder=StreamRecorder(path))
     rec = load_recording(path)
     assert [p.ms for p in rec.pulses] == [ms for _, ms in model.pulses] == [KEY_PULSES[k] for _, k in keys]
+    # the recorder logged what it sent (the format's `sent` column): the pulses are known
+    assert [int(v) for v in rec.sent[np.isfinite(rec.sent)]] == [KEY_PULSES[k] for _, k in keys]
     # on the virtual rig's clock of whole milliseconds: the default 2 ms grid would round
     # every other sample time (and pulse edge) by 1 ms, a bias of ~1 % in the drive
     # (a budget above the default: the pty run's timing varies the data, and with it the

@@ -118,6 +118,8 @@ class Recording:
     ----------
     path : the file read; ``format``: the :class:`~.formats.Format`'s name ('esp32',
         'esp32+pc' with the PC's receive time, 'course', ...).
+    sent : (n,) the command the recorder logged as sent before each sample [signed ms,
+        nan: none], or None when the file has no such column.
     has_z, clock : what the format gives (:class:`~.formats.Format`): the axis along the
         rod, and whether ``time`` is the board's micros() ("board") or the PC's ("pc").
     time_us : (n,) int64 time stamps as in the file (micros(); for the course format the PC
@@ -145,6 +147,7 @@ class Recording:
     n_lines: int = 0
     has_z: bool = True
     clock: str = "board"
+    sent: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t)
@@ -370,6 +373,8 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
         pc = tt / 1000.0
     rec = Recording(path, name, time_us, t, cols["ax"].copy(), cols["ay"].copy(), cols["az"].copy(),
                     cols["encoder"].copy(), pc, notes, [], n_lines, has_z=fmt.has_z, clock=fmt.clock)
+    if np.isfinite(cols["sent"]).any():
+        rec.sent = cols["sent"].copy()
     if board:
         rec.pulses = recover_pulses(rec)
     _mask_spikes(rec, lines)

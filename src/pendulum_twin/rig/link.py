@@ -7,7 +7,7 @@ every ``retry_every`` s until ``reconnect_timeout``; then :class:`~pendulum_twin
 LinkError` with a clear message).  It never raises pyserial's own exceptions.
 
 :class:`StreamRecorder` writes the rig's lines in the format of shared/data/rig
-(``xAccl,yAccl,zAccl,newPosition,time,pcTime``), one row per well-formed line, flushed
+(``xAccl,yAccl,zAccl,newPosition,time,pcTime,sent``), one row per well-formed line, flushed
 to the operating system as soon as the line is whole: a killed process loses no row it
 had received.  A board reset (``micros`` going back) starts a new file, ``NAME.2.csv``,
 ``NAME.3.csv`` ..., so that each file has one clock.
@@ -230,6 +230,7 @@ class StreamRecorder:
         self.rows = 0
         self.rows_in_file = 0
         self._fh = None
+        self._sent: list[int] = []
         self._open(self.path)
 
     def _open(self, path: Path) -> None:
@@ -241,8 +242,13 @@ class StreamRecorder:
             raise LinkError(f"cannot write the recording {path}: {exc.strerror}") from None
         self.files.append(path)
 
+    def note_sent(self, ms: int) -> None:
+        """A pulse command [signed ms] was sent: the next row's ``sent`` column says so."""
+        self._sent.append(int(ms))
+
     def write(self, sample: Sample, pc_time: float, time_us: int | None = None) -> None:
-        """One row: the sample's fields, ``time`` [us] and ``pcTime`` [ms].
+        """One row: the sample's fields, ``time`` [us], ``pcTime`` [ms] and ``sent``
+        (the pulse sent since the previous row, signed ms; the sum if there were several).
 
         ``time_us`` replaces the sample's micros (the millis firmware sends none; the
         caller passes the PC's receive time then).
@@ -251,6 +257,8 @@ class StreamRecorder:
         if time_us is not None:
             fields[4] = str(int(time_us))
         fields.append(f"{pc_time * 1000.0:.3f}")
+        fields.append(str(sum(self._sent)) if self._sent else "")
+        self._sent.clear()
         self._fh.write(",".join(fields) + "\n")
         self._fh.flush()
         self.rows += 1

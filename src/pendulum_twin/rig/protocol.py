@@ -42,7 +42,10 @@ from ..sim.schedule import KEY_PULSES, key_for_pulse
 
 FIRMWARES = ("letters", "millis")
 #: Header of a recording in the format of shared/data/rig (``live --record`` writes it).
-RECORDING_HEADER = ("xAccl", "yAccl", "zAccl", "newPosition", "time", "pcTime")
+#: The recorder's columns: the rig's stream as in shared/data/rig, the PC's receive time
+#: [ms] and ``sent``, the command the recorder sent since the previous row (signed ms,
+#: empty for none): a pulse is then known, not guessed from a gap.
+RECORDING_HEADER = ("xAccl", "yAccl", "zAccl", "newPosition", "time", "pcTime", "sent")
 #: The 12-bit range of the MMA8452Q's counts.
 ACCEL_MIN, ACCEL_MAX = -2048, 2047
 #: Nominal sample period of both firmwares [s].

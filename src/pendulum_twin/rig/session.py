@@ -87,6 +87,8 @@ class LiveSession:
         """Ask the rig for a pulse (signed ms, negative = left); the twin gets it too."""
         if self.link.send(format_pulse(ms, self.firmware)):
             self.status.commands_sent += 1
+            if self.recorder:
+                self.recorder.note_sent(ms)
             self.twin.command(ms, self.link.now())
             return True
         self.status.commands_failed += 1
