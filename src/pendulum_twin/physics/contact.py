@@ -23,7 +23,8 @@ import math
 import numba as nb
 
 from .equations import accel_c, rhs_c
-from .layout import C_FC, C_FS, C_JP, C_MEQ, C_ML, C_TAUC, C_TAUS, C_XMAX
+from .friction import cart_static, rod_static
+from .layout import C_FC, C_JP, C_MEQ, C_ML, C_TAUC, C_XMAX
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
@@ -50,14 +51,14 @@ def _modes_consistent(xd, th, thd, i, c, sx, sth, x_rest, th_rest, wall, b1, b2,
     if x_rest:
         if sx == 0:
             need = b1 - a12 * thdd  # force the dry friction (or a stop) must supply to hold the cart
-            if abs(need) > c[C_FS] and not (wall != 0 and sign(need) == wall):
+            if abs(need) > cart_static(c) and not (wall != 0 and sign(need) == wall):
                 return False
         elif sx == wall or xdd * sx <= 0.0:
             return False
     if th_rest:
         if sth == 0:
             need = b2 - a12 * xdd  # torque the dry friction must supply to hold the rod
-            if abs(need) > c[C_TAUS]:
+            if abs(need) > rod_static(c):
                 return False
         elif thdd * sth <= 0.0:
             return False
@@ -96,10 +97,10 @@ def modes_c(x, xd, th, thd, i, c):
     xdd, thdd = accel_c(xd, th, thd, i, c, 0 if x_rest else sx, 0 if th_rest else sth)
     if x_rest:
         need = b1 - a12 * thdd
-        sx = 0 if abs(need) <= c[C_FS] or (wall != 0 and sign(need) == wall) else sign(need)
+        sx = 0 if abs(need) <= cart_static(c) or (wall != 0 and sign(need) == wall) else sign(need)
     if th_rest:
         need = b2 - a12 * xdd
-        sth = 0 if abs(need) <= c[C_TAUS] else sign(need)
+        sth = 0 if abs(need) <= rod_static(c) else sign(need)
     return sx, sth
 
 
@@ -118,11 +119,11 @@ def hold_margins(x, xd, th, thd, i, c, sx, sth):
     if sx == 0:
         need = b1 - a12 * thdd
         wall = wall_side(x, xd, c)
-        mx = (-wall * need if wall != 0 else abs(need)) - c[C_FS]
+        mx = (-wall * need if wall != 0 else abs(need)) - cart_static(c)
         dx = sign(need)
     if sth == 0:
         need = b2 - a12 * xdd
-        mth = abs(need) - c[C_TAUS]
+        mth = abs(need) - rod_static(c)
         dth = sign(need)
     return mx, mth, dx, dth
 

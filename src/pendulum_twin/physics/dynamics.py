@@ -15,8 +15,8 @@ import numpy as np
 
 from .contact import modes_c, sign
 from .equations import accel_c, constants, deriv_c, energy_c, momentum_c, rhs_c
-from .friction import sliding_force
-from .layout import C_INVVSTH, C_TAUC, C_TAUS, N_STATE, P_FC, P_TAUC
+from .friction import rod_dry, rod_static
+from .layout import C_TAUC, N_STATE, P_FC, P_TAUC
 from .motor import current_c, voltage_c
 from .params import Params
 
@@ -65,10 +65,10 @@ def pendulum_acceleration(xdd, th, thd, p):
     if c[C_TAUC] > 0.0:
         sth = sign(thd)
         if sth == 0:
-            if abs(need) <= c[C_TAUS]:
+            if abs(need) <= rod_static(c):
                 return 0.0
             sth = sign(need)
-        need -= sliding_force(thd, sth, c[C_TAUC], c[C_TAUS], c[C_INVVSTH])
+        need -= rod_dry(thd, sth, c)
     return need / a22
 
 

@@ -14,11 +14,11 @@ import math
 
 import numba as nb
 
-from .friction import sliding_force
-from .layout import (C_CD, C_CTH, C_FC, C_FS, C_IND, C_INVIND, C_INVVSTH, C_INVVSX, C_JP, C_KR, C_LIN, C_MEQ,
-                     C_MGL, C_ML, C_R, C_TAUC, C_TAUS, P_B, P_CD, P_CTH, P_CX, P_FC,
-                     P_G, P_I, P_IND, P_J, P_K, P_L, P_M, P_MP, P_R, P_REST, P_RP,
-                     P_STH, P_SX, P_TAUC, P_VD, P_VS, P_VSTH, P_VSX, P_XMAX)
+from .friction import cart_dry, rod_dry
+from .layout import (C_CD, C_CTH, C_IND, C_INVIND, C_JP, C_KR, C_LIN, C_MEQ, C_MGL, C_ML, C_R,
+                     P_B, P_CD, P_CTH, P_CX, P_FC, P_G, P_I, P_IND, P_J,
+                     P_K, P_L, P_M, P_MP, P_R, P_REST, P_RP, P_STH, P_SX,
+                     P_TAUC, P_VD, P_VS, P_VSTH, P_VSX, P_XMAX)
 from .motor import current_c, voltage_c
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
@@ -59,10 +59,10 @@ def rhs_c(xd, th, thd, i, c, sx, sth):
 def rhs_sc(xd, s, co, thd, i, c, sx, sth):
     """:func:`rhs_c` given sin(theta) and cos(theta)."""
     ml = c[C_ML]
-    b1 = (c[C_KR] * i - c[C_LIN] * xd - sliding_force(xd, sx, c[C_FC], c[C_FS], c[C_INVVSX])
+    b1 = (c[C_KR] * i - c[C_LIN] * xd - cart_dry(xd, sx, c)
           + ml * s * thd * thd)
     b2 = (-c[C_MGL] * s - c[C_CTH] * thd - c[C_CD] * thd * abs(thd)
-          - sliding_force(thd, sth, c[C_TAUC], c[C_TAUS], c[C_INVVSTH]))
+          - rod_dry(thd, sth, c))
     return c[C_MEQ], ml * co, c[C_JP], b1, b2
 
 

@@ -12,8 +12,12 @@ default) is plain Coulomb friction.  Within a step the sign is fixed, so the for
 smooth function of the velocity and RK4 keeps its order.  Viscous friction and air drag
 are in :mod:`.equations` (they have no modes).
 
-A new friction law goes here: change :func:`sliding_force` (and, if it has a different
-static limit, ``f_s`` / ``tau_s`` in :func:`pendulum_twin.physics.equations.constants`).
+Every other module asks this one: :func:`cart_dry` / :func:`rod_dry` for the dry force
+of a sliding body (the equations of motion), :func:`cart_static` / :func:`rod_static` for
+the break-away limit of a held one (the contact modes).  A new friction law goes here;
+if it needs new parameters, they are added to ``physics/params.py`` (the field),
+``physics/layout.py`` (the name, and a ``C_*`` slot if it is derived) and
+:func:`pendulum_twin.physics.equations.constants` (one line each).
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from __future__ import annotations
 import math
 
 import numba as nb
+
+from .layout import C_FC, C_FS, C_INVVSTH, C_INVVSX, C_TAUC, C_TAUS
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
@@ -36,3 +42,27 @@ def sliding_force(v, s, kinetic, static, inv_vs):
         q = v * inv_vs
         return s * (kinetic + (static - kinetic) * math.exp(-q * q))
     return kinetic * s
+
+
+@jit
+def cart_dry(xd, sx, c):
+    """Dry force on the cart [N] sliding with sign sx (0 held) at velocity xd [m/s]."""
+    return sliding_force(xd, sx, c[C_FC], c[C_FS], c[C_INVVSX])
+
+
+@jit
+def rod_dry(thd, sth, c):
+    """Dry torque at the pivot [N m] sliding with sign sth (0 held) at rate thd [rad/s]."""
+    return sliding_force(thd, sth, c[C_TAUC], c[C_TAUS], c[C_INVVSTH])
+
+
+@jit
+def cart_static(c):
+    """The largest force [N] the cart's dry friction holds it against (break-away limit)."""
+    return c[C_FS]
+
+
+@jit
+def rod_static(c):
+    """The largest torque [N m] the pivot's dry friction holds the rod against."""
+    return c[C_TAUS]
