@@ -189,3 +189,25 @@ def test_pulse_direction_while_the_cart_still_rolls(pulses):
     g = rec.pulses[1].index
     if pulses[1][1] * pulses[0][1] < 0:
         assert np.sign(rec.encoder[g + 1] - rec.encoder[g]) == -np.sign(pulses[0][1])  # counts grow: left
+
+
+def test_a_new_format_is_one_register_call(tmp_path, monkeypatch):
+    """docs/architecture.md's worked path: a logger that writes milliseconds and names
+    the columns its own way is read by registering a Format, nothing else; the
+    recording is then the same as the ESP32 stream's (nothing downstream sees a name)."""
+    from pendulum_twin.data import formats
+
+    monkeypatch.setattr(formats, "FORMATS", list(formats.FORMATS))  # the test's own registry
+    formats.register(formats.Format(
+        name="lab2-logger", columns={"t_ms": "time", "acc_x": "ax", "acc_z": "az", "enc": "encoder"},
+        required=("time", "ax", "az", "encoder"), clock="board", time_scale=1000.0, has_z=True,
+        encoder_sign=1.0, sniff=lambda h: {"t_ms", "acc_x", "acc_z", "enc"} <= h,
+        description="the Lab-2 logger t_ms,acc_x,acc_z,enc"), first=True)
+    esp = rows(40, start=346000, period=25000, pc=False)
+    same = [f"{int(f[4]) // 1000},{f[0]},{f[2]},{f[3]}" for f in (line.split(",") for line in esp)]
+    a = load_recording(write(tmp_path, [HEADER.rsplit(",", 1)[0]] + esp, "esp.csv"))
+    b = load_recording(write(tmp_path, ["t_ms,acc_x,acc_z,enc"] + same, "new.csv"))
+    assert b.format == "lab2-logger" and b.has_z and b.clock == "board"
+    assert np.array_equal(a.t, b.t) and np.array_equal(a.ax, b.ax) and np.array_equal(a.encoder, b.encoder)
+    with pytest.raises(RecordingError, match="expected the Lab-2 logger"):
+        load_recording(write(tmp_path, ["foo,bar"] + ["1,2"] * 20, "odd.csv"))

@@ -43,7 +43,7 @@ from ..errors import RecordingError
 from ..physics.sensors import STANDARD_G, angle_from_counts
 from ..sim.schedule import KEY_PULSES, from_pulses
 from . import formats
-from .formats import FIELDS, FORMATS
+from .formats import FIELDS
 
 #: Sampling period of the firmware [s].
 SAMPLE_PERIOD = 0.025
@@ -218,7 +218,7 @@ def _read_table(path: Path, text: str):
     except ValueError:
         numeric_header = False
     if numeric_header:
-        fmt = next((f for f in FORMATS if f.headerless and len(header) in
+        fmt = next((f for f in formats.FORMATS if f.headerless and len(header) in
                     (len(f.headerless) - 1, len(f.headerless))), None)
         if fmt is None:
             raise RecordingError(f"{path}: unknown format: no header and {len(header)} columns per line; "
@@ -228,7 +228,7 @@ def _read_table(path: Path, text: str):
         header, start = list(fmt.headerless[:len(header)]), first
     else:
         start = first + 1
-        fmt = next((f for f in FORMATS if f.sniff(set(header))), None)
+        fmt = next((f for f in formats.FORMATS if f.sniff(set(header))), None)
         if fmt is None:
             raise RecordingError(f"{path}: unknown format: header {','.join(header)!r}; expected "
                                  f"{formats.expected()}")
