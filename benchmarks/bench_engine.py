@@ -23,8 +23,27 @@ import numpy as np
 
 from pendulum_twin import preset
 from pendulum_twin.integrate import batch, fixed_step
+from pendulum_twin.physics.layout import (
+    P_B,
+    P_CD,
+    P_CTH,
+    P_CX,
+    P_FC,
+    P_G,
+    P_I,
+    P_J,
+    P_K,
+    P_L,
+    P_M,
+    P_MP,
+    P_R,
+    P_RP,
+    P_TAUC,
+    P_VD,
+    P_VS,
+    P_XMAX,
+)
 from pendulum_twin.physics.params import stack
-from pendulum_twin.physics.layout import P_B, P_CD, P_CTH, P_CX, P_FC, P_G, P_I, P_J, P_K, P_L, P_M, P_MP, P_R, P_RP, P_TAUC, P_VD, P_VS, P_XMAX
 
 
 def numpy_rk4(p, s, u, steps, dt, full=False):

@@ -25,9 +25,9 @@ from pathlib import Path
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
+from pendulum_twin.data.tracks import load_replay  # noqa: E402
 from pendulum_twin.physics.params import preset  # noqa: E402
 from pendulum_twin.sim.live import LiveTwin  # noqa: E402
-from pendulum_twin.data.tracks import load_replay  # noqa: E402
 from pendulum_twin.viz.viewer import run_play  # noqa: E402
 
 KEYS = "asdf;lkj"

@@ -140,7 +140,13 @@ def _balance(params, spread: float) -> dict:
     """Energy swing-up + LQR from rest for 35 s, the largest theta_dot kick rejected, and the
     closed loop (designed on the nominal set) on the 100 sampled sets of the search."""
     from pendulum_twin.commands.control import largest_kick
-    from pendulum_twin.control.lqr import LQRBalance, SwingUpBalance, design_lqr, hold_time, track_clearance
+    from pendulum_twin.control.lqr import (
+        LQRBalance,
+        SwingUpBalance,
+        design_lqr,
+        hold_time,
+        track_clearance,
+    )
     from pendulum_twin.sim.rollout import simulate
     design = design_lqr(params)
     print(design.summary())

@@ -35,11 +35,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from pendulum_twin.data.recording import load_recording  # noqa: E402
+from pendulum_twin.errors import RecordingError  # noqa: E402
 from pendulum_twin.identify import fit as F  # noqa: E402
 from pendulum_twin.identify.guess import guess_params, kind_of  # noqa: E402
 from pendulum_twin.identify.replay import BRAKING_TRANSIENT, replay  # noqa: E402
-from pendulum_twin.data.recording import load_recording  # noqa: E402
-from pendulum_twin.errors import RecordingError  # noqa: E402
 
 
 def load_all(data: Path):

@@ -16,7 +16,7 @@ import pytest
 
 from pendulum_twin import parse_keys, preset, simulate
 from pendulum_twin.integrate import fixed_step
-from pendulum_twin.physics import dynamics, sensors
+from pendulum_twin.physics import dynamics
 from pendulum_twin.physics.dynamics import derivatives
 
 

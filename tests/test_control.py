@@ -14,14 +14,21 @@ import numpy as np
 import pytest
 from scipy import linalg
 
-from pendulum_twin.physics.conventions import wrap_angle
 from pendulum_twin.cli import main
 from pendulum_twin.commands.control import balanced
 from pendulum_twin.control import search as S
-from pendulum_twin.control.lqr import (LQRBalance, SwingUpBalance, design_lqr, hold_time, lqr,
-                                       riccati_residual, track_clearance)
+from pendulum_twin.control.lqr import (
+    LQRBalance,
+    SwingUpBalance,
+    design_lqr,
+    hold_time,
+    lqr,
+    riccati_residual,
+    track_clearance,
+)
 from pendulum_twin.control.pulse_feedback import PulseBalance, discrete_lqr
 from pendulum_twin.errors import ParameterError, ScheduleError
+from pendulum_twin.physics.conventions import wrap_angle
 from pendulum_twin.physics.dynamics import linearize
 from pendulum_twin.physics.params import preset
 from pendulum_twin.sim.rollout import simulate

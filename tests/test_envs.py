@@ -14,9 +14,10 @@ import pytest
 
 gym = pytest.importorskip("gymnasium")
 
-import pendulum_twin.envs as envs  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode  # noqa: E402
+
+import pendulum_twin.envs as envs  # noqa: E402
 from pendulum_twin.envs import _kernels as K  # noqa: E402
 from pendulum_twin.errors import ParameterError  # noqa: E402
 from pendulum_twin.physics import dynamics, sensors  # noqa: E402

@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pendulum_twin.data.recording import read_text_recording
+from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.errors import ParameterError
 from pendulum_twin.identify import fit as F
 from pendulum_twin.physics.params import preset
-from pendulum_twin.data.recording import read_text_recording
-from pendulum_twin.data.synthetic import synthetic_recording
 
 TRUE = preset("rig")
 

@@ -6,11 +6,17 @@ import math
 import numpy as np
 import pytest
 
-from pendulum_twin import ParameterError, ScheduleError, SimulationError, preset, simulate
+from pendulum_twin import (
+    ParameterError,
+    ScheduleError,
+    SimulationError,
+    preset,
+    simulate,
+)
 from pendulum_twin.cli import main
 from pendulum_twin.errors import PendulumTwinError
-from pendulum_twin.sim.rollout import parse_state
 from pendulum_twin.physics.params import Params, load_params, parse_assignments
+from pendulum_twin.sim.rollout import parse_state
 from pendulum_twin.sim.schedule import parse_actions, parse_keys, parse_voltage
 from pendulum_twin.sim.trajectory import COLUMNS, read_csv
 

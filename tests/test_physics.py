@@ -7,8 +7,8 @@ import pytest
 from scipy.special import ellipk
 
 from pendulum_twin import preset, simulate, simulate_batch
-from pendulum_twin.physics import dynamics
 from pendulum_twin.integrate import batch, fixed_step
+from pendulum_twin.physics import dynamics
 from pendulum_twin.physics.dynamics import derivatives, linearize
 from pendulum_twin.sim.schedule import parse_keys, parse_voltage
 

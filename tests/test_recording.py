@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pendulum_twin.errors import RecordingError
 from pendulum_twin.data.recording import load_recording
+from pendulum_twin.errors import RecordingError
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
 
@@ -176,9 +176,9 @@ def test_pulse_direction_while_the_cart_still_rolls(pulses):
     """A short pulse against a cart still rolling from the previous one: the cart keeps
     moving its old way across the gap, yet the pulse is read as the way it pushed (the
     velocity change, not the displacement)."""
-    from pendulum_twin.physics.params import preset
     from pendulum_twin.data.recording import read_text_recording
     from pendulum_twin.data.synthetic import synthetic_recording
+    from pendulum_twin.physics.params import preset
     # a heavier, freer cart than the rig's, so that it still rolls fast at the next press
     rolling = preset("rig").replace({"cart.mass": 0.6, "cart.dry": 2.0})
     text, truth = synthetic_recording(rolling, 2.5, pulses=pulses, rng=np.random.default_rng(1))

@@ -11,12 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pendulum_twin.data.recording import load_recording
 from pendulum_twin.errors import RecordingError
-from pendulum_twin.estimate.calibration import (calibrate_accelerometer, calibrate_encoder, encoder_scale,
-                                                rest_segments)
+from pendulum_twin.estimate.calibration import (
+    calibrate_accelerometer,
+    calibrate_encoder,
+    encoder_scale,
+    rest_segments,
+)
 from pendulum_twin.identify.replay import replay, swing_frequency
 from pendulum_twin.physics.params import preset
-from pendulum_twin.data.recording import load_recording
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,9 +139,9 @@ def test_rest_segments_at_start_and_end():
 
 # -- state estimation -------------------------------------------------------------------
 def test_kalman_smoother_tracks_a_synthetic_recording_within_its_uncertainty():
-    from pendulum_twin.estimate.kalman import process_data
     from pendulum_twin.data.recording import read_text_recording
     from pendulum_twin.data.synthetic import synthetic_recording
+    from pendulum_twin.estimate.kalman import process_data
     text, truth = synthetic_recording(RIG.replace({"sensors.accel_delay": 0.0}), 6.0, pulses=[(1.0, -150)],
                                       rng=np.random.default_rng(2), noise=4.0)
     rec = read_text_recording(text, "synthetic.csv")

@@ -25,8 +25,12 @@ serial = pytest.importorskip("serial")
 
 from pendulum_twin.cli import main  # noqa: E402
 from pendulum_twin.physics.params import preset, preset_names  # noqa: E402
-from pendulum_twin.rig.protocol import (RECORDING_HEADER, LineSplitter, Sample,  # noqa: E402
-                                        parse_line)
+from pendulum_twin.rig.protocol import (  # noqa: E402
+    RECORDING_HEADER,
+    LineSplitter,
+    Sample,
+    parse_line,
+)
 from pendulum_twin.rig.virtual import BOOT_MICROS, RigModel, VirtualRig, start_in_thread  # noqa: E402
 from pendulum_twin.sim.schedule import KEY_PULSES  # noqa: E402
 
@@ -424,10 +428,10 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     fit starts there or not), each sigma under 10 % of the value.  Free: what pulses and
     swings determine (the equivalent length, the pivot's dry friction, the drive's three
     ratios); the sensors' latency is 0 in both (the virtual rig reads the present state)."""
-    from pendulum_twin.identify import fit as F
     from pendulum_twin.data.experiment import prepare
-    from pendulum_twin.rig.link import StreamRecorder
     from pendulum_twin.data.recording import load_recording
+    from pendulum_twin.identify import fit as F
+    from pendulum_twin.rig.link import StreamRecorder
     from pendulum_twin.rig.shadow import ShadowTwin
     base = RIG.replace({"sensors.accel_delay": 0.0})
     free = (F.EQ_LENGTH, "pendulum.dry", "motor.k", "cart.mass", "cart.dry")

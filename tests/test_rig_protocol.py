@@ -9,9 +9,20 @@ import numpy as np
 import pytest
 
 from pendulum_twin.errors import LinkError, ScheduleError
-from pendulum_twin.rig.protocol import (ACCEL_MAX, MICROS_WRAP, Garbled, LineSplitter,
-                                        MillisCommandParser, Sample, decode_letters, format_key,
-                                        format_pulse, format_sample, parse_line, time_step)
+from pendulum_twin.rig.protocol import (
+    ACCEL_MAX,
+    MICROS_WRAP,
+    Garbled,
+    LineSplitter,
+    MillisCommandParser,
+    Sample,
+    decode_letters,
+    format_key,
+    format_pulse,
+    format_sample,
+    parse_line,
+    time_step,
+)
 from pendulum_twin.rig.virtual import BOOT_BANNER
 from pendulum_twin.sim.schedule import KEY_PULSES
 

@@ -5,8 +5,8 @@ from ._numba_cache import configure as _configure_numba_cache
 _configure_numba_cache()  # before any compiled module is imported
 
 from .errors import ParameterError, RecordingError, ScheduleError, SimulationError
-from .physics.params import Params, load_params, preset
 from .physics.dynamics import energy, linearize, momentum
+from .physics.params import Params, load_params, preset
 from .sim.rollout import simulate, simulate_batch
 from .sim.schedule import Schedule, parse_actions, parse_keys, parse_voltage
 from .sim.trajectory import Trajectory

@@ -48,6 +48,7 @@ def runs() -> dict[str, np.ndarray]:
     out["lab_digital_twin"] = np.array(seq)
     # the environments (seeded: domain randomisation and noise)
     import gymnasium as gym
+
     import pendulum_twin.envs  # noqa: F401
 
     for env_id, kwargs in (("pendulum_twin/RigPulses-v0", {"obs_mode": "sensors"}),

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._options import add_param_options, params_from_args
 from ..errors import ScheduleError
 from ..physics.conventions import wrap_angle
+from ._options import add_param_options, params_from_args
 
 
 def _positive(name: str, value: float) -> float:
@@ -242,7 +242,13 @@ def largest_kick(params, controller_factory, control_dt: float, duration: float 
 
 
 def run_balance(args) -> int:
-    from ..control.lqr import LQRBalance, SwingUpBalance, design_lqr, hold_time, track_clearance
+    from ..control.lqr import (
+        LQRBalance,
+        SwingUpBalance,
+        design_lqr,
+        hold_time,
+        track_clearance,
+    )
     from ..sim.rollout import parse_state, simulate
 
     params = params_from_args(args)

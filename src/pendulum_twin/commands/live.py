@@ -20,8 +20,8 @@ import signal
 import sys
 from typing import Protocol
 
-from ._options import add_param_options, params_from_args
 from ..errors import LinkError, ScheduleError
+from ._options import add_param_options, params_from_args
 
 
 def add_arguments(parser) -> None:

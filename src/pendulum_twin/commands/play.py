@@ -11,8 +11,8 @@ import os
 import sys
 from pathlib import Path
 
-from ._options import add_param_options, params_from_args
 from ..errors import RecordingError, ScheduleError
+from ._options import add_param_options, params_from_args
 from .simulate import add_input_options, schedule_from_args
 
 NO_DISPLAY = (

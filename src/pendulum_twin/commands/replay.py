@@ -17,8 +17,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..identify.replay import replay
     from ..data.recording import load_recording
+    from ..identify.replay import replay
     params = params_from_args(args)
     rec = load_recording(args.recording)
     for note in rec.report:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ._options import add_param_options, params_from_args
 from ..errors import ScheduleError
+from ._options import add_param_options, params_from_args
 
 
 def add_input_options(parser) -> None:

@@ -26,9 +26,10 @@ def run(args) -> int:
     rows, figures = validation.run_checks(params, quick=args.quick)
     table1_rows, key_figures = None, {}
     if not args.quick:
+        import matplotlib.pyplot as plt
+
         from ..lab import compare
         from ..viz.figures import save_figures
-        import matplotlib.pyplot as plt
         table1_rows = compare.table1(params)
         for key, tr in compare.key_trajectories(params).items():
             stem = "semicolon" if key == ";" else key

@@ -11,8 +11,8 @@ import math
 import signal
 import sys
 
-from ._options import add_param_options, params_from_args
 from ..errors import LinkError
+from ._options import add_param_options, params_from_args
 
 
 def add_arguments(parser) -> None:

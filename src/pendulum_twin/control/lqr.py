@@ -22,10 +22,10 @@ import numpy as np
 from scipy import linalg
 
 from ..errors import ParameterError
+from ..physics.conventions import wrap_angle
 from ..physics.dynamics import derivatives, linearize, swing_energy
 from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
-from ..physics.conventions import wrap_angle
 from .search import UPRIGHT_ANGLE, UPRIGHT_RATE
 
 #: Bryson's-rule scales of the default LQR weights: the deviations that cost as much as

@@ -31,13 +31,12 @@ from scipy import linalg
 
 from ..errors import ParameterError
 from ..estimate.kalman import OnlineEKF
+from ..physics.conventions import wrap_angle
 from ..physics.dynamics import derivatives, linearize
-from ..physics.sensors import accelerometer_counts, angle_from_counts
 from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
+from ..physics.sensors import accelerometer_counts, angle_from_counts
 from .lqr import DEFAULT_SCALES
-from ..physics.conventions import wrap_angle
-
 
 #: What a :class:`PulseBalance` controller may see (see its ``sensing``).
 SENSING = ("true", "ideal", "accelerometer", "estimator")

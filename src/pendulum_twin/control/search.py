@@ -41,12 +41,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParameterError, ScheduleError
-from ..physics.layout import S_TH, S_THD, S_X
+from ..physics.conventions import wrap_angle
+from ..physics.layout import P_XMAX, S_TH, S_THD, S_X
 from ..physics.params import Params, stack
-from ..physics.layout import P_XMAX
 from ..sim.rollout import simulate_batch
 from ..sim.schedule import ACTION_PULSES, from_pulses, key_for_pulse
-from ..physics.conventions import wrap_angle
 
 #: Upright box: |wrap_angle(theta - pi)| below this [rad] ...
 UPRIGHT_ANGLE = 0.1

@@ -25,12 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import RecordingError
-from ..physics import layout, sensors
 from ..integrate import batch, fixed_step
+from ..physics import layout, sensors
+from ..physics.conventions import wrap_angle
 from ..physics.layout import N_STATE
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
-from ..physics.conventions import wrap_angle
 from .recording import Recording, pulse_schedule
 
 #: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..physics.params import Params
 from ..physics import sensors
+from ..physics.params import Params
 from ..sim.rollout import simulate
 from ..sim.schedule import from_pulses
 from .recording import PULSE_END_LAG, SAMPLE_PERIOD

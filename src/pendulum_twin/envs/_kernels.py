@@ -27,10 +27,10 @@ import math
 import numba as nb
 import numpy as np
 
-from ..physics import dynamics
 from ..integrate import fixed_step
-from ..physics.layout import PARAM_NAMES, P_G, P_VS, P_XMAX
+from ..physics import dynamics
 from ..physics.conventions import wrap_scalar
+from ..physics.layout import P_G, P_VS, PARAM_NAMES
 from ..physics.sensors import accelerometer_reading, encoder_reading
 from ..sim.schedule import ACTION_PULSES
 from . import tasks

@@ -15,11 +15,11 @@ import numpy as np
 
 from ..errors import ParameterError, SimulationError
 from ..physics import layout
+from ..physics.layout import P_L, P_XMAX, PARAM_NAMES
 from ..physics.params import Params
-from ..physics.layout import P_L, P_XMAX
 from . import _kernels as K
 from .config import EnvConfig, build, check_render_mode
-from .render import RenderMixin, Renderer
+from .render import Renderer, RenderMixin
 
 _COMMON_DOC = """
     Parameters
@@ -161,7 +161,6 @@ class _TwinEnv(RenderMixin, gym.Env):
     @property
     def episode_params(self) -> Params:
         """The parameters of the current episode (after domain randomisation)."""
-        from ..physics.layout import PARAM_NAMES
         return self.config.params.replace(dict(zip(PARAM_NAMES, map(float, self._p))))
 
     def _renderer_(self) -> Renderer:

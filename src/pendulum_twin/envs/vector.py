@@ -19,11 +19,11 @@ from gymnasium.vector.utils import batch_space
 
 from ..errors import ParameterError, SimulationError
 from ..physics import layout
+from ..physics.layout import P_L, P_XMAX, PARAM_NAMES
 from ..physics.params import Params
-from ..physics.layout import PARAM_NAMES, P_L, P_XMAX
 from . import _kernels as K
 from .config import EnvConfig, build, check_render_mode
-from .render import RenderMixin, Renderer
+from .render import Renderer, RenderMixin
 
 
 @K._jit

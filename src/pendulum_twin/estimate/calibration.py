@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
+from ..data.recording import Recording, load_recording
 from ..errors import RecordingError
 from ..physics.params import Params
-from ..data.recording import Recording, load_recording
+from ..physics.sensors import angle_from_counts
 
 
 @dataclass
@@ -130,7 +131,6 @@ def rest_segments(rec: Recording, min_duration: float = 0.5, max_std: float = 6.
 
 def rest_angle(rec: Recording, params: Params, segment: tuple[int, int] | None = None) -> float:
     """The angle the accelerometer shows in a rest segment [rad] (the first one by default)."""
-    from ..physics.sensors import angle_from_counts
     segs = [segment] if segment else rest_segments(rec)
     if not segs:
         raise RecordingError(f"{rec.path}: no rest segment (the rod is never still for 0.5 s)")

@@ -30,13 +30,15 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from ..physics.conventions import wrap_scalar
-from ..physics import dynamics, sensors
-from ..integrate import fixed_step
+from ..data.experiment import DT, prepare
+from ..data.recording import SAMPLE_PERIOD, Recording, load_recording, pulse_schedule
 from ..errors import ParameterError
-from ..physics.params import Params
+from ..integrate import fixed_step
+from ..physics import dynamics, sensors
+from ..physics.conventions import wrap_scalar
 from ..physics.layout import P_G
-from ..data.recording import SAMPLE_PERIOD, Recording, load_recording
+from ..physics.params import Params
+from .calibration import rest_segments
 
 
 @nb.njit(cache=True)
@@ -343,19 +345,15 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
 
     Returns an :class:`Estimate` (smoothed, filtered, uncertainties).
     """
-    from ..data.experiment import prepare
     rec = recording if isinstance(recording, Recording) else load_recording(recording)
     exp = prepare(rec, params, max_after_last_pulse=np.inf)
     # the filter runs over every sample from the recording's start
-    from ..data.experiment import DT
-    from ..data.recording import pulse_schedule
     t = rec.t
     n_steps = int(np.ceil(t[-1] / DT)) + 1
     u = np.ascontiguousarray(pulse_schedule(rec).commands(n_steps, DT, t0=0.0))
     grid = np.minimum(np.round(t / DT).astype(np.int64), n_steps)
     theta_r = sensors.angle_from_counts(rec.ax, rec.az, params)
     if zero is None:
-        from ..estimate.calibration import rest_segments
         segs = [s for s in rest_segments(rec)]
         # the rod settles at the end of most recordings; its reading there is the zero
         # up to the pivot's stiction (a few hundredths of a radian at most)

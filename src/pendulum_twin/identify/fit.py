@@ -33,13 +33,24 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..errors import ParameterError
+from ..data.experiment import Experiment, head, predict, prepare
+from ..data.recording import Recording, load_recording
+from ..errors import ParameterError, RecordingError
+from ..physics.conventions import wrap_angle
 from ..physics.params import Params
 from ._blas import limit_blas_threads
-from .free import (DEFAULT_FREE, DRIVE_FREE, EQ_LENGTH, PENDULUM_FREE, _bounds, _typical,  # noqa: F401
-                   apply_values, check_free, get_value)
-from ..physics.conventions import wrap_angle
-from ..data.experiment import Experiment, head, predict, prepare
+from .free import (  # noqa: F401
+    DEFAULT_FREE,
+    DRIVE_FREE,
+    EQ_LENGTH,
+    PENDULUM_FREE,
+    _bounds,
+    _typical,
+    apply_values,
+    check_free,
+    get_value,
+)
+from .guess import guess_params, kind_of
 
 SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
 SIGMA_ENCODER = 1.0  # counts
@@ -388,7 +399,6 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     Returns a :class:`FitResult`; ``success`` is False (with the reason) when the solver
     does not converge or the result is not finite.
     """
-    from ..data.recording import Recording, load_recording
     t_start = time.perf_counter()
     limit_blas_threads(1)
     recs = [r if isinstance(r, Recording) else load_recording(r) for r in recordings]
@@ -480,7 +490,6 @@ def initial_guess(recordings, base: Params | None = None) -> Params:
     """Starting values: the lab1 preset, sensors calibrated where the recordings allow,
     the equivalent length from the small-swing frequency, a drive that moves the rig's cart
     about as far as its pulses do (a geared motor: small effective pulley radius)."""
-    from .guess import guess_params
     return guess_params(recordings, base)
 
 
@@ -527,9 +536,6 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
     fitted.  ``free`` None: :data:`DEFAULT_FREE`, or :data:`PENDULUM_FREE` without pulses.
     """
     import sys
-    from ..errors import RecordingError
-    from ..data.recording import load_recording
-    from .guess import guess_params, kind_of
     recs, dyn = [], []
     for path in paths:
         try:

@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
+from ..data.recording import Recording
+from ..estimate.calibration import calibrate_accelerometer, encoder_scale, load_manifest
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
-from ..data.recording import Recording
 from .free import EQ_LENGTH, apply_values
 
 #: Sensor calibration of the rig in shared/data/rig (calib_hand_rotation_*.csv, manifest
@@ -105,7 +106,6 @@ def measured_frequency(rec: Recording, params: Params) -> float | None:
 
 def guess_params(recordings, base: Params | None = None) -> Params:
     """A starting point for :func:`~pendulum_twin.identify.fit.fit` (see the module docstring)."""
-    from ..estimate.calibration import calibrate_accelerometer
     base = base or Params()
     p = base.replace(RIG_SENSORS).replace(DRIVE_GUESS).replace(PIVOT_GUESS)
     calib = [r for r in recordings if kind_of(r) == "calibration"]
@@ -125,7 +125,6 @@ def guess_params(recordings, base: Params | None = None) -> Params:
 
 
 def _encoder_from_manifest(recordings) -> float | None:
-    from ..estimate.calibration import encoder_scale, load_manifest
     dirs = {Path(r.path).parent for r in recordings}
     pairs = []
     for d in dirs:

@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
-from ..physics.params import Params
+from ..data.experiment import Experiment, predict, prepare
 from ..data.recording import Recording, load_recording
 from ..physics.conventions import wrap_angle
-from ..data.experiment import Experiment, predict, prepare
+from ..physics.params import Params
+from ..physics.sensors import angle_from_counts
 from .fit import estimate_initial_state, score_experiment
-
 
 #: The hard stop after a pulse [s] (the cart stops within ~60 ms; its ringing follows).
 BRAKING_TRANSIENT = 0.12
@@ -173,7 +173,6 @@ def replay(params: Params, recording: Recording | str | Path) -> ReplayResult:
     theta_pred[sl] = wrap_angle(th[0] + zero)
     enc_pred[sl] = enc[0]
     x_pred[sl] = states[0, :, 0]
-    from ..physics.sensors import angle_from_counts
     theta_meas = angle_from_counts(rec.ax, rec.az, params)
     if exp.k0 > 0:
         # before k0 the rod is at rest (before the first pulse) or held by hand (before a

@@ -47,7 +47,18 @@ from ..errors import SimulationError
 from ..physics import dynamics
 from ..physics.contact import hold_margins, impact, modes_c, sign, stop_body, wall_side
 from ..physics.equations import constants, deriv_c
-from ..physics.layout import C_FC, C_IND, C_REST, C_TAUC, C_XMAX, S_I, S_TH, S_THD, S_X, S_XD
+from ..physics.layout import (
+    C_FC,
+    C_IND,
+    C_REST,
+    C_TAUC,
+    C_XMAX,
+    S_I,
+    S_TH,
+    S_THD,
+    S_X,
+    S_XD,
+)
 from ..physics.motor import current_c
 from ..physics.params import Params
 

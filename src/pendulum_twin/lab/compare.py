@@ -178,8 +178,9 @@ def key_trajectories(params: Params | None = None, keys=KEYS):
 
 def figure_profiles(params: Params | None, key: str, ms: int):
     """Figure 2 side by side: motor acceleration, velocity and angle of the three models."""
-    from ..viz import figures  # noqa: F401  (Agg backend)
     import matplotlib.pyplot as plt
+
+    from ..viz import figures  # noqa: F401  (Agg backend)
     p = params or preset("lab1")
     r = p.drive.pulley_radius
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)

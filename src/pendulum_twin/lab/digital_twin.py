@@ -36,8 +36,8 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from ..errors import ParameterError, ScheduleError, SimulationError, require
-from ..physics import dynamics
 from ..integrate import batch, fixed_step
+from ..physics import dynamics
 from ..physics.layout import N_STATE, S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params, preset
 from ..sim.schedule import ACTION_MAP, KEY_PULSES, from_pulses, idle_command

@@ -15,10 +15,43 @@ import math
 import numba as nb
 
 from .friction import cart_dry, rod_dry
-from .layout import (C_CD, C_CTH, C_IND, C_INVIND, C_JP, C_KR, C_LIN, C_MEQ, C_MGL, C_ML, C_R,
-                     P_B, P_CD, P_CTH, P_CX, P_FC, P_G, P_I, P_IND, P_J,
-                     P_K, P_L, P_M, P_MP, P_R, P_REST, P_RP, P_STH, P_SX,
-                     P_TAUC, P_VD, P_VS, P_VSTH, P_VSX, P_XMAX)
+from .layout import (
+    C_CD,
+    C_CTH,
+    C_IND,
+    C_INVIND,
+    C_JP,
+    C_KR,
+    C_LIN,
+    C_MEQ,
+    C_MGL,
+    C_ML,
+    C_R,
+    P_B,
+    P_CD,
+    P_CTH,
+    P_CX,
+    P_FC,
+    P_G,
+    P_I,
+    P_IND,
+    P_J,
+    P_K,
+    P_L,
+    P_M,
+    P_MP,
+    P_R,
+    P_REST,
+    P_RP,
+    P_STH,
+    P_SX,
+    P_TAUC,
+    P_VD,
+    P_VS,
+    P_VSTH,
+    P_VSX,
+    P_XMAX,
+)
 from .motor import current_c, voltage_c
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")

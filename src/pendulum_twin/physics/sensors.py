@@ -22,8 +22,8 @@ import numba as nb
 import numpy as np
 
 from . import dynamics
-from .params import Params
 from .layout import P_G
+from .params import Params
 
 COUNT_MIN, COUNT_MAX = -2048, 2047
 #: The g that "counts per g" refers to (the accelerometer's unit, not the world's gravity).

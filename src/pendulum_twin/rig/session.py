@@ -16,7 +16,15 @@ from typing import Callable
 
 from ..sim.schedule import KEY_PULSES
 from .link import SerialLink, StreamRecorder
-from .protocol import SAMPLE_PERIOD, Garbled, check_firmware, format_pulse, is_boot_banner, parse_line, time_step
+from .protocol import (
+    SAMPLE_PERIOD,
+    Garbled,
+    check_firmware,
+    format_pulse,
+    is_boot_banner,
+    parse_line,
+    time_step,
+)
 from .shadow import Comparison, ShadowTwin
 
 

@@ -33,13 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..physics import dynamics, layout, sensors
+from ..estimate.kalman import OnlineEKF
 from ..integrate import batch, fixed_step
+from ..physics import dynamics, layout, sensors
+from ..physics.conventions import wrap_angle
 from ..physics.dynamics import swing_energy
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts
-from ..estimate.kalman import OnlineEKF
-from ..physics.conventions import wrap_angle
 from .protocol import Sample, time_step
 
 #: A queued pulse is placed in the first gap at least this much shorter than expected [ms].

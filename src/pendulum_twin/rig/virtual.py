@@ -37,12 +37,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import LinkError, ParameterError, SimulationError
-from ..physics import dynamics, layout
 from ..integrate import batch, fixed_step
+from ..physics import dynamics, layout
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts, encoder_counts
-from .protocol import (FIRMWARES, MICROS_WRAP, MillisCommandParser, Sample, check_firmware,
-                       decode_letters, format_sample)
+from .protocol import (
+    FIRMWARES,
+    MICROS_WRAP,
+    MillisCommandParser,
+    Sample,
+    check_firmware,
+    decode_letters,
+    format_sample,
+)
 
 #: ``micros()`` at the first sample after power-on: the recordings in shared/data/rig all
 #: start near 346570 us (boot, then the firmware's setup with its delay(300)).

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, RecordingError, ScheduleError, SimulationError
-from ..physics import dynamics
 from ..integrate import batch
+from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params
 from .rollout import _method_code, as_state

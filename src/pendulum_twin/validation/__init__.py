@@ -19,10 +19,26 @@ the simulator sees is wrong.
 from __future__ import annotations
 
 from . import theory
-from .checks import CHECKS, Check, Context, ParamsHook, Plot, frictionless, measured_period, run_checks
+from .checks import (
+                     CHECKS,
+                     Check,
+                     Context,
+                     ParamsHook,
+                     Plot,
+                     frictionless,
+                     measured_period,
+                     run_checks,
+)
 from .report import check_table, prepare_out_dir, write_report
-from .theory import (cart_response, dry_loss_per_period, log_decrement, period_free, period_free_small,
-                     period_held, stiction_edge)
+from .theory import (
+                     cart_response,
+                     dry_loss_per_period,
+                     log_decrement,
+                     period_free,
+                     period_free_small,
+                     period_held,
+                     stiction_edge,
+)
 
 __all__ = [
     "CHECKS", "Check", "Context", "ParamsHook", "Plot", "cart_response", "check_table", "dry_loss_per_period",

@@ -23,10 +23,25 @@ from ..physics.dynamics import linearize
 from ..physics.params import Params, preset
 from ..sim.rollout import simulate
 from ..sim.schedule import from_pulses
-from .theory import (armature_heat, cart_response, cart_stopping_distance, current_time_constant,
-                     drag_growth_per_period, dry_loss_per_period, free_swing_rate, gravity_torque,
-                     log_decrement, period_free, period_free_small, period_held, period_held_small,
-                     stall_voltage, steady_current, stiction_edge, upright_input_gain)
+from .theory import (
+    armature_heat,
+    cart_response,
+    cart_stopping_distance,
+    current_time_constant,
+    drag_growth_per_period,
+    dry_loss_per_period,
+    free_swing_rate,
+    gravity_torque,
+    log_decrement,
+    period_free,
+    period_free_small,
+    period_held,
+    period_held_small,
+    stall_voltage,
+    steady_current,
+    stiction_edge,
+    upright_input_gain,
+)
 
 ParamsHook = Callable[[Params], Params]
 

@@ -21,8 +21,9 @@ from .checks import Check, Plot
 # -- figures ---------------------------------------------------------------------------
 def _pyplot():
     """matplotlib.pyplot, on the Agg backend that viz.figures selects (no display needed)."""
-    from ..viz import figures  # noqa: F401
     import matplotlib.pyplot as plt
+
+    from ..viz import figures  # noqa: F401
     return plt
 
 

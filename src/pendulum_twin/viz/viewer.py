@@ -30,14 +30,30 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import OutputError, RecordingError, require
+from ..data.tracks import ReplayTrack
+from ..errors import OutputError, require
+from ..physics.conventions import wrap_angle
 from ..physics.params import Params
 from ..sim.live import CsvRecorder, LiveTwin, numbered_path
-from ..physics.conventions import wrap_angle
-from ..data.tracks import ReplayTrack
 from ..sim.schedule import ACTION_PULSES, KEY_PULSES
-from .scene import (CART, CART_HEIGHT, CART_WIDTH, COM, GHOST, GHOST_ROD, PIVOT, RAIL, ROD,  # noqa: F401
-                    ROD_WIDTH, STOP, TIP, Scene, Style, rod_extent, rod_point)
+from .scene import (  # noqa: F401
+    CART,
+    CART_HEIGHT,
+    CART_WIDTH,
+    COM,
+    GHOST,
+    GHOST_ROD,
+    PIVOT,
+    RAIL,
+    ROD,
+    ROD_WIDTH,
+    STOP,
+    TIP,
+    Scene,
+    Style,
+    rod_extent,
+    rod_point,
+)
 
 # ---- drawing constants (sizes on screen; none enters the physics; the rig's own: .scene) ----
 WINDOW_SIZE = (1280, 800)
