@@ -16,7 +16,7 @@ import pytest
 
 from pendulum_twin import parse_keys, preset, simulate
 from pendulum_twin.integrate import fixed_step
-from pendulum_twin.physics import dynamics
+from pendulum_twin.physics import dynamics, layout
 from pendulum_twin.physics.dynamics import derivatives
 
 
@@ -57,7 +57,7 @@ def test_sensor_reading_on_a_stop_equals_the_reading_at_rest_mid_track():
     cfg = build("rig", obs_mode="sensors", sensor_noise=False)
     p, sa, vec = cfg.pnom.copy(), cfg.sa, cfg.cfg
     rk = np.zeros(3, dtype=np.uint64)
-    xmax = p[K.P_XMAX]
+    xmax = p[layout.P_XMAX]
     on_stop, mid = np.zeros(3, dtype=np.float32), np.zeros(3, dtype=np.float32)
     K._observe(p, np.array([xmax, 0.0, 0.0, 0.0, 0.0]), sa, vec, rk, math.inf, on_stop)
     K._observe(p, np.array([0.0, 0.0, 0.0, 0.0, 0.0]), sa, vec, rk, 0.0, mid)
