@@ -48,6 +48,7 @@ def _param_args():
     return ["--preset", "rig"]
 
 
+@pytest.mark.slow
 def test_provisional_set_moves_like_the_rig():
     # the tape-measured travel of a 200 ms pulse on the rig is 17.7 cm (pulse_L200_17.7cm.csv)
     p = preset("lab1").replace(PROVISIONAL)
@@ -130,6 +131,7 @@ def test_lab_ga_stops_at_pi(rig):
     assert res.history[-1, 0] < 4000
 
 
+@pytest.mark.slow
 def test_found_sequence_replays_through_simulate_cli(rig, tmp_path):
     seq = tmp_path / "seq.json"
     code = main(["control", "swingup", *_param_args(), "--evaluations", "3000", "--pop-size", "50",
@@ -243,6 +245,7 @@ def test_pulse_balance_holds_with_blocked_sampling(rig):
     assert np.all(np.diff(starts) >= np.maximum(lengths[:-1], 0.025) - 1e-9)
 
 
+@pytest.mark.slow
 def test_pulse_balance_with_the_estimator_holds_where_the_raw_accelerometer_falls(rig):
     # the raw atan2 of the counts carries the cart's dry-friction deceleration (up to 0.8 g
     # on rig): the loop falls; the EKF on the same counts, predicted through the pulses

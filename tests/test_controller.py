@@ -57,6 +57,7 @@ def test_state_feedback_equals_simulate_with_the_same_law(rig):
     assert np.array_equal(a.states, b.states)
 
 
+@pytest.mark.slow
 def test_energy_pump_swings_up_from_the_readings(rig):
     """From a 17 degree swing, pulses chosen from the noisy counts alone pump the swing
     past 40 degrees within 8 s, and the cart stays off the stops."""
@@ -67,6 +68,7 @@ def test_energy_pump_swings_up_from_the_readings(rig):
     assert np.abs(tr.x).max() < rig.track.half_length
 
 
+@pytest.mark.slow
 def test_the_pump_with_its_sign_reversed_damps_the_swing(rig):
     class Reversed(EnergyPump):
         def __call__(self, obs):

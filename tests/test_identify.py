@@ -37,6 +37,7 @@ def test_synthetic_swing_is_cleaned(swing):
     assert not rec.pulses
 
 
+@pytest.mark.slow
 def test_pendulum_parameters_recovered_within_uncertainty(swing):
     rec, _ = swing
     start = F.apply_values(TRUE, F.PENDULUM_FREE, [0.26, 1.0e-3, 1.0e-4, 0.01])  # off by 6 %, 40 %, 40 %
@@ -81,6 +82,7 @@ def test_a_fit_cut_short_reports_failure(swing):
     assert "did not converge" in res.message
 
 
+@pytest.mark.slow
 def test_fit_command_that_does_not_converge_writes_no_file(tmp_path):
     """Exit status 1, the reason on stderr, no parameter file (unless --write-failed)."""
     import os

@@ -40,6 +40,7 @@ def test_swing_replay_meets_the_targets(swing90):
     assert np.nanmax(np.abs(swing90.encoder_pred - swing90.encoder_meas)) < 1
 
 
+@pytest.mark.slow
 def test_swing_fitted_on_the_other_recording_meets_the_targets():
     """Held out: the pendulum fitted on the 180-degree swing alone replays the 90-degree one."""
     from pendulum_twin.identify import fit as F
@@ -138,6 +139,7 @@ def test_rest_segments_at_start_and_end():
 
 
 # -- state estimation -------------------------------------------------------------------
+@pytest.mark.slow
 def test_kalman_smoother_tracks_a_synthetic_recording_within_its_uncertainty():
     from pendulum_twin.data.recording import read_text_recording
     from pendulum_twin.data.synthetic import synthetic_recording

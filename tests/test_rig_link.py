@@ -325,6 +325,7 @@ def shadow(capsys, tmp_path, *extra):
     return json.loads(report.read_text())["shadow"], out
 
 
+@pytest.mark.slow
 def test_shadow_twin_follows_a_rig_with_its_own_parameters_and_not_a_different_one(tmp_path, capsys):
     same, out = shadow(capsys, tmp_path)
     assert "shadow twin (open loop)" in out
@@ -388,6 +389,7 @@ def run_session(model, twin, keys, until, recorder=None, speed=4.0):
     return rig
 
 
+@pytest.mark.slow
 @needs_rig
 def test_tracked_twin_stays_on_a_rig_with_other_parameters_while_the_open_loop_one_drifts():
     """The rig's rod is 5 % longer, its pivot friction 1.5 x and its motor 1.1 x the twin's.
@@ -417,6 +419,7 @@ def test_tracked_twin_stays_on_a_rig_with_other_parameters_while_the_open_loop_o
     assert open_dx > 0.004 and trk_dx < 0.0015
 
 
+@pytest.mark.slow
 @needs_rig
 def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     """A virtual rig with known true parameters (the rig preset with the rod 3 % longer,

@@ -132,6 +132,7 @@ def test_table1_numbers_for_one_key():
     assert lab["peak_speed"] > 10 * refined["peak_speed"]
 
 
+@pytest.mark.slow
 def test_the_documents_eq1_sign_slip_is_caught(tmp_path):
     """A deliberately wrong sign in a test-only copy of the core: the Lab document's Eq. (1)
     centripetal term, - m l theta_dot^2 sin(theta), instead of MODEL.md's +."""
