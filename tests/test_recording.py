@@ -115,7 +115,8 @@ QUIRKS = [
     # (name, edit(lines) -> lines, expected note fragment, expected number of samples)
     ("truncated last line", lambda L: L + ["12,90,10"], "wrong number of fields", 40),
     ("repeated time stamp", lambda L: L[:20] + [L[20]] + L[20:], "repeated time stamp", 40),
-    ("backward time stamp", lambda L: L[:20] + ["1,90,1012,0,500000,590.0"] + L[20:], "before an earlier", 40),
+    ("backward time stamp", lambda L: L[:20] + ["1,90,1012,0,500000,590.0"] + L[20:], "leaves the stream", 40),
+    ("two backward time stamps", lambda L: L[:20] + ["1,90,1012,0,500000,590.0"] * 2 + L[20:], "before an earlier", 40),
     ("text in a field", lambda L: L[:10] + ["1,90,abc,0,999999,1.0"] + L[10:], "not a finite number", 40),
     ("extra column", lambda L: [L[0] + ",extra"] + [x + ",7" for x in L[1:]], "extra column", 40),
     ("I2C garbage", lambda L: L[:15] + ["67110626,375,0,0," + L[15].split(",")[4] + ",1.0"] + L[16:],

@@ -64,6 +64,8 @@ SPIKE_QUIET_AFTER_PULSE = 0.5
 #: firmware samples as soon as it stops blocking; the shortest gaps in the data exceed
 #: the pulse by 0.36 ms).
 PULSE_END_LAG = 0.3e-3
+#: The longest pulse the firmwares send [s]; a longer sampling gap is a break in the stream.
+MAX_PULSE = 1.0
 
 
 
@@ -118,6 +120,9 @@ class Recording:
     ----------
     path : the file read; ``format``: the :class:`~.formats.Format`'s name ('esp32',
         'esp32+pc' with the PC's receive time, 'course', ...).
+    line_numbers : (n,) the file's line number of each sample (for messages).
+    lost_gaps : [(index of the sample before, seconds)] of the sampling gaps that are not
+        pulses (lost samples, breaks; :func:`recover_pulses`).
     sent : (n,) the command the recorder logged as sent before each sample [signed ms,
         nan: none], or None when the file has no such column.
     has_z, clock : what the format gives (:class:`~.formats.Format`): the axis along the
@@ -148,6 +153,8 @@ class Recording:
     has_z: bool = True
     clock: str = "board"
     sent: np.ndarray | None = None
+    line_numbers: np.ndarray | None = None
+    lost_gaps: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -292,6 +299,48 @@ def _parse_field(text: str, key: str) -> float:
     return _parse_number(text)
 
 
+def _time_scale(path: Path, fmt, time: np.ndarray, notes: list) -> float:
+    """Microseconds per unit of the file's ``time`` column.
+
+    The format says what it should be; a board clock is checked against its 25 ms
+    sampling period (a firmware or logger that writes millis() or seconds is recognised by
+    its median step and converted, with a note); a step that fits no unit is refused."""
+    steps = np.diff(time[np.isfinite(time)])
+    steps = steps[steps > 0]
+    if fmt.clock != "board" or steps.size < 5:
+        return fmt.time_scale
+    step_us = float(np.median(steps)) * fmt.time_scale
+    if abs(step_us / (SAMPLE_PERIOD * 1e6) - 1.0) < 0.2:
+        return fmt.time_scale
+    median = float(np.median(steps))
+    for scale, unit in ((1.0, "microseconds"), (1e3, "milliseconds"), (1e6, "seconds")):
+        if abs(median * scale / (SAMPLE_PERIOD * 1e6) - 1.0) < 0.2:
+            notes.append(Note("flagged", f"time stamps in {unit} (median step {median:g}, a 25 ms sample "
+                                         f"period): converted to microseconds"))
+            return scale
+    raise RecordingError(f"{path}: cannot tell the unit of the time column: its median step is {median:g}; "
+                         "the firmware samples every 25 ms (expected about 25000 in micros, 25 in millis or "
+                         "0.025 in seconds)")
+
+
+def _time_outliers(tt: np.ndarray) -> np.ndarray:
+    """(n,) bool: single time stamps that leave the stream and come back (a stamp with an
+    extra digit, a corrupted byte): the row before and the row after it are in order and
+    close, it is not.  Without this, the running maximum that drops backward stamps would
+    drop every row after a stamp far in the future."""
+    out = np.zeros(len(tt), dtype=bool)
+    if len(tt) < 3:
+        return out
+    prev, mid, nxt = tt[:-2], tt[1:-1], tt[2:]
+    span = nxt - prev
+    ordered = (span > 0) & (span < 10e6)  # the neighbours are in order and within 10 s
+    out[1:-1] = ordered & ((mid > nxt) | (mid < prev))
+    # a bad last stamp far from the trend
+    if len(tt) >= 3 and (tt[-1] - tt[-2] > 100 * max(tt[-2] - tt[-3], 1.0) or tt[-1] < tt[-2]):
+        out[-1] = tt[-1] - tt[-2] > 10e6
+    return out
+
+
 def _keep(cols: dict, lines: np.ndarray, mask: np.ndarray):
     return {k: v[mask] for k, v in cols.items()}, lines[mask]
 
@@ -317,7 +366,13 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
                              f"at least {min_rows} needed")
     board = fmt.clock == "board"
     # -- time stamps --------------------------------------------------------------------
-    tt = cols["time"] * fmt.time_scale  # -> us
+    tt = cols["time"] * _time_scale(path, fmt, cols["time"], notes)  # -> us
+    outliers = _time_outliers(tt)
+    if outliers.any():
+        notes.append(Note("dropped", "row(s) whose time stamp leaves the stream and comes back (a corrupted "
+                                     "stamp, e.g. an extra digit)", [int(lines[k]) for k in np.flatnonzero(outliers)]))
+        cols, lines = _keep(cols, lines, ~outliers)
+        tt = tt[~outliers]
     if board:
         # micros() wrap-around: a drop by nearly 2**32
         wraps = np.flatnonzero(np.diff(tt) < -MICROS_WRAP / 2)
@@ -372,7 +427,8 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
     else:
         pc = tt / 1000.0
     rec = Recording(path, name, time_us, t, cols["ax"].copy(), cols["ay"].copy(), cols["az"].copy(),
-                    cols["encoder"].copy(), pc, notes, [], n_lines, has_z=fmt.has_z, clock=fmt.clock)
+                    cols["encoder"].copy(), pc, notes, [], n_lines, has_z=fmt.has_z, clock=fmt.clock,
+                    line_numbers=lines.copy())
     if np.isfinite(cols["sent"]).any():
         rec.sent = cols["sent"].copy()
     if board:
@@ -507,33 +563,70 @@ def _velocity_change(t, enc, g, nxt) -> float:
 
 
 def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
-    """The motor pulses of an ESP32 recording, from its sampling gaps.
+    """The motor pulses of a board-clocked recording, from its sampling gaps and evidence.
 
-    A gap longer than 1.6 sampling periods is a pulse.  Its length is the key length
-    (50/100/150/200 ms) that the gap exceeds by -3 ... +30 ms (the firmware samples again
-    as soon as the drive ends, and the key arrives anywhere in the 25 ms after the last
-    sample); otherwise gap - 12.5 ms rounded, flagged.  The drive is placed to end
-    PULSE_END_LAG before the first sample after the gap.  The direction is that of the
-    change of the encoder's velocity across the gap (:func:`_velocity_change`; counts
-    growing: left, -x), not of its displacement: a cart still rolling from the previous
-    pulse can keep moving its way through a short pulse against it.  A pulse that changes
-    nothing is flagged and taken as the direction the pendulum's x axis jumps.
+    The firmware takes no sample while it drives, so every pulse is a gap; but not every
+    gap is a pulse (lost serial lines, rows the reader dropped, a paused logger).  A gap
+    is a pulse only when the evidence says so:
+
+    1. the recorder's own log (``rec.sent``, the ``sent`` column) names the command: the
+       pulse is that command, in the first gap at or after the row that logged it, and no
+       other gap is a pulse;
+    2. otherwise the encoder's velocity changes across the gap as a drive would change it
+       (:func:`_velocity_change`: a reversal, a speed-up or more slowing than braking);
+    3. otherwise, a gap that is a whole number of the file's own sample periods (within
+       0.5 ms: samples lost on the board's steady clock) is not a pulse, and one whose
+       length fits a key's pulse (50/100/150/200 ms plus 0-30 ms) is a pulse that did not
+       move the cart (flagged; direction from the accelerometer's jump).
+    Gaps longer than :data:`MAX_PULSE` plus a period are never pulses (a break in the
+    stream).  Every gap that is not a pulse is reported in ``rec.report`` and listed in
+    ``rec.lost_gaps`` (index of the sample before it, its length [s]); the simulation goes
+    on through it with the driver idle.
+
+    A pulse's length is the key length that the gap exceeds by -3 ... +30 ms, otherwise
+    gap - 12.5 ms rounded (flagged); its drive ends PULSE_END_LAG before the first sample
+    after the gap; its direction is that of the encoder's velocity change (counts growing:
+    left, -x), not of its displacement (a cart still rolling from the previous pulse can
+    keep moving its way through a short pulse against it).
     """
     t = rec.t
+    rec.lost_gaps = []
     if len(t) < 2:
         return []
     dt = np.diff(t)
-    pulses: list[Pulse] = []
+    regular = dt[dt < 1.6 * SAMPLE_PERIOD]
+    period = float(np.median(regular)) if regular.size >= 5 else SAMPLE_PERIOD
     gaps = np.flatnonzero(dt > 1.6 * SAMPLE_PERIOD)
-    unknown, odd = [], []
+    logged = _logged_pulses(rec, gaps)
+    pulses: list[Pulse] = []
+    unknown, odd, lost, breaks = [], [], [], []
     for j, g in enumerate(gaps):
         gap = float(dt[g])
+        nxt = gaps[j + 1] if j + 1 < len(gaps) else len(t) - 1
+        sign = 0
+        if logged is not None:
+            if g not in logged:
+                lost.append(g)
+                continue
+            ms_logged = logged[g]
+            sign = 1 if ms_logged > 0 else -1
+        elif gap > MAX_PULSE + 0.03:
+            breaks.append(g)
+            continue
         ms = None
         for cand in sorted(STANDARD_PULSES_MS, reverse=True):
             if -0.003 <= gap - cand / 1000.0 <= 0.030:
                 ms = cand
                 break
         standard = ms is not None
+        if logged is not None:
+            ms, standard = abs(ms_logged), abs(ms_logged) in STANDARD_PULSES_MS
+        dv = _velocity_change(t, rec.encoder, g, nxt)
+        if logged is None and dv == 0.0:
+            cycles = gap / period
+            if abs(cycles - round(cycles)) * period < 0.5e-3 or not standard:
+                lost.append(g)  # on the sampling grid, or no key's length: samples lost
+                continue
         if ms is None:
             ms = int(round((gap - 0.0125) * 1000.0))
             odd.append(g)
@@ -541,29 +634,51 @@ def recover_pulses(rec: Recording, settle: float = 1.0) -> list[Pulse]:
                 continue
         end = t[g + 1] - PULSE_END_LAG
         start = end - ms / 1000.0
-        nxt = gaps[j + 1] if j + 1 < len(gaps) else len(t) - 1
         stop = min(nxt, np.searchsorted(t, t[g + 1] + settle * 3))
-        e0 = rec.encoder[g]
         seg = rec.encoder[g + 1:stop + 1]
-        travel = float(seg[-1] - e0) if seg.size else 0.0
-        dv = _velocity_change(t, rec.encoder, g, nxt)
-        if dv == 0.0:
-            unknown.append(g)
-            # the rod's tangential axis jumps against the cart's acceleration
-            a = rec.ax
-            after = a[g + 1] if np.isfinite(a[g + 1]) else 0.0
-            before = a[g] if np.isfinite(a[g]) else 0.0
-            sign = 1 if after - before < 0 else -1
-        else:
-            sign = -1 if dv > 0 else 1  # counts grow towards -x (left)
+        travel = float(seg[-1] - rec.encoder[g]) if seg.size else 0.0
+        if sign == 0:
+            if dv == 0.0:
+                unknown.append(g)
+                # the rod's tangential axis jumps against the cart's acceleration
+                a = rec.ax
+                after = a[g + 1] if np.isfinite(a[g + 1]) else 0.0
+                before = a[g] if np.isfinite(a[g]) else 0.0
+                sign = 1 if after - before < 0 else -1
+            else:
+                sign = -1 if dv > 0 else 1  # counts grow towards -x (left)
         pulses.append(Pulse(float(start), sign * ms, gap, int(g), travel, standard))
+    rows = rec.line_numbers if rec.line_numbers is not None else np.arange(len(t))
     if unknown:
-        rec.report.append(Note("flagged", "pulse(s) that did not move the encoder: direction taken from "
-                                          "the accelerometer", [int(g) for g in unknown]))
+        rec.report.append(Note("flagged", "pulse(s) of a key's length that did not move the encoder: direction "
+                                          "taken from the accelerometer", [int(rows[g + 1]) for g in unknown]))
     if odd:
-        rec.report.append(Note("flagged", "sampling gap(s) that match no key's pulse length "
-                                          "(taken as gap - 12.5 ms)", [int(g) for g in odd]))
+        rec.report.append(Note("flagged", "sampling gap(s) taken as pulses that match no key's length "
+                                          "(taken as gap - 12.5 ms)", [int(rows[g + 1]) for g in odd]))
+    if lost:
+        why = ("no command logged before them" if logged is not None else
+               "no drive in them: the encoder does not move as a pulse would")
+        rec.report.append(Note("flagged", f"sampling gap(s) with {why}: samples lost, not pulses "
+                                          "(simulated with the driver idle)", [int(rows[g + 1]) for g in lost]))
+    if breaks:
+        rec.report.append(Note("flagged", f"break(s) in the stream longer than any pulse ({MAX_PULSE:g} s): "
+                                          "samples lost", [int(rows[g + 1]) for g in breaks]))
+    rec.lost_gaps = [(int(g), float(dt[g])) for g in sorted(lost + breaks)]
     return pulses
+
+
+def _logged_pulses(rec: Recording, gaps: np.ndarray) -> dict[int, int] | None:
+    """Gap index -> signed ms for the commands the recorder logged (``rec.sent``), each
+    in the first gap at or after the sample before the row that logged it; None when the
+    file has no log."""
+    if rec.sent is None:
+        return None
+    out: dict[int, int] = {}
+    for k in np.flatnonzero(np.isfinite(rec.sent) & (rec.sent != 0)):
+        later = gaps[gaps >= k - 1]
+        if later.size and later[0] - k < 8:  # the pulse follows within a few samples
+            out[int(later[0])] = int(rec.sent[k])
+    return out
 
 
 def pulse_schedule(rec: Recording, idle: str = "brake"):

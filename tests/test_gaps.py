@@ -1,0 +1,128 @@
+"""A sampling gap is a pulse only when the evidence says so (issue "Calibration that
+works on any rig's recordings", item 1), and the time column's unit is checked (item 3).
+
+Synthetic recordings through the measurement model (:mod:`pendulum_twin.data.synthetic`)
+are damaged as real streams get damaged: lost serial lines, rows the reader must drop,
+a paused logger, a corrupted time stamp, a logger that writes milliseconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pendulum_twin import preset
+from pendulum_twin.data.recording import read_text_recording
+from pendulum_twin.data.synthetic import synthetic_recording
+from pendulum_twin.errors import RecordingError
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return preset("rig")
+
+
+@pytest.fixture(scope="module")
+def swing(rig):
+    text, truth = synthetic_recording(rig, 8.0, x0=[0, 0, 0.8, 0], rng=np.random.default_rng(2))
+    return text.splitlines()
+
+
+@pytest.fixture(scope="module")
+def presses(rig):
+    text, truth = synthetic_recording(rig, 6.0, pulses=[(1.0, -200), (3.0, 150)], rng=np.random.default_rng(3))
+    return text.splitlines(), truth
+
+
+def notes(rec):
+    return " | ".join(str(n) for n in rec.report)
+
+
+def test_lost_lines_in_a_free_swing_are_not_a_pulse(swing):
+    lines = swing[:100] + swing[103:]  # three serial lines lost: a 100 ms gap, a key's length
+    rec = read_text_recording("\n".join(lines))
+    assert rec.pulses == []
+    assert len(rec.lost_gaps) == 1 and rec.lost_gaps[0][1] == pytest.approx(0.1, abs=1e-3)
+    assert "samples lost, not pulses" in notes(rec)
+
+
+def test_rows_with_nan_fields_make_no_phantom_pulse(swing):
+    lines = list(swing)
+    for k in range(200, 210):
+        f = lines[k].split(",")
+        f[0] = "nan"
+        lines[k] = ",".join(f)
+    rec = read_text_recording("\n".join(lines))
+    assert rec.pulses == [] and "not a finite number" in notes(rec)
+    assert rec.lost_gaps[0][1] == pytest.approx(0.275, abs=1e-3)
+
+
+def test_a_pause_of_seconds_is_a_break_not_a_pulse(swing):
+    head, tail = swing[:150], swing[150:]
+    shifted = []
+    for line in tail:
+        f = line.split(",")
+        f[4] = str(int(f[4]) + 5_000_000)
+        shifted.append(",".join(f))
+    rec = read_text_recording("\n".join(head + shifted))
+    assert rec.pulses == [] and "break(s) in the stream" in notes(rec)
+
+
+def test_one_corrupted_time_stamp_drops_one_row(swing):
+    lines = list(swing)
+    f = lines[300].split(",")
+    f[4] = f[4] + "7"  # an extra digit: ten times later
+    lines[300] = ",".join(f)
+    rec = read_text_recording("\n".join(lines))
+    assert len(rec) == len(swing) - 2 and rec.pulses == []
+    assert "leaves the stream" in notes(rec)
+
+
+@pytest.mark.parametrize("unit, scale", [("milliseconds", 1e-3), ("seconds", 1e-6)])
+def test_time_in_other_units_is_recognised(swing, unit, scale):
+    lines = [swing[0]]
+    for line in swing[1:]:
+        f = line.split(",")
+        f[4] = repr(int(f[4]) * scale)
+        lines.append(",".join(f))
+    rec = read_text_recording("\n".join(lines))
+    ref = read_text_recording("\n".join(swing))
+    assert f"time stamps in {unit}" in notes(rec)
+    assert np.allclose(rec.t, ref.t, atol=1e-9)
+
+
+def test_a_time_step_of_no_known_unit_is_refused(swing):
+    lines = [swing[0]]
+    for k, line in enumerate(swing[1:]):
+        f = line.split(",")
+        f[4] = str(10 * k)
+        lines.append(",".join(f))
+    with pytest.raises(RecordingError, match="cannot tell the unit of the time column: its median step is 10"):
+        read_text_recording("\n".join(lines))
+
+
+def test_pulses_that_move_the_cart_are_still_found(presses):
+    lines, truth = presses
+    rec = read_text_recording("\n".join(lines))
+    assert [p.ms for p in rec.pulses] == [-200, 150] and rec.lost_gaps == []
+
+
+def test_the_recorders_log_decides_and_a_lost_line_while_rolling_is_not_a_pulse(presses):
+    """With a ``sent`` column the pulses are the logged commands: a gap of lost lines just
+    after a press, while the cart still rolls (encoder moving), is not taken for one."""
+    lines, truth = presses
+    head = lines[0] + ",sent"
+    body = [line + "," for line in lines[1:]]
+    t = np.array([int(line.split(",")[4]) for line in lines[1:]]) * 1e-6
+    t -= t[0]
+    for start, ms in truth["pulses"]:
+        k = int(np.searchsorted(t, start))  # the row before the gap
+        body[k - 1] = body[k - 1][:-1] + f",{ms}"
+    gap_rows = [int(np.searchsorted(t, truth["pulses"][0][0])) + 3 + j for j in range(2)]
+    body = [b for k, b in enumerate(body) if k not in gap_rows]  # two lines lost while rolling
+    rec = read_text_recording("\n".join([head] + body))
+    assert [p.ms for p in rec.pulses] == [-200, 150]
+    assert len(rec.lost_gaps) == 1 and "no command logged" in notes(rec)
+    # without the log the same gap looks like a drive (the encoder changes speed across it)
+    bare = read_text_recording("\n".join([lines[0]] + [b.rsplit(",", 1)[0] for b in body]))
+    assert len(bare.pulses) >= 2
