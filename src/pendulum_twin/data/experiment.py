@@ -31,6 +31,7 @@ from ..physics.conventions import wrap_angle
 from ..physics.layout import N_STATE
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
+from . import segments as segments_mod
 from .recording import Recording, pulse_schedule
 
 #: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's
@@ -57,6 +58,8 @@ class Experiment:
     local_init: np.ndarray
     enc0: float             # encoder count at k0
     dt: float = DT          # physics step [s]
+    x_dot0: float = 0.0     # cart velocity at k0 [m/s] (from the encoder)
+    kind: str = ""          # the segment's kind (swing, pulses), "" for a whole recording
 
     @property
     def n_steps(self) -> int:
@@ -68,13 +71,16 @@ class Experiment:
 
     @property
     def name(self) -> str:
-        return self.rec.name
+        if not self.kind:
+            return self.rec.name
+        return f"{self.rec.name}[{self.kind} {self.rec.t[self.k0]:.1f}-{self.rec.t[self.k1 - 1]:.1f} s]"
 
     def initial_state(self, local: np.ndarray) -> tuple[np.ndarray, float]:
         """(s0 (N_STATE,), sensor zero [rad]) for the local parameters."""
         values = dict(zip(self.local_names, local))
         s0 = np.zeros(N_STATE)
         s0[layout.S_X] = self.x0
+        s0[layout.S_XD] = self.x_dot0
         s0[layout.S_TH] = values["theta0"]
         s0[layout.S_THD] = values.get("theta_dot0", 0.0)
         return s0, values["zero"]
@@ -129,6 +135,74 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, d
     enc0 = float(rec.encoder[k0])
     return Experiment(rec, k0, k1, np.ascontiguousarray(u), grid, theta[k0:k1], rec.encoder[k0:k1].astype(float),
                       -enc0 * mpc, names, init, enc0, dt)
+
+
+#: Releases from a hold this close to upright [rad] are simulated from the first sample
+#: START_ANGLE away (the fall time from near upright hangs on micro-radians).
+NEAR_UPRIGHT = 2.6
+
+
+def prepare_all(rec: Recording, params: Params, dt: float = DT, settle_after: float = 5.0) -> list[Experiment]:
+    """One :class:`Experiment` per simulated segment of the recording (free swings and
+    pulse clusters; :func:`pendulum_twin.data.segments.segment`), each from its own
+    initial state: a release from a hold at the hold's angle (rate 0, both refined as
+    local unknowns), a swing caught moving or a pulse cluster at the smoothed angle and
+    rate there, the cart's position and velocity from the encoder.
+
+    Raises RecordingError when the file cannot be simulated (no z axis, a PC clock) or
+    when no segment is simulated (the reason in the message, with the segments found).
+    """
+    if not rec.has_z or rec.clock != "board":
+        raise RecordingError(f"{rec.path}: the {rec.format} format (no z axis, PC time stamps) cannot be "
+                             "replayed or fitted; use the ESP32 stream")
+    sig = segments_mod.signals(rec, params)
+    segs = segments_mod.segment(rec, params, settle_after=settle_after)
+    theta = angle_from_counts(rec.ax, rec.az, params)
+    mpc = params.sensors.encoder_metres_per_count
+    sched = pulse_schedule(rec)
+    w2 = params.pendulum.mass * params.world.g * params.pendulum.length / params.J_p
+    out = []
+    for seg in segs:
+        if seg.kind not in ("swing", "pulses") or seg.i1 - seg.i0 < 10:
+            continue
+        k0, k1 = seg.i0, seg.i1
+        th0, thd0 = float(sig.r[k0]), float(sig.rate[k0])
+        if seg.start == "hold":
+            # released at rest from the hold's angle at an unknown instant before the next
+            # sample: start there, with the rate a fall from rest gives for the drop seen
+            # (theta_h - theta = w^2 sin(theta_h) tau^2 / 2, rate = -w^2 sin(theta_h) tau)
+            held = float(np.median(sig.r[max(k0 - 8, 0):k0 + 1]))
+            k0 += 1
+            th0 = float(theta[k0]) if np.isfinite(theta[k0]) else float(sig.r[k0])
+            g = w2 * math.sin(held - sig.rest_angle)
+            drop = held - th0
+            tau = math.sqrt(2.0 * drop / g) if g != 0.0 and drop / g > 0 else 0.0
+            thd0 = -g * min(tau, float(rec.t[k0] - rec.t[k0 - 1]))
+            if abs(wrap_angle(held - sig.rest_angle)) > NEAR_UPRIGHT:
+                away = np.flatnonzero(np.abs(wrap_angle(sig.r[k0:k1] - th0)) > START_ANGLE)
+                if away.size:
+                    k0 = k0 + int(away[0])
+                    th0, thd0 = float(sig.r[k0]), float(sig.rate[k0])
+        if seg.kind == "pulses" and sig.still[k0]:
+            names, init = ("theta0", "zero"), np.array([th0, 0.0])
+        else:
+            names, init = ("theta0", "theta_dot0", "zero"), np.array([th0, thd0, 0.0])
+        t0 = rec.t[k0]
+        ts = rec.t[k0:k1] - t0
+        n_steps = int(math.ceil(ts[-1] / dt)) + 1
+        u = sched.commands(n_steps, dt, t0=t0)
+        grid = np.minimum(np.round(ts / dt).astype(np.int64), n_steps)
+        enc0 = float(rec.encoder[k0])
+        xd0 = 0.0
+        if 0 < k0 < len(rec) - 1 and not sig.still[k0]:
+            xd0 = -float(rec.encoder[k0 + 1] - rec.encoder[k0 - 1]) / float(rec.t[k0 + 1] - rec.t[k0 - 1]) * mpc
+        out.append(Experiment(rec, k0, k1, np.ascontiguousarray(u), grid, theta[k0:k1],
+                              rec.encoder[k0:k1].astype(float), -enc0 * mpc, names, init, enc0, dt,
+                              x_dot0=xd0, kind=seg.kind))
+    if not out:
+        raise RecordingError(f"{rec.path}: nothing to simulate: no free swing and no pulse in it\n"
+                             + segments_mod.summary(rec, segs))
+    return out
 
 
 def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):

@@ -10,6 +10,8 @@ truncated last line.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..physics import sensors
@@ -84,4 +86,68 @@ def synthetic_recording(params: Params, duration: float, pulses=(), x0=None, rng
     if truncate_last:
         lines.append(lines[-1][: len(lines[-1]) // 2])
     truth = {"t": ts0, "states": states, "pulses": served0, "spike_rows": sorted(int(k) for k in spike_rows)}
+    return "\n".join(lines) + "\n", truth
+
+
+def handled_recording(params: Params, plan, rng=None, noise: float | None = None, dt: float = 1e-3,
+                      tremor: float = 0.002):
+    """(csv text, truth) of a free-swing file as teams record them: the rod lifted slowly
+    by hand, held, released, left to swing down and rest, any number of times.
+
+    plan : steps in order, each ``("rest", seconds)`` (the twin runs free: a swing decays,
+        a rod at rest stays), ``("lift", seconds, angle)`` (the hand moves the rod from
+        where it is to ``angle`` [rad] along a smooth cosine ramp, the cart still),
+        ``("hold", seconds)`` (the hand holds it there, with a ``tremor`` [rad] of hand
+        shake) or ``("swing", seconds)`` (released: the twin runs free from the hand's
+        last angle, at rest).  ``"rest"`` and ``"swing"`` differ only in what the truth
+        calls them.
+    truth : "t" sample times from 0 [s], "theta" (n,) the true angle at the samples,
+        "steps" [(kind, t0, t1)], "releases" [(t [s], angle [rad])].
+    """
+    rng = rng or np.random.default_rng(0)
+    sp = params.sensors
+    sigma = sp.accel_noise if noise is None else noise
+    noisy = params.replace({"sensors.accel_noise": sigma})
+    ts_all, th_all, ax_all, az_all, steps, releases = [], [], [], [], [], []
+    state = np.zeros(5)
+    t0 = 0.0
+    phase = rng.uniform(0.0, SAMPLE_PERIOD)
+    for step in plan:
+        kind, seconds = step[0], float(step[1])
+        ts = np.arange(math.ceil((t0 + phase) / SAMPLE_PERIOD), math.floor((t0 + seconds + phase) / SAMPLE_PERIOD)) \
+            * SAMPLE_PERIOD - phase
+        ts = ts[(ts >= t0) & (ts < t0 + seconds)]
+        if kind in ("lift", "hold"):
+            a = state[2]
+            b = float(step[2]) if kind == "lift" else a
+            s = (ts - t0) / seconds
+            th = a + (b - a) * 0.5 * (1 - np.cos(np.pi * s))
+            thd = (b - a) * 0.5 * np.pi / seconds * np.sin(np.pi * s)
+            thdd = (b - a) * 0.5 * (np.pi / seconds) ** 2 * np.cos(np.pi * s)
+            if kind == "hold":
+                th = th + rng.normal(0.0, tremor, len(ts))
+            ax, az = sensors.accelerometer_counts(th, thd, thdd, np.zeros_like(th), noisy, rng)
+            state = np.array([state[0], 0.0, b, 0.0, 0.0])
+        else:
+            if kind == "swing":
+                releases.append((t0, float(state[2])))
+            tr = simulate(params, state, None, duration=seconds + 2 * dt, dt=dt)
+            idx = np.minimum(np.round((ts - t0) / dt).astype(int), len(tr.t) - 1)
+            th = tr.theta[idx]
+            ax, az = sensors.accelerometer_from_states(tr.states[idx], tr.commands[idx], noisy, rng, quantize=True)
+            state = tr.states[int(round(seconds / dt))].copy()
+        steps.append((kind, t0, t0 + seconds))
+        ts_all.append(ts)
+        th_all.append(th)
+        ax_all.append(np.clip(np.round(ax), -2048, 2047))
+        az_all.append(np.clip(np.round(az), -2048, 2047))
+        t0 += seconds
+    ts, th = np.concatenate(ts_all), np.concatenate(th_all)
+    ax, az = np.concatenate(ax_all).astype(int), np.concatenate(az_all).astype(int)
+    micros = np.round((ts + 0.3465) * 1e6).astype(np.int64)
+    ay = np.round(rng.normal(90, sigma, len(ts))).astype(int)
+    lines = ["xAccl,yAccl,zAccl,newPosition,time"]
+    lines += [f"{ax[k]},{ay[k]},{az[k]},0,{micros[k]}" for k in range(len(ts))]
+    truth = {"t": ts - ts[0], "theta": th, "steps": [(k, a - ts[0], b - ts[0]) for k, a, b in steps],
+             "releases": [(t - ts[0], a) for t, a in releases]}
     return "\n".join(lines) + "\n", truth

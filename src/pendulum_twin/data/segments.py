@@ -1,0 +1,255 @@
+"""A recording cut into experiments: rest, handled, free swing, pulses, any number per file.
+
+Teams record what they do at the rig: the rod lifted slowly by hand and held, released,
+left to swing down and rest, lifted again; key presses with the cart's response.  Only
+some of that is the twin's to predict.  :func:`segment` cuts a recording into
+:class:`Segment` s, each of one kind:
+
+``rest``
+    the rod still near hanging and the cart still;
+``handled``
+    a hand on the rod: a hold (the rod still away from hanging, which gravity does not
+    allow beyond the pivot's stiction) or a motion that is not a free pendulum's (a slow
+    lift, a push);
+``swing``
+    a free swing: from a release out of a hold (the rod at rest at the hold's angle) or
+    from the first ballistic sample after a hand's push, until the next rest or hand;
+``pulses``
+    key presses and the cart's response: from 0.3 s before a cluster of pulses until the
+    rig is still again (at most ``settle_after`` s after the last pulse).
+
+Only ``swing`` and ``pulses`` segments are simulated (:func:`pendulum_twin.data.
+experiment.prepare_all`).  The decisions use the rod's reading angle (the calibrated
+accelerometer) after a 5-sample median filter, so a single bad sample cannot start or
+end a segment, and its rate from a Savitzky-Golay filter (scipy.signal).
+
+A motion is a free pendulum's while its angular acceleration follows gravity:
+``|r'' + w0^2 sin r| <= BALLISTIC_TOLERANCE * w0^2 |sin r| + noise`` with w0 the small-
+swing frequency of the parameters (a rig similar to the recorded one: the tolerance
+covers +/- 30 % in w0^2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import median_filter
+from scipy.signal import savgol_filter
+
+from ..physics.params import Params
+from .recording import SAMPLE_PERIOD, Recording
+
+#: The rod counts as still below this rate [rad/s] (smoothed) ...
+STILL_RATE = 0.15
+#: ... for at least this long [s].
+MIN_STILL = 0.3
+#: A still rod this far [rad] from the rest angle is held by a hand (beyond stiction).
+HOLD_ANGLE = 0.1
+#: Relative tolerance of the ballistic test (see the module docstring).
+BALLISTIC_TOLERANCE = 0.45
+#: The ballistic test's verdict is the median over this window [s].
+BALLISTIC_WINDOW = 0.4
+#: A hand contact shorter than this [s] is not taken for one (noise).
+MIN_HANDLED = 0.3
+#: A free swing shorter than this [s] is not simulated (a twitch, a knock).
+MIN_SWING = 1.0
+#: Before a cluster of pulses, the segment starts this early [s] (the rig's state then).
+BEFORE_PULSES = 0.3
+#: Pulses closer than this [s] after the previous one's end belong to one cluster.
+CLUSTER_GAP = 2.0
+
+
+@dataclass(frozen=True)
+class Segment:
+    """Samples ``[i0, i1)`` of a recording, of one ``kind`` (rest, handled, swing, pulses).
+
+    start : for a swing, ``"hold"`` (released at rest from a hold: the initial angle is the
+        hold's, the rate 0) or ``"moving"`` (the first ballistic sample: angle and rate
+        estimated there); ``""`` otherwise.
+    """
+
+    kind: str
+    i0: int
+    i1: int
+    start: str = ""
+
+    def times(self, rec: Recording) -> tuple[float, float]:
+        """(first, last) sample time [s]."""
+        return float(rec.t[self.i0]), float(rec.t[self.i1 - 1])
+
+    def describe(self, rec: Recording) -> str:
+        a, b = self.times(rec)
+        how = f", from a {self.start}" if self.start else ""
+        return f"{self.kind:8s} {a:7.2f}-{b:7.2f} s ({self.i1 - self.i0} samples{how})"
+
+
+@dataclass
+class Signals:
+    """The smoothed reading angle r [rad], its rate and acceleration at the samples."""
+
+    r: np.ndarray
+    rate: np.ndarray
+    accel: np.ndarray
+    still: np.ndarray
+    rest_angle: float
+
+
+def signals(rec: Recording, params: Params) -> Signals:
+    """The reading angle and its derivatives on the samples, robust to single bad samples.
+
+    Masked samples are bridged by interpolation; the derivatives are taken on a uniform
+    25 ms grid (the sampling gaps of pulses are bridged too: their samples are in pulse
+    segments, judged by the pulses, not by these derivatives).
+    """
+    t = rec.t
+    r = rec.reading_angle(params)
+    ok = np.isfinite(r)
+    if not ok.any():
+        z = np.zeros(len(t))
+        return Signals(z, z, z, np.ones(len(t), bool), 0.0)
+    r = np.unwrap(np.interp(t, t[ok], r[ok]))
+    r = median_filter(r, size=5, mode="nearest")
+    grid = np.arange(t[0], t[-1] + 0.5 * SAMPLE_PERIOD, SAMPLE_PERIOD)
+    rg = np.interp(grid, t, r)
+    win = 9 if len(grid) >= 9 else (len(grid) // 2) * 2 - 1
+    if win >= 5:
+        rate_g = savgol_filter(rg, win, 3, deriv=1, delta=SAMPLE_PERIOD, mode="interp")
+        acc_g = savgol_filter(rg, win, 3, deriv=2, delta=SAMPLE_PERIOD, mode="interp")
+    else:
+        rate_g = np.gradient(rg, SAMPLE_PERIOD) if len(grid) > 1 else np.zeros(len(grid))
+        acc_g = np.zeros(len(grid))
+    rate = np.interp(t, grid, rate_g)
+    accel = np.interp(t, grid, acc_g)
+    enc_still = np.ones(len(t), dtype=bool)
+    if len(t) > 1:
+        de = np.abs(np.diff(rec.encoder))
+        enc_still[1:] &= de <= 1
+        enc_still[:-1] &= de <= 1
+    still = _runs_at_least((np.abs(rate) < STILL_RATE) & enc_still, t, MIN_STILL)
+    near = still & (np.abs(r) < 0.35)
+    rest = float(np.median(r[near])) if near.any() else (float(np.median(r[still])) if still.any() else 0.0)
+    return Signals(r, rate, accel, still, rest)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[(i0, i1)] of the runs of True."""
+    if not mask.any():
+        return []
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def _runs_at_least(mask: np.ndarray, t: np.ndarray, seconds: float) -> np.ndarray:
+    out = np.zeros_like(mask)
+    for a, b in _runs(mask):
+        if t[b - 1] - t[a] >= seconds:
+            out[a:b] = True
+    return out
+
+
+def ballistic(sig: Signals, params: Params) -> np.ndarray:
+    """(n,) bool: whether the rod moves as a free pendulum around each sample.
+
+    Per sample, the misfit ``|r'' + w0^2 sin r|`` over its tolerance; the median of that
+    ratio over BALLISTIC_WINDOW decides, so that the filter's error on a fast swing (one
+    sample here and there) does not read as a hand, while a lift or a hold (a misfit of
+    about w0^2 |sin r| throughout) does."""
+    w2 = params.pendulum.mass * params.world.g * params.pendulum.length / params.J_p
+    s = np.sin(sig.r - sig.rest_angle)
+    residual = np.abs(sig.accel + w2 * s)
+    # the noise floor of the filtered acceleration: its spread where the rod is still (it
+    # is 0 there), with a floor for clean signals
+    floor = max(4.0 * float(np.median(np.abs(sig.accel[sig.still]))) if sig.still.any() else 0.0, 0.5)
+    ratio = residual / (BALLISTIC_TOLERANCE * w2 * np.abs(s) + floor)
+    size = max(3, int(round(BALLISTIC_WINDOW / SAMPLE_PERIOD)) | 1)
+    return median_filter(ratio, size=size, mode="nearest") <= 1.0
+
+
+def segment(rec: Recording, params: Params, settle_after: float = 5.0) -> list[Segment]:
+    """Cut ``rec`` into segments covering every sample once, in time order (see the
+    module docstring); ``params`` gives the sensor calibration and the pendulum's w0."""
+    n = len(rec)
+    if n == 0:
+        return []
+    t = rec.t
+    sig = signals(rec, params)
+    kind = np.full(n, "", dtype=object)
+    # pulses: clusters from BEFORE_PULSES before the first to the rig still again
+    clusters: list[list] = []
+    for p in rec.pulses:
+        if clusters and p.start - clusters[-1][-1].end < CLUSTER_GAP:
+            clusters[-1].append(p)
+        else:
+            clusters.append([p])
+    for cl in clusters:
+        a = int(np.searchsorted(t, cl[0].start - BEFORE_PULSES))
+        after = int(np.searchsorted(t, cl[-1].end + BEFORE_PULSES))
+        cap = int(np.searchsorted(t, cl[-1].end + settle_after))
+        still_after = np.flatnonzero(sig.still[after:cap])
+        b = after + int(still_after[0]) if still_after.size else cap
+        kind[a:max(b, after)] = "pulses"
+    # still runs outside the pulses: rest or hold
+    for a, b in _runs(sig.still & (kind == "")):
+        held = np.abs(np.median(sig.r[a:b]) - sig.rest_angle) > HOLD_ANGLE
+        kind[a:b] = "handled" if held else "rest"
+    # motion outside the pulses: free where ballistic, from a hold's release or after
+    # the last hand contact
+    free = ballistic(sig, params)
+    segments: list[Segment] = []
+    for a, b in _runs(kind == ""):
+        prev = kind[a - 1] if a > 0 else ""
+        held_before = prev == "handled"
+        contact = ~free[a:b]
+        contact = _runs_at_least(contact, t[a:b], MIN_HANDLED)
+        hand = np.flatnonzero(contact)
+        if held_before and (not hand.size or hand[0] > 0.5 / SAMPLE_PERIOD):
+            # released from a hold: free until a hand takes it again (if it does)
+            end = a + int(hand[0]) if hand.size else b
+            kind[a:end] = "swing"
+            kind[end:b] = "handled"
+        elif hand.size:
+            last = a + int(hand[-1]) + 1
+            kind[a:last] = "handled"
+            kind[last:b] = "swing"
+        else:
+            kind[a:b] = "swing"
+    # a "swing" too short to tell anything (a twitch at rest, a knock) is not simulated
+    for a, b in _runs_of_kinds(kind):
+        if kind[a] == "swing" and t[b - 1] - t[a] < MIN_SWING:
+            quiet = (a == 0 or kind[a - 1] == "rest") and (b == n or kind[b] == "rest")
+            kind[a:b] = "rest" if quiet else "handled"
+    # assemble runs of one kind; a swing starting right after a hold starts from it
+    for a, b in _runs_of_kinds(kind):
+        k = kind[a]
+        start = ""
+        if k == "swing":
+            start = "hold" if a > 0 and kind[a - 1] == "handled" and sig.still[a - 1] else "moving"
+            if start == "hold":
+                a -= 1  # the last held sample: the rod at rest at the hold's angle
+                if segments and segments[-1].i1 > a:
+                    last = segments.pop()
+                    if last.i1 - 1 > last.i0:
+                        segments.append(Segment(last.kind, last.i0, a, last.start))
+        segments.append(Segment(k, a, b, start))
+    return segments
+
+
+def _runs_of_kinds(kind: np.ndarray) -> list[tuple[int, int]]:
+    """[(i0, i1)] of the maximal runs of equal kind."""
+    edges = np.flatnonzero(kind[1:] != kind[:-1]) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [len(kind)]])
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+def summary(rec: Recording, segments: list[Segment]) -> str:
+    """One line per segment, and how much of the file is simulated."""
+    sim = sum(s.i1 - s.i0 for s in segments if s.kind in ("swing", "pulses"))
+    lines = [f"{rec.name}: {len(segments)} segment(s), {sim} of {len(rec)} samples simulated "
+             f"({100.0 * sim / max(len(rec), 1):.0f} %)"]
+    lines += ["  " + s.describe(rec) for s in segments]
+    return "\n".join(lines)
+
+
+__all__ = ["Segment", "segment", "signals", "ballistic", "summary"]

@@ -1,0 +1,107 @@
+"""Recordings cut into experiments (issue "Calibration that works on any rig's recordings",
+item 2): rest, handled (lifts, holds), free swings from their releases, pulse clusters."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pendulum_twin import preset
+from pendulum_twin.data.experiment import predict, prepare_all
+from pendulum_twin.data.recording import load_recording, read_text_recording
+from pendulum_twin.data.segments import segment, summary
+from pendulum_twin.data.synthetic import handled_recording, synthetic_recording
+
+FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
+PLAN = [("rest", 2.0), ("lift", 1.5, 1.2), ("hold", 1.0), ("swing", 14.0),
+        ("lift", 2.0, -0.9), ("hold", 1.5), ("swing", 14.0),
+        ("lift", 1.0, 0.6), ("hold", 0.8), ("swing", 10.0)]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return preset("rig")
+
+
+@pytest.fixture(scope="module")
+def releases(rig):
+    text, truth = handled_recording(rig, PLAN, rng=np.random.default_rng(4))
+    return read_text_recording(text), truth
+
+
+def test_every_release_starts_a_swing_and_no_hand_is_simulated(rig, releases):
+    rec, truth = releases
+    segs = segment(rec, rig)
+    swings = [s for s in segs if s.kind == "swing"]
+    assert len(swings) == 3, summary(rec, segs)
+    for s, (t_release, angle) in zip(swings, truth["releases"]):
+        assert s.start == "hold"
+        assert abs(rec.t[s.i0] - t_release) < 0.06  # the last held sample before the release
+    # no sample of a lift or a hold is in a swing
+    in_swing = np.zeros(len(rec), bool)
+    for s in swings:
+        in_swing[s.i0 + 1:s.i1] = True
+    for kind, a, b in truth["steps"]:
+        if kind in ("lift", "hold"):
+            inside = (rec.t > a + 0.05) & (rec.t < b - 0.05)
+            assert not in_swing[inside].any(), (kind, a, b)
+    covered = sum(s.i1 - s.i0 for s in segs)
+    assert covered == len(rec) and [s.i0 for s in segs] == sorted(s.i0 for s in segs)
+
+
+def test_the_twin_predicts_each_release_from_its_own_start(rig, releases):
+    """With the true parameters, each experiment's prediction from its estimated start
+    (no fit at all) stays within a tenth of a radian of the readings, and >= 60 % of the
+    file is simulated."""
+    rec, truth = releases
+    exps = prepare_all(rec, rig)
+    assert len(exps) == 3
+    simulated = sum(e.k1 - e.k0 for e in exps)
+    assert simulated >= 0.6 * len(rec)
+    for e in exps:
+        s0, zero = e.initial_state(e.local_init)
+        th, _, _ = predict(e, [rig], s0[None])
+        rms = np.sqrt(np.nanmean((th[0] - zero - e.theta_meas) ** 2))
+        assert rms < 0.12, (e.name, rms)
+
+
+def test_a_noisy_first_sample_is_not_a_release(rig):
+    text, _ = synthetic_recording(rig, 5.0, pulses=[(1.5, -150)], rng=np.random.default_rng(5))
+    lines = text.splitlines()
+    f = lines[1].split(",")
+    f[0] = str(int(f[0]) + 55)  # 0.054 rad off for one sample at rest
+    lines[1] = ",".join(f)
+    rec = read_text_recording("\n".join(lines))
+    segs = segment(rec, rig)
+    kinds = [s.kind for s in segs]
+    assert kinds[0] == "rest" and "pulses" in kinds and "swing" not in kinds[:kinds.index("pulses")]
+    pulses = segs[kinds.index("pulses")]
+    assert rec.t[pulses.i0] < rec.pulses[0].start < rec.t[pulses.i1 - 1]
+
+
+def test_a_spike_in_a_hold_does_not_release_it(rig):
+    plan = [("rest", 1.0), ("lift", 1.0, 0.8), ("hold", 2.0), ("swing", 6.0)]
+    text, truth = handled_recording(rig, plan, rng=np.random.default_rng(6))
+    lines = text.splitlines()
+    k = 1 + int(np.searchsorted(truth["t"], 3.0))  # inside the hold
+    f = lines[k].split(",")
+    f[0] = str(int(f[0]) - 400)
+    lines[k] = ",".join(f)
+    rec = read_text_recording("\n".join(lines))
+    swings = [s for s in segment(rec, rig) if s.kind == "swing"]
+    assert len(swings) == 1 and abs(rec.t[swings[0].i0] - truth["releases"][0][0]) < 0.06
+
+
+def test_real_recordings_are_cut_as_recorded(rig):
+    swing = load_recording(FIX / "swing_90deg_b.csv")
+    segs = segment(swing, rig)
+    assert [s.kind for s in segs if s.kind in ("swing", "pulses")] == ["swing"]
+    s = next(s for s in segs if s.kind == "swing")
+    assert s.start == "hold" and (s.i1 - s.i0) > 0.85 * len(swing)
+    pulses = load_recording(FIX / "pulses_L200_R150_L150_R100_L100_R50.csv")
+    segs = segment(pulses, rig)
+    cluster = [s for s in segs if s.kind == "pulses"]
+    assert len(cluster) == 1
+    assert all(pulses.t[cluster[0].i0] < p.start < pulses.t[cluster[0].i1 - 1] for p in pulses.pulses)
