@@ -137,6 +137,8 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, d
                       -enc0 * mpc, names, init, enc0, dt)
 
 
+#: Samples of a log without the z axis are compared up to this angle [rad] (80 degrees).
+X_ONLY_LIMIT = math.radians(80)
 #: Releases from a hold this close to upright [rad] are simulated from the first sample
 #: START_ANGLE away (the fall time from near upright hangs on micro-radians).
 NEAR_UPRIGHT = 2.6
@@ -152,12 +154,15 @@ def prepare_all(rec: Recording, params: Params, dt: float = DT, settle_after: fl
     Raises RecordingError when the file cannot be simulated (no z axis, a PC clock) or
     when no segment is simulated (the reason in the message, with the segments found).
     """
-    if not rec.has_z or rec.clock != "board":
-        raise RecordingError(f"{rec.path}: the {rec.format} format (no z axis, PC time stamps) cannot be "
-                             "replayed or fitted; use the ESP32 stream")
+    if rec.clock != "board" and rec.pulses:
+        raise RecordingError(f"{rec.path}: pulses on a PC clock cannot be placed; use the ESP32 stream")
     sig = segments_mod.signals(rec, params)
     segs = segments_mod.segment(rec, params, settle_after=settle_after)
-    theta = angle_from_counts(rec.ax, rec.az, params)
+    theta = rec.reading_angle(params)
+    if not rec.has_z:
+        # the x axis alone: the arcsine cannot tell theta from pi - theta, and its slope
+        # vanishes at 90 degrees: only samples well below are compared
+        theta = np.where(np.abs(theta) <= X_ONLY_LIMIT, theta, np.nan)
     mpc = params.sensors.encoder_metres_per_count
     sched = pulse_schedule(rec)
     w2 = params.pendulum.mass * params.world.g * params.pendulum.length / params.J_p
@@ -233,7 +238,7 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
         st = np.ascontiguousarray(out[n, ga, :])
         if status[n] >= 0 and not np.all(np.isfinite(st)):
             continue
-        sensors.angles_along(st, u_s, P[n], sensors.sensor_array(params_list[n]), theta_r[n])
+        sensors.angles_along(st, u_s, P[n], sensors.sensor_array(params_list[n]), theta_r[n], not exp.rec.has_z)
         enc[n] = -states[n, :, layout.S_X] / params_list[n].sensors.encoder_metres_per_count
     return theta_r, enc, states
 

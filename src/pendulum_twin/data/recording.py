@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RecordingError
-from ..physics.sensors import STANDARD_G, angle_from_counts
+from ..physics.sensors import angle_from_counts, angle_from_x_counts
 from ..sim.schedule import KEY_PULSES, from_pulses
 from . import formats
 from .formats import FIELDS
@@ -180,11 +180,7 @@ class Recording:
         atan2 of both axes, or, in the course format (x axis only), the arcsine of the
         tangential axis, valid for |theta| < 90 degrees (nan where |x| exceeds 1 g)."""
         if not self.has_z:
-            s_ = params.sensors
-            one_g = s_.accel_counts_per_g * s_.accel_x_gain_ratio * params.world.g / STANDARD_G
-            q = s_.accel_x_sign * (self.ax - s_.accel_x_offset) / one_g
-            with np.errstate(invalid="ignore"):
-                return np.where(np.abs(q) <= 1.0, np.arcsin(np.clip(q, -1.0, 1.0)), np.nan)
+            return angle_from_x_counts(self.ax, params)
         return angle_from_counts(self.ax, self.az, params)
 
     def cart_position(self, params) -> np.ndarray:
@@ -416,6 +412,18 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
     if enc_bad.any():
         notes.append(Note("dropped", "row(s) with an absurd encoder count", [int(x) for x in lines[enc_bad]]))
         cols, lines = _keep(cols, lines, ~enc_bad)
+    if not board and len(lines) > 1:
+        # a PC logger that polls faster than the board samples logs each sample several
+        # times: keep its first arrival
+        same = np.ones(len(lines), dtype=bool)
+        for k in acc_keys + ("encoder",):
+            v = cols[k]
+            same[1:] &= (v[1:] == v[:-1]) | (np.isnan(v[1:]) & np.isnan(v[:-1]))
+        same[0] = False
+        if same.any():
+            notes.append(Note("dropped", "row(s) repeating the previous reading (the PC logger polls faster "
+                                         "than the board samples)", [int(x) for x in lines[same]]))
+            cols, lines = _keep(cols, lines, ~same)
     if len(lines) < min_rows:
         raise RecordingError(f"{path}: no usable rows: {len(lines)} left after cleaning, at least {min_rows} needed")
     _refuse_dead_sensor(path, cols, acc_keys, fmt.has_z)

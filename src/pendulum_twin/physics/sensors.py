@@ -81,6 +81,18 @@ def reading_angle(ax, az, sa):
 
 
 @nb.njit(cache=True, error_model="numpy")
+def reading_angle_x(ax, sa, g):
+    """The angle the tangential axis alone shows [rad] (a log without the z axis): the
+    arcsine of the calibrated x count over 1 g.  Valid for |theta| < 90 degrees (the
+    arcsine cannot tell theta from pi - theta); nan where the count exceeds 1 g."""
+    one_g = sa[SA_COUNTS_PER_G] * sa[SA_X_GAIN_RATIO] * g / STANDARD_G
+    q = sa[SA_X_SIGN] * (ax - sa[SA_X_OFFSET]) / one_g
+    if q > 1.0 or q < -1.0:
+        return math.nan
+    return math.asin(q)
+
+
+@nb.njit(cache=True, error_model="numpy")
 def predicted_angle(theta, theta_dot, theta_ddot, x_ddot, g, sa):
     """(angle the noise-free, clipped reading shows [rad], whether an axis is clipped)."""
     ax, az = accelerometer_reading(theta, theta_dot, theta_ddot, x_ddot, g, sa, 0.0, 0.0, False)
@@ -108,20 +120,26 @@ def _angles(ax, az, sa, out):
 
 
 @nb.njit(cache=True)
-def angles_along(states, u, p, sa, out):
+def angles_along(states, u, p, sa, out, x_only=False):
     """The angle the accelerometer shows along a trajectory, noise-free and continuous.
 
     states (n, N_STATE), u (n,) the command applied from each row on, p the packed
     parameters; out (n,) [rad].  The accelerations come from the core
     (:func:`pendulum_twin.physics.dynamics.outputs`), so the reading includes the cart's
     acceleration while driving and braking, the rod's angular acceleration, the
-    centripetal term and the clipping at +/-2 g.
+    centripetal term and the clipping at +/-2 g.  ``x_only``: the angle the x axis alone
+    shows (:func:`reading_angle_x`), as a log without the z axis records it.
     """
     derived = np.empty((states.shape[0], 6))
     dynamics.outputs(states, u, p, derived)
     g = p[P_G]
     for k in range(states.shape[0]):
-        out[k], _ = predicted_angle(states[k, 2], states[k, 3], derived[k, 3], derived[k, 2], g, sa)
+        if x_only:
+            ax, _ = accelerometer_reading(states[k, 2], states[k, 3], derived[k, 3], derived[k, 2], g, sa,
+                                          0.0, 0.0, False)
+            out[k] = reading_angle_x(ax, sa, g)
+        else:
+            out[k], _ = predicted_angle(states[k, 2], states[k, 3], derived[k, 3], derived[k, 2], g, sa)
 
 
 # --- numpy front ends (arrays broadcast) ------------------------------------------------
@@ -160,6 +178,20 @@ def accelerometer_from_states(states, u, params: Params, rng: np.random.Generato
     derived = np.empty((states.shape[0], 6))
     dynamics.outputs(states, np.ascontiguousarray(u, dtype=np.float64), params.to_array(), derived)
     return accelerometer_counts(states[:, 2], states[:, 3], derived[:, 3], derived[:, 2], params, rng, quantize)
+
+
+@nb.njit(cache=True)
+def _angles_x(ax, sa, g, out):
+    for k in range(ax.shape[0]):
+        out[k] = reading_angle_x(ax[k], sa, g)
+
+
+def angle_from_x_counts(ax, params: Params):
+    """:func:`reading_angle_x` for an array of x counts (nan past 1 g or where ax is nan)."""
+    ax = np.asarray(ax, dtype=np.float64)
+    out = np.empty(ax.size)
+    _angles_x(np.ascontiguousarray(ax).ravel(), sensor_array(params), params.world.g, out)
+    return out.reshape(ax.shape)
 
 
 def angle_from_counts(ax, az, params: Params):
