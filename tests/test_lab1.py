@@ -41,14 +41,14 @@ def test_lab_script_loop_matches_the_core():
     # firmware queue starts 'a' when 'k' has finished
     pulses = [((k + 1) * dt, int(math.copysign(twin.actions[key][1], 1 if twin.actions[key][0] == "right" else -1)))
               for k, key in presses.items()]
-    tr = simulate(preset("lab1"), None, from_pulses(pulses), duration=600 * dt, dt=1e-3)
+    tr = simulate(twin.params, None, from_pulses(pulses), duration=600 * dt, dt=1e-3)  # the default preset
     np.testing.assert_allclose(rows[:, 2], tr.x[5::5], rtol=0, atol=1e-12)
     np.testing.assert_allclose(rows[:, 0], tr.theta[5::5], rtol=0, atol=1e-12)
     # and it is physical: the right press moves the cart right and the bob lags behind (theta < 0)
     k_end = 20 + 100 // 5  # the 'k' pulse is over, the queued 'a' begins
     assert rows[k_end, 2] > 0.0 and rows[k_end, 0] < 0.0
     assert rows[-1, 2] < 0.0  # 200 ms left beats 100 + 50 ms right
-    assert 0.01 < np.max(np.abs(rows[:, 0])) < 0.5
+    assert 0.01 < np.max(np.abs(rows[:, 0])) < 0.5 * math.pi  # a swing, not over the top (rig: 0.54 rad)
 
 
 def test_get_theta_double_dot_is_the_second_equation_of_motion():
@@ -144,10 +144,11 @@ def test_attribute_parameters_are_validated_by_the_core():
     twin = DigitalTwin()
     with pytest.raises(ParameterError, match=r"DigitalTwin\.l: parameter pendulum\.length = -0\.2 .*allowed range"):
         twin.l = -0.2
-    assert twin.l == 0.35  # unchanged
+    l0 = twin.params.pendulum.length
+    assert twin.l == l0  # unchanged
     twin.mp = 0.2
     assert twin.params.pendulum.mass == 0.2 and twin.params.J_p == pytest.approx(
-        twin.I + 0.2 * 0.35 ** 2)
+        twin.I + 0.2 * l0 ** 2)
     with pytest.raises(ParameterError, match="delta_t"):
         DigitalTwin(delta_t=0.0)
     with pytest.raises(ParameterError, match="mode 'lab2'"):

@@ -5,7 +5,8 @@ Subcommands:
 * ``swingup``: search a key sequence (at most N presses, or a Lab-4 action list) that
   takes the pendulum from rest to upright as early as possible; check it on sampled
   parameter sets, search again for robustness if asked; write ``{"keys": [[t, key], ...],
-  "time_to_upright": ...}`` for ``simulate --sequence``.
+  "x0": {"x": ..., "theta": ...}, "time_to_upright": ...}`` for ``simulate --sequence``
+  (``x0``: the state the search started from, rest; replays start there).
 * ``balance``: energy swing-up with a switch to LQR, continuous voltage (PWM).
 * ``pulse-balance``: LQR-derived pulse at each 25 ms sample with blocked sampling, as the
   rig's firmware allows.
@@ -167,10 +168,14 @@ def run_swingup(args) -> int:
     nominal = S.replay(problem, chosen.genome, [params])
     t_up = float(nominal.time_to_upright[0])
     pulses = problem.pulses(chosen.genome, until=t_up if math.isfinite(t_up) else None)
-    tr = simulate(params, None, S.schedule_of(pulses), duration=args.horizon, dt=1e-3)
+    from ..physics.layout import STATE_NAMES
+    from ..sim.rollout import as_state
+    x0 = as_state(None)  # the search's rollouts start at rest (PulseProblem.rollouts)
+    tr = simulate(params, x0, S.schedule_of(pulses), duration=args.horizon, dt=1e-3)
     t_check = S.first_upright(tr.t, tr.states)
     data = {
         "keys": S.keys_of(pulses),
+        "x0": {n: float(v) for n, v in zip(STATE_NAMES, x0)},  # simulate/play --sequence start here
         "time_to_upright": t_up if math.isfinite(t_up) else None,
         "time_to_upright_simulate": t_check if math.isfinite(t_check) else None,
         "presses": len(pulses),

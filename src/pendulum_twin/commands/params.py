@@ -1,4 +1,9 @@
-"""``pendulum-twin params``: print a parameter set as TOML (the names --set takes)."""
+"""``pendulum-twin params``: print a parameter set as TOML (the names --set takes).
+
+Each value's comment ends with "(fitted, +/- sigma)" for a value the set's ``[meta]``
+lists as fitted, "(a guess)" for a built-in guess the set did not change
+(``Params.mark``); the ``[meta]`` table (where the set came from) is printed first.
+"""
 
 from ._options import add_param_options, params_from_args
 
@@ -9,5 +14,6 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     p = params_from_args(args)
-    print(p.to_toml("pendulum-twin parameters (SI units); each line is section.key for --set"), end="")
+    print(p.to_toml("pendulum-twin parameters (SI units); each line of the parameter tables is section.key "
+                    "for --set"), end="")
     return 0

@@ -16,13 +16,21 @@ def add_input_options(parser) -> None:
     src.add_argument("--keys", help='key presses at times [s], e.g. "0.5:a,1.2:l" (a s d f left, ; l k j right)')
     src.add_argument("--actions", help='Lab action indices, one per --action-period, e.g. "0,3,0,7"')
     src.add_argument("--voltage", help='volts from each time on, e.g. "0:6,0.5:0" (brake/coast allowed)')
-    src.add_argument("--sequence", metavar="SEQ.json", help='key sequence file {"keys": [[t, key], ...]}')
+    src.add_argument("--sequence", metavar="SEQ.json",
+                     help='key sequence file {"keys": [[t, key], ...], "x0": {...}}; its x0 (the state the '
+                          'sequence was found from) is the initial state unless --init is given')
     g.add_argument("--action-period", type=float, default=0.2, metavar="S", help="seconds per action (default 0.2)")
     g.add_argument("--idle", choices=("brake", "coast"), default="brake",
                    help="driver between pulses and before the schedule (default brake, as the firmware)")
 
 
 def schedule_from_args(args):
+    """The Schedule of --keys / --actions / --voltage / --sequence.
+
+    --sequence: when the file has an ``x0`` and no --init was given (None or ""), it is
+    written to ``args.init`` (as ``"x=...,theta=..."``), so that simulate and play, which
+    both read ``args.init`` after this call, start from the state the sequence was found
+    from."""
     from ..sim import schedule as sch
     if args.keys:
         return sch.parse_keys(args.keys, args.idle)
@@ -31,15 +39,20 @@ def schedule_from_args(args):
     if args.voltage:
         return sch.parse_voltage(args.voltage, args.idle)
     if args.sequence:
-        return sch.load_sequence(args.sequence, args.idle)
+        sched, x0 = sch.load_sequence(args.sequence, args.idle, with_x0=True)
+        if x0 is not None and not getattr(args, "init", None):
+            from ..physics.layout import STATE_NAMES
+            args.init = ",".join(f"{n}={float(v)!r}" for n, v in zip(STATE_NAMES, x0))
+        return sched
     return sch.Schedule(idle=args.idle)
 
 
 def add_arguments(parser) -> None:
     add_param_options(parser)
     add_input_options(parser)
-    parser.add_argument("--init", default="theta=0.5",
-                        help='initial state by name, the rest zero (default "theta=0.5"), e.g. "theta=3.0,theta_dot=0.1"')
+    parser.add_argument("--init", default=None, metavar="STATE",
+                        help='initial state by name, the rest zero (default: at rest, hanging; with --sequence '
+                             'the file\'s "x0" if it has one), e.g. "theta=3.0,theta_dot=0.1"')
     parser.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds (default 10)")
     parser.add_argument("--dt", type=float, default=1e-3, metavar="S", help="physics step (default 0.001)")
     parser.add_argument("--method", choices=("rk4", "euler", "reference"), default="rk4")

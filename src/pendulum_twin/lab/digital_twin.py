@@ -39,7 +39,7 @@ from ..errors import ParameterError, ScheduleError, SimulationError, require
 from ..integrate import batch, fixed_step
 from ..physics import dynamics
 from ..physics.layout import N_STATE, S_TH, S_THD, S_X, S_XD
-from ..physics.params import Params, preset
+from ..physics.params import Params, default_preset, preset
 from ..sim.schedule import ACTION_MAP, KEY_PULSES, from_pulses, idle_command
 from ..viz.scene import Scene, Style
 
@@ -120,7 +120,9 @@ class DigitalTwin:
 
     Parameters
     ----------
-    params : the parameter set (default the ``lab1`` preset).
+    params : the parameter set (default :func:`~pendulum_twin.physics.params.default_preset`: the
+        calibrated ``rig`` preset when it ships, else ``lab1``; ``preset("lab1")`` for the Lab
+        document's values, whose cart rolls on for tens of cm after a press).
     mode : ``"physical"`` (default) or ``"lab1"``.
     delta_t : time step of :meth:`step` [s] (the Lab's 0.005 s).
     profile : lab1 mode: the profile a key press queues, ``"real"`` (the Lab's
@@ -154,7 +156,7 @@ class DigitalTwin:
         self._max_physics_dt = _positive(max_physics_dt, "max_physics_dt")
         self._delta_t = _positive(delta_t, "delta_t")
         self.a_m = a_m
-        self._params = params if params is not None else preset("lab1")
+        self._params = params if params is not None else preset(default_preset())
         self._p = self._params.to_array()
         self._state = np.zeros(N_STATE)
 

@@ -10,11 +10,18 @@ The compiled engine does not see these objects: :meth:`Params.to_array` packs th
 physical parameters into a float64 vector whose layout is given by :data:`PARAM_NAMES`
 (and the ``P_*`` index constants of :mod:`.layout`), so a batch of N parameter sets is an ``(N, N_PARAMS)``
 array.
+
+A parameter file may carry a ``[meta]`` table, its provenance (:class:`Provenance`,
+:data:`META_SCHEMA`): which values were fitted and their 1-sigma, the recordings, the
+date, the package version, a free-text source.  It travels with the set as
+``Params.meta`` and is written back by :meth:`Params.to_toml`; it never enters
+:meth:`Params.to_array` nor ``==``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import difflib
 import math
 import tomllib
@@ -151,12 +158,231 @@ def _check_section(obj: Any, section: str) -> None:
             raise ParameterError(f"parameter {name} = {value!r} [{md['unit']}] is outside the allowed range {rng}")
 
 
+#: The ``[meta]`` schema versions :func:`load_params` reads (the one written is the last).
+SCHEMA_VERSIONS: tuple[int, ...] = (1,)
+
+#: Names a fit may set that are not fields: a combination and the fields it sets.
+#: ``pendulum.equivalent_length`` (J_p / (m l), :attr:`Params.equivalent_length`) sets
+#: ``pendulum.length`` and ``pendulum.inertia`` (a uniform rod; ``identify.free.EQ_LENGTH``).
+COMBINATIONS: dict[str, tuple[str, ...]] = {
+    "pendulum.equivalent_length": ("pendulum.length", "pendulum.inertia"),
+}
+
+#: The ``[meta]`` table, schema 1: field -> (TOML type, meaning).  Only ``schema`` is
+#: required; an unknown field is an error (a new field is a new schema version).
+META_SCHEMA: dict[str, tuple[str, str]] = {
+    "schema": ("integer", f"version of this table's layout (supported: {', '.join(map(str, SCHEMA_VERSIONS))})"),
+    "source": ("string", "free text: what produced the set (e.g. the fit and how it ended)"),
+    "date": ("string or TOML date/date-time", "when the set was produced, ISO 8601 (e.g. 2026-12-15)"),
+    "package_version": ("string", "pendulum_twin.__version__ of the code that produced it"),
+    "recordings": ("array of strings", "file names of the recordings the values were fitted to"),
+    "fitted": ("array of strings", ("names determined from the data: section.key, or a combination of "
+                                    "COMBINATIONS (pendulum.equivalent_length sets length and inertia)")),
+    "sigma": ("table of name = number", ("1-sigma uncertainty of fitted names (keys quoted: \"cart.mass\" = 0.057; "
+                                        "nan: not determined)")),
+}
+
+
+def package_version() -> str:
+    """``pendulum_twin.__version__`` (imported on call: the package imports this module first)."""
+    from .. import __version__
+    return __version__
+
+
+def _meta_error(where: str, name: str, value: Any, expected: str) -> ParameterError:
+    return ParameterError(f"{where}meta.{name} = {value!r} ({type(value).__name__}): expected {expected}")
+
+
+def _as_date(value: Any, where: str) -> str:
+    if isinstance(value, (datetime.date, datetime.time)):  # TOML dates (datetime is a date)
+        return value.isoformat()
+    if not isinstance(value, str):
+        raise _meta_error(where, "date", value, "an ISO 8601 date string such as \"2026-12-15\"")
+    if value:
+        try:
+            datetime.datetime.fromisoformat(value)
+        except ValueError:
+            raise _meta_error(where, "date", value, "an ISO 8601 date such as \"2026-12-15\" "
+                                                    "or 2026-12-15T02:41:10+00:00") from None
+    return value
+
+
+def _as_names(value: Any, field_name: str, where: str) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, (list, tuple)) or \
+            not all(isinstance(v, str) for v in value):
+        raise _meta_error(where, field_name, value, "an array of strings")
+    return tuple(value)
+
+
+@dataclass(frozen=True, eq=False)
+class Provenance:
+    """Where a parameter set came from: a parameter file's ``[meta]`` table (schema 1).
+
+    schema : the table's version (:data:`SCHEMA_VERSIONS`).
+    source : free text, what produced the set.
+    date : ISO 8601 date (or date-time) it was produced, "" if unknown.
+    package_version : ``pendulum_twin.__version__`` of the code that produced it.
+    recordings : file names of the recordings fitted.
+    fitted : names determined from the data: ``section.key`` fields or a combination of
+        :data:`COMBINATIONS` (``pendulum.equivalent_length``, which sets the pendulum's
+        length and inertia); see :meth:`fitted_fields`.
+    sigma : ``(name, 1-sigma)`` pairs for fitted names (a mapping is accepted); nan: not
+        determined.  :meth:`sigma_of` looks one up.
+
+    Validated on construction: a wrong type or value raises
+    :class:`~pendulum_twin.errors.ParameterError` naming the field (``meta.<field>``).
+    Equal when every field is (a nan sigma equals a nan sigma: a file read back equals
+    the table written).
+    """
+
+    schema: int = SCHEMA_VERSIONS[-1]
+    source: str = ""
+    date: str = ""
+    package_version: str = ""
+    recordings: tuple[str, ...] = ()
+    fitted: tuple[str, ...] = ()
+    sigma: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        self._check("")
+
+    def _key(self) -> tuple:
+        sigma = tuple((n, None if math.isnan(v) else v) for n, v in self.sigma)
+        return (self.schema, self.source, self.date, self.package_version, self.recordings, self.fitted, sigma)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Provenance):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def _check(self, where: str) -> None:
+        """Validate and normalise every field; ``where`` prefixes the messages (a file)."""
+        def set_(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+        if isinstance(self.schema, bool) or not isinstance(self.schema, int):
+            raise _meta_error(where, "schema", self.schema, "an integer schema version "
+                              f"(supported: {', '.join(map(str, SCHEMA_VERSIONS))})")
+        if self.schema not in SCHEMA_VERSIONS:
+            raise ParameterError(f"{where}meta.schema = {self.schema}: unsupported parameter-file schema version; "
+                                 f"supported: {', '.join(map(str, SCHEMA_VERSIONS))}")
+        for name in ("source", "package_version"):
+            if not isinstance(getattr(self, name), str):
+                raise _meta_error(where, name, getattr(self, name), "a string")
+        set_("date", _as_date(self.date, where))
+        set_("recordings", _as_names(self.recordings, "recordings", where))
+        fitted = _as_names(self.fitted, "fitted", where)
+        valid = set(all_names()) | set(COMBINATIONS)
+        for n in fitted:
+            if n not in valid:
+                raise ParameterError(f"{where}meta.fitted: unknown parameter '{n}'{suggest(n, valid)}")
+        set_("fitted", tuple(dict.fromkeys(fitted)))
+        sigma = self.sigma
+        if isinstance(sigma, Mapping):
+            sigma = tuple(sigma.items())
+        elif not isinstance(sigma, (list, tuple)) or not all(
+                isinstance(kv, (list, tuple)) and len(kv) == 2 and isinstance(kv[0], str) for kv in sigma):
+            raise _meta_error(where, "sigma", sigma, 'a table of name = number ("cart.mass" = 0.057)')
+        out = []
+        for name, value in sigma:
+            if name not in self.fitted:
+                raise ParameterError(f"{where}meta.sigma: '{name}' is not listed in meta.fitted "
+                                     f"({', '.join(self.fitted) or 'empty'})")
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+                    or not (value >= 0 or math.isnan(value)):
+                raise ParameterError(f"{where}meta.sigma.{name} = {value!r} ({type(value).__name__}): "
+                                     "expected a number >= 0 (its 1-sigma uncertainty; nan: not determined)")
+            out.append((name, float(value)))
+        set_("sigma", tuple(out))
+
+    @classmethod
+    def from_table(cls, table: Any, where: str = "") -> Provenance:
+        """A ``[meta]`` table as parsed by tomllib -> Provenance; errors name ``where`` and the field."""
+        if not isinstance(table, Mapping):
+            raise ParameterError(f"{where}meta = {table!r}: expected a table ([meta])")
+        unknown = [k for k in table if k not in META_SCHEMA]
+        if unknown:
+            raise ParameterError(f"{where}meta.{unknown[0]}: unknown field{suggest(unknown[0], META_SCHEMA)} "
+                                 f"(schema {SCHEMA_VERSIONS[-1]} has {', '.join(META_SCHEMA)})")
+        if "schema" not in table:
+            raise ParameterError(f"{where}meta.schema: missing; the [meta] table must give its schema version "
+                                 f"(supported: {', '.join(map(str, SCHEMA_VERSIONS))})")
+        kwargs = dict(table)
+        obj = object.__new__(cls)
+        for f in dataclasses.fields(cls):
+            object.__setattr__(obj, f.name, kwargs.get(f.name, f.default))
+        obj._check(where)
+        return obj
+
+    # -- queries ---------------------------------------------------------------------
+    def sigma_of(self, name: str) -> float | None:
+        """The 1-sigma of a fitted name, or None if the table gives none."""
+        return dict(self.sigma).get(name)
+
+    def fitted_fields(self) -> tuple[str, ...]:
+        """The ``section.key`` fields set from the data (combinations expanded)."""
+        out: list[str] = []
+        for n in self.fitted:
+            out += COMBINATIONS.get(n, (n,))
+        return tuple(dict.fromkeys(out))
+
+    def fitted_through(self, name: str) -> str | None:
+        """The fitted name that set field ``name``: itself, a combination, or None."""
+        if name in self.fitted:
+            return name
+        return next((c for c in self.fitted if name in COMBINATIONS.get(c, ())), None)
+
+    def without(self, names: Iterable[str]) -> Provenance:
+        """A copy that no longer lists ``names`` (fields changed after the fit) as fitted;
+        a combination goes with any field it sets."""
+        gone = set(names)
+        keep = tuple(n for n in self.fitted if n not in gone and not gone & set(COMBINATIONS.get(n, ())))
+        if keep == self.fitted:
+            return self
+        return dataclasses.replace(self, fitted=keep, sigma=tuple(kv for kv in self.sigma if kv[0] in keep))
+
+    # -- TOML ------------------------------------------------------------------------
+    def to_toml(self) -> str:
+        """The ``[meta]`` table (and ``[meta.sigma]``); :meth:`from_table` reads it back."""
+        lines = ["[meta]", f"schema = {self.schema}", f"source = {_toml_str(self.source)}",
+                 f"date = {_toml_str(self.date)}", f"package_version = {_toml_str(self.package_version)}",
+                 "recordings = " + _toml_list(self.recordings), "fitted = " + _toml_list(self.fitted)]
+        if self.sigma:
+            lines += ["", "[meta.sigma]  # 1 sigma of the fitted names"]
+            lines += [f"{_toml_str(n)} = {v!r}" for n, v in self.sigma]
+        return "\n".join(lines) + "\n"
+
+
+def _toml_str(text: str) -> str:
+    """A TOML basic string."""
+    esc = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+    return '"' + "".join(esc.get(c) or (f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F else c)
+                         for c in text) + '"'
+
+
+def _toml_list(items: Iterable[str]) -> str:
+    items = list(items)
+    if len(items) <= 2:
+        return "[" + ", ".join(map(_toml_str, items)) + "]"
+    return "[\n" + "".join(f"    {_toml_str(i)},\n" for i in items) + "]"
+
+
 @dataclass(frozen=True)
 class Params:
     """A complete parameter set of the rig (SI units), validated on construction.
 
     Build variants with :meth:`replace` (``p.replace({"pendulum.length": 0.3})``).
     Derived quantities (``J_p``, ``M_eq``, ...) are properties.
+
+    ``meta``: where the set came from (a :class:`Provenance`, the file's ``[meta]``
+    table), None for the built-in ``lab1`` set and for sets built in code.  It is
+    excluded from ``==`` and ``hash``: two sets with the same physical values are equal
+    whatever their provenance (the engine sees only :meth:`to_array`, and a set loaded
+    from a file must equal the same values built in code); compare ``p.meta == q.meta``
+    to compare provenance.  :meth:`replace` keeps it, minus the fitted names whose value
+    it changes; :meth:`with_meta` sets it.
     """
 
     cart: Cart = field(default_factory=Cart)
@@ -166,10 +392,13 @@ class Params:
     track: Track = field(default_factory=Track)
     world: World = field(default_factory=World)
     sensors: Sensors = field(default_factory=Sensors)
+    meta: Provenance | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         for section in SECTIONS:
             _check_section(getattr(self, section), section)
+        if self.meta is not None and not isinstance(self.meta, Provenance):
+            raise ParameterError(f"Params.meta must be a Provenance or None, got {type(self.meta).__name__}")
         if self.drive.bridge_drop >= self.drive.supply_voltage:
             raise ParameterError(
                 f"parameter drive.bridge_drop = {self.drive.bridge_drop!r} V must be below "
@@ -218,7 +447,25 @@ class Params:
             changes.setdefault(section, {})[key] = value
         new = {s: dataclasses.replace(getattr(self, s), **kv) for s, kv in changes.items()}
         new.update(sections)
-        return dataclasses.replace(self, **new)
+        out = dataclasses.replace(self, **new)
+        if self.meta is not None and "meta" not in sections:
+            # a value changed after the fit is no longer the fitted one
+            changed = [n for n in all_names() if out.get(n) != self.get(n)]
+            object.__setattr__(out, "meta", self.meta.without(changed))
+        return out
+
+    def with_meta(self, meta: Provenance | None) -> Params:
+        """The same values with provenance ``meta`` (None: none)."""
+        return dataclasses.replace(self, meta=meta)
+
+    def is_guess(self, name: str) -> bool:
+        """True if ``section.key`` still holds the built-in default that is a documented
+        guess (the lab1 preset's "(a guess)") and ``meta`` does not list it as fitted."""
+        section, key = self._split(name)
+        f = next(f for f in dataclasses.fields(SECTIONS[section]) if f.name == key)
+        if not f.metadata["guess"] or self.get(name) != f.default:
+            return False
+        return self.meta is None or name not in self.meta.fitted_fields()
 
     @staticmethod
     def _split(name: str, where: str = "") -> tuple[str, str]:
@@ -236,19 +483,38 @@ class Params:
         return np.array([self.get(n) for n in PARAM_NAMES], dtype=np.float64)
 
     # -- TOML ----------------------------------------------------------------------
-    def to_toml(self, header: str = "", fitted: tuple[str, ...] = ()) -> str:
-        """The whole set as TOML with units as comments; round-trips through :func:`load_params`.
+    def mark(self, name: str, fitted: Iterable[str] = ()) -> str:
+        """What ``to_toml`` writes after a value's comment: "(fitted, +/- s)" for a value
+        ``meta`` lists as fitted (with its 1-sigma, or that of the combination that set
+        it), "(fitted)" for one in ``fitted`` alone, "(a guess)" for :meth:`is_guess`."""
+        through = self.meta.fitted_through(name) if self.meta is not None else None
+        if through is not None:
+            sd = self.meta.sigma_of(through)
+            pm = ("" if sd is None else ", sigma not determined" if math.isnan(sd) else f", +/- {sd:.2g}")
+            if through == name:
+                return f" (fitted{pm})"
+            value = self.equivalent_length if through == "pendulum.equivalent_length" else math.nan
+            return f" (fitted through {through} = {value:.6g}{pm})"
+        if name in fitted:
+            return " (fitted)"
+        return " (a guess)" if self.is_guess(name) else ""
 
-        fitted: ``section.key`` names determined from data, marked "(fitted)" instead of
-        the lab1 preset's "(a guess)".
+    def to_toml(self, header: str = "", fitted: tuple[str, ...] = ()) -> str:
+        """The whole set as TOML with units as comments, and ``meta`` as a ``[meta]`` table
+        (before the parameters) if set; round-trips through :func:`load_params`.
+
+        fitted: ``section.key`` names determined from data (beside ``meta.fitted``),
+        marked "(fitted)"; see :meth:`mark` for the marks.
         """
+        fitted = tuple(fitted)
         lines = [f"# {h}" for h in header.splitlines()] if header else []
+        if self.meta is not None:
+            lines += ([""] if lines else []) + self.meta.to_toml().splitlines()
         for s, cls in SECTIONS.items():
             lines.append(f"\n[{s}]" if lines else f"[{s}]")
             for f in dataclasses.fields(cls):
                 value = getattr(getattr(self, s), f.name)
-                mark = (" (fitted)" if f"{s}.{f.name}" in fitted else
-                        " (a guess)" if f.metadata["guess"] else "")
+                mark = self.mark(f"{s}.{f.name}", fitted)
                 lines.append(f"{f.name} = {value!r}  # {f.metadata['unit']}: {f.metadata['doc']}{mark}")
         return "\n".join(lines) + "\n"
 
@@ -257,9 +523,16 @@ class Params:
 
 
 def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str = "") -> Params:
-    """Params from nested ``{section: {key: value}}`` (e.g. parsed TOML) over ``base``."""
+    """Params from nested ``{section: {key: value}}`` (e.g. parsed TOML) over ``base``.
+
+    A ``meta`` table becomes the result's :class:`Provenance`; without one the result
+    keeps ``base.meta`` (minus the fitted names the data change)."""
     flat: dict[str, Any] = {}
+    meta = None
     for section, table in data.items():
+        if section == "meta":
+            meta = Provenance.from_table(table, where)
+            continue
         if not isinstance(table, Mapping):
             raise _unknown(section, where)
         for key, value in table.items():
@@ -267,13 +540,17 @@ def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str
             flat[f"{section}.{key}"] = value
     base = base or Params()
     try:
-        return base.replace(flat)
+        out = base.replace(flat)
     except ParameterError as exc:
         raise ParameterError(f"{where}{exc}") from None
+    return out.with_meta(meta) if meta is not None else out
 
 
 def load_params(path: str | Path, base: Params | None = None) -> Params:
-    """Read a TOML parameter file; missing entries come from ``base`` (the lab1 preset)."""
+    """Read a TOML parameter file; missing entries come from ``base`` (the lab1 preset).
+
+    Its ``[meta]`` table (optional) becomes ``.meta`` (:class:`Provenance`); a bad field
+    or an unknown schema version is a :class:`ParameterError` naming the file and the field."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -323,8 +600,9 @@ def preset(name: str = "lab1") -> Params:
     ``lab1``: the Lab-1 document's values where it has them (pendulum length 0.35 m, pulley
     radius 0.05 m, the motor constants k = 0.0174 N m/A, R = 8.18 ohm, J = 8.5075e-6 kg m^2,
     B_v = 1.5e-8 N m s/rad, a 12 V supply); documented physical guesses elsewhere (the
-    fields marked "a guess" in ``pendulum-twin params``). Other presets (``rig``, the
-    calibration of the real rig) are TOML files shipped in ``pendulum_twin/presets``.
+    fields marked "a guess" in ``pendulum-twin params``); ``meta`` None. Other presets
+    (``rig``, the calibration of the real rig) are TOML files shipped in
+    ``pendulum_twin/presets``, with their provenance in ``[meta]``.
     """
     if name == "lab1":
         return Params()

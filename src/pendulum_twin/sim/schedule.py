@@ -185,8 +185,15 @@ def parse_voltage(text: str, idle: str = "brake") -> Schedule:
     return sched
 
 
-def load_sequence(path: str | Path, idle: str = "brake") -> Schedule:
-    """A key sequence file ``{"keys": [[time_s, key], ...]}`` (``control swingup --out``)."""
+def load_sequence(path: str | Path, idle: str = "brake", *, with_x0: bool = False):
+    """A key sequence file ``{"keys": [[time_s, key], ...], "x0": {...}}`` (``control swingup --out``).
+
+    ``x0`` (optional) is the initial state the sequence was found from, by state name
+    (``{"x": 0.0, "theta": 0.0, ...}``, unnamed variables 0).  Returns the
+    :class:`Schedule`; with ``with_x0=True`` the pair ``(schedule, x0)``, ``x0`` a state
+    vector ``(N_STATE,)`` or None when the file has none.
+    """
+    from ..physics.layout import N_STATE, STATE_NAMES
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -196,4 +203,20 @@ def load_sequence(path: str | Path, idle: str = "brake") -> Schedule:
         raise ScheduleError(f"{path}: sequence file not found") from None
     except (ValueError, KeyError, TypeError) as exc:
         raise ScheduleError(f"{path}: expected {{\"keys\": [[time_s, key], ...]}} ({exc})") from None
-    return parse_keys(text, idle) if text else Schedule(idle=idle)
+    sched = parse_keys(text, idle) if text else Schedule(idle=idle)
+    if not with_x0:
+        return sched
+    raw = data.get("x0")
+    if raw is None:
+        return sched, None
+    if not isinstance(raw, dict):
+        raise ScheduleError(f"{path}: x0 = {raw!r}: expected an object by state name, e.g. "
+                            f'{{"x": 0.0, "theta": 0.0}} (names: {", ".join(STATE_NAMES)})')
+    x0 = np.zeros(N_STATE)
+    for name, value in raw.items():
+        if name not in STATE_NAMES:
+            raise ScheduleError(f"{path}: x0.{name}: unknown state variable; expected one of {', '.join(STATE_NAMES)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ScheduleError(f"{path}: x0.{name} = {value!r}: expected a finite number")
+        x0[STATE_NAMES.index(name)] = float(value)
+    return sched, x0
