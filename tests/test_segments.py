@@ -105,3 +105,20 @@ def test_real_recordings_are_cut_as_recorded(rig):
     cluster = [s for s in segs if s.kind == "pulses"]
     assert len(cluster) == 1
     assert all(pulses.t[cluster[0].i0] < p.start < pulses.t[cluster[0].i1 - 1] for p in pulses.pulses)
+
+
+def test_a_course_format_swing_is_read_and_simulated_from_the_x_axis(rig):
+    """The course software's log (PC time in ms, raw x counts, x_pivot) of a free swing
+    below 90 degrees: the repeated polls are dropped (25 ms samples again), the angle comes
+    from the x axis, and the whole swing is one simulated experiment."""
+    from pendulum_twin.data.synthetic import course_recording
+
+    text, truth = course_recording(rig, 12.0, x0=[0, 0, 1.0, 0], rng=np.random.default_rng(1))
+    rec = read_text_recording(text)
+    assert rec.format == "course" and not rec.has_z and rec.clock == "pc"
+    assert np.median(np.diff(rec.t)) == pytest.approx(0.025, abs=1e-3)
+    angle = rec.reading_angle(rig)
+    # the x axis alone reads the true angle at the turning points (the rod momentarily at rest)
+    assert np.nanmax(angle[:80]) == pytest.approx(1.0, abs=0.05)
+    exps = prepare_all(rec, rig)
+    assert len(exps) == 1 and exps[0].k1 - exps[0].k0 > 0.9 * len(rec)

@@ -151,3 +151,28 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
     truth = {"t": ts - ts[0], "theta": th, "steps": [(k, a - ts[0], b - ts[0]) for k, a, b in steps],
              "releases": [(t - ts[0], a) for t, a in releases]}
     return "\n".join(lines) + "\n", truth
+
+
+def course_recording(params: Params, duration: float, x0=None, rng=None, poll: float = 0.0085,
+                     latency: float = 0.09, dt: float = 1e-3):
+    """(csv text, truth) of the course software's log of a free swing: ``time,theta,x_pivot``.
+
+    The board samples every 25 ms; the PC polls every ``poll`` s (with jitter) and logs
+    the latest sample it has, ``latency`` s after the board took it: PC time [ms] from the
+    log's start, the raw x counts, the negated encoder count.  truth: "t" board sample
+    times [s], "theta" the true angle there.
+    """
+    rng = rng or np.random.default_rng(0)
+    ts = np.arange(0.0, duration, SAMPLE_PERIOD)
+    tr = simulate(params, x0, None, duration=duration + 2 * dt, dt=dt)
+    idx = np.minimum(np.round(ts / dt).astype(int), len(tr.t) - 1)
+    ax, _ = sensors.accelerometer_from_states(tr.states[idx], tr.commands[idx], params, rng, quantize=True)
+    enc = (-np.round(tr.x[idx] / params.sensors.encoder_metres_per_count)).astype(int)
+    lines = ["time,theta,x_pivot"]
+    pc = 0.0
+    while pc < duration:
+        k = int(np.searchsorted(ts, pc - latency, side="right")) - 1
+        if k >= 0:
+            lines.append(f"{int(round(pc * 1000))},{int(ax[k])},{-int(enc[k])}")
+        pc += poll * rng.uniform(0.8, 1.2)
+    return "\n".join(lines) + "\n", {"t": ts, "theta": tr.theta[idx]}
