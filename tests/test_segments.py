@@ -117,8 +117,14 @@ def test_a_course_format_swing_is_read_and_simulated_from_the_x_axis(rig):
     rec = read_text_recording(text)
     assert rec.format == "course" and not rec.has_z and rec.clock == "pc"
     assert np.median(np.diff(rec.t)) == pytest.approx(0.025, abs=1e-3)
-    angle = rec.reading_angle(rig)
-    # the x axis alone reads the true angle at the turning points (the rod momentarily at rest)
-    assert np.nanmax(angle[:80]) == pytest.approx(1.0, abs=0.05)
     exps = prepare_all(rec, rig)
     assert len(exps) == 1 and exps[0].k1 - exps[0].k0 > 0.9 * len(rec)
+    # the twin's x-axis reading from the estimated start follows the log (the PC's poll
+    # jitter, up to 8.5 ms, is most of what is left)
+    from pendulum_twin.identify.fit import estimate_initial_state
+
+    e = exps[0]
+    local, _ = estimate_initial_state(e, rig)
+    s0, zero = e.initial_state(local)
+    th, _, _ = predict(e, [rig], s0[None])
+    assert np.sqrt(np.nanmean((th[0] - zero - e.theta_meas) ** 2)) < 0.04
