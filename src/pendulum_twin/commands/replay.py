@@ -18,7 +18,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from ..data.recording import load_recording
-    from ..identify.replay import replay
+    from ..identify.replay import MIN_PERIODS, SWING_BAND, replay
     params = params_from_args(args)
     rec = load_recording(args.recording)
     for note in rec.report:
@@ -26,10 +26,16 @@ def run(args) -> int:
     res = replay(params, rec)
     res.to_csv(args.out)
     print(res.summary())
-    freq = res.frequencies()
-    if freq:
-        print(f"  small-swing frequency: measured {freq[0]:.4f} Hz, predicted {freq[1]:.4f} Hz "
-              f"({100 * (freq[1] / freq[0] - 1):+.2f} %)")
+    fits = res.swing_fits()
+    if fits:
+        meas, pred = fits
+        print(f"  small-swing frequency: measured {meas.small_swing_frequency:.4f} Hz, predicted "
+              f"{pred.small_swing_frequency:.4f} Hz ({100 * (pred.small_swing_frequency / meas.small_swing_frequency - 1):+.2f} %)")
+        print(f"    (damped-sinusoid fits, both over t = {meas.t0:.2f}-{meas.t1:.2f} s, where the measured "
+              f"amplitude falls from {meas.amplitude[0]:.2f} to {meas.amplitude[1]:.2f} rad)")
+    else:
+        print(f"  small-swing frequency: not estimated (no free swing of {MIN_PERIODS:g} periods or more with "
+              f"amplitude {SWING_BAND[0]:g}-{SWING_BAND[1]:g} rad after the last pulse)")
     written = [args.out]
     if args.plot:
         from ..viz.replay import replay_figure
