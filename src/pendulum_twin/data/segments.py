@@ -23,10 +23,8 @@ experiment.prepare_all`).  The decisions use the rod's reading angle (the calibr
 accelerometer) after a 5-sample median filter, so a single bad sample cannot start or
 end a segment, and its rate from a Savitzky-Golay filter (scipy.signal).
 
-A motion is a free pendulum's while its angular acceleration follows gravity:
-``|r'' + w0^2 sin r| <= BALLISTIC_TOLERANCE * w0^2 |sin r| + noise`` with w0 the small-
-swing frequency of the parameters (a rig similar to the recorded one: the tolerance
-covers +/- 30 % in w0^2).
+A motion is a free pendulum's while its energy only falls, and slowly (:func:`ballistic`),
+with w0 the small-swing frequency of the parameters (a rig similar to the recorded one).
 """
 
 from __future__ import annotations
@@ -46,12 +44,18 @@ STILL_RATE = 0.15
 MIN_STILL = 0.3
 #: A still rod this far [rad] from the rest angle is held by a hand (beyond stiction).
 HOLD_ANGLE = 0.1
-#: Relative tolerance of the ballistic test (see the module docstring).
-BALLISTIC_TOLERANCE = 0.45
-#: The ballistic test's verdict is the median over this window [s].
-BALLISTIC_WINDOW = 0.4
+#: The ballistic test (:func:`ballistic`): a free swing gains no more than this fraction
+#: of its energy per second (noise) ...
+ENERGY_GAIN = 0.15
+#: ... and loses no more than this fraction per second (friction and drag; the rig's
+#: 180-degree release loses about 15 %/s at first) ...
+ENERGY_LOSS = 0.6
+#: ... of its energy plus that of a swing of this amplitude [rad] (the noise floor).
+ENERGY_FLOOR_ANGLE = 0.05
 #: A hand contact shorter than this [s] is not taken for one (noise).
 MIN_HANDLED = 0.3
+#: A swing that ends in a hand's contact ends this much earlier [s] (see :func:`segment`).
+HAND_MARGIN = 0.3
 #: A free swing shorter than this [s] is not simulated (a twitch, a knock).
 MIN_SWING = 1.0
 #: Before a cluster of pulses, the segment starts this early [s] (the rig's state then).
@@ -151,19 +155,27 @@ def _runs_at_least(mask: np.ndarray, t: np.ndarray, seconds: float) -> np.ndarra
 def ballistic(sig: Signals, params: Params) -> np.ndarray:
     """(n,) bool: whether the rod moves as a free pendulum around each sample.
 
-    Per sample, the misfit ``|r'' + w0^2 sin r|`` over its tolerance; the median of that
-    ratio over BALLISTIC_WINDOW decides, so that the filter's error on a fast swing (one
-    sample here and there) does not read as a hand, while a lift or a hold (a misfit of
-    about w0^2 |sin r| throughout) does."""
+    The test is on the swing's energy per unit inertia, ``E = r'^2 / 2 + w0^2 (1 - cos r)``
+    (r from the rest angle): a free swing only loses it, slowly (friction); a hand adds it
+    (a lift, a push) or takes it away fast (a catch).  E is compared one small-swing
+    period apart, which cancels its oscillation at twice the swing frequency when w0 is a
+    similar rig's rather than this one's, and only the rate enters (the filter's rate is
+    blind to vibration at the sampling's Nyquist frequency; its acceleration is not).
+    The window's verdict goes to its middle sample."""
     w2 = params.pendulum.mass * params.world.g * params.pendulum.length / params.J_p
-    s = np.sin(sig.r - sig.rest_angle)
-    residual = np.abs(sig.accel + w2 * s)
-    # the noise floor of the filtered acceleration: its spread where the rod is still (it
-    # is 0 there), with a floor for clean signals
-    floor = max(4.0 * float(np.median(np.abs(sig.accel[sig.still]))) if sig.still.any() else 0.0, 0.5)
-    ratio = residual / (BALLISTIC_TOLERANCE * w2 * np.abs(s) + floor)
-    size = max(3, int(round(BALLISTIC_WINDOW / SAMPLE_PERIOD)) | 1)
-    return median_filter(ratio, size=size, mode="nearest") <= 1.0
+    energy = 0.5 * sig.rate ** 2 + w2 * (1.0 - np.cos(sig.r - sig.rest_angle))
+    period = 2.0 * np.pi / np.sqrt(w2)
+    k = max(int(round(period / SAMPLE_PERIOD)), 2)
+    n = len(energy)
+    free = np.ones(n, dtype=bool)
+    if n <= k:
+        return free
+    floor = w2 * (1.0 - np.cos(ENERGY_FLOOR_ANGLE))
+    rate = (energy[k:] - energy[:-k]) / period
+    scale = np.maximum(energy[k:], energy[:-k]) + floor
+    hand = (rate > ENERGY_GAIN * scale) | (rate < -ENERGY_LOSS * scale)
+    free[k // 2:k // 2 + len(hand)] = ~hand
+    return free
 
 
 def segment(rec: Recording, params: Params, settle_after: float = 5.0) -> list[Segment]:
@@ -214,6 +226,12 @@ def segment(rec: Recording, params: Params, settle_after: float = 5.0) -> list[S
             kind[last:b] = "swing"
         else:
             kind[a:b] = "swing"
+    # the energy test sees a hand a fraction of a second late (its window is a period
+    # long): a swing that ends in a hand gives its last HAND_MARGIN to it
+    for a, b in _runs_of_kinds(kind):
+        if kind[a] == "swing" and b < n and kind[b] == "handled":
+            cut = int(np.searchsorted(t, t[b - 1] - HAND_MARGIN))
+            kind[max(cut, a):b] = "handled"
     # a "swing" too short to tell anything (a twitch at rest, a knock) is not simulated
     for a, b in _runs_of_kinds(kind):
         if kind[a] == "swing" and t[b - 1] - t[a] < MIN_SWING:

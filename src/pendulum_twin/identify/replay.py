@@ -18,17 +18,17 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..data.experiment import MOVE_THRESHOLD, Experiment, predict, prepare
+from ..data.experiment import MOVE_THRESHOLD, Experiment, predict, prepare_all
+from ..data.segments import segment
 from ..data.recording import Recording, load_recording
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params
-from ..physics.sensors import angle_from_counts
 from .fit import estimate_initial_state, score_experiment
 
 #: The hard stop after a pulse [s] (the cart stops within ~60 ms; its ringing follows).
@@ -57,6 +57,29 @@ class ReplayResult:
     x_pred: np.ndarray
     angle_rms: float
     travel: list  # (signed ms, measured counts, predicted counts) per pulse
+    experiments: list = field(default_factory=list)  # every simulated segment, in time order
+    segments: list = field(default_factory=list)     # data.segments.Segment of the whole file
+    locals: list = field(default_factory=list)       # each experiment's initial state
+
+    @property
+    def simulated(self) -> int:
+        """Rows simulated (the rest are empty in pred.csv)."""
+        return int(np.count_nonzero(np.isfinite(self.theta_pred)))
+
+    @property
+    def travel_rms(self) -> float:
+        """Relative rms of the pulses' final travel errors (nan without pulses)."""
+        e = [x for x in self.travel_errors() if np.isfinite(x)]
+        return float(np.sqrt(np.mean(np.square(e)))) if e else math.nan
+
+    @property
+    def score(self) -> float:
+        """One number for a recording: the angle rms over the simulated rows [rad] and,
+        for pulses, the travel's relative rms weighted so that 10 % of travel counts as
+        0.05 rad: a twin whose cart does not move (100 % travel error) never scores well."""
+        if not np.isfinite(self.travel_rms):
+            return self.angle_rms
+        return float(math.hypot(self.angle_rms, 0.5 * self.travel_rms))
 
     @property
     def name(self) -> str:
@@ -119,8 +142,19 @@ class ReplayResult:
                 w.writerow([int(row[0])] + [_fmt(v) for v in row[1:]])
 
     def summary(self) -> str:
-        lines = [f"{self.name}: angle rms {self.angle_rms:.4f} rad over {np.count_nonzero(np.isfinite(self.theta_pred) & np.isfinite(self.theta_meas))} samples "
-                 f"(initial state: " + ", ".join(f"{k} = {v:.4g}" for k, v in self.local.items()) + ")"]
+        rec = self.exp.rec
+        n = len(rec)
+        lines = [f"{rec.name}: angle rms {self.angle_rms:.4f} rad over {np.count_nonzero(np.isfinite(self.theta_pred) & np.isfinite(self.theta_meas))} samples; "
+                 f"{self.simulated} of {n} rows simulated ({100.0 * self.simulated / max(n, 1):.0f} %), "
+                 f"{n - self.simulated} left empty (rest, handled)"]
+        for seg in self.segments:
+            lines.append("  segment " + seg.describe(rec))
+        for exp, local in zip(self.experiments, self.locals):
+            lines.append(f"  simulated {exp.name}: initial state " + ", ".join(f"{k} = {v:.4g}" for k, v in local.items()))
+        if rec.lost_gaps:
+            lines.append(f"  {len(rec.lost_gaps)} sampling gap(s) that are not pulses: simulated with the driver idle")
+        if np.isfinite(self.travel_rms):
+            lines.append(f"  score {self.score:.4f} (angle rms with the travel's {100 * self.travel_rms:.1f} % rms)")
         if self.exp.rec.pulses:
             lines.append(f"  angle rms outside the {BRAKING_TRANSIENT:.2f} s of braking after each pulse: "
                          f"{self.angle_rms_outside_braking():.4f} rad")
@@ -413,33 +447,32 @@ def swing_frequency(t, theta, pulses=(), lo: float = SWING_BAND[0], hi: float = 
 
 
 def replay(params: Params, recording: Recording | str | Path) -> ReplayResult:
-    """Replay one recording (see the module docstring)."""
+    """Replay one recording: every simulated segment (free swings, pulse clusters;
+    :func:`pendulum_twin.data.experiment.prepare_all`) from its own estimated initial
+    state; the rows outside them (rest, a hand on the rod) stay empty (nan)."""
     rec = recording if isinstance(recording, Recording) else load_recording(recording)
-    # the whole recording, to its last sample (the fit stops 5 s after the last pulse)
-    exp = prepare(rec, params, max_after_last_pulse=math.inf)
-    local, _ = estimate_initial_state(exp, params)
-    s0, zero = exp.initial_state(local)
-    th, enc, states = predict(exp, [params], s0[None, :])
+    exps = prepare_all(rec, params)
     n = len(rec)
     theta_pred = np.full(n, np.nan)
     enc_pred = np.full(n, np.nan)
     x_pred = np.full(n, np.nan)
-    sl = slice(exp.k0, exp.k1)
-    theta_pred[sl] = wrap_angle(th[0] + zero)
-    enc_pred[sl] = enc[0]
-    x_pred[sl] = states[0, :, 0]
-    theta_meas = angle_from_counts(rec.ax, rec.az, params)
-    if exp.k0 > 0:
-        # before k0 the rod is at rest (before the first pulse) or held by hand (before a
-        # release): the twin holds it where the recording says it is held
-        if "theta_dot0" in exp.local_names:
-            held = theta_meas[:exp.k0]
-            theta_pred[:exp.k0] = np.nanmedian(held) if np.isfinite(held).any() else theta_pred[exp.k0]
-        else:
-            theta_pred[:exp.k0] = theta_pred[exp.k0]
-        enc_pred[:exp.k0] = exp.enc0
-        x_pred[:exp.k0] = exp.x0
-    score = score_experiment(exp, th[0] + zero, enc[0], dict(zip(exp.local_names, local)))
-    return ReplayResult(exp, score.local, rec.time_us, theta_meas, theta_pred, rec.encoder.astype(float),
-                        enc_pred, x_pred, score.angle_rms, score.travel)
+    theta_meas = rec.reading_angle(params)
+    scores, locals_ = [], []
+    for exp in exps:
+        local, _ = estimate_initial_state(exp, params)
+        s0, zero = exp.initial_state(local)
+        th, enc, states = predict(exp, [params], s0[None, :])
+        sl = slice(exp.k0, exp.k1)
+        theta_pred[sl] = wrap_angle(th[0] + zero)
+        enc_pred[sl] = enc[0]
+        x_pred[sl] = states[0, :, 0]
+        score = score_experiment(exp, th[0] + zero, enc[0], dict(zip(exp.local_names, local)))
+        scores.append((score, np.count_nonzero(np.isfinite(exp.theta_meas) & np.isfinite(th[0]))))
+        locals_.append(score.local)
+    counted = sum(c for _, c in scores)
+    rms = math.sqrt(sum(sc.angle_rms ** 2 * c for sc, c in scores if c) / counted) if counted else math.nan
+    travel = [t for sc, _ in scores for t in sc.travel]
+    return ReplayResult(exps[0], locals_[0], rec.time_us, theta_meas, theta_pred, rec.encoder.astype(float),
+                        enc_pred, x_pred, rms, travel, experiments=exps,
+                        segments=segment(rec, params), locals=locals_)
 
