@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from pendulum_twin.data.recording import load_recording
-from pendulum_twin.errors import RecordingError
+from pendulum_twin.errors import ParameterError, RecordingError
 from pendulum_twin.estimate.calibration import (
     calibrate_accelerometer,
     calibrate_encoder,
@@ -166,3 +166,24 @@ def test_kalman_smoother_tracks_a_synthetic_recording_within_its_uncertainty():
     assert np.sqrt(np.mean(err_th ** 2)) < 0.03
     # the smoothed rate is an estimate of theta_dot, not noise
     assert np.corrcoef(est.theta_dot, st[:, 3])[0, 1] > 0.95
+
+
+def test_replay_adapt_refits_the_drive_on_the_first_pulses_and_scores_the_rest(tmp_path):
+    """A rig whose drive is 30 % weaker than the preset's: replayed as it is, its later
+    pulses travel far less than predicted; adapted on the first two pulses, the others are
+    predicted within 15 %, and only they are scored."""
+    from pendulum_twin.data.recording import read_text_recording
+    from pendulum_twin.data.synthetic import synthetic_recording
+
+    truth = RIG.replace({"motor.k": 0.7 * RIG.motor.k})
+    text, _ = synthetic_recording(truth, 14.0, pulses=[(1.0, -200), (3.5, 150), (6.0, -150), (8.5, 100),
+                                                       (11.0, -200)], rng=np.random.default_rng(8))
+    rec = read_text_recording(text)
+    plain = replay(RIG, rec)
+    adapted = replay(RIG, rec, adapt=2)
+    assert len(plain.travel) == 5 and len(adapted.travel) == 3
+    assert max(abs(e) for e in plain.travel_errors()[2:]) > 0.3
+    assert max(abs(e) for e in adapted.travel_errors()) < 0.15
+    assert adapted.params.motor.k == pytest.approx(truth.motor.k, rel=0.1)
+    with pytest.raises(ParameterError, match="has 5 pulse"):
+        replay(RIG, rec, adapt=5)

@@ -13,6 +13,9 @@ def add_arguments(parser) -> None:
                         help="per-sample prediction: time_us, theta_meas, theta_pred, encoder_meas, encoder_pred, "
                              "x_pred (default pred.csv)")
     parser.add_argument("--plot", default=None, metavar="FILE.png", help="overlay of measured and predicted")
+    parser.add_argument("--adapt", default=None, metavar="N|Ts",
+                        help="refit the drive (motor.k) and the cart's dry friction on the first N pulses "
+                             "(or T seconds, e.g. 5s) and predict the rest, scored on the rest only")
     add_param_options(parser)
 
 
@@ -23,7 +26,7 @@ def run(args) -> int:
     rec = load_recording(args.recording)
     for note in rec.report:
         print(f"{rec.name}: {note}")
-    res = replay(params, rec)
+    res = replay(params, rec, adapt=args.adapt)
     res.to_csv(args.out)
     print(res.summary())
     fits = res.swing_fits()

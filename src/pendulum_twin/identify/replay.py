@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.experiment import MOVE_THRESHOLD, Experiment, predict, prepare_all
-from ..data.segments import segment
+from ..data.experiment import MOVE_THRESHOLD, Experiment, head, predict, prepare_all
 from ..data.recording import Recording, load_recording
+from ..data.segments import segment
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params
@@ -60,6 +60,8 @@ class ReplayResult:
     experiments: list = field(default_factory=list)  # every simulated segment, in time order
     segments: list = field(default_factory=list)     # data.segments.Segment of the whole file
     locals: list = field(default_factory=list)       # each experiment's initial state
+    params: Params | None = None                     # the parameters replayed (adapted ones with --adapt)
+    scored_from: float = -math.inf                   # rows before this time [s] are not scored (--adapt)
 
     @property
     def simulated(self) -> int:
@@ -153,6 +155,9 @@ class ReplayResult:
             lines.append(f"  simulated {exp.name}: initial state " + ", ".join(f"{k} = {v:.4g}" for k, v in local.items()))
         if rec.lost_gaps:
             lines.append(f"  {len(rec.lost_gaps)} sampling gap(s) that are not pulses: simulated with the driver idle")
+        if np.isfinite(self.scored_from):
+            lines.append(f"  adapted on the rows before {self.scored_from:.2f} s (scored after it): "
+                         + ", ".join(f"{n} = {self.params.get(n):.5g}" for n in ADAPT_FREE))
         if np.isfinite(self.travel_rms):
             lines.append(f"  score {self.score:.4f} (angle rms with the travel's {100 * self.travel_rms:.1f} % rms)")
         if self.exp.rec.pulses:
@@ -446,11 +451,72 @@ def swing_frequency(t, theta, pulses=(), lo: float = SWING_BAND[0], hi: float = 
     return None if fit is None else fit.frequency
 
 
-def replay(params: Params, recording: Recording | str | Path) -> ReplayResult:
+#: What ``replay --adapt`` refits on the first pulses: the drive's strength and the cart's
+#: dry friction, the two that drift from one lab session to the next.
+ADAPT_FREE = ("motor.k", "cart.dry")
+#: The response to the last adapted pulse is followed this long [s] (or to the next pulse).
+ADAPT_SETTLE = 1.5
+
+
+def adapt_window(rec: Recording, adapt) -> float:
+    """The end [s] of ``adapt``: N pulses (an int: through the N-th pulse's response, to the
+    next pulse or ADAPT_SETTLE after it) or ``"Ns"`` seconds from the start."""
+    if isinstance(adapt, str) and adapt.endswith("s"):
+        try:
+            seconds = float(adapt[:-1])
+        except ValueError:
+            seconds = math.nan
+        if not (math.isfinite(seconds) and seconds > 0):
+            raise ParameterError(f"adapt {adapt!r}: expected a number of pulses or of seconds ('5s')", argument="adapt")
+        return float(rec.t[0]) + seconds
+    try:
+        n = int(adapt)
+    except (TypeError, ValueError):
+        n = 0
+    if n < 1:
+        raise ParameterError(f"adapt {adapt!r}: expected a number of pulses (>= 1) or of seconds ('5s')",
+                             argument="adapt")
+    if len(rec.pulses) <= n:
+        raise ParameterError(f"adapt {n}: {rec.name} has {len(rec.pulses)} pulse(s); adapting on {n} leaves none "
+                             "to predict", argument="adapt")
+    last = rec.pulses[n - 1]
+    return min(rec.pulses[n].start, last.end + ADAPT_SETTLE)
+
+
+def adapted(params: Params, rec: Recording, until: float) -> Params:
+    """``params`` with :data:`ADAPT_FREE` refitted on the recording up to ``until`` [s]."""
+    from .fit import (
+        fit,  # fit imports this module's neighbours; lazily, to keep replay light
+    )
+    heads = []
+    for exp in prepare_all(rec, params):
+        if exp.rec.t[exp.k0] < until:
+            heads.append(head(exp, until - float(exp.rec.t[exp.k0])))
+    if not any(e.kind == "pulses" for e in heads):
+        raise ParameterError(f"adapt: no pulse of {rec.name} before {until:.2f} s to adapt the drive on",
+                             argument="adapt")
+    res = fit([rec], free=ADAPT_FREE, base=params, progress=False, experiments=heads, stages=(None,),
+              scan_delay=False)
+    if not res.success:
+        raise ParameterError(f"adapt: the refit on {rec.name} up to {until:.2f} s failed: {res.message}",
+                             argument="adapt")
+    return res.params
+
+
+def replay(params: Params, recording: Recording | str | Path, adapt=None) -> ReplayResult:
     """Replay one recording: every simulated segment (free swings, pulse clusters;
     :func:`pendulum_twin.data.experiment.prepare_all`) from its own estimated initial
-    state; the rows outside them (rest, a hand on the rod) stay empty (nan)."""
+    state; the rows outside them (rest, a hand on the rod) stay empty (nan).
+
+    ``adapt``: refit :data:`ADAPT_FREE` on the first N pulses (an int) or seconds
+    (``"5s"``) and predict the rest with them, scored on the rest only (what a team does
+    at the start of a lab session: the rig changes from one session to the next).
+    """
     rec = recording if isinstance(recording, Recording) else load_recording(recording)
+    scored_from = -math.inf
+    if adapt is not None:
+        scored_from = adapt_window(rec, adapt)
+        params = adapted(params, rec, scored_from)
     exps = prepare_all(rec, params)
     n = len(rec)
     theta_pred = np.full(n, np.nan)
@@ -467,12 +533,19 @@ def replay(params: Params, recording: Recording | str | Path) -> ReplayResult:
         enc_pred[sl] = enc[0]
         x_pred[sl] = states[0, :, 0]
         score = score_experiment(exp, th[0] + zero, enc[0], dict(zip(exp.local_names, local)))
-        scores.append((score, np.count_nonzero(np.isfinite(exp.theta_meas) & np.isfinite(th[0]))))
+        scored = exp.rec.t[exp.k0:exp.k1] >= scored_from
+        ok = np.isfinite(exp.theta_meas) & np.isfinite(th[0]) & scored
+        if np.isfinite(scored_from):  # --adapt: only what comes after the adapted rows counts
+            d = wrap_angle(th[0][ok] + zero - exp.theta_meas[ok])
+            score.angle_rms = float(np.sqrt(np.mean(d * d))) if d.size else math.nan
+            inside = [pl for pl in rec.pulses if 0 <= pl.index - exp.k0 < len(exp.enc_meas)]
+            score.travel = [tr for pl, tr in zip(inside, score.travel) if pl.start >= scored_from]
+        scores.append((score, int(np.count_nonzero(ok))))
         locals_.append(score.local)
     counted = sum(c for _, c in scores)
     rms = math.sqrt(sum(sc.angle_rms ** 2 * c for sc, c in scores if c) / counted) if counted else math.nan
     travel = [t for sc, _ in scores for t in sc.travel]
     return ReplayResult(exps[0], locals_[0], rec.time_us, theta_meas, theta_pred, rec.encoder.astype(float),
                         enc_pred, x_pred, rms, travel, experiments=exps,
-                        segments=segment(rec, params), locals=locals_)
+                        segments=segment(rec, params), locals=locals_, params=params, scored_from=scored_from)
 
