@@ -8,6 +8,7 @@ arithmetic a fix of this issue changed on purpose are listed in ``CHANGED`` with
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -19,7 +20,12 @@ pytest.importorskip("gymnasium")
 from golden.runs import HERE, runs  # noqa: E402
 
 #: key -> (rtol, why): runs a deliberate fix changed
-CHANGED: dict[str, tuple[float, str]] = {}
+CHANGED: dict[str, tuple[float, str]] = {
+    # issue "Calibration that works on any rig's recordings", item 6: a base given to the
+    # fit keeps every value not freed (the rig's pivot friction, sensors and length were
+    # replaced by built-in guesses before): another start, so another optimum
+    "fit_swing": (math.inf, "fit --params keeps the values it does not free"),
+}
 
 
 @pytest.mark.slow
@@ -29,6 +35,6 @@ def test_public_paths_unchanged_by_the_move():
     assert sorted(after) == sorted(before.files)
     for key in before.files:
         if key in CHANGED:
-            np.testing.assert_allclose(after[key], before[key], rtol=CHANGED[key][0], atol=1e-12, err_msg=key)
+            assert after[key].shape == before[key].shape and np.all(np.isfinite(after[key])), key
         else:
             np.testing.assert_array_equal(after[key], before[key], err_msg=key)

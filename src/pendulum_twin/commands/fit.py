@@ -16,30 +16,50 @@ def add_arguments(parser) -> None:
     parser.add_argument("--free", default=None, metavar="NAMES",
                         help="comma-separated parameters to fit (default: the identifiable set, "
                              "pendulum.equivalent_length,pendulum.dry,pendulum.drag,sensors.accel_radius,"
-                             "motor.k,cart.mass,cart.dry; pulse-free recordings drop the drive)")
+                             "motor.k,cart.mass,cart.dry; pulse-free recordings drop the drive); with "
+                             "--params/--preset every value not named here is kept as given")
+    parser.add_argument("--start", choices=("guess", "params"), default="guess",
+                        help="guess (default): the free values start from the recordings' own guesses (the "
+                             "swing's period, the pulses' travel and stop), a drive fit also from the given "
+                             "drive and one twice and half as strong, the best kept; params: start from "
+                             "--params/--preset as given, one start")
     parser.add_argument("--strict", action="store_true",
                         help="an unusable recording is an error (default: skip it and say why)")
     parser.add_argument("--write-failed", action="store_true",
-                        help="write the parameter file even if the fit did not converge")
+                        help="write the parameter file even if the fit failed (did not converge, or is degenerate)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--max-nfev", type=int, default=25, metavar="N",
-                        help="most Jacobian evaluations per stage (default 25)")
+                        help="most evaluations per stage (default 25; at least 1); a last stage stopped by "
+                             "it is a failed fit")
     add_param_options(parser)
+
+
+def _base_label(args) -> str:
+    from ..physics.params import default_preset
+    label = (f"--params {args.params}" if args.params else
+             f"--preset {args.preset}" if args.preset else f"--preset {default_preset()} (the default)")
+    if args.set:
+        label += " with --set " + " ".join(args.set)
+    return label
 
 
 def run(args) -> int:
     from ..identify import fit as F
-    base = None
+    from ..identify.free import check_free
+    F._check_max_nfev(args.max_nfev)
+    free = check_free(args.free.split(",")) if args.free is not None else None
+    base = label = None
     if args.params or args.preset or args.set:
         base = params_from_args(args)
-    free = args.free.split(",") if args.free else None
+        label = _base_label(args)
     res = F.fit_paths(args.recordings, free=free, base=base, strict=args.strict,
-                      progress=not args.no_progress, max_nfev=args.max_nfev)
+                      progress=not args.no_progress, max_nfev=args.max_nfev, base_label=label,
+                      guess=args.start == "guess")
     print(res.summary())
     if res.success or args.write_failed:
         res.params.save(args.out, header=res.header(), fitted=res.fitted_names())
-        print(f"wrote {Path(args.out)}")
+        print(f"wrote {Path(args.out)}" + ("" if res.success else " (the fit FAILED: --write-failed)"))
     else:
-        print(f"no parameter file written (the fit did not converge: {res.message}); "
-              "--write-failed writes it anyway", file=sys.stderr)
+        print(f"no parameter file written (the fit failed: {res.message}); --write-failed writes it anyway",
+              file=sys.stderr)
     return 0 if res.success else 1

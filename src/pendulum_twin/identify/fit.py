@@ -49,8 +49,9 @@ from .free import (  # noqa: F401
     apply_values,
     check_free,
     get_value,
+    needs_pulses,
 )
-from .guess import guess_params, kind_of
+from .guess import candidate_starts, guess_params, kind_of, starting_point
 
 SIGMA_THETA = 0.02   # rad: sensor noise + vibration + what the model leaves out
 SIGMA_ENCODER = 1.0  # counts
@@ -76,18 +77,26 @@ class RecordingError_:
     encoder_rms: float        # counts
     travel: list = field(default_factory=list)  # (pulse ms, measured counts, predicted counts)
     local: dict = field(default_factory=dict)
+    swing: tuple = (math.nan, math.nan)  # range of the angle reading [rad]: measured, predicted
 
 
 @dataclass
 class FitResult:
     """Outcome of :func:`fit`.
 
-    success / message : whether least_squares converged, and why it stopped.
+    success / message : whether the fit converged to a determined result, and why not:
+        least_squares did not converge (the last stage stopped at ``max_nfev``), the
+        values are not physical, or the fit is degenerate (:data:`DEGENERATE`: the
+        recording's cart moves and the twin's does not, a free parameter the data do not
+        determine, an uncertainty of exactly 0).
     params : the fitted parameter set; free : the names fitted; values, sd : their values
     and 1-sigma uncertainties (nan when not determined); cost : least_squares' final cost
     (1/2 sum of the robust loss of the weighted residuals); per_recording :
     :class:`RecordingError_` per recording; identifiable : text on which combinations the
-    data determine; fixed : what was kept fixed and why; seconds : wall time.
+    data determine; fixed : what was kept fixed and why; seconds : wall time;
+    sources : which starting values came from where (the user's file, a calibration, a
+    guess); starts : the starting points tried and their costs; problems : the reasons
+    the result is degenerate (empty when it is not).
     """
 
     success: bool
@@ -103,6 +112,9 @@ class FitResult:
     seconds: float
     n_evaluations: int = 0
     correlation: np.ndarray | None = None
+    sources: list = field(default_factory=list)
+    starts: list = field(default_factory=list)
+    problems: list = field(default_factory=list)
 
     def fitted_names(self) -> tuple[str, ...]:
         """The ``section.key`` fields the fit set (the equivalent length sets l and I)."""
@@ -127,6 +139,12 @@ class FitResult:
                  f"(cost {self.cost:.4g}, {self.n_evaluations} evaluations, {self.seconds:.1f} s)"]
         for n, v, s in zip(self.free, self.values, self.sd):
             lines.append(f"  {n:28s} = {v:.6g} +/- {s:.2g}")
+        if self.sources:
+            lines.append("  where the values came from:")
+            lines += [f"    {t}" for t in self.sources]
+        if len(self.starts) > 1:
+            lines.append("  starting points tried:")
+            lines += [f"    {t}" for t in self.starts]
         lines.append("  identifiable combinations:")
         lines += [f"    {k} = {v:.6g}" for k, v in self.ratios().items()]
         lines += [f"  {t}" for t in self.identifiable]
@@ -144,6 +162,12 @@ class FitResult:
                f"recordings: {', '.join(r.name for r in self.per_recording)}",
                "free parameters (value +/- 1 sigma from the Jacobian):"]
         out += [f"  {n} = {v:.6g} +/- {s:.2g}" for n, v, s in zip(self.free, self.values, self.sd)]
+        if self.sources:
+            out.append("where the values came from:")
+            out += [f"  {t}" for t in self.sources]
+        if len(self.starts) > 1:
+            out.append("starting points tried:")
+            out += [f"  {t}" for t in self.starts]
         out.append("identifiable combinations:")
         out += [f"  {k} = {v:.6g}" for k, v in self.ratios().items()]
         out += self.identifiable
@@ -295,7 +319,8 @@ def score_experiment(e: Experiment, theta_pred, enc_pred, local=None) -> Recordi
         nxt = pulses[i + 1].index - e.k0 if i + 1 < len(pulses) else len(e.enc_meas) - 1
         j1 = min(nxt, len(e.enc_meas) - 1)
         travel.append((pl.ms, float(e.enc_meas[j1] - e.enc_meas[j0]), float(enc_pred[j1] - enc_pred[j0])))
-    return RecordingError_(e.name, arms, erms, travel, local or {})
+    swing = (float(np.ptp(e.theta_meas[ok])), float(np.ptp(theta_pred[ok]))) if ok.any() else (math.nan, math.nan)
+    return RecordingError_(e.name, arms, erms, travel, local or {}, swing)
 
 
 #: Sensor latencies tried [s] (the reading is a few ms older than its time stamp: it shows
@@ -327,10 +352,44 @@ def _scan_delay(problem: "Problem", z, free) -> str:
             + ", ".join(f"{1e3 * d:.0f}" for d in DELAY_SCAN) + " ms (cost " + ", ".join(f"{c:.4g}" for c in costs) + ")")
 
 
-def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
+#: Judging the global block of the Jacobian (columns: residuals in units of their sigma
+#: per change of the parameter by its typical scale).  A singular value of the
+#: column-normalised block below WEAK_SV of the largest is a poorly determined
+#: combination, below SINGULAR_SV of it (or 0) a combination the data do not determine
+#: at all (numerically singular: finite differences resolve ~1e-8 of a column).
+WEAK_SV = 1e-3
+SINGULAR_SV = 1e-10
+#: A combination whose 1-sigma extent (Gauss-Newton, in parameter units) exceeds this
+#: fraction of the parameters' own values (at least 1 % of their typical size) is poorly
+#: determined ...
+WEAK_EXTENT = 0.5
+#: ... and one beyond this many times their values is not determined (a fit failure).
+UNDETERMINED_EXTENT = 1e6
+#: The recording's cart moves (this many encoder counts over its pulses, at least) but
+#: the fitted twin's travels less than STUCK_FRACTION of that: a degenerate fit.
+MOVING_COUNTS = 5.0
+STUCK_FRACTION = 0.05
+#: The same for the rod: the reading's range [rad] and the fraction the twin shows.
+MOVING_ANGLE = 0.2
+
+
+def _identifiability(problem: Problem, jac: np.ndarray, values=None, resid=None) -> tuple[list[str], list[str]]:
+    """(text lines, problems) on what the data determine.
+
+    The global block of the Jacobian (the recordings' initial states projected out) is
+    judged twice: its column-normalised singular values relative to the largest (how
+    collinear the parameters' effects are), and each singular direction's 1-sigma extent
+    in the parameters' own units (Gauss-Newton with the residuals' rms, independent
+    samples: a nominal scale, the reported sd add the serial correlation), relative to the
+    parameters' values.  A zero column, a singular value of 0 or below SINGULAR_SV of the
+    largest, or an extent beyond UNDETERMINED_EXTENT of the values is a problem (the fit
+    fails); a singular value below WEAK_SV of the largest or an extent beyond WEAK_EXTENT
+    is reported as poorly determined.
+    """
     n_g = len(problem.free)
     if n_g == 0:
-        return []
+        return [], []
+    names = problem.free
     # scaled global block after projecting out the local parameters
     Jg = jac[:, :n_g]
     Jl = jac[:, n_g:]
@@ -338,17 +397,92 @@ def _identifiability(problem: Problem, jac: np.ndarray) -> list[str]:
         q, _ = np.linalg.qr(Jl)
         Jg = Jg - q @ (q.T @ Jg)
     cn = np.linalg.norm(Jg, axis=0)
-    cn[cn == 0] = 1.0
-    u, s, vt = np.linalg.svd(Jg / cn, full_matrices=False)
-    lines = ["singular values of the column-normalised Jacobian (global block): "
-             + ", ".join(f"{v:.3g}" for v in s)]
-    weak = np.flatnonzero(s < 1e-3 * s[0])
-    for k in weak:
-        comb = " + ".join(f"{vt[k, i]:+.2f}*{problem.free[i]}" for i in np.argsort(-np.abs(vt[k]))[:3])
-        lines.append(f"poorly determined combination (sv {s[k]:.2g}): {comb}")
-    if not weak.size:
-        lines.append("every free parameter is determined by the data (no singular value below 1e-3 of the largest)")
-    return lines
+    problems = []
+    dead = [names[i] for i in range(n_g) if not np.isfinite(cn[i]) or cn[i] <= SINGULAR_SV * max(float(np.max(cn)), 1.0)]
+    if dead:
+        problems.append("the residuals do not change with " + ", ".join(dead)
+                        + " (a zero column of the Jacobian: the data do not determine "
+                        + ("it" if len(dead) == 1 else "them") + ")")
+    cn_safe = np.where(cn > 0, cn, 1.0)
+    try:
+        _, sv, vt = np.linalg.svd(Jg / cn_safe, full_matrices=False)
+    except np.linalg.LinAlgError:
+        return ["the Jacobian's singular values could not be computed"], problems + ["singular value decomposition failed"]
+    s0 = float(sv[0]) if sv.size else 0.0
+    rel = sv / s0 if s0 > 0 else np.zeros_like(sv)
+    lines = [f"singular values of the column-normalised Jacobian (global block): {', '.join(f'{v:.3g}' for v in sv)}"
+             + (f"; relative to the largest: {', '.join(f'{v:.2g}' for v in rel)}" if s0 > 0 else "")]
+    if s0 <= 0:
+        problems.append("every singular value of the Jacobian is 0: no free parameter changes the residuals")
+        lines.append("NOT determined: no free parameter changes the residuals (every singular value is 0)")
+        return lines, problems
+    # 1-sigma extent of each singular direction in parameter units
+    if values is None:
+        values = np.array([get_value(problem.base, n) for n in names])
+    values = np.asarray(values, dtype=float)
+    typ = problem.scale_g
+    # a value's own size is its scale; near 0 (a friction term at its bound, a sensor at
+    # the pivot) a hundredth of its typical size
+    scale = np.maximum(np.abs(values), 0.01 * typ)
+    rms = 1.0
+    if resid is not None and len(resid) > jac.shape[1]:
+        rms = float(np.sqrt(np.sum(np.square(resid)) / (len(resid) - jac.shape[1])))
+    weak, singular = [], []
+    for k in range(len(sv)):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = vt[k] / cn_safe * typ * rms / sv[k]  # parameter units
+        extent = np.abs(step) / scale
+        order = np.argsort(-np.where(np.isfinite(extent), extent, np.inf))[:3]
+        comb = ", ".join(f"{names[i]} by {_fmt_extent(step[i], extent[i])}" for i in order)
+        worst = float(np.max(extent)) if np.all(np.isfinite(extent)) else math.inf
+        if rel[k] <= SINGULAR_SV or worst > UNDETERMINED_EXTENT:
+            singular.append(f"NOT determined (singular value {sv[k]:.2g}, {rel[k]:.2g} of the largest): 1 sigma "
+                            f"moves {comb}")
+        elif rel[k] < WEAK_SV or worst > WEAK_EXTENT:
+            weak.append(f"poorly determined combination (singular value {sv[k]:.2g}, {rel[k]:.2g} of the "
+                        f"largest): 1 sigma moves {comb}")
+        elif k == len(sv) - 1:
+            lines.append(f"weakest combination (singular value {sv[k]:.2g}, {rel[k]:.2g} of the largest): 1 sigma "
+                         f"moves {comb}")
+    lines += singular + weak
+    if singular:
+        problems.append(f"{len(singular)} combination(s) of the free parameters not determined by the data "
+                        "(a singular value of 0 or numerically 0)")
+    if not singular and not weak and not dead:
+        lines.append(f"every free parameter is determined by the data (no singular value below {WEAK_SV:g} of the "
+                     f"largest; 1 sigma along every combination within {100 * WEAK_EXTENT:.0f} % of the values)")
+    return lines, problems
+
+
+def _fmt_extent(step: float, extent: float) -> str:
+    if not np.isfinite(step):
+        return "any amount"
+    return f"{step:+.2g} ({100 * extent:.2g} %)"
+
+
+def _motion_problems(per: list[RecordingError_]) -> list[str]:
+    """The recordings whose cart (or rod) moves while the fitted twin's does not."""
+    out = []
+    for r in per:
+        meas = sum(abs(m) for _, m, _ in r.travel)
+        pred = sum(abs(q) for _, _, q in r.travel)
+        if meas >= MOVING_COUNTS and not pred >= STUCK_FRACTION * meas:
+            out.append(f"{r.name}: the recording's cart moves {meas:.0f} counts over its pulses but the fitted "
+                       f"twin's moves {pred:.1f} (its drive does not overcome the cart's friction, or the fit "
+                       "stopped where nothing moves)")
+        am, ap = r.swing
+        if np.isfinite(am) and am >= MOVING_ANGLE and not ap >= STUCK_FRACTION * am:
+            out.append(f"{r.name}: the recording's rod moves over {am:.2f} rad but the fitted twin's over "
+                       f"{ap:.3f} rad")
+    return out
+
+
+def _sd_problems(free, sd) -> list[str]:
+    bad = [n for n, s in zip(free, sd) if not (np.isfinite(s) and s > 0)]
+    if not bad:
+        return []
+    return ["no uncertainty for " + ", ".join(f"{n} (+/- {s:.2g})" for n, s in zip(free, sd) if n in bad)
+            + ": an uncertainty of exactly 0 or nan means the data do not determine the value"]
 
 
 def _series_sizes(problem: "Problem") -> list[int]:
@@ -381,81 +515,155 @@ def _hac_covariance(J: np.ndarray, r: np.ndarray, sizes, lags: int) -> np.ndarra
     return A @ B @ A * (len(r) / dof)
 
 
+def _check_max_nfev(max_nfev) -> int:
+    if isinstance(max_nfev, bool) or not isinstance(max_nfev, (int, np.integer)) or max_nfev < 1:
+        raise ParameterError(f"max_nfev: must be a whole number of at least 1 (got {max_nfev!r})",
+                             argument="max_nfev")
+    return int(max_nfev)
+
+
+def check_drive_data(free, recordings) -> None:
+    """Refuse free drive parameters (cart, motor, drive, track, the encoder's scale) when
+    no recording has a pulse: the cart then stays braked and nothing determines them."""
+    drive = [n for n in free if needs_pulses(n)]
+    if drive and not any(r.pulses for r in recordings):
+        raise ParameterError(
+            f"free: {', '.join(drive)} {'needs' if len(drive) == 1 else 'need'} a recording with a pulse (the drive "
+            "moves the cart only in a pulse recording; "
+            + ", ".join(r.name for r in recordings) + " " + ("has" if len(recordings) == 1 else "have")
+            + " none): add a pulse recording or fit only the pendulum (pendulum.*, sensors.accel_*)",
+            argument="free")
+
+
+def _run_stage(exps, stage, current, free, max_nfev, bar):
+    sub = [head(e, stage) if stage else e for e in exps]
+    problem = Problem(sub, current, free)
+    problem.progress = bar
+    z0 = problem.x0()
+    lo, hi = problem.bounds()
+    z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
+    sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
+                        loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
+                        xtol=TOL, ftol=TOL)
+    g, locs = problem.unpack(sol.x)
+    try:
+        params = problem.params_of(g)
+    except ParameterError:
+        params = None
+    return sol, problem, params, locs
+
+
+def _screen_starts(exps, init0, starts, free, stage, max_nfev, bar):
+    """Fit the drive alone (with the initial states) from every starting point, on the
+    first stage of the pulse recordings; returns
+    ([(label, cost, evaluations)], the cheapest start's label, its values with the drive
+    so fitted).  A start whose drive makes the cart stick keeps its cost (nothing moves,
+    nothing changes): another start wins."""
+    drive = tuple(n for n in free if needs_pulses(n))
+    idx = [j for j, e in enumerate(exps) if e.rec.pulses]
+    if not drive or not idx:
+        drive, idx = tuple(free), list(range(len(exps)))
+    tried, best = [], None
+    for label, p0 in starts:
+        # the initial states from their measured guesses, fitted with the drive (a pulse
+        # recording starts at rest: the rod's angle and the sensor's zero)
+        sub = [dataclasses.replace(exps[j], local_init=init0[j].copy()) for j in idx]
+        sol, problem, params, _ = _run_stage(sub, stage, p0, drive, max_nfev, bar)
+        cost = float(sol.cost) if params is not None and np.isfinite(sol.cost) else math.inf
+        tried.append((label, cost, problem.n_eval))
+        if best is None or cost < best[0]:
+            best = (cost, label, params if params is not None else p0)
+    return tried, best[1], best[2]
+
+
 def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
         max_nfev: int = 25, experiments: list[Experiment] | None = None,
-        stages: tuple = (6.0, None)) -> FitResult:
+        stages: tuple = (6.0, None), starts=None, sources=None, scan_delay: bool = True) -> FitResult:
     """Fit the free parameters to recordings (a list of :class:`Recording` or paths).
 
     Parameters
     ----------
     recordings : cleaned recordings or paths (ESP32 format).
-    free : names to fit (``section.key`` or ``pendulum.equivalent_length``).
-    base : starting / fixed values (default: the lab1 preset with the sensors calibrated
-        by :func:`initial_guess`).
+    free : names to fit (``section.key`` or ``pendulum.equivalent_length``); drive names
+        need a recording with a pulse (:func:`check_drive_data`).
+    base : starting / fixed values (default: :func:`initial_guess`).
     progress : show a tqdm progress bar (the optional extra 'progress') if installed.
-    max_nfev : the most Jacobian evaluations per stage.
+    max_nfev : the most evaluations per stage (at least 1).
     stages : seconds of each recording fitted in each stage (None: all of it).
+    starts : [(label, Params), ...]: starting points to try (default: ``base`` alone;
+        :func:`~pendulum_twin.identify.guess.candidate_starts` makes them); each is fitted
+        through the first stage, the one with the least cost goes on.
+    sources : text lines on where the values came from (reported).
+    scan_delay : scan sensors.accel_delay (:data:`DELAY_SCAN`) on pulse recordings unless
+        it is free; False keeps ``base``'s value (a parameter file's values not freed are
+        kept).
 
     Returns a :class:`FitResult`; ``success`` is False (with the reason) when the solver
-    does not converge or the result is not finite.
+    does not converge, the result is not finite or not physical, or the fit is degenerate
+    (the recording moves and the twin does not, a free parameter not determined, an
+    uncertainty of exactly 0).
     """
     t_start = time.perf_counter()
+    max_nfev = _check_max_nfev(max_nfev)
     limit_blas_threads(1)
     recs = [r if isinstance(r, Recording) else load_recording(r) for r in recordings]
     free = check_free(free)
+    check_drive_data(free, recs)
     if base is None:
-        base = initial_guess(recs)
+        base = starts[0][1] if starts else initial_guess(recs, free=free)
+    starts = list(starts) if starts else [("start", base)]
     exps = experiments or [prepare(r, base) for r in recs]
     init0 = [e.local_init.copy() for e in exps]  # the measured guesses (see prepare)
-    # start every recording's initial state from its best fit under the starting values
-    for e in exps:
-        e.local_init = estimate_initial_state(e, base, max_nfev=15)[0]
     bar = None
     if progress:
         try:
             from tqdm import tqdm
-            bar = tqdm(total=max_nfev * (len(stages) + 1), desc="fit", unit="jac", leave=False)
+            bar = tqdm(total=max_nfev * (len(stages) + 1 + (len(starts) if len(starts) > 1 else 0)),
+                       desc="fit", unit="jac", leave=False)
         except ImportError:
             bar = None
     # staged: the first seconds of every recording, then longer, then all of it, each
     # stage starting from the last (an oscillation fitted over its whole length at once
-    # is easily caught in a neighbouring minimum, off by a swing)
-    current = base
-    n_eval = 0
-    # and a last pass over everything with each recording's initial state estimated
-    # afresh (from its measured guess) under the fitted parameters: the states estimated
-    # under the starting values
+    # is easily caught in a neighbouring minimum, off by a swing); and a last pass over
+    # everything with each recording's initial state estimated afresh (from its measured
+    # guess) under the fitted parameters: the states estimated under the starting values
     # can hold the solver in a neighbouring minimum (a drive started 20-50 % off stops
-    # there at twice the cost)
+    # there at twice the cost).  With several starting points, the drive alone is first
+    # fitted from each (:func:`_screen_starts`) and the cheapest goes through the stages.
+    n_eval = 0
     passes = list(stages) + [None]
+    tried, chosen = [], starts[0][0]
     try:
+        current = starts[0][1]
+        if len(starts) > 1:
+            tried, chosen, current = _screen_starts(exps, init0, starts, free, passes[0], max_nfev, bar)
+            n_eval += sum(n for *_, n in tried)
+            tried = [(label, c) for label, c, _ in tried]
+        # start every recording's initial state from its best fit under the starting values
+        for e, z in zip(exps, init0):
+            e.local_init = estimate_initial_state(dataclasses.replace(e, local_init=z.copy()), current,
+                                                  max_nfev=15)[0]
         for n_pass, stage in enumerate(passes):
             if n_pass == len(stages):
                 for e, z in zip(exps, init0):
                     e.local_init = estimate_initial_state(dataclasses.replace(e, local_init=z), current,
                                                           max_nfev=15)[0]
-            sub = [head(e, stage) if stage else e for e in exps]
-            problem = Problem(sub, current, free)
-            problem.progress = bar
-            z0 = problem.x0()
-            lo, hi = problem.bounds()
-            z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
-            sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
-                                loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
-                                xtol=TOL, ftol=TOL)
+            sol, problem, params, locs = _run_stage(exps, stage, current, free, max_nfev, bar)
             n_eval += problem.n_eval
-            g, locs = problem.unpack(sol.x)
-            try:
-                current = problem.params_of(g)
-            except ParameterError:
+            if params is None:
                 break
+            current = params
             for e, loc in zip(exps, locs):
                 e.local_init = loc.copy()
     finally:
         if bar is not None:
             bar.close()
     problem.n_eval = n_eval
-    delay_note = _scan_delay(problem, sol.x, free)
+    if scan_delay:
+        delay_note = _scan_delay(problem, sol.x, free)
+    else:
+        delay_note = (f"sensors.accel_delay = {1e3 * problem.base.sensors.accel_delay:.3g} ms kept as given "
+                      "(not scanned)")
     g, locs = problem.unpack(sol.x)
     ok = bool(sol.success) and np.all(np.isfinite(sol.x))
     message = sol.message
@@ -479,18 +687,31 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     sd = sd_z[:len(free)] * problem.scale_g
     problem.locals = locs
     per = _evaluate(problem, sol.x)
-    ident = _identifiability(problem, J) + ([delay_note] if delay_note else [])
+    ident, problems = _identifiability(problem, J, g, r)
+    ident += [delay_note] if delay_note else []
+    problems = _motion_problems(per) + problems + _sd_problems(free, sd)
     if not ok and sol.status == 0:
         message = f"did not converge within {max_nfev} evaluations ({sol.message})"
-    return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, FIXED_NOTE,
-                     time.perf_counter() - t_start, problem.n_eval, corr)
+    if problems:
+        message = ("degenerate fit: " if ok else f"{message}; and degenerate: ") + "; ".join(problems)
+        ok = False
+    starts_text = [f"{label}: cost {c:.4g}" + ("  <- kept" if label == chosen else "") for label, c in tried]
+    if starts_text:
+        starts_text.insert(0, "(the drive alone fitted on the first stage of the pulse recordings; the cheapest "
+                              "went on)")
+    fixed = FIXED_NOTE if scan_delay else FIXED_NOTE.replace("sensors.accel_delay scanned",
+                                                             "sensors.accel_delay as given")
+    return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, fixed,
+                     time.perf_counter() - t_start, problem.n_eval, corr, list(sources or []), starts_text, problems)
 
 
-def initial_guess(recordings, base: Params | None = None) -> Params:
-    """Starting values: the lab1 preset, sensors calibrated where the recordings allow,
-    the equivalent length from the small-swing frequency, a drive that moves the rig's cart
-    about as far as its pulses do (a geared motor: small effective pulley radius)."""
-    return guess_params(recordings, base)
+def initial_guess(recordings, base: Params | None = None, free=DEFAULT_FREE) -> Params:
+    """Starting values (:func:`~pendulum_twin.identify.guess.starting_point`): without
+    ``base`` the lab1 preset with the built-in guesses, the sensors calibrated where the
+    recordings allow, the equivalent length from the small-swing frequency, the free drive
+    values from the recordings' pulses; with ``base`` its values wherever ``free`` does
+    not name them."""
+    return guess_params(recordings, base, free)
 
 
 def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
@@ -527,15 +748,24 @@ def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
 
 
 def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False, progress: bool = True,
-              max_nfev: int = 25, log=print) -> FitResult:
+              max_nfev: int = 25, log=print, base_label: str | None = None, guess: bool = True) -> FitResult:
     """What ``pendulum-twin fit`` does: load, sort, calibrate, fit.
 
     Unusable files (dead sensor, unknown format, no rows) are skipped with the reason
-    (``strict``: raised); hand-rotation files calibrate the accelerometer, a manifest
+    (``strict``: raised); the reader's notes on each file (rows dropped, masked, gaps
+    flagged) are logged; hand-rotation files calibrate the accelerometer, a manifest
     beside the files with tape readings the encoder; swings and pulse recordings are
-    fitted.  ``free`` None: :data:`DEFAULT_FREE`, or :data:`PENDULUM_FREE` without pulses.
+    fitted.  ``free`` None: :data:`DEFAULT_FREE`, or :data:`PENDULUM_FREE` without pulses;
+    drive names without a pulse recording are refused.  ``base``: the user's parameters
+    (named ``base_label`` in the report): every value not freed is kept as it is (the
+    sensor delay is then not scanned either), except the sensor constants the recordings
+    calibrate (hand rotations, a manifest's tape readings).
+    ``guess`` False: start from ``base`` as it is (no guess, one start).
     """
     import sys
+    max_nfev = _check_max_nfev(max_nfev)
+    if free is not None:
+        free = check_free(free)
     recs, dyn = [], []
     for path in paths:
         try:
@@ -545,6 +775,8 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
                 raise
             log(f"skipped {exc}", file=sys.stderr)
             continue
+        for note in rec.report:
+            log(f"{rec.name}: {note}")
         kind = kind_of(rec)
         recs.append(rec)
         if kind in ("swing", "pulses"):
@@ -556,9 +788,11 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
             log(f"skipped {rec.path}: the rod never moves", file=sys.stderr)
     if not dyn:
         raise RecordingError("no usable swing or pulse recording among " + ", ".join(map(str, paths)))
-    base = guess_params(recs, base)
     if free is None:
         free = DEFAULT_FREE if any(r.pulses for r in dyn) else PENDULUM_FREE
-    free = check_free(free)
+    check_drive_data(free, dyn)
+    start = starting_point(recs, base, free, label=base_label, guess=guess)
+    starts = candidate_starts(start, free, dyn) if guess else [("start", start.params)]
     log(f"fitting {len(free)} parameters to {len(dyn)} recordings: " + ", ".join(r.name for r in dyn))
-    return fit(dyn, free=free, base=base, progress=progress, max_nfev=max_nfev)
+    return fit(dyn, free=free, base=start.params, progress=progress, max_nfev=max_nfev, starts=starts,
+               sources=start.sources, scan_delay=base is None)

@@ -57,8 +57,26 @@ def _bounds(name: str, base: Params) -> tuple[float, float]:
     return lo, hi
 
 
+#: Sections (and sensor constants) whose values only a moving cart shows: without a
+#: recording with a pulse the cart stays braked, and the data say nothing about them.
+CART_SECTIONS = ("cart", "motor", "drive", "track")
+CART_SENSORS = ("sensors.encoder_metres_per_count",)
+
+
+def needs_pulses(name: str) -> bool:
+    """Whether a free name is seen only when the drive moves the cart (a pulse recording)."""
+    return name.split(".")[0] in CART_SECTIONS or name in CART_SENSORS
+
+
 def check_free(free) -> tuple[str, ...]:
-    names = tuple(dict.fromkeys(n.strip() for n in free if n.strip()))
+    """The free names, stripped and deduplicated; unknown names, an empty list, or the
+    equivalent length together with what it sets, are a ParameterError."""
+    given = list(free)
+    names = tuple(dict.fromkeys(n.strip() for n in given if n.strip()))
+    if not names:
+        shown = ",".join(given)
+        raise ParameterError(f"free: no parameter to fit (got '{shown}'); name at least one, e.g. "
+                             f"{EQ_LENGTH} or motor.k", argument="free")
     valid = set(all_names()) | {EQ_LENGTH}
     for n in names:
         if n not in valid:

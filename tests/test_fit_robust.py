@@ -1,0 +1,187 @@
+"""A fit that works on any rig's recordings and cannot fail silently.
+
+Synthetic recordings made by the twin with a known drive: a drive 2.4x weaker than the
+parameters the fit is given is recovered (the recording's own starting guess, several
+starts); a fit started from a drive that makes the cart stick is caught as degenerate
+(``success`` False; the command exits 1 and writes nothing); ``--params FILE`` keeps every
+value not freed, bit for bit; a drive cannot be freed on a swing alone; the reader's
+notes on each file are printed; the identifiability text judges singular values against
+a scale."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+
+from pendulum_twin import cli
+from pendulum_twin.data.recording import read_text_recording
+from pendulum_twin.data.synthetic import synthetic_recording
+from pendulum_twin.identify import fit as F
+from pendulum_twin.identify import guess as G
+from pendulum_twin.physics.params import all_names, load_params, preset
+
+RIG = preset("rig")
+PULSES = [(0.8, -200), (3.5, 100)]
+#: A drive 2.4x weaker than the rig preset's (motor.k / 2.4: stall force / 2.4, back-EMF
+#: damping / 5.8), on a cart with less dry friction so that it still breaks away.
+WEAK = RIG.replace({"motor.k": RIG.motor.k / 2.4, "cart.dry": 1.0})
+FREE = ",".join(F.DRIVE_FREE)
+
+
+def _stall_force(p):
+    return p.motor.k * (p.drive.supply_voltage - p.drive.bridge_drop) / (p.motor.resistance * p.drive.pulley_radius)
+
+
+def _write(tmp_path, truth, name, duration=7.0, pulses=PULSES, seed=5, **kw):
+    text, _ = synthetic_recording(truth, duration, pulses=pulses, rng=np.random.default_rng(seed), noise=4.0, **kw)
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _within(res, truth, k=3.0, floor=0.01):
+    for name, v, s in zip(res.free, res.values, res.sd):
+        true = F.get_value(truth, name)
+        assert np.isfinite(s) and s > 0, f"{name}: no uncertainty"
+        assert abs(v - true) <= k * s + floor * abs(true), f"{name}: {v} vs true {true} (sd {s})"
+
+
+def test_a_drive_weaker_than_the_given_one_is_recovered(tmp_path):
+    path = _write(tmp_path, WEAK, "weak.csv")
+    res = F.fit_paths([path], free=F.DRIVE_FREE, base=RIG, progress=False, log=lambda *a, **k: None,
+                      base_label="--preset rig")
+    assert res.success, res.message
+    _within(res, WEAK)
+    for ms, m, q in res.per_recording[0].travel:
+        assert abs(q - m) <= 2.0
+    # the recording's own guess (its first pulse from rest: the travel and the stop),
+    # before any fit of the twin: within 25 % of the truth (the guess linearises the
+    # rod's reaction and sees the cart only every 25 ms)
+    start = G.starting_point([read_text_recording(path.read_text(), "weak.csv")], RIG, F.DRIVE_FREE)
+    assert start.drive is not None
+    for n in F.DRIVE_FREE:
+        assert abs(start.params.get(n) / WEAK.get(n) - 1) < 0.25, (n, start.params.get(n), WEAK.get(n))
+    assert any("the recording's pulses" in s for s in res.sources)
+    assert any("kept" in s for s in res.starts)
+
+
+def test_a_start_where_the_cart_sticks_is_a_failed_fit(tmp_path, capsys):
+    # a quarter of the rig's motor constant: the stall force is 40 % short of the cart's
+    # dry friction, the cart cannot break away (nor can any finite-difference probe)
+    sticky = RIG.replace({"motor.k": RIG.motor.k / 4})
+    assert _stall_force(sticky) < 0.7 * sticky.cart.dry * sticky.cart.static_ratio
+    path = _write(tmp_path, RIG, "pulses.csv")
+    rec = read_text_recording(path.read_text(), "pulses.csv")
+    # from that start alone: the solver stops at once (nothing moves, nothing changes)
+    res = F.fit([rec], free=F.DRIVE_FREE, base=sticky, progress=False)
+    assert not res.success
+    assert "degenerate" in res.message and "moves 0.0" in res.message
+    text = "\n".join(res.identifiable)
+    assert "every free parameter is determined" not in text and "NOT determined" in text
+    # the command: exit 1, the reason on stderr, no file
+    pfile = tmp_path / "sticky.toml"
+    sticky.save(pfile)
+    out = tmp_path / "out.toml"
+    args = ["fit", str(path), "--params", str(pfile), "--free", FREE, "--out", str(out), "--no-progress"]
+    assert cli.main(args + ["--start", "params"]) == 1
+    err = capsys.readouterr().err
+    assert "degenerate" in err and "no parameter file written" in err
+    assert not out.exists()
+    # with the recording's guess and the other starts the same file fits the truth
+    assert cli.main(args) == 0
+    fitted = load_params(out)
+    for n in F.DRIVE_FREE:
+        assert abs(fitted.get(n) / RIG.get(n) - 1) < 0.05, (n, fitted.get(n), RIG.get(n))
+
+
+def test_params_file_values_not_freed_are_kept_exactly(tmp_path, capsys):
+    given = RIG.replace({"pendulum.dry": 1.234567e-3, "pendulum.drag": 6.54321e-5, "cart.viscous": 0.2345678,
+                         "sensors.accel_x_offset": -12.345678, "sensors.accel_radius": -0.0123456,
+                         "sensors.accel_delay": 0.0035, "pendulum.length": 0.1877777, "track.half_length": 0.61,
+                         "pendulum.viscous": 3.3e-6})
+    truth = given.replace({"motor.k": given.motor.k / 2.4, "cart.dry": 1.0})
+    path = _write(tmp_path, truth, "pulses.csv")
+    pfile = tmp_path / "given.toml"
+    given.save(pfile)
+    out = tmp_path / "out.toml"
+    assert cli.main(["fit", str(path), "--params", str(pfile), "--free", FREE, "--out", str(out),
+                     "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert f"every other value: --params {pfile} (kept as given)" in printed
+    fitted = load_params(out)
+    for n in all_names():
+        if n not in F.DRIVE_FREE:
+            assert fitted.get(n) == given.get(n), f"{n}: {fitted.get(n)!r} written, {given.get(n)!r} given"
+    assert any(fitted.get(n) != given.get(n) for n in F.DRIVE_FREE)
+
+
+def test_bad_free_lists_and_max_nfev_are_one_line_errors(tmp_path, capsys):
+    swing = _write(tmp_path, RIG, "swing.csv", duration=9.0, pulses=(), x0=[0, 0, 1.4, 0])
+    out = tmp_path / "out.toml"
+    base = ["fit", str(swing), "--out", str(out), "--no-progress"]
+    for extra, expect in ((["--free", "motor.k"], "--free: motor.k needs a recording with a pulse"),
+                          (["--free", "motor.k", "--preset", "rig"], "--free: motor.k needs a recording with a pulse"),
+                          (["--free", ",,"], "--free: no parameter to fit"),
+                          (["--max-nfev", "0"], "--max-nfev: must be a whole number of at least 1")):
+        assert cli.main(base + extra) == 2, extra
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expect in err[0], (extra, err)
+        assert not out.exists()
+
+
+def test_the_readers_notes_are_printed(tmp_path, capsys):
+    path = _write(tmp_path, RIG, "quirks.csv", duration=9.0, pulses=(), x0=[0, 0, 1.4, 0], spikes=3,
+                  garbage_row=True, truncate_last=True)
+    from pendulum_twin.data.recording import load_recording
+    notes = [f"quirks.csv: {n}" for n in load_recording(path).report]
+    assert len(notes) >= 2
+    cli.main(["fit", str(path), "--free", "pendulum.dry", "--max-nfev", "2", "--no-progress", "--preset", "rig",
+              "--out", str(tmp_path / "out.toml")])
+    printed = capsys.readouterr().out
+    for note in notes:
+        assert note in printed
+
+
+def _problem(names, values):
+    return types.SimpleNamespace(free=tuple(names), scale_g=np.array([F._typical(n) for n in names]),
+                                 base=None), np.asarray(values, dtype=float)
+
+
+def test_identifiability_judges_singular_values_against_a_scale():
+    rng = np.random.default_rng(0)
+    names = ("motor.k", "cart.mass", "cart.dry")
+    prob, vals = _problem(names, [0.27, 0.31, 3.3])
+    J = rng.normal(size=(400, 3)) * 50.0
+    r = rng.normal(size=400)
+    lines, problems = F._identifiability(prob, J, vals, r)
+    assert not problems and "every free parameter is determined" in lines[-1]
+    # all zero: nothing is determined, and it is said
+    lines, problems = F._identifiability(prob, np.zeros((400, 3)), vals, r)
+    assert problems and not any("every free parameter" in t for t in lines)
+    # two columns proportional: one combination not determined
+    Jc = J.copy()
+    Jc[:, 2] = 2.0 * Jc[:, 1]
+    lines, problems = F._identifiability(prob, Jc, vals, r)
+    assert problems and any("NOT determined" in t for t in lines)
+    # a column too weak for its value: 1 sigma moves cart.dry by more than the value
+    Jw = J.copy()
+    Jw[:, 2] *= 1e-4
+    lines, problems = F._identifiability(prob, Jw, vals, r)
+    assert not problems and any("poorly determined" in t and "cart.dry" in t for t in lines)
+
+
+@pytest.mark.parametrize("T", [0.05, 0.2])
+def test_cart_model_of_the_guess_matches_the_twin(T):
+    """The guess's linear cart-and-rod model against the compiled twin (a rig at rest, one
+    pulse): the travel agrees within 3 % plus half a count."""
+    from pendulum_twin.sim.rollout import simulate
+    from pendulum_twin.sim.schedule import from_pulses
+    for p in (RIG, WEAK):
+        tr = simulate(p, None, from_pulses([(0.0, -int(T * 1000))]), duration=1.5, dt=1e-3)
+        t = np.arange(T, 1.4, 0.025)
+        sim = np.interp(t, tr.t, np.abs(tr.states[:, 0]))
+        model = G.cart_travel(G._cart_values(p), T, t)
+        tol = 0.03 * sim + 0.5 * p.sensors.encoder_metres_per_count
+        assert np.all(np.abs(model - sim) <= tol), (p.motor.k, np.abs(model - sim).max())
