@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..data.experiment import Experiment, head, predict, prepare
+from ..data.experiment import Experiment, head, predict, prepare_all
 from ..data.recording import Recording, load_recording
 from ..errors import ParameterError, RecordingError
 from ..physics.conventions import wrap_angle
@@ -612,7 +612,9 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     if base is None:
         base = starts[0][1] if starts else initial_guess(recs, free=free)
     starts = list(starts) if starts else [("start", base)]
-    exps = experiments or [prepare(r, base) for r in recs]
+    # every simulated segment of every recording (releases, pulse clusters), each from its
+    # own start; rest and a hand on the rod are not fitted
+    exps = experiments or [e for r in recs for e in prepare_all(r, base)]
     init0 = [e.local_init.copy() for e in exps]  # the measured guesses (see prepare)
     bar = None
     if progress:
@@ -782,8 +784,9 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
         if kind in ("swing", "pulses"):
             dyn.append(rec)
         elif kind == "x-only":
-            log(f"skipped {rec.path}: the {rec.format} format has no z axis (the angle from x alone "
-                "is not fitted)", file=sys.stderr)
+            dyn.append(rec)
+            log(f"{rec.name}: the {rec.format} format has no z axis: the angle from the x axis alone, "
+                "compared below 80 degrees")
         elif kind == "rest":
             log(f"skipped {rec.path}: the rod never moves", file=sys.stderr)
     if not dyn:
