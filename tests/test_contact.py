@@ -1,10 +1,10 @@
-"""Contact mechanics written once: the end stops in every wrapper, and the Stribeck law.
+"""Contact mechanics written once: the end stops in every wrapper, and static friction.
 
 The step (:mod:`pendulum_twin.integrate.fixed_step`), the derivatives
 (:func:`pendulum_twin.physics.dynamics.derivatives`), the environments' sensor model and
 the estimator all take their contact modes from :mod:`pendulum_twin.physics.contact`;
 these tests check that they agree where it matters (a cart on an end stop) and that the
-Stribeck friction law does what its equation says.
+static friction (break-away above the kinetic level) does what its law says.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from pendulum_twin import parse_keys, preset, simulate
+from pendulum_twin import preset, simulate
 from pendulum_twin.integrate import fixed_step
 from pendulum_twin.physics import dynamics, layout
 from pendulum_twin.physics.dynamics import derivatives
@@ -68,47 +68,46 @@ def test_sensor_reading_on_a_stop_equals_the_reading_at_rest_mid_track():
     assert abs(pushed[0] - mid[0]) > 20
 
 
-def _stribeck(p, ratio, vs=0.02):
-    return p.replace({"cart.static_ratio": ratio, "cart.stribeck_velocity": vs})
+def _static(p, ratio):
+    return p.replace({"cart.static_ratio": ratio})
 
 
-def test_stribeck_break_away_needs_the_static_force(lab1):
+def test_break_away_needs_the_static_force(lab1):
     """A held cart breaks away only when the force to hold it exceeds F_s = ratio * F_c."""
     p0 = lab1.replace({"cart.dry": 0.3, "pendulum.dry": 0.0})
     pa = p0.to_array()
     stall = p0.motor.k / p0.drive.pulley_radius * 12.0 / p0.motor.resistance  # N at rest, full drive
     assert 0.3 < stall < 0.6
     ratio = 2.0  # static limit 0.6 N, above the stall force
-    ps = _stribeck(p0, ratio).to_array()
+    ps = _static(p0, ratio).to_array()
     for arr, moves in ((pa, True), (ps, False)):
         i = dynamics.motor_current(0.0, 0.0, 12.0, arr)
         sx, _ = dynamics.friction_modes(0.0, 0.0, 0.0, 0.0, i, arr)
         assert (sx != 0) == moves
 
 
-def test_stribeck_force_falls_from_static_to_kinetic(lab1):
-    """Sliding, the dry force is F_c + (F_s - F_c) exp(-(v / v_s)^2): measured from the
-    cart's acceleration at two speeds with the rod left out of the balance (m = 0)."""
-    p = _stribeck(lab1.replace({"cart.dry": 1.0, "pendulum.mass": 1e-9, "cart.viscous": 0.0,
-                                "motor.viscous": 0.0}), 2.0, vs=0.05)
+def test_once_sliding_the_dry_force_is_the_kinetic_one(lab1):
+    """A cart that broke away against F_s = 2 F_c slides against F_c: its deceleration
+    while coasting is F_c / M_eq (the rod left out of the balance, m ~ 0)."""
+    p = _static(lab1.replace({"cart.dry": 1.0, "pendulum.mass": 1e-9, "cart.viscous": 0.0,
+                              "motor.viscous": 0.0}), 2.0)
     pa = p.to_array()
     m_eq = p.cart.mass + p.pendulum.mass + p.motor.inertia / p.drive.pulley_radius ** 2
-    for v in (0.01, 0.05, 0.5):
+    for v in (0.01, 0.5):
         xdd, _ = dynamics.accelerations(v, 0.0, 0.0, 0.0, pa, 1, 1)  # coasting: i = 0
-        expected = 1.0 + (2.0 - 1.0) * math.exp(-(v / 0.05) ** 2)
-        assert -xdd * m_eq == pytest.approx(expected, rel=1e-6)
+        assert -xdd * m_eq == pytest.approx(1.0, rel=1e-6)
 
 
-def test_stribeck_only_removes_energy_and_rk4_keeps_its_order(lab1):
-    """A pushed cart with a Stribeck dip slides to rest: the mechanical energy never rises
-    while coasting, and RK4 still converges at order 4 through the stop."""
-    p = _stribeck(lab1.replace({"drive.pulley_radius": 0.01, "cart.dry": 2.0, "pendulum.dry": 0.004,
-                                "track.half_length": 10.0}), 1.8, vs=0.05)
+def test_static_friction_only_removes_energy_and_rk4_keeps_its_order(lab1):
+    """A pushed cart with static friction 1.8 x the kinetic slides to rest and, with the
+    rod swinging on it, is held or breaks away against the static level: the mechanical
+    energy never rises while coasting, and RK4 still converges at order 4."""
+    p = _static(lab1.replace({"drive.pulley_radius": 0.01, "cart.dry": 2.0, "pendulum.dry": 0.004,
+                              "track.half_length": 10.0}), 1.8)
     x0 = [0.0, 0.6, 1.0, 0.0, 0.0]
     tr = simulate(p, x0, None, duration=1.5, dt=5e-4, idle="coast")
     assert tr.x_dot[-1] == 0.0
     assert np.all(np.diff(tr.energy) <= 1e-9)
-    # the dip is crossed in ~10 ms: steps well below that are in RK4's asymptotic range
     ref = simulate(p, x0, None, duration=1.5, dt=2.5e-5, idle="coast")
     dts = (0.004, 0.002, 0.001, 0.0005)
     errs = []
@@ -119,11 +118,15 @@ def test_stribeck_only_removes_energy_and_rk4_keeps_its_order(lab1):
     assert slope > 3.5, (errs, slope)
 
 
-def test_stribeck_with_ratio_one_is_plain_coulomb(lab1):
-    """static_ratio = 1 is Coulomb friction bit for bit, whatever the Stribeck speed."""
-    p = lab1.replace({"cart.dry": 0.5, "pendulum.dry": 0.002})
-    keys = parse_keys("0.1:a,0.5:l")
-    a = simulate(p, [0, 0, 0.5, 0, 0], keys, duration=1.0)
-    b = simulate(p.replace({"cart.stribeck_velocity": 0.3, "pendulum.stribeck_velocity": 2.0}),
-                 [0, 0, 0.5, 0, 0], keys, duration=1.0)
-    assert np.array_equal(a.states, b.states)
+def test_the_static_level_changes_the_break_away_only(lab1):
+    """While both bodies slide, a static ratio changes nothing, bit for bit; once a body
+    has stopped, the higher static level holds it where plain Coulomb lets it go."""
+    p = lab1.replace({"drive.pulley_radius": 0.01, "cart.dry": 0.6, "pendulum.dry": 0.0,
+                      "track.half_length": 10.0})
+    x0 = [0.0, 0.3, 1.5, 0.0, 0.0]
+    a = simulate(p, x0, None, duration=1.5, idle="coast")
+    b = simulate(_static(p, 3.0), x0, None, duration=1.5, idle="coast")
+    first_stop = int(np.flatnonzero(a.x_dot <= 0.0)[0])  # the step in which the cart first stops
+    assert first_stop > 50 and np.array_equal(a.states[:first_stop], b.states[:first_stop])
+    held_a, held_b = np.count_nonzero(a.x_dot == 0.0), np.count_nonzero(b.x_dot == 0.0)
+    assert held_b > held_a  # the swinging rod breaks a Coulomb cart loose more often

@@ -121,7 +121,7 @@ def test_index_constants_follow_their_name_lists():
     p = preset("rig")
     arr = p.to_array()
     assert arr[layout.P_M] == p.cart.mass and arr[layout.P_TAUC] == p.pendulum.dry
-    assert arr[layout.P_VSX] == p.cart.stribeck_velocity
+    assert arr[layout.P_SX] == p.cart.static_ratio
     for k, name in enumerate(layout.PARAM_NAMES):
         assert arr[k] == p.get(name), name
     c = constants(arr)

@@ -7,7 +7,7 @@ a small dt must agree with it through every kind of event, to RK4's own accuracy
 Tolerance, from the theory: between events RK4's global error is ~ C h^4, with C set by
 the solution's fifth derivatives, i.e. its rates to the fifth power times the state's
 scale (here <= 5 in m, m/s, rad, rad/s).  The fastest rates in these runs are <= 100 /s
-(the rod's 6 rad/s, the drive's 0.1-2 s time constants, a Stribeck speed of 0.02 m/s
+(the rod's 6 rad/s, the drive's 0.1-2 s time constants, the static friction's break-away
 crossed at ~10 m/s^2, i.e. in ~2 ms), so at h = 1e-4 s the error is <= (100 h)^4 ~ 1e-8
 of the scale; the engine locates every event to the same order (two Newton iterations
 on a linear guess square an O(h) error twice), and the reference's own error is ~ rtol
@@ -19,7 +19,6 @@ contact rule (e.g. a plastic stop instead of e = 0.5) by far more: either fails.
 from __future__ import annotations
 
 import collections
-import math
 import signal
 import time
 import types
@@ -153,19 +152,16 @@ def test_a_cart_held_on_a_stop_while_pushed_into_it(events):
     assert np.any(ref.theta_dot[pushed] != 0.0)
 
 
-def test_stribeck_friction_converges_at_fourth_order(events):
-    """Static friction 1.5 x the kinetic level with a Stribeck speed of 0.02 m/s: the
-    break-away under a pulse and the cart's stop, where the dry force varies fastest.
-    Here RK4's error is above the reference's own, so its dt^4 law shows: halving dt
-    shrinks the difference ~16 x."""
-    p = preset("rig").replace({"cart.static_ratio": 1.5, "cart.stribeck_velocity": 0.02})
+def test_static_friction_agrees_with_rk4(events):
+    """Static friction 1.5 x the kinetic level: the break-away under a pulse (against the
+    static level) and the cart's stop agree with RK4 within the tolerance, at dt and 2 dt."""
+    p = preset("rig").replace({"cart.static_ratio": 1.5})
     x0, keys = [0, 0, 0.5, 0, 0], parse_keys("0.1:a")
     ref, rk4, diff = _both(p, x0, keys, 1.0)
     assert np.all(diff < TOL), diff
     assert events["cart_stops"] >= 1 and ref.x_dot[-1] == 0.0, events
     _, _, coarse = _both(p, x0, keys, 1.0, dt=2 * DT)
-    order = math.log2(coarse.max() / diff.max())
-    assert order > 3.0, (coarse, diff, order)
+    assert np.all(coarse < TOL), coarse
 
 
 def test_no_progress_raises_naming_the_time_and_the_event(monkeypatch):

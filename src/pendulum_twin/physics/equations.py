@@ -48,8 +48,6 @@ from .layout import (
     P_TAUC,
     P_VD,
     P_VS,
-    P_VSTH,
-    P_VSX,
     P_XMAX,
 )
 from .motor import current_c, voltage_c
@@ -75,8 +73,8 @@ def constants(p):
             p[P_VS] - p[P_VD],                          # full drive voltage
             ind, 1.0 / ind if ind > 0.0 else 0.0, p[P_R],
             p[P_XMAX], p[P_REST],
-            p[P_FC] * p[P_SX], 1.0 / p[P_VSX],                 # static limit, 1 / Stribeck speed
-            p[P_TAUC] * p[P_STH], 1.0 / p[P_VSTH])
+            p[P_FC] * p[P_SX],                          # the cart's break-away limit
+            p[P_TAUC] * p[P_STH])                       # the pivot's
 
 
 @jit

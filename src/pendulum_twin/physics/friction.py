@@ -1,16 +1,18 @@
-"""The friction law of the two bodies' dry contacts (MODEL.md "Friction", with Stribeck).
+"""The friction law of the two bodies' dry contacts (MODEL.md "Friction", with static friction).
 
-A body sliding with sign ``s`` (its velocity's) feels the dry force
+A body sliding with sign ``s`` (its velocity's) feels the kinetic dry force ``s * F_c``;
+a held body breaks away only when the force needed to hold it exceeds the static level
+``F_s = static_ratio * F_c >= F_c`` (:mod:`.contact`): static friction above the kinetic
+one, the stick-slip of a belt-driven cart.  The parameters are ``cart.dry``,
+``cart.static_ratio`` and the same under ``pendulum.``; ``static_ratio = 1`` (the
+default) is plain Coulomb friction.  Within a step the sign is fixed, so the force is
+constant and RK4 keeps its order; viscous friction and air drag are in
+:mod:`.equations` (they have no modes).
 
-    F = s * (F_c + (F_s - F_c) * exp(-(v / v_s)^2))
-
-with ``F_c`` the kinetic (Coulomb) level, ``F_s >= F_c`` the static level (the
-break-away limit of a held body, :mod:`.contact`) and ``v_s`` the Stribeck speed.  The
-parameters are ``cart.dry``, ``cart.static_ratio = F_s / F_c``,
-``cart.stribeck_velocity`` and the same under ``pendulum.``; ``static_ratio = 1`` (the
-default) is plain Coulomb friction.  Within a step the sign is fixed, so the force is a
-smooth function of the velocity and RK4 keeps its order.  Viscous friction and air drag
-are in :mod:`.equations` (they have no modes).
+Why no continuous Stribeck dip (``F_c + (F_s - F_c) exp(-(v / v_s)^2)``): it was built and
+measured.  Evaluated in every RK4 stage it made the compiled step 1.35x slower for every
+rig, Stribeck or not (the branch alone changes LLVM's inlining of the step; a rational
+dip still cost 1.3x), and the sharp static-to-kinetic drop is its limit v_s -> 0.
 
 Every other module asks this one: :func:`cart_dry` / :func:`rod_dry` for the dry force
 of a sliding body (the equations of motion), :func:`cart_static` / :func:`rod_static` for
@@ -22,38 +24,23 @@ if it needs new parameters, they are added to ``physics/params.py`` (the field),
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 
-from .layout import C_FC, C_FS, C_INVVSTH, C_INVVSX, C_TAUC, C_TAUS
+from .layout import C_FC, C_FS, C_TAUC, C_TAUS
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
 
 @jit
-def sliding_force(v, s, kinetic, static, inv_vs):
-    """Dry force [N or N m] on a body sliding with sign s (0 held: 0) at velocity v.
-
-    kinetic, static: the Coulomb and break-away levels; inv_vs: 1 / Stribeck speed.
-    With static == kinetic this is exactly ``kinetic * s`` (no exp evaluated).
-    """
-    if static > kinetic:
-        q = v * inv_vs
-        return s * (kinetic + (static - kinetic) * math.exp(-q * q))
-    return kinetic * s
-
-
-@jit
 def cart_dry(xd, sx, c):
-    """Dry force on the cart [N] sliding with sign sx (0 held) at velocity xd [m/s]."""
-    return sliding_force(xd, sx, c[C_FC], c[C_FS], c[C_INVVSX])
+    """Dry force on the cart [N] sliding with sign sx (0 held: 0) at velocity xd [m/s]."""
+    return c[C_FC] * sx
 
 
 @jit
 def rod_dry(thd, sth, c):
-    """Dry torque at the pivot [N m] sliding with sign sth (0 held) at rate thd [rad/s]."""
-    return sliding_force(thd, sth, c[C_TAUC], c[C_TAUS], c[C_INVVSTH])
+    """Dry torque at the pivot [N m] sliding with sign sth (0 held: 0) at rate thd [rad/s]."""
+    return c[C_TAUC] * sth
 
 
 @jit

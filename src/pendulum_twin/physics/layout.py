@@ -28,7 +28,7 @@ PARAM_NAMES: tuple[str, ...] = (
     "motor.k", "motor.resistance", "motor.inductance", "motor.inertia", "motor.viscous",
     "drive.supply_voltage", "drive.bridge_drop", "drive.pulley_radius",
     "track.half_length", "track.restitution", "world.g",
-    "cart.static_ratio", "cart.stribeck_velocity", "pendulum.static_ratio", "pendulum.stribeck_velocity",
+    "cart.static_ratio", "pendulum.static_ratio",
 )
 N_PARAMS = len(PARAM_NAMES)
 P_M = PARAM_NAMES.index("cart.mass")
@@ -52,9 +52,7 @@ P_XMAX = PARAM_NAMES.index("track.half_length")
 P_REST = PARAM_NAMES.index("track.restitution")
 P_G = PARAM_NAMES.index("world.g")
 P_SX = PARAM_NAMES.index("cart.static_ratio")
-P_VSX = PARAM_NAMES.index("cart.stribeck_velocity")
 P_STH = PARAM_NAMES.index("pendulum.static_ratio")
-P_VSTH = PARAM_NAMES.index("pendulum.stribeck_velocity")
 
 #: The derived constants of one rig (:func:`pendulum_twin.physics.dynamics.constants`),
 #: computed once per step or once per rig in the batch kernels, so the hot path
@@ -79,9 +77,7 @@ CONST_NAMES: tuple[str, ...] = (
     "x_max",          # track half length [m]
     "restitution",    # e of the end stops
     "f_s",            # cart's static dry friction (break-away limit) [N]
-    "inv_v_sx",       # 1 / cart's Stribeck velocity [s/m]
     "tau_s",          # pivot's static dry friction (break-away limit) [N m]
-    "inv_v_sth",      # 1 / pivot's Stribeck velocity [s/rad]
 )
 C_MEQ = CONST_NAMES.index("m_eq")
 C_ML = CONST_NAMES.index("m_l")
@@ -102,9 +98,7 @@ C_R = CONST_NAMES.index("r")
 C_XMAX = CONST_NAMES.index("x_max")
 C_REST = CONST_NAMES.index("restitution")
 C_FS = CONST_NAMES.index("f_s")
-C_INVVSX = CONST_NAMES.index("inv_v_sx")
 C_TAUS = CONST_NAMES.index("tau_s")
-C_INVVSTH = CONST_NAMES.index("inv_v_sth")
 
 #: The [sensors] fields a compiled reading needs (:func:`pendulum_twin.physics.sensors.sensor_array`).
 SENSOR_NAMES: tuple[str, ...] = ("accel_radius", "accel_counts_per_g", "accel_x_offset",

@@ -47,8 +47,7 @@ class Cart:
     mass: float = _p(0.5, "kg", "cart mass plus everything that moves with it (M)", lo_open=True, guess=True)
     viscous: float = _p(0.1, "N s/m", "cart viscous friction: bearings, strap (c_x)", guess=True)
     dry: float = _p(0.0, "N", "cart dry (Coulomb) friction force while sliding (F_c)")
-    static_ratio: float = _p(1.0, "1", "static over kinetic dry friction (F_s / F_c; 1: plain Coulomb, no Stribeck dip)", lo=1.0, hi=10.0)
-    stribeck_velocity: float = _p(0.01, "m/s", "speed over which the dry force falls from F_s to F_c (v_s)", lo_open=True, hi=10.0)
+    static_ratio: float = _p(1.0, "1", "static over kinetic dry friction (F_s / F_c: the break-away force over the sliding one; 1: plain Coulomb)", lo=1.0, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -59,7 +58,6 @@ class Pendulum:
     viscous: float = _p(1.0e-3, "N m s/rad", "pivot + air viscous friction (c_theta)", guess=True)
     dry: float = _p(0.0, "N m", "pivot dry (Coulomb) friction torque while sliding (tau_c)")
     static_ratio: float = _p(1.0, "1", "static over kinetic dry friction (tau_s / tau_c; 1: plain Coulomb)", lo=1.0, hi=10.0)
-    stribeck_velocity: float = _p(0.05, "rad/s", "angular speed over which the dry torque falls from tau_s to tau_c", lo_open=True, hi=100.0)
     drag: float = _p(0.0, "N m s^2/rad^2", "quadratic air drag on the rod (c_d)")
 
 
