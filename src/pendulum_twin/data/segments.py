@@ -13,7 +13,8 @@ some of that is the twin's to predict.  :func:`segment` cuts a recording into
     lift, a push);
 ``swing``
     a free swing: from a release out of a hold (the rod at rest at the hold's angle) or
-    from the first ballistic sample after a hand's push, until the next rest or hand;
+    from the first ballistic sample after a hand's push, through its decay and the rest
+    that follows, until the next hand or pulse;
 ``pulses``
     key presses and the cart's response: from 0.3 s before a cluster of pulses until the
     rig is still again (at most ``settle_after`` s after the last pulse).
@@ -237,6 +238,11 @@ def segment(rec: Recording, params: Params, settle_after: float = 5.0) -> list[S
         if kind[a] == "swing" and t[b - 1] - t[a] < MIN_SWING:
             quiet = (a == 0 or kind[a - 1] == "rest") and (b == n or kind[b] == "rest")
             kind[a:b] = "rest" if quiet else "handled"
+    # a released rod that swings down to rest is still free: its swing goes on through the
+    # rest that follows, until a hand or a pulse (the twin predicts the stop too)
+    for a, b in _runs_of_kinds(kind):
+        if kind[a] == "rest" and a > 0 and kind[a - 1] == "swing":
+            kind[a:b] = "swing"
     # assemble runs of one kind; a swing starting right after a hold starts from it
     for a, b in _runs_of_kinds(kind):
         k = kind[a]
