@@ -15,8 +15,8 @@ while the recordings come from a rig whose parameters are drawn around it):
    each later pulse's final travel within 15 %;
 3. a course-format free swing (PC time in ms, x counts only): fitted on one half, the
    other half <= 0.08 rad and its small-swing frequency within 0.5 %;
-4. the reported sigma of the pendulum's dry friction against the spread of the four
-   releases fitted one by one: ratio <= 1.5 (reported / observed; > 1 is conservative).
+4. the spread of the pendulum's dry friction over the four releases fitted one by one
+   against the sigma each fit reports: ratio <= 1.5 (the sigma is not too optimistic).
 
 Prints one table: scenario, measure, value, limit, met.  Exit status 0 (it measures).
 """
@@ -95,8 +95,8 @@ def main(argv=None) -> int:
     vals = np.array([v for v, _ in singles])
     spread = float(np.std(vals, ddof=1)) if len(vals) > 1 else math.nan
     sig = float(np.median([s for _, s in singles]))
-    rows.append(("4 dry friction, 4 releases", "reported sigma / release-to-release spread",
-                 sig / spread if spread else math.nan, 1.5))
+    rows.append(("4 dry friction, 4 releases", "release-to-release spread / reported sigma",
+                 spread / sig if sig else math.nan, 1.5))
 
     # 2. another drive, 2.4x weaker
     # its stall force (k / r) V_s / R is 2.4x below ours, its cart's dry friction below that

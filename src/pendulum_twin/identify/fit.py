@@ -35,9 +35,11 @@ from scipy.optimize import least_squares
 
 from ..data.experiment import Experiment, head, predict, prepare_all
 from ..data.recording import Recording, load_recording
+from ..data.segments import segment
+from ..data.segments import summary as segments_summary
 from ..errors import ParameterError, RecordingError
 from ..physics.conventions import wrap_angle
-from ..physics.params import Params
+from ..physics.params import Params, default_preset, preset
 from ._blas import limit_blas_threads
 from .free import (  # noqa: F401
     DEFAULT_FREE,
@@ -66,7 +68,7 @@ FIXED_NOTE = (
     "at 0.05 m with motor.resistance, motor.inertia, motor.viscous, motor.inductance, drive.bridge_drop "
     "(0) and cart.viscous (the pulses fix the drive per effective mass: stall force, back-EMF damping, dry "
     "friction; with J/r^2 << M only k/r enters, so motor.k carries it, and cart.mass the time constant); "
-    "world.g, drive.supply_voltage and the track fixed (known); sensors calibrated from the hand rotations and the "
+    "world.g, drive.supply_voltage and the track fixed (known); the sensors as the sources above say"
     "tape, sensors.accel_delay scanned.")
 
 
@@ -789,6 +791,17 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
                 "compared below 80 degrees")
         elif kind == "rest":
             log(f"skipped {rec.path}: the rod never moves", file=sys.stderr)
+    # only recordings with a segment to simulate (a free swing, a pulse cluster) are fitted
+    cut_with = base if base is not None else preset(default_preset())
+    kept = []
+    for rec in dyn:
+        segs = segment(rec, cut_with)
+        if any(sg.kind in ("swing", "pulses") for sg in segs):
+            kept.append(rec)
+        else:
+            log(f"skipped {rec.path}: nothing to simulate (no free swing, no pulse):\n"
+                + segments_summary(rec, segs), file=sys.stderr)
+    dyn = kept
     if not dyn:
         raise RecordingError("no usable swing or pulse recording among " + ", ".join(map(str, paths)))
     if free is None:
