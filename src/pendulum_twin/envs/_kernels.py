@@ -41,8 +41,25 @@ _jit = nb.njit(cache=True, error_model="numpy")
 CFG_NAMES = ("dt", "base_period", "task", "obs_mode", "angle_mode", "max_time", "theta_limit",
              "w_x", "w_u", "randomize", "init_spread", "idle", "sensor_noise", "x_dot_max",
              "theta_dot_max", "base_substeps", "u_max", "u_scale")
-(C_DT, C_TBASE, C_TASK, C_OBS, C_ANGLE, C_MAXTIME, C_THLIM, C_WX, C_WU, C_RAND, C_INIT,
- C_IDLE, C_NOISE, C_XDMAX, C_THDMAX, C_BASE_SUB, C_UMAX, C_USCALE) = range(len(CFG_NAMES))
+# each index looked up by name (as physics/layout.py does): no second list to keep in order
+C_DT = CFG_NAMES.index("dt")
+C_TBASE = CFG_NAMES.index("base_period")
+C_TASK = CFG_NAMES.index("task")
+C_OBS = CFG_NAMES.index("obs_mode")
+C_ANGLE = CFG_NAMES.index("angle_mode")
+C_MAXTIME = CFG_NAMES.index("max_time")
+C_THLIM = CFG_NAMES.index("theta_limit")
+C_WX = CFG_NAMES.index("w_x")
+C_WU = CFG_NAMES.index("w_u")
+C_RAND = CFG_NAMES.index("randomize")
+C_INIT = CFG_NAMES.index("init_spread")
+C_IDLE = CFG_NAMES.index("idle")
+C_NOISE = CFG_NAMES.index("sensor_noise")
+C_XDMAX = CFG_NAMES.index("x_dot_max")
+C_THDMAX = CFG_NAMES.index("theta_dot_max")
+C_BASE_SUB = CFG_NAMES.index("base_substeps")
+C_UMAX = CFG_NAMES.index("u_max")
+C_USCALE = CFG_NAMES.index("u_scale")
 N_CFG = len(CFG_NAMES)
 
 OBS_STATE, OBS_SENSORS = 0, 1
