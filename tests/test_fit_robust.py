@@ -185,3 +185,24 @@ def test_cart_model_of_the_guess_matches_the_twin(T):
         model = G.cart_travel(G._cart_values(p), T, t)
         tol = 0.03 * sim + 0.5 * p.sensors.encoder_metres_per_count
         assert np.all(np.abs(model - sim) <= tol), (p.motor.k, np.abs(model - sim).max())
+
+
+def test_another_rigs_offsets_come_from_its_own_rest_and_the_encoder_default_is_a_warning():
+    """Without a hand rotation or a manifest, the accelerometer's offsets come from the
+    file's own rest (another rig's offsets, 60 counts off ours, recovered within the
+    stiction band), and the encoder scale is said to be ours, as a warning."""
+    from pendulum_twin import preset
+    from pendulum_twin.data.recording import read_text_recording
+    from pendulum_twin.data.synthetic import synthetic_recording
+    from pendulum_twin.identify.guess import starting_point
+
+    rig = preset("rig")
+    other = rig.replace({"sensors.accel_x_offset": rig.sensors.accel_x_offset + 60.0,
+                         "sensors.accel_z_offset": rig.sensors.accel_z_offset - 25.0})
+    text, _ = synthetic_recording(other, 6.0, pulses=[(2.0, -150)], rng=np.random.default_rng(9))
+    rec = read_text_recording(text, "other_rig.csv")
+    start = starting_point([rec], None, ("motor.k", "cart.mass", "cart.dry"))
+    assert start.params.sensors.accel_x_offset == pytest.approx(other.sensors.accel_x_offset, abs=6.0)
+    assert start.params.sensors.accel_z_offset == pytest.approx(other.sensors.accel_z_offset, abs=6.0)
+    text = "\n".join(start.sources)
+    assert "rest segments of other_rig.csv" in text and "WARNING: our rig's" in text

@@ -27,9 +27,14 @@ from scipy.optimize import least_squares
 
 from ..data.recording import Recording
 from ..errors import ParameterError
-from ..estimate.calibration import calibrate_accelerometer, encoder_scale, load_manifest
+from ..estimate.calibration import (
+    calibrate_accelerometer,
+    encoder_scale,
+    load_manifest,
+    rest_segments,
+)
 from ..physics.params import Params
-from ..physics.sensors import angle_from_counts
+from ..physics.sensors import STANDARD_G, angle_from_counts
 from .free import DEFAULT_FREE, EQ_LENGTH, _bounds, _typical, apply_values, get_value
 
 #: Sensor calibration of the rig in shared/data/rig (calib_hand_rotation_*.csv, manifest
@@ -69,6 +74,32 @@ RESPONSE_WINDOW = 1.5
 MAX_GUESS_PULSES = 6
 #: Strength factors of the extra starting points of a drive fit.
 STRENGTH_FACTORS = (2.0, 0.5)
+
+
+def _offsets_from_rest(recordings, p: Params):
+    """({sensors.accel_x_offset, sensors.accel_z_offset}, source) from the recordings' own
+    rest segments (the rod hanging still: its angle is 0 within the pivot's stiction, a
+    few hundredths of a radian), the axes' gains kept; None without a rest segment.
+    Without a hand-rotation recording, this beats our rig's offsets for another rig."""
+    xs, zs, names = [], [], []
+    for rec in recordings:
+        if not rec.has_z:
+            continue
+        for i0, i1 in rest_segments(rec):
+            x, z = rec.ax[i0:i1], rec.az[i0:i1]
+            ok = np.isfinite(x) & np.isfinite(z)
+            if np.count_nonzero(ok) >= 10:
+                xs.append(float(np.median(x[ok])))
+                zs.append(float(np.median(z[ok])))
+                names.append(rec.name)
+    if not xs:
+        return None
+    one_g = p.sensors.accel_counts_per_g * p.world.g / STANDARD_G
+    values = {"sensors.accel_x_offset": float(np.median(xs)),
+              "sensors.accel_z_offset": float(np.median(zs)) - one_g}
+    text = (f"the rest segments of {', '.join(sorted(set(names)))} (the rod hanging still, angle 0 within the "
+            "pivot's stiction; no hand-rotation recording to calibrate from)")
+    return values, text
 
 
 def kind_of(rec: Recording, params: Params | None = None) -> str:
@@ -447,10 +478,20 @@ def starting_point(recordings, base: Params | None = None, free=DEFAULT_FREE, la
         p = cal.apply(p)
         mark(("sensors.accel_x_offset", "sensors.accel_z_offset", "sensors.accel_counts_per_g",
               "sensors.accel_x_gain_ratio"), "calibrated from the hand rotations in " + ", ".join(r.name for r in calib))
+    elif not user:
+        rest = _offsets_from_rest(recordings, p)
+        if rest is not None:
+            p = p.replace(rest[0])
+            mark(tuple(rest[0]), rest[1])
     enc = _encoder_from_manifest(recordings)
     if enc is not None:
         p = p.replace({"sensors.encoder_metres_per_count": enc[0]})
         mark(("sensors.encoder_metres_per_count",), f"the tape readings of {enc[1]} pulse(s) in manifest.csv")
+    elif not user:
+        mark(("sensors.encoder_metres_per_count",),
+             f"WARNING: our rig's {1000 * p.sensors.encoder_metres_per_count:.4f} mm per count (no manifest.csv "
+             "with tape readings beside the files; give one, or --set sensors.encoder_metres_per_count=... "
+             "for your encoder)")
     if (EQ_LENGTH in free and guess) or not user:
         periods = [(r.name, small_swing_period(r, p)) for r in recordings if kind_of(r) in ("swing", "pulses")]
         periods = [(n, x) for n, x in periods if x is not None]
