@@ -19,6 +19,7 @@ compiled call and returns the predicted readings at the samples.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -245,7 +246,6 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
 
 def head(exp: Experiment, seconds: float) -> Experiment:
     """The first ``seconds`` of an experiment (samples and commands), for staged fits."""
-    import dataclasses
     k = int(np.searchsorted(exp.t, exp.t[0] + seconds))
     if k >= len(exp.grid):
         return exp

@@ -34,6 +34,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -696,7 +697,6 @@ def pulse_schedule(rec: Recording, idle: str = "brake"):
 
 def read_text_recording(text: str, name: str = "<text>") -> Recording:
     """Load a recording from a string (tests, pipes)."""
-    import tempfile
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / name
         p.write_text(text)

@@ -29,7 +29,7 @@ from ..data.segments import segment
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params
-from .fit import estimate_initial_state, score_experiment
+from .fit import estimate_initial_state, fit, score_experiment
 
 #: The hard stop after a pulse [s] (the cart stops within ~60 ms; its ringing follows).
 BRAKING_TRANSIENT = 0.12
@@ -485,9 +485,6 @@ def adapt_window(rec: Recording, adapt) -> float:
 
 def adapted(params: Params, rec: Recording, until: float) -> Params:
     """``params`` with :data:`ADAPT_FREE` refitted on the recording up to ``until`` [s]."""
-    from .fit import (
-        fit,  # fit imports this module's neighbours; lazily, to keep replay light
-    )
     heads = []
     for exp in prepare_all(rec, params):
         if exp.rec.t[exp.k0] < until:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScheduleError
+from ..physics.layout import N_STATE, STATE_NAMES
 
 #: The rig's keys -> signed pulse length [ms] (negative: left, towards -x).
 KEY_PULSES: dict[str, int] = {"a": -200, "s": -150, "d": -100, "f": -50,
@@ -193,7 +194,6 @@ def load_sequence(path: str | Path, idle: str = "brake", *, with_x0: bool = Fals
     :class:`Schedule`; with ``with_x0=True`` the pair ``(schedule, x0)``, ``x0`` a state
     vector ``(N_STATE,)`` or None when the file has none.
     """
-    from ..physics.layout import N_STATE, STATE_NAMES
     path = Path(path)
     try:
         data = json.loads(path.read_text())
