@@ -95,8 +95,11 @@ def main(argv=None) -> int:
     vals = np.array([v for v, _ in singles])
     spread = float(np.std(vals, ddof=1)) if len(vals) > 1 else math.nan
     sig = float(np.median([s for _, s in singles]))
-    rows.append(("4 dry friction, 4 releases", "release-to-release spread / reported sigma",
+    rows.append(("4 dry friction, 4 releases", "spread / each single fit's sigma",
                  spread / sig if sig else math.nan, 1.5))
+    joint = F.fit([rec], free=("pendulum.dry",), base=fitted.params, progress=False, scan_delay=False)
+    rows.append(("", "spread/sqrt(4) / the joint fit's sigma (checked)",
+                 spread / math.sqrt(len(vals)) / float(joint.sd[0]), 1.5))
 
     # 2. another drive, 2.4x weaker
     # its stall force (k / r) V_s / R is 2.4x below ours, its cart's dry friction below that

@@ -206,3 +206,37 @@ def test_another_rigs_offsets_come_from_its_own_rest_and_the_encoder_default_is_
     assert start.params.sensors.accel_z_offset == pytest.approx(other.sensors.accel_z_offset, abs=6.0)
     text = "\n".join(start.sources)
     assert "rest segments of other_rig.csv" in text and "WARNING: our rig's" in text
+
+
+@pytest.mark.slow
+def test_the_sigma_covers_the_spread_of_releases_fitted_one_by_one():
+    """Four releases of one rig in one file: the joint fit's sigma of the pivot's dry
+    friction is at least the spread of the four one-by-one fits over sqrt(4) (the sigma of
+    their mean), and the report says it was checked."""
+    from pendulum_twin.data.experiment import prepare_all
+    from pendulum_twin.data.synthetic import handled_recording
+
+    rig = preset("rig")
+    plan = [("rest", 2.0)]
+    for angle in (1.2, -0.9, 0.7, -1.4):
+        plan += [("lift", 1.5, angle), ("hold", 1.0), ("swing", 20.0)]
+    text, _ = handled_recording(rig, plan, rng=np.random.default_rng(12))
+    rec = read_text_recording(text, "four.csv")
+    joint = F.fit([rec], free=("pendulum.dry",), base=rig, progress=False, scan_delay=False)
+    assert joint.success, joint.message
+    assert any("checked against 4 free swings" in line for line in joint.identifiable)
+    singles = [F.fit([rec], free=("pendulum.dry",), base=joint.params, progress=False, scan_delay=False,
+                     experiments=[e]).params.pendulum.dry
+               for e in prepare_all(rec, rig) if e.kind == "swing"]
+    assert len(singles) == 4
+    of_mean = np.std(singles, ddof=1) / 2.0
+    assert joint.sd[0] >= 0.95 * of_mean
+    # the check only ever raises a sigma (and without enough releases it is not made)
+    monkey = pytest.MonkeyPatch()
+    monkey.setattr(F, "SPREAD_MIN_RELEASES", 99)
+    try:
+        unchecked = F.fit([rec], free=("pendulum.dry",), base=rig, progress=False, scan_delay=False)
+    finally:
+        monkey.undo()
+    assert not any("checked against" in line for line in unchecked.identifiable)
+    assert joint.sd[0] >= unchecked.sd[0]

@@ -690,9 +690,13 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
         corr = None
     sd = sd_z[:len(free)] * problem.scale_g
     problem.locals = locs
+    spread_note = ""
+    if ok and np.all(np.isfinite(sd)):
+        sd, spread_note = _release_spread(exps, params, free, sd)
     per = _evaluate(problem, sol.x)
     ident, problems = _identifiability(problem, J, g, r)
     ident += [delay_note] if delay_note else []
+    ident += [spread_note] if spread_note else []
     problems = _motion_problems(per) + problems + _sd_problems(free, sd)
     if not ok and sol.status == 0:
         message = f"did not converge within {max_nfev} evaluations ({sol.message})"
@@ -707,6 +711,46 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
                                                              "sensors.accel_delay as given")
     return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, fixed,
                      time.perf_counter() - t_start, problem.n_eval, corr, list(sources or []), starts_text, problems)
+
+
+#: Releases at least this long [s] are refitted one by one to measure the uncertainty.
+SPREAD_MIN_SECONDS = 8.0
+#: ... when there are at least this many of them.
+SPREAD_MIN_RELEASES = 3
+
+
+def _release_spread(exps, params: Params, free, sd: np.ndarray) -> tuple[np.ndarray, str]:
+    """The sigmas checked against repeated experiments of the rig (issue "Calibration that
+    works on any rig's recordings", item 7): with SPREAD_MIN_RELEASES free swings or more,
+    the pendulum's free parameters are refitted on each swing alone (from the joint fit),
+    and a sigma smaller than the spread of those fits divided by sqrt(n) (the sigma of their
+    mean, which the joint fit is) is inflated to it.  The residual model (HAC over 2 s)
+    cannot see what changes from one release to the next (the pivot's friction does).
+    Returns (sd, a line for the report; "" when not checked)."""
+    names = [n for n in free if not needs_pulses(n)]
+    swings = [e for e in exps if e.kind == "swing" and e.t[-1] - e.t[0] >= SPREAD_MIN_SECONDS]
+    if len(swings) < SPREAD_MIN_RELEASES or not names:
+        return sd, ""
+    rows = []
+    for e in swings:
+        pr = Problem([e], params, names)
+        pr.locals = [e.local_init.copy()]
+        lo, hi = pr.bounds()
+        z0 = np.clip(pr.x0(), lo, hi)
+        one = least_squares(pr.residuals, z0, jac=lambda z, pr=pr: pr.jacobian(z), bounds=(lo, hi),
+                            loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=10, xtol=1e-6, ftol=1e-6)
+        rows.append(pr.unpack(one.x)[0])
+    vals = np.array(rows)
+    of_mean = np.std(vals, axis=0, ddof=1) / math.sqrt(len(swings))
+    sd = sd.copy()
+    parts = []
+    for j, n in enumerate(names):
+        k = free.index(n)
+        factor = of_mean[j] / sd[k] if sd[k] > 0 else math.inf
+        parts.append(f"{n} x{max(factor, 1.0):.2g}")
+        sd[k] = max(sd[k], of_mean[j])
+    return sd, (f"uncertainties checked against {len(swings)} free swings refitted one by one: a sigma below "
+                f"the spread of those fits / sqrt({len(swings)}) is raised to it ({', '.join(parts)})")
 
 
 def initial_guess(recordings, base: Params | None = None, free=DEFAULT_FREE) -> Params:
