@@ -126,3 +126,26 @@ def test_the_recorders_log_decides_and_a_lost_line_while_rolling_is_not_a_pulse(
     # without the log the same gap looks like a drive (the encoder changes speed across it)
     bare = read_text_recording("\n".join([lines[0]] + [b.rsplit(",", 1)[0] for b in body]))
     assert len(bare.pulses) >= 2
+
+
+def test_a_course_log_with_an_action_column_gives_its_pulses(rig):
+    """The course software's log with the Lab action index of each key sent (PC clock,
+    x counts only): the pulses are the logged actions, placed at the gaps they make, and
+    the twin replays their travel."""
+    from pendulum_twin.data.synthetic import course_recording
+    from pendulum_twin.identify.replay import replay
+
+    text, truth = course_recording(rig, 10.0, rng=np.random.default_rng(2),
+                                   pulses=[(1.0, -200), (4.0, 150), (7.0, -100)])
+    rec = read_text_recording(text)
+    assert rec.format == "course" and rec.clock == "pc"
+    assert [p.ms for p in rec.pulses] == [-200, 150, -100]
+    for p, (start, _) in zip(rec.pulses, truth["pulses"]):
+        assert abs(p.start - start) < 0.01  # on the log's own (PC) clock, less its start
+    res = replay(rig, rec)
+    assert max(abs(e) for e in res.travel_errors()) < 0.05
+    bad = text.replace("\n", "\n", 1).splitlines()
+    k = next(i for i, line in enumerate(bad) if line.endswith(",4") or line.endswith(",7"))
+    bad[k] = bad[k][:-1] + "9"
+    with pytest.raises(RecordingError, match="action 9; expected a Lab action index 0-8"):
+        read_text_recording("\n".join(bad))

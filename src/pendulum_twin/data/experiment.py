@@ -155,8 +155,9 @@ def prepare_all(rec: Recording, params: Params, dt: float = DT, settle_after: fl
     Raises RecordingError when the file cannot be simulated (no z axis, a PC clock) or
     when no segment is simulated (the reason in the message, with the segments found).
     """
-    if rec.clock != "board" and rec.pulses:
-        raise RecordingError(f"{rec.path}: pulses on a PC clock cannot be placed; use the ESP32 stream")
+    if rec.clock != "board" and rec.pulses and rec.sent is None:
+        raise RecordingError(f"{rec.path}: pulses on a PC clock cannot be placed without the commands logged "
+                             "(an action column); use the ESP32 stream")
     sig = segments_mod.signals(rec, params)
     segs = segments_mod.segment(rec, params, settle_after=settle_after)
     theta = rec.reading_angle(params)

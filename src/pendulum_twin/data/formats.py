@@ -8,8 +8,9 @@ the recording what it has (``rec.has_z``, ``rec.clock``).
 
 Canonical fields: ``time`` (converted to microseconds with ``time_scale``), ``ax``,
 ``ay``, ``az`` (accelerometer counts), ``encoder`` (counts growing towards -x, after
-``encoder_sign``), ``pc_time`` [ms] and ``sent`` (the command the recorder sent just
-before the sample, signed ms; the recorder's own log has it).
+``encoder_sign``), ``pc_time`` [ms], ``sent`` (the command the recorder sent just
+before the sample, signed ms; the recorder's own log has it) and ``action`` (a Lab action
+index 0-8 logged with the sample, as Lab 2 asks the course software to; read as ``sent``).
 
 Adding a format is one :func:`register` call here (see docs/architecture.md).
 """
@@ -20,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 #: Every canonical field a format can fill, in this order.
-FIELDS = ("time", "ax", "ay", "az", "encoder", "pc_time", "sent")
+FIELDS = ("time", "ax", "ay", "az", "encoder", "pc_time", "sent", "action")
 
 
 @dataclass(frozen=True)
@@ -87,10 +88,10 @@ ESP32 = register(Format(
 
 COURSE = register(Format(
     name="course",
-    columns={"time": "time", "theta": "ax", "x_pivot": "encoder"},
+    columns={"time": "time", "theta": "ax", "x_pivot": "encoder", "action": "action"},
     required=("time", "ax"),
     clock="pc", time_scale=1000.0, has_z=False, encoder_sign=-1.0,
     sniff=lambda h: {"time", "theta"} <= h,
-    description="the course software's log time,theta,x_pivot (PC time in ms, raw xAccl counts, "
-                "the negated encoder count)",
+    description="the course software's log time,theta,x_pivot[,action] (PC time in ms, raw xAccl counts, "
+                "the negated encoder count, the Lab action index sent)",
 ))

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import RecordingError
 from ..physics.sensors import angle_from_counts, angle_from_x_counts
-from ..sim.schedule import KEY_PULSES, from_pulses
+from ..sim.schedule import ACTION_PULSES, KEY_PULSES, from_pulses
 from . import formats
 from .formats import FIELDS
 
@@ -291,9 +291,23 @@ def _read_table(path: Path, text: str):
 
 def _parse_field(text: str, key: str) -> float:
     """A number; the recorder's ``sent`` column is empty where nothing was sent (nan)."""
-    if key == "sent" and not text.strip():
+    if key in ("sent", "action") and not text.strip():
         return math.nan
     return _parse_number(text)
+
+
+def _actions_as_sent(path: Path, cols: dict, lines: np.ndarray) -> None:
+    """A Lab action column (0 none, 1-8 the pulses of ACTION_PULSES) read as ``sent`` [ms]."""
+    a = cols["action"]
+    if not np.isfinite(a).any():
+        return
+    bad = np.isfinite(a) & ((a != np.round(a)) | (a < 0) | (a >= len(ACTION_PULSES)))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise RecordingError(f"{path}: line {int(lines[k])}: action {a[k]:g}; expected a Lab action index 0-8")
+    ms = np.array(ACTION_PULSES, dtype=float)
+    idx = np.where(np.isfinite(a), a, 0).astype(int)
+    cols["sent"] = np.where(np.isfinite(cols["sent"]), cols["sent"], np.where(idx > 0, ms[idx], np.nan))
 
 
 def _time_scale(path: Path, fmt, time: np.ndarray, notes: list) -> float:
@@ -362,6 +376,7 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
         raise RecordingError(f"{path}: no usable rows: {len(lines)} parsable data line(s), "
                              f"at least {min_rows} needed")
     board = fmt.clock == "board"
+    _actions_as_sent(path, cols, lines)
     # -- time stamps --------------------------------------------------------------------
     tt = cols["time"] * _time_scale(path, fmt, cols["time"], notes)  # -> us
     outliers = _time_outliers(tt)
@@ -421,6 +436,11 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
             v = cols[k]
             same[1:] &= (v[1:] == v[:-1]) | (np.isnan(v[1:]) & np.isnan(v[:-1]))
         same[0] = False
+        # a command logged on a repeated row belongs to the next new sample
+        for k in np.flatnonzero(same & np.isfinite(cols["sent"])):
+            nxt = k + 1 + int(np.argmax(~same[k + 1:])) if (~same[k + 1:]).any() else None
+            if nxt is not None and not np.isfinite(cols["sent"][nxt]):
+                cols["sent"][nxt] = cols["sent"][k]
         if same.any():
             notes.append(Note("dropped", "row(s) repeating the previous reading (the PC logger polls faster "
                                          "than the board samples)", [int(x) for x in lines[same]]))
@@ -440,7 +460,9 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
                     line_numbers=lines.copy())
     if np.isfinite(cols["sent"]).any():
         rec.sent = cols["sent"].copy()
-    if board:
+    if board or rec.sent is not None:
+        # a PC clock's gaps are the board's, shifted by the link's latency: with the
+        # commands logged, the pulses are placed the same way
         rec.pulses = recover_pulses(rec)
     _mask_spikes(rec, lines)
     if np.count_nonzero(rec.valid) < min_rows:

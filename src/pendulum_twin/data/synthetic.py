@@ -154,25 +154,36 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
 
 
 def course_recording(params: Params, duration: float, x0=None, rng=None, poll: float = 0.0085,
-                     latency: float = 0.09, dt: float = 1e-3):
-    """(csv text, truth) of the course software's log of a free swing: ``time,theta,x_pivot``.
+                     latency: float = 0.09, dt: float = 1e-3, pulses=()):
+    """(csv text, truth) of the course software's log: ``time,theta,x_pivot[,action]``.
 
-    The board samples every 25 ms; the PC polls every ``poll`` s (with jitter) and logs
-    the latest sample it has, ``latency`` s after the board took it: PC time [ms] from the
-    log's start, the raw x counts, the negated encoder count.  truth: "t" board sample
-    times [s], "theta" the true angle there.
+    The board samples every 25 ms (none while a pulse drives); the PC polls every ``poll``
+    s (with jitter) and logs the latest sample it has, ``latency`` s after the board took
+    it: PC time [ms] from the log's start, the raw x counts, the negated encoder count.
+    pulses : [(press time [s], signed ms)] of Lab pulses (ACTION_PULSES); the PC logs the
+        action index on the row it sends the key with (an ``action`` column), as Lab 2 asks.
+    truth: "t" board sample times [s], "theta" the true angle there, "pulses" served.
     """
+    from ..sim.schedule import ACTION_PULSES
+
     rng = rng or np.random.default_rng(0)
-    ts = np.arange(0.0, duration, SAMPLE_PERIOD)
-    tr = simulate(params, x0, None, duration=duration + 2 * dt, dt=dt)
+    ts, served = sample_times(duration, list(pulses), t_first=0.0)
+    tr = simulate(params, x0, from_pulses(served), duration=duration + 2 * dt, dt=dt)
     idx = np.minimum(np.round(ts / dt).astype(int), len(tr.t) - 1)
     ax, _ = sensors.accelerometer_from_states(tr.states[idx], tr.commands[idx], params, rng, quantize=True)
     enc = (-np.round(tr.x[idx] / params.sensors.encoder_metres_per_count)).astype(int)
-    lines = ["time,theta,x_pivot"]
+    with_action = bool(pulses)
+    lines = ["time,theta,x_pivot" + (",action" if with_action else "")]
+    # the PC sends each key at its press time on its own clock: latency after the board's
+    presses = sorted((s + latency, ACTION_PULSES.index(ms)) for s, ms in served)
     pc = 0.0
     while pc < duration:
         k = int(np.searchsorted(ts, pc - latency, side="right")) - 1
+        action = ""
+        if presses and presses[0][0] <= pc:
+            action = str(presses.pop(0)[1])
         if k >= 0:
-            lines.append(f"{int(round(pc * 1000))},{int(ax[k])},{-int(enc[k])}")
+            row = f"{int(round(pc * 1000))},{int(ax[k])},{-int(enc[k])}"
+            lines.append(row + (f",{action}" if with_action else ""))
         pc += poll * rng.uniform(0.8, 1.2)
-    return "\n".join(lines) + "\n", {"t": ts, "theta": tr.theta[idx]}
+    return "\n".join(lines) + "\n", {"t": ts, "theta": tr.theta[idx], "pulses": served}
