@@ -240,3 +240,28 @@ def test_the_sigma_covers_the_spread_of_releases_fitted_one_by_one():
         monkey.undo()
     assert not any("checked against" in line for line in unchecked.identifiable)
     assert joint.sd[0] >= unchecked.sd[0]
+
+
+def test_session_factors_take_up_a_drift_between_recordings():
+    """Two recordings of one rig from two sessions, the drive 20 % stronger in the second:
+    fitted with per-recording factors, the factors' ratio is the drift (within 5 %) and both
+    recordings' travels are met; without them the shared drive misfits both."""
+    rig = preset("rig")
+    pulses = [(1.0, -200), (3.5, 150), (6.0, -150)]
+    recs = []
+    for k, f in enumerate((1.0, 1.2)):
+        truth = rig.replace({"motor.k": rig.motor.k * f})
+        text, _ = synthetic_recording(truth, 9.0, pulses=pulses, rng=np.random.default_rng(20 + k))
+        recs.append(read_text_recording(text, f"session{k}.csv"))
+    free = ("motor.k", "cart.dry")
+    plain = F.fit(recs, free=free, base=rig, progress=False, scan_delay=False, starts=[("rig", rig)])
+    drift = F.fit(recs, free=free, base=rig, progress=False, scan_delay=False, starts=[("rig", rig)], drift=True)
+    factors = [r.local["drive_factor"] for r in drift.per_recording if "drive_factor" in r.local]
+    assert len(factors) == 2
+    assert factors[1] / factors[0] == pytest.approx(1.2, rel=0.05)
+
+    def worst(res):
+        return max(abs(q / m - 1) for r in res.per_recording for _, m, q in r.travel)
+
+    assert worst(drift) < 0.05 < worst(plain)
+    assert "session: drive_factor" in drift.summary()

@@ -27,6 +27,9 @@ def add_arguments(parser) -> None:
                         help="an unusable recording is an error (default: skip it and say why)")
     parser.add_argument("--write-failed", action="store_true",
                         help="write the parameter file even if the fit failed (did not converge, or is degenerate)")
+    parser.add_argument("--drift", action="store_true",
+                        help="fit a drive and a cart-friction factor per recording with pulses beside the shared "
+                             "values (the rig changes between lab sessions; the factors are printed)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--max-nfev", type=int, default=25, metavar="N",
                         help="most evaluations per stage (default 25; at least 1); a last stage stopped by "
@@ -54,7 +57,7 @@ def run(args) -> int:
         label = _base_label(args)
     res = F.fit_paths(args.recordings, free=free, base=base, strict=args.strict,
                       progress=not args.no_progress, max_nfev=args.max_nfev, base_label=label,
-                      guess=args.start == "guess")
+                      guess=args.start == "guess", drift=args.drift)
     print(res.summary())
     if res.success or args.write_failed:
         res.params.save(args.out, header=res.header(), fitted=res.fitted_names())

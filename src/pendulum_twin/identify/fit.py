@@ -153,8 +153,9 @@ class FitResult:
         lines.append("  per recording:")
         for r in self.per_recording:
             trav = "; ".join(f"{ms:+d} ms: {m:+.0f} vs {q:+.1f} counts" for ms, m, q in r.travel)
+            drift = ", ".join(f"{n} {r.local[n]:.3f}" for n in DRIFT_NAMES if n in r.local)
             lines.append(f"    {r.name:44s} angle rms {r.angle_rms:.4f} rad, encoder rms {r.encoder_rms:.2f}"
-                         + (f"  [{trav}]" if trav else ""))
+                         + (f"  [{trav}]" if trav else "") + (f"  (session: {drift})" if drift else ""))
         lines.append(f"  fixed: {self.fixed}")
         return "\n".join(lines)
 
@@ -241,17 +242,33 @@ class Problem:
         r = np.concatenate([ra, re], axis=1) * w
         return np.where(np.isfinite(r), r, 1e3)
 
+    def params_for(self, j, g, loc) -> Params:
+        """Experiment j's parameters: the shared ones, with its session factors if it has
+        them (its drive and its cart friction scaled)."""
+        p = self.params_of(g)
+        e = self.exps[j]
+        if DRIFT_NAMES[0] in e.local_names:
+            fk = loc[e.local_names.index(DRIFT_NAMES[0])]
+            fd = loc[e.local_names.index(DRIFT_NAMES[1])]
+            p = p.replace({"motor.k": p.motor.k * fk, "cart.dry": p.cart.dry * fd})
+        return p
+
     def _batch(self, j, g_list, loc_list):
         e = self.exps[j]
-        plist, s0s, zeros = [], [], []
+        drift = [e.local_names.index(n) for n in DRIFT_NAMES if n in e.local_names]
+        plist, s0s, zeros, priors = [], [], [], []
         for g, loc in zip(g_list, loc_list):
-            plist.append(self.params_of(g))
+            plist.append(self.params_for(j, g, loc))
+            if drift:
+                # a weak prior keeps the factors near 1: the shared values are the centre
+                priors.append([(loc[drift[0]] - 1.0) / DRIFT_SIGMA, (loc[drift[1]] - 1.0) / DRIFT_SIGMA])
             s0, zr = e.initial_state(loc)
             s0s.append(s0)
             zeros.append(zr)
         theta_r, enc, _ = predict(e, plist, np.array(s0s))
         self.n_eval += len(plist)
-        return self._residual_rows(j, theta_r, enc, np.array(zeros))
+        rows = self._residual_rows(j, theta_r, enc, np.array(zeros))
+        return np.concatenate([rows, np.array(priors)], axis=1) if drift else rows
 
     def residuals(self, z):
         g, locs = self.unpack(z)
@@ -298,11 +315,10 @@ class Problem:
 
 def _evaluate(problem: Problem, z) -> list[RecordingError_]:
     g, locs = problem.unpack(z)
-    p = problem.params_of(g)
     out = []
     for j, e in enumerate(problem.exps):
         s0, zero = e.initial_state(locs[j])
-        th, enc, _ = predict(e, [p], s0[None, :])
+        th, enc, _ = predict(e, [problem.params_for(j, g, locs[j])], s0[None, :])
         out.append(score_experiment(e, th[0] + zero, enc[0], dict(zip(e.local_names, locs[j]))))
     return out
 
@@ -580,7 +596,8 @@ def _screen_starts(exps, init0, starts, free, stage, max_nfev, bar):
 
 def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
         max_nfev: int = 25, experiments: list[Experiment] | None = None,
-        stages: tuple = (6.0, None), starts=None, sources=None, scan_delay: bool = True) -> FitResult:
+        stages: tuple = (6.0, None), starts=None, sources=None, scan_delay: bool = True,
+        drift: bool = False) -> FitResult:
     """Fit the free parameters to recordings (a list of :class:`Recording` or paths).
 
     Parameters
@@ -596,6 +613,9 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
         :func:`~pendulum_twin.identify.guess.candidate_starts` makes them); each is fitted
         through the first stage, the one with the least cost goes on.
     sources : text lines on where the values came from (reported).
+    drift : per-recording session factors on the drive (motor.k) and the cart's dry friction,
+        fitted beside the shared values (:func:`_add_session_factors`; the rig changes from
+        one lab session to the next).
     scan_delay : scan sensors.accel_delay (:data:`DELAY_SCAN`) on pulse recordings unless
         it is free; False keeps ``base``'s value (a parameter file's values not freed are
         kept).
@@ -617,6 +637,8 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     # every simulated segment of every recording (releases, pulse clusters), each from its
     # own start; rest and a hand on the rod are not fitted
     exps = experiments or [e for r in recs for e in prepare_all(r, base)]
+    if drift:
+        _add_session_factors(exps, free)
     init0 = [e.local_init.copy() for e in exps]  # the measured guesses (see prepare)
     bar = None
     if progress:
@@ -713,6 +735,25 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
                      time.perf_counter() - t_start, problem.n_eval, corr, list(sources or []), starts_text, problems)
 
 
+#: Local names of the session factors (``fit(drift=True)``) and their prior's sigma: a
+#: lab session's drive and friction within about 10 % of the shared values.
+DRIFT_NAMES = ("drive_factor", "friction_factor")
+DRIFT_SIGMA = 0.1
+
+
+def _add_session_factors(exps, free) -> None:
+    """Give every pulse cluster a drive and a friction factor (local unknowns started at 1,
+    one pair per cluster: a recording is one session), when the drive is fitted and two
+    or more recordings have pulses."""
+    pulses = [e for e in exps if e.kind == "pulses"]
+    if len({e.rec.name for e in pulses}) < 2 or not any(n in free for n in ("motor.k", "cart.dry")):
+        return
+    for e in pulses:
+        if DRIFT_NAMES[0] not in e.local_names:
+            e.local_names = tuple(e.local_names) + DRIFT_NAMES
+            e.local_init = np.concatenate([e.local_init, [1.0, 1.0]])
+
+
 #: Releases at least this long [s] are refitted one by one to measure the uncertainty.
 SPREAD_MIN_SECONDS = 8.0
 #: ... when there are at least this many of them.
@@ -796,7 +837,8 @@ def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
 
 
 def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False, progress: bool = True,
-              max_nfev: int = 25, log=print, base_label: str | None = None, guess: bool = True) -> FitResult:
+              max_nfev: int = 25, log=print, base_label: str | None = None, guess: bool = True,
+              drift: bool = False) -> FitResult:
     """What ``pendulum-twin fit`` does: load, sort, calibrate, fit.
 
     Unusable files (dead sensor, unknown format, no rows) are skipped with the reason
@@ -855,4 +897,4 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
     starts = candidate_starts(start, free, dyn) if guess else [("start", start.params)]
     log(f"fitting {len(free)} parameters to {len(dyn)} recordings: " + ", ".join(r.name for r in dyn))
     return fit(dyn, free=free, base=start.params, progress=progress, max_nfev=max_nfev, starts=starts,
-               sources=start.sources, scan_delay=base is None)
+               sources=start.sources, scan_delay=base is None, drift=drift)
