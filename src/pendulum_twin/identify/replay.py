@@ -493,7 +493,7 @@ def adapted(params: Params, rec: Recording, until: float) -> Params:
         raise ParameterError(f"adapt: no pulse of {rec.name} before {until:.2f} s to adapt the drive on",
                              argument="adapt")
     res = fit([rec], free=ADAPT_FREE, base=params, progress=False, experiments=heads, stages=(None,),
-              scan_delay=False)
+              max_nfev=80, scan_delay=False)
     if not res.success:
         raise ParameterError(f"adapt: the refit on {rec.name} up to {until:.2f} s failed: {res.message}",
                              argument="adapt")
