@@ -118,3 +118,17 @@ def test_state_feedback_refuses_the_real_rig(rig):
 def test_a_feedback_law_returning_nan_is_an_error_not_a_coast(rig):
     with pytest.raises(ControllerError, match=r"returned nan at t = 0\.01 s"):
         simulate(rig, None, lambda t, s: math.nan if t > 0.005 else 0.0, duration=0.1, control_dt=0.01)
+
+
+def test_simulate_cli_runs_a_controller_by_name(tmp_path, capsys):
+    from pendulum_twin.cli import main
+    from pendulum_twin.sim.trajectory import read_csv
+
+    out = tmp_path / "pump.csv"
+    assert main(["simulate", "--controller", "energy-pump", "--init", "theta=0.3", "--duration", "10",
+                 "--out", str(out), "--plot", "none"]) == 0
+    tr = read_csv(out)
+    assert np.degrees(np.abs(tr.theta[tr.t > 7])).max() > 40  # pumped from 17 degrees
+    assert main(["simulate", "--controller", "energy-pmp", "--out", str(out), "--plot", "none"]) == 2
+    err = capsys.readouterr().err
+    assert "--controller 'energy-pmp': unknown; did you mean energy-pump?" in err

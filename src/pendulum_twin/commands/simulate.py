@@ -50,6 +50,11 @@ def schedule_from_args(args):
 def add_arguments(parser) -> None:
     add_param_options(parser)
     add_input_options(parser)
+    parser.add_argument("--controller", default=None, metavar="NAME",
+                        help="drive the twin with a controller instead of an input schedule: energy-pump, lqr, "
+                             "swingup-balance (sampled as the firmware samples; see --control-period)")
+    parser.add_argument("--control-period", type=float, default=0.025, metavar="S",
+                        help="the controller's sample period (default 0.025, the firmware's)")
     parser.add_argument("--init", default=None, metavar="STATE",
                         help='initial state by name, the rest zero (default: at rest, hanging; with --sequence '
                              'the file\'s "x0" if it has one), e.g. "theta=3.0,theta_dot=0.1"')
@@ -68,7 +73,15 @@ def run(args) -> int:
     x0 = parse_state(args.init)
     if not math.isfinite(args.duration) or args.duration <= 0:
         raise ScheduleError(f"--duration {args.duration}: must be a positive number of seconds")
-    tr = simulate(params, x0, sched, duration=args.duration, dt=args.dt, method=args.method, idle=args.idle)
+    if args.controller:
+        from ..control.base import run as run_controller
+        from ..control.catalog import make_controller
+        if args.keys or args.actions or args.voltage or args.sequence:
+            raise ScheduleError("--controller drives the twin itself: give no --keys/--actions/--voltage/--sequence")
+        tr = run_controller(make_controller(args.controller, params), params, x0, duration=args.duration,
+                            dt=args.dt, sample_period=args.control_period, idle=args.idle)
+    else:
+        tr = simulate(params, x0, sched, duration=args.duration, dt=args.dt, method=args.method, idle=args.idle)
     tr.to_csv(args.out)
     written = [args.out]
     if args.plot and args.plot != "none":

@@ -1,0 +1,34 @@
+"""Controllers by name, for the command line (``simulate --controller NAME``).
+
+Each entry makes a :class:`~pendulum_twin.control.base.Controller` for a parameter set:
+
+* ``energy-pump``: :class:`~.pump.EnergyPump`, pulses chosen from the readings alone;
+* ``lqr``: :class:`~.lqr.LQRBalance` on the true state (a twin-only design study);
+* ``swingup-balance``: :class:`~.lqr.SwingUpBalance` on the true state.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from ..errors import ParameterError
+from ..physics.params import Params, suggest
+from .base import Controller, StateFeedback
+from .lqr import LQRBalance, SwingUpBalance
+from .pump import EnergyPump
+
+CONTROLLERS: dict[str, Callable[[Params], Controller]] = {
+    "energy-pump": EnergyPump,
+    "lqr": lambda p: StateFeedback(LQRBalance(p), "lqr"),
+    "swingup-balance": lambda p: StateFeedback(SwingUpBalance(p), "swingup-balance"),
+}
+
+
+def make_controller(name: str, params: Params) -> Controller:
+    """The controller called ``name`` for ``params``; a ParameterError names the choices."""
+    try:
+        factory = CONTROLLERS[name]
+    except KeyError:
+        raise ParameterError(f"controller {name!r}: unknown{suggest(name, CONTROLLERS) or ''}; "
+                             f"the controllers are {', '.join(CONTROLLERS)}", argument="controller") from None
+    return factory(params)
