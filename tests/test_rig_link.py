@@ -577,3 +577,16 @@ def test_live_reconnects_when_the_port_comes_back(tmp_path, capsys):
     # went (the pty drops it at hang-up) never arrived; under load that is a line or two
     _, rows1 = read_recording(rep["files"][0])
     assert [r[:5] for r in rows1][-1] in whole_rows(rigs[0])[-4:]
+
+
+def test_live_never_overwrites_a_recording_unless_told(tmp_path, capsys):
+    precious = tmp_path / "precious.csv"
+    precious.write_text("xAccl,yAccl,zAccl,newPosition,time\n1,2,3,4,5\n")
+    code = main(["live", "--virtual", "--headless", "--duration", "0.3", "--record", str(precious)])
+    err = capsys.readouterr().err
+    assert code == 2 and "precious.csv: the file exists; a recording is not overwritten" in err
+    assert precious.read_text().endswith("1,2,3,4,5\n")  # untouched
+    code = main(["live", "--virtual", "--headless", "--duration", "0.3", "--status-every", "0",
+                 "--record", str(precious), "--overwrite"])
+    capsys.readouterr()
+    assert code == 0 and precious.read_text().startswith("xAccl,yAccl,zAccl,newPosition,time,pcTime,sent")

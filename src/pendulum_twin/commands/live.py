@@ -18,9 +18,10 @@ from __future__ import annotations
 import math
 import signal
 import sys
+from pathlib import Path
 from typing import Protocol
 
-from ..errors import LinkError, ScheduleError
+from ..errors import LinkError, OutputError, ScheduleError
 from ._options import add_param_options, params_from_args
 
 
@@ -35,7 +36,9 @@ def add_arguments(parser) -> None:
                         help="letters: one byte per key, lines x,y,z,enc,micros (default); "
                              "millis: the course firmware, signed ms as text, lines x,y,z,enc,")
     parser.add_argument("--record", metavar="FILE.csv",
-                        help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime)")
+                        help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime,sent); an existing "
+                             "file is refused unless --overwrite")
+    parser.add_argument("--overwrite", action="store_true", help="let --record replace an existing file")
     parser.add_argument("--headless", action="store_true", help="no window: status lines on stdout")
     parser.add_argument("--screenshot", metavar="FILE.png", help="save the window's last frame")
     parser.add_argument("--report", metavar="FILE.json", help="also write the end-of-run report as JSON")
@@ -122,6 +125,10 @@ def run(args) -> int:
     from ..sim.schedule import parse_keys
 
     require("serial", "rig")
+    if args.record and Path(args.record).exists() and not args.overwrite:
+        # a recording of a lab session cannot be made again: never replace one silently
+        raise OutputError(f"--record {args.record}: the file exists; a recording is not overwritten "
+                          "(give another name, or --overwrite)")
     _check_positive("duration", args.duration)
     _check_positive("silence", args.silence)
     _check_positive("reconnect-timeout", args.reconnect_timeout, allow_zero=True)

@@ -33,8 +33,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import median_filter
-from scipy.signal import savgol_filter
 
 from ..physics.params import Params
 from .recording import SAMPLE_PERIOD, Recording
@@ -107,6 +105,11 @@ def signals(rec: Recording, params: Params) -> Signals:
     25 ms grid (the sampling gaps of pulses are bridged too: their samples are in pulse
     segments, judged by the pulses, not by these derivatives).
     """
+    # scipy.signal takes 0.7 s to import (it loads scipy.stats), ndimage 0.2 s: only when a
+    # file is cut, not for every user of the data package (live, the EKF)
+    from scipy.ndimage import median_filter
+    from scipy.signal import savgol_filter
+
     t = rec.t
     r = rec.reading_angle(params)
     ok = np.isfinite(r)

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..data.recording import Recording, load_recording
 from ..errors import RecordingError
@@ -83,6 +82,10 @@ def calibrate_accelerometer(recordings: list[Recording]) -> AccelCalibration:
     def radial(q):
         ox, oz, gx, gz = q
         return np.hypot((x - ox) / gx, (z - oz) / gz) - 1.0
+
+    # scipy.optimize takes ~0.2-0.5 s to import: only here, not for the live shadow twin,
+    # whose start the rig does not wait for
+    from scipy.optimize import least_squares
 
     sol = least_squares(radial, [0.0, 0.0, 1000.0, 1000.0], loss="soft_l1", f_scale=0.02)
     r = sol.fun
