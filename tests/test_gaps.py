@@ -123,9 +123,10 @@ def test_the_recorders_log_decides_and_a_lost_line_while_rolling_is_not_a_pulse(
     rec = read_text_recording("\n".join([head] + body))
     assert [p.ms for p in rec.pulses] == [-200, 150]
     assert len(rec.lost_gaps) == 1 and "no command logged" in notes(rec)
-    # without the log the same gap looks like a drive (the encoder changes speed across it)
+    # without the log the same gap looks like a drive (the encoder changes speed across it):
+    # one phantom pulse between the two real ones, which the log is there to prevent
     bare = read_text_recording("\n".join([lines[0]] + [b.rsplit(",", 1)[0] for b in body]))
-    assert len(bare.pulses) >= 2
+    assert len(bare.pulses) == 3 and [p.ms for p in bare.pulses][::2] == [-200, 150]
 
 
 def test_a_course_log_with_an_action_column_gives_its_pulses(rig):
