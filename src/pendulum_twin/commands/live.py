@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Protocol
 
-from ..errors import LinkError, OutputError, ScheduleError
+from ..errors import ControllerError, LinkError, OutputError, ScheduleError
 from ._options import add_param_options, params_from_args
 
 
@@ -51,6 +51,18 @@ def add_arguments(parser) -> None:
                         help="keep the twin on the measurements: the calibration's extended Kalman "
                              "filter, one sample at a time (encoder and accelerometer through the "
                              "measurement model; needs motor.inductance = 0)")
+    c = parser.add_argument_group("closed loop (--control)")
+    c.add_argument("--control", choices=("swingup", "balance", "swingup-balance"),
+                   help="drive the rig with the pulse controller (control/pulse_mpc.py): swing-up, "
+                        "balance (a rod held near upright), or both with the handover")
+    c.add_argument("--dry-run", action="store_true",
+                   help="with --control: print the pulses it would send, send none")
+    c.add_argument("--latency", type=float, default=0.0, metavar="S",
+                   help="the link's delay the controller plans with, from a sample to its command's "
+                        "arrival at the board (default 0)")
+    c.add_argument("--pulse-lengths", metavar="MS,...",
+                   help="the pulse lengths the controller may use (default: all the firmware gives; "
+                        "letters 50,100,150,200)")
     parser.add_argument("--silence", type=float, default=1.0, metavar="S",
                         help="report silence after S s without data (default 1)")
     parser.add_argument("--reconnect-timeout", type=float, default=5.0, metavar="S",
@@ -64,6 +76,10 @@ def add_arguments(parser) -> None:
     g.add_argument("--noise-rate", type=float, default=0.0, metavar="R",
                    help="probability per sample of a line corrupted on the wire (default 0)")
     g.add_argument("--seed", type=int, default=None, help="seed of the virtual rig's noise and faults")
+    g.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="the virtual rig's time runs X times faster than the wall clock (default 1)")
+    g.add_argument("--link-latency", type=float, default=0.0, metavar="S",
+                   help="the virtual rig's delay from a command's write to its arrival (default 0)")
     add_param_options(parser)
 
 
@@ -138,9 +154,12 @@ def run(args) -> int:
     key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
     for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens
         format_pulse(ms, args.firmware)
+    controller = _make_controller(args, params)
     display = _make_display(args, params)
     twin = ShadowTwin(params, track=args.track)
     twin.warm_up()
+    if controller is not None:
+        controller.warm_up()
 
     rig = None
     port = args.port
@@ -148,7 +167,8 @@ def run(args) -> int:
         from ..rig.virtual import RigModel, VirtualRig, start_in_thread
         rig_params = load_params(args.rig_params) if args.rig_params else params
         rig = VirtualRig(RigModel(rig_params, firmware=args.firmware, glitch_rate=args.glitch_rate,
-                                  noise_rate=args.noise_rate, seed=args.seed))
+                                  noise_rate=args.noise_rate, seed=args.seed),
+                         speed=args.speed, latency=args.link_latency)
         start_in_thread(rig)
         port = rig.port
 
@@ -173,8 +193,11 @@ def run(args) -> int:
     old_term = signal.signal(signal.SIGTERM, _terminate)
     exit_code, why = 0, "duration reached"
     session = None
+    loop = None
     try:
         session = LiveSession(link, args.firmware, twin, recorder)
+        if controller is not None:
+            loop = _attach_loop(args, session, controller, params, link)
         print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
               + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)
         while not stop["flag"]:
@@ -184,6 +207,8 @@ def run(args) -> int:
             while key_queue and key_queue[0][0] <= now:
                 session.send_pulse(key_queue.pop(0)[1])
             session.poll()
+            if loop is not None:
+                _watch(args, loop, session, link, port)
             for key in display.update(session.status):
                 session.press(key)
             if display.closed:
@@ -195,10 +220,12 @@ def run(args) -> int:
             print(f"live: wrote {display.screenshot(args.screenshot, session.status)}", file=sys.stderr)
     except KeyboardInterrupt:
         why = "stopped by Ctrl-C"
-    except LinkError as exc:
+    except (LinkError, ControllerError) as exc:
         why = str(exc)
         exit_code = 1
     finally:
+        if loop is not None:
+            loop.stop(why)  # nothing more is sent: the firmware brakes
         signal.signal(signal.SIGTERM, old_term)
         if session is not None:
             session.close()
@@ -206,11 +233,72 @@ def run(args) -> int:
         display.close()
         if rig is not None:
             rig.close()
-    _report(args, why, exit_code, session, link, twin)
+    _report(args, why, exit_code, session, link, twin, loop)
     return exit_code
 
 
-def _report(args, why, exit_code, session, link, twin) -> None:
+#: Well-formed samples the link must give before a controller may send its first pulse.
+READY_SAMPLES = 8
+
+
+def _make_controller(args, params):
+    """The --control controller, or None; its firmware's lengths checked before any port opens."""
+    if args.dry_run and not args.control:
+        raise ScheduleError("--dry-run goes with --control")
+    if not args.control:
+        return None
+    from ..control.base import Actuation
+    from ..control.pulse_mpc import PulseSwingUp
+    lengths = ()
+    if args.pulse_lengths:
+        try:
+            lengths = tuple(int(v) for v in args.pulse_lengths.split(","))
+        except ValueError:
+            raise ScheduleError(f"--pulse-lengths {args.pulse_lengths!r}: expected whole milliseconds "
+                                "separated by commas, e.g. 50,100") from None
+    actuation = Actuation(args.firmware, lengths, args.latency)
+    return PulseSwingUp(params, actuation, mode=args.control)
+
+
+def _attach_loop(args, session, controller, params, link):
+    """The closed loop on the session's samples; it acts once the link has given
+    READY_SAMPLES well-formed samples."""
+    from ..rig.closed_loop import ClosedLoop
+
+    def send(ms: int) -> bool:
+        if args.dry_run:
+            print(f"live: {link.now():7.2f} s  would send a {ms:+d} ms pulse (--dry-run)", flush=True)
+            return True
+        return session.send_pulse(ms)
+
+    scale = args.speed if args.virtual else 1.0
+    loop = ClosedLoop(controller, params, controller.actuation, send, time_scale=scale)
+    state = {"resets": 0}
+
+    def on_sample(sample, pc_t):
+        if session.status.samples < READY_SAMPLES:
+            return
+        if session.status.resets != state["resets"]:
+            loop.stop("the rig was reset (its clock and encoder restarted)")
+        loop.on_sample(sample, pc_t)
+
+    session.on_sample = on_sample
+    return loop
+
+
+def _watch(args, loop, session, link, port) -> None:
+    """Refuse a port that is not a rig; stop the controller on silence."""
+    from ..rig.protocol import FIRMWARES
+    if session.status.samples < READY_SAMPLES and link.now() > args.silence:
+        other = [f for f in FIRMWARES if f != args.firmware][0]
+        raise LinkError(f"{port}: {session.status.samples} lines in the {args.firmware} firmware's format "
+                        f"within {args.silence:g} s: not a rig, or not this firmware (--firmware {other}?); "
+                        "no pulse was sent")
+    if loop.active and any(e.kind == "silence" for e in link.events):
+        loop.stop("the rig fell silent")
+
+
+def _report(args, why, exit_code, session, link, twin, loop=None) -> None:
     from ..rig.session import LiveStatus
     status = session.status if session else LiveStatus()
     recorder = session.recorder if session else None
@@ -246,6 +334,14 @@ def _report(args, why, exit_code, session, link, twin) -> None:
                  f"z {s['counts_residual_rms'][1]:.1f}; pulses placed {s['pulses_placed']}, "
                  f"unmatched {s['pulses_expired'] + s['pulses_pending']}")
         print(line, file=out)
+    control = loop.stats.summary() if loop is not None else None
+    if control:
+        up = control["time_to_upright"]
+        print(f"control ({args.control}{', dry run' if args.dry_run else ''}): "
+              f"upright {'never' if up is None else f'at {up:.2f} s'}, held {control['hold']:.1f} s; "
+              f"pulses sent {control['pulses_sent']}, refused by the end-stop guard {control['pulses_refused']}; "
+              f"largest cart excursion {control['max_abs_x'] * 100:.1f} cm"
+              + (f"; stopped: {control['stopped']}" if control["stopped"] else ""), file=out)
     out.flush()
     if args.report:
         import json
@@ -257,7 +353,7 @@ def _report(args, why, exit_code, session, link, twin) -> None:
             "commands_sent": status.commands_sent, "commands_failed": status.commands_failed,
             "recorded_rows": recorder.rows if recorder else 0,
             "files": [str(f) for f in recorder.files] if recorder else [],
-            "shadow": s, "tracked": bool(args.track),
+            "shadow": s, "tracked": bool(args.track), "control": control,
         }
         try:
             with open(args.report, "w") as fh:

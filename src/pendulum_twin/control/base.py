@@ -36,6 +36,70 @@ from ..sim.trajectory import Trajectory
 
 #: The firmware's sampling period [s].
 SAMPLE_PERIOD = 0.025
+#: The pulse lengths [ms] the ``letters`` firmware's keys give (a s d f, ; l k j).
+LETTERS_LENGTHS = (50, 100, 150, 200)
+#: The longest pulse a controller may ask of the ``millis`` firmware [ms]: the cart
+#: crosses half the track in about 250 ms at full supply.
+MILLIS_MAX_MS = 200
+#: The firmwares a pulse controller can drive; "twin": :func:`run`'s idealised firmware
+#: (any length, driven at the sample that asks for it).
+ACTUATIONS = ("letters", "millis", "twin")
+
+
+@dataclass(frozen=True)
+class Actuation:
+    """What the firmware makes of a pulse command: the lengths it can drive, and when.
+
+    firmware : "letters" (the eight keys: 50-200 ms), "millis" (any whole ms, sent as
+        text, read one byte per 25 ms loop) or "twin" (:func:`run`: any length at once).
+    lengths : the pulse lengths [ms] a controller may choose (default: all it can give,
+        for millis a ladder from 5 to 200 ms).
+    latency : the link's delay from a command's write to its arrival at the board [s].
+
+    A length the firmware cannot give is a ControllerError naming the lengths it can.
+    """
+
+    firmware: str = "letters"
+    lengths: tuple[int, ...] = ()
+    latency: float = 0.0
+
+    def __post_init__(self):
+        if self.firmware not in ACTUATIONS:
+            raise ParameterError(f"firmware {self.firmware!r}: expected one of {', '.join(ACTUATIONS)}",
+                                 argument="firmware")
+        if not (math.isfinite(self.latency) and 0 <= self.latency <= 1.0):
+            raise ParameterError(f"latency = {self.latency!r} s: expected a number in [0, 1]", argument="latency")
+        if not self.lengths:
+            default = LETTERS_LENGTHS if self.firmware == "letters" else \
+                (5, 10, 15, 20, 25, 30, 40, 50, 60, 80, 100, 130, 160, 200)
+            object.__setattr__(self, "lengths", default)
+        for ms in self.lengths:
+            if not self.can_give(ms):
+                can = (", ".join(map(str, LETTERS_LENGTHS)) if self.firmware == "letters"
+                       else f"1 to {MILLIS_MAX_MS}")
+                raise ControllerError(f"a {ms} ms pulse: the {self.firmware} firmware gives pulses of {can} ms")
+        object.__setattr__(self, "lengths", tuple(sorted(int(ms) for ms in self.lengths)))
+
+    def can_give(self, ms: int) -> bool:
+        """Whether the firmware drives a pulse of ``|ms|`` milliseconds."""
+        ms = abs(int(ms))
+        if self.firmware == "letters":
+            return ms in LETTERS_LENGTHS
+        return 1 <= ms <= (MILLIS_MAX_MS if self.firmware == "millis" else 1000)
+
+    def start_delay(self, ms: int) -> float:
+        """Expected time [s] from the sample a command answers to its pulse's start.
+
+        letters: the board drives a key as it arrives (the latency); millis: the first
+        25 ms loop after the arrival reads the first of the command's characters, one a
+        loop, and the loop after the last drives; twin: 0.
+        """
+        if self.firmware == "twin":
+            return 0.0
+        if self.firmware == "letters":
+            return self.latency
+        loops = max(1, math.ceil(self.latency / SAMPLE_PERIOD - 1e-9))
+        return SAMPLE_PERIOD * (loops + len(str(int(ms))))
 
 
 @dataclass(frozen=True)

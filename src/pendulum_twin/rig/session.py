@@ -19,6 +19,7 @@ from .link import SerialLink, StreamRecorder
 from .protocol import (
     SAMPLE_PERIOD,
     Garbled,
+    Sample,
     check_firmware,
     format_pulse,
     is_boot_banner,
@@ -75,16 +76,21 @@ class LiveSession:
         Where the stream is recorded.
     on_message : callable
         Called with a line of text for every reset (default: print to stderr).
+    on_sample : callable or None
+        Called with every well-formed sample and its PC receive time [s], after it was
+        recorded (``live --control`` puts its closed loop here).
     """
 
     def __init__(self, link: SerialLink, firmware: str, twin: ShadowTwin,
                  recorder: StreamRecorder | None = None,
-                 on_message: Callable[[str], None] = _stderr):
+                 on_message: Callable[[str], None] = _stderr,
+                 on_sample: Callable[[Sample, float], None] | None = None):
         self.link = link
         self.firmware = check_firmware(firmware)
         self.twin = twin
         self.recorder = recorder
         self.on_message = on_message
+        self.on_sample = on_sample
         self.status = LiveStatus()
         self._last_micros = None
         self._banner = False  # a boot banner was seen since the last sample
@@ -158,6 +164,8 @@ class LiveSession:
         c = self.twin.observe(res, pc_t, time_us)
         if c is not None:
             st.last = c
+        if self.on_sample is not None:
+            self.on_sample(res, pc_t)
         return c
 
     def _reset(self, pc_t: float, micros: int | None) -> None:

@@ -9,15 +9,10 @@ xAccl, the other axes stale, as the firmware prints its uninitialised buffer), n
 the line, a reboot (the ROM banner, ``micros`` and the encoder from zero).
 
 :class:`VirtualRig` puts a :class:`RigModel` behind a pseudo-terminal (``os.openpty``)
-and runs it in real time (or ``speed`` times faster) as the firmware does:
-
-``letters``
-    a line every 25 ms paced on ``micros``; every byte waiting is read at once and each
-    key's pulse is driven to its end (drive at full supply, then brake) before the next
-    sample, so a pulse shows as a gap of its length plus 0-25 ms in ``time``.
-``millis``
-    one loop per 25 ms: it reads ONE byte of a command, or, when none is waiting and a
-    command was being read, drives that pulse; then it samples.
+and runs it in real time (or ``speed`` times faster) with the firmware's loop,
+:class:`~pendulum_twin.rig.firmware.Firmware` (``letters`` or ``millis``: a line every
+25 ms, none during a pulse; see that module), the same object the in-process closed loop
+drives.
 
 Between pulses the bridge brakes (both inputs LOW), as after the firmware's setup.
 The pty's slave end is what a client opens (``VirtualRig.port``, e.g. /dev/pts/5).
@@ -41,13 +36,12 @@ from ..integrate import batch, fixed_step
 from ..physics import dynamics, layout
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts, encoder_counts
+from .firmware import PERIOD_MS, Firmware
 from .protocol import (
     FIRMWARES,
     MICROS_WRAP,
-    MillisCommandParser,
     Sample,
     check_firmware,
-    decode_letters,
     format_sample,
 )
 
@@ -66,8 +60,6 @@ BOOT_BANNER = (
     b"load:0x3fff0030,len:1344\r\n",
     b"entry 0x400805f0\r\n",
 )
-#: Sample period of both firmwares [ms].
-PERIOD_MS = 25
 
 
 @dataclass
@@ -230,6 +222,9 @@ class VirtualRig:
         Also make a symlink at this path pointing to the pty (a stable port name).
     keep_log : bool
         Keep every line written whole in :attr:`sent` as (kind, line) pairs.
+    latency : float
+        Rig time [s] from a command's write to its arrival at the board (the link's
+        round trip; 0: at once).
 
     Notes
     -----
@@ -240,7 +235,7 @@ class VirtualRig:
     """
 
     def __init__(self, model: RigModel, speed: float = 1.0, link: str | None = None,
-                 keep_log: bool = False):
+                 keep_log: bool = False, latency: float = 0.0):
         if not (math.isfinite(speed) and speed > 0):
             raise ParameterError(f"speed {speed}: expected a positive factor", argument="speed")
         self.model = model
@@ -250,9 +245,7 @@ class VirtualRig:
         self.sent: list[tuple[str, bytes]] = []
         self.counts = {"sample": 0, "glitch": 0, "noise": 0, "banner": 0}
         self.dropped = 0
-        self.ignored_commands: list[int] = []
-        self._inbox = bytearray()
-        self._parser = MillisCommandParser()
+        self.firmware = Firmware(model, 1000.0 * latency)
         self._stop = threading.Event()
         self._reboot = threading.Event()
         self._lock = threading.Lock()
@@ -274,8 +267,6 @@ class VirtualRig:
                 self.close()
                 raise LinkError(f"cannot make the link {link} -> {self.port}: {exc.strerror}") from None
         self._t0 = time.monotonic()
-        self._next_sample = 0  # letters: rig tick of the next sample [ms]
-        self._next_loop = 0  # millis: rig tick of the next loop iteration [ms]
 
     # -- clock ------------------------------------------------------------------------
     def _now_tick(self) -> float:
@@ -317,91 +308,55 @@ class VirtualRig:
             self._stop.wait(min(timeout, 0.01))
         return b""
 
-    def _emit_sample(self) -> None:
-        line, kind = self.model.sample_line()
-        self._write(line, kind)
-
     def _do_reboot(self) -> None:
         self._reboot.clear()
         for line in BOOT_BANNER:
             self._write(line, "banner")
         self.model.reboot()
-        self._inbox.clear()
-        self._parser = MillisCommandParser()
+        self.firmware.restart()
         self._sleep_until(self.model.tick)
 
-    # -- the firmware loops -------------------------------------------------------------
+    # -- the firmware loop ----------------------------------------------------------------
     def serve(self, duration: float | None = None) -> None:
-        """Run the firmware loop until :meth:`stop` (or ``duration`` s of wall time)."""
+        """Run the firmware loop until :meth:`stop` (or ``duration`` s of wall time).
+
+        The loop is :class:`~pendulum_twin.rig.firmware.Firmware`, paced by the wall
+        clock: bytes read from the port are handed to it with the rig time they came
+        in, and each line is written when the rig time reaches it (none during a pulse).
+        """
         if self._closed:
             raise LinkError("the virtual rig is closed")
         self._serving = threading.current_thread()
         end = None if duration is None else time.monotonic() + duration
         self._t0 = time.monotonic() - self.model.tick / (1000.0 * self.speed)
-        loop = self._serve_letters if self.model.firmware == "letters" else self._serve_millis
+        fw = self.firmware
         while not self._stop.is_set() and (end is None or time.monotonic() < end):
             if self._reboot.is_set():
                 self._do_reboot()
-            loop()
-
-    def _serve_letters(self) -> None:
-        m = self.model
-        if self._next_sample < m.tick:
-            self._next_sample = m.tick
-        now = self._now_tick()
-        if now >= self._next_sample:
-            m.advance_to(self._next_sample)
-            self._emit_sample()
-            self._next_sample = m.tick + PERIOD_MS
-            return
-        data = self._read_input((self._next_sample - now) / (1000.0 * self.speed))
-        ran = False
-        while data and not self._stop.is_set():
-            for ms in decode_letters(data):
-                # the byte came before the next sample was due (else the loop had
-                # sampled first): a late wake-up of this thread must not move it later
-                m.advance_to(min(max(m.tick, int(self._now_tick())), self._next_sample))
-                m.drive(ms)
-                self._sleep_until(m.tick)  # the firmware blocks: no line during a pulse
-                ran = True
-            # the firmware's while (Serial.available()) reads what came in meanwhile
-            data = self._read_input(0.0)
-        if ran:
-            self._next_sample = m.tick  # the loop after the pulse finds 25 ms elapsed
-
-    def _serve_millis(self) -> None:
-        m = self.model
-        if self._next_loop < m.tick:
-            self._next_loop = m.tick
-        while not self._stop.is_set():
+            due = fw.due()
             now = self._now_tick()
-            if now >= self._next_loop:
-                break
-            self._inbox += self._read_input((self._next_loop - now) / (1000.0 * self.speed))
-        if self._stop.is_set():
-            return
-        self._inbox += self._read_input(0.0)
-        m.advance_to(self._next_loop)
-        if self._inbox:
-            self._parser.feed_byte(self._inbox.pop(0))
-        else:
-            ms = self._parser.idle()
-            if ms is not None and self._parser.sign > 0 and ms < 0:
-                # a first byte below '0' (e.g. a newline) makes the firmware call
-                # delay() with a negative number: the real board hangs for ~49 days
-                self.ignored_commands.append(ms)
-                print(f"virtual rig: ignored a command that would hang the firmware "
-                      f"(delay({ms}))", file=sys.stderr)
-            elif ms:
-                m.drive(ms)
-                self._sleep_until(m.tick)  # the firmware blocks: no line during a pulse
-        self._emit_sample()
-        self._next_loop = m.tick + PERIOD_MS
+            if now < due:
+                data = self._read_input((due - now) / (1000.0 * self.speed))
+                if data:
+                    fw.receive(data, self._now_tick())
+                continue
+            data = self._read_input(0.0)
+            if data:
+                fw.receive(data, self._now_tick())
+                if fw.due() > due:  # a key that came before the sample: it drives first
+                    continue
+            _, line, kind = fw.emit()
+            self._write(line, kind)
 
     # -- control from other threads ---------------------------------------------------
     def stop(self) -> None:
         """Ask :meth:`serve` to return (thread-safe)."""
         self._stop.set()
+
+    @property
+    def ignored_commands(self) -> list[int]:
+        """millis commands refused because the real board would hang on them."""
+        return self.firmware.ignored_commands
 
     @property
     def stopped(self) -> bool:

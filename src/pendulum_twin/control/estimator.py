@@ -1,0 +1,162 @@
+"""The rig's state from its readings and its own pulses: what a pulse controller acts on.
+
+:class:`PulseTracker` runs the calibration's online extended Kalman filter
+(:class:`~pendulum_twin.estimate.kalman.OnlineEKF`, the same compiled prediction and
+update as ``live --track`` and the batch smoother) on a stream of
+:class:`~pendulum_twin.control.base.Observation`: between two samples it predicts
+through the command the rig ran (brake, or the pulse it was sent), then corrects with the
+encoder's position and the accelerometer's angle (through the measurement model, which
+knows the cart's and rod's accelerations; a row of I2C garbage corrects with the encoder
+alone).
+
+Where the pulse ran: both firmwares drive a pulse to its end and sample at once, so a
+pulse ends at the sample that follows it; that sample comes later than the sampling
+period would bring it.  A pulse that was asked for is placed, ending at the first sample
+whose gap can hold it; one that shows in no gap within ``expiry`` is taken as lost.
+
+:func:`predict_pulses` rolls the twin forward from a state under candidate pulses (the
+compiled engine, one rig per candidate): the look-ahead of the controller and of the
+end-stop guard.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..estimate.kalman import OnlineEKF
+from ..integrate import batch, fixed_step
+from ..physics import dynamics, sensors
+from ..physics.conventions import wrap_scalar
+from ..physics.layout import N_STATE, S_I
+from ..physics.params import Params
+from .base import SAMPLE_PERIOD, Observation
+
+#: Physics step of the look-ahead and of the filter's prediction [s]: pulses are whole ms.
+STEP = 1e-3
+#: A sample this much later than the period brings it holds a pulse [s] ...
+GAP_SLACK = 0.004
+
+
+class PulseTracker:
+    """The EKF on a pulse-driven rig's observations.
+
+    Parameters
+    ----------
+    params : the twin's parameters (``motor.inductance`` 0, as the fit's).
+    sample_period : the firmware's sampling period [s].
+    expiry : a pulse asked for and seen in no gap this long after [s] is dropped.
+    quiet : the accelerometer is not read for this long after a pulse's end [s]: the
+        motor has just switched from driving to braking, the cart's acceleration jumps by
+        some 3 g and the reading (clipped near 2 g) says little of the angle; the encoder
+        still corrects.
+
+    Attributes
+    ----------
+    x : (4,) the estimate [x, x_dot, theta, theta_dot] [m, m/s, rad, rad/s] at :attr:`t`
+        (None before the first observation).  t : its time [s].
+    innovation : (x [m], angle [rad]) reading minus forecast at the last sample.
+    lost : pulses asked for that never showed.
+    """
+
+    def __init__(self, params: Params, sample_period: float = SAMPLE_PERIOD, expiry: float = 0.6,
+                 quiet: float = 0.03):
+        self.params = params
+        self.T, self.expiry, self.quiet = sample_period, expiry, quiet
+        self._p = params.to_array()
+        self._sa = sensors.sensor_array(params)
+        self._count = params.sensors.encoder_metres_per_count
+        self.ekf = OnlineEKF(params, pick_cart_mode=True)
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None
+        self.t = 0.0
+        self.innovation = (0.0, 0.0)
+        self.lost = 0
+        self._encoder0: float | None = None
+        self._pending: tuple[float, int] | None = None  # (time asked [s], signed ms)
+        self._pulse_end = -math.inf
+
+    # -- readings -----------------------------------------------------------------------
+    def position(self, obs: Observation) -> float:
+        """The encoder's cart position [m] from the run's first sample (counts grow towards -x)."""
+        if self._encoder0 is None:
+            self._encoder0 = obs.encoder
+        return -(obs.encoder - self._encoder0) * self._count
+
+    def angle(self, obs: Observation) -> float:
+        """atan2 of the accelerometer's axes [rad]; NaN for a row of I2C garbage."""
+        if not (math.isfinite(obs.accel_x) and math.isfinite(obs.accel_z)):
+            return math.nan
+        return float(sensors.reading_angle(obs.accel_x, obs.accel_z, self._sa))
+
+    # -- the filter -----------------------------------------------------------------------
+    def asked(self, ms: int, t: float) -> None:
+        """A pulse of ``ms`` (signed) was asked for at the sample of time ``t`` [s]."""
+        self._pending = (t, int(ms))
+
+    @property
+    def pending(self) -> int:
+        """The pulse asked for and not yet seen run [signed ms], 0 for none."""
+        return self._pending[1] if self._pending else 0
+
+    def observe(self, obs: Observation) -> int:
+        """Take a sample; returns the pulse [signed ms] that ran since the previous one (0: none)."""
+        x_meas, z_th = self.position(obs), self.angle(obs)
+        if self.x is None:
+            th0 = z_th if math.isfinite(z_th) else 0.0
+            self.ekf.start([x_meas, 0.0, th0, 0.0])
+            self.x, self.t = self.ekf.x.copy(), obs.t
+            return 0
+        gap = obs.t - self.t
+        ran = 0
+        n = max(0, int(round(gap / STEP)))
+        u = np.zeros(n)
+        if self._pending is not None:
+            asked_t, ms = self._pending
+            if gap >= self.T + GAP_SLACK and gap >= abs(ms) * 1e-3 - GAP_SLACK:
+                m = min(n, int(round(abs(ms) * 1e-3 / STEP)))
+                u[n - m:] = math.copysign(math.inf, ms)
+                ran, self._pending = ms, None
+                self._pulse_end = obs.t
+            elif obs.t - asked_t > self.expiry + abs(ms) * 1e-3:
+                self.lost += 1
+                self._pending = None
+        self.ekf.predict(u, STEP)
+        if obs.t - self._pulse_end < self.quiet:
+            z_th = math.nan
+        forecast = self.ekf.x.copy()
+        self.ekf.update(x_meas, z_th, 0.0)
+        self.innovation = (x_meas - forecast[0], wrap_scalar(z_th - forecast[2]) if math.isfinite(z_th) else 0.0)
+        self.x, self.t = self.ekf.x.copy(), obs.t
+        return ran
+
+    def state(self) -> np.ndarray:
+        """The estimate as a full model state (N_STATE,), the current algebraic (braking)."""
+        s = np.zeros(N_STATE)
+        s[:4] = self.x
+        s[S_I] = dynamics.motor_current(self.x[1], 0.0, 0.0, self._p)
+        return s
+
+
+def predict_pulses(p: np.ndarray, s0: np.ndarray, delay_ms, pulses_ms, horizon_ms: int,
+                   out: np.ndarray | None = None) -> np.ndarray:
+    """The twin from s0 under each candidate: brake ``delay_ms[k]``, drive ``pulses_ms[k]``
+    (signed; 0 none), brake to ``horizon_ms`` in all.
+
+    p (N_PARAMS,), s0 (N_STATE,), delay_ms and pulses_ms (K,) whole ms.
+    Returns (K, horizon_ms + 1, N_STATE), the state every ms.
+    """
+    k = len(pulses_ms)
+    if out is None:
+        out = np.empty((k, horizon_ms + 1, N_STATE))
+    u = np.zeros(horizon_ms)
+    for j in range(k):
+        u[:] = 0.0
+        d, ms = int(delay_ms[j]), int(pulses_ms[j])
+        if ms:
+            u[d:min(horizon_ms, d + abs(ms))] = math.copysign(math.inf, ms)
+        batch.rollout_one(p, s0, u, 1, STEP, fixed_step.RK4, out[j])
+    return out

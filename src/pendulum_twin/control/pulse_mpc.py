@@ -1,0 +1,185 @@
+"""Swing-up and balance with the firmware's own pulses, planned on the twin at every sample.
+
+:class:`PulseSwingUp` is a :class:`~pendulum_twin.control.base.Controller`: it sees what
+the rig gives (encoder and accelerometer counts with their time) and answers a
+:class:`~pendulum_twin.control.base.Pulse` of a length the firmware can drive, or
+nothing.  It runs unchanged in the twin, on the virtual rig and on the real one.
+
+At each sample:
+
+1. the state comes from :class:`~pendulum_twin.control.estimator.PulseTracker`, the
+   calibration's online EKF predicted through the pulses this controller had run;
+2. while a pulse it asked for has not yet shown (the firmware takes no command during a
+   pulse, and the millis firmware merges two commands into one number), it waits;
+3. otherwise every candidate -- no pulse, or a pulse of each length the firmware gives,
+   either way -- is rolled forward on the twin (the compiled engine) from the estimate,
+   with the firmware's delay before the pulse starts (the link's latency; for millis one
+   25 ms loop per character of the command, see :class:`~.base.Actuation`) and the brake
+   after it, and the cheapest candidate is sent:
+
+   * swing-up (far from upright): the rod's swing energy after the cart has come to rest
+     against the energy of upright at rest, plus the cart's distance from the centre;
+   * balance (within ``catch_angle`` of upright): the LQR cost along the candidate to
+     the earliest time a next pulse could start, plus the LQR cost-to-go there
+     (``x' P x`` of the continuous design, :func:`~.lqr.design_lqr`);
+
+   a candidate that the twin predicts takes the cart beyond ``x_guard`` from the centre
+   is never sent (no pulse is then chosen if none is safe).
+
+The modes: ``"swingup-balance"`` (both, handing over near upright and back when it
+falls), ``"swingup"`` (pumps to the energy of upright and stops there), ``"balance"``
+(acts only within the catch region: for a rod lifted by hand).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import ParameterError
+from ..physics.dynamics import swing_energy
+from ..physics.layout import S_TH, S_THD, S_X, S_XD
+from ..physics.params import Params
+from .base import SAMPLE_PERIOD, Actuation, Command, Observation, Pulse
+from .estimator import PulseTracker, predict_pulses
+from .lqr import design_lqr
+
+MODES = ("swingup-balance", "swingup", "balance")
+
+
+class PulseSwingUp:
+    """Energy swing-up and LQR balance by one-pulse look-ahead on the twin.
+
+    Parameters
+    ----------
+    params : the twin's parameters (the plan's model and the estimator's).
+    actuation : the firmware's pulses (:class:`~.base.Actuation`: lengths, latency).
+    mode : one of :data:`MODES`.
+    x_guard : no pulse whose predicted travel passes |x| = x_guard [m] (default: the
+        track's half length less 0.1 m).
+    catch_angle : within this distance from upright [rad] the balance takes over; it
+        hands back to the swing-up beyond ``1.5 catch_angle``.
+    swing_tail : time [s] the swing-up's look-ahead runs on after a pulse (the brake
+        brings the cart to rest within it).
+    centre_weight : weight of the cart's distance from the centre (as a fraction of
+        x_guard, squared) against the relative energy error, squared.
+
+    Attributes
+    ----------
+    tracker : the estimator.  mode_log : list of (t [s], "swingup" | "balance") changes.
+    sent : list of (t [s], signed ms) asked for.
+    """
+
+    def __init__(self, params: Params, actuation: Actuation | None = None, mode: str = "swingup-balance",
+                 x_guard: float | None = None, catch_angle: float = 0.5, swing_tail: float = 0.25,
+                 centre_weight: float = 0.05):
+        if mode not in MODES:
+            raise ParameterError(f"mode {mode!r}: expected one of {', '.join(MODES)}", argument="mode")
+        self.params = params
+        self.actuation = actuation or Actuation()
+        self.mode = mode
+        self.name = f"pulse-{mode}"
+        half = params.track.half_length
+        self.x_guard = half - 0.1 if x_guard is None else float(x_guard)
+        if not 0 < self.x_guard < half:
+            raise ParameterError(f"x_guard = {self.x_guard!r} m: expected a number in (0, {half}) "
+                                 "(inside the end stops)", argument="x_guard")
+        self.catch_angle, self.swing_tail, self.centre_weight = catch_angle, swing_tail, centre_weight
+        self.tracker = PulseTracker(params)
+        self._p = params.to_array()
+        self.e_up = float(swing_energy(math.pi, 0.0, params))
+        design = design_lqr(params)
+        self._P, self._Q = design.P[:4, :4], design.Q[:4, :4]
+        self._r_drive = float(design.R[0, 0]) * (params.drive.supply_voltage - params.drive.bridge_drop) ** 2
+        a = self.actuation
+        self._cands = np.array([0] + [s * ms for ms in a.lengths for s in (-1, 1)], dtype=np.int64)
+        self._delay = np.array([round(1000 * a.start_delay(ms if ms else 1)) for ms in self._cands], dtype=np.int64)
+        self._next_ms = int(round(1000 * (SAMPLE_PERIOD + a.start_delay(min(a.lengths)))))
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracker.reset()
+        self.samples = 0
+        self.balancing = False
+        self.mode_log: list[tuple[float, str]] = []
+        self.sent: list[tuple[float, int]] = []
+
+    def warm_up(self) -> None:
+        """Load (or compile) the machine code of the estimator and the look-ahead now, so
+        that the first samples on a live link are not held up."""
+        from ..physics.layout import N_STATE
+        s = np.zeros(N_STATE)
+        self.plan(s)
+        self.balancing = True
+        self.plan(s)
+        tr = self.tracker
+        for k, enc in enumerate((0.0, 1.0)):
+            tr.observe(Observation(0.025 * k, enc, 0.0, 1000.0))
+        self.reset()
+
+    # -- the plan ---------------------------------------------------------------------
+    def _upright_deviation(self, s: np.ndarray) -> np.ndarray:
+        d = np.array(s[..., :4], dtype=float)
+        d[..., S_TH] = (d[..., S_TH] % (2 * math.pi)) - math.pi
+        return d
+
+    def _swing_cost(self, traj: np.ndarray) -> np.ndarray:
+        end = traj[:, -1]
+        e = swing_energy(end[:, S_TH], end[:, S_THD], self.params)
+        err = (e - self.e_up) / self.e_up
+        return err ** 2 + self.centre_weight * ((end[:, S_X] / self.x_guard) ** 2 + end[:, S_XD] ** 2)
+
+    def _balance_cost(self, traj: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        cost = np.empty(traj.shape[0])
+        for j in range(traj.shape[0]):
+            d = self._upright_deviation(traj[j, :ends[j] + 1])
+            stage = np.einsum("ki,ij,kj->", d[:-1], self._Q, d[:-1]) * 1e-3
+            stage += self._r_drive * abs(self._cands[j]) * 1e-3
+            cost[j] = stage + d[-1] @ self._P @ d[-1]
+        return cost
+
+    def plan(self, s: np.ndarray) -> tuple[int, np.ndarray]:
+        """The pulse [signed ms, 0 none] for the state s (N_STATE,) and the candidates' costs
+        (inf where the twin predicts the cart beyond x_guard)."""
+        ends = self._delay + np.abs(self._cands)
+        if self.balancing:
+            ends = ends + self._next_ms
+            horizon = int(ends.max())
+        else:
+            horizon = int(ends.max() + round(1000 * self.swing_tail))
+        traj = predict_pulses(self._p, s, self._delay, self._cands, horizon)
+        cost = self._balance_cost(traj, ends) if self.balancing else self._swing_cost(traj)
+        # the guard: the whole look-ahead, and the cart's coast-down after it
+        reach = np.max(np.abs(traj[:, :, S_X]), axis=1)
+        cost = np.where(reach > self.x_guard, np.inf, cost)
+        if not np.isfinite(cost).any():
+            return 0, cost
+        return int(self._cands[int(np.argmin(cost))]), cost
+
+    # -- the Controller protocol ---------------------------------------------------------
+    def __call__(self, obs: Observation) -> Command:
+        tr = self.tracker
+        tr.observe(obs)
+        self.samples += 1
+        if tr.pending or self.samples < 4:
+            return None
+        s = tr.state()
+        err = abs(((s[S_TH] % (2 * math.pi)) - math.pi))
+        balancing = err < (1.5 * self.catch_angle if self.balancing else self.catch_angle)
+        if self.mode == "swingup":
+            balancing = False
+        if balancing != self.balancing or not self.mode_log:
+            self.mode_log.append((obs.t, "balance" if balancing else "swingup"))
+        self.balancing = balancing
+        if not balancing:
+            if self.mode == "balance":
+                return None
+            if self.mode == "swingup" and float(swing_energy(s[S_TH], s[S_THD], self.params)) >= self.e_up:
+                return None
+        ms, _ = self.plan(s)
+        if ms == 0:
+            return None
+        tr.asked(ms, obs.t)
+        self.sent.append((obs.t, ms))
+        return Pulse(ms)
