@@ -58,6 +58,8 @@ class PulseTracker:
         (None before the first observation).  t : its time [s].
     innovation : (x [m], angle [rad]) reading minus forecast at the last sample.
     lost : pulses asked for that never showed.
+    delays : for each pulse that ran, the time [s] from the sample that asked for it to
+        its start (the link's latency and the firmware's command reading, measured).
     """
 
     def __init__(self, params: Params, sample_period: float = SAMPLE_PERIOD, expiry: float = 0.6,
@@ -75,6 +77,7 @@ class PulseTracker:
         self.t = 0.0
         self.innovation = (0.0, 0.0)
         self.lost = 0
+        self.delays: list[float] = []
         self._encoder0: float | None = None
         self._pending: tuple[float, int] | None = None  # (time asked [s], signed ms)
         self._pulse_end = -math.inf
@@ -121,6 +124,7 @@ class PulseTracker:
                 u[n - m:] = math.copysign(math.inf, ms)
                 ran, self._pending = ms, None
                 self._pulse_end = obs.t
+                self.delays.append(obs.t - abs(ms) * 1e-3 - asked_t)
             elif obs.t - asked_t > self.expiry + abs(ms) * 1e-3:
                 self.lost += 1
                 self._pending = None

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import linalg
 
 from ..errors import ParameterError
 from ..physics.dynamics import swing_energy
@@ -44,8 +45,19 @@ from ..physics.params import Params
 from .base import SAMPLE_PERIOD, Actuation, Command, Observation, Pulse
 from .estimator import PulseTracker, predict_pulses
 from .lqr import design_lqr
+from .pulse_feedback import discretize
 
 MODES = ("swingup-balance", "swingup", "balance")
+
+
+def _cost_to_go(design, period: float) -> np.ndarray:
+    """P (4, 4) of the discrete LQR for ``period`` [s] (zero-order hold) with the design's
+    weights per second: the cost-to-go ``x' P x`` of a controller acting every period."""
+    A, B = design.A[:4, :4], design.B[:4]
+    if period <= 0:
+        return design.P[:4, :4]
+    Ad, Bd = discretize(A, B, period)
+    return linalg.solve_discrete_are(Ad, Bd, design.Q[:4, :4] * period, design.R * period)
 
 
 class PulseSwingUp:
@@ -64,6 +76,13 @@ class PulseSwingUp:
         brings the cart to rest within it).
     centre_weight : weight of the cart's distance from the centre (as a fraction of
         x_guard, squared) against the relative energy error, squared.
+    value_period : the balance's cost-to-go is the discrete LQR's for this period [s]
+        (default: a sample period plus the firmware's shortest command delay).
+    adapt_latency : plan with the latency measured from the pulses that ran (the median
+        of the last ``latency_window``: the time from the asking sample to the pulse's
+        start, which the sample after the pulse gives) instead of ``actuation.latency``,
+        which is then only the first guess.  A pulse 30 ms earlier than planned is
+        enough to drop the rod at upright (its time constant is 80 ms).
 
     Attributes
     ----------
@@ -73,7 +92,8 @@ class PulseSwingUp:
 
     def __init__(self, params: Params, actuation: Actuation | None = None, mode: str = "swingup-balance",
                  x_guard: float | None = None, catch_angle: float = 0.5, swing_tail: float = 0.25,
-                 centre_weight: float = 0.05):
+                 centre_weight: float = 0.05, value_period: float | None = None,
+                 adapt_latency: bool = True, latency_window: int = 5):
         if mode not in MODES:
             raise ParameterError(f"mode {mode!r}: expected one of {', '.join(MODES)}", argument="mode")
         self.params = params
@@ -86,19 +106,43 @@ class PulseSwingUp:
             raise ParameterError(f"x_guard = {self.x_guard!r} m: expected a number in (0, {half}) "
                                  "(inside the end stops)", argument="x_guard")
         self.catch_angle, self.swing_tail, self.centre_weight = catch_angle, swing_tail, centre_weight
+        self.adapt_latency, self.latency_window = adapt_latency, latency_window
         self.tracker = PulseTracker(params)
         self._p = params.to_array()
         self.e_up = float(swing_energy(math.pi, 0.0, params))
-        design = design_lqr(params)
-        self._P, self._Q = design.P[:4, :4], design.Q[:4, :4]
-        self._r_drive = float(design.R[0, 0]) * (params.drive.supply_voltage - params.drive.bridge_drop) ** 2
         a = self.actuation
+        design = design_lqr(params)
+        self._Q = design.Q[:4, :4]
+        self._r_drive = float(design.R[0, 0]) * (params.drive.supply_voltage - params.drive.bridge_drop) ** 2
+        # the cost-to-go of a controller that can act only every `value_period` [s] (the
+        # earliest a next pulse can start): the discrete-time LQR's, not the continuous one's,
+        # which would count on a correction the firmware cannot make in time
+        self.value_period = (SAMPLE_PERIOD + a.start_delay(min(a.lengths))) if value_period is None \
+            else value_period
+        self._P = _cost_to_go(design, self.value_period)
         self._cands = np.array([0] + [s * ms for ms in a.lengths for s in (-1, 1)], dtype=np.int64)
-        self._delay = np.array([round(1000 * a.start_delay(ms if ms else 1)) for ms in self._cands], dtype=np.int64)
-        self._next_ms = int(round(1000 * (SAMPLE_PERIOD + a.start_delay(min(a.lengths)))))
         self.reset()
 
+    def _set_latency(self, latency: float) -> None:
+        """Plan with this link latency [s]: each candidate's delay before its pulse starts."""
+        a = Actuation(self.actuation.firmware, self.actuation.lengths, min(max(latency, 0.0), 1.0))
+        self.latency = a.latency
+        self._delay = np.array([round(1000 * a.start_delay(ms if ms else 1)) for ms in self._cands], dtype=np.int64)
+        self._next_ms = int(round(1000 * (SAMPLE_PERIOD + a.start_delay(min(a.lengths)))))
+
+    def _measured_latency(self) -> float | None:
+        """The link's latency [s] from the pulses that ran: the median of the last few
+        measured start delays, less the firmware's own (millis: a loop per character)."""
+        d = self.tracker.delays[-self.latency_window:]
+        if not d:
+            return None
+        sent = [ms for _, ms in self.sent[-len(d):]] if len(self.sent) >= len(d) else None
+        if self.actuation.firmware == "millis" and sent:
+            d = [dk - SAMPLE_PERIOD * len(str(ms)) for dk, ms in zip(d, sent)]
+        return float(np.median(d))
+
     def reset(self) -> None:
+        self._set_latency(self.actuation.latency)
         self.tracker.reset()
         self.samples = 0
         self.balancing = False
@@ -130,37 +174,52 @@ class PulseSwingUp:
         err = (e - self.e_up) / self.e_up
         return err ** 2 + self.centre_weight * ((end[:, S_X] / self.x_guard) ** 2 + end[:, S_XD] ** 2)
 
-    def _balance_cost(self, traj: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    def _balance_cost(self, traj: np.ndarray, cands: np.ndarray, ends: np.ndarray) -> np.ndarray:
         cost = np.empty(traj.shape[0])
         for j in range(traj.shape[0]):
             d = self._upright_deviation(traj[j, :ends[j] + 1])
             stage = np.einsum("ki,ij,kj->", d[:-1], self._Q, d[:-1]) * 1e-3
-            stage += self._r_drive * abs(self._cands[j]) * 1e-3
+            stage += self._r_drive * abs(cands[j]) * 1e-3
             cost[j] = stage + d[-1] @ self._P @ d[-1]
         return cost
 
     def plan(self, s: np.ndarray) -> tuple[int, np.ndarray]:
         """The pulse [signed ms, 0 none] for the state s (N_STATE,) and the candidates' costs
-        (inf where the twin predicts the cart beyond x_guard)."""
-        ends = self._delay + np.abs(self._cands)
+        (inf where the twin predicts the cart beyond x_guard).
+
+        Swing-up: no pulse or a pulse now, each judged by the energy once the cart is at
+        rest.  Balance: a pulse now, the same a sample later, or nothing, each judged by
+        the LQR cost until a next pulse could start and the cost-to-go there (nothing:
+        as far as the soonest pulse's plan); a plan that waits sends nothing now.
+        Without the later pulses, nothing, judged over a shorter look-ahead than any
+        pulse, would win sample after sample while the rod falls.
+        """
         if self.balancing:
-            ends = ends + self._next_ms
+            now = self._cands[1:]
+            cands = np.concatenate([now, now, [0]])
+            delay = np.concatenate([self._delay[1:], self._delay[1:] + round(1000 * SAMPLE_PERIOD), [0]])
+            ends = delay + np.abs(cands) + self._next_ms
+            ends[-1] = ends[:len(now)].min()  # nothing: as far as the soonest pulse's plan
             horizon = int(ends.max())
         else:
-            horizon = int(ends.max() + round(1000 * self.swing_tail))
-        traj = predict_pulses(self._p, s, self._delay, self._cands, horizon)
-        cost = self._balance_cost(traj, ends) if self.balancing else self._swing_cost(traj)
+            cands, delay = self._cands, self._delay
+            horizon = int((delay + np.abs(cands)).max() + round(1000 * self.swing_tail))
+        traj = predict_pulses(self._p, s, delay, cands, horizon)
+        cost = self._balance_cost(traj, cands, ends) if self.balancing else self._swing_cost(traj)
         # the guard: the whole look-ahead, and the cart's coast-down after it
         reach = np.max(np.abs(traj[:, :, S_X]), axis=1)
         cost = np.where(reach > self.x_guard, np.inf, cost)
         if not np.isfinite(cost).any():
             return 0, cost
-        return int(self._cands[int(np.argmin(cost))]), cost
+        best = int(np.argmin(cost))
+        waits = self.balancing and best >= (len(cands) - 1) // 2
+        return (0 if waits else int(cands[best])), cost
 
     # -- the Controller protocol ---------------------------------------------------------
     def __call__(self, obs: Observation) -> Command:
         tr = self.tracker
-        tr.observe(obs)
+        if tr.observe(obs) and self.adapt_latency:
+            self._set_latency(self._measured_latency())
         self.samples += 1
         if tr.pending or self.samples < 4:
             return None

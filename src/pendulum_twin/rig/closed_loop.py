@@ -260,12 +260,14 @@ class InProcessRun:
 
 
 def run_in_process(controller, model, params: Params, duration: float, latency: float = 0.0,
-                   actuation: Actuation | None = None, **loop_options) -> InProcessRun:
+                   actuation: Actuation | None = None, until: Callable[[float, np.ndarray], bool] | None = None,
+                   **loop_options) -> InProcessRun:
     """Run ``controller`` on ``model`` (a :class:`~pendulum_twin.rig.virtual.RigModel`)
     through its firmware (:class:`~pendulum_twin.rig.firmware.Firmware`) for
     ``duration`` [s] of rig time, commands reaching the board ``latency`` [s] after the
     sample that asked for them.  ``params`` is the twin's (the guard's model); the
     controller stops (and the run goes on braked) when :class:`ClosedLoop` stops it.
+    ``until(t [s], true state)``, called at every sample, ends the run early when True.
     """
     fw = Firmware(model, 1000.0 * latency)
     actuation = actuation or getattr(controller, "actuation", None) or Actuation(model.firmware)
@@ -291,5 +293,7 @@ def run_in_process(controller, model, params: Params, duration: float, latency: 
             loop.on_sample(res, tick / 1000.0)
         except ControllerError:
             pass  # stopped: the run goes on braked, as on the rig
+        if until is not None and until(t[-1], model.s):
+            break
     driven = [(tk / 1000.0, ms) for tk, ms in model.pulses]
     return InProcessRun(np.asarray(t), np.asarray(states), driven, loop.stats, fw.ignored_commands)
