@@ -96,7 +96,7 @@ def main():
     args = ap.parse_args()
     twin = preset("rig")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    for fw in args.firmware.split(","):
+    for fw in args.firmware.split(",") if args.rigs > 0 else ():
         show(configuration(twin, fw, 0.05, 0.06, args.rigs))
     if not args.plots:
         return

@@ -99,7 +99,12 @@ class Actuation:
         if self.firmware == "letters":
             return self.latency
         loops = max(1, math.ceil(self.latency / SAMPLE_PERIOD - 1e-9))
-        return SAMPLE_PERIOD * (loops + len(str(int(ms))))
+        return SAMPLE_PERIOD * loops + self.reading_delay(ms)
+
+    def reading_delay(self, ms: int) -> float:
+        """The part of :meth:`start_delay` [s] that is the firmware's reading of the
+        command (millis: a 25 ms loop per character), not the link's."""
+        return SAMPLE_PERIOD * len(str(int(ms))) if self.firmware == "millis" else 0.0
 
 
 @dataclass(frozen=True)

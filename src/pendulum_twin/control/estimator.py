@@ -12,7 +12,8 @@ alone).
 Where the pulse ran: both firmwares drive a pulse to its end and sample at once, so a
 pulse ends at the sample that follows it; that sample comes later than the sampling
 period would bring it.  A pulse that was asked for is placed, ending at the first sample
-whose gap can hold it; one that shows in no gap within ``expiry`` is taken as lost.
+whose gap can hold it; one that shows in no gap within ``expiry`` is taken as lost (and
+placed after all in the next gap that nothing else explains: a slow link).
 
 :func:`predict_pulses` rolls the twin forward from a state under candidate pulses (the
 compiled engine, one rig per candidate): the look-ahead of the controller and of the
@@ -31,7 +32,7 @@ from ..physics import dynamics, sensors
 from ..physics.conventions import wrap_scalar
 from ..physics.layout import N_STATE, S_I
 from ..physics.params import Params
-from .base import SAMPLE_PERIOD, Observation
+from .base import SAMPLE_PERIOD, Actuation, Observation
 
 #: Physics step of the look-ahead and of the filter's prediction [s]: pulses are whole ms.
 STEP = 1e-3
@@ -47,10 +48,13 @@ class PulseTracker:
     params : the twin's parameters (``motor.inductance`` 0, as the fit's).
     sample_period : the firmware's sampling period [s].
     expiry : a pulse asked for and seen in no gap this long after [s] is dropped.
-    quiet : the accelerometer is not read for this long after a pulse's end [s]: the
-        motor has just switched from driving to braking, the cart's acceleration jumps by
-        some 3 g and the reading (clipped near 2 g) says little of the angle; the encoder
-        still corrects.
+    actuation : the firmware's (its command-reading delay: see ``latencies``).
+    quiet, quiet_weight : for this long after a pulse's end [s] the accelerometer's
+        angle counts with ``quiet_weight`` times its standard deviation: the motor has
+        just switched from driving to braking, the cart's acceleration jumps by some 3 g
+        within the reading's 2 ms delay, and the reading says little of the angle (8 of 8
+        rigs 5 % off the twin held against 5 of 8 with the reading at full weight).  Not
+        skipped: back-to-back pulses leave no other sample to read the angle at.
 
     Attributes
     ----------
@@ -58,14 +62,17 @@ class PulseTracker:
         (None before the first observation).  t : its time [s].
     innovation : (x [m], angle [rad]) reading minus forecast at the last sample.
     lost : pulses asked for that never showed.
-    delays : for each pulse that ran, the time [s] from the sample that asked for it to
-        its start (the link's latency and the firmware's command reading, measured).
+    latencies : for each pulse that ran, the time [s] from the sample that asked for it
+        to its start, less the firmware's reading of the command
+        (:meth:`~.base.Actuation.reading_delay`): the link's latency, measured (for millis
+        rounded up to whole 25 ms loops, as the firmware's loop takes it).
     """
 
-    def __init__(self, params: Params, sample_period: float = SAMPLE_PERIOD, expiry: float = 0.6,
-                 quiet: float = 0.03):
+    def __init__(self, params: Params, actuation: Actuation | None = None, sample_period: float = SAMPLE_PERIOD,
+                 expiry: float = 0.6, quiet: float = 0.03, quiet_weight: float = 10.0):
         self.params = params
-        self.T, self.expiry, self.quiet = sample_period, expiry, quiet
+        self.actuation = actuation or Actuation()
+        self.T, self.expiry, self.quiet, self.quiet_weight = sample_period, expiry, quiet, quiet_weight
         self._p = params.to_array()
         self._sa = sensors.sensor_array(params)
         self._count = params.sensors.encoder_metres_per_count
@@ -77,10 +84,11 @@ class PulseTracker:
         self.t = 0.0
         self.innovation = (0.0, 0.0)
         self.lost = 0
-        self.delays: list[float] = []
+        self.latencies: list[float] = []
         self._encoder0: float | None = None
         self._pending: tuple[float, int] | None = None  # (time asked [s], signed ms)
         self._pulse_end = -math.inf
+        self._late: tuple[float, int] | None = None  # the last pulse taken as lost
 
     # -- readings -----------------------------------------------------------------------
     def position(self, obs: Observation) -> float:
@@ -98,7 +106,7 @@ class PulseTracker:
     # -- the filter -----------------------------------------------------------------------
     def asked(self, ms: int, t: float) -> None:
         """A pulse of ``ms`` (signed) was asked for at the sample of time ``t`` [s]."""
-        self._pending = (t, int(ms))
+        self._pending, self._late = (t, int(ms)), None
 
     @property
     def pending(self) -> int:
@@ -117,22 +125,45 @@ class PulseTracker:
         ran = 0
         n = max(0, int(round(gap / STEP)))
         u = np.zeros(n)
+        if self._pending is None and self._late is not None and gap >= self.T + GAP_SLACK:
+            # an unexplained gap: the pulse taken as lost ran after all (a slow link)
+            self._pending, self._late = self._late, None
         if self._pending is not None:
             asked_t, ms = self._pending
-            if gap >= self.T + GAP_SLACK and gap >= abs(ms) * 1e-3 - GAP_SLACK:
-                m = min(n, int(round(abs(ms) * 1e-3 / STEP)))
-                u[n - m:] = math.copysign(math.inf, ms)
+            length = abs(ms) * 1e-3
+            if gap >= self.T + GAP_SLACK and gap >= length - GAP_SLACK:
+                # it ended at this sample, unless the sample that ended it was lost (a
+                # garbled line): then it started the usual delay after it was asked for
+                start = obs.t - length
+                own = self.actuation.reading_delay(ms)
+                if self.latencies:
+                    usual = asked_t + float(np.median(self.latencies[-5:])) + own
+                    if abs(usual - start) > 0.5 * self.T:
+                        start = min(max(usual, self.t), obs.t - length)
+                    else:
+                        self.latencies.append(start - asked_t - own)
+                else:
+                    self.latencies.append(start - asked_t - own)
+                k0 = min(n, max(0, int(round((start - self.t) / STEP))))
+                u[k0:min(n, k0 + int(round(length / STEP)))] = math.copysign(math.inf, ms)
                 ran, self._pending = ms, None
-                self._pulse_end = obs.t
-                self.delays.append(obs.t - abs(ms) * 1e-3 - asked_t)
+                self._pulse_end = start + length
             elif obs.t - asked_t > self.expiry + abs(ms) * 1e-3:
                 self.lost += 1
-                self._pending = None
+                self._pending, self._late = None, self._pending
         self.ekf.predict(u, STEP)
-        if obs.t - self._pulse_end < self.quiet:
-            z_th = math.nan
         forecast = self.ekf.x.copy()
-        self.ekf.update(x_meas, z_th, 0.0)
+        # the reading is accel_delay old: at the sample that ends a pulse it shows the motor
+        # still driving
+        u_read = (math.copysign(math.inf, ran) if ran and abs(obs.t - self._pulse_end) < 1e-6
+                  and self.params.sensors.accel_delay > 0 else 0.0)
+        r_th = self.ekf._r_th
+        if obs.t - self._pulse_end < self.quiet:
+            self.ekf._r_th = r_th * self.quiet_weight ** 2
+        try:
+            self.ekf.update(x_meas, z_th, u_read)
+        finally:
+            self.ekf._r_th = r_th
         self.innovation = (x_meas - forecast[0], wrap_scalar(z_th - forecast[2]) if math.isfinite(z_th) else 0.0)
         self.x, self.t = self.ekf.x.copy(), obs.t
         return ran

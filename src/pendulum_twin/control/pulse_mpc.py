@@ -78,6 +78,8 @@ class PulseSwingUp:
         x_guard, squared) against the relative energy error, squared.
     value_period : the balance's cost-to-go is the discrete LQR's for this period [s]
         (default: a sample period plus the firmware's shortest command delay).
+    energy_ratio : the swing-up pumps to this fraction of the energy of upright at rest.
+    scales : the balance's LQR weights (:func:`~.lqr.design_lqr`; default its own).
     adapt_latency : plan with the latency measured from the pulses that ran (the median
         of the last ``latency_window``: the time from the asking sample to the pulse's
         start, which the sample after the pulse gives) instead of ``actuation.latency``,
@@ -93,7 +95,8 @@ class PulseSwingUp:
     def __init__(self, params: Params, actuation: Actuation | None = None, mode: str = "swingup-balance",
                  x_guard: float | None = None, catch_angle: float = 0.5, swing_tail: float = 0.25,
                  centre_weight: float = 0.05, value_period: float | None = None,
-                 adapt_latency: bool = True, latency_window: int = 5):
+                 adapt_latency: bool = True, latency_window: int = 5, energy_ratio: float = 1.0,
+                 scales=None):
         if mode not in MODES:
             raise ParameterError(f"mode {mode!r}: expected one of {', '.join(MODES)}", argument="mode")
         self.params = params
@@ -107,11 +110,11 @@ class PulseSwingUp:
                                  "(inside the end stops)", argument="x_guard")
         self.catch_angle, self.swing_tail, self.centre_weight = catch_angle, swing_tail, centre_weight
         self.adapt_latency, self.latency_window = adapt_latency, latency_window
-        self.tracker = PulseTracker(params)
+        self.tracker = PulseTracker(params, self.actuation)
         self._p = params.to_array()
-        self.e_up = float(swing_energy(math.pi, 0.0, params))
+        self.e_up = float(swing_energy(math.pi, 0.0, params)) * energy_ratio
         a = self.actuation
-        design = design_lqr(params)
+        design = design_lqr(params, scales) if scales is not None else design_lqr(params)
         self._Q = design.Q[:4, :4]
         self._r_drive = float(design.R[0, 0]) * (params.drive.supply_voltage - params.drive.bridge_drop) ** 2
         # the cost-to-go of a controller that can act only every `value_period` [s] (the
@@ -131,15 +134,9 @@ class PulseSwingUp:
         self._next_ms = int(round(1000 * (SAMPLE_PERIOD + a.start_delay(min(a.lengths)))))
 
     def _measured_latency(self) -> float | None:
-        """The link's latency [s] from the pulses that ran: the median of the last few
-        measured start delays, less the firmware's own (millis: a loop per character)."""
-        d = self.tracker.delays[-self.latency_window:]
-        if not d:
-            return None
-        sent = [ms for _, ms in self.sent[-len(d):]] if len(self.sent) >= len(d) else None
-        if self.actuation.firmware == "millis" and sent:
-            d = [dk - SAMPLE_PERIOD * len(str(ms)) for dk, ms in zip(d, sent)]
-        return float(np.median(d))
+        """The link's latency [s]: the median of the last ``latency_window`` measured."""
+        d = self.tracker.latencies[-self.latency_window:]
+        return float(np.median(d)) if d else None
 
     def reset(self) -> None:
         self._set_latency(self.actuation.latency)

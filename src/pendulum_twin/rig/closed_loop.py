@@ -148,7 +148,7 @@ class ClosedLoop:
         self.name = getattr(controller, "name", type(controller).__name__)
         self.params, self.actuation, self.send = params, actuation, send
         self.clock = SampleClock(time_scale)
-        self.guard = PulseTracker(params)
+        self.guard = PulseTracker(params, actuation)
         self.stop_margin, self.divergence, self.divergence_samples = stop_margin, divergence, divergence_samples
         self.stats = LoopStats()
         self._p = params.to_array()

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 import select
 import sys
 import threading
@@ -117,18 +118,25 @@ class RigModel:
         self._tick_base = 0
         self._encoder_offset = 0.0
         self._last_axes = (0, 0, 0)  # what the firmware's I2C buffer held last
+        # the accelerometer shows the state sensors.accel_delay before the sample (MODEL.md)
+        self._delay_ms = int(round(self.params.sensors.accel_delay * 1000))
+        self._history: deque = deque(maxlen=max(1, self._delay_ms))
 
     # -- physics --------------------------------------------------------------------
     def _advance(self, ms: int, u: float) -> None:
         if ms <= 0:
             return
-        self._u[0] = u
-        status = batch.rollout_one(self._p, self.s, self._u, ms * self.steps_per_ms,
-                                    1e-3 / self.steps_per_ms, fixed_step.RK4, self._out)
+        # the state every ms, so that the accelerometer can show the state accel_delay ago
+        out = np.empty((ms + 1, layout.N_STATE))
+        status = batch.rollout_one(self._p, self.s, np.full(ms, float(u)), self.steps_per_ms,
+                                    1e-3 / self.steps_per_ms, fixed_step.RK4, out)
         if status >= 0:
             raise SimulationError(f"virtual rig: the physics turned non-finite at rig time "
                                   f"{self.tick / 1000:.3f} s (state {self.s})")
-        self.s[:] = self._out[1]
+        d = self._delay_ms
+        for k in range(max(0, ms - d), ms):
+            self._history.append((self.tick + k, out[k], u))  # state at a tick, command from it on
+        self.s[:] = out[ms]
         self.tick += ms
 
     def advance_to(self, tick: int) -> None:
@@ -154,13 +162,22 @@ class RigModel:
     def micros(self) -> int:
         return (self._micros_base + (self.tick - self._tick_base) * 1000) % MICROS_WRAP
 
+    def _shown(self) -> tuple[np.ndarray, float]:
+        """The state and the command the accelerometer shows now: ``accel_delay`` ago."""
+        if self._delay_ms and self._history and self._history[0][0] == self.tick - self._delay_ms:
+            _, s, u = self._history[0]
+            return s, u
+        return self.s, 0.0
+
     def read(self) -> Sample:
-        """Read the sensors now (noise, quantisation, clipping, I2C failures)."""
+        """Read the sensors now (noise, quantisation, clipping, I2C failures); the
+        accelerometer shows the state ``sensors.accel_delay`` before (as the twin's model)."""
         p = self.params
-        self._u[0] = 0.0
-        dynamics.outputs(self.s[None, :], self._u, self._p, self._outputs)
+        shown, self._u[0] = self._shown()
+        dynamics.outputs(shown[None, :], self._u, self._p, self._outputs)
         xdd, thdd = self._outputs[0, 2], self._outputs[0, 3]
-        x, _, th, thd, _ = self.s
+        _, _, th, thd, _ = shown
+        x = self.s[layout.S_X]
         ax, az = accelerometer_counts(th, thd, thdd, xdd, p, rng=self.rng)
         ay = np.clip(np.round(self.accel_y_offset + self.rng.normal(0.0, p.sensors.accel_noise)),
                      -2048, 2047)

@@ -1,0 +1,281 @@
+"""The twin closes the loop on the rig: the firmware's loops, the pulse controller, the guard,
+and ``live --control`` on a virtual rig over a real pseudo-terminal with pyserial."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from pendulum_twin.cli import main
+from pendulum_twin.control.base import Actuation, Pulse
+from pendulum_twin.control.pulse_mpc import PulseSwingUp
+from pendulum_twin.errors import ControllerError
+from pendulum_twin.physics.params import preset
+from pendulum_twin.rig.closed_loop import UPRIGHT, ClosedLoop, run_in_process, upright_stats
+from pendulum_twin.rig.firmware import Firmware
+from pendulum_twin.rig.protocol import format_pulse, parse_line
+from pendulum_twin.rig.virtual import RigModel
+
+RIG = preset("rig")
+QUIET = RIG.replace({"sensors.accel_noise": 0.0})  # a noise-free rig: runs repeat exactly
+
+
+def held(run, by=3.0, hold=8.0):
+    """Upright by ``by`` s and held (within UPRIGHT of pi) for ``hold`` s after."""
+    s = upright_stats(run.t, run.states[:, 2])
+    return s["time_to_upright"] is not None and s["time_to_upright"] <= by and s["hold"] >= hold
+
+
+# --- the firmware's loops -----------------------------------------------------------------
+
+@pytest.mark.parametrize("firmware", ["letters", "millis"])
+def test_a_pulse_ends_at_the_sample_after_it(firmware):
+    """letters drives a key as it arrives; millis reads a byte a loop and drives in the loop
+    after the last: both sample as the pulse ends (the rule the tracker places pulses by)."""
+    model = RigModel(QUIET, firmware=firmware)
+    fw = Firmware(model, latency_ms=7)
+    ticks = [fw.emit()[0] for _ in range(4)]
+    assert ticks == [0, 25, 50, 75]
+    fw.receive(format_pulse(-100, firmware), ticks[-1])
+    while not model.pulses:
+        ticks.append(fw.emit()[0])
+    [(start, ms)] = model.pulses
+    assert ms == -100
+    # letters: at the arrival (75 + 7 ms); millis: '-', '1', '0', '0' read at 100..175, driven at 200
+    assert start == (82 if firmware == "letters" else 200)
+    assert ticks[-1] == start + 100  # the sample that follows the pulse ends it
+    assert ticks[-2] == (75 if firmware == "letters" else 175)  # and none came during it
+    assert model.s[0] < -0.02  # towards -x
+
+
+# --- the controller in process --------------------------------------------------------------
+
+def test_pulse_swingup_and_balance_on_a_rig_with_faults_letters():
+    """From rest, through the letters firmware with glitches, garbled lines and 20 ms of
+    latency, on a rig whose friction is not the twin's: upright within 3 s, held to the end,
+    the cart clear of the stops.  (docs/control.md has the rates over 100 rigs.)"""
+    rig = RIG.replace({"pendulum.dry": RIG.pendulum.dry * 1.05, "cart.dry": RIG.cart.dry * 0.95})
+    c = PulseSwingUp(RIG, Actuation("letters", latency=0.02))
+    run = run_in_process(c, RigModel(rig, firmware="letters", glitch_rate=0.01, noise_rate=0.01, seed=3),
+                         RIG, 12.0, latency=0.02)
+    s = run.summary()
+    assert held(run, by=3.0, hold=8.0), s
+    assert s["max_abs_x"] < RIG.track.half_length - 0.05
+    assert run.stats.glitches > 0 and run.stats.garbled > 0
+    assert s["stopped"] is None
+    # the letters firmware was asked only for the lengths it has
+    assert {abs(ms) for _, ms in run.stats.pulses} <= {50, 100, 150, 200}
+
+
+def test_the_swingup_alone_never_holds_the_rod_up():
+    """The same criterion fails for a controller that never balances: the test can fail."""
+    c = PulseSwingUp(RIG, Actuation("letters"), mode="swingup")
+    run = run_in_process(c, RigModel(QUIET, firmware="letters"), RIG, 8.0)
+    s = upright_stats(run.t, run.states[:, 2])
+    assert s["time_to_upright"] is not None  # it does pump the rod to the top ...
+    assert not held(run, by=3.0, hold=2.0)  # ... but does not keep it there
+
+
+def test_millis_firmware_swings_up_with_any_length():
+    c = PulseSwingUp(RIG, Actuation("millis"))
+    run = run_in_process(c, RigModel(QUIET, firmware="millis"), RIG, 5.0)
+    s = upright_stats(run.t, run.states[:, 2])
+    assert s["time_to_upright"] is not None and s["time_to_upright"] < 4.0
+    lengths = {abs(ms) for _, ms in run.stats.pulses}
+    assert lengths - {50, 100, 150, 200}  # lengths the letters firmware does not have
+
+
+def test_the_tracker_measures_the_links_latency():
+    c = PulseSwingUp(RIG, Actuation("letters", latency=0.0))
+    run_in_process(c, RigModel(QUIET, firmware="letters"), RIG, 3.0, latency=0.037)
+    assert c.tracker.latencies and abs(np.median(c.tracker.latencies) - 0.037) < 0.0015
+    assert abs(c.latency - 0.037) < 0.0015
+
+
+# --- safety ------------------------------------------------------------------------------
+
+class Always:
+    """A controller that asks for the same pulse at every sample."""
+
+    name = "always"
+
+    def __init__(self, ms):
+        self.ms = ms
+
+    def reset(self):
+        pass
+
+    def __call__(self, obs):
+        return Pulse(self.ms)
+
+
+def test_the_end_stop_guard_refuses_a_pulse_that_would_hit():
+    guarded = run_in_process(Always(200), RigModel(QUIET, firmware="letters"), RIG, 3.0,
+                             actuation=Actuation("letters"))
+    assert guarded.stats.refused and guarded.stats.pulses
+    assert np.max(np.abs(guarded.states[:, 0])) < RIG.track.half_length - 0.03
+    # the same controller with the guard's margin beyond the stop: it hits (the test can fail)
+    unguarded = run_in_process(Always(200), RigModel(QUIET, firmware="letters"), RIG, 3.0,
+                               actuation=Actuation("letters"), stop_margin=-1.0)
+    assert np.max(np.abs(unguarded.states[:, 0])) >= RIG.track.half_length - 1e-3
+
+
+def test_a_bad_command_stops_the_motor_and_names_the_sample():
+    sent = []
+
+    class Bad(Always):
+        def __call__(self, obs):
+            return "left" if obs.t > 0.1 else None
+
+    loop = ClosedLoop(Bad(0), RIG, Actuation("letters"), lambda ms: sent.append(ms) or True)
+    fw = Firmware(RigModel(QUIET, firmware="letters"))
+    with pytest.raises(ControllerError, match=r"returned 'left' at the sample t = 0\.125 s"):
+        for _ in range(10):
+            tick, line, _ = fw.emit()
+            loop.on_sample(parse_line(line, "letters"), tick / 1000)
+    assert not loop.active and sent == []
+    # a length the firmware cannot give: refused, named, nothing sent
+    loop = ClosedLoop(Always(30), RIG, Actuation("letters"), lambda ms: sent.append(ms) or True)
+    tick, line, _ = fw.emit()
+    with pytest.raises(ControllerError, match="a 30 ms pulse .* gives pulses of 50, 100, 150, 200 ms"):
+        loop.on_sample(parse_line(line, "letters"), tick / 1000)
+    assert sent == []
+
+
+def test_a_firmware_that_cannot_give_the_pulse_is_refused_at_start(capsys):
+    with pytest.raises(ControllerError, match="the letters firmware gives pulses of 50, 100, 150, 200 ms"):
+        Actuation("letters", (30,))
+    code = main(["live", "--virtual", "--control", "swingup", "--pulse-lengths", "30,50", "--headless"])
+    out, err = capsys.readouterr()
+    assert code != 0 and "30 ms pulse" in err and "Traceback" not in err
+
+
+def test_the_watchdog_stops_when_the_estimate_leaves_the_readings():
+    """A rig whose motor barely moves the cart: the twin predicts 15 cm a pulse, the encoder
+    says none; the loop stops itself (and sends nothing more)."""
+    weak = QUIET.replace({"motor.k": RIG.motor.k * 0.2})
+    run = run_in_process(Always(200), RigModel(weak, firmware="letters"), RIG, 2.0, actuation=Actuation("letters"))
+    assert run.stats.stopped and "diverged" in run.stats.stopped
+    assert len(run.stats.pulses) <= 5 and run.stats.pulses[-1][0] < 1.5
+
+
+# --- live --control over a real pty -----------------------------------------------------------
+
+serial = pytest.importorskip("serial")
+
+
+def _live(capsys, *argv):
+    code = main(["live", "--headless", "--status-every", "0", *map(str, argv)])
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    return code, out, err
+
+
+@pytest.mark.slow
+def test_live_virtual_swings_up_and_balances_over_the_pty(tmp_path, capsys):
+    rec, rep = tmp_path / "run.csv", tmp_path / "run.json"
+    code, out, err = _live(capsys, "--virtual", "--control", "swingup-balance", "--speed", "1",
+                           "--duration", "6", "--record", rec, "--report", rep, "--glitch-rate", "0.01",
+                           "--noise-rate", "0.01", "--seed", "2")
+    assert code == 0, err
+    c = json.loads(rep.read_text())["control"]
+    assert c["time_to_upright"] is not None and c["time_to_upright"] < 3.0, c
+    assert c["hold"] > 2.5, c
+    assert c["max_abs_x"] < RIG.track.half_length - 0.05
+    assert "control (swingup-balance): upright at" in out
+    with open(rec, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    sent = [int(r["sent"]) for r in rows if r["sent"]]
+    assert len(sent) == c["pulses_sent"] > 5  # every pulse is in the recording's `sent` column
+
+
+@pytest.mark.slow
+def test_the_link_adds_nothing(tmp_path, capsys):
+    """The same controller on a noise-free rig: the pulses sent through the pty (read back from
+    the recording) are those of the in-process loop on the same firmware."""
+    p_file = tmp_path / "quiet.toml"
+    p_file.write_text(QUIET.to_toml())
+    rec = tmp_path / "run.csv"
+    code, out, err = _live(capsys, "--virtual", "--params", p_file, "--control", "swingup-balance",
+                           "--speed", "1", "--duration", "2.2", "--record", rec)
+    assert code == 0, err
+    with open(rec, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    t0 = int(rows[0]["time"])
+    live = [((int(r["time"]) - t0) / 1e6, int(r["sent"])) for r in rows if r["sent"]]
+    c = PulseSwingUp(QUIET, Actuation("letters"))
+    ref = run_in_process(c, RigModel(QUIET, firmware="letters"), QUIET, 2.0).stats.pulses
+    # the live loop starts after READY_SAMPLES samples (0.175 s later than in process); the
+    # PC's turn-around (a few ms of planning) delays each pulse a little on the pty, which the
+    # swing's chaos amplifies: the first pulses are the same
+    n = 3
+    assert [ms for _, ms in live[:n]] == [ms for _, ms in ref[:n]]
+    dt = [(a - live[0][0]) - (b - ref[0][0]) for (a, _), (b, _) in zip(live[:n], ref[:n])]
+    assert max(abs(d) for d in dt) < 0.03
+
+
+@pytest.mark.slow
+def test_a_pulled_link_stops_the_controller_and_keeps_the_recording(tmp_path, capsys):
+    from pendulum_twin.rig.virtual import VirtualRig, start_in_thread
+    rig = VirtualRig(RigModel(RIG, seed=4), keep_log=True)
+    thread = start_in_thread(rig)
+    rec = tmp_path / "run.csv"
+    pull = threading.Timer(2.0, rig.close, kwargs={"partial": b"-12,101"})
+    pull.start()
+    try:
+        code, out, err = _live(capsys, "--port", rig.port, "--control", "swingup-balance", "--duration", "6",
+                               "--record", rec, "--reconnect-timeout", "0.3")
+    finally:
+        pull.join()
+        thread.join(timeout=5)
+    assert code == 1 and "vanished" in err
+    driven = len(rig.model.pulses)
+    assert driven > 0  # it was controlling ...
+    with open(rec, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) > 10 and all(r["xAccl"] and r["time"] for r in rows)  # whole rows only
+    assert "stopped:" in out
+
+
+def test_a_port_that_is_not_a_rig_is_refused_before_any_pulse(capsys):
+    master, slave = os.openpty()
+    import tty
+    tty.setraw(slave)
+    stop = threading.Event()
+
+    def chatter():  # a device that talks, but not in the rig's format
+        while not stop.is_set():
+            os.write(master, b"hello from a GPS: $GPGGA,123519,4807.038,N\r\n")
+            time.sleep(0.05)
+
+    th = threading.Thread(target=chatter, daemon=True)
+    th.start()
+    try:
+        code, out, err = _live(capsys, "--port", os.ttyname(slave), "--control", "swingup", "--duration", "3",
+                               "--silence", "0.5")
+    finally:
+        stop.set()
+        th.join()
+    os.set_blocking(master, False)
+    try:
+        received = os.read(master, 4096)
+    except BlockingIOError:
+        received = b""
+    os.close(master)
+    os.close(slave)
+    assert code == 1 and "not a rig" in err and "no pulse was sent" in err
+    assert received == b""  # nothing was written to the port
+
+
+def test_upright_stats_on_a_known_angle_track():
+    t = np.arange(0, 10, 0.025)
+    th = np.where((t >= 2) & (t < 7), math.pi + 0.1, 0.0)
+    s = upright_stats(t, th, UPRIGHT)
+    assert s["time_to_upright"] == pytest.approx(2.0) and s["hold"] == pytest.approx(4.975)
