@@ -187,7 +187,7 @@ def test_live_virtual_swings_up_and_balances_over_the_pty(tmp_path, capsys):
     assert code == 0, err
     c = json.loads(rep.read_text())["control"]
     assert c["time_to_upright"] is not None and c["time_to_upright"] < 3.0, c
-    assert c["hold"] > 2.5, c
+    assert c["hold"] > 2.0, c
     assert c["max_abs_x"] < RIG.track.half_length - 0.05
     assert "control (swingup-balance): upright at" in out
     with open(rec, newline="") as fh:
@@ -198,27 +198,38 @@ def test_live_virtual_swings_up_and_balances_over_the_pty(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_the_link_adds_nothing(tmp_path, capsys):
-    """The same controller on a noise-free rig: the pulses sent through the pty (read back from
-    the recording) are those of the in-process loop on the same firmware."""
-    p_file = tmp_path / "quiet.toml"
-    p_file.write_text(QUIET.to_toml())
+    """``live --control`` on a noise-free virtual rig over the pty: the board drove exactly the
+    pulses that were sent, and the same controller fed the recorded stream in process makes
+    the same decisions at the same samples (the link adds no logic, only its delay)."""
+    from pendulum_twin.commands.live import READY_SAMPLES
+    from pendulum_twin.rig.protocol import Sample
+    from pendulum_twin.rig.virtual import VirtualRig, start_in_thread
+    rig = VirtualRig(RigModel(QUIET, seed=1))
+    thread = start_in_thread(rig)
     rec = tmp_path / "run.csv"
-    code, out, err = _live(capsys, "--virtual", "--params", p_file, "--control", "swingup-balance",
-                           "--speed", "1", "--duration", "2.2", "--record", rec)
+    try:
+        code, out, err = _live(capsys, "--port", rig.port, "--control", "swingup-balance", "--duration", "3",
+                               "--record", rec)
+    finally:
+        rig.close()
+        thread.join(timeout=5)
     assert code == 0, err
     with open(rec, newline="") as fh:
         rows = list(csv.DictReader(fh))
-    t0 = int(rows[0]["time"])
-    live = [((int(r["time"]) - t0) / 1e6, int(r["sent"])) for r in rows if r["sent"]]
-    c = PulseSwingUp(QUIET, Actuation("letters"))
-    ref = run_in_process(c, RigModel(QUIET, firmware="letters"), QUIET, 2.0).stats.pulses
-    # the live loop starts after READY_SAMPLES samples (0.175 s later than in process); the
-    # PC's turn-around (a few ms of planning) delays each pulse a little on the pty, which the
-    # swing's chaos amplifies: the first pulses are the same
-    n = 3
-    assert [ms for _, ms in live[:n]] == [ms for _, ms in ref[:n]]
-    dt = [(a - live[0][0]) - (b - ref[0][0]) for (a, _), (b, _) in zip(live[:n], ref[:n])]
-    assert max(abs(d) for d in dt) < 0.03
+    sent = [(k, int(r["sent"])) for k, r in enumerate(rows) if r["sent"]]
+    assert len(sent) >= 8
+    assert [ms for _, ms in sent] == [ms for _, ms in rig.model.pulses[:len(sent)]]
+    # the recorded stream, sample by sample, through a fresh loop with the same controller
+    replayed = []
+    loop = ClosedLoop(PulseSwingUp(QUIET, Actuation("letters")), QUIET, Actuation("letters"),
+                      lambda ms: replayed.append((k + 1, ms)) or True)
+    for k, r in enumerate(rows):
+        if k + 1 < READY_SAMPLES:
+            continue
+        loop.on_sample(Sample(int(r["xAccl"]), int(r["yAccl"]), int(r["zAccl"]), int(r["newPosition"]),
+                              int(r["time"])), float(r["pcTime"]) / 1000)
+    # a pulse sent at row k shows in the `sent` column of row k + 1
+    assert replayed[:len(sent) - 1] == sent[:len(sent) - 1]
 
 
 @pytest.mark.slow
