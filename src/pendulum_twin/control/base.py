@@ -196,11 +196,13 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
 
     At each sample the controller gets the encoder and accelerometer counts of the
     measurement model (:mod:`pendulum_twin.physics.sensors`; noise when ``noise_seed`` is
-    given) and the true state.  A :class:`Pulse` drives for its length, then the next
-    sample is taken (the firmware blocks while it drives; pulses are whole multiples of
-    ``dt``, 1 ms) and the next sample comes one sample period later, or at the pulse's
-    end if it is longer; a :class:`Voltage` is held for one sample period; None leaves
-    the driver ``idle`` for one sample period.
+    given) and the true state.  A :class:`Pulse` drives for its length from the sample
+    that asked for it, and the next sample is taken as it ends (both firmwares block
+    while they drive and sample at once after; pulses are whole multiples of ``dt``,
+    1 ms): the idealised firmware ``Actuation("twin")`` of a controller, no latency and
+    any length; :func:`pendulum_twin.rig.closed_loop.run_in_process` runs the real
+    firmwares.  A :class:`Voltage` is held for one sample period; None leaves the driver
+    ``idle`` for one sample period.
 
     Parameters: params, x0 (N_STATE,) or (4,), duration [s], dt physics step [s],
     sample_period [s], idle "brake" or "coast", noise_seed, max_pulse_ms (longer pulses
@@ -244,11 +246,10 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
             if abs(command.ms) > max_pulse_ms:
                 raise ControllerError(f"{name} asked for a {command.ms} ms pulse at t = {t:.3f} s; "
                                       f"the longest allowed is {max_pulse_ms} ms")
-            # drive, then idle until the next sample: a sample period after this one, or
-            # the pulse's end if it is longer (no sample while the firmware drives)
-            m_pulse = int(round(abs(command.ms) * 1e-3 / dt))
+            # drive, then sample at once, as both firmwares do (no sample while it drives)
+            m_pulse = max(1, int(round(abs(command.ms) * 1e-3 / dt)))
             u[k:k + min(m_pulse, n - k)] = math.copysign(math.inf, command.ms)
-            m = min(max(per_sample, m_pulse), n - k)
+            m = min(m_pulse, n - k)
         else:
             m = min(per_sample, n - k)
             if isinstance(command, Voltage):

@@ -4,7 +4,11 @@ Each entry makes a :class:`~pendulum_twin.control.base.Controller` for a paramet
 
 * ``energy-pump``: :class:`~.pump.EnergyPump`, pulses chosen from the readings alone;
 * ``lqr``: :class:`~.lqr.LQRBalance` on the true state (a twin-only design study);
-* ``swingup-balance``: :class:`~.lqr.SwingUpBalance` on the true state.
+* ``swingup-balance``: :class:`~.lqr.SwingUpBalance` on the true state;
+* ``pulse-swingup-balance``, ``pulse-swingup``, ``pulse-balance``:
+  :class:`~.pulse_mpc.PulseSwingUp` from the readings alone, with the idealised firmware
+  of :func:`~.base.run` (any length, no latency); ``live --control`` runs the same on the
+  rig's firmware.
 """
 
 from __future__ import annotations
@@ -13,14 +17,18 @@ from typing import Callable
 
 from ..errors import ParameterError
 from ..physics.params import Params, suggest
-from .base import Controller, StateFeedback
+from .base import Actuation, Controller, StateFeedback
 from .lqr import LQRBalance, SwingUpBalance
+from .pulse_mpc import PulseSwingUp
 from .pump import EnergyPump
 
 CONTROLLERS: dict[str, Callable[[Params], Controller]] = {
     "energy-pump": EnergyPump,
     "lqr": lambda p: StateFeedback(LQRBalance(p), "lqr"),
     "swingup-balance": lambda p: StateFeedback(SwingUpBalance(p), "swingup-balance"),
+    "pulse-swingup-balance": lambda p: PulseSwingUp(p, Actuation("twin"), mode="swingup-balance"),
+    "pulse-swingup": lambda p: PulseSwingUp(p, Actuation("twin"), mode="swingup"),
+    "pulse-balance": lambda p: PulseSwingUp(p, Actuation("twin"), mode="balance"),
 }
 
 

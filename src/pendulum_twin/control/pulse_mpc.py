@@ -80,6 +80,10 @@ class PulseSwingUp:
         (default: a sample period plus the firmware's shortest command delay).
     energy_ratio : the swing-up pumps to this fraction of the energy of upright at rest.
     scales : the balance's LQR weights (:func:`~.lqr.design_lqr`; default its own).
+    balance_min_ms : the balance uses no pulse shorter than this [ms]: the LQR cost-to-go
+        counts on a correction of any size at every period, which the pulses cannot
+        give, and so ranks the short pulses too well (the twin's firmware with pulses of
+        10-200 ms held the rod 18 % of the time, with 40-200 ms 100 %).
     adapt_latency : plan with the latency measured from the pulses that ran (the median
         of the last ``latency_window``: the time from the asking sample to the pulse's
         start, which the sample after the pulse gives) instead of ``actuation.latency``,
@@ -96,7 +100,7 @@ class PulseSwingUp:
                  x_guard: float | None = None, catch_angle: float = 0.5, swing_tail: float = 0.25,
                  centre_weight: float = 0.05, value_period: float | None = None,
                  adapt_latency: bool = True, latency_window: int = 5, energy_ratio: float = 1.0,
-                 scales=None):
+                 scales=None, balance_min_ms: int = 40):
         if mode not in MODES:
             raise ParameterError(f"mode {mode!r}: expected one of {', '.join(MODES)}", argument="mode")
         self.params = params
@@ -110,6 +114,7 @@ class PulseSwingUp:
                                  "(inside the end stops)", argument="x_guard")
         self.catch_angle, self.swing_tail, self.centre_weight = catch_angle, swing_tail, centre_weight
         self.adapt_latency, self.latency_window = adapt_latency, latency_window
+        self.balance_min_ms = balance_min_ms
         self.tracker = PulseTracker(params, self.actuation)
         self._p = params.to_array()
         self.e_up = float(swing_energy(math.pi, 0.0, params)) * energy_ratio
@@ -192,9 +197,12 @@ class PulseSwingUp:
         pulse, would win sample after sample while the rod falls.
         """
         if self.balancing:
-            now = self._cands[1:]
+            now = self._cands[1:][np.abs(self._cands[1:]) >= self.balance_min_ms]
+            if now.size == 0:
+                now = self._cands[1:]
             cands = np.concatenate([now, now, [0]])
-            delay = np.concatenate([self._delay[1:], self._delay[1:] + round(1000 * SAMPLE_PERIOD), [0]])
+            d_now = self._delay[1:][np.isin(self._cands[1:], now)]
+            delay = np.concatenate([d_now, d_now + round(1000 * SAMPLE_PERIOD), [0]])
             ends = delay + np.abs(cands) + self._next_ms
             ends[-1] = ends[:len(now)].min()  # nothing: as far as the soonest pulse's plan
             horizon = int(ends.max())
@@ -203,9 +211,10 @@ class PulseSwingUp:
             horizon = int((delay + np.abs(cands)).max() + round(1000 * self.swing_tail))
         traj = predict_pulses(self._p, s, delay, cands, horizon)
         cost = self._balance_cost(traj, cands, ends) if self.balancing else self._swing_cost(traj)
-        # the guard: the whole look-ahead, and the cart's coast-down after it
+        # the guard: the whole look-ahead, and the cart's coast-down after it; a cart
+        # already beyond x_guard may not go further out
         reach = np.max(np.abs(traj[:, :, S_X]), axis=1)
-        cost = np.where(reach > self.x_guard, np.inf, cost)
+        cost = np.where(reach > max(self.x_guard, abs(s[S_X]) + 0.002), np.inf, cost)
         if not np.isfinite(cost).any():
             return 0, cost
         best = int(np.argmin(cost))
