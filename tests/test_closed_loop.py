@@ -290,3 +290,35 @@ def test_upright_stats_on_a_known_angle_track():
     th = np.where((t >= 2) & (t < 7), math.pi + 0.1, 0.0)
     s = upright_stats(t, th, UPRIGHT)
     assert s["time_to_upright"] == pytest.approx(2.0) and s["hold"] == pytest.approx(4.975)
+
+
+# --- LiveRig-v0 -----------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_live_rig_env_on_the_virtual_rig():
+    gym = pytest.importorskip("gymnasium")
+    import pendulum_twin.envs  # noqa: F401  (registers)
+    from pendulum_twin.errors import ParameterError
+    env = gym.make("pendulum_twin/LiveRig-v0", virtual=True, speed=2.0, max_time=3.0)
+    twin = gym.make("pendulum_twin/RigPulses-v0", obs_mode="sensors")
+    try:
+        assert env.observation_space == twin.observation_space and env.action_space == twin.action_space
+        obs, info = env.reset(seed=0)
+        assert obs.dtype == np.float32 and obs.shape == (3,) and env.observation_space.contains(obs)
+        enc0 = obs[2]
+        obs, r, term, trunc, info = env.step(8)  # 200 ms to the right (+x): the encoder counts down
+        assert info["pulse"] == 200 and not info["refused"]
+        moved = -(obs[2] - enc0) * RIG.sensors.encoder_metres_per_count
+        assert 0.10 < moved < 0.25  # the rig's recordings: 17.7-18.0 cm for R200
+        assert 0.2 <= info["t"] < 0.4  # the next sample, the pulse and one sample period
+        assert abs(info["state"][0] - moved) < 0.01  # the estimate follows the encoder
+        with pytest.raises(ParameterError, match="integer 0-8"):
+            env.step(3.7)
+        n = 1
+        while not trunc:
+            obs, r, term, trunc, info = env.step(0)
+            n += 1
+        assert not term and 2.9 <= info["t"] < 3.1 and n > 80
+    finally:
+        env.close()
+        twin.close()
