@@ -351,3 +351,18 @@ def test_the_window_path_runs_on_the_dummy_driver(tmp_path):
     summary = V.run_play(twin, headless=False, fast=True, duration=0.2, scripted=[(0.05, "j")],
                          screenshot=tmp_path / "w.png")
     assert summary.frames == 12 and summary.presses == 1 and (tmp_path / "w.png").stat().st_size > 10_000
+
+
+def test_the_g_key_hands_the_rig_to_the_controller_and_back(tmp_path):
+    """g: the pulse controller swings the rod up with the rig's own keys and holds it; g
+    again (at 6 s): the student has it back and, with no press, it falls."""
+    from pendulum_twin.physics.params import preset
+    rig = preset("rig")
+    twin = LiveTwin(rig, dt=1e-3)
+    run(twin, duration=9.0, on_frame=post_at({2: ["g"], int(6 * FPS): ["g"]}), record=tmp_path / "g.csv")
+    rec = read_csv(tmp_path / "g.csv")
+    dev = np.abs(np.remainder(rec.theta, 2 * np.pi) - np.pi)
+    assert np.max(dev[(rec.t > 3.0) & (rec.t < 6.0)]) < 0.5  # held up from 3 to 6 s
+    assert len(twin.presses) > 6 and {abs(p.ms) for p in twin.presses} <= {50, 100, 150, 200}
+    assert all(p.time < 6.05 for p in twin.presses)  # none after it was taken back
+    assert dev[-1] > 0.5  # and it fell

@@ -196,7 +196,8 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
 
     At each sample the controller gets the encoder and accelerometer counts of the
     measurement model (:mod:`pendulum_twin.physics.sensors`; noise when ``noise_seed`` is
-    given) and the true state.  A :class:`Pulse` drives for its length from the sample
+    given; the accelerometer shows the state ``sensors.accel_delay`` before) and the true
+    state.  A :class:`Pulse` drives for its length from the sample
     that asked for it, and the next sample is taken as it ends (both firmwares block
     while they drive and sample at once after; pulses are whole multiples of ``dt``,
     1 ms): the idealised firmware ``Actuation("twin")`` of a controller, no latency and
@@ -222,6 +223,7 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
     sa = sensors.sensor_array(params)
     rng = np.random.default_rng(noise_seed) if noise_seed is not None else None
     idle_u = idle_command(idle)
+    delay = int(round(params.sensors.accel_delay / dt))
     states = np.empty((n + 1, N_STATE))
     states[0] = as_state(x0)
     u = np.full(n, idle_u)
@@ -231,9 +233,12 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
     while k < n:
         s = states[k]
         t = k * dt
-        xdd, thdd = _accelerations(s, u[k - 1] if k else idle_u, p)
+        # the accelerometer shows the state accel_delay before the sample (MODEL.md)
+        kd = max(0, k - delay)
+        shown, u_shown = (states[kd], u[kd]) if kd < k else (s, u[k - 1] if k else idle_u)
+        xdd, thdd = _accelerations(shown, u_shown, p)
         nx, nz = (rng.standard_normal(2) if rng is not None else (0.0, 0.0))
-        ax, az = sensors.accelerometer_reading(s[2], s[3], thdd, xdd, params.world.g, sa, nx, nz, True)
+        ax, az = sensors.accelerometer_reading(shown[2], shown[3], thdd, xdd, params.world.g, sa, nx, nz, True)
         obs = Observation(t, float(sensors.encoder_reading(s[0], sa)), ax, az, last, s.copy())
         try:
             command = controller(obs)

@@ -7,7 +7,7 @@ One frame of :func:`run_play`'s loop:
    virtual clock that adds 1/fps per frame with ``fast=True``);
 2. scripted presses (``--keys``/``--sequence``/``--actions``) due before that time are
    posted as ordinary pygame KEYDOWN events carrying their exact press time;
-3. the events are handled (rig keys, 0-8, r, p, c/F5, Esc);
+3. the events are handled (rig keys, 0-8, r, p, c/F5, g, Esc);
 4. the rig advances to the target time with ONE call of the compiled core
    (:meth:`pendulum_twin.sim.live.LiveTwin.advance`), the recorder writes the block;
 5. the scene, the panels and the strip charts are drawn and the display is flipped
@@ -198,6 +198,7 @@ class Viewer:
         self.recorder: CsvRecorder | None = None
         self.written: list[Path] = []
         self.restarts = 0
+        self.autopilot = None  # the key g hands the rig to a controller (control/autopilot.py)
         self._push_strip(np.array([twin.t]), twin.state.reshape(1, -1))
 
     # -- events --------------------------------------------------------------------------
@@ -238,12 +239,27 @@ class Viewer:
             self.paused = not self.paused
         elif name == "c":
             self.toggle_recording()
+        elif name == "g":
+            self.toggle_autopilot()
+
+    def toggle_autopilot(self) -> None:
+        """Hand the rig to the pulse controller (swing-up and balance with the rig's own
+        keys, :class:`~pendulum_twin.control.pulse_mpc.PulseSwingUp`), or take it back."""
+        if self.autopilot is not None:
+            self.autopilot = None
+            return
+        from ..control.autopilot import Autopilot
+        from ..control.base import Actuation
+        from ..control.pulse_mpc import PulseSwingUp
+        self.autopilot = Autopilot(self.twin, PulseSwingUp(self.twin.params, Actuation("letters")))
 
     def restart(self) -> None:
         """Back to the initial state at t = 0; a running recording continues in a new file."""
         recording = self.recorder is not None
         self.stop_recording()
         self.twin.reset()
+        if self.autopilot is not None:
+            self.autopilot.reset()
         self.strip.clear()
         self._push_strip(np.array([self.twin.t]), self.twin.state.reshape(1, -1))
         self.restarts += 1
@@ -280,19 +296,22 @@ class Viewer:
 
     # -- time -----------------------------------------------------------------------------
     def advance(self, n_steps: int) -> None:
-        """Advance the rig n_steps (one compiled call), record and keep the strip data."""
+        """Advance the rig n_steps (compiled calls; with the autopilot, in blocks that end
+        at its samples), record and keep the strip data."""
         t0 = time.perf_counter()
-        block = self.twin.advance(n_steps)
+        blocks = self.autopilot.advance(n_steps) if self.autopilot is not None else [self.twin.advance(n_steps)]
         t1 = time.perf_counter()
-        if self.recorder is not None:
-            self.recorder.write_block(block)
+        k0 = self.twin.step_index - sum(len(b) for b in blocks)
+        for block in blocks:
+            if self.recorder is not None:
+                self.recorder.write_block(block)
+            j = np.arange(1, len(block) + 1)
+            keep = j[(k0 + j) % self._stride == 0]
+            if len(keep):
+                self._push_strip(block.t[keep], block.states[keep])
+            k0 += len(block)
+            self.stats.steps += len(block)
         t2 = time.perf_counter()
-        k0 = self.twin.step_index - len(block)
-        j = np.arange(1, len(block) + 1)
-        keep = j[(k0 + j) % self._stride == 0]
-        if len(keep):
-            self._push_strip(block.t[keep], block.states[keep])
-        self.stats.steps += len(block)
         self.stats.physics_s += t1 - t0
         self.stats.record_s += t2 - t1
 
@@ -420,6 +439,8 @@ class Viewer:
         active, remaining, queued = self.twin.pulse_state()
         if active is not None:
             driver += f", {remaining * 1e3:.0f} ms left"
+        if self.autopilot is not None:
+            driver = "autopilot (g): " + driver
         last = self.twin.last_press
         if last is None:
             last_text = "none"
