@@ -7,8 +7,10 @@ twin's ``rig`` preset, with I2C glitches and garbled lines at the given rates, b
 firmware (:class:`~pendulum_twin.rig.firmware.Firmware`, the same loop the pty serves)
 with a link latency drawn in [0, LATENCY]; the controller (``PulseSwingUp``, mode
 swingup-balance) plans on the twin's parameters with the middle of the latency range.
-From rest: success = upright (within 0.3 rad of pi) by 10 s and held for 30 s after,
-the cart never at a stop.
+From rest: success = a stretch upright (within 0.3 rad of pi) that begins by 10 s and
+lasts 30 s, the cart never at a stop.  (The time to upright reported is that stretch's
+start: a rod that flies past the top on its first arrival and is caught on the next
+counts from the catch.)
 
     python benchmarks/closed_loop_targets.py --rigs 100            # the targets' table
     python benchmarks/closed_loop_targets.py --rigs 12 --plots docs/figures   # + the two sweeps
@@ -51,21 +53,24 @@ def one_run(twin, firmware: str, spread: float, latency_max: float, seed: int, g
     latency = rng.uniform(0.0, latency_max)
     controller = PulseSwingUp(twin, Actuation(firmware, latency=0.5 * latency_max))
     model = RigModel(rig, firmware=firmware, glitch_rate=glitch, noise_rate=noise, seed=seed)
-    state = {"up": None}
+    state = {"from": None, "held": None}  # start of the stretch upright now; of a 30 s hold
 
     def until(t, s):
         up = abs((s[2] - math.pi + math.pi) % (2 * math.pi) - math.pi) < UPRIGHT
-        if state["up"] is None:
-            if up:
-                state["up"] = t
-            return t > UP_BY  # never up by 10 s: failed
-        return (not up) or t >= state["up"] + HOLD  # fell, or held long enough
+        if not up:
+            state["from"] = None
+        elif state["from"] is None:
+            state["from"] = t
+        if state["from"] is not None and state["from"] <= UP_BY and t - state["from"] >= HOLD:
+            state["held"] = state["from"]
+            return True  # upright by 10 s and held 30 s: done
+        return t > UP_BY and (state["from"] is None or state["from"] > UP_BY)  # too late now
 
     r = run_in_process(controller, model, twin, UP_BY + HOLD + 0.5, latency=latency, until=until)
     s = r.summary()
     hit = s["max_abs_x"] >= twin.track.half_length - 1e-3
-    ok = (state["up"] is not None and state["up"] <= UP_BY and s["hold"] >= HOLD - 0.05 and not hit)
-    return ok, state["up"], s["pulses_sent"], s["max_abs_x"], hit
+    ok = state["held"] is not None and not hit
+    return ok, state["held"] if ok else s["time_to_upright"], s["pulses_sent"], s["max_abs_x"], hit
 
 
 def configuration(twin, firmware, spread, latency_max, rigs, seed0=0):

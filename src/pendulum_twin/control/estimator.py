@@ -108,6 +108,10 @@ class PulseTracker:
         """A pulse of ``ms`` (signed) was asked for at the sample of time ``t`` [s]."""
         self._pending, self._late = (t, int(ms)), None
 
+    def cancel(self) -> None:
+        """The pulse asked for was not sent after all (the link's guard held it back)."""
+        self._pending = None
+
     @property
     def pending(self) -> int:
         """The pulse asked for and not yet seen run [signed ms], 0 for none."""

@@ -147,6 +147,7 @@ class PulseSwingUp:
         self._set_latency(self.actuation.latency)
         self.tracker.reset()
         self.samples = 0
+        self._prev_t = None
         self.balancing = False
         self.mode_log: list[tuple[float, str]] = []
         self.sent: list[tuple[float, int]] = []
@@ -224,6 +225,10 @@ class PulseSwingUp:
     # -- the Controller protocol ---------------------------------------------------------
     def __call__(self, obs: Observation) -> Command:
         tr = self.tracker
+        if tr.pending and self.sent and self.sent[-1][0] == self._prev_t and obs.last_command is None:
+            tr.cancel()  # what it asked for at the previous sample was not sent (the link's guard)
+            self.sent.pop()
+        self._prev_t = obs.t
         if tr.observe(obs) and self.adapt_latency:
             self._set_latency(self._measured_latency())
         self.samples += 1

@@ -11,10 +11,13 @@
 3. checks the answer: a :class:`~pendulum_twin.control.base.Pulse` the firmware can give
    (else :class:`~pendulum_twin.errors.ControllerError` naming the sample, and the run
    stops with the motor braked), at most one in flight;
-4. the end-stop guard, whatever the controller: its own estimate of the state (the same
+4. one command at a time: none until the previous one has shown as run and the board
+   must have read and driven it (its delay and length, by the board's clock); a command
+   held back is reported to the controller as not sent (``last_command`` None);
+5. the end-stop guard, whatever the controller: its own estimate of the state (the same
    EKF) rolled forward on the twin through the pulse; a pulse that would take the cart
    within ``stop_margin`` of an end stop is refused (counted, not sent);
-5. the watchdog: the run stops when the estimate diverges from the readings (the
+6. the watchdog: the run stops when the estimate diverges from the readings (the
    encoder's innovation beyond ``divergence`` on ``divergence_samples`` samples running).
 
 The firmware brakes whenever it does not drive, so "stopping the motor" is sending
@@ -153,6 +156,7 @@ class ClosedLoop:
         self.stats = LoopStats()
         self._p = params.to_array()
         self._last: Command = None
+        self._busy_until = -math.inf
         self._diverging = 0
         controller.reset()
 
@@ -202,7 +206,7 @@ class ClosedLoop:
             self.stop(f"{self.name} raised at the sample t = {t:.3f} s")
             raise ControllerError(f"{self.name} raised at the sample t = {t:.3f} s (sample "
                                   f"{st.samples}): {exc!r}; the motor is braked") from exc
-        self._last = command
+        self._last = None  # what the next observation reports as sent: only what went out
         if command is None:
             return 0
         if isinstance(command, Voltage):
@@ -215,14 +219,23 @@ class ClosedLoop:
             raise ControllerError(f"{self.name} asked for a {ms} ms pulse at the sample t = {t:.3f} s; the "
                                   f"{self.actuation.firmware} firmware gives {_lengths(self.actuation)}; "
                                   "the motor is braked")
-        if self.guard.pending:
-            return 0  # one command in flight: the firmware would merge or queue a second
+        if self.guard.pending or t < self._busy_until:
+            # one command at a time: the millis firmware would merge a second into the
+            # first's number ("50" then "-200" reads as 50200 ms), letters would queue it
+            return 0
         if not self._safe(ms):
             st.refused.append((t, ms))
             return 0
         if self.send(ms):
             self.guard.asked(ms, t)
             st.pulses.append((t, ms))
+            self._last = command
+            # the board is reading and driving it until at least then, whatever the
+            # stream seems to say (a lost line can look like the pulse's gap)
+            a = self.actuation
+            latency = max([a.latency] + self.guard.latencies[-5:])
+            a = Actuation(a.firmware, a.lengths, min(latency, 1.0))
+            self._busy_until = t + a.start_delay(ms) + abs(ms) * 1e-3 + (SAMPLE_PERIOD if a.firmware == "millis" else 0.0)
             return ms
         return 0
 
