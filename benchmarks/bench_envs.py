@@ -74,14 +74,13 @@ def main(argv=None) -> int:
     ap.add_argument("--vec-steps", type=int, default=200, help="vector steps per measurement")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="10x fewer steps, 2 repeats (a smoke run)")
-    ap.add_argument("--threads", type=int, default=None, help="numba threads for the vector envs (default: numba's)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="num_threads of the twin's vector envs besides 1 (default: every core)")
     ap.add_argument("--no-accuracy", action="store_true", help="skip the integration accuracy table")
     args = ap.parse_args(argv)
     if args.quick:
         args.steps, args.vec_steps, args.repeat = args.steps // 10, max(args.vec_steps // 10, 5), 2
 
-    if args.threads:
-        numba.set_num_threads(args.threads)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"gymnasium {gym.__version__}, numba {numba.__version__} ({numba.get_num_threads()} threads), "
           f"{os.cpu_count()} CPUs, load average {load:.2f}")
@@ -130,9 +129,14 @@ def main(argv=None) -> int:
         env.action_space.seed(0)
         envs.append(env)
         vactions.append([env.action_space.sample() for _ in range(args.vec_steps)])
-    default_threads = numba.get_num_threads()
+    from pendulum_twin.integrate import parallel
+
+    default_threads = parallel.cores() if args.threads is None else args.threads
     for threads in sorted({1, default_threads}):
-        numba.set_num_threads(threads)
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        for env in envs:  # the twin's vector environments: their num_threads option
+            if hasattr(env.unwrapped, "num_threads"):
+                env.unwrapped.num_threads = threads
         vres: dict[int, list[float]] = {}
         vcpu: dict[int, list[float]] = {}
         for _ in range(args.repeat):
@@ -140,7 +144,7 @@ def main(argv=None) -> int:
                 wall, cpu = time_vector(env, vactions[k])
                 vres.setdefault(k, []).append(wall)
                 vcpu.setdefault(k, []).append(cpu)
-        print(f"\nVector environment, {n} envs x {args.vec_steps} steps x {args.repeat}, numba threads {threads} "
+        print(f"\nVector environment, {n} envs x {args.vec_steps} steps x {args.repeat}, num_threads {threads} "
               f"(env-steps per wall second, median / best; per CPU second, median)")
         base = statistics.median(vres[0])
         for k, (env_id, kw) in enumerate(vector_cases):
@@ -149,7 +153,7 @@ def main(argv=None) -> int:
             print(f"{label:68s} {med:>12,.0f} / {max(vres[k]):>12,.0f}  cpu {statistics.median(vcpu[k]):>12,.0f}"
                   f"  {med / base:6.3f}x CartPoleVectorEnv"
                   + ("" if k == 0 else f"   target 1e6 (wall): {'met' if med >= 1e6 else 'NOT met'}"))
-    numba.set_num_threads(default_threads)
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     for env in envs:
         env.close()
     if not args.no_accuracy:

@@ -402,3 +402,97 @@ def test_damp_task_starts_swinging_and_rewards_rest(env_id):
     assert -1.2 * h * 10 < np.sum(rewards[:10]) < -0.3 * h * 10
     assert np.mean(rewards[-10:]) > np.mean(rewards[:10])
     env.close()
+
+
+# --- issue 17: actions as Gymnasium's spaces define them; issue 14: num_threads -----------
+@pytest.mark.parametrize("bad", [3.7, "3", True, np.bool_(True), None, np.nan, 9, -1, np.float64(2.0),
+                                 np.array([2]), np.array(2.0)])
+def test_rig_pulses_refuses_what_discrete_refuses(bad):
+    env = envs.RigPulsesEnv()
+    env.reset(seed=0)
+    with pytest.raises(ParameterError, match=r"action .*expected a Lab action index") as info:
+        env.step(bad)
+    assert repr(bad) in str(info.value)
+    assert not env.action_space.contains(bad) or isinstance(bad, (bool, np.bool_))
+    for good in (3, np.int64(3), np.array(3)):  # what Discrete(9).contains accepts
+        assert env.action_space.contains(good)
+        env.step(good)
+
+
+@pytest.mark.parametrize("bad,what", [
+    (np.array([1.0, 2.0]), "shape"), (np.zeros((1, 1)), "shape"), (3.0, "shape"), ([], "shape"),
+    (None, "dtype"), ("3", "dtype"), (np.array([True]), "dtype"),
+    (np.array([np.nan]), "not a finite number"), ([np.inf], "not a finite number"),
+])
+def test_voltage_refuses_wrong_shapes_and_non_numbers(bad, what):
+    env = envs.VoltageEnv()
+    env.reset(seed=0)
+    before = env.state
+    with pytest.raises(ParameterError, match=what) as info:
+        env.step(bad)
+    assert "action" in str(info.value) and np.array_equal(env.state, before)
+    env.step(np.array([20.0], np.float32))  # the Box's shape: outside the bounds it is clipped
+    env.step([1.5])
+
+
+def test_vector_envs_refuse_bad_actions_and_stepping_before_reset():
+    vec = envs.VoltageVectorEnv(3)
+    with pytest.raises(ParameterError, match=r"before reset\(\)"):
+        vec.step(np.zeros((3, 1)))
+    vec.reset(seed=0)
+    for bad, what in ((np.zeros((3, 2)), "shape"), (np.zeros(4), "shape"), (np.array(["1"] * 3), "dtype"),
+                      (np.array([0.0, np.nan, 1.0]), "environment 1 is not a finite number")):
+        with pytest.raises(ParameterError, match=what):
+            vec.step(bad)
+    rig = envs.RigPulsesVectorEnv(3)
+    with pytest.raises(ParameterError, match=r"before reset\(\)"):
+        rig.step(np.zeros(3, dtype=np.int64))
+    rig.reset(seed=0)
+    for bad, what in ((np.array([1, 2, 9]), "action 9 of environment 2"), (np.array([1.0, 3.7, 2.0]), "3.7"),
+                      (np.array([True, False, True]), "True"), (np.zeros((3, 1), dtype=np.int64), "shape")):
+        with pytest.raises(ParameterError, match=what):
+            rig.step(bad)
+    rig.step([0, 1, 8])
+
+
+@pytest.mark.parametrize("make", [lambda **kw: envs.VoltageEnv(**kw), lambda **kw: envs.RigPulsesEnv(**kw),
+                                  lambda **kw: envs.VoltageVectorEnv(2, **kw),
+                                  lambda **kw: gym.make(RIG, **kw)])
+def test_an_unknown_keyword_names_itself_and_the_valid_options(make):
+    with pytest.raises(ParameterError, match=r"unknown option 'tsak'.*valid options: .*task.*obs_mode"):
+        make(tsak="balance")
+
+
+def test_rig_pulses_has_no_normalized_action():
+    with pytest.raises(ParameterError, match="normalized_action"):
+        envs.RigPulsesEnv(normalized_action=True)
+
+
+@pytest.mark.parametrize("bad", [0, 3, 1.5, True, "2"])
+def test_vector_num_threads_outside_the_cores_names_the_range(bad, monkeypatch):
+    from pendulum_twin.integrate import parallel
+
+    monkeypatch.setattr(parallel, "cores", lambda: 2)
+    with pytest.raises(ParameterError, match=r"num_threads=.*from 1 to 2"):
+        envs.VoltageVectorEnv(4, num_threads=bad)
+
+
+@pytest.mark.parametrize("cls", [envs.VoltageVectorEnv, envs.RigPulsesVectorEnv])
+def test_vector_env_results_do_not_depend_on_the_thread_count(cls, monkeypatch):
+    """Threaded (forced even for a small batch) and one-thread runs are bit-identical."""
+    from pendulum_twin.integrate import parallel
+
+    if parallel.cores() < 2:
+        pytest.skip("one core")
+    monkeypatch.setattr(K, "SERIAL_BELOW_STEPS", 0)
+    n = 67  # not a multiple of the block: a partial last block
+    runs = []
+    for threads in (1, 2):
+        vec = cls(n, num_threads=threads, task="balance", max_time=0.3)
+        vec.action_space.seed(5)
+        obs = [vec.reset(seed=3)[0]]
+        for _ in range(40):
+            o, r, te, tr, _ = vec.step(vec.action_space.sample())
+            obs += [o, r, te, tr]
+        runs.append(obs)
+    assert all(np.array_equal(a, b) for a, b in zip(*runs))

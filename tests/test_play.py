@@ -279,8 +279,13 @@ def test_play_replays_a_real_rig_recording_as_a_ghost(tmp_path, name):
 
 
 def test_bad_inputs_name_the_problem(tmp_path, capsys):
-    assert main(["play", "--headless", "--voltage", "0:6"]) == 2
-    assert "--voltage schedules are for 'pendulum-twin simulate'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # play sends pulses: it has no --voltage
+        main(["play", "--headless", "--voltage", "0:6"])
+    assert exc.value.code == 2 and "unrecognized arguments: --voltage" in capsys.readouterr().err
+    assert main(["play", "--headless", "--fps", "1e6", "--duration", "1"]) == 2
+    assert "--fps 1e+06: at most 1000" in capsys.readouterr().err
+    assert main(["play", "--headless", "--init", "x=5"]) == 2
+    assert "beyond the end stops" in capsys.readouterr().err
     assert main(["play", "--headless", "--replay", str(tmp_path / "nope.csv")]) == 2
     assert "nope.csv: file not found" in capsys.readouterr().err
     (tmp_path / "odd.csv").write_text("a,b,c\n1,2,3\n")

@@ -11,7 +11,10 @@ Two checkouts or two virtual environments of different versions each have their 
 folder and never touch the other's: folders are removed only when no process has used
 them for :data:`STALE_DAYS` days (every import touches its own).
 
-``NUMBA_CACHE_DIR``, if the user sets it, wins (numba reads it itself).
+``NUMBA_CACHE_DIR``, if the user sets it, wins (numba reads it itself).  When numba is
+not imported yet, the folder is handed to it the same way (so that ``--help`` need not
+import numba); :data:`MARK` tells that value from a user's, so that a child process of
+another checkout recomputes its own.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent
 #: A cache folder no import has used for this long is removed (another version's).
 STALE_DAYS = 30
+#: The environment variable that holds the NUMBA_CACHE_DIR this module set itself.
+MARK = "PENDULUM_TWIN_NUMBA_CACHE_DIR"
 
 
 def source_key() -> str:
@@ -39,9 +44,10 @@ def source_key() -> str:
 def configure() -> None:
     """Point numba's cache at ``$XDG_CACHE_HOME/pendulum-twin/numba-<key>`` (before any
     cached function of the package is defined); folders unused for STALE_DAYS are removed."""
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return
-    import numba
+    own = os.environ.get(MARK)
+    if os.environ.get("NUMBA_CACHE_DIR") and os.environ.get("NUMBA_CACHE_DIR") != own:
+        return  # the user's
+    import sys
 
     try:
         root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pendulum-twin"
@@ -56,4 +62,7 @@ def configure() -> None:
             os.utime(folder)  # in use: keeps it from looking stale to other versions
     except (OSError, RuntimeError):
         return  # no home, or not writable: numba's default (__pycache__) stays
-    numba.config.CACHE_DIR = str(folder)
+    if "numba" in sys.modules:
+        sys.modules["numba"].config.CACHE_DIR = str(folder)
+    else:  # numba reads it when first imported
+        os.environ["NUMBA_CACHE_DIR"] = os.environ[MARK] = str(folder)

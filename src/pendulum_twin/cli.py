@@ -8,8 +8,13 @@ when their subcommand runs, so ``pendulum-twin simulate`` never imports pygame.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import logging
+import os
+import shutil
 import sys
+import tempfile
 
 from .errors import PendulumTwinError
 
@@ -24,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "virtual-rig": ("pendulum_twin.commands.virtual_rig", "a virtual ESP32 rig on a pseudo-terminal"),
     "live": ("pendulum_twin.commands.live", "connect to the rig: send keys, record, shadow twin"),
     "control": ("pendulum_twin.commands.control", "swing-up key sequences, LQR and pulse balance"),
+    "sweep": ("pendulum_twin.commands.sweep", "parameter studies and robustness runs, in-process or on a Dask cluster"),
 }
 
 
@@ -38,19 +44,118 @@ def flag_message(exc: PendulumTwinError) -> str:
     arg = getattr(exc, "argument", None)
     if arg and text.startswith(arg):
         text = FLAGS.get(arg, "--" + arg.replace("_", "-")) + text[len(arg):]
-    return text
+    return one_line(text)
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line: a newline or another control character quoted from the
+    user's input is shown escaped (``\\n``), so an error is always one line."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     parser = argparse.ArgumentParser(prog="pendulum-twin",
                                      description="A digital twin of the Lab-1 cart-pendulum rig. "
                                                  "Run `pendulum-twin COMMAND -h` for a command's options.")
+    parser.add_argument("--version", action="version", version=f"pendulum-twin {__version__}")
+    noise = parser.add_mutually_exclusive_group()
+    noise.add_argument("-q", "--quiet", action="store_true",
+                       help="only warnings and errors from the library on stderr (logger 'pendulum_twin')")
+    noise.add_argument("-v", "--verbose", action="store_true",
+                       help="debug messages from the library on stderr (logger 'pendulum_twin')")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_, description=help_)
         sp.set_defaults(_module=module)
         importlib.import_module(module).add_arguments(sp)
+    _mark_out_suffixes(parser)
     return parser
+
+
+def _mark_out_suffixes(parser: argparse.ArgumentParser) -> None:
+    """Each (sub)parser with an ``--out`` option remembers the suffix of its metavar
+    (``FILE.csv`` -> ``.csv``) as the default ``_out_suffix``: the format ``--out -``
+    writes to stdout.  An ``--out`` of a folder (``DIR``) or of any format (``FILE``)
+    gets none, and ``--out -`` is refused there."""
+    for action in parser._actions:
+        if "--out" in action.option_strings:
+            suffix = os.path.splitext(str(action.metavar or ""))[1]
+            parser.set_defaults(_out_suffix=suffix)
+        if isinstance(action, argparse._SubParsersAction):
+            for sp in action.choices.values():
+                _mark_out_suffixes(sp)
+
+
+#: the library's logger: commands and library modules log through its children
+LOGGER = "pendulum_twin"
+
+
+class _StderrHandler(logging.StreamHandler):
+    """A handler writing to the *current* ``sys.stderr`` (a test's capture included)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+@contextlib.contextmanager
+def _logging_level(quiet: bool, verbose: bool):
+    """The ``pendulum_twin`` logger at WARNING (-q), DEBUG (-v) or INFO, printing
+    ``pendulum-twin: message`` on stderr, for the duration of one command (restored after:
+    ``main`` may be called in-process, by a test or a notebook)."""
+    log = logging.getLogger(LOGGER)
+    before, handler = log.level, _StderrHandler()
+    handler.setFormatter(logging.Formatter("pendulum-twin: %(message)s"))
+    log.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    log.addHandler(handler)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(before)
+
+
+class _Renamed:
+    """stderr with the temporary file of ``--out -`` shown as ``-`` (the command's "wrote ...")."""
+
+    def __init__(self, stream, old: str):
+        self._stream, self._old = stream, old
+
+    def write(self, text: str) -> int:
+        return self._stream.write(text.replace(self._old, "-"))
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def __getattr__(self, name: str):  # isatty, encoding, ...: the stream's
+        return getattr(self._stream, name)
+
+
+def _run_to_stdout(args, run) -> int:
+    """``--out -``: run the command with ``--out`` a temporary file of its format, its own
+    messages on stderr, then copy the file to stdout (nothing when the command failed)."""
+    from .errors import OutputError
+    suffix = getattr(args, "_out_suffix", "")
+    if not suffix:
+        raise OutputError(f"out -: {args.command} does not write its output as one file to stdout; "
+                          "expected a file name", argument="out")
+    with tempfile.TemporaryDirectory(prefix="pendulum-twin-") as folder:
+        tmp = os.path.join(folder, "stdout" + suffix)
+        args.out = tmp
+        with contextlib.redirect_stdout(_Renamed(sys.stderr, tmp)):
+            code = int(run(args) or 0)
+        if code == 0 and os.path.exists(tmp):
+            with open(tmp, encoding="utf-8") as f:
+                shutil.copyfileobj(f, sys.stdout)
+            sys.stdout.flush()
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,7 +165,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(importlib.import_module(args._module).run(args) or 0)
+        with _logging_level(args.quiet, args.verbose):
+            run = importlib.import_module(args._module).run
+            if getattr(args, "out", None) == "-":
+                return _run_to_stdout(args, run)
+            return int(run(args) or 0)
     except PendulumTwinError as exc:
         print(f"pendulum-twin {args.command}: error: {flag_message(exc)}", file=sys.stderr)
         return 2

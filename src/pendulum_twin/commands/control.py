@@ -19,17 +19,36 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import ScheduleError
-from ..physics.conventions import wrap_angle
 from ._options import add_param_options, params_from_args
+
+
+def wrap_angle(a):
+    """physics.conventions.wrap_angle, imported on call (the parser is built without numba)."""
+    from ..physics.conventions import wrap_angle as wrap
+    return wrap(a)
 
 
 def _positive(name: str, value: float) -> float:
     if not (math.isfinite(value) and value > 0):
         raise ScheduleError(f"{name} {value}: must be a positive number")
     return value
+
+
+def _check_outputs(args) -> None:
+    """--out and --plot writable (and --plot a figure format), before any work."""
+    from ..outputs import FIGURE_SUFFIXES, check_output
+    if args.out != "none":
+        check_output(args.out, "out")
+    if getattr(args, "plot", "none") not in (None, "none"):
+        check_output(args.plot, "plot", FIGURE_SUFFIXES)
+
+
+def _write(path, argument: str, writer) -> None:
+    """``writer(tmp)`` through a temporary file renamed onto ``path`` at the end."""
+    from ..outputs import atomic_write
+    with atomic_write(path, argument) as tmp:
+        writer(tmp)
 
 
 def add_arguments(parser) -> None:
@@ -65,6 +84,12 @@ def add_arguments(parser) -> None:
                    help="parameter sets the result is checked on (default 100, seeded)")
     s.add_argument("--out", default="seq.json", metavar="SEQ.json", help="(default seq.json)")
     s.add_argument("--plot", default="none", metavar="FILE.png", help="convergence figure (default none)")
+    where = s.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                       help="run the robustness checks on this Dask cluster (as `pendulum-twin sweep`)")
+    where.add_argument("--workers", type=int, default=0, metavar="N",
+                       help="run the robustness checks on a local cluster of N worker processes "
+                            "(default 0: in this process)")
 
     b = sub.add_parser("balance", help="energy swing-up + LQR balance with continuous voltage",
                        description="Energy-based swing-up with a switch to LQR balance, voltage within the "
@@ -125,8 +150,7 @@ def _source(args) -> str:
 def run_swingup(args) -> int:
 
     from ..control import search as S
-    from ..physics.params import stack
-    from ..sim.rollout import simulate
+    from ..sweep.execute import cluster, executor
 
     params = params_from_args(args)
     if args.evaluations < 1 or args.test_sets < 1 or args.robust < 0:
@@ -137,10 +161,21 @@ def run_swingup(args) -> int:
     options = {} if args.pop_size is None else {"pop_size": args.pop_size}
     if args.pop_size is not None and args.pop_size < 4:
         raise ScheduleError(f"--pop-size {args.pop_size}: must be >= 4")
+    _check_outputs(args)
+    with cluster(args.scheduler, args.workers) as client:
+        return _swingup(args, S, params, problem, options, executor(client, name="robustness"))
+
+
+def _swingup(args, S, params, problem, options, check) -> int:
+    """The search, its robustness checks through ``check`` (a sweep executor: the replay on
+    the test sets in chunks, in-process or on a cluster) and the sequence file."""
+    from ..physics.params import stack
+    from ..sim.rollout import simulate
+
     result = S.search(problem, args.method, seed=args.seed, evaluations=args.evaluations, **options)
     results = [result]
     test = S.sample_params(params, args.test_sets, args.spread, seed=10_000 + args.seed)
-    plain = S.replay(problem, result.genome, test)
+    plain = S.replay(problem, result.genome, test, executor=check)
     print(f"{result.method}: {result.history[-1, 0]:.0f} rollouts in {result.seconds:.1f} s "
           f"({result.cpu_seconds:.1f} s CPU); "
           f"cost {result.cost:.3f}; robust success {100 * plain.rate:.0f} % on {len(test)} sets "
@@ -157,7 +192,7 @@ def run_swingup(args) -> int:
         robust = S.search(rproblem, method, seed=args.seed, evaluations=args.robust_evaluations, pop_size=100)
         robust.method = f"{method} robust (K={args.robust})"
         results.append(robust)
-        rep = S.replay(problem, robust.genome, test)
+        rep = S.replay(problem, robust.genome, test, executor=check)
         print(f"{robust.method}: {robust.history[-1, 0]:.0f} candidates x {args.robust + 1} sets in "
               f"{robust.seconds:.1f} s; robust success {100 * rep.rate:.0f} % on {len(test)} held-out sets")
         if rep.rate >= plain.rate and math.isfinite(S.replay(problem, robust.genome, [params]).time_to_upright[0]):
@@ -194,11 +229,11 @@ def run_swingup(args) -> int:
         actions = S.action_indices(problem, chosen.genome)
         n_used = sum(1 for j in range(len(actions)) if j * args.action_period < (t_up if math.isfinite(t_up) else math.inf))
         data["actions"] = ",".join(str(a) for a in actions[:n_used])  # for simulate --actions
-    Path(args.out).write_text(_dump(data))
+    _write(args.out, "out", lambda tmp: Path(tmp).write_text(_dump(data)))
     if args.plot and args.plot != "none":
         from ..viz.control_figures import convergence_figure
-        convergence_figure({r.method: r for r in results}, args.plot,
-                           title=f"swing-up search ({args.encoding}), {_source(args)}")
+        _write(args.plot, "plot", lambda tmp: convergence_figure(
+            {r.method: r for r in results}, tmp, title=f"swing-up search ({args.encoding}), {_source(args)}"))
     if math.isfinite(t_up):
         print(f"upright at {t_up:.3f} s with {len(pulses)} presses (simulate: {t_check:.3f} s); "
               f"search {seconds:.1f} s wall, {cpu:.1f} s CPU; robust success {100 * chosen_rep.rate:.0f} %")
@@ -218,6 +253,8 @@ def _kick_rejected(params, controller_factory, kick: float, duration: float, con
     before ``duration - 2`` s with the cart never within ``margin`` of a stop; unless
     ``allow_fall``, the angle error must also stay below 0.8 rad (no re-swing)."""
     from ..control.lqr import hold_time, track_clearance
+    import numpy as np
+
     from ..errors import SimulationError
     from ..sim.rollout import simulate
     try:
@@ -247,6 +284,8 @@ def largest_kick(params, controller_factory, control_dt: float, duration: float 
 
 
 def run_balance(args) -> int:
+    import numpy as np
+
     from ..control.lqr import (
         LQRBalance,
         SwingUpBalance,
@@ -260,13 +299,18 @@ def run_balance(args) -> int:
     _positive("--duration", args.duration)
     _positive("--control-dt", args.control_dt)
     _positive("--u-max", args.u_max)
+    if args.u_max > params.drive.supply_voltage:
+        raise ScheduleError(f"--u-max {args.u_max:g}: above the supply; expected at most "
+                            f"drive.supply_voltage = {params.drive.supply_voltage:g} V")
+    x0 = parse_state(args.init, params)
+    _check_outputs(args)
     design = design_lqr(params)
     print(design.summary())
     if not design.stable:
         print("warning: the LQR closed loop of the linear model is not stable")
     ctrl = SwingUpBalance(params, design, u_max=args.u_max)
     t0 = time.perf_counter()
-    tr = simulate(params, parse_state(args.init), ctrl, duration=args.duration, dt=1e-3, control_dt=args.control_dt)
+    tr = simulate(params, x0, ctrl, duration=args.duration, dt=1e-3, control_dt=args.control_dt)
     t_in, held = hold_time(tr.t, tr.states)
     clear = track_clearance(tr.states, params)
     vmax = float(np.nanmax(np.abs(np.clip(tr.commands, -args.u_max, args.u_max))))
@@ -282,11 +326,11 @@ def run_balance(args) -> int:
               f"LQR alone {lqr_only:.2f} rad/s (back in the box within 6 s, never 0.8 rad off); "
               f"swing-up + LQR {'>= ' if full >= 20.0 else ''}{full:.2f} rad/s (may fall and swing up again, upright for good within 10 s)")
     if args.out != "none":
-        tr.to_csv(args.out)
+        _write(args.out, "out", tr.to_csv)
         print(f"wrote {args.out}")
     if args.plot != "none":
         from ..viz.control_figures import control_figure
-        control_figure(tr, args.plot, title=f"energy swing-up + LQR, {_source(args)}")
+        _write(args.plot, "plot", lambda tmp: control_figure(tr, tmp, title=f"energy swing-up + LQR, {_source(args)}"))
         print(f"wrote {args.plot}")
     return 0 if math.isfinite(t_in) else 1
 
@@ -295,11 +339,15 @@ def run_balance(args) -> int:
 
 #: Pulse balance counts as balanced while |wrap_angle(theta - pi)| stays below this [rad] (after 2 s).
 BALANCED_ANGLE = 0.2
+#: The longest pulse pulse-balance may choose [s]: the rig's longest key (a, ;).
+MAX_PULSE = 0.2
 
 
 def balanced(tr, params, settle: float = 2.0) -> bool:
     """After ``settle`` s the angle error stays below BALANCED_ANGLE and the cart never comes
     within 2 cm of a stop."""
+    import numpy as np
+
     from ..control.lqr import track_clearance
     err = np.abs(wrap_angle(tr.theta - math.pi))[tr.t >= settle]
     return bool(err.size and err.max() < BALANCED_ANGLE and track_clearance(tr.states, params) > 0.02)
@@ -316,7 +364,19 @@ def run_pulse_balance(args) -> int:
 
     params = params_from_args(args)
     _positive("--duration", args.duration)
-    x0 = parse_state(args.init)
+    _positive("--sample-period", args.sample_period)
+    _positive("--max-pulse", args.max_pulse)
+    if args.max_pulse > MAX_PULSE:
+        raise ScheduleError(f"--max-pulse {args.max_pulse:g}: longer than the rig's longest pulse; expected at most "
+                            f"{MAX_PULSE:g} s (the 200 ms keys a and ;)")
+    if not (math.isfinite(args.latency) and args.latency >= 0):
+        raise ScheduleError(f"--latency {args.latency}: expected a number of seconds >= 0")
+    if args.robust < 0:
+        raise ScheduleError(f"--robust {args.robust}: expected a number of parameter sets >= 0")
+    if not (math.isfinite(args.spread) and 0 <= args.spread < 1):
+        raise ScheduleError(f"--spread {args.spread}: expected a relative standard deviation in [0, 1)")
+    x0 = parse_state(args.init, params)
+    _check_outputs(args)
 
     def one(model, plant, seed):
         ctrl = PulseBalance(model, args.sample_period, args.max_pulse, args.latency, args.sensing, seed)
@@ -344,6 +404,6 @@ def run_pulse_balance(args) -> int:
         print(f"robust: balanced on {wins} of {len(sets)} parameter sets (spread {100 * args.spread:g} %), "
               "controller designed on the nominal set")
     if args.out != "none" and tr is not None:
-        tr.to_csv(args.out)
+        _write(args.out, "out", tr.to_csv)
         print(f"wrote {args.out}")
     return 0 if ok else 1

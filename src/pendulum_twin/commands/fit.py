@@ -46,21 +46,40 @@ def _base_label(args) -> str:
     return label
 
 
+def unique_recordings(paths) -> list[str]:
+    """The recordings with each file once (the same file named twice, or through another
+    path, would count twice); a repeat is reported on stderr."""
+    import os
+    seen, out = {}, []
+    for p in paths:
+        key = os.path.realpath(p)
+        if key in seen:
+            print(f"{p}: the same file as {seen[key]}; read once", file=sys.stderr)
+            continue
+        seen[key] = p
+        out.append(p)
+    return out
+
+
 def run(args) -> int:
     from ..identify import fit as F
     from ..identify.free import check_free
+    from ..outputs import atomic_write, check_output
     F._check_max_nfev(args.max_nfev)
     free = check_free(args.free.split(",")) if args.free is not None else None
+    check_output(args.out, "out")  # before the fit: a bad --out must not cost a minute's work
+    recordings = unique_recordings(args.recordings)
     base = label = None
     if args.params or args.preset or args.set:
         base = params_from_args(args)
         label = _base_label(args)
-    res = F.fit_paths(args.recordings, free=free, base=base, strict=args.strict,
+    res = F.fit_paths(recordings, free=free, base=base, strict=args.strict,
                       progress=not args.no_progress, max_nfev=args.max_nfev, base_label=label,
                       guess=args.start == "guess", drift=args.drift)
     print(res.summary())
     if res.success or args.write_failed:
-        res.params.save(args.out, header=res.header(), fitted=res.fitted_names())
+        with atomic_write(args.out, "out") as tmp:
+            res.params.save(tmp, header=res.header(), fitted=res.fitted_names())
         print(f"wrote {Path(args.out)}" + ("" if res.success else " (the fit FAILED: --write-failed)"))
     else:
         print(f"no parameter file written (the fit failed: {res.message}); --write-failed writes it anyway",

@@ -24,12 +24,14 @@ NO_DISPLAY = (
 )
 #: What a bare ``pendulum-twin play`` does on a machine with no display: the same loop
 #: headless, with a few presses, so the main job still shows what the twin does.
+#: The highest --fps: a display shows 60-240 frames a second.
+MAX_FPS = 1000
 DEMO = dict(keys="0.5:a,1.1:;,1.8:s,2.5:l", duration=6.0, record="play.csv", screenshot="play.png")
 
 
 def add_arguments(parser) -> None:
     add_param_options(parser)
-    add_input_options(parser)
+    add_input_options(parser, voltage=False)  # play sends pulses, as the rig's keys do
     parser.add_argument("--init", default="", metavar="STATE",
                         help='initial state by name, the rest zero (default: at rest, hanging), e.g. "theta=3.0"')
     parser.add_argument("--dt", type=float, default=1e-3, metavar="S", help="physics step (default 0.001)")
@@ -69,9 +71,6 @@ def scripted_presses(args) -> list[tuple[float, str]]:
     schedule parsers first); presses that overlap a pulse queue in the twin, as on the rig."""
     import json
     sched = schedule_from_args(args)  # validates every token, with its error messages
-    if args.voltage:
-        raise ScheduleError("play sends pulses as the rig's keys do; --voltage schedules are for "
-                            "'pendulum-twin simulate' (use --keys, --actions or --sequence)")
     if args.keys:
         return [(float(t), key) for t, _, key in (tok.strip().rpartition(":") for tok in args.keys.split(","))]
     if args.actions:
@@ -91,6 +90,9 @@ def run(args) -> int:
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ScheduleError(f"--{name} {v}: must be a positive number")
+    if not args.fps <= MAX_FPS:
+        raise ScheduleError(f"--fps {args.fps:g}: at most {MAX_FPS} frames per second (a display shows "
+                            "60-240; each frame is one physics block and one drawing)")
     duration = args.duration if args.duration is not None else (10.0 if args.headless else None)
     if args.screenshot:  # fail now, not after the run
         shot = Path(args.screenshot)
@@ -98,7 +100,7 @@ def run(args) -> int:
             raise RecordingError(f"--screenshot {shot}: expected a .png (or .jpg, .bmp, .tga) file name")
         if not shot.resolve().parent.is_dir():
             raise RecordingError(f"--screenshot {shot}: the directory {shot.resolve().parent} does not exist")
-    twin = LiveTwin(params, parse_state(args.init), dt=args.dt, method=args.method, idle=args.idle)
+    twin = LiveTwin(params, parse_state(args.init, params), dt=args.dt, method=args.method, idle=args.idle)
     ghost = None
     if args.replay:
         from ..data.tracks import load_replay

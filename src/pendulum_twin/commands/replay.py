@@ -22,12 +22,17 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from ..data.recording import load_recording
     from ..identify.replay import MIN_PERIODS, SWING_BAND, replay
+    from ..outputs import FIGURE_SUFFIXES, atomic_write, check_output
     params = params_from_args(args)
+    check_output(args.out, "out")
+    if args.plot:
+        check_output(args.plot, "plot", FIGURE_SUFFIXES)
     rec = load_recording(args.recording)
     for note in rec.report:
         print(f"{rec.name}: {note}")
     res = replay(params, rec, adapt=args.adapt)
-    res.to_csv(args.out)
+    with atomic_write(args.out, "out") as tmp:
+        res.to_csv(tmp)
     print(res.summary())
     fits = res.swing_fits()
     if fits:
@@ -42,7 +47,8 @@ def run(args) -> int:
     written = [args.out]
     if args.plot:
         from ..viz.replay import replay_figure
-        replay_figure(res, args.plot)
+        with atomic_write(args.plot, "plot") as tmp:
+            replay_figure(res, tmp)
         written.append(args.plot)
     print("wrote " + ", ".join(str(Path(w)) for w in written))
     return 0

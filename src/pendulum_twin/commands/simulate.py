@@ -5,17 +5,21 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ..errors import ScheduleError
+from ..errors import PendulumTwinError, ScheduleError
 from ._options import add_param_options, params_from_args
 
 
-def add_input_options(parser) -> None:
-    """--keys / --actions / --voltage / --sequence and --idle (shared with play)."""
+def add_input_options(parser, voltage: bool = True) -> None:
+    """--keys / --actions / --voltage / --sequence and --idle (shared with play, which
+    sends pulses only: ``voltage=False`` leaves --voltage out of its options and help)."""
     g = parser.add_argument_group("inputs (one of)")
     src = g.add_mutually_exclusive_group()
     src.add_argument("--keys", help='key presses at times [s], e.g. "0.5:a,1.2:l" (a s d f left, ; l k j right)')
     src.add_argument("--actions", help='Lab action indices, one per --action-period, e.g. "0,3,0,7"')
-    src.add_argument("--voltage", help='volts from each time on, e.g. "0:6,0.5:0" (brake/coast allowed)')
+    if voltage:
+        src.add_argument("--voltage", help='volts from each time on, e.g. "0:6,0.5:0" (brake/coast allowed)')
+    else:
+        parser.set_defaults(voltage=None)
     src.add_argument("--sequence", metavar="SEQ.json",
                      help='key sequence file {"keys": [[t, key], ...], "x0": {...}}; its x0 (the state the '
                           'sequence was found from) is the initial state unless --init is given')
@@ -57,36 +61,105 @@ def add_arguments(parser) -> None:
                         help="the controller's sample period (default 0.025, the firmware's)")
     parser.add_argument("--init", default=None, metavar="STATE",
                         help='initial state by name, the rest zero (default: at rest, hanging; with --sequence '
-                             'the file\'s "x0" if it has one), e.g. "theta=3.0,theta_dot=0.1"')
+                             'the file\'s "x0" if it has one), e.g. "theta=3.0,theta_dot=0.1"; |x| at most the '
+                             'track\'s half length')
     parser.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds (default 10)")
-    parser.add_argument("--dt", type=float, default=1e-3, metavar="S", help="physics step (default 0.001)")
+    parser.add_argument("--dt", type=float, default=1e-3, metavar="S",
+                        help="physics step (default 0.001; at most 1/40 of the small-swing period for rk4, "
+                             "about 0.025 s, 1/80 for euler)")
     parser.add_argument("--method", choices=("rk4", "euler", "reference"), default="rk4")
+    parser.add_argument("--max-rows", type=int, default=MAX_ROWS, metavar="N",
+                        help=f"refuse a run of more than N rows (duration / dt + 1; default {MAX_ROWS:,}, "
+                             "about 0.5 GB in memory and 0.35 GB of CSV)")
     parser.add_argument("--out", default="simulation.csv", metavar="FILE.csv", help="(default simulation.csv)")
     parser.add_argument("--plot", default="simulation.png", metavar="FILE.png",
                         help="Figure 3 here, Figure 2 as FILE_motor.png (default simulation.png; 'none' to skip)")
 
 
+#: Default of --max-rows: 2 M rows (200 s at the default 1 ms step).
+MAX_ROWS = 2_000_000
+#: The largest fixed step of each method, as a fraction of the small-swing period: above
+#: it a passive run may gain energy (tests/test_faults.py checks both presets at it).
+DT_PER_PERIOD = {"rk4": 1 / 40, "euler": 1 / 80}
+
+
+def check_run(args, params) -> None:
+    """--duration, --dt, --control-period and the run's size, checked before any work."""
+    from ..sim.rollout import check_run_size
+    for name in ("duration", "dt", "control_period"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ScheduleError(f"--{name.replace('_', '-')} {v}: must be a positive number of seconds")
+    if args.method != "reference":
+        dt_max = DT_PER_PERIOD[args.method] * params.small_swing_period
+        if params.motor.inductance > 0:
+            dt_max = min(dt_max, params.motor.inductance / params.motor.resistance)
+        if args.dt > dt_max:
+            raise ScheduleError(f"--dt {args.dt:g}: above {dt_max:.3g} s (1/{round(1 / DT_PER_PERIOD[args.method])} of the small-swing period"
+                                f"{' or L/R' if params.motor.inductance > 0 else ''}) the fixed-step {args.method} "
+                                "does not resolve the swing (a passive run gains energy); expected a smaller --dt "
+                                "or --method reference")
+    if args.max_rows < 1:
+        raise ScheduleError(f"--max-rows {args.max_rows}: must be >= 1")
+    try:
+        check_run_size(args.duration / args.dt + 1, args.max_rows, "--duration or --dt")
+    except PendulumTwinError as exc:
+        rest = str(exc).replace("duration: the run would be", "would be", 1).replace("(or max_rows)", "(or --max-rows)")
+        raise ScheduleError(f"--duration {args.duration:g} s at --dt {args.dt:g} s {rest}") from None
+
+
+def check_outputs(args) -> None:
+    """--out and --plot (and FILE_motor.png) writable and of a format we write, before any work."""
+    from ..outputs import FIGURE_SUFFIXES, check_output
+    check_output(args.out, "out")
+    if args.plot and args.plot != "none":
+        check_output(args.plot, "plot", FIGURE_SUFFIXES)
+        check_output(motor_path(args.plot), "plot", FIGURE_SUFFIXES)
+
+
+def motor_path(plot) -> Path:
+    p = Path(plot)
+    return p.with_name(f"{p.stem}_motor{p.suffix or '.png'}")
+
+
+def write_figures(tr, plot, title: str = "") -> list[Path]:
+    """viz.figures.save_figures through temporary files: FILE and FILE_motor, both or neither."""
+    import matplotlib.pyplot as plt
+
+    from ..outputs import atomic_write
+    from ..viz.figures import figure_motor, figure_pendulum
+    paths = [Path(plot), motor_path(plot)]
+    with atomic_write(paths[0], "plot") as a, atomic_write(paths[1], "plot") as b:
+        for fig, p in ((figure_pendulum(tr, title), a), (figure_motor(tr, title), b)):
+            try:
+                fig.savefig(p, dpi=110)
+            finally:
+                plt.close(fig)
+    return paths
+
+
 def run(args) -> int:
+    from ..outputs import atomic_write
     from ..sim.rollout import parse_state, simulate
     params = params_from_args(args)
     sched = schedule_from_args(args)
-    x0 = parse_state(args.init)
-    if not math.isfinite(args.duration) or args.duration <= 0:
-        raise ScheduleError(f"--duration {args.duration}: must be a positive number of seconds")
+    x0 = parse_state(args.init, params)
+    check_run(args, params)
+    if args.controller and (args.keys or args.actions or args.voltage or args.sequence):
+        raise ScheduleError("--controller drives the twin itself: give no --keys/--actions/--voltage/--sequence")
+    check_outputs(args)
     if args.controller:
         from ..control.base import run as run_controller
         from ..control.catalog import make_controller
-        if args.keys or args.actions or args.voltage or args.sequence:
-            raise ScheduleError("--controller drives the twin itself: give no --keys/--actions/--voltage/--sequence")
         tr = run_controller(make_controller(args.controller, params), params, x0, duration=args.duration,
                             dt=args.dt, sample_period=args.control_period, idle=args.idle)
     else:
         tr = simulate(params, x0, sched, duration=args.duration, dt=args.dt, method=args.method, idle=args.idle)
-    tr.to_csv(args.out)
+    with atomic_write(args.out, "out") as tmp:
+        tr.to_csv(tmp)
     written = [args.out]
     if args.plot and args.plot != "none":
-        from ..viz.figures import save_figures
-        written += [str(p) for p in save_figures(tr, args.plot)]
+        written += [str(p) for p in write_figures(tr, args.plot)]
     e0, e1 = tr.energy[0], tr.energy[-1]
     print(f"simulated {args.duration:g} s at dt = {args.dt:g} s ({args.method}), {len(tr)} rows; "
           f"final x = {100 * tr.x[-1]:.2f} cm, theta = {math.degrees(tr.theta[-1]):.1f} deg; "

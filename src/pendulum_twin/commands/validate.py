@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import time
 
-from ..physics.params import preset
 from ._options import add_param_options, params_from_args
 
 
 def add_arguments(parser) -> None:
-    add_param_options(parser)
+    add_param_options(parser, default="lab1, the Lab-1 document's values")
     parser.add_argument("--out", default="validation", metavar="DIR",
                         help="folder for report.md, report.html and the figures (default ./validation)")
     parser.add_argument("--quick", action="store_true",
@@ -20,8 +19,9 @@ def run(args) -> int:
     # here, not at the top: every command module is imported to build the parser, and the
     # checks pull in the simulator; called as validation.run_checks so a test can patch it
     from .. import validation
+    from ..physics.params import preset
     out = validation.prepare_out_dir(args.out)  # a bad --out fails before any work
-    params = params_from_args(args) if (args.params or args.set or args.preset) else preset("lab1")
+    params = params_from_args(args, default="lab1")
     t0 = time.perf_counter()
     rows, figures = validation.run_checks(params, quick=args.quick)
     table1_rows, key_figures = None, {}

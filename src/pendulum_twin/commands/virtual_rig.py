@@ -51,8 +51,10 @@ def run(args) -> int:
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise LinkError(f"--{name.replace('_', '-')} {v}: expected a positive number of seconds")
+    if not math.isfinite(args.y_offset):
+        raise LinkError(f"--y-offset {args.y_offset}: expected a finite number of counts")
     model = RigModel(params, firmware=args.firmware, glitch_rate=args.glitch_rate,
-                     noise_rate=args.noise_rate, seed=args.seed, state=parse_state(args.init),
+                     noise_rate=args.noise_rate, seed=args.seed, state=parse_state(args.init, params),
                      accel_y_offset=args.y_offset)
     rig = VirtualRig(model, speed=args.speed, link=args.link)
 

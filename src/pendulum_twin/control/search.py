@@ -445,12 +445,47 @@ class Replay:
         return float(self.success.mean())
 
 
-def replay(problem: PulseProblem, genome: np.ndarray, param_sets) -> Replay:
-    """Run one genome on every parameter set of ``param_sets`` (list of Params or array)."""
-    ps = stack(param_sets)
-    states = problem.rollouts(np.atleast_2d(genome), ps)
-    cost, success, t_up, _ = problem.assess(states, ps[:, P_XMAX])
-    return Replay(success, t_up, cost)
+@dataclass
+class ReplayTask:
+    """The robustness replay of one genome as a chunked task (picklable: what a sweep's
+    workers are sent): ``task(start, stop)`` runs the genome on parameter sets ``start`` to
+    ``stop - 1`` and returns ``{"success": (n,) bool, "time_to_upright": (n,) [s],
+    "cost": (n,)}``.  Every set is scored on its own, so any chunking gives the same rows.
+
+    Attributes: problem, genome (dim,), param_sets (K, N_PARAMS).
+    """
+
+    problem: PulseProblem
+    genome: np.ndarray
+    param_sets: np.ndarray
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.param_sets.shape[0])
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps of one run."""
+        return int(self.problem.n_cmd * self.problem.substeps)
+
+    def __call__(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        ps = self.param_sets[start:stop]
+        states = self.problem.rollouts(np.atleast_2d(self.genome), ps)
+        cost, success, t_up, _ = self.problem.assess(states, ps[:, P_XMAX])
+        return {"success": success, "time_to_upright": t_up, "cost": cost}
+
+
+def replay(problem: PulseProblem, genome: np.ndarray, param_sets, executor=None) -> Replay:
+    """Run one genome on every parameter set of ``param_sets`` (list of Params or array).
+
+    ``executor``: how the runs are spread, a callable ``executor(task, n_runs) -> {column:
+    (n_runs,) array}`` for a :class:`ReplayTask` (e.g. a sweep's chunks on a Dask cluster,
+    :func:`pendulum_twin.sweep.execute.executor`); default: one batch in this process.
+    """
+    task = ReplayTask(problem, np.asarray(genome, dtype=float), stack(param_sets))
+    cols = task(0, task.n_runs) if executor is None else executor(task, task.n_runs)
+    return Replay(np.asarray(cols["success"], dtype=bool), np.asarray(cols["time_to_upright"], dtype=float),
+                  np.asarray(cols["cost"], dtype=float))
 
 
 def keys_of(pulses: list[tuple[float, int]]) -> list[list]:

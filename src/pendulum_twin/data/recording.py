@@ -32,9 +32,11 @@ from the direction the encoder moves across the gap: see :func:`recover_pulses`.
 from __future__ import annotations
 
 import csv
+import itertools
 import io
 import math
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,6 +69,11 @@ SPIKE_QUIET_AFTER_PULSE = 0.5
 PULSE_END_LAG = 0.3e-3
 #: The longest pulse the firmwares send [s]; a longer sampling gap is a break in the stream.
 MAX_PULSE = 1.0
+#: A break in the time stamps longer than this [s] ends a stretch of the recording (the
+#: logger stopped, or a stamp jumped by 10^12 us): the reader keeps the longest stretch
+#: and reports the rows of the others, so that nothing downstream allocates the gap
+#: (a 25 ms grid or a 1 ms command grid over it).
+MAX_BREAK = 60.0
 
 
 
@@ -207,14 +214,28 @@ def _parse_number(text: str) -> float:
     return v
 
 
-def _read_table(path: Path, text: str):
+#: Lines parsed at a time: the file is read in chunks of this many lines, never whole.
+CHUNK_LINES = 100_000
+
+
+def _read_table(path: Path, fh):
     """The file's :class:`~.formats.Format`, its canonical columns (file units; the encoder
-    with its sign) and the numeric rows' line numbers, with notes on what was dropped."""
-    lines = text.splitlines()
-    if not lines or not any(line.strip() for line in lines):
+    with its sign) and the numeric rows' line numbers, with notes on what was dropped.
+
+    ``fh``: the open text file, read in chunks of :data:`CHUNK_LINES` lines (a 200 MB
+    recording is never held as text or as Python lists): a chunk whose lines all have
+    the same number of fields and only finite numbers is parsed by numpy at once; any
+    other chunk line by line, with the same rules (so the result does not depend on
+    which path a chunk took)."""
+    first, n_before = None, 0
+    for line in fh:
+        n_before += 1
+        if line.strip():
+            first = line.rstrip("\r\n")
+            break
+    if first is None:
         raise RecordingError(f"{path}: the file is empty (no header, no rows)")
-    first = next(i for i, line in enumerate(lines) if line.strip())
-    header = [h.strip().lower() for h in next(csv.reader([lines[first]]))]
+    header = [h.strip().lower() for h in next(csv.reader([first]))]
     notes: list[Note] = []
     try:
         [_parse_number(h) for h in header]
@@ -229,13 +250,14 @@ def _read_table(path: Path, text: str):
                                  f"expected {formats.expected()}")
         notes.append(Note("flagged", f"no header line: assumed the {fmt.name} column order "
                                      f"{','.join(fmt.headerless)}"))
-        header, start = list(fmt.headerless[:len(header)]), first
+        header = list(fmt.headerless[:len(header)])
+        pending, first_lineno = [first], n_before  # the first line is a data row
     else:
-        start = first + 1
         fmt = next((f for f in formats.FORMATS if f.sniff(set(header))), None)
         if fmt is None:
             raise RecordingError(f"{path}: unknown format: header {','.join(header)!r}; expected "
                                  f"{formats.expected()}")
+        pending, first_lineno = [], n_before + 1
     colmap = fmt.columns
     index = {}
     extra = []
@@ -254,39 +276,145 @@ def _read_table(path: Path, text: str):
         notes.append(Note("flagged", f"extra column(s) ignored: {', '.join(extra)}"))
     if fmt.has_z and "ay" not in index:
         notes.append(Note("flagged", "no yAccl column (not needed by the twin)"))
-    rows, linenos = [], []
-    bad_fields, bad_numbers = [], []
     width = len(header)
     # optional trailing columns may be absent from some rows (pcTime in the pulse files)
     needed = max(index[k] for k in fmt.required) + 1
-    keys = list(dict.fromkeys(colmap.values()))
-    for n, line in enumerate(lines[start:], start + 1):
-        if not line.strip():
-            continue
-        fields = line.split(",")
-        if len(fields) < needed or (len(fields) > width and not extra):
-            bad_fields.append(n)
-            continue
-        try:
-            rows.append([_parse_field(fields[index[k]], k) if k in index and index[k] < len(fields)
-                         else math.nan for k in keys])
-            linenos.append(n)
-        except ValueError:
-            bad_numbers.append(n)
+    # only the file's own columns are stored (the format's others are nan, filled at the end)
+    keys = [k for k in dict.fromkeys(colmap.values()) if k in index]
+    store = _Columns(keys, path)
+    bad_fields, bad_numbers = [], []
+    n_lines = 0
+    lineno = first_lineno
+    while True:
+        chunk = pending + [ln.rstrip("\r\n") for ln in itertools.islice(fh, CHUNK_LINES)]
+        pending = []
+        if not chunk:
+            break
+        n_lines += len(chunk)
+        store.expect(chunk)
+        arr = _fast_chunk(chunk, index, keys, width, needed, bool(extra))
+        if arr is not None:
+            store.put(arr, np.arange(lineno, lineno + len(chunk), dtype=np.int64))
+        else:
+            rows, linenos = [], []
+            for n, line in enumerate(chunk, lineno):
+                if not line.strip():
+                    continue
+                fields = line.split(",")
+                if len(fields) < needed or (len(fields) > width and not extra):
+                    bad_fields.append(n)
+                    continue
+                try:
+                    rows.append([_parse_field(fields[index[k]], k) if index[k] < len(fields)
+                                 else math.nan for k in keys])
+                    linenos.append(n)
+                except ValueError:
+                    bad_numbers.append(n)
+            store.put(np.array(rows, dtype=np.float64).reshape(-1, len(keys)), np.array(linenos, dtype=np.int64))
+            del rows
+        lineno += len(chunk)
+        del arr, chunk
     if bad_fields:
         notes.append(Note("dropped", f"line(s) with the wrong number of fields (expected {width}; "
                                      "a truncated last line, a partial write)", bad_fields))
     if bad_numbers:
         notes.append(Note("dropped", "line(s) with a field that is not a finite number", bad_numbers))
-    arr = np.array(rows, dtype=np.float64).reshape(-1, len(keys))
-    cols = {k: arr[:, j] for j, k in enumerate(keys)}
+    cols, linenos = store.columns()
+    for k in keys:  # an optional column with no number at all (pcTime absent from every row)
+        if k not in fmt.required and not np.isfinite(cols[k]).any():
+            cols[k] = _nan_column(len(linenos))
+    n_rows = len(linenos)
     for k in FIELDS:
-        cols.setdefault(k, np.full(len(rows), np.nan))
-    cols["encoder"] = fmt.encoder_sign * cols["encoder"]
+        cols.setdefault(k, _nan_column(n_rows))
+    if fmt.encoder_sign != 1:
+        cols["encoder"] *= fmt.encoder_sign
     name = fmt.name
     if fmt.clock == "board" and "pc_time" in index and np.isfinite(cols["pc_time"]).any():
         name += "+pc"
-    return fmt, name, cols, np.array(linenos, dtype=np.int64), notes, len(lines) - start, index
+    return fmt, name, cols, linenos, notes, n_lines, index
+
+
+def _nan_column(n: int) -> np.ndarray:
+    """(n,) nan, read-only and of no memory (a column the file does not have)."""
+    return np.broadcast_to(np.float64(np.nan), (n,))
+
+
+def _writable(a: np.ndarray) -> np.ndarray:
+    return np.array(a) if a.strides == (0,) else a
+
+
+class _Columns:
+    """The parsed rows, one preallocated float64 array per column: sized from the file's
+    size and the first chunk's line length, grown (doubled) if the guess was short, so a
+    long file is neither held twice nor as a list of pieces."""
+
+    def __init__(self, keys: list, path: Path):
+        self.keys, self.n, self.cap = keys, 0, 0
+        self.data = {k: np.empty(0) for k in keys}
+        self.lines = np.empty(0, dtype=np.int64)
+        try:
+            self.size = path.stat().st_size
+        except OSError:
+            self.size = 0
+
+    def expect(self, chunk: list[str]) -> None:
+        if self.cap == 0 and chunk:
+            per_line = max(sum(len(ln) + 1 for ln in chunk[:1000]) / min(len(chunk), 1000), 1.0)
+            self._grow(max(int(self.size / per_line * 1.02) + 16, len(chunk)))
+
+    def _grow(self, cap: int) -> None:
+        for k in self.keys:
+            new = np.empty(cap)
+            new[:self.n] = self.data[k][:self.n]
+            self.data[k] = new
+        new = np.empty(cap, dtype=np.int64)
+        new[:self.n] = self.lines[:self.n]
+        self.lines, self.cap = new, cap
+
+    def put(self, arr: np.ndarray, linenos: np.ndarray) -> None:
+        m = len(linenos)
+        if self.n + m > self.cap:
+            self._grow(max(2 * self.cap, self.n + m))
+        for j, k in enumerate(self.keys):
+            self.data[k][self.n:self.n + m] = arr[:, j]
+        self.lines[self.n:self.n + m] = linenos
+        self.n += m
+
+    def columns(self) -> tuple[dict, np.ndarray]:
+        """The columns trimmed to the rows read (a view when the guess was close, a copy when
+        more than 10 % of it is unused) and the rows' line numbers."""
+        def trim(a):
+            return a[:self.n] if self.n >= 0.9 * len(a) else a[:self.n].copy()
+        out = {}
+        for k in self.keys:
+            out[k] = trim(self.data.pop(k))
+        return out, trim(self.lines)
+
+
+def _fast_chunk(chunk: list[str], index: dict, keys: list, width: int, needed: int, extra: bool):
+    """The rows of ``chunk`` parsed by numpy, (n, len(keys)), or None if any line needs the
+    line-by-line rules (a blank line, another number of fields, a field that is not a
+    finite number, an empty command field)."""
+    n_fields = chunk[0].count(",") + 1
+    if n_fields < needed or (n_fields > width and not extra):
+        return None
+    present = [k for k in keys if index[k] < n_fields]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            arr = np.loadtxt(chunk, delimiter=",", comments=None, usecols=[index[k] for k in present],
+                             dtype=np.float64, ndmin=2)
+    except (ValueError, UserWarning, IndexError, TypeError):
+        return None
+    if arr.shape[0] != len(chunk) or not np.isfinite(arr).all():
+        return None
+    if any(ln.count(",") + 1 != n_fields for ln in chunk):  # loadtxt ignores surplus fields
+        return None
+    out = np.full((len(chunk), len(keys)), np.nan)
+    for j, k in enumerate(keys):
+        if k in present:
+            out[:, j] = arr[:, present.index(k)]
+    return out
 
 
 def _parse_field(text: str, key: str) -> float:
@@ -353,7 +481,8 @@ def _time_outliers(tt: np.ndarray) -> np.ndarray:
 
 
 def _keep(cols: dict, lines: np.ndarray, mask: np.ndarray):
-    return {k: v[mask] for k, v in cols.items()}, lines[mask]
+    n = int(np.count_nonzero(mask))
+    return {k: _nan_column(n) if v.strides == (0,) else v[mask] for k, v in cols.items()}, lines[mask]
 
 
 def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
@@ -366,12 +495,14 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
     """
     path = Path(path)
     try:
-        text = path.read_text(errors="replace")
+        with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
+            fmt, name, cols, lines, notes, n_lines, index = _read_table(path, fh)
     except FileNotFoundError:
         raise RecordingError(f"{path}: recording not found") from None
     except IsADirectoryError:
         raise RecordingError(f"{path}: is a directory, not a recording") from None
-    fmt, name, cols, lines, notes, n_lines, index = _read_table(path, text)
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     if len(lines) < min_rows:
         raise RecordingError(f"{path}: no usable rows: {len(lines)} parsable data line(s), "
                              f"at least {min_rows} needed")
@@ -404,7 +535,9 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
         if backward:
             notes.append(Note("dropped", "row(s) with a time stamp before an earlier row's", backward))
     cols["time"] = tt
-    cols, lines = _keep(cols, lines, keep)
+    if not keep.all():  # (a copy of every column: only when a row goes)
+        cols, lines = _keep(cols, lines, keep)
+    cols, lines = _longest_stretch(cols, lines, notes)
     # -- accelerometer range (I2C failures): mask, keep the row for its time stamp ------
     acc_keys = ("ax", "ay", "az") if fmt.has_z else ("ax",)
     bad_range = np.zeros(len(lines), dtype=bool)
@@ -455,11 +588,13 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
         pc = cols["pc_time"] if np.isfinite(cols["pc_time"]).any() else None
     else:
         pc = tt / 1000.0
-    rec = Recording(path, name, time_us, t, cols["ax"].copy(), cols["ay"].copy(), cols["az"].copy(),
-                    cols["encoder"].copy(), pc, notes, [], n_lines, has_z=fmt.has_z, clock=fmt.clock,
+    # the columns themselves (this function's own arrays, not copied: a long file's memory)
+    rec = Recording(path, name, time_us, t, _writable(cols.pop("ax")), _writable(cols.pop("ay")),
+                    _writable(cols.pop("az")), _writable(cols.pop("encoder")), pc, notes, [], n_lines, has_z=fmt.has_z, clock=fmt.clock,
                     line_numbers=lines.copy())
     if np.isfinite(cols["sent"]).any():
         rec.sent = cols["sent"].copy()
+    del cols, tt  # the rest of the columns: a long file's memory goes to the pulses and spikes
     if board or rec.sent is not None:
         # a PC clock's gaps are the board's, shifted by the link's latency: with the
         # commands logged, the pulses are placed the same way
@@ -469,6 +604,27 @@ def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
         raise RecordingError(f"{path}: no usable rows: only {np.count_nonzero(rec.valid)} samples with a valid "
                              "accelerometer reading")
     return rec
+
+
+def _longest_stretch(cols: dict, lines: np.ndarray, notes: list):
+    """Cut the (ordered) rows at breaks longer than MAX_BREAK; keep the longest stretch."""
+    tt = cols["time"]
+    if len(tt) < 2:
+        return cols, lines
+    d = np.diff(tt)
+    cuts = np.flatnonzero(d > MAX_BREAK * 1e6)
+    if not cuts.size:
+        return cols, lines
+    bounds = np.concatenate([[0], cuts + 1, [len(tt)]])
+    best = int(np.argmax(np.diff(bounds)))
+    a, b = int(bounds[best]), int(bounds[best + 1])
+    mask = np.zeros(len(tt), dtype=bool)
+    mask[a:b] = True
+    notes.append(Note("dropped", f"row(s) beyond {len(cuts)} break(s) in the time stamps longer than {MAX_BREAK:g} s "
+                                 f"(the longest {d[cuts].max() * 1e-6:.3g} s: a stopped logger or a jumped stamp); "
+                                 f"kept the longest stretch, lines {int(lines[a])}-{int(lines[b - 1])} (split the "
+                                 "file at the break to use the rest)", [int(x) for x in lines[~mask]]))
+    return _keep(cols, lines, mask)
 
 
 def _settled_start(tt: np.ndarray, cols: dict, board: bool) -> int:
@@ -489,17 +645,25 @@ def _settled_start(tt: np.ndarray, cols: dict, board: bool) -> int:
 
 
 def _refuse_dead_sensor(path: Path, cols: dict, acc_keys, has_z: bool) -> None:
-    vals = np.column_stack([cols[k] for k in acc_keys if np.isfinite(cols[k]).any()])
-    ok = np.all(np.isfinite(vals), axis=1)
-    v = vals[ok]
-    if len(v) < 2:
+    # column by column (no (n, 3) copies: a long recording's peak memory)
+    present = [cols[k] for k in acc_keys if np.isfinite(cols[k]).any()]
+    ok = np.ones(len(cols[acc_keys[0]]), dtype=bool)
+    for a in present:
+        ok &= np.isfinite(a)
+    n_ok = int(np.count_nonzero(ok))
+    if not present or n_ok < 2:
         raise RecordingError(f"{path}: dead accelerometer: no valid reading at all")
-    same = np.all(v[1:] == v[:-1], axis=1)
+    same = np.ones(n_ok - 1, dtype=bool)
+    for a in present:
+        v = a[ok]
+        same &= v[1:] == v[:-1]
+        del v
     frac = same.mean()
     # a live MMA8452Q has a few counts of noise on every axis: the whole triple repeating
     # sample after sample means the sensor is not being read
     threshold = 0.8 if has_z else 0.97  # one axis alone repeats more often
     if frac > threshold:
+        v = np.column_stack([a[ok] for a in present])
         uniq, counts = np.unique(v, axis=0, return_counts=True)
         top = tuple(int(x) for x in uniq[np.argmax(counts)])
         raise RecordingError(f"{path}: frozen accelerometer: the same reading {top} repeats in "
@@ -512,14 +676,42 @@ def _refuse_dead_sensor(path: Path, cols: dict, acc_keys, has_z: bool) -> None:
                                  "no gravity (about 1016 counts expected)")
 
 
+#: Long recordings are searched for spikes in blocks of this many samples (overlapping
+#: by SPIKE_OVERLAP): the temporaries stay bounded; shorter ones in one piece.
+SPIKE_BLOCK = 1 << 18
+SPIKE_OVERLAP = 256
+
+
 def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
     """Mask single-sample spikes (rod vibration) in ax and az, away from the pulses."""
     quiet = np.ones(len(rec), dtype=bool)
     for p in rec.pulses:
-        quiet &= ~((rec.t >= p.start - 0.05) & (rec.t <= p.end + SPIKE_QUIET_AFTER_PULSE))
-    flagged = np.zeros(len(rec), dtype=bool)
-    for name in ("ax", "az"):
-        a = getattr(rec, name)
+        # t >= start - 0.05 and t <= end + SPIKE_QUIET_AFTER_PULSE (sorted t: two searches)
+        a = np.searchsorted(rec.t, p.start - 0.05, side="left")
+        b = np.searchsorted(rec.t, p.end + SPIKE_QUIET_AFTER_PULSE, side="right")
+        quiet[a:b] = False
+    n = len(rec)
+    if n <= SPIKE_BLOCK:
+        flagged = _spike_flags(rec.ax, rec.az, rec.has_z, quiet)
+    else:
+        flagged = np.zeros(n, dtype=bool)
+        for a in range(0, n, SPIKE_BLOCK):
+            b = min(a + SPIKE_BLOCK, n)
+            lo, hi = max(a - SPIKE_OVERLAP, 0), min(b + SPIKE_OVERLAP, n)
+            part = _spike_flags(rec.ax[lo:hi], rec.az[lo:hi], rec.has_z, quiet[lo:hi])
+            flagged[a:b] = part[a - lo:b - lo]
+    if flagged.any():
+        rec.report.append(Note("masked", f"single-sample spike(s) (> {SPIKE_COUNTS:.0f} counts or > "
+                                         f"{SPIKE_ANGLE} rad off the line through both neighbours)",
+                               [int(x) for x in lines[flagged]]))
+        rec.ax[flagged] = np.nan
+        rec.az[flagged] = np.nan
+
+
+def _spike_flags(ax: np.ndarray, az: np.ndarray, has_z: bool, quiet: np.ndarray) -> np.ndarray:
+    """(n,) bool: the single-sample spikes of :func:`_mask_spikes` (``quiet``: away from pulses)."""
+    flagged = np.zeros(len(ax), dtype=bool)
+    for a in (ax, az):
         if not np.isfinite(a).any() or len(a) < 3:
             continue
         mid = a[1:-1]
@@ -530,13 +722,13 @@ def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
         idx = np.flatnonzero(spike) + 1
         idx = idx[quiet[idx]]
         flagged[idx] = True
-    if rec.has_z and len(rec) >= 3:
+    if has_z and len(ax) >= 3:
         # the angle of a free rigid rod sampled every 25 ms bends by at most
         # (g / L_eq) dt^2 ~ 0.03 rad between neighbours: a reading that leaves the line
         # through its neighbours by more than SPIKE_ANGLE is the rod vibrating, not the
         # swing (this is not applied right after pulses, where the cart's acceleration
         # really does move the reading that fast)
-        th_all = np.arctan2(rec.ax, rec.az)
+        th_all = np.arctan2(ax, az)
         for _ in range(3):
             # on the samples still valid: the worst offender of each neighbourhood only
             # (its neighbours are off the line by half as much because of it)
@@ -554,12 +746,7 @@ def _mask_spikes(rec: Recording, lines: np.ndarray) -> None:
             if not hit.size:
                 break
             flagged[hit] = True
-    if flagged.any():
-        rec.report.append(Note("masked", f"single-sample spike(s) (> {SPIKE_COUNTS:.0f} counts or > "
-                                         f"{SPIKE_ANGLE} rad off the line through both neighbours)",
-                               [int(x) for x in lines[flagged]]))
-        rec.ax[flagged] = np.nan
-        rec.az[flagged] = np.nan
+    return flagged
 
 
 # -- pulses --------------------------------------------------------------------------

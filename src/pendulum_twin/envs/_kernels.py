@@ -3,7 +3,8 @@
 One call of :func:`rig_step` / :func:`voltage_step` does a whole environment step: the
 RK4 sub-steps through :func:`pendulum_twin.integrate.fixed_step.step`, the reward, the
 termination test and the observation.  The vector kernel :func:`vector_step` runs the
-same per-environment functions for all environments in one parallel compiled loop, with Gymnasium's NEXT_STEP autoreset folded in.
+same per-environment functions for all environments in one compiled loop (on the threads
+of :mod:`pendulum_twin.integrate.parallel`), with Gymnasium's NEXT_STEP autoreset folded in.
 
 Randomness (domain randomisation, initial states, sensor noise) is counter based: every
 draw is a hash of (episode key, episode index, stream, draw index), so an environment's
@@ -27,9 +28,10 @@ import math
 import numba as nb
 import numpy as np
 
-from ..integrate import fixed_step
+from ..integrate import fixed_step, parallel, simd
 from ..physics import dynamics
 from ..physics.conventions import wrap_scalar
+from ..physics.equations import constants
 from ..physics.layout import P_G, P_VS, PARAM_NAMES
 from ..physics.sensors import accelerometer_reading, encoder_reading
 from ..sim.schedule import ACTION_PULSES
@@ -145,10 +147,11 @@ def _advance(p, s, u, n_base, cfg):
     cost = _command_cost(u, p, cfg)
     task = int(cfg[C_TASK])
     x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
+    c = constants(p)
     acc = 0.0
     for _ in range(n_base):
         for _ in range(per_base):
-            x, xd, th, thd, i = fixed_step.step(x, xd, th, thd, i, u, p, dt, fixed_step.RK4)
+            x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u, c, dt, fixed_step.RK4)
         acc += tasks.reward_rate(task, x, th, cost, p, cfg[C_WX])
     s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
     return acc
@@ -238,6 +241,13 @@ def rig_step(p, s, sa, cfg, rk, tt, action, obs):
     if ms != 0:
         reward += _advance(p, s, math.copysign(math.inf, ms), n_pulse, cfg)
     reward += _advance(p, s, idle, 1, cfg)
+    return _rig_end(p, s, sa, cfg, rk, tt, n_pulse, reward, obs)
+
+
+@_jit
+def _rig_end(p, s, sa, cfg, rk, tt, n_pulse, reward, obs):
+    """The end of a RigPulses step (after n_pulse + 1 base periods)."""
+    idle = cfg[C_IDLE]
     tt[TT_U] = idle
     duration = (n_pulse + 1) * cfg[C_BASE_SUB] * cfg[C_DT]
     terminated, truncated, status = _finish(p, s, sa, cfg, rk, tt, idle, duration, obs)
@@ -255,40 +265,189 @@ def voltage_step(p, s, sa, cfg, rk, tt, u, obs):
     """
     if math.isnan(u):
         return 0.0, False, False, BAD_ACTION
-    u = _clip(u * cfg[C_USCALE], cfg[C_UMAX])
+    u = _voltage_command(u, cfg)
     reward = _advance(p, s, u, 1, cfg)
+    return _voltage_end(p, s, sa, cfg, rk, tt, u, reward, obs)
+
+
+@_jit
+def _voltage_command(u, cfg):
+    """The command [V] of a (finite) Voltage action."""
+    return _clip(u * cfg[C_USCALE], cfg[C_UMAX])
+
+
+@_jit
+def _voltage_end(p, s, sa, cfg, rk, tt, u, reward, obs):
+    """The end of a Voltage step (after its base period)."""
     tt[TT_U] = u
     terminated, truncated, status = _finish(p, s, sa, cfg, rk, tt, u, cfg[C_BASE_SUB] * cfg[C_DT], obs)
     return reward, terminated, truncated, status
 
 
-# --- vector kernels: all environments in one parallel compiled call ----------------------
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def vector_step(rig, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status):
+# --- vector kernels: all environments in one compiled call, on integrate.parallel's threads
+@_jit
+def _voltage_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status,
+                   W, lane):
+    """Voltage steps of environments lo..hi (at most simd.LANES): the RK4 sub-steps of the
+    stepping ones together on the SIMD lanes of :mod:`pendulum_twin.integrate.simd`,
+    everything else (resets, reward, observation) as :func:`voltage_step` does it."""
+    m = 0
+    for n in range(lo, hi):
+        if autoreset[n]:
+            RK[n, RK_EPISODE] += np.uint64(1)
+            reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
+            rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
+            autoreset[n] = False
+        elif math.isnan(actions[n]):
+            rew[n], term[n], trunc[n], status[n] = 0.0, False, False, BAD_ACTION
+            autoreset[n] = False
+        else:
+            simd.put_lane(W, m, P[n], S[n], _voltage_command(float(actions[n]), cfg))
+            lane[m] = n
+            m += 1
+    simd.steps(m, W, cfg[C_DT], fixed_step.RK4, int(cfg[C_BASE_SUB]))
+    task = int(cfg[C_TASK])
+    for j in range(m):
+        n = lane[j]
+        simd.get_lane(W, j, S[n])
+        u = W[simd.R_U * simd.L + j]
+        x, th = simd.lane_x_th(W, j)
+        acc = 0.0
+        acc += tasks.reward_rate(task, x, th, _command_cost(u, P[n], cfg), P[n], cfg[C_WX])
+        r, te, tr, st = _voltage_end(P[n], S[n], sa, cfg, RK[n], TT[n], u, acc, obs[n])
+        rew[n], term[n], trunc[n], status[n] = r, te, tr, st
+        autoreset[n] = te or tr
+
+
+@_jit
+def _rig_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status,
+               W, lane, left, accp, costp, costi):
+    """RigPulses steps of environments lo..hi on the SIMD lanes: every lane runs its
+    pulse's base periods then one idle one; a lane that is done leaves the block (the last
+    lane moves into its place), so the block shrinks as the short steps end.  Rewards
+    are summed in the order of :func:`rig_step` (pulse periods, then the idle one)."""
+    m = 0
+    idle = cfg[C_IDLE]
+    for n in range(lo, hi):
+        if autoreset[n]:
+            RK[n, RK_EPISODE] += np.uint64(1)
+            reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
+            rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
+            autoreset[n] = False
+        else:
+            ms = _PULSE_MS[int(actions[n])]
+            n_pulse = abs(ms) // 25
+            u = math.copysign(math.inf, ms) if ms != 0 else idle
+            simd.put_lane(W, m, P[n], S[n], u)
+            lane[m] = n
+            left[m] = n_pulse
+            accp[m] = 0.0
+            costp[m] = _command_cost(u, P[n], cfg)
+            costi[m] = _command_cost(idle, P[n], cfg)
+            m += 1
+    task = int(cfg[C_TASK])
+    per_base = int(cfg[C_BASE_SUB])
+    while m > 0:
+        simd.steps(m, W, cfg[C_DT], fixed_step.RK4, per_base)
+        j = 0
+        while j < m:
+            n = lane[j]
+            x, th = simd.lane_x_th(W, j)
+            if left[j] > 0:  # a pulse period ended
+                accp[j] += tasks.reward_rate(task, x, th, costp[j], P[n], cfg[C_WX])
+                left[j] -= 1
+                if left[j] == 0:
+                    simd.set_command(W, j, idle)
+                j += 1
+                continue
+            acci = 0.0
+            acci += tasks.reward_rate(task, x, th, costi[j], P[n], cfg[C_WX])
+            reward = 0.0
+            ms = _PULSE_MS[int(actions[n])]
+            if ms != 0:
+                reward += accp[j]
+            reward += acci
+            simd.get_lane(W, j, S[n])
+            r, te, tr, st = _rig_end(P[n], S[n], sa, cfg, RK[n], TT[n], abs(ms) // 25, reward, obs[n])
+            rew[n], term[n], trunc[n], status[n] = r, te, tr, st
+            autoreset[n] = te or tr
+            m -= 1
+            if j < m:  # the last lane takes this place (and is looked at next)
+                simd.move_lane(W, m, j)
+                lane[j], left[j], accp[j], costp[j], costi[j] = lane[m], left[m], accp[m], costp[m], costi[m]
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _vector_step_blocks(counter, block, rig, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew,
+                        term, trunc, status):
+    n_env = P.shape[0]
+    W = np.empty(simd.N_ROWS * simd.LANES)
+    lane = np.empty(simd.LANES, dtype=np.int64)
+    left = np.empty(simd.LANES, dtype=np.int64)
+    accp = np.empty(simd.LANES)
+    costp = np.empty(simd.LANES)
+    costi = np.empty(simd.LANES)
+    while True:
+        lo = parallel.claim(counter, block)
+        if lo >= n_env:
+            break
+        top = min(lo + block, n_env)
+        for b in range(lo, top, simd.LANES):
+            hi = min(b + simd.LANES, top)
+            if rig:
+                _rig_lanes(b, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc,
+                           status, W, lane, left, accp, costp, costi)
+            else:
+                _voltage_lanes(b, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc,
+                               status, W, lane)
+        parallel.finished(counter, top - lo)
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _vector_reset_blocks(counter, block, pnom, P, S, sa, cfg, RK, TT, mask, obs):
+    n_env = P.shape[0]
+    while True:
+        lo = parallel.claim(counter, block)
+        if lo >= n_env:
+            break
+        hi = min(lo + block, n_env)
+        for n in range(lo, hi):
+            if mask[n]:
+                reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
+        parallel.finished(counter, hi - lo)
+
+
+#: RK4 steps of a whole vector step below which it runs in the calling thread alone
+#: (measured: benchmarks/bench_threads.py).
+SERIAL_BELOW_STEPS = 20_000
+#: Environments per claimed block (a SIMD block of integrate.simd).
+BLOCK = 64
+
+
+def substeps_per_step(rig, cfg):
+    """RK4 steps of one environment step (a RigPulses step: its mean over the actions)."""
+    base = int(cfg[C_BASE_SUB])
+    if rig:
+        return base * (1.0 + float(np.mean(np.abs(_PULSE_MS))) / 25.0)
+    return float(base)
+
+
+def vector_step(rig, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status,
+                num_threads=None):
     """Step N environments (NEXT_STEP autoreset): RigPulses if ``rig`` (actions (N,) the
     Lab's indices), else Voltage (actions (N,) [V]).
 
     An environment whose previous step ended (``autoreset[n]``) is reset instead of
     stepped: its observation is the new episode's first, reward 0, not terminated, not
     truncated.  ``autoreset`` is then set to whether this step ended the episode.
+    num_threads: as :func:`pendulum_twin.integrate.parallel.run` (results do not depend on it).
     """
-    for n in nb.prange(P.shape[0]):
-        if autoreset[n]:
-            RK[n, RK_EPISODE] += np.uint64(1)
-            reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
-            rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
-        else:
-            if rig:
-                r, te, tr, st = rig_step(P[n], S[n], sa, cfg, RK[n], TT[n], int(actions[n]), obs[n])
-            else:
-                r, te, tr, st = voltage_step(P[n], S[n], sa, cfg, RK[n], TT[n], float(actions[n]), obs[n])
-            rew[n], term[n], trunc[n], status[n] = r, te, tr, st
-        autoreset[n] = term[n] or trunc[n]
+    parallel.run(_vector_step_blocks, P.shape[0], BLOCK, substeps_per_step(rig, cfg), SERIAL_BELOW_STEPS,
+                 num_threads, bool(rig), pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term,
+                 trunc, status)
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def vector_reset(pnom, P, S, sa, cfg, RK, TT, mask, obs):
+def vector_reset(pnom, P, S, sa, cfg, RK, TT, mask, obs, num_threads=None):
     """Reset the environments with ``mask[n]`` (their RK rows already set)."""
-    for n in nb.prange(P.shape[0]):
-        if mask[n]:
-            reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
+    parallel.run(_vector_reset_blocks, P.shape[0], 256, 1.0, SERIAL_BELOW_STEPS, num_threads,
+                 pnom, P, S, sa, cfg, RK, TT, mask, obs)

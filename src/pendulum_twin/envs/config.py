@@ -106,6 +106,24 @@ class EnvConfig:
     base_period: float
 
 
+#: The environment id of each kind (for messages).
+KIND_IDS = {"rig": "RigPulses-v0", "voltage": "Voltage-v0"}
+#: Keywords every environment takes besides :func:`build`'s (the single and vector forms).
+COMMON_OPTIONS = ("render_mode",)
+VECTOR_OPTIONS = ("num_envs", "render_envs", "num_threads")
+
+
+def options(kind: str, vector: bool = False) -> tuple[str, ...]:
+    """The keyword options an environment of this kind accepts."""
+    import inspect
+
+    names = [n for n, prm in inspect.signature(build).parameters.items()
+             if prm.kind == prm.POSITIONAL_OR_KEYWORD and n != "kind"]
+    if kind == "rig":
+        names.remove("normalized_action")
+    return tuple(names) + COMMON_OPTIONS + (VECTOR_OPTIONS if vector else ())
+
+
 def check_render_mode(render_mode, metadata) -> None:
     """ParameterError unless render_mode is None or one of ``metadata["render_modes"]``."""
     if render_mode is not None and render_mode not in metadata["render_modes"]:
@@ -116,10 +134,18 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
           angle: str = "cos_sin", dt: float | None = None, max_time: float | None = None,
           randomize: float = 0.03, init_spread: float = 0.05, theta_limit: float = 0.2,
           w_x: float = 0.1, w_u: float = 0.01, idle: str = "brake", sensor_noise: bool = True,
-          normalized_action: bool = False) -> EnvConfig:
-    """Check the keyword arguments of an environment and pack them (see the env classes)."""
+          normalized_action: bool | None = None, **unknown) -> EnvConfig:
+    """Check the keyword arguments of an environment and pack them (see the env classes).
+
+    An unknown keyword is a ParameterError naming it and the valid ones (:func:`options`).
+    """
     if kind not in KINDS:
         raise ParameterError(f"kind={kind!r}: expected one of {KINDS}")
+    if unknown or (kind == "rig" and normalized_action is not None):
+        bad = next(iter(unknown)) if unknown else "normalized_action"
+        raise ParameterError(f"unknown option {bad!r} for a {KIND_IDS[kind]} environment; valid options: "
+                             f"{', '.join(options(kind))}", argument=bad)
+    normalized_action = bool(normalized_action)
     p = resolve_params(params)
     task_code = _choice("task", task, TASKS)
     obs_code = _choice("obs_mode", obs_mode, OBS_MODES)

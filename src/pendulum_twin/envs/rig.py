@@ -77,6 +77,37 @@ _COMMON_DOC = """
 """
 
 
+def pulse_action(action) -> int:
+    """A RigPulses action as ``Discrete(9).contains`` defines it (a Python or numpy integer,
+    or a 0-d integer array, in 0..8; never a bool, a float or a string), as an int."""
+    ok = (isinstance(action, (int, np.integer)) and not isinstance(action, (bool, np.bool_))) or (
+        isinstance(action, np.ndarray) and action.shape == () and np.issubdtype(action.dtype, np.integer))
+    if not ok or not 0 <= int(action) <= 8:
+        raise ParameterError(f"action {action!r}: expected a Lab action index, an integer 0-8 "
+                             "(the Discrete(9) action space)", argument="action")
+    return int(action)
+
+
+def voltage_action(action, shape=(1,)) -> float:
+    """A Voltage action: a real number array of the Box's shape (1,), finite (values
+    outside the Box are clipped to it, as the docstring says), as a float."""
+    try:
+        a = np.asarray(action)
+    except Exception:  # noqa: BLE001  (a ragged or exotic object)
+        a = np.asarray(None)
+    if a.dtype.kind not in "iuf":
+        raise ParameterError(f"action {action!r}: expected a real number array of shape {shape} "
+                             f"[V] (the Box action space), got dtype {a.dtype}", argument="action")
+    if a.shape != tuple(shape):
+        raise ParameterError(f"action {action!r}: expected shape {tuple(shape)} (the Box action space), "
+                             f"got shape {a.shape}", argument="action")
+    u = float(a.reshape(-1)[0])
+    if not math.isfinite(u):
+        raise ParameterError(f"action {action!r} is not a finite number (nan would mean 'coast' to "
+                             "the motor; expected a voltage in the Box)", argument="action")
+    return u
+
+
 class _TwinEnv(RenderMixin, gym.Env):
     """Shared machinery of the two single environments."""
 
@@ -195,9 +226,7 @@ class RigPulsesEnv(_TwinEnv):
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
 
     def step(self, action):
-        a = int(action)
-        if not 0 <= a < 9:
-            raise ParameterError(f"action {action!r}: expected a Lab action index 0-8")
+        a = pulse_action(action)
         r, te, tr, st = K.rig_step(self._p, self._s, self._sa, self._cfg, self._rk, self._tt, a, self._obs)
         if st:
             self._status(st)
@@ -227,10 +256,7 @@ class VoltageEnv(_TwinEnv):
         super().__init__(*args, normalized_action=normalized_action, **kwargs)
 
     def step(self, action):
-        try:
-            u = float(action[0])
-        except (TypeError, IndexError):
-            u = float(action)
+        u = voltage_action(action, self.action_space.shape)
         r, te, tr, st = K.voltage_step(self._p, self._s, self._sa, self._cfg, self._rk, self._tt, u, self._obs)
         if st:
             self._status(st)

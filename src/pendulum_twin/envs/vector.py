@@ -18,11 +18,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..errors import ParameterError, SimulationError
+from ..integrate import parallel
 from ..physics import layout
 from ..physics.layout import P_L, P_XMAX, PARAM_NAMES
 from ..physics.params import Params
 from . import _kernels as K
-from .config import EnvConfig, build, check_render_mode
+from .config import KIND_IDS, EnvConfig, build, check_render_mode
+from .config import options as options_of
 from .render import Renderer, RenderMixin
 
 
@@ -38,12 +40,23 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
                                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, *, render_mode: str | None = None, render_envs: int = 4,
-                 **options):
+                 num_threads: int | None = None, **options):
         """num_envs environments; ``options`` (task, obs_mode, params, randomize, dt, ...)
         as the single environment's (:class:`~.rig.RigPulsesEnv`), checked by the same
-        :func:`~.config.build`; ``render_envs``: how many of them a render shows."""
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ParameterError(f"num_envs={num_envs!r}: expected a positive integer")
+        :func:`~.config.build`; ``render_envs``: how many of them a render shows.
+
+        num_threads: threads a step may use, 1..cores (None: the default of
+        :mod:`pendulum_twin.integrate.parallel`, every core); a step small enough to lose
+        by threading runs on the calling thread anyway.  Results never depend on it.
+        """
+        if not (isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1):
+            raise ParameterError(f"num_envs={num_envs!r}: expected a positive integer", argument="num_envs")
+        valid = options_of(self.kind, vector=True)
+        for name in options:
+            if name not in valid:
+                raise ParameterError(f"unknown option {name!r} for a {KIND_IDS[self.kind]} vector environment; "
+                                     f"valid options: {', '.join(valid)}", argument=name)
+        self.num_threads = None if num_threads is None else parallel.check_num_threads(num_threads)
         check_render_mode(render_mode, self.metadata)
         self.config: EnvConfig = build(self.kind, **options)
         c = self.config
@@ -115,16 +128,21 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
         self._RK[nxt, K.RK_EPISODE] += np.uint64(1)
         self._keyed = True
         self._started |= mask
-        K.vector_reset(self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT, mask, self._obs)
+        K.vector_reset(self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT, mask, self._obs,
+                       self.num_threads)
         self._autoreset[mask] = False
         if self.render_mode == "human":
             self._show(reset=True)
         return self._obs.copy(), {}
 
     def step(self, actions):
+        if not self._started.all():
+            raise ParameterError(f"step() before reset(): {int((~self._started).sum())} of the "
+                                 f"{self.num_envs} environments were never reset; call reset() first")
         actions = self._actions(actions)
         K.vector_step(self._rig, self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT,
-                      self._autoreset, actions, self._obs, self._rew, self._term, self._trunc, self._status)
+                      self._autoreset, actions, self._obs, self._rew, self._term, self._trunc, self._status,
+                      self.num_threads)
         if self._status.any():
             self._raise()
         if self.render_mode == "human":
@@ -185,12 +203,17 @@ class RigPulsesVectorEnv(_TwinVectorEnv):
     metadata = dict(_TwinVectorEnv.metadata, render_fps=40)
 
     def _actions(self, actions):
-        a = np.asarray(actions)
-        if a.shape != (self.num_envs,):
-            a = a.reshape(self.num_envs)
+        a = _as_array(actions)
+        n = self.num_envs
+        if a.dtype.kind not in "iu" or a.shape != (n,):
+            raise ParameterError(f"actions {np.array2string(a, threshold=8)} of shape {a.shape} and dtype "
+                                 f"{a.dtype}: expected ({n},) Lab action indices, integers 0-8 (the "
+                                 "batched Discrete(9) space)", argument="actions")
         a = np.ascontiguousarray(a, dtype=np.int64)
         if a.min() < 0 or a.max() > 8:
-            raise ParameterError(f"actions must be Lab action indices 0-8; got min {a.min()} max {a.max()}")
+            k = int(np.flatnonzero((a < 0) | (a > 8))[0])
+            raise ParameterError(f"action {a[k]} of environment {k}: expected a Lab action index, an "
+                                 "integer 0-8", argument="actions")
         return a
 
 
@@ -204,7 +227,23 @@ class VoltageVectorEnv(_TwinVectorEnv):
     metadata = dict(_TwinVectorEnv.metadata, render_fps=100)
 
     def _actions(self, actions):
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (self.num_envs,):
-            a = a.reshape(self.num_envs)
-        return np.ascontiguousarray(a)
+        a = _as_array(actions)
+        n = self.num_envs
+        if a.dtype.kind not in "iuf" or a.shape not in ((n, 1), (n,)):
+            raise ParameterError(f"actions of shape {a.shape} and dtype {a.dtype}: expected ({n}, 1) "
+                                 f"(or ({n},)) real numbers [V] (the batched Box action space)",
+                                 argument="actions")
+        a = np.ascontiguousarray(a.reshape(n), dtype=np.float64)
+        if not np.isfinite(a).all():
+            k = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise ParameterError(f"action {a[k]} of environment {k} is not a finite number (nan would "
+                                 "mean 'coast' to the motor; expected a voltage in the Box)",
+                                 argument="actions")
+        return a
+
+
+def _as_array(actions) -> np.ndarray:
+    try:
+        return np.asarray(actions)
+    except Exception:  # noqa: BLE001  (ragged)
+        return np.asarray(None)

@@ -40,7 +40,7 @@ from ..data.segments import summary as segments_summary
 from ..errors import ParameterError, RecordingError
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params, default_preset, preset
-from ._blas import limit_blas_threads
+from ._blas import blas_threads
 from .free import (  # noqa: F401
     DEFAULT_FREE,
     DRIVE_FREE,
@@ -594,6 +594,7 @@ def _screen_starts(exps, init0, starts, free, stage, max_nfev, bar):
     return tried, best[1], best[2]
 
 
+@blas_threads(1)  # BLAS at one thread during the fit, restored after (identify/_blas.py)
 def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: bool = True,
         max_nfev: int = 25, experiments: list[Experiment] | None = None,
         stages: tuple = (6.0, None), starts=None, sources=None, scan_delay: bool = True,
@@ -627,7 +628,6 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     """
     t_start = time.perf_counter()
     max_nfev = _check_max_nfev(max_nfev)
-    limit_blas_threads(1)
     recs = [r if isinstance(r, Recording) else load_recording(r) for r in recordings]
     free = check_free(free)
     check_drive_data(free, recs)
@@ -852,10 +852,22 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
     calibrate (hand rotations, a manifest's tape readings).
     ``guess`` False: start from ``base`` as it is (no guess, one start).
     """
+    import os
     import sys
     max_nfev = _check_max_nfev(max_nfev)
     if free is not None:
         free = check_free(free)
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    seen, unique = {}, []
+    for path in paths:  # a file named twice (or through a link) would count twice
+        key = os.path.realpath(path)
+        if key in seen:
+            log(f"{path}: the same file as {seen[key]}; read once", file=sys.stderr)
+            continue
+        seen[key] = path
+        unique.append(path)
+    paths = unique
     recs, dyn = [], []
     for path in paths:
         try:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -509,6 +510,15 @@ def replay(params: Params, recording: Recording | str | Path, adapt=None) -> Rep
     (``"5s"``) and predict the rest with them, scored on the rest only (what a team does
     at the start of a lab session: the rig changes from one session to the next).
     """
+    if isinstance(params, str):  # a preset's name, as simulate takes it
+        from ..physics.params import preset
+        params = preset(params)
+    if not isinstance(params, Params):
+        raise ParameterError(f"params: {type(params).__name__} {params!r:.60}: expected a Params or a preset name "
+                             "such as 'rig'", argument="params")
+    if not isinstance(recording, (Recording, str, os.PathLike)):
+        raise ParameterError(f"recording: {type(recording).__name__}: expected a Recording or a file path",
+                             argument="recording")
     rec = recording if isinstance(recording, Recording) else load_recording(recording)
     scored_from = -math.inf
     if adapt is not None:

@@ -1,4 +1,4 @@
-"""Rollouts on the compiled step: one rig, or N rigs in parallel.
+"""Rollouts on the compiled step: one rig, or N rigs on the threads of :mod:`.parallel`.
 
 Every shell of the project (the Lab-1 class, the viewer, the fitter, the controllers,
 the environments) advances the rig through these or :func:`.fixed_step.step`.
@@ -12,6 +12,7 @@ import numba as nb
 import numpy as np
 
 from ..physics.equations import constants
+from . import parallel, simd
 from .fixed_step import step_c
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
@@ -45,29 +46,49 @@ def rollout_one(p, s0, u, substeps, dt, method, out):
     return -1
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def rollout_batch(p, s0, u, substeps, dt, method, out, status):
-    """N rigs at once (parallel over the leading axis), recording every command boundary.
+#: Work (RK4 steps in the whole call) below which a batch runs in the calling thread
+#: alone: measured by benchmarks/bench_threads.py (the break-even of 2 threads against
+#: 1, quiet and with a busy core, on the 2-core machine of issue 14).
+SERIAL_BELOW_STEPS = 20_000
+
+
+#: RK4 steps of work per claimed block at most (about a millisecond): a helper thread
+#: preempted inside a block (its core taken by another process) keeps the caller
+#: waiting for at most that, and the last blocks share out evenly.
+BLOCK_STEPS = 20_000
+
+
+def _block(n_rigs: int, work_per_rig: int) -> int:
+    """Rigs per claimed block: at most BLOCK_STEPS of work and at least 16 claims in all,
+    a multiple of 4 (the vector width), 4 to 256 rigs (a claim bigger than the SIMD block
+    of simd.LANES runs as several)."""
+    by_work = -(-BLOCK_STEPS // max(int(work_per_rig), 1))
+    by_count = -(-n_rigs // 16)
+    b = max(4, min(by_work, by_count, 4 * simd.LANES))
+    return -(-b // 4) * 4
+
+
+def rollout_batch(p, s0, u, substeps, dt, method, out, status, num_threads=None):
+    """N rigs at once, recording every command boundary.
 
     p (N, N_PARAMS), s0 (N, N_STATE), u (N, n_cmd), out (N, n_cmd + 1, N_STATE),
-    status (N,) int64: as :func:`rollout_one` per rig.
+    status (N,) int64: as :func:`rollout_one` per rig (bit for bit: the rigs are the
+    SIMD axis of :mod:`.simd`).  num_threads: None (the default of :mod:`.parallel`) or
+    1..cores; the result does not depend on it.
     """
-    for n in nb.prange(p.shape[0]):
-        status[n] = rollout_one(p[n], s0[n], u[n], substeps, dt, method, out[n])
+    work = u.shape[1] * int(substeps)
+    n = p.shape[0]
+    parallel.run(simd._rollout_blocks, n, _block(n, work), work, SERIAL_BELOW_STEPS, num_threads,
+                 p, s0, u, int(substeps), float(dt), int(method), out, status)
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def advance_batch(p, s, u, substeps, dt, method):
+def advance_batch(p, s, u, substeps, dt, method, num_threads=None):
     """Advance N rigs in place through ``u.shape[1]`` command periods without recording.
 
     p (N, N_PARAMS), s (N, N_STATE) updated in place, u (N, n_cmd).  Used by the vector
     environments and the searches, where only the end state of each period matters.
     """
-    for n in nb.prange(p.shape[0]):
-        c = constants(p[n])
-        x, xd, th, thd, i = s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4]
-        for k in range(u.shape[1]):
-            uk = u[n, k]
-            for _ in range(substeps):
-                x, xd, th, thd, i = step_c(x, xd, th, thd, i, uk, c, dt, method)
-        s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4] = x, xd, th, thd, i
+    work = u.shape[1] * int(substeps)
+    n = p.shape[0]
+    parallel.run(simd._advance_blocks, n, _block(n, work), work, SERIAL_BELOW_STEPS, num_threads,
+                 p, s, u, int(substeps), float(dt), int(method))

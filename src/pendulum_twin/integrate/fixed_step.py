@@ -45,14 +45,20 @@ ORDER = {"euler": 1, "rk4": 4}
 MAX_EVENTS_PER_STEP = 4
 
 
+#: |d| below which :func:`_rotate` uses its Taylor series (the SIMD lanes need it).
+ROTATE_SMALL = 0.05
+
+
 @jit
-def _rotate(s, co, d):
+def _rotate(s, co, d, small=False):
     """(sin, cos) of theta + d from those of theta: exact to rounding for |d| < 0.05.
 
     The RK4 stages move theta by a small d; a short Taylor series for sin d and cos d
     (truncation below 1e-17 there) is much cheaper than calling sin and cos again.
+    ``small=True``: the caller guarantees |d| < 0.05 (or redoes the step otherwise):
+    no call of sin and cos, so a loop over rigs vectorises (:mod:`.simd`).
     """
-    if abs(d) >= 0.05:
+    if not small and abs(d) >= ROTATE_SMALL:
         return s * math.cos(d) + co * math.sin(d), co * math.cos(d) - s * math.sin(d)
     d2 = d * d  # Horner forms of the Taylor series to d^7 and d^8
     sd = d * (1.0 + d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0))))
@@ -71,16 +77,29 @@ def _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth):
         nxd = xd + dt * xdd
         nthd = thd + dt * thdd
         return x + dt * nxd, nxd, th + dt * nthd, nthd, i + dt * di
-    s1, c1 = math.sin(th), math.cos(th)
+    r = rk4_sc(x, xd, th, thd, i, math.sin(th), math.cos(th), u, c, dt, sx, sth, False)
+    return r[0], r[1], r[2], r[3], r[4]
+
+
+@jit
+def rk4_sc(x, xd, th, thd, i, s1, c1, u, c, dt, sx, sth, small):
+    """One classic RK4 step with the modes fixed, given sin and cos of theta.
+
+    Returns the new state and the largest |theta increment| of the stages (``small``:
+    as :func:`_rotate`; the step is exact only if that is below ROTATE_SMALL).
+    """
     k1x, k1xd, k1th, k1thd, k1i = deriv_sc(x, xd, s1, c1, thd, i, u, c, sx, sth)
     h = 0.5 * dt
-    s2, c2 = _rotate(s1, c1, h * k1th)
+    d2 = h * k1th
+    s2, c2 = _rotate(s1, c1, d2, small)
     k2x, k2xd, k2th, k2thd, k2i = deriv_sc(x + h * k1x, xd + h * k1xd, s2, c2,
                                             thd + h * k1thd, i + h * k1i, u, c, sx, sth)
-    s3, c3 = _rotate(s1, c1, h * k2th)
+    d3 = h * k2th
+    s3, c3 = _rotate(s1, c1, d3, small)
     k3x, k3xd, k3th, k3thd, k3i = deriv_sc(x + h * k2x, xd + h * k2xd, s3, c3,
                                             thd + h * k2thd, i + h * k2i, u, c, sx, sth)
-    s4, c4 = _rotate(s1, c1, dt * k3th)
+    d4 = dt * k3th
+    s4, c4 = _rotate(s1, c1, d4, small)
     k4x, k4xd, k4th, k4thd, k4i = deriv_sc(x + dt * k3x, xd + dt * k3xd, s4, c4,
                                             thd + dt * k3thd, i + dt * k3i, u, c, sx, sth)
     w = dt / 6.0
@@ -88,7 +107,8 @@ def _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth):
             xd + w * (k1xd + 2.0 * k2xd + 2.0 * k3xd + k4xd),
             th + w * (k1th + 2.0 * k2th + 2.0 * k3th + k4th),
             thd + w * (k1thd + 2.0 * k2thd + 2.0 * k3thd + k4thd),
-            i + w * (k1i + 2.0 * k2i + 2.0 * k3i + k4i))
+            i + w * (k1i + 2.0 * k2i + 2.0 * k3i + k4i),
+            max(abs(d2), abs(d3), abs(d4)))
 
 
 @jit
@@ -156,8 +176,7 @@ def _locate_breakaway(x, xd, th, thd, i, u, c, dt, method, sx, sth, cart, m0, m1
 @jit
 def step_c(x, xd, th, thd, i, u, c, dt, method):
     """:func:`step` with the constants of :func:`constants` precomputed (the hot path)."""
-    if math.isnan(u) and c[C_IND] > 0.0:
-        i = 0.0
+    i = start_current(i, u, c)
     sx, sth = modes_c(x, xd, th, thd, current_c(xd, i, u, c), c)
     # Events inside the step, earliest first: a sliding body's velocity changes sign (it
     # comes to rest), or the cart reaches an end stop from inside the track.  Integrate up
@@ -227,11 +246,25 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
     if nx > xmax or nx < -xmax:
         nx = xmax if nx > 0.0 else -xmax
         nxd, nthd = impact(nx, nxd, nth, nthd, c, 0.0)
+    return nx, nxd, nth, nthd, end_current(nxd, ni, u, c)
+
+
+@jit
+def start_current(i, u, c):
+    """The current state at a step's start: coasting opens the bridge (i = 0 at once)."""
+    if math.isnan(u) and c[C_IND] > 0.0:
+        return 0.0
+    return i
+
+
+@jit
+def end_current(nxd, ni, u, c):
+    """The current state at a step's end (without inductance: the current of the state)."""
     if c[C_IND] == 0.0:
-        ni = current_c(nxd, 0.0, u, c)
-    elif math.isnan(u):
-        ni = 0.0
-    return nx, nxd, nth, nthd, ni
+        return current_c(nxd, 0.0, u, c)
+    if math.isnan(u):
+        return 0.0
+    return ni
 
 
 @jit

@@ -143,10 +143,12 @@ def _check_section(obj: Any, section: str) -> None:
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         name = f"{section}.{f.name}"
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise ParameterError(f"parameter {name} = {value!r} is not a number") from None
+        if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+            value = value[()]
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise ParameterError(f"parameter {name} = {value!r} ({type(value).__name__}) is not a number; "
+                                 f"expected a number in {f.metadata['unit']}")
+        value = float(value)
         object.__setattr__(obj, f.name, value)
         md = f.metadata
         lo, hi, lo_open = md["lo"], md["hi"], md["lo_open"]
@@ -154,6 +156,40 @@ def _check_section(obj: Any, section: str) -> None:
         if not ok:
             rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{']' if math.isfinite(hi) else ')'}"
             raise ParameterError(f"parameter {name} = {value!r} [{md['unit']}] is outside the allowed range {rng}")
+        if abs(value) > NUMERIC_MAX:
+            raise ParameterError(f"parameter {name} = {value!r} [{md['unit']}] is too large; expected "
+                                 f"|{f.name}| <= {NUMERIC_MAX:g} (the derived constants would overflow)")
+
+
+def check_physical(name: str, value: float, where: str = "") -> None:
+    """Raise ParameterError if ``section.key`` = ``value`` is beyond :data:`PHYSICAL_MAX`
+    (a value read from a parameter file; code may go further, e.g. a 1e12 kg cart holds it)."""
+    cap = PHYSICAL_MAX.get(name, DEFAULT_MAX)
+    if abs(value) > cap:
+        section, key = name.split(".")
+        unit = next(f.metadata["unit"] for f in dataclasses.fields(SECTIONS[section]) if f.name == key)
+        raise ParameterError(f"{where}parameter {name} = {value!r} [{unit}] is beyond the physical range of a "
+                             f"lab rig; expected |{key}| <= {cap:g} {unit}")
+
+
+#: No value may exceed this magnitude (any source): squares and products of the values
+#: stay finite.  Theory checks hold the cart with a 1e12 kg mass.
+NUMERIC_MAX = 1e15
+#: The largest magnitude a value read from a parameter file may have (SI units): far
+#: beyond any bench rig (a pendulum 1e300 m long is a typo).  Kept apart from the fields'
+#: [lo, hi], which are also the fit's bounds.
+DEFAULT_MAX = 1e6
+PHYSICAL_MAX: dict[str, float] = {
+    "cart.mass": 1e3, "cart.viscous": 1e4, "cart.dry": 1e4,
+    "pendulum.mass": 1e3, "pendulum.length": 100.0, "pendulum.inertia": 1e4, "pendulum.viscous": 1e3,
+    "pendulum.dry": 1e3, "pendulum.drag": 1e3,
+    "motor.k": 100.0, "motor.resistance": 1e6, "motor.inductance": 100.0, "motor.inertia": 100.0,
+    "motor.viscous": 100.0,
+    "drive.supply_voltage": 1e3, "drive.bridge_drop": 1e3, "drive.pulley_radius": 10.0,
+    "track.half_length": 100.0, "world.g": 1e3,
+    "sensors.accel_counts_per_g": 1e7, "sensors.accel_x_offset": 1e7, "sensors.accel_z_offset": 1e7,
+    "sensors.accel_noise": 1e7, "sensors.encoder_metres_per_count": 1.0,
+}
 
 
 #: The ``[meta]`` schema versions :func:`load_params` reads (the one written is the last).
@@ -517,6 +553,8 @@ class Params:
         return "\n".join(lines) + "\n"
 
     def save(self, path: str | Path, header: str = "", fitted: tuple[str, ...] = ()) -> None:
+        """Write :meth:`to_toml` to ``path`` (the commands write through
+        ``pendulum_twin.outputs.atomic_write``)."""
         Path(path).write_text(self.to_toml(header, fitted))
 
 
@@ -535,6 +573,8 @@ def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str
             raise _unknown(section, where)
         for key, value in table.items():
             Params._split(f"{section}.{key}", where)
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+                check_physical(f"{section}.{key}", value, where)
             flat[f"{section}.{key}"] = value
     base = base or Params()
     try:
@@ -544,19 +584,43 @@ def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str
     return out.with_meta(meta) if meta is not None else out
 
 
+def _read_toml(path: Path) -> dict:
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: parameter file not found") from None
+    except IsADirectoryError:
+        raise ParameterError(f"{path}: is a folder; expected a TOML parameter file") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{path}: not a text file (byte {exc.start} is not UTF-8); expected a TOML "
+                             "parameter file") from None
+    except OSError as exc:
+        raise ParameterError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ParameterError(f"{path}: not valid TOML: nested too deeply") from None
+
+
 def load_params(path: str | Path, base: Params | None = None) -> Params:
     """Read a TOML parameter file; missing entries come from ``base`` (the lab1 preset).
 
     Its ``[meta]`` table (optional) becomes ``.meta`` (:class:`Provenance`); a bad field
-    or an unknown schema version is a :class:`ParameterError` naming the file and the field."""
+    or an unknown schema version is a :class:`ParameterError` naming the file and the field.
+    :func:`load_params_completed` also says which entries came from ``base``."""
+    return load_params_completed(path, base)[0]
+
+
+def load_params_completed(path: str | Path, base: Params | None = None) -> tuple[Params, list[str]]:
+    """:func:`load_params`, and the ``section.key`` names the file did not give (taken from
+    ``base``), in file order."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: parameter file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
-    return from_mapping(data, base, where=f"{path}: ")
+    data = _read_toml(path)
+    given = {f"{s}.{k}" for s, t in data.items() if s != "meta" and isinstance(t, Mapping) for k in t}
+    params = from_mapping(data, base, where=f"{path}: ")
+    return params, [n for n in all_names() if n not in given]
 
 
 def parse_assignments(items: Iterable[str]) -> dict[str, float]:
@@ -573,8 +637,10 @@ def parse_assignments(items: Iterable[str]) -> dict[str, float]:
             raise ParameterError(str(exc), argument="assignments") from None
         try:
             out[name] = float(value)
+            if not math.isfinite(out[name]):
+                raise ValueError(value)
         except ValueError:
-            raise ParameterError(f"assignments: '{item}': value '{value}' is not a number",
+            raise ParameterError(f"assignments: '{item}': value '{value}' is not a finite number",
                                  argument="assignments") from None
     return out
 
@@ -604,10 +670,14 @@ def preset(name: str = "lab1") -> Params:
     """
     if name == "lab1":
         return Params()
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith("."):
+        raise ParameterError(f"preset: {name!r}: unknown preset; available: {', '.join(preset_names())}",
+                             argument="preset")
     path = _PRESET_DIR / f"{name}.toml"
     if not path.exists():
-        raise ParameterError(f"unknown preset '{name}'; available: {', '.join(preset_names())}")
-    return load_params(path)
+        raise ParameterError(f"preset: unknown preset '{name}'; available: {', '.join(preset_names())}",
+                             argument="preset")
+    return load_params(path, Params())
 
 
 def stack(params: "Params | Iterable[Params] | np.ndarray") -> np.ndarray:

@@ -36,7 +36,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..control.base import SAMPLE_PERIOD, Actuation, Command, Observation, Pulse, Voltage, check_command
+from ..control.base import SAMPLE_PERIOD, Actuation, Command, Observation, Voltage, check_command
 from ..control.estimator import PulseTracker, predict_pulses
 from ..errors import ControllerError
 from ..physics.conventions import wrap_angle

@@ -33,7 +33,7 @@ import sys
 from collections import deque
 
 from ..errors import ParameterError
-from .protocol import MillisCommandParser, decode_letters, format_sample
+from .protocol import MillisCommandParser, decode_letters
 
 #: Sample period of both firmwares [ms].
 PERIOD_MS = 25

@@ -24,7 +24,6 @@ import math
 import os
 from collections import deque
 import select
-import sys
 import threading
 import time
 import tty

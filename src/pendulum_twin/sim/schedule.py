@@ -201,8 +201,13 @@ def load_sequence(path: str | Path, idle: str = "brake", *, with_x0: bool = Fals
         text = ",".join(f"{float(t)}:{k}" for t, k in keys)
     except FileNotFoundError:
         raise ScheduleError(f"{path}: sequence file not found") from None
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ScheduleError(f"{path}: expected {{\"keys\": [[time_s, key], ...]}} ({exc})") from None
+    except IsADirectoryError:
+        raise ScheduleError(f"{path}: is a folder; expected a sequence file SEQ.json") from None
+    except OSError as exc:
+        raise ScheduleError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (ValueError, KeyError, TypeError, OverflowError, RecursionError) as exc:
+        raise ScheduleError(f"{path}: expected {{\"keys\": [[time_s, key], ...]}} "
+                            f"({type(exc).__name__}: {exc})") from None
     sched = parse_keys(text, idle) if text else Schedule(idle=idle)
     if not with_x0:
         return sched
@@ -216,7 +221,17 @@ def load_sequence(path: str | Path, idle: str = "brake", *, with_x0: bool = Fals
     for name, value in raw.items():
         if name not in STATE_NAMES:
             raise ScheduleError(f"{path}: x0.{name}: unknown state variable; expected one of {', '.join(STATE_NAMES)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ScheduleError(f"{path}: x0.{name} = {value!r}: expected a finite number")
+        if not _finite_number(value):
+            raise ScheduleError(f"{path}: x0.{name} = {value!r:.40}: expected a finite number")
         x0[STATE_NAMES.index(name)] = float(value)
     return sched, x0
+
+
+def _finite_number(value) -> bool:
+    """A JSON number (not a bool) that is finite as a float (a 400-digit integer is not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False

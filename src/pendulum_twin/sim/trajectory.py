@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,26 +81,90 @@ class Trajectory:
         cols = COLUMNS + (("action",) if self.action is not None else ())
         return cols, np.column_stack([self.column(c) for c in cols])
 
-    def to_csv(self, path: str | Path) -> None:
-        """Write the CSV: a header row, then one row per sample (SI units)."""
+    @property
+    def dt(self) -> float:
+        """The step between rows [s] (the median step; nan with fewer than two rows)."""
+        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else math.nan
+
+    def metadata(self) -> dict[str, str]:
+        """What the CSV's ``#`` lines say: package version, where the parameters came from,
+        the step and the columns' units (each value one line of text)."""
+        from ..physics.params import package_version
+        cols = self.table()[0]
+        meta = self.params.meta
+        return {
+            "package_version": package_version(),
+            "params_source": _one_line(meta.source if meta is not None and meta.source else
+                                       "parameters built in code (no [meta] table)"),
+            "dt": f"{self.dt:.9g} s",
+            "units": " ".join(f"{c}={UNITS[c]}" for c in cols),
+        }
+
+    def to_csv(self, path: str | Path, metadata: bool = False) -> None:
+        """Write the CSV: a header row, then one row per sample (SI units).
+
+        metadata : first write ``# key: value`` lines (:meth:`metadata`: package version,
+            the parameters' source, dt, units), which :func:`read_csv`, :func:`read_metadata`
+            and ``pandas.read_csv(path, comment="#")`` read past.
+        """
         cols, data = self.table()
         fmt = ["%.9g"] * len(cols)
         if "action" in cols:
             fmt[-1] = "%d"
-        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt=fmt)
+        head = "".join(f"{COMMENT} {k}: {v}\n" for k, v in self.metadata().items()) if metadata else ""
+        np.savetxt(path, data, delimiter=",", header=head + ",".join(cols), comments="", fmt=fmt)
+
+    def to_dataframe(self):
+        """The table as a ``pandas.DataFrame`` (``pip install -e '.[pandas]'``): one float
+        column per CSV column (:data:`COLUMNS`, plus ``action`` when recorded), one row per
+        sample; ``df.attrs`` holds ``units`` (column -> unit) and :meth:`metadata`'s
+        package version, parameters' source and dt."""
+        from ..errors import require
+        pd = require("pandas", "pandas")
+        cols, data = self.table()
+        df = pd.DataFrame(np.asarray(data, dtype=np.float64), columns=list(cols))
+        meta = self.metadata()
+        df.attrs.update(units={c: UNITS[c] for c in cols}, package_version=meta["package_version"],
+                        params_source=meta["params_source"], dt=self.dt)
+        return df
 
     def to_npz(self, path: str | Path) -> None:
         cols, data = self.table()
         np.savez_compressed(path, columns=np.array(cols), data=data)
 
 
-def read_csv(path: str | Path, params: Params | None = None) -> Trajectory:
-    """Read a CSV written by :meth:`Trajectory.to_csv` (or ``play --record``)."""
-    path = Path(path)
+#: the first character of a metadata line in the CSV
+COMMENT = "#"
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _read_lines(path: Path) -> list[str]:
     try:
-        lines = path.read_text().splitlines(keepends=True)
+        return path.read_text().splitlines(keepends=True)
     except FileNotFoundError:
         raise RecordingError(f"{path}: file not found") from None
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``# key: value`` lines at the top of a trajectory CSV (empty for a file without)."""
+    out = {}
+    for line in _read_lines(Path(path)):
+        if not line.startswith(COMMENT):
+            break
+        key, sep, value = line[1:].strip().partition(":")
+        if sep:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def read_csv(path: str | Path, params: Params | None = None) -> Trajectory:
+    """Read a CSV written by :meth:`Trajectory.to_csv` (or ``play --record``); ``#`` lines
+    (the metadata) are skipped."""
+    path = Path(path)
+    lines = [ln for ln in _read_lines(path) if not ln.startswith(COMMENT)]
     if lines and not lines[-1].endswith("\n"):
         # a recorder killed mid-write (play --record) leaves a partial last row whose
         # truncated last field would still parse (e.g. "in" of "inf" -> nan): drop it

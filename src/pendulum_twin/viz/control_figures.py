@@ -1,6 +1,7 @@
 """matplotlib figures of the control work: search convergence, a controlled run.
 
-Agg backend (no display needed), as :mod:`pendulum_twin.viz.figures`.
+Figures built without pyplot (:class:`matplotlib.figure.Figure`: the user's backend left
+alone, no display needed), as :mod:`pendulum_twin.viz.figures`.
 """
 
 from __future__ import annotations
@@ -9,13 +10,10 @@ import math
 import textwrap
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ..physics.conventions import wrap_angle  # noqa: E402
+from ..physics.conventions import wrap_angle
 
 
 def convergence_figure(results: dict, path: str | Path | None = None, title: str = "", horizon: float | None = None):
@@ -25,7 +23,8 @@ def convergence_figure(results: dict, path: str | Path | None = None, title: str
         or {label: [SearchResult, ...]} for several seeds (median line, min-max band).
     Costs below the horizon are times to upright [s]; above it the sequence failed.
     """
-    fig, ax = plt.subplots(figsize=(8, 4.8), constrained_layout=True)
+    fig = Figure(figsize=(8, 4.8), layout="constrained")
+    ax = fig.subplots()
     for label, res in results.items():
         runs = res if isinstance(res, (list, tuple)) else [res]
         finite = [r for r in runs if r.history.size and np.isfinite(r.history[:, 1]).any()]
@@ -49,7 +48,6 @@ def convergence_figure(results: dict, path: str | Path | None = None, title: str
     ax.legend()
     if path is not None:
         fig.savefig(path, dpi=120)
-        plt.close(fig)
     return fig
 
 
@@ -57,7 +55,8 @@ def control_figure(tr, path: str | Path | None = None, title: str = ""):
     """Angle error from upright, cart position and command voltage of a controlled run."""
     err = wrap_angle(tr.theta - math.pi)
     v = np.clip(tr.commands, -tr.params.drive.supply_voltage, tr.params.drive.supply_voltage)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    fig = Figure(figsize=(8, 7), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
     axes[0].plot(tr.t, err, lw=1.2)
     axes[0].axhspan(-0.1, 0.1, color="g", alpha=0.15, label="upright box")
     axes[0].set_ylabel("theta - pi (wrapped) [rad]")
@@ -75,5 +74,4 @@ def control_figure(tr, path: str | Path | None = None, title: str = ""):
     axes[0].set_title(textwrap.fill(title, 80), fontsize=10)  # --set lists can be long
     if path is not None:
         fig.savefig(path, dpi=120)
-        plt.close(fig)
     return fig

@@ -1,19 +1,18 @@
 """matplotlib figures of a run: the Lab-1 document's Figures 2 and 3.
 
-Uses the non-interactive Agg backend so it works on machines with no display.
+Each function returns a :class:`matplotlib.figure.Figure` built without pyplot (no
+global figure state, the user's backend left as it is: it shows in a notebook, saves with
+``fig.savefig`` on a machine with no display).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ..sim.trajectory import Trajectory  # noqa: E402
+from ..sim.trajectory import Trajectory
 
 
 def _motor_signals(tr: Trajectory):
@@ -21,10 +20,11 @@ def _motor_signals(tr: Trajectory):
     return tr.x_ddot / r, tr.x_dot / r, tr.x / r
 
 
-def figure_motor(tr: Trajectory, title: str = ""):
+def figure_motor(tr: Trajectory, title: str = "") -> Figure:
     """Lab-1 Figure 2: motor angular acceleration, velocity and angle over time."""
     alpha, omega, phi = _motor_signals(tr)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    fig = Figure(figsize=(8, 7), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
     for ax, y, label in zip(axes, (alpha, omega, phi),
                             ("motor acceleration [rad/s$^2$]", "motor velocity [rad/s]", "motor angle [rad]")):
         ax.plot(tr.t, y, lw=1.2)
@@ -36,9 +36,10 @@ def figure_motor(tr: Trajectory, title: str = ""):
     return fig
 
 
-def figure_pendulum(tr: Trajectory, title: str = ""):
+def figure_pendulum(tr: Trajectory, title: str = "") -> Figure:
     """Lab-1 Figure 3: pendulum angle, angular velocity, state-space plot, cart position."""
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
+    fig = Figure(figsize=(10, 7), layout="constrained")
+    axes = fig.subplots(2, 2)
     (a, b), (c, d) = axes
     a.plot(tr.t, np.degrees(tr.theta), lw=1.2)
     a.set(xlabel="time [s]", ylabel="pendulum angle theta [deg]", title="angle (0 = hanging)")
@@ -76,5 +77,4 @@ def save_figures(tr: Trajectory, path: str | Path, title: str = "") -> list[Path
     paths = [path, path.with_name(f"{path.stem}_motor{path.suffix or '.png'}")]
     for fig, p in zip((figure_pendulum(tr, title), figure_motor(tr, title)), paths):
         fig.savefig(p, dpi=110)
-        plt.close(fig)
     return paths

@@ -1,17 +1,19 @@
-"""Figure of a replay: measured and predicted angle reading and encoder count."""
+"""Figure of a replay: measured and predicted angle reading and encoder count.
+
+A :class:`matplotlib.figure.Figure` built without pyplot (the user's backend left alone).
+"""
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure
 
 
-def replay_figure(res, path) -> None:
-    """Two panels (angle reading [rad], encoder [counts]) against time [s]; pulses shaded."""
+def replay_figure(res, path=None) -> Figure:
+    """Two panels (angle reading [rad], encoder [counts]) against time [s]; pulses shaded.
+    Saved to ``path`` when given; returned."""
     t = res.exp.rec.t
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    fig = Figure(figsize=(11, 6.5))
+    a1, a2 = fig.subplots(2, 1, sharex=True)
     a1.plot(t, res.theta_meas, ".", ms=2.5, color="0.3", label="measured (atan2 of the calibrated axes)")
     a1.plot(t, res.theta_pred, "-", lw=1.0, color="C3", label="twin (simulated reading)")
     a1.set_ylabel("angle reading [rad]")
@@ -28,5 +30,6 @@ def replay_figure(res, path) -> None:
     for a in (a1, a2):
         a.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig

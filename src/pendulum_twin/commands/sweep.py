@@ -1,0 +1,57 @@
+"""``pendulum-twin sweep SPEC.toml --out results.parquet``: a parameter study or robustness
+run, in-process, on local worker processes or on a Dask cluster (docs/sweeps.md)."""
+
+from __future__ import annotations
+
+import math
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("spec", metavar="SPEC.toml", help="the sweep's specification (docs/sweeps.md)")
+    parser.add_argument("--out", default="results.parquet", metavar="FILE",
+                        help="the table, Parquet or CSV by the suffix (default results.parquet); a sweep "
+                             "stopped and started again computes only the chunks missing there")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                       help="an existing Dask cluster's scheduler (dask scheduler / dask worker)")
+    where.add_argument("--workers", type=int, default=0, metavar="N",
+                       help="a local cluster of N worker processes (default 0: in this process, on every core)")
+    parser.add_argument("--chunk-size", type=int, default=None, metavar="RUNS",
+                        help="runs per chunk (default: about 2 s of one core each)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--plot", default="none", metavar="FILE.png",
+                        help="the success rate against two varied parameters as a map (default none)")
+    parser.add_argument("--map", default=None, metavar="X,Y",
+                        help="the map's two parameters (default the first two varied)")
+
+
+def run(args) -> int:
+    # dask is imported only here (and only for --workers N / --scheduler)
+    from ..sweep import cluster, load_spec, run as run_sweep
+
+    spec = load_spec(args.spec)
+    with cluster(args.scheduler, args.workers) as client:
+        df = run_sweep(spec, client, out=args.out, chunk_size=args.chunk_size, progress=not args.no_progress)
+    info = df.attrs["sweep"]
+    where = args.scheduler or (f"{args.workers} local workers" if args.workers else "in-process")
+    line = (f"{info['runs']} runs in {info['chunks']} chunks of {info['chunk_size']} ({info['computed']} computed "
+            f"now, {where}) in {info['seconds']:.1f} s")
+    if "success" in df:
+        line += f"; success {100 * df['success'].mean():.1f} %"
+    if "time_to_upright" in df:
+        t = df["time_to_upright"].to_numpy()
+        t = t[[math.isfinite(v) for v in t]]
+        if t.size:
+            line += f", median time to upright {float(sorted(t)[t.size // 2]):.3f} s"
+    print(line)
+    written = [args.out]
+    if args.plot and args.plot != "none":
+        from ..errors import ParameterError
+        from ..sweep.figures import success_map
+        axes = args.map.split(",") if args.map else [v.name for v in spec.vary][:2]
+        if len(axes) != 2:
+            raise ParameterError(f"map: {args.map or ','.join(axes)!r}: expected two columns X,Y "
+                                 "(the map needs two varied parameters)", argument="map")
+        written.append(str(success_map(df, axes[0].strip(), axes[1].strip(), args.plot)))
+    print("wrote " + ", ".join(written))
+    return 0

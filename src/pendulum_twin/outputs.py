@@ -1,0 +1,127 @@
+"""Output files: checked before the work, written through a temporary file renamed at the end.
+
+Every command that writes a file calls :func:`check_output` on each output before it
+starts working (the folder exists and can be written, the path is not a folder nor a
+device, the suffix is one the writer can write), and writes it inside
+:func:`atomic_write`, which hands out a temporary path in the same folder (with the same
+suffix, so matplotlib picks the same format) and renames it onto the final name only
+when the writer returned: a run that is killed or fails leaves the old file, or none.
+
+Errors are :class:`~pendulum_twin.errors.OutputError` with ``argument`` set to the
+library name of the option (``"out"``, ``"plot"``), so the command line names the flag.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import stat
+import tempfile
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from .errors import OutputError
+
+#: Figure formats matplotlib's Agg/PDF/SVG/PS backends write (with pillow for jpg/tif/webp).
+FIGURE_SUFFIXES: tuple[str, ...] = (".png", ".pdf", ".svg", ".svgz", ".jpg", ".jpeg", ".eps", ".ps",
+                                    ".tif", ".tiff", ".webp")
+CSV_SUFFIXES: tuple[str, ...] = (".csv",)
+TOML_SUFFIXES: tuple[str, ...] = (".toml",)
+JSON_SUFFIXES: tuple[str, ...] = (".json",)
+
+
+def _error(argument: str, path, message: str) -> OutputError:
+    return OutputError(f"{argument} {path}: {message}", argument=argument)
+
+
+def check_output(path: str | os.PathLike, argument: str = "out",
+                 suffixes: Iterable[str] | None = None) -> Path:
+    """Check that ``path`` can be written, before any work; return it as a Path.
+
+    argument : the library name of the option (``"out"`` -> ``--out`` on the command line).
+    suffixes : the suffixes the writer can write (case-insensitive), None for any.
+
+    Raises OutputError naming the option, the path and what was expected when the path
+    is a folder or a device, the suffix is not one of ``suffixes``, the folder does not
+    exist, is not a folder or cannot be written (a temporary file is created there and
+    removed, so the check holds for root and read-only file systems alike).
+    """
+    p = Path(os.fspath(path))
+    if not str(p) or str(p).endswith(os.sep):
+        raise _error(argument, path, "expected a file name, not a folder")
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise _error(argument, path, f"cannot be examined ({exc.strerror or exc})") from None
+    if st is not None:
+        if stat.S_ISDIR(st.st_mode):
+            raise _error(argument, path, "is a folder; expected a file name")
+        if not stat.S_ISREG(st.st_mode):
+            raise _error(argument, path, "is not a regular file (a device or a pipe); expected a file name")
+    if suffixes is not None:
+        suffixes = tuple(suffixes)
+        if p.suffix.lower() not in suffixes:
+            raise _error(argument, path, f"unsupported file type '{p.suffix or '(none)'}'; expected one of "
+                                         f"{', '.join(suffixes)}")
+    folder = p.parent
+    if not folder.exists():
+        raise _error(argument, path, f"the folder {folder} does not exist")
+    if not folder.is_dir():
+        raise _error(argument, path, f"{folder} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=f".{p.name}.", suffix=".probe")
+    except OSError as exc:
+        raise _error(argument, path, f"the folder {folder} cannot be written ({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
+    return p
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | os.PathLike, argument: str = "out") -> Iterator[Path]:
+    """Context manager: a temporary path beside ``path`` to write; renamed onto ``path``
+    when the block ends without an exception, removed otherwise.
+
+    The temporary file is ``.<name>.<random><suffix>`` in the same folder (the rename is
+    atomic on one file system).  An OSError while writing or renaming (a full disk) is an
+    OutputError naming the option and the path; the old file is left as it was.
+    """
+    p = Path(os.fspath(path))
+    try:
+        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.stem}.", suffix=f".tmp{p.suffix}")
+    except OSError as exc:
+        raise _error(argument, path, f"cannot be written ({exc.strerror or exc})") from None
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.chmod(tmp_path, 0o666 & ~_umask())
+        os.replace(tmp_path, p)
+    except OSError as exc:
+        _remove(tmp_path)
+        if isinstance(exc, OutputError):
+            raise
+        raise _error(argument, path, f"writing failed ({exc.strerror or exc}); the old file, if any, "
+                                     "is unchanged") from None
+    except BaseException:
+        _remove(tmp_path)
+        raise
+
+
+def _remove(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        path.unlink()
+
+
+def write_text(path: str | os.PathLike, text: str, argument: str = "out") -> None:
+    """Write ``text`` to ``path`` through :func:`atomic_write`."""
+    with atomic_write(path, argument) as tmp:
+        tmp.write_text(text)

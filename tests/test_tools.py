@@ -1,0 +1,413 @@
+"""At home in its users' tools (issue 15): packaging, the command line's global flags,
+figures without pyplot state, BLAS threads given back, python-control and pandas."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import tomllib
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pendulum_twin
+from pendulum_twin import cli
+from pendulum_twin.errors import ParameterError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _pyproject() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
+# --- packaging ---------------------------------------------------------------------------
+
+def test_license_is_an_spdx_expression_with_its_file():
+    project = _pyproject()["project"]
+    assert project["license"] == "MIT"
+    assert project["license-files"] == ["LICENSE"]
+    text = (ROOT / "LICENSE").read_text()
+    assert text.startswith("MIT License") and "the pendulum-twin developers" in text
+    requires = _pyproject()["build-system"]["requires"]
+    assert any(r.replace(" ", "").startswith("setuptools>=") and
+               int(r.split(">=")[1].split(".")[0]) >= 77 for r in requires), requires
+
+
+def test_the_version_is_written_in_one_place():
+    data = _pyproject()
+    assert "version" not in data["project"] and "version" in data["project"]["dynamic"]
+    assert data["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "pendulum_twin.__version__"}
+    from pendulum_twin.physics.params import package_version
+    assert package_version() == pendulum_twin.__version__
+
+
+def test_dependency_floors():
+    data = _pyproject()
+    deps = data["project"]["dependencies"]
+    extras = data["project"]["optional-dependencies"]
+    assert "scipy>=1.15" in deps and "threadpoolctl>=3" in deps
+    for extra in ("rl", "all", "test", "sb3"):
+        gym = [d for d in extras[extra] if d.startswith("gymnasium")]
+        assert gym == ["gymnasium>=1.1"], (extra, gym)
+    assert "control>=0.10" in extras["control"] and "control>=0.10" in extras["test"]
+    assert any(d.startswith("pandas") for d in extras["pandas"]) and any(d.startswith("pandas") for d in extras["test"])
+    assert not any(d.startswith(("torch", "stable-baselines3")) for d in extras["test"])
+
+
+# --- the command line --------------------------------------------------------------------
+
+def test_version_flag(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"pendulum-twin {pendulum_twin.__version__}"
+
+
+@pytest.fixture
+def probe_command(monkeypatch):
+    """A subcommand that logs one message at each level through a library logger."""
+    mod = types.ModuleType("pendulum_twin_probe_command")
+    seen = {}
+
+    def run(args):
+        log = logging.getLogger("pendulum_twin.probe")
+        seen["level"] = logging.getLogger("pendulum_twin").level
+        log.debug("a debug line")
+        log.info("an info line")
+        log.warning("a warning line")
+        return 0
+
+    mod.add_arguments = lambda parser: None
+    mod.run = run
+    monkeypatch.setitem(sys.modules, mod.__name__, mod)
+    monkeypatch.setitem(cli.COMMANDS, "probe", (mod.__name__, "a test probe"))
+    return seen
+
+
+@pytest.mark.parametrize("flags,shown,level", [
+    ([], ("info", "warning"), logging.INFO),
+    (["-q"], ("warning",), logging.WARNING),
+    (["--verbose"], ("debug", "info", "warning"), logging.DEBUG),
+])
+def test_quiet_and_verbose_set_the_library_logger(probe_command, capsys, flags, shown, level):
+    before = logging.getLogger("pendulum_twin").level
+    assert cli.main(flags + ["probe"]) == 0
+    err = capsys.readouterr().err
+    assert probe_command["level"] == level
+    for name in ("debug", "info", "warning"):
+        assert (f"pendulum-twin: a{'n' if name == 'info' else ''} {name} line" in err) == (name in shown), (name, err)
+    assert logging.getLogger("pendulum_twin").level == before  # restored for the caller
+    assert not logging.getLogger("pendulum_twin").handlers
+
+
+def test_quiet_and_verbose_together_are_refused(probe_command, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["-q", "-v", "probe"])
+    assert "not allowed with" in capsys.readouterr().err
+
+
+def test_out_dash_writes_the_csv_to_stdout(tmp_path, capsys, monkeypatch):
+    from pendulum_twin.sim.trajectory import COLUMNS, read_csv
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["simulate", "--preset", "lab1", "--init", "theta=0.3", "--duration", "0.05",
+                     "--out", "-", "--plot", "none"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out.splitlines()[0] == ",".join(COLUMNS)
+    assert "wrote -" in cap.err and "simulated" in cap.err and "simulated" not in cap.out
+    (tmp_path / "back.csv").write_text(cap.out)
+    tr = read_csv(tmp_path / "back.csv")
+    assert len(tr) == 51 and tr.theta[0] == pytest.approx(0.3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["back.csv"]  # no file called '-'
+
+
+def test_out_dash_is_refused_where_the_output_is_a_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["validate", "--out", "-"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("pendulum-twin validate: error: --out -:")
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- figures: no backend chosen, no pyplot state ---------------------------------------------
+
+def test_importing_every_module_leaves_the_backend_alone():
+    """Every module of the package imported after the user chose the svg backend: still
+    svg (a module calling matplotlib.use('Agg') at import would switch it)."""
+    code = textwrap.dedent("""
+        import importlib, pkgutil, matplotlib
+        matplotlib.use("svg")
+        import pendulum_twin
+        names = [m.name for m in pkgutil.walk_packages(pendulum_twin.__path__, "pendulum_twin.")
+                 if not m.name.endswith("__main__")]
+        for name in names:
+            try:
+                importlib.import_module(name)
+            except ImportError as exc:  # an optional extra that is not installed
+                if getattr(exc, "name", "") and exc.name.startswith("pendulum_twin"):
+                    raise
+        assert len(names) > 50, names
+        print(matplotlib.get_backend())
+    """)
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", SDL_AUDIODRIVER="dummy", PYGAME_HIDE_SUPPORT_PROMPT="1")
+    env.pop("MPLBACKEND", None)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().splitlines()[-1] == "svg"
+
+
+def test_figures_are_figure_objects_outside_pyplot(tmp_path):
+    import matplotlib
+    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
+
+    from pendulum_twin import preset, simulate
+    from pendulum_twin.sim.schedule import parse_keys
+    from pendulum_twin.viz.control_figures import control_figure
+    from pendulum_twin.viz.figures import figure_motor, figure_pendulum, save_figures
+    backend = matplotlib.get_backend()
+    open_before = plt.get_fignums()
+    tr = simulate(preset("lab1"), None, parse_keys("0.02:a"), duration=0.2, dt=1e-3)
+    figs = [figure_pendulum(tr), figure_motor(tr), control_figure(tr)]
+    assert all(type(f) is Figure for f in figs)
+    assert plt.get_fignums() == open_before  # pyplot knows nothing of them
+    paths = save_figures(tr, tmp_path / "run.svg")
+    assert [p.name for p in paths] == ["run.svg", "run_motor.svg"]
+    assert all(p.read_text().lstrip().startswith("<?xml") for p in paths)
+    figs[0].savefig(tmp_path / "a.png")
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+    assert matplotlib.get_backend() == backend and plt.get_fignums() == open_before
+
+
+# --- BLAS threads --------------------------------------------------------------------------
+
+def _blas_counts() -> list[int]:
+    from threadpoolctl import threadpool_info
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
+def test_the_fit_gives_the_blas_threads_back(monkeypatch):
+    pytest.importorskip("threadpoolctl")
+    import scipy.linalg  # noqa: F401  (scipy's BLAS loaded before the count is taken)
+    from threadpoolctl import threadpool_limits
+
+    from pendulum_twin.identify import fit as fit_module
+    inside = []
+
+    class Stop(Exception):
+        pass
+
+    def probe(max_nfev):  # the fit's first step: look at the threads, then stop the fit
+        inside.append(_blas_counts())
+        np.linalg.svd(np.random.default_rng(0).normal(size=(200, 20)), full_matrices=False)
+        raise Stop
+
+    monkeypatch.setattr(fit_module, "_check_max_nfev", probe)
+    with threadpool_limits(limits=2, user_api="blas"):  # a caller's own setting
+        before = _blas_counts()
+        if not before or max(before) < 2:
+            pytest.skip("no BLAS that runs two threads here")
+        with pytest.raises(Stop):
+            fit_module.fit([])
+        assert inside and all(n == 1 for n in inside[0]), inside
+        assert _blas_counts() == before  # given back, after an exception too
+
+
+def test_blas_threads_checks_its_argument():
+    from pendulum_twin.identify._blas import blas_threads
+    with pytest.raises(ParameterError, match=r"n = 0: expected a whole number of BLAS threads >= 1"):
+        with blas_threads(0):
+            pass
+
+
+# --- python-control ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["lab1", "rig"])
+@pytest.mark.parametrize("theta_eq", [math.pi, 0.0])
+def test_statespace_poles_are_the_linearization_eigenvalues(name, theta_eq):
+    ct = pytest.importorskip("control")
+    from pendulum_twin import linearize, preset
+    from pendulum_twin.control.statespace import to_statespace
+    p = preset(name)
+    sys_ = to_statespace(p, theta_eq=theta_eq)
+    assert isinstance(sys_, ct.StateSpace)
+    A, B = linearize(p, theta_eq)
+    assert sys_.state_labels == ["x", "x_dot", "theta", "theta_dot"][:A.shape[0]]
+    assert sys_.input_labels == ["voltage"] and sys_.output_labels == ["encoder", "accel_x"]
+    assert np.allclose(np.sort_complex(sys_.poles()), np.sort_complex(np.linalg.eigvals(A)), atol=1e-8)
+    # upright is unstable (a pole in the right half-plane), hanging is not
+    assert (max(sys_.poles().real) > 0.5) == (theta_eq == math.pi)
+
+
+@pytest.mark.parametrize("theta_eq", [math.pi, 0.0])
+def test_statespace_outputs_match_the_nonlinear_measurement_model(theta_eq):
+    """C and D derived by hand equal the linearization of the compiled core and the
+    sensors' model (through nonlinear_system), dry friction set to 0 as linearize does."""
+    pytest.importorskip("control")
+    from pendulum_twin import preset
+    from pendulum_twin.control.statespace import nonlinear_system, to_statespace
+    p = preset("rig").replace({"cart.dry": 0.0, "pendulum.dry": 0.0})
+    lin = to_statespace(p, theta_eq=theta_eq)
+    nl = nonlinear_system(p)
+    num = nl.linearize(np.array([0.0, 0.0, theta_eq, 0.0, 0.0]), [0.0])
+    n = lin.nstates
+    assert np.allclose(num.A[:n, :n], lin.A, rtol=1e-4, atol=1e-5)
+    assert np.allclose(num.C[:, :n], lin.C, rtol=1e-4, atol=1e-3)
+    assert np.allclose(num.D, lin.D, rtol=1e-4, atol=1e-3)
+    assert abs(lin.D[1, 0]) > 1.0 and lin.C[0, 0] == pytest.approx(-1 / p.sensors.encoder_metres_per_count)
+
+
+def test_nonlinear_system_is_the_compiled_core():
+    pytest.importorskip("control")
+    from pendulum_twin import preset
+    from pendulum_twin.control.statespace import nonlinear_system
+    from pendulum_twin.physics.dynamics import derivatives
+    p = preset("rig")
+    nl = nonlinear_system(p)
+    x = np.array([0.05, -0.2, 2.5, 1.3, 0.0])
+    assert np.array_equal(nl.dynamics(0.0, x, np.array([3.0])), derivatives(x, 3.0, p))
+    assert nl.state_labels == ["x", "x_dot", "theta", "theta_dot", "current"]
+
+
+def test_statespace_refuses_bad_arguments():
+    pytest.importorskip("control")
+    from pendulum_twin import preset
+    from pendulum_twin.control.statespace import to_statespace
+    with pytest.raises(ParameterError, match=r"params = 'lab1': expected a pendulum_twin Params"):
+        to_statespace("lab1")
+    with pytest.raises(ParameterError, match=r"theta_eq = nan: expected a finite angle"):
+        to_statespace(preset("lab1"), theta_eq=math.nan)
+
+
+# --- pandas ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def run():
+    from pendulum_twin import preset, simulate
+    from pendulum_twin.sim.schedule import parse_keys
+    return simulate(preset("rig"), np.array([0.0, 0.0, 0.4, 0.0, 0.0]), parse_keys("0.05:a"),
+                    duration=0.3, dt=2e-3)
+
+
+def test_to_dataframe_has_float_columns_and_units(run):
+    pytest.importorskip("pandas")
+    from pendulum_twin.sim.trajectory import COLUMNS
+    df = run.to_dataframe()
+    assert tuple(df.columns) == COLUMNS and len(df) == len(run)
+    assert all(dt == np.float64 for dt in df.dtypes)
+    assert df.attrs["units"]["theta"] == "rad" and df.attrs["units"]["x_dot"] == "m/s"
+    assert df.attrs["package_version"] == pendulum_twin.__version__
+    assert df.attrs["dt"] == pytest.approx(2e-3) and "fit" in df.attrs["params_source"]
+    np.testing.assert_array_equal(df["theta"].to_numpy(), run.theta)
+    np.testing.assert_array_equal(df["energy"].to_numpy(), run.energy)
+
+
+def test_csv_metadata_header_reads_in_pandas_and_our_reader(run, tmp_path):
+    pd = pytest.importorskip("pandas")
+    from pendulum_twin.sim.trajectory import read_csv, read_metadata
+    path = tmp_path / "run.csv"
+    run.to_csv(path, metadata=True)
+    lines = path.read_text().splitlines()
+    assert lines[0].startswith("# package_version: ") and all(ln.startswith("#") for ln in lines[:4])
+    meta = read_metadata(path)
+    assert meta["package_version"] == pendulum_twin.__version__
+    assert meta["dt"] == "0.002 s" and "theta=rad" in meta["units"] and "fit" in meta["params_source"]
+    df = pd.read_csv(path, comment="#")
+    expected = run.to_dataframe()
+    assert list(df.columns) == list(expected.columns)
+    np.testing.assert_allclose(df.to_numpy(), expected.to_numpy(), rtol=1e-8, equal_nan=True)
+    back = read_csv(path)
+    # (the CSV's current is the core's under each row's command, Trajectory.__getattr__)
+    np.testing.assert_allclose(back.states[:, :4], run.states[:, :4], rtol=1e-8)
+    np.testing.assert_allclose(back.commands, run.commands, rtol=1e-8)
+    # without metadata the header row is the first line, as before
+    run.to_csv(tmp_path / "plain.csv")
+    assert read_metadata(tmp_path / "plain.csv") == {}
+    assert (tmp_path / "plain.csv").read_text().startswith("t,x,")
+
+
+# --- Stable-Baselines3 -------------------------------------------------------------------
+
+def _voltage_vec(n=3, **kw):
+    """Short balance episodes that end at different steps (a tight angle limit)."""
+    pytest.importorskip("gymnasium")
+    from pendulum_twin.envs.vector import VoltageVectorEnv
+    return VoltageVectorEnv(num_envs=n, task="balance", max_time=0.3, theta_limit=0.05, **kw)
+
+
+def test_same_step_adapter_is_the_next_step_env_without_its_reset_steps():
+    """SAME_STEP over NEXT_STEP: each sub-environment sees, action for action, what the
+    raw vector env gives it with its autoreset steps taken out; the last observation of
+    an episode is in info["terminal_observation"], the new episode's first is returned."""
+    from pendulum_twin.envs.sb3 import SameStepVecEnv
+    n, steps = 3, 60
+    acts = np.random.default_rng(1).uniform(-6, 6, size=(steps, n))  # acts[k, i]: env i's k-th action
+    ada = SameStepVecEnv(_voltage_vec(n))
+    ada.seed(7)
+    first = ada.reset()
+    seen_a = [[("start", first[i])] for i in range(n)]
+    for k in range(steps):
+        obs, rew, done, infos = ada.step(acts[k][:, None])
+        assert done.dtype == bool and rew.dtype == np.float32 and len(infos) == n
+        for i in range(n):
+            if done[i]:
+                seen_a[i] += [("step", infos[i]["terminal_observation"], rew[i], True,
+                               infos[i]["TimeLimit.truncated"]), ("start", obs[i])]
+            else:
+                assert "terminal_observation" not in infos[i]
+                seen_a[i].append(("step", obs[i], rew[i], False, False))
+    raw = _voltage_vec(n)
+    obs, _ = raw.reset(seed=7)
+    seen_r = [[("start", obs[i])] for i in range(n)]
+    used, pending = np.zeros(n, dtype=int), np.zeros(n, dtype=bool)
+    while (used < steps).any() or pending.any():
+        a = np.where(pending, 0.0, acts[np.minimum(used, steps - 1), np.arange(n)])
+        obs, rew, term, trunc, _ = raw.step(a[:, None])
+        for i in range(n):
+            if pending[i]:
+                assert rew[i] == 0 and not term[i] and not trunc[i]
+                seen_r[i].append(("start", obs[i]))
+            elif used[i] < steps:
+                seen_r[i].append(("step", obs[i], np.float32(rew[i]), bool(term[i] or trunc[i]),
+                                  bool(trunc[i] and not term[i])))
+        used += ~pending  # an env on its reset step ignored its action
+        pending = (term | trunc) & ~pending
+    ends = terminated = 0
+    for i in range(n):
+        ra, rr = seen_a[i], seen_r[i][:len(seen_a[i])]
+        assert [e[0] for e in ra] == [e[0] for e in rr], i
+        for ea, er in zip(ra, rr):
+            np.testing.assert_array_equal(ea[1], er[1])
+            assert ea[2:] == er[2:]
+        ends += sum(e[0] == "start" for e in ra) - 1
+        terminated += sum(e[0] == "step" and e[3] and not e[4] for e in ra)
+    assert ends >= 2 * n and terminated >= n, "too few episodes ended: the test saw no reset"
+
+
+def test_same_step_adapter_needs_a_vector_env():
+    from pendulum_twin.envs.sb3 import SameStepVecEnv
+    with pytest.raises(ParameterError, match=r"venv = 3: expected a Gymnasium VectorEnv"):
+        SameStepVecEnv(3)
+
+
+def test_to_sb3_is_a_vecenv_that_ppo_trains_on():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+
+    from pendulum_twin.envs.sb3 import to_sb3
+    env = to_sb3(_voltage_vec(4))
+    assert isinstance(env, VecEnv)
+    env.seed(3)
+    obs = env.reset()
+    assert obs.shape == (4,) + env.observation_space.shape
+    model = PPO("MlpPolicy", VecMonitor(env), n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=128)
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (4,) + env.action_space.shape
