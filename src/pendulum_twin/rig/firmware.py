@@ -150,8 +150,3 @@ class Firmware:
         ms = p.sign * p.value
         return None if (p.sign > 0 and ms < 0) else ms
 
-
-def command_start_ms(command: bytes, firmware: str) -> int:
-    """millis: loops [ms] from a command's arrival to the start of its pulse (one byte a
-    loop, then the loop that finds none); letters: 0 (driven as it arrives)."""
-    return 0 if firmware == "letters" else PERIOD_MS * len(command)
