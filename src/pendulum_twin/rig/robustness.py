@@ -1,0 +1,104 @@
+"""The closed loop's robustness: the pulse controller on many virtual rigs unlike the twin.
+
+Each run is a virtual rig (:class:`~pendulum_twin.rig.virtual.RigModel`) whose pendulum
+length (its inertia with it), pivot friction (dry and drag), cart friction (dry and
+viscous), motor constant and supply are drawn uniformly within +/- ``spread`` of the
+twin's, with I2C glitches and garbled lines, behind its firmware
+(:class:`~pendulum_twin.rig.firmware.Firmware`) with a link latency drawn in
+``[0, latency_max]``; the controller, :class:`~pendulum_twin.control.pulse_mpc.PulseSwingUp`
+(swing-up and balance), plans on the twin's parameters from a guess of the latency
+(the middle of the range).  Success: a stretch upright (within 0.3 rad of pi) that begins
+by ``up_by`` s and lasts ``hold`` s, the cart never at a stop.
+
+:class:`ClosedLoopTask` is a chunked task of the sweep machinery
+(:func:`pendulum_twin.sweep.execute.executor`): run ``k`` draws from ``seed + k`` alone,
+so the table is the same in this process, on a local cluster or on a Dask cluster, in any
+chunking.  ``benchmarks/closed_loop_targets.py`` measures the targets with it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.base import Actuation
+from ..control.pulse_mpc import PulseSwingUp
+from ..physics.params import Params
+from .closed_loop import UPRIGHT, run_in_process
+from .virtual import RigModel
+
+#: The parameters drawn around the twin's.
+VARIED = ("pendulum.length", "pendulum.dry", "pendulum.drag", "cart.dry", "cart.viscous", "motor.k",
+          "drive.supply_voltage")
+
+
+def true_rig(base: Params, spread: float, rng: np.random.Generator) -> Params:
+    """``base`` with each of :data:`VARIED` scaled by U(1 - spread, 1 + spread) (the
+    inertia follows the length squared)."""
+    f = {name: 1.0 + spread * rng.uniform(-1, 1) for name in VARIED}
+    values = {name: base.get(name) * f[name] for name in VARIED}
+    values["pendulum.inertia"] = base.pendulum.inertia * f["pendulum.length"] ** 2
+    return base.replace(values)
+
+
+@dataclass(frozen=True)
+class ClosedLoopTask:
+    """Runs ``start..stop`` of a robustness study: ``task(start, stop) -> dict of (n,) arrays``
+    ``success``, ``time_to_upright`` [s] (the start of the 30 s stretch, else the first
+    upright, NaN if never), ``pulses``, ``max_abs_x`` [m], ``hit_stop``, ``latency`` [s]."""
+
+    twin: Params
+    firmware: str = "letters"
+    spread: float = 0.05
+    latency_max: float = 0.06
+    glitch_rate: float = 0.01
+    noise_rate: float = 0.01
+    seed: int = 0
+    up_by: float = 10.0
+    hold: float = 30.0
+
+    @property
+    def n_steps(self) -> int:
+        """Physics steps of one run (the chunk sizing of the sweep machinery)."""
+        return int(1000 * (self.up_by + self.hold))
+
+    def one(self, k: int) -> tuple:
+        rng = np.random.default_rng(self.seed + k)
+        rig = true_rig(self.twin, self.spread, rng)
+        latency = rng.uniform(0.0, self.latency_max)
+        controller = PulseSwingUp(self.twin, Actuation(self.firmware, latency=0.5 * self.latency_max))
+        model = RigModel(rig, firmware=self.firmware, glitch_rate=self.glitch_rate, noise_rate=self.noise_rate,
+                         seed=self.seed + k)
+        state = {"from": None, "held": None}  # start of the stretch upright now; of a held one
+
+        def until(t, s):
+            up = abs(math.remainder(s[2] - math.pi, 2 * math.pi)) < UPRIGHT
+            if not up:
+                state["from"] = None
+            elif state["from"] is None:
+                state["from"] = t
+            if state["from"] is not None and state["from"] <= self.up_by and t - state["from"] >= self.hold:
+                state["held"] = state["from"]
+                return True
+            return t > self.up_by and (state["from"] is None or state["from"] > self.up_by)
+
+        r = run_in_process(controller, model, self.twin, self.up_by + self.hold + 0.5, latency=latency, until=until)
+        s = r.summary()
+        hit = s["max_abs_x"] >= self.twin.track.half_length - 1e-3
+        ok = state["held"] is not None and not hit
+        up = state["held"] if ok else s["time_to_upright"]
+        return ok, math.nan if up is None else up, s["pulses_sent"], s["max_abs_x"], hit, latency
+
+    def __call__(self, start: int, stop: int) -> dict:
+        rows = [self.one(k) for k in range(start, stop)]
+        names = ("success", "time_to_upright", "pulses", "max_abs_x", "hit_stop", "latency")
+        return {name: np.array([r[j] for r in rows]) for j, name in enumerate(names)}
+
+
+def robustness(task: ClosedLoopTask, runs: int, client=None, progress: bool = False) -> dict:
+    """The ``runs`` runs of ``task`` through the sweep machinery (``client``: a Dask client,
+    None in this process), one chunk per run; {column: (runs,) array} in run order."""
+    from ..sweep.execute import executor
+    return executor(client, chunk_size=1, progress=progress, name="closed-loop runs")(task, runs)
