@@ -15,7 +15,7 @@ import pytest
 from scipy import linalg
 
 from pendulum_twin.cli import main
-from pendulum_twin.commands.control import balanced
+from pendulum_twin.control.pulse_feedback import balanced
 from pendulum_twin.control import search as S
 from pendulum_twin.control.lqr import (
     LQRBalance,
@@ -283,3 +283,24 @@ def test_cli_errors_are_one_line(capsys):
     assert main(["control", "swingup", "--horizon", "-1", "--out", "/dev/null"]) == 2
     err = capsys.readouterr().err
     assert "--horizon -1" in err and err.count("\n") == 1
+
+
+def test_pulse_balance_robustness_through_the_sweep_machinery_is_the_plain_loop(capsys):
+    """``control pulse-balance --robust`` runs its sets as a chunked task of the sweep
+    machinery: the same verdicts as the plain loop over the sets, in any chunking."""
+    from pendulum_twin.control.pulse_feedback import PulseBalance, PulseBalanceTask
+    from pendulum_twin.physics.params import preset
+    from pendulum_twin.sim.rollout import simulate
+    from pendulum_twin.sweep.execute import executor
+    rig = preset("rig")
+    sets = S.sample_params(rig, 4, 0.05, seed=3)
+    x0 = np.array([0.0, 0.0, math.pi + 0.05, 0.0, 0.0])
+    task = PulseBalanceTask(rig, tuple(sets), x0, duration=3.0, seed=5)
+    plain = []
+    for k, q in enumerate(sets):
+        tr = simulate(q, x0, PulseBalance(rig, seed=5 + k), duration=3.0, dt=1e-3, control_dt=1e-3)
+        plain.append(balanced(tr, q))
+    for size in (1, 3):
+        np.testing.assert_array_equal(executor(None, chunk_size=size)(task, 4)["balanced"], plain)
+    assert main(["control", "pulse-balance", "--duration", "3", "--robust", "2"]) in (0, 1)
+    assert "robust: balanced on" in capsys.readouterr().out

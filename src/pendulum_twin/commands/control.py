@@ -124,6 +124,11 @@ def add_arguments(parser) -> None:
                    help="also run on N parameter sets sampled around the preset (default 0)")
     p.add_argument("--spread", type=float, default=0.03, help="(default 0.03)")
     p.add_argument("--seed", type=int, default=0)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                       help="run the --robust sets on this Dask cluster (as `pendulum-twin sweep`)")
+    where.add_argument("--workers", type=int, default=0, metavar="N",
+                       help="run the --robust sets on a local cluster of N worker processes (default 0: here)")
     p.add_argument("--out", default="none", metavar="FILE.csv", help="trajectory CSV (default none)")
 
 
@@ -337,20 +342,8 @@ def run_balance(args) -> int:
 
 # -- pulse-balance ------------------------------------------------------------------------
 
-#: Pulse balance counts as balanced while |wrap_angle(theta - pi)| stays below this [rad] (after 2 s).
-BALANCED_ANGLE = 0.2
 #: The longest pulse pulse-balance may choose [s]: the rig's longest key (a, ;).
 MAX_PULSE = 0.2
-
-
-def balanced(tr, params, settle: float = 2.0) -> bool:
-    """After ``settle`` s the angle error stays below BALANCED_ANGLE and the cart never comes
-    within 2 cm of a stop."""
-    import numpy as np
-
-    from ..control.lqr import track_clearance
-    err = np.abs(wrap_angle(tr.theta - math.pi))[tr.t >= settle]
-    return bool(err.size and err.max() < BALANCED_ANGLE and track_clearance(tr.states, params) > 0.02)
 
 
 def run_pulse_balance(args) -> int:
@@ -358,7 +351,7 @@ def run_pulse_balance(args) -> int:
 
     from ..control import search as S
     from ..control.lqr import upright_mask
-    from ..control.pulse_feedback import PulseBalance
+    from ..control.pulse_feedback import BALANCED_ANGLE, PulseBalance, PulseBalanceTask, balanced
     from ..errors import SimulationError
     from ..sim.rollout import parse_state, simulate
 
@@ -399,8 +392,12 @@ def run_pulse_balance(args) -> int:
     else:
         print("NOT balanced: the run diverged")
     if args.robust:
+        from ..sweep.execute import cluster, executor
         sets = S.sample_params(params, args.robust, args.spread, seed=30_000 + args.seed)
-        wins = sum(one(params, q, args.seed + i)[2] for i, q in enumerate(sets))
+        task = PulseBalanceTask(params, tuple(sets), x0, args.duration, args.sample_period, args.max_pulse,
+                                args.latency, args.sensing, args.seed)
+        with cluster(args.scheduler, args.workers) as client:  # the sweep machinery (docs/sweeps.md)
+            wins = int(executor(client, chunk_size=1, name="robustness")(task, len(sets))["balanced"].sum())
         print(f"robust: balanced on {wins} of {len(sets)} parameter sets (spread {100 * args.spread:g} %), "
               "controller designed on the nominal set")
     if args.out != "none" and tr is not None:

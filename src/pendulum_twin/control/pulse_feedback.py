@@ -25,6 +25,7 @@ firmware takes them.  Braking is 0 V, exactly as the model's brake.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
@@ -201,3 +202,51 @@ class PulseBalance:
         if start - eps <= t < end - eps:
             return sign * math.inf
         return 0.0
+
+
+#: A pulse-balanced run: after ``settle`` s, |wrap_angle(theta - pi)| stays below this [rad].
+BALANCED_ANGLE = 0.2
+
+
+def balanced(tr, params: Params, settle: float = 2.0) -> bool:
+    """After ``settle`` s the angle error stays below BALANCED_ANGLE and the cart never comes
+    within 2 cm of a stop."""
+    from .lqr import track_clearance
+    err = np.abs(wrap_angle(tr.theta - math.pi))[tr.t >= settle]
+    return bool(err.size and err.max() < BALANCED_ANGLE and track_clearance(tr.states, params) > 0.02)
+
+
+@dataclass(frozen=True)
+class PulseBalanceTask:
+    """The pulse balance on parameter sets as a chunked task of the sweep machinery
+    (``control pulse-balance --robust``): ``task(start, stop) -> {"balanced": (n,) bool}``,
+    run k on ``plants[k]`` with the noise seed ``seed + k``, the controller designed on
+    ``model``; any chunking, in process or on a Dask cluster, gives the same rows."""
+
+    model: Params
+    plants: tuple
+    x0: np.ndarray
+    duration: float = 30.0
+    sample_period: float = 0.025
+    max_pulse: float = 0.025
+    latency: float = 0.0
+    sensing: str = "true"
+    seed: int = 0
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / 1e-3))
+
+    def __call__(self, start: int, stop: int) -> dict:
+        from ..errors import SimulationError
+        from ..sim.rollout import simulate
+        out = np.zeros(stop - start, dtype=bool)
+        for j, k in enumerate(range(start, stop)):
+            ctrl = PulseBalance(self.model, self.sample_period, self.max_pulse, self.latency, self.sensing,
+                                self.seed + k)
+            try:
+                tr = simulate(self.plants[k], self.x0, ctrl, duration=self.duration, dt=1e-3, control_dt=1e-3)
+            except SimulationError:
+                continue
+            out[j] = balanced(tr, self.plants[k])
+        return {"balanced": out}
