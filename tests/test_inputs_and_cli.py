@@ -97,7 +97,10 @@ def test_simulate_cli_writes_csv_and_figures(tmp_path, capsys):
                "--duration", "2", "--set", "pendulum.length=0.3", "--out", str(out), "--plot", str(plot)])
     assert rc == 0
     with open(out) as fh:
-        header = next(csv.reader(fh))
+        lines = fh.read().splitlines()
+    meta = [ln for ln in lines if ln.startswith("#")]
+    assert any(ln.startswith("# package_version:") for ln in meta) and any("dt: 0.001" in ln for ln in meta)
+    header = next(csv.reader([lines[len(meta)]]))
     assert tuple(header) == COLUMNS
     assert {"t", "x", "x_dot", "theta", "theta_dot", "current", "voltage", "energy"} <= set(header)
     tr = read_csv(out)

@@ -101,7 +101,7 @@ def test_scripted_keys_equal_simulate_and_the_cli_prints_a_summary(tmp_path, cap
                  "--duration", "1.5", "--record", str(rec)]) == 0
     text = capsys.readouterr().out
     assert "played 1.500 s of sim time" in text and "3 presses" in text
-    sim_lines = out.read_text().splitlines()
+    sim_lines = [ln for ln in out.read_text().splitlines() if not ln.startswith("#")]  # past its metadata
     play_lines = rec.read_text().splitlines()
     assert play_lines[0] == sim_lines[0] + ",action"
     # the same numbers, formatted the same: the recorder is simulate's CSV plus a column

@@ -119,7 +119,8 @@ def test_out_dash_writes_the_csv_to_stdout(tmp_path, capsys, monkeypatch):
     assert cli.main(["simulate", "--preset", "lab1", "--init", "theta=0.3", "--duration", "0.05",
                      "--out", "-", "--plot", "none"]) == 0
     cap = capsys.readouterr()
-    assert cap.out.splitlines()[0] == ",".join(COLUMNS)
+    lines = [ln for ln in cap.out.splitlines() if not ln.startswith("#")]  # the metadata lines
+    assert lines[0] == ",".join(COLUMNS)
     assert "wrote -" in cap.err and "simulated" in cap.err and "simulated" not in cap.out
     (tmp_path / "back.csv").write_text(cap.out)
     tr = read_csv(tmp_path / "back.csv")

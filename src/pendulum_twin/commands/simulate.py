@@ -156,7 +156,7 @@ def run(args) -> int:
     else:
         tr = simulate(params, x0, sched, duration=args.duration, dt=args.dt, method=args.method, idle=args.idle)
     with atomic_write(args.out, "out") as tmp:
-        tr.to_csv(tmp)
+        tr.to_csv(tmp, metadata=True)  # '# key: value' lines first: pandas.read_csv(comment='#')
     written = [args.out]
     if args.plot and args.plot != "none":
         written += [str(p) for p in write_figures(tr, args.plot)]

@@ -230,7 +230,7 @@ def _read_table(path: Path, fh):
     first, n_before = None, 0
     for line in fh:
         n_before += 1
-        if line.strip():
+        if line.strip() and not line.lstrip().startswith("#"):  # "# key: value" metadata lines
             first = line.rstrip("\r\n")
             break
     if first is None:
