@@ -233,7 +233,7 @@ def _mutate_recording(text: str, ops) -> bytes:
                 if tcol < len(f):
                     try:
                         f[tcol] = str(int(float(f[tcol])) + jump)
-                    except ValueError:
+                    except (ValueError, OverflowError):  # not a number, or inf
                         pass
             lines = [",".join(f) for f in fields]
         elif kind == "swap" and len(lines) > 1:

@@ -327,7 +327,7 @@ def _read_table(path: Path, fh):
     for k in FIELDS:
         cols.setdefault(k, _nan_column(n_rows))
     if fmt.encoder_sign != 1:
-        cols["encoder"] *= fmt.encoder_sign
+        cols["encoder"] = cols["encoder"] * fmt.encoder_sign  # (a column the file lacks is read-only)
     name = fmt.name
     if fmt.clock == "board" and "pc_time" in index and np.isfinite(cols["pc_time"]).any():
         name += "+pc"

@@ -28,8 +28,8 @@ the USB link and the PC's turn-around put on the command path).
 
 from __future__ import annotations
 
+import logging
 import math
-import sys
 from collections import deque
 
 from ..errors import ParameterError
@@ -37,6 +37,8 @@ from .protocol import MillisCommandParser, decode_letters
 
 #: Sample period of both firmwares [ms].
 PERIOD_MS = 25
+
+log = logging.getLogger(__name__)
 
 
 class Firmware:
@@ -112,8 +114,7 @@ class Firmware:
                 ms = self._parser.idle()
                 if ms is not None and self._parser.sign > 0 and ms < 0:
                     self.ignored_commands.append(ms)
-                    print(f"virtual rig: ignored a command that would hang the firmware (delay({ms}))",
-                          file=sys.stderr)
+                    log.warning("virtual rig: ignored a command that would hang the firmware (delay(%d))", ms)
                 elif ms:
                     m.drive(ms)
         line, kind = m.sample_line()
