@@ -336,3 +336,19 @@ def test_the_robustness_study_is_the_same_in_any_chunking():
         np.testing.assert_array_equal(a[k], b[k])
     assert a["success"].dtype == bool and np.all(a["latency"] < 0.06)
     assert np.all(np.isfinite(a["time_to_upright"]))  # each swings up within 2.5 s
+
+
+def test_the_link_takes_pyserial_urls():
+    """serial_for_url: loop:// echoes what is sent, so a rig's line comes back whole."""
+    from pendulum_twin.rig.link import SerialLink
+    link = SerialLink("loop://", reconnect_timeout=0.0).open()
+    try:
+        assert link.send(b"-15,3,1012,0,346570\r\n")
+        lines = []
+        for _ in range(20):
+            lines += link.read_lines()
+            if lines:
+                break
+        assert [ln for _, ln in lines] == [b"-15,3,1012,0,346570\r\n"]
+    finally:
+        link.close()

@@ -40,7 +40,9 @@ class SerialLink:
     Parameters
     ----------
     port : str
-        Device path, e.g. /dev/ttyUSB0 or a virtual rig's /dev/pts/N.
+        Device path, e.g. /dev/ttyUSB0, COM3 or a virtual rig's /dev/pts/N, or a pyserial
+        URL: ``spy:///dev/ttyUSB0`` (and a hex dump of the traffic on stderr),
+        ``socket://HOST:PORT``, ``loop://``.
     baud : int
         Baud rate (both firmwares use 115200).
     silence : float
@@ -92,7 +94,9 @@ class SerialLink:
     def _try_open(self):
         serial = self._serial_mod
         try:
-            return serial.Serial(self.port, self.baud, timeout=self.poll, write_timeout=0.5)
+            # serial_for_url: a device path as serial.Serial takes it, or a URL: loop://,
+            # spy://PORT (a hex dump of the traffic, to debug a student's rig), socket://HOST:PORT
+            return serial.serial_for_url(self.port, self.baud, timeout=self.poll, write_timeout=0.5)
         except (serial.SerialException, OSError, ValueError) as exc:
             return exc
 

@@ -26,7 +26,6 @@ from collections import deque
 import select
 import threading
 import time
-import tty
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -267,7 +266,12 @@ class VirtualRig:
         self._lock = threading.Lock()
         self._closed = False
         self._serving = None  # the thread in serve(), joined before the fds are closed
-        self.master, self._slave = os.openpty()
+        try:
+            import tty  # POSIX only
+            self.master, self._slave = os.openpty()
+        except (ImportError, AttributeError, OSError) as exc:
+            raise LinkError("the virtual rig needs a POSIX pseudo-terminal (Linux, macOS); "
+                            f"this system has none ({exc})") from None
         # raw: no echo of our own output back to us, no \n -> \r\n mapping, no line editing
         tty.setraw(self._slave)
         tty.setraw(self.master)
