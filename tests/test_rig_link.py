@@ -430,7 +430,7 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     minimum sits 0.5-1.5 % off the truth in the drive and the pivot friction whether the
     fit starts there or not), each sigma under 10 % of the value.  Free: what pulses and
     swings determine (the equivalent length, the pivot's dry friction, the drive's three
-    ratios); the sensors' latency is 0 in both (the virtual rig reads the present state)."""
+    ratios); the sensors' latency is 0 in both (the virtual rig then reads the present state)."""
     from pendulum_twin.data.experiment import prepare
     from pendulum_twin.data.recording import load_recording
     from pendulum_twin.identify import fit as F
