@@ -161,13 +161,8 @@ class PulseTracker:
         # still driving
         u_read = (math.copysign(math.inf, ran) if ran and abs(obs.t - self._pulse_end) < 1e-6
                   and self.params.sensors.accel_delay > 0 else 0.0)
-        r_th = self.ekf._r_th
-        if obs.t - self._pulse_end < self.quiet:
-            self.ekf._r_th = r_th * self.quiet_weight ** 2
-        try:
-            self.ekf.update(x_meas, z_th, u_read)
-        finally:
-            self.ekf._r_th = r_th
+        weight = self.quiet_weight if obs.t - self._pulse_end < self.quiet else 1.0
+        self.ekf.update(x_meas, z_th, u_read, angle_weight=weight)
         self.innovation = (x_meas - forecast[0], wrap_scalar(z_th - forecast[2]) if math.isfinite(z_th) else 0.0)
         self.x, self.t = self.ekf.x.copy(), obs.t
         return ran

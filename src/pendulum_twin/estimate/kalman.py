@@ -280,18 +280,20 @@ class OnlineEKF:
             self.x, self.P, _ = ekf_predict(self.x, self.P, self._p, u, 0, u.shape[0], dt, self._q[0],
                                             self._q[1], FD_EPS)
 
-    def update(self, z_x: float, z_th: float, u: float = 0.0) -> None:
+    def update(self, z_x: float, z_th: float, u: float = 0.0, angle_weight: float = 1.0) -> None:
         """Correct with the encoder position z_x [m] and the accelerometer angle z_th [rad]
-        (NaN: not measured, e.g. an I2C garbage row); u [V] the command at the sample."""
+        (NaN: not measured, e.g. an I2C garbage row); u [V] the command the reading shows;
+        ``angle_weight`` scales the angle's standard deviation (a reading worth less)."""
         delay = self.params.sensors.accel_delay
+        r_th = self._r_th * angle_weight ** 2
         if not self.pick_cart_mode:
-            self.x, self.P = ekf_update(self.x, self.P, z_x, z_th, self._r_x, self._r_th, u, self._p, self._sa,
+            self.x, self.P = ekf_update(self.x, self.P, z_x, z_th, self._r_x, r_th, u, self._p, self._sa,
                                         delay, self.hold, FD_EPS)
             return
         x, P = encoder_update(self.x, self.P, z_x, self._r_x)
         sx, sth = likeliest_cart_mode(x, z_th, u, self._p, self._sa, delay, self.hold) if np.isfinite(z_th) \
             else (0, 0)
-        self.x, self.P = reading_update(x, P, z_th, self._r_th, u, self._p, self._sa, delay, sx, sth, FD_EPS)
+        self.x, self.P = reading_update(x, P, z_th, r_th, u, self._p, self._sa, delay, sx, sth, FD_EPS)
 
     @property
     def sd(self) -> np.ndarray:
