@@ -11,20 +11,23 @@ At each sample:
    calibration's online EKF predicted through the pulses this controller had run;
 2. while a pulse it asked for has not yet shown (the firmware takes no command during a
    pulse, and the millis firmware merges two commands into one number), it waits;
-3. otherwise every candidate -- no pulse, or a pulse of each length the firmware gives,
-   either way -- is rolled forward on the twin (the compiled engine) from the estimate,
-   with the firmware's delay before the pulse starts (the link's latency; for millis one
-   25 ms loop per character of the command, see :class:`~.base.Actuation`) and the brake
-   after it, and the cheapest candidate is sent:
+3. otherwise every candidate is rolled forward on the twin (the compiled engine) from
+   the estimate, with the firmware's delay before the pulse starts (the link's latency,
+   measured from the pulses that ran; for millis one 25 ms loop per character of the
+   command, see :class:`~.base.Actuation`) and the brake after it, and the cheapest is
+   sent:
 
-   * swing-up (far from upright): the rod's swing energy after the cart has come to rest
-     against the energy of upright at rest, plus the cart's distance from the centre;
-   * balance (within ``catch_angle`` of upright): the LQR cost along the candidate to
-     the earliest time a next pulse could start, plus the LQR cost-to-go there
-     (``x' P x`` of the continuous design, :func:`~.lqr.design_lqr`);
+   * swing-up (far from upright): no pulse or a pulse of each length the firmware gives,
+     either way, judged by the rod's swing energy after the cart has come to rest against
+     the energy of upright at rest, plus the cart's distance from the centre;
+   * balance (within ``catch_angle`` of upright): a pulse of ``balance_min_ms`` or more
+     now, the same a sample later (a plan that waits sends nothing now), or nothing,
+     judged by the LQR cost along the candidate to the earliest time a next pulse could
+     start, plus the cost-to-go there (``x' P x`` of the discrete LQR for that period,
+     from :func:`~.lqr.design_lqr`'s weights);
 
    a candidate that the twin predicts takes the cart beyond ``x_guard`` from the centre
-   is never sent (no pulse is then chosen if none is safe).
+   (or, beyond it already, further out) is never sent.
 
 The modes: ``"swingup-balance"`` (both, handing over near upright and back when it
 falls), ``"swingup"`` (pumps to the energy of upright and stops there), ``"balance"``
@@ -89,6 +92,7 @@ class PulseSwingUp:
         start, which the sample after the pulse gives) instead of ``actuation.latency``,
         which is then only the first guess.  A pulse 30 ms earlier than planned is
         enough to drop the rod at upright (its time constant is 80 ms).
+    latency_window : how many of the last measured latencies the median takes.
 
     Attributes
     ----------
