@@ -313,7 +313,7 @@ def test_bad_arguments_are_one_line_before_the_run(argv, needles, tmp_path, caps
 
 
 def test_the_same_recording_twice_is_read_once(tmp_path, capsys):
-    from pendulum_twin.commands.fit import unique_recordings
+    from pendulum_twin.identify.fit import unique_recordings
     link = tmp_path / "again.csv"
     link.symlink_to(SWING)
     assert unique_recordings([str(SWING), str(SWING), str(link), str(PULSE)]) == [str(SWING), str(PULSE)]

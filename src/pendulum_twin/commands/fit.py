@@ -46,21 +46,6 @@ def _base_label(args) -> str:
     return label
 
 
-def unique_recordings(paths) -> list[str]:
-    """The recordings with each file once (the same file named twice, or through another
-    path, would count twice); a repeat is reported on stderr."""
-    import os
-    seen, out = {}, []
-    for p in paths:
-        key = os.path.realpath(p)
-        if key in seen:
-            print(f"{p}: the same file as {seen[key]}; read once", file=sys.stderr)
-            continue
-        seen[key] = p
-        out.append(p)
-    return out
-
-
 def run(args) -> int:
     from ..identify import fit as F
     from ..identify.free import check_free
@@ -68,7 +53,7 @@ def run(args) -> int:
     F._check_max_nfev(args.max_nfev)
     free = check_free(args.free.split(",")) if args.free is not None else None
     check_output(args.out, "out")  # before the fit: a bad --out must not cost a minute's work
-    recordings = unique_recordings(args.recordings)
+    recordings = args.recordings  # fit_paths reads a file named twice once (and says so)
     base = label = None
     if args.params or args.preset or args.set:
         base = params_from_args(args)

@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from ..physics import dynamics, sensors
-from .base import SAMPLE_PERIOD, Observation, Pulse, check_command
+from ..physics import sensors
+from .base import SAMPLE_PERIOD, Observation, Pulse, accelerometer_counts_of, check_command
 
 
 class Autopilot:
@@ -63,10 +63,7 @@ class Autopilot:
         t = twin.t
         s, u = self._shown if self._shown is not None else (twin.state, twin.command_now())
         self._shown = None
-        cur = dynamics.motor_current(s[1], s[4], u, p)
-        sx, sth = dynamics.friction_modes(s[0], s[1], s[2], s[3], cur, p)
-        xdd, thdd = dynamics.accelerations(s[1], s[2], s[3], cur, p, sx, sth)
-        ax, az = sensors.accelerometer_reading(s[2], s[3], thdd, xdd, twin.params.world.g, self._sa, 0.0, 0.0, True)
+        ax, az = accelerometer_counts_of(s, u, p, self._sa, twin.params.world.g)
         obs = Observation(t - self._t0, float(sensors.encoder_reading(twin.state[0], self._sa)), ax, az,
                           self._last, np.array(twin.state))
         command = check_command(self.controller(obs), obs.t, self.name)

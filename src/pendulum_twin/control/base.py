@@ -236,9 +236,8 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
         # the accelerometer shows the state accel_delay before the sample (MODEL.md)
         kd = max(0, k - delay)
         shown, u_shown = (states[kd], u[kd]) if kd < k else (s, u[k - 1] if k else idle_u)
-        xdd, thdd = _accelerations(shown, u_shown, p)
         nx, nz = (rng.standard_normal(2) if rng is not None else (0.0, 0.0))
-        ax, az = sensors.accelerometer_reading(shown[2], shown[3], thdd, xdd, params.world.g, sa, nx, nz, True)
+        ax, az = accelerometer_counts_of(shown, u_shown, p, sa, params.world.g, nx, nz)
         obs = Observation(t, float(sensors.encoder_reading(s[0], sa)), ax, az, last, s.copy())
         try:
             command = controller(obs)
@@ -268,8 +267,13 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
     return Trajectory(t, states, np.append(u, u[-1] if n else idle_u), params)
 
 
-def _accelerations(s: np.ndarray, u: float, p: np.ndarray) -> tuple[float, float]:
-    """(x_ddot, theta_ddot) at state s under command u, the contact modes included."""
+def accelerometer_counts_of(s: np.ndarray, u: float, p: np.ndarray, sa: np.ndarray, g: float,
+                            noise_x: float = 0.0, noise_z: float = 0.0) -> tuple[float, float]:
+    """The accelerometer's counts (x, z) for the state s (N_STATE,) it shows under command u:
+    the core's accelerations there (contact modes included) through the measurement model
+    (:func:`pendulum_twin.physics.sensors.accelerometer_reading`, quantised; ``noise_*``
+    in standard deviations)."""
     cur = dynamics.motor_current(s[1], s[4], u, p)
     sx, sth = dynamics.friction_modes(s[0], s[1], s[2], s[3], cur, p)
-    return dynamics.accelerations(s[1], s[2], s[3], cur, p, sx, sth)
+    xdd, thdd = dynamics.accelerations(s[1], s[2], s[3], cur, p, sx, sth)
+    return sensors.accelerometer_reading(s[2], s[3], thdd, xdd, g, sa, noise_x, noise_z, True)

@@ -52,8 +52,9 @@ class PulseTracker:
     quiet, quiet_weight : for this long after a pulse's end [s] the accelerometer's
         angle counts with ``quiet_weight`` times its standard deviation: the motor has
         just switched from driving to braking, the cart's acceleration jumps by some 3 g
-        within the reading's 2 ms delay, and the reading says little of the angle (8 of 8
-        rigs 5 % off the twin held against 5 of 8 with the reading at full weight).  Not
+        within the reading's 2 ms delay, and the reading says little of the angle (7 of 8
+        rigs 5 % off the twin hold 8 s against 4 of 8 at full weight:
+        benchmarks/pulse_controller_choices.py).  Not
         skipped: back-to-back pulses leave no other sample to read the angle at.
 
     Attributes
@@ -178,19 +179,23 @@ class PulseTracker:
 def predict_pulses(p: np.ndarray, s0: np.ndarray, delay_ms, pulses_ms, horizon_ms: int,
                    out: np.ndarray | None = None) -> np.ndarray:
     """The twin from s0 under each candidate: brake ``delay_ms[k]``, drive ``pulses_ms[k]``
-    (signed; 0 none), brake to ``horizon_ms`` in all.
+    (signed; 0 none), brake to ``horizon_ms`` in all.  One compiled batch (the candidates
+    are the rigs of :func:`~pendulum_twin.integrate.batch.rollout_batch`), on this thread.
 
     p (N_PARAMS,), s0 (N_STATE,), delay_ms and pulses_ms (K,) whole ms.
     Returns (K, horizon_ms + 1, N_STATE), the state every ms.
     """
-    k = len(pulses_ms)
+    delay = np.asarray(delay_ms, dtype=np.int64)
+    pulses = np.asarray(pulses_ms, dtype=np.int64)
+    k = pulses.shape[0]
     if out is None:
         out = np.empty((k, horizon_ms + 1, N_STATE))
-    u = np.zeros(horizon_ms)
-    for j in range(k):
-        u[:] = 0.0
-        d, ms = int(delay_ms[j]), int(pulses_ms[j])
-        if ms:
-            u[d:min(horizon_ms, d + abs(ms))] = math.copysign(math.inf, ms)
-        batch.rollout_one(p, s0, u, 1, STEP, fixed_step.RK4, out[j])
+    grid = np.arange(horizon_ms)
+    on = (grid >= delay[:, None]) & (grid < (delay + np.abs(pulses))[:, None]) & (pulses != 0)[:, None]
+    u = np.where(on, np.copysign(np.inf, pulses)[:, None], 0.0)
+    status = np.empty(k, dtype=np.int64)
+    # np.tile, not broadcast_to: one candidate would pass a read-only view, which numba
+    # compiles a second time (1.6 s in the middle of a live run)
+    batch.rollout_batch(np.tile(p, (k, 1)), np.tile(s0, (k, 1)), u, 1, STEP, fixed_step.RK4, out, status,
+                        num_threads=1)
     return out

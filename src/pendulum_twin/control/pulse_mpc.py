@@ -85,8 +85,9 @@ class PulseSwingUp:
     scales : the balance's LQR weights (:func:`~.lqr.design_lqr`; default its own).
     balance_min_ms : the balance uses no pulse shorter than this [ms]: the LQR cost-to-go
         counts on a correction of any size at every period, which the pulses cannot
-        give, and so ranks the short pulses too well (the twin's firmware with pulses of
-        10-200 ms held the rod 18 % of the time, with 40-200 ms 100 %).
+        give, and so ranks the short pulses too well (on the twin's firmware the rod is up
+        14 % of 3-10 s with 10-200 ms pulses, 100 % with 40-200 ms:
+        benchmarks/pulse_controller_choices.py).
     adapt_latency : plan with the latency measured from the pulses that ran (the median
         of the last ``latency_window``: the time from the asking sample to the pulse's
         start, which the sample after the pulse gives) instead of ``actuation.latency``,
@@ -182,13 +183,13 @@ class PulseSwingUp:
         return err ** 2 + self.centre_weight * ((end[:, S_X] / self.x_guard) ** 2 + end[:, S_XD] ** 2)
 
     def _balance_cost(self, traj: np.ndarray, cands: np.ndarray, ends: np.ndarray) -> np.ndarray:
-        cost = np.empty(traj.shape[0])
-        for j in range(traj.shape[0]):
-            d = self._upright_deviation(traj[j, :ends[j] + 1])
-            stage = np.einsum("ki,ij,kj->", d[:-1], self._Q, d[:-1]) * 1e-3
-            stage += self._r_drive * abs(cands[j]) * 1e-3
-            cost[j] = stage + d[-1] @ self._P @ d[-1]
-        return cost
+        """LQR stage cost of each candidate up to its end [ms] (K,), plus the cost-to-go there."""
+        d = self._upright_deviation(traj)
+        quad = np.einsum("khi,ij,khj->kh", d, self._Q, d) * 1e-3
+        before = np.arange(traj.shape[1])[None, :] < ends[:, None]
+        end = d[np.arange(len(ends)), ends]
+        return (np.where(before, quad, 0.0).sum(axis=1) + self._r_drive * np.abs(cands) * 1e-3
+                + np.einsum("ki,ij,kj->k", end, self._P, end))
 
     def plan(self, s: np.ndarray) -> tuple[int, np.ndarray]:
         """The pulse [signed ms, 0 none] for the state s (N_STATE,) and the candidates' costs

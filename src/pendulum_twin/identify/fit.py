@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -836,6 +838,20 @@ def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
     return best
 
 
+def unique_recordings(paths, log=print) -> list:
+    """The recordings with each file once: the same file named twice, or through a link or
+    another path, would count twice; each repeat is reported through ``log`` (to stderr)."""
+    seen, unique = {}, []
+    for path in paths:
+        key = os.path.realpath(path)
+        if key in seen:
+            log(f"{path}: the same file as {seen[key]}; read once", file=sys.stderr)
+            continue
+        seen[key] = path
+        unique.append(path)
+    return unique
+
+
 def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False, progress: bool = True,
               max_nfev: int = 25, log=print, base_label: str | None = None, guess: bool = True,
               drift: bool = False) -> FitResult:
@@ -852,22 +868,12 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
     calibrate (hand rotations, a manifest's tape readings).
     ``guess`` False: start from ``base`` as it is (no guess, one start).
     """
-    import os
-    import sys
     max_nfev = _check_max_nfev(max_nfev)
     if free is not None:
         free = check_free(free)
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
-    seen, unique = {}, []
-    for path in paths:  # a file named twice (or through a link) would count twice
-        key = os.path.realpath(path)
-        if key in seen:
-            log(f"{path}: the same file as {seen[key]}; read once", file=sys.stderr)
-            continue
-        seen[key] = path
-        unique.append(path)
-    paths = unique
+    paths = unique_recordings(paths, log)
     recs, dyn = [], []
     for path in paths:
         try:
