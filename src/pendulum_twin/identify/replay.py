@@ -30,7 +30,6 @@ from ..data.segments import segment
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params
-from ._blas import blas_threads
 from .fit import estimate_initial_state, fit, score_experiment
 
 #: The hard stop after a pulse [s] (the cart stops within ~60 ms; its ringing follows).
@@ -316,9 +315,6 @@ def _soft_l1_cost(r: np.ndarray, scale: float) -> float:
     return float(np.sum(2.0 * (np.sqrt(1.0 + (r / scale) ** 2) - 1.0)))
 
 
-# one BLAS thread: a multi-threaded BLAS sums in a varying order, and the same swing then
-# gave two fits 5e-4 apart in frequency (numpy 1.26's OpenBLAS)
-@blas_threads(1)
 def fit_swing(t, theta, stretch: tuple[float, float]) -> SwingFit | None:
     """Fit a swing to ``theta`` [rad] over ``stretch`` = (t0, t1) [s] (see :class:`SwingFit`).
 
