@@ -11,7 +11,8 @@ import pytest
 from pendulum_twin import preset
 from pendulum_twin.data.experiment import predict, prepare_all
 from pendulum_twin.data.recording import load_recording, read_text_recording
-from pendulum_twin.data.segments import segment, summary
+from pendulum_twin.data import segments
+from pendulum_twin.data.segments import rolling_median, segment, summary
 from pendulum_twin.data.synthetic import handled_recording, synthetic_recording
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
@@ -128,3 +129,26 @@ def test_a_course_format_swing_is_read_and_simulated_from_the_x_axis(rig):
     s0, zero = e.initial_state(local)
     th, _, _ = predict(e, [rig], s0[None])
     assert np.sqrt(np.nanmean((th[0] - zero - e.theta_meas) ** 2)) < 0.04
+
+
+@pytest.mark.parametrize("width", [1, 2, 3, 4, 5, 8, 39, 40, 41])
+def test_rolling_median_is_the_window_median_with_nearest_ends(width):
+    """Against a window-by-window sort (independent of scipy, whose 1-D median_filter is
+    wrong at random in 1.15.0-1.15.2), and against median_filter where it is sound."""
+    rng = np.random.default_rng(width)
+    x = np.round(rng.normal(size=257), 2)  # ties too
+    left = width // 2
+    padded = np.concatenate([np.full(left, x[0]), x, np.full(width - 1 - left, x[-1])])
+    expected = np.array([np.sort(padded[i:i + width])[left] for i in range(x.size)])
+    np.testing.assert_array_equal(rolling_median(x, width), expected)
+    import scipy
+    from scipy.ndimage import median_filter
+    if tuple(int(v) for v in scipy.__version__.split(".")[:2]) >= (1, 16):
+        np.testing.assert_array_equal(rolling_median(x, width), median_filter(x, size=width, mode="nearest"))
+
+
+def test_rolling_median_in_blocks_equals_one_block(monkeypatch):
+    x = np.random.default_rng(3).normal(size=1000)
+    whole = rolling_median(x, 7)
+    monkeypatch.setattr(segments, "_MEDIAN_BLOCK", 64)
+    np.testing.assert_array_equal(rolling_median(x, 7), whole)

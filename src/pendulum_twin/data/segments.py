@@ -98,6 +98,34 @@ class Signals:
     rest_angle: float
 
 
+#: Rows of a window matrix :func:`rolling_median` sorts at once (bounds its memory).
+_MEDIAN_BLOCK = 1 << 16
+
+
+def rolling_median(x, width: int) -> np.ndarray:
+    """The running median of a series ``x`` (n,) over ``width`` samples, the ends padded
+    with the first and last value: ``scipy.ndimage.median_filter(x, size=width,
+    mode="nearest")`` (window i - width//2 .. i + (width-1)//2, the upper of the two middle
+    values for an even width), bit for bit.
+
+    Written here because scipy 1.15.0-1.15.2's 1-D median_filter (its new fast path)
+    returns wrong values at random and can corrupt memory (scipy issues 22333, 22250), and
+    scipy>=1.15 is this package's floor: a swing's stretch moved between two calls on the
+    same series.
+    """
+    x = np.asarray(x, dtype=float)
+    width = int(width)
+    if width <= 1 or x.size == 0:
+        return x.copy()
+    left = width // 2
+    padded = np.concatenate([np.full(left, x[0]), x, np.full(width - 1 - left, x[-1])])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, width)
+    out = np.empty(x.size)
+    for a in range(0, x.size, _MEDIAN_BLOCK):
+        out[a:a + _MEDIAN_BLOCK] = np.partition(windows[a:a + _MEDIAN_BLOCK], left, axis=1)[:, left]
+    return out
+
+
 def signals(rec: Recording, params: Params) -> Signals:
     """The reading angle and its derivatives on the samples, robust to single bad samples.
 
@@ -105,9 +133,8 @@ def signals(rec: Recording, params: Params) -> Signals:
     25 ms grid (the sampling gaps of pulses are bridged too: their samples are in pulse
     segments, judged by the pulses, not by these derivatives).
     """
-    # scipy.signal takes 0.7 s to import (it loads scipy.stats), ndimage 0.2 s: only when a
-    # file is cut, not for every user of the data package (live, the EKF)
-    from scipy.ndimage import median_filter
+    # scipy.signal takes 0.7 s to import (it loads scipy.stats): only when a file is cut,
+    # not for every user of the data package (live, the EKF)
     from scipy.signal import savgol_filter
 
     t = rec.t
@@ -117,7 +144,7 @@ def signals(rec: Recording, params: Params) -> Signals:
         z = np.zeros(len(t))
         return Signals(z, z, z, np.ones(len(t), bool), 0.0)
     r = np.unwrap(np.interp(t, t[ok], r[ok]))
-    r = median_filter(r, size=5, mode="nearest")
+    r = rolling_median(r, 5)
     grid = np.arange(t[0], t[-1] + 0.5 * SAMPLE_PERIOD, SAMPLE_PERIOD)
     rg = np.interp(grid, t, r)
     win = 9 if len(grid) >= 9 else (len(grid) // 2) * 2 - 1
@@ -279,4 +306,4 @@ def summary(rec: Recording, segments: list[Segment]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Segment", "segment", "signals", "ballistic", "summary"]
+__all__ = ["Segment", "segment", "signals", "ballistic", "summary", "rolling_median"]

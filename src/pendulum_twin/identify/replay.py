@@ -26,7 +26,7 @@ import numpy as np
 
 from ..data.experiment import MOVE_THRESHOLD, Experiment, head, predict, prepare_all
 from ..data.recording import Recording, load_recording
-from ..data.segments import segment
+from ..data.segments import rolling_median, segment
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params
@@ -258,7 +258,6 @@ def swing_stretch(t, theta, pulses=(), lo: float = SWING_BAND[0], hi: float = SW
     stretch is the longest run of samples with that amplitude in lo..hi; None if it is
     shorter than :data:`MIN_PERIODS` periods.
     """
-    from scipy.ndimage import median_filter
     t, theta = _finite(t, theta)
     if len(t) < 8:
         return None
@@ -280,7 +279,7 @@ def swing_stretch(t, theta, pulses=(), lo: float = SWING_BAND[0], hi: float = SW
         return None
     dt = float(np.median(np.diff(t)))
     width = max(round(1.0 / (f * dt)), 3)
-    env = math.sqrt(2.0) * median_filter(np.abs(a), size=width, mode="nearest")
+    env = math.sqrt(2.0) * rolling_median(np.abs(a), width)
     sel = (env >= lo) & (env <= hi)
     # runs of selected samples, broken by a gap longer than a quarter period
     new_run = np.ones(len(t), dtype=bool)
