@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 
 import numba as nb
+import numpy as np
 
 from ..physics.contact import hold_margins, impact, modes_c, sign, stop_body
 from ..physics.equations import constants, deriv_c, deriv_sc
@@ -47,6 +48,11 @@ MAX_EVENTS_PER_STEP = 4
 
 #: |d| below which :func:`_rotate` uses its Taylor series (the SIMD lanes need it).
 ROTATE_SMALL = 0.05
+
+# Arguments of compiled calls as numpy scalars, not Python literals: a literal is typed
+# Literal[...] and numba would compile the callee once more for each (physics.layout.AT_REST)
+_CART, _ROD = np.bool_(True), np.bool_(False)
+_WALL = np.int64(S_X)
 
 
 @jit
@@ -207,9 +213,9 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
             break
         if split == MAX_EVENTS_PER_STEP:  # more events than that: resolved at the step's end
             if fx <= 1.0:
-                nxd, nthd = stop_body(nxd, nth, nthd, c, True)
+                nxd, nthd = stop_body(nxd, nth, nthd, c, _CART)
             if fth <= 1.0:
-                nxd, nthd = stop_body(nxd, nth, nthd, c, False)
+                nxd, nthd = stop_body(nxd, nth, nthd, c, _ROD)
             break
         if fbx == first or fbth == first:
             cart = fbx == first
@@ -223,7 +229,7 @@ def step_c(x, xd, th, thd, i, u, c, dt, method):
             sx, sth = (dx, nsth) if cart and nsx == 0 else ((nsx, dth) if not cart and nsth == 0 else (nsx, nsth))
             continue
         if fwall == first:
-            frac = _locate(x, xd, th, thd, i, u, c, h, method, sx, sth, S_X, wall, fwall)
+            frac = _locate(x, xd, th, thd, i, u, c, h, method, sx, sth, _WALL, wall, fwall)
             x, xd, th, thd, i = _integrate(x, xd, th, thd, i, u, c, frac * h, method, sx, sth)
             x = wall
             rxd, rthd = impact(x, xd, th, thd, c, c[C_REST])

@@ -24,7 +24,7 @@ import numba as nb
 
 from .equations import accel_c, rhs_c
 from .friction import cart_static, rod_static
-from .layout import C_FC, C_JP, C_MEQ, C_ML, C_TAUC, C_XMAX
+from .layout import AT_REST, C_FC, C_JP, C_MEQ, C_ML, C_TAUC, C_XMAX
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
@@ -84,7 +84,7 @@ def modes_c(x, xd, th, thd, i, c):
     sth = 1 if c[C_TAUC] == 0.0 else sign(thd)
     if not (x_rest or th_rest):
         return sx, sth
-    a11, a12, a22, b1, b2 = rhs_c(xd, th, thd, i, c, 0, 0)
+    a11, a12, a22, b1, b2 = rhs_c(xd, th, thd, i, c, AT_REST, AT_REST)
     choices = (0, 1, -1)
     for kx in range(3 if x_rest else 1):
         cx = choices[kx] if x_rest else sx
@@ -114,7 +114,7 @@ def hold_margins(x, xd, th, thd, i, c, sx, sth):
     mx, mth, dx, dth = -1.0, -1.0, 0, 0
     if sx != 0 and sth != 0:
         return mx, mth, dx, dth
-    a11, a12, a22, b1, b2 = rhs_c(xd, th, thd, i, c, 0, 0)
+    a11, a12, a22, b1, b2 = rhs_c(xd, th, thd, i, c, AT_REST, AT_REST)
     xdd, thdd = accel_c(xd, th, thd, i, c, sx, sth)
     if sx == 0:
         need = b1 - a12 * thdd

@@ -16,7 +16,7 @@ import numpy as np
 from .contact import modes_c, sign
 from .equations import accel_c, constants, deriv_c, energy_c, momentum_c, rhs_c
 from .friction import rod_dry, rod_static
-from .layout import C_TAUC, N_STATE, P_FC, P_TAUC
+from .layout import AT_REST, C_TAUC, N_STATE, P_FC, P_TAUC
 from .motor import current_c, voltage_c
 from .params import Params
 
@@ -60,7 +60,7 @@ def pendulum_acceleration(xdd, th, thd, p):
     Used by the Lab-1 kinematic mode, where the cart follows a prescribed profile.
     """
     c = constants(p)
-    _, a12, a22, _, b2 = rhs_c(0.0, th, thd, 0.0, c, 0, 0)
+    _, a12, a22, _, b2 = rhs_c(0.0, th, thd, 0.0, c, AT_REST, AT_REST)
     need = b2 - a12 * xdd  # torque on the rod without its dry friction
     if c[C_TAUC] > 0.0:
         sth = sign(thd)

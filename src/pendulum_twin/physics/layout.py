@@ -10,6 +10,8 @@ integers as compile-time constants, so ``p[P_M]`` costs the same as ``p[0]``.
 
 from __future__ import annotations
 
+import numpy as np
+
 #: The state vector (last axis of every state array), SI units; MODEL.md section 1.
 #: With ``motor.inductance == 0`` the current is algebraic: the slot holds the current
 #: at that state under the command of the step that led to it.
@@ -20,6 +22,11 @@ S_XD = STATE_NAMES.index("x_dot")
 S_TH = STATE_NAMES.index("theta")
 S_THD = STATE_NAMES.index("theta_dot")
 S_I = STATE_NAMES.index("current")
+
+#: The dry-friction sign of a body at rest (the sx, sth of rhs_c: its dry term left out),
+#: as a numpy int64: a Python ``0`` passed by compiled code is typed ``Literal[int](0)``
+#: and makes numba compile the callee (and all it calls) once more, only for it.
+AT_REST = np.int64(0)
 
 #: The packed parameter vector (``Params.to_array()``; the [sensors] section excluded).
 PARAM_NAMES: tuple[str, ...] = (
