@@ -19,12 +19,18 @@ pytest.importorskip("gymnasium")
 
 from golden.runs import HERE, runs  # noqa: E402
 
-#: key -> (rtol, why): runs a deliberate fix changed
+#: key -> (tol, why): runs a deliberate fix changed; their largest difference must stay
+#: within tol times the run's largest value (inf: only the shape and finiteness are kept)
 CHANGED: dict[str, tuple[float, str]] = {
     # issue "Calibration that works on any rig's recordings", item 6: a base given to the
     # fit keeps every value not freed (the rig's pivot friction, sensors and length were
     # replaced by built-in guesses before): another start, so another optimum
     "fit_swing": (math.inf, "fit --params keeps the values it does not free"),
+    # issue 14: sin and cos of theta from integrate.trig (vectorisable, within 1 ulp of
+    # libm's): the RK4 runs move by rounding; the EKF smoother of a noisy swing by 2e-10
+    **{key: (1e-12, "integrate.trig's sin and cos") for key in
+       ("simulate_rig_rk4_states", "simulate_lab1_rk4_states", "simulate_batch", "env_RigPulses-v0")},
+    "ekf_swing": (1e-8, "integrate.trig's sin and cos, through the smoother"),
 }
 
 
@@ -35,6 +41,10 @@ def test_public_paths_unchanged_by_the_move():
     assert sorted(after) == sorted(before.files)
     for key in before.files:
         if key in CHANGED:
+            tol = CHANGED[key][0]
             assert after[key].shape == before[key].shape and np.all(np.isfinite(after[key])), key
+            if math.isfinite(tol):
+                worst = np.max(np.abs(after[key] - before[key]))
+                assert worst <= tol * np.max(np.abs(before[key])), (key, worst)
         else:
             np.testing.assert_array_equal(after[key], before[key], err_msg=key)

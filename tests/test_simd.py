@@ -8,7 +8,7 @@ import pytest
 
 from pendulum_twin import preset, simulate_batch
 from pendulum_twin.errors import ParameterError
-from pendulum_twin.integrate import batch, fixed_step, parallel, simd
+from pendulum_twin.integrate import batch, fixed_step, parallel, simd, trig
 from pendulum_twin.physics.equations import constants
 from pendulum_twin.physics.params import stack
 
@@ -72,6 +72,48 @@ def test_simd_batch_equals_the_scalar_path_through_friction_stops_and_impacts(se
     scale = np.maximum(np.abs(ref), 1.0)
     assert np.max(np.abs(got - ref) / scale) <= 1e-12
     assert np.array_equal(got, ref)  # in fact bit for bit: the same arithmetic, in the same order
+
+
+def _ulps(value, exact):
+    """|value - exact| in units of the last place of float64 at the exact value."""
+    exact64 = exact.astype(float)
+    return np.abs(value - exact) / np.spacing(np.maximum(np.abs(exact64), np.finfo(float).tiny))
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).nmant < 63, reason="needs an 80-bit long double for the reference")
+def test_sincos_poly_within_one_ulp_of_the_true_values():
+    """Against sin and cos in long double (64-bit mantissa): over the angles a rod sees,
+    far round, and next to the multiples of pi/2 where the reduction cancels most."""
+    rng = np.random.default_rng(0)
+    k = rng.integers(-60000, 60000, 4000).astype(float)
+    th = np.concatenate([rng.uniform(-4, 4, 20000), rng.uniform(-trig.POLY_MAX, trig.POLY_MAX, 20000),
+                         k * (np.pi / 2) + rng.normal(0, 1e-6, k.size), [0.0, -0.0, 5e-324, np.pi / 4]])
+    got = np.array([trig.sincos(t) for t in th])
+    exact = th.astype(np.longdouble)
+    # measured 0.75 ulp at most (libm 0.51); without the reduction's tail y it was 1.4,
+    # without its third round 4000 next to the multiples of pi/2
+    assert np.max(_ulps(got[:, 0], np.sin(exact))) <= 0.8
+    assert np.max(_ulps(got[:, 1], np.cos(exact))) <= 0.8
+    assert np.array_equal(got[:4], np.array([trig.sincos_poly(t) for t in th[:4]]))
+
+
+def test_sincos_is_libm_beyond_the_polynomials_range():
+    for th in (trig.POLY_MAX, -3.0 * trig.POLY_MAX, 1e300):
+        assert trig.sincos(th) == (np.sin(th), np.cos(th))
+    for th in (np.inf, -np.inf, np.nan):
+        assert all(np.isnan(v) for v in trig.sincos(th))
+
+
+def test_simd_lanes_far_round_take_libm_as_the_scalar_path():
+    """Lanes with |theta| beyond POLY_MAX (libm in both paths) beside ordinary ones."""
+    p, x0, u = _random_batch(16, 5)
+    x0[::3, 2] += 2 * np.pi * 20000  # beyond POLY_MAX: 1.26e5 rad
+    out = np.empty((16, u.shape[1] + 1, 5))
+    status = np.empty(16, dtype=np.int64)
+    batch.rollout_batch(p, x0, u, 4, 1e-3, fixed_step.RK4, out, status, 1)
+    ref, ref_status = _scalar_reference(p, x0, u, 4, 1e-3, fixed_step.RK4)
+    np.testing.assert_array_equal(out, ref)
+    np.testing.assert_array_equal(status, ref_status)
 
 
 def test_simd_lanes_are_the_smooth_path():

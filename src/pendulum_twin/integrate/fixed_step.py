@@ -33,6 +33,7 @@ from ..physics.contact import hold_margins, impact, modes_c, sign, stop_body
 from ..physics.equations import constants, deriv_c, deriv_sc
 from ..physics.layout import C_FC, C_IND, C_REST, C_TAUC, C_XMAX, S_THD, S_X, S_XD
 from ..physics.motor import current_c
+from .trig import sincos
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
@@ -83,7 +84,8 @@ def _integrate(x, xd, th, thd, i, u, c, dt, method, sx, sth):
         nxd = xd + dt * xdd
         nthd = thd + dt * thdd
         return x + dt * nxd, nxd, th + dt * nthd, nthd, i + dt * di
-    r = rk4_sc(x, xd, th, thd, i, math.sin(th), math.cos(th), u, c, dt, sx, sth, False)
+    s1, c1 = sincos(th)
+    r = rk4_sc(x, xd, th, thd, i, s1, c1, u, c, dt, sx, sth, False)
     return r[0], r[1], r[2], r[3], r[4]
 
 

@@ -6,8 +6,9 @@ vectorised.  Here a block of ``LANES`` rigs is advanced step by step in four pas
 over the lanes, in structure-of-arrays form (each state component, each derived
 constant a contiguous row over the block):
 
-1. *sin, cos* (scalar: libm has no vector version here, numba without SVML) of theta,
-   and for a lane with a body at rest or the cart at a stop, its modes from
+1. *sin, cos* of theta (vectorised: :func:`.trig.sincos_poly`, no libm call; libm, as
+   :func:`.trig.sincos`, for the rare |theta| >= POLY_MAX), and for a lane with a body at
+   rest or the cart at a stop, its modes from
    :func:`pendulum_twin.physics.contact.modes_c` (scalar: a search over mode pairs).
 2. *smooth* (vectorised: no call, every branch a select): one RK4 step of
    :func:`.fixed_step.rk4_sc` with the modes fixed (for two sliding bodies the signs
@@ -38,6 +39,7 @@ from ..physics.equations import constants
 from ..physics.layout import C_FC, C_TAUC, C_XMAX, CONST_NAMES
 from ..physics.motor import current_c
 from . import parallel
+from .trig import POLY_MAX, sincos_poly
 from .fixed_step import (
     ROTATE_SMALL,
     _crossing_fraction,
@@ -89,13 +91,16 @@ def _load(p, s, lo, hi, W):
 
 @jit
 def _sincos_pass(m, W):
-    """sin and cos of every lane's theta (libm, as the scalar step: bit-identical), and
-    for a lane with a body at rest or the cart at a stop, its modes from
-    :func:`pendulum_twin.physics.contact.modes_c` (scalar: a search over the pairs)."""
+    """sin and cos of every lane's theta (:func:`.trig.sincos`, as the scalar step:
+    bit-identical), and for a lane with a body at rest or the cart at a stop, its modes
+    from :func:`pendulum_twin.physics.contact.modes_c` (scalar: a search over the pairs)."""
+    for j in range(m):  # vectorised
+        W[R_S1 * L + j], W[R_C1 * L + j] = sincos_poly(W[(R_X + 2) * L + j])
     for j in range(m):
         x, xd, th, thd = W[R_X * L + j], W[(R_X + 1) * L + j], W[(R_X + 2) * L + j], W[(R_X + 3) * L + j]
-        W[R_S1 * L + j] = math.sin(th)
-        W[R_C1 * L + j] = math.cos(th)
+        if not abs(th) < POLY_MAX:  # a rod spun far round, inf or nan: libm
+            W[R_S1 * L + j] = math.sin(th)
+            W[R_C1 * L + j] = math.cos(th)
         if xd == 0.0 or thd == 0.0 or not abs(x) < W[C_XMAX * L + j]:
             c = _c_at(W, j)
             u = W[R_U * L + j]
