@@ -1,8 +1,10 @@
-"""End to end over a real pseudo-terminal with pyserial: the virtual rig, ``live``.
+"""End to end over a real pseudo-terminal or TCP socket with pyserial: the virtual rig, ``live``.
 
 The virtual rig runs in a thread of the test process (or the ``virtual-rig`` command in
-a subprocess); the client is pyserial or the ``live`` command.  Accelerated pacing
-(``speed``) is used where the client's own clock does not matter.
+a subprocess); the client is pyserial (``serial_for_url``: a pty's path or
+``socket://127.0.0.1:PORT``) or the ``live`` command.  The tests of the stream's
+properties run over both transports.  Accelerated pacing (``speed``) is used where the
+client's own clock does not matter.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import pytest
 serial = pytest.importorskip("serial")
 
 from pendulum_twin.cli import main  # noqa: E402
+from pendulum_twin.errors import LinkError  # noqa: E402
 from pendulum_twin.physics.params import preset, preset_names  # noqa: E402
 from pendulum_twin.rig.protocol import (  # noqa: E402
     RECORDING_HEADER,
@@ -39,9 +42,19 @@ FIX = Path(__file__).resolve().parent / "fixtures" / "rig_stream"
 LAB1 = preset("lab1")
 
 
+#: Both transports of the virtual rig, for the tests that run over either.
+TRANSPORTS = ["pty", "socket"]
+#: Python code that hides the POSIX-only modules and os.openpty (as on Windows), then runs
+#: ``pendulum-twin`` with the command line after it (``python -c NO_PTY virtual-rig ...``).
+NO_PTY = ("import os, sys\n"
+          "for name in ('tty', 'termios', 'pty', 'fcntl'): sys.modules[name] = None\n"
+          "del os.openpty\n"
+          "import runpy; runpy.run_module('pendulum_twin', run_name='__main__', alter_sys=True)\n")
+
+
 @contextmanager
-def running_rig(speed=1.0, params=LAB1, **model_kw):
-    rig = VirtualRig(RigModel(params, **model_kw), speed=speed, keep_log=True)
+def running_rig(speed=1.0, params=LAB1, transport="pty", **model_kw):
+    rig = VirtualRig(RigModel(params, **model_kw), speed=speed, keep_log=True, transport=transport)
     thread = start_in_thread(rig)
     try:
         yield rig
@@ -81,14 +94,15 @@ def run_live(capsys, *argv):
 # --- the virtual rig over pyserial ----------------------------------------------------------
 
 
-def test_letters_keys_give_the_real_rigs_gaps_and_encoder_directions():
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_letters_keys_give_the_real_rigs_gaps_and_encoder_directions(transport):
     """Each key: a gap of its pulse length + 0..25 ms in `time`, no line during the pulse,
     the encoder moving the key's way (counts grow for a s d f), as in the real recordings
     (tests/test_rig_protocol.py checks the same rule on the real rig's file)."""
     keys = ["a", ";", "s", "l", "d", "k", "f", "j"]  # alternate: the cart stays off the end stops
     speed = 8.0
-    with running_rig(speed=speed, seed=1) as rig:
-        ser = serial.Serial(rig.port, 115200, timeout=0.01)
+    with running_rig(speed=speed, seed=1, transport=transport) as rig:
+        ser = serial.serial_for_url(rig.port, 115200, timeout=0.01)
         sp = LineSplitter()
         got = read_for(ser, 0.1, sp)
         for key in keys:  # one press per rig-second
@@ -140,10 +154,11 @@ def test_virtual_rig_with_the_rig_preset_moves_the_cart_as_far_as_the_real_one()
     assert np.all(np.abs(virtual - real) <= 0.3 * np.abs(real) + 8), (real, virtual)
 
 
-def test_millis_firmware_reads_one_byte_per_loop_then_drives():
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_millis_firmware_reads_one_byte_per_loop_then_drives(transport):
     speed = 4.0
-    with running_rig(speed=speed, firmware="millis", seed=2) as rig:
-        ser = serial.Serial(rig.port, 115200, timeout=0.01)
+    with running_rig(speed=speed, firmware="millis", seed=2, transport=transport) as rig:
+        ser = serial.serial_for_url(rig.port, 115200, timeout=0.01)
         sp = LineSplitter()
         got = read_for(ser, 0.1, sp, "millis")
         ser.write(b"-200")
@@ -161,15 +176,26 @@ def test_millis_firmware_reads_one_byte_per_loop_then_drives():
     assert enc[0] == 0 and enc[-1] > 50  # left: counts grow
 
 
-def test_virtual_rig_command_prints_its_port_and_serves_it(tmp_path):
+@pytest.mark.parametrize("system", ["posix", "no-pty"])
+def test_virtual_rig_command_prints_its_port_and_serves_it(tmp_path, system):
+    """posix: on a pty by default.  no-pty: tty, termios, pty, fcntl and os.openpty hidden
+    (as on Windows): the command still imports and runs, on a socket by default, and a pty
+    asked for is one clear line."""
     env = dict(os.environ, PYTHONPATH=str(SRC))
-    proc = subprocess.Popen([sys.executable, "-m", "pendulum_twin", "virtual-rig", "--preset", "lab1",
+    python = [sys.executable] + (["-c", NO_PTY] if system == "no-pty" else ["-m", "pendulum_twin"])
+    if system == "no-pty":
+        res = subprocess.run([*python, "virtual-rig", "--transport", "pty"], capture_output=True,
+                             text=True, env=env, timeout=60)
+        assert res.returncode == 2 and res.stderr.strip() == (
+            "pendulum-twin virtual-rig: error: pseudo-terminals exist only on POSIX (Linux, macOS); "
+            "use --transport socket (transport='socket')")
+    proc = subprocess.Popen([*python, "virtual-rig", "--preset", "lab1",
                              "--speed", "4", "--duration", "20", "--seed", "3"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
     try:
         port = proc.stdout.readline().strip()
-        assert port.startswith("/dev/")
-        ser = serial.Serial(port, 115200, timeout=0.01)
+        assert port.startswith("/dev/" if system == "posix" else "socket://127.0.0.1:"), port
+        ser = serial.serial_for_url(port, 115200, timeout=0.01)
         sp = LineSplitter()
         got = read_for(ser, 0.2, sp)
         ser.write(b"d")
@@ -186,12 +212,100 @@ def test_virtual_rig_command_prints_its_port_and_serves_it(tmp_path):
     assert np.sum(d > 40) == 1 and 100 <= d.max() <= 125
 
 
+def test_socket_rig_serves_one_client_at_a_time_and_a_reconnect_goes_on_where_it_was():
+    """A second client while one is connected is refused (its port vanishes at once); the
+    first streams on.  It disconnects and connects again: the board did not reset (as on the
+    pty: micros and the encoder go on), and its keys drive."""
+    speed = 4.0
+    with running_rig(speed=speed, seed=11, transport="socket") as rig:
+        first = serial.serial_for_url(rig.port, 115200, timeout=0.01)
+        sp = LineSplitter()
+        before = read_for(first, 0.2, sp)
+        second = serial.serial_for_url(rig.port, 115200, timeout=2.0)  # (the refusal ends the wait)
+        with pytest.raises(serial.SerialException, match="socket disconnected"):
+            second.read(1)
+        second.close()
+        before += read_for(first, 0.2, sp)
+        first.close()
+        again = serial.serial_for_url(rig.port, 115200, timeout=0.01)
+        sp = LineSplitter()
+        after = read_for(again, 0.15, sp)
+        again.write(b"j")
+        after += read_for(again, 0.3, sp)
+        again.close()
+    assert rig.transport.connections == 2 and rig.transport.refused == 1
+    t_before = [s.micros for _, s in before if isinstance(s, Sample)]
+    t_after = [s.micros for _, s in after if isinstance(s, Sample)]
+    assert len(t_before) > 25 and len(t_after) > 20
+    # no line went missing while it stayed connected, across the refused client
+    assert np.all(np.diff(t_before) == 25_000)
+    assert t_after[0] > t_before[-1] + 300_000  # the rig time that passed while no one listened
+    [(_, ms)] = rig.model.pulses
+    assert ms == KEY_PULSES["j"] and np.sum(np.diff(t_after) > 40_000) == 1
+
+
+def test_link_takes_pyserial_urls_and_spies_on_any_of_them(tmp_path):
+    """loop:// (what is written comes back) through spy://: the link's own spy, with
+    pyserial's options and hex dump, wraps a URL too (pyserial's wraps only a device)."""
+    from pendulum_twin.rig.link import SerialLink
+    dump = tmp_path / "dump.txt"
+    link = SerialLink(f"spy://loop://?file={dump}").open()
+    try:
+        assert link.send(b"1,2,3,4,5\r\n")
+        lines = []
+        deadline = time.monotonic() + 2
+        while not lines and time.monotonic() < deadline:
+            lines += link.read_lines()
+    finally:
+        link.close()
+    assert [line for _, line in lines] == [b"1,2,3,4,5\r\n"]
+    text = dump.read_text()
+    assert "OPEN loop://" in text and "CLOSE" in text
+    row = "31 2C 32 2C 33 2C 34 2C  35 0D 0A"
+    assert [line.split()[1] for line in text.splitlines() if row in line] == ["TX", "RX"]
+    with pytest.raises(LinkError, match="unknown option: 'colour'"):
+        SerialLink("spy://loop://?colour").open()
+
+
+def _dumped(text, label):
+    """The bytes of a pyserial hex dump's ``label`` (RX or TX) lines, in order."""
+    out = bytearray()
+    for line in text.splitlines():
+        parts = line.split(None, 3)
+        if len(parts) == 4 and parts[1] == label:
+            out += bytes.fromhex(parts[3][:49])  # "XX " x 16, a space after the 8th; then ASCII
+    return bytes(out)
+
+
+def test_spy_gives_a_hex_dump_of_a_live_session_with_the_socket_rig(tmp_path, capsys):
+    """live --port 'spy://socket://...?file=dump.txt': the dump holds the command live sent
+    and every byte the rig wrote while it was connected, in order."""
+    dump, rec = tmp_path / "dump.txt", tmp_path / "spy.csv"
+    with running_rig(seed=12, transport="socket", speed=2.0) as rig:
+        code, out, err = run_live(capsys, "--port", f"spy://{rig.port}?file={dump}", "--duration", "0.8",
+                                  "--keys", "0.2:d", "--record", rec, "--preset", "lab1")
+    assert code == 0, err
+    text = dump.read_text()
+    assert _dumped(text, "TX") == b"d" and [ms for _, ms in rig.model.pulses] == [KEY_PULSES["d"]]
+    rx = _dumped(text, "RX")
+    wrote = b"".join(line for _, line in rig.sent)
+    assert len(rx) > 500 and rx in wrote  # nothing lost or changed on the way
+    # one dump entry per read of what was waiting (a line is 2 rows of 16 bytes), not per
+    # byte: the link reads a socket in chunks although socket://'s in_waiting is 0 or 1
+    rx_rows = sum(line.split(None, 2)[1:2] == ["RX"] for line in text.splitlines())
+    assert rx_rows < 5 * rx.count(b"\n")
+    _, rows = read_recording(rec)  # and live recorded what the dump shows
+    assert len(rows) > 20 and [r[:5] for r in rows] == [
+        line.decode().rstrip("\r\n").split(",") for line in LineSplitter().feed(rx)]
+
+
 # --- live: recording, faults ------------------------------------------------------------------
 
 
-def test_glitches_noise_and_a_pulled_cable_lose_no_whole_line(tmp_path, capsys):
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_glitches_noise_and_a_pulled_cable_lose_no_whole_line(tmp_path, capsys, transport):
     rec, report = tmp_path / "run.csv", tmp_path / "run.json"
-    with running_rig(glitch_rate=0.3, noise_rate=0.2, seed=5) as rig:
+    with running_rig(glitch_rate=0.3, noise_rate=0.2, seed=5, transport=transport) as rig:
         # the cable is pulled 1.2 s in, in the middle of a line
         pull = threading.Timer(1.2, rig.close, kwargs={"partial": b"-12,101,10"})
         pull.start()
@@ -203,8 +317,10 @@ def test_glitches_noise_and_a_pulled_cable_lose_no_whole_line(tmp_path, capsys):
     header, rows = read_recording(rec)
     assert tuple(header) == RECORDING_HEADER
     sent = whole_rows(rig)
-    first = sent.index(rows[0][:5])  # lines written before the port was opened were flushed
-    assert first <= 40  # (pyserial flushes the input buffer on open)
+    # lines written before the port was opened: flushed (pyserial flushes the input buffer on
+    # open) or, on a socket, never written (dropped while no client was connected)
+    first = sent.index(rows[0][:5])
+    assert first <= 40
     assert [r[:5] for r in rows] == sent[first:]  # every whole line, in order, none invented
     rep = json.loads(report.read_text())
     assert rep["recorded_rows"] == len(rows) > 20
@@ -539,26 +655,36 @@ def test_live_window_screenshot_from_the_command_line(tmp_path, capsys, monkeypa
     assert "Traceback" not in out + err
 
 
-def test_live_reconnects_when_the_port_comes_back(tmp_path, capsys):
-    """The cable is pulled and plugged in again (same port name, via --link): live
-    reopens it, and the board's fresh clock starts a new file; no whole line is lost."""
-    link = str(tmp_path / "rig")
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_live_reconnects_when_the_port_comes_back(tmp_path, capsys, transport):
+    """The cable is pulled and plugged in again (same port name: the pty's --link, the
+    socket's address): live reopens it, and the board's fresh clock starts a new file; no
+    whole line is lost."""
     rec, report = tmp_path / "re.csv", tmp_path / "re.json"
-    rig1 = VirtualRig(RigModel(LAB1, seed=1), link=link, keep_log=True)
+    rig1 = VirtualRig(RigModel(LAB1, seed=1), keep_log=True, transport=transport,
+                      link=str(tmp_path / "rig") if transport == "pty" else None)
+    # the same port again: the pty's link to a new pty, the socket's host and TCP port
+    same_port = ({"link": rig1.link} if transport == "pty" else {"address": rig1.transport.address})
+    port = rig1.link or rig1.port
     start_in_thread(rig1)
     rigs = [rig1]
 
     def replug():
+        # pulled once live has recorded 15 rows (not at a fixed time: under load live may
+        # take long to start)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (rec.exists() and rec.read_bytes().count(b"\n") > 15):
+            time.sleep(0.02)
         rig1.close()
         time.sleep(0.3)
-        rig2 = VirtualRig(RigModel(LAB1, seed=2), link=link, keep_log=True)
+        rig2 = VirtualRig(RigModel(LAB1, seed=2), keep_log=True, transport=transport, **same_port)
         rigs.append(rig2)
         start_in_thread(rig2)
 
-    timer = threading.Timer(0.7, replug)
+    timer = threading.Thread(target=replug)
     timer.start()
     try:
-        code, out, err = run_live(capsys, "--port", link, "--duration", "2.0", "--record", rec,
+        code, out, err = run_live(capsys, "--port", port, "--duration", "2.2", "--record", rec,
                                   "--reconnect-timeout", "2", "--report", report)
     finally:
         timer.join()

@@ -27,10 +27,13 @@ from ._options import add_param_options, params_from_args
 
 def add_arguments(parser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
-    src.add_argument("--port", help="the rig's serial port, e.g. /dev/ttyUSB0 or a virtual rig's /dev/pts/N")
+    src.add_argument("--port", help="the rig's serial port, e.g. /dev/ttyUSB0, COM3, a virtual rig's "
+                                    "/dev/pts/N or socket://127.0.0.1:PORT, or a pyserial URL "
+                                    "(spy://PORT?file=dump.txt: a hex dump of the traffic)")
     src.add_argument("--virtual", action="store_true",
                      help="run a virtual rig in this process (its true parameters: --rig-params, "
-                          "default the twin's)")
+                          "default the twin's), on a pty, or a local socket where there are no "
+                          "pseudo-terminals (Windows)")
     parser.add_argument("--baud", type=int, default=115200, help="(default 115200)")
     parser.add_argument("--firmware", choices=("letters", "millis"), default="letters",
                         help="letters: one byte per key, lines x,y,z,enc,micros (default); "

@@ -1,8 +1,11 @@
-"""``pendulum-twin virtual-rig``: the twin's physics behind the ESP32's protocol on a pty.
+"""``pendulum-twin virtual-rig``: the twin's physics behind the ESP32's protocol on a pty or a socket.
 
-Prints the pseudo-terminal's path; open it as the rig's serial port (``pendulum-twin
-live --port PATH``, the course software, ``screen PATH 115200``).  Runs until Ctrl-C,
-SIGTERM or ``--duration``.
+Prints the port to open as the rig's serial port: a pseudo-terminal's path (POSIX, the
+default there; ``pendulum-twin live --port PATH``, the course software, ``screen PATH
+115200``) or, with ``--transport socket`` (the default where there are no
+pseudo-terminals: Windows), a pyserial URL ``socket://127.0.0.1:PORT`` (``pendulum-twin
+live --port socket://127.0.0.1:PORT``, any pyserial program).  Runs until Ctrl-C, SIGTERM
+or ``--duration``.
 """
 
 from __future__ import annotations
@@ -36,8 +39,15 @@ def add_arguments(parser) -> None:
     parser.add_argument("--reboot-every", type=float, default=None, metavar="S",
                         help="reboot the board every S seconds of wall time (tests a client's "
                              "handling of resets)")
+    parser.add_argument("--transport", choices=("pty", "socket"), default=None,
+                        help="pty: a pseudo-terminal, opened by its path (POSIX only; the default "
+                             "there); socket: a TCP server, opened as socket://HOST:PORT (the "
+                             "default where there are no pseudo-terminals: Windows)")
+    parser.add_argument("--listen", default=None, metavar="[HOST:]PORT",
+                        help="socket: the address to listen on (implies --transport socket; default "
+                             "127.0.0.1 and a free port; 0.0.0.0:PORT lets other machines in)")
     parser.add_argument("--link", default=None, metavar="PATH",
-                        help="also make a symlink PATH -> the pty, a stable port name (e.g. /tmp/rig)")
+                        help="pty: also make a symlink PATH -> the pty, a stable port name (e.g. /tmp/rig)")
     parser.add_argument("--y-offset", type=float, default=0.0, metavar="COUNTS",
                         help="yAccl reading (across the swing; the planar model has none; default 0)")
 
@@ -56,7 +66,8 @@ def run(args) -> int:
     model = RigModel(params, firmware=args.firmware, glitch_rate=args.glitch_rate,
                      noise_rate=args.noise_rate, seed=args.seed, state=parse_state(args.init, params),
                      accel_y_offset=args.y_offset)
-    rig = VirtualRig(model, speed=args.speed, link=args.link)
+    rig = VirtualRig(model, speed=args.speed, link=args.link, address=args.listen,
+                     transport=args.transport or ("socket" if args.listen else "auto"))
 
     def _terminate(signum, frame):  # SIGTERM ends the loop like Ctrl-C
         rig.stop()
@@ -64,9 +75,8 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     # stdout: the port alone (for scripts); stderr: what it is
     print(rig.port, flush=True)
-    where = f"{rig.port} (link {args.link})" if args.link else rig.port
-    print(f"virtual rig ({args.firmware} firmware, {args.speed:g}x real time) on {where}; "
-          "Ctrl-C to stop", file=sys.stderr, flush=True)
+    print(f"virtual rig ({args.firmware} firmware, {args.speed:g}x real time) on "
+          f"{rig.transport.describe()}; Ctrl-C to stop", file=sys.stderr, flush=True)
     try:
         if args.reboot_every:
             import time

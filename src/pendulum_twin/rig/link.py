@@ -4,7 +4,13 @@
 to a USB cable: silence (reported once per episode, and again when data is back), a
 port that vanishes (the partial line is dropped and counted, the port is reopened
 every ``retry_every`` s until ``reconnect_timeout``; then :class:`~pendulum_twin.errors.
-LinkError` with a clear message).  It never raises pyserial's own exceptions.
+LinkError` with a clear message).  It never raises pyserial's own exceptions.  The port
+is a device (/dev/ttyUSB0, COM3) or any pyserial URL (``serial.serial_for_url``):
+``socket://HOST:PORT`` (a virtual rig's socket, a serial-to-TCP bridge), ``loop://``, and
+``spy://PORT`` for a hex dump of the traffic.  The link does spy:// itself, with pyserial's
+own options and formatters, so that it also wraps a URL (pyserial's wraps only a device)
+and one dump file covers the whole session, reconnects included (pyserial's would reopen
+and empty it at each one).
 
 :class:`StreamRecorder` writes the rig's lines in the format of shared/data/rig
 (``xAccl,yAccl,zAccl,newPosition,time,pcTime,sent``), one row per well-formed line, flushed
@@ -15,6 +21,8 @@ had received.  A board reset (``micros`` going back) starts a new file, ``NAME.2
 
 from __future__ import annotations
 
+import select
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,8 +49,10 @@ class SerialLink:
     ----------
     port : str
         Device path, e.g. /dev/ttyUSB0, COM3 or a virtual rig's /dev/pts/N, or a pyserial
-        URL: ``spy:///dev/ttyUSB0`` (and a hex dump of the traffic on stderr),
-        ``socket://HOST:PORT``, ``loop://``.
+        URL: ``socket://HOST:PORT`` (e.g. a virtual rig on a socket), ``loop://``, or
+        ``spy://PORT`` (PORT a device or one of these URLs): the traffic as a hex dump on
+        stderr, or in a file with ``?file=dump.txt`` (pyserial's spy options: ``file``,
+        ``color``, ``raw``, ``all``).
     baud : int
         Baud rate (both firmwares use 115200).
     silence : float
@@ -73,7 +83,8 @@ class SerialLink:
 
     def __post_init__(self):
         self._serial_mod = require("serial", "rig")
-        self._ser = None
+        self._ser: _Port | None = None
+        self._spy = None  # spy://: (the port inside, its formatter, show_all), for the session
         self._splitter = LineSplitter()
         self._t0 = time.monotonic()
         self._last_byte = self._t0
@@ -92,13 +103,24 @@ class SerialLink:
 
     # -- open / close -----------------------------------------------------------------
     def _try_open(self):
+        """The open port, or the exception that prevented it."""
         serial = self._serial_mod
         try:
-            # serial_for_url: a device path as serial.Serial takes it, or a URL: loop://,
-            # spy://PORT (a hex dump of the traffic, to debug a student's rig), socket://HOST:PORT
-            return serial.serial_for_url(self.port, self.baud, timeout=self.poll, write_timeout=0.5)
+            target, spy = self.port, None
+            if self.port.lower().startswith("spy://"):
+                if self._spy is None:  # the dump's options (and file) once per session
+                    self._spy = _parse_spy(self.port)
+                target, *spy = self._spy
+            is_socket = target.lower().startswith("socket://")  # serial_for_url's own test
+            # serial_for_url: a device path as serial.Serial takes it, or a URL.  A socket is
+            # opened non-blocking: _Port waits for its first byte itself (see _Port.chunks)
+            ser = serial.serial_for_url(target, self.baud, timeout=0 if is_socket else self.poll,
+                                        write_timeout=0.5)
         except (serial.SerialException, OSError, ValueError) as exc:
             return exc
+        port = _Port(ser, is_socket, *(spy or (None, False)))
+        port.note("OPEN", target)
+        return port
 
     def open(self) -> "SerialLink":
         """Open the port or raise LinkError naming it and the reason."""
@@ -109,13 +131,17 @@ class SerialLink:
         self._t0 = self._last_byte = time.monotonic()  # pcTime counts from here
         return self
 
-    def close(self) -> None:
+    def _close_port(self) -> None:
         if self._ser is not None:
-            try:
-                self._ser.close()
-            except Exception:  # noqa: BLE001 - closing a dead port must not raise
-                pass
+            self._ser.close()
             self._ser = None
+
+    def close(self) -> None:
+        """Close the port (and a spy:// dump's file: the session ends)."""
+        self._close_port()
+        if self._spy is not None:
+            _close_dump(self._spy[1])
+            self._spy = None
 
     @property
     def is_open(self) -> bool:
@@ -136,20 +162,20 @@ class SerialLink:
         if self._ser is None:
             self._reconnect("port not open")
         serial = self._serial_mod
-        data = b""
+        chunks = []
         try:
-            data = self._ser.read(max(1, self._ser.in_waiting))
-            if data and self._ser.in_waiting:
-                data += self._ser.read(self._ser.in_waiting)
+            chunks.extend(self._ser.chunks(self.poll))
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             # TypeError/AttributeError: pyserial racing a closed fd inside read().
-            # The lines completed by what the first read got arrived whole: keep them.
+            # The lines completed by what the first reads got arrived whole: keep them.
+            data = b"".join(chunks)
             t = self.now()
             lines = self._splitter.feed(data) if data else []
             self.bytes_in += len(data)
             self.lines_in += len(lines)
             self._lost(_reason(exc))
             return [(t, line) for line in lines]
+        data = b"".join(chunks)
         t = self.now()
         if data:
             self.bytes_in += len(data)
@@ -170,7 +196,7 @@ class SerialLink:
         if tail:
             self.partial_dropped += 1
             self._event("partial", f"a partial line of {len(tail)} bytes was cut off: {tail!r}")
-        self.close()
+        self._close_port()
         self._event("vanished", f"port {self.port} vanished ({reason})")
         self._reconnect(reason)
 
@@ -200,11 +226,92 @@ class SerialLink:
             return False
         try:
             self._ser.write(data)
-            self._ser.flush()
             return True
         except (self._serial_mod.SerialException, OSError, TypeError, AttributeError) as exc:
             self._event("write-failed", f"command {data!r} not sent: {_reason(exc)}")
             return False
+
+
+class _Port:
+    """An open pyserial port as the link reads and writes it, with the spy:// dump.
+
+    Parameters
+    ----------
+    ser : serial.SerialBase
+        The port (from ``serial_for_url``).
+    is_socket : bool
+        Whether it is pyserial's socket:// handler (opened with timeout 0).
+    dump : formatter or None
+        spy://: pyserial's formatter (hex dump or raw) that the traffic is shown to.
+    show_all : bool
+        spy://: also show the reads that got nothing (pyserial's ``all`` option).
+    """
+
+    def __init__(self, ser, is_socket: bool = False, dump=None, show_all: bool = False):
+        self.ser, self.is_socket, self.dump, self.show_all = ser, is_socket, dump, show_all
+
+    def note(self, name: str, value: str) -> None:
+        """A line in the dump for what is not traffic (the port opened or closed)."""
+        if self.dump is not None:
+            self.dump.control(name, value)
+
+    def chunks(self, poll: float):
+        """Yield the bytes waiting, in chunks, after waiting up to ``poll`` s for the first
+        one (nothing if none came).  A generator: when a later read fails, the caller
+        keeps the chunks read before it."""
+        ser = self.ser
+        if self.is_socket:
+            # socket://'s in_waiting is 0 or 1 (readable or not), not a count, and read(n)
+            # waits for all n bytes: wait for the first byte here, then take what is there
+            # (timeout 0) in one read
+            if not select.select([ser.fileno()], [], [], poll)[0] and not self.show_all:
+                return
+            reads = [lambda: ser.read(1 << 16)]
+        else:
+            # a device's in_waiting counts the bytes: one read waits for the first (the
+            # port's timeout is ``poll``), the next takes what came meanwhile
+            reads = [lambda: ser.read(max(1, ser.in_waiting)), lambda: ser.read(ser.in_waiting)]
+        for read in reads:
+            data = read()
+            if self.dump is not None and (data or self.show_all):
+                self.dump.rx(data)
+            if not data:
+                return
+            yield data
+
+    def write(self, data: bytes) -> None:
+        if self.dump is not None:
+            self.dump.tx(data)
+        self.ser.write(data)
+        self.ser.flush()
+
+    def close(self) -> None:
+        self.note("CLOSE", self.ser.portstr or "")
+        try:
+            self.ser.close()
+        except Exception:  # noqa: BLE001 - closing a dead port must not raise
+            pass
+
+
+def _parse_spy(url: str):
+    """``spy://PORT?options`` as (PORT, the dump's formatter, show_all), by pyserial's own
+    parser (which opens ``file=``): the options and the dump's format are pyserial's."""
+    from serial.urlhandler import protocol_spy
+    parser = protocol_spy.Serial(None)  # never opened: only its from_url is used
+    target = parser.from_url(url)
+    if not target:
+        raise ValueError(f"{url}: expected spy://PORT, e.g. spy:///dev/ttyUSB0 or spy://COM3")
+    return target, parser.formatter, parser.show_all
+
+
+def _close_dump(formatter) -> None:
+    """Close a spy:// dump's file (stderr stays open)."""
+    out = getattr(formatter, "output", None)
+    if out is not None and out not in (sys.stderr, sys.__stderr__):
+        try:
+            out.close()
+        except OSError:
+            pass
 
 
 def _reason(exc: BaseException) -> str:

@@ -1,4 +1,4 @@
-"""A virtual ESP32 rig: the twin's physics behind the rig's serial protocol, on a pty.
+"""A virtual ESP32 rig: the twin's physics behind the rig's serial protocol, on a pty or a socket.
 
 :class:`RigModel` is the rig without I/O: the cart-pendulum advanced by the compiled
 engine in whole milliseconds, read through MODEL.md's measurement model
@@ -8,24 +8,32 @@ the faults of the real board: I2C read failures (a garbage value such as 6711062
 xAccl, the other axes stale, as the firmware prints its uninitialised buffer), noise on
 the line, a reboot (the ROM banner, ``micros`` and the encoder from zero).
 
-:class:`VirtualRig` puts a :class:`RigModel` behind a pseudo-terminal (``os.openpty``)
-and runs it in real time (or ``speed`` times faster) with the firmware's loop,
-:class:`~pendulum_twin.rig.firmware.Firmware` (``letters`` or ``millis``: a line every
-25 ms, none during a pulse; see that module), the same object the in-process closed loop
-drives.
+:class:`VirtualRig` runs a :class:`RigModel` in real time (or ``speed`` times faster)
+with the firmware's loop, :class:`~pendulum_twin.rig.firmware.Firmware` (``letters`` or
+``millis``: a line every 25 ms, none during a pulse; see that module), the same object
+the in-process closed loop drives.  The loop talks through a *transport*, the rig's end
+of what a client opens as the serial port (:attr:`VirtualRig.port`):
 
-Between pulses the bridge brakes (both inputs LOW), as after the firmware's setup.
-The pty's slave end is what a client opens (``VirtualRig.port``, e.g. /dev/pts/5).
+- :class:`PtyTransport`: a pseudo-terminal (``os.openpty``, POSIX only); the client opens
+  its slave end, e.g. /dev/pts/5, as it opens a USB adapter's /dev/ttyUSB0;
+- :class:`SocketTransport`: a TCP server on localhost (Windows has no pseudo-terminals);
+  the client opens ``socket://127.0.0.1:PORT`` with pyserial's socket:// handler.
+
+Both carry the same bytes both ways; ``transport="auto"`` (the default) takes the pty
+where there is one and the socket elsewhere.  Between pulses the bridge brakes (both
+inputs LOW), as after the firmware's setup.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
-from collections import deque
 import select
+import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +51,19 @@ from .protocol import (
     check_firmware,
     format_sample,
 )
+
+try:  # POSIX only (tty needs termios): the pty transport; Windows serves on a socket
+    import tty
+except ImportError:
+    tty = None
+
+#: Whether this system has pseudo-terminals (POSIX), i.e. whether :class:`PtyTransport` works.
+HAS_PTY = tty is not None and hasattr(os, "openpty") and hasattr(os, "ttyname")
+#: The transports :class:`VirtualRig` serves on, by name ("auto" picks one of them).
+TRANSPORTS = ("pty", "socket")
+
+log = logging.getLogger(__name__)
+
 
 #: ``micros()`` at the first sample after power-on: the recordings in shared/data/rig all
 #: start near 346570 us (boot, then the firmware's setup with its delay(300)).
@@ -224,8 +245,273 @@ class RigModel:
         self._tick_base = self.tick
 
 
+# -- transports: the rig's end of the port ------------------------------------------------
+#
+# A transport carries bytes between the firmware loop and one client, and never blocks on
+# a write: a UART drops what nobody reads.  ``read(timeout)`` returns the bytes a client
+# wrote (b"" after ``timeout`` s without any), ``write(line)`` is True when the whole line
+# went out, ``close(partial)`` writes ``partial`` last and ends the port (for a client it
+# vanishes).  Only the serving thread reads and writes; ``close`` comes after it stopped.
+
+
+def default_transport() -> str:
+    """"pty" where the system has pseudo-terminals (POSIX), else "socket" (Windows)."""
+    return "pty" if HAS_PTY else "socket"
+
+
+def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
+    """``[HOST:]PORT`` as (host, port): ``5555``, ``0.0.0.0:5555``, ``[::1]:5555``;
+    port 0 lets the system choose a free one."""
+    host, sep, port = str(text).strip().rpartition(":")
+    host = host.strip("[]") if sep else default_host
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not (0 <= number <= 65535) or (sep and not host):
+        raise LinkError(f"address {text!r}: expected [HOST:]PORT, e.g. 5555 or 127.0.0.1:5555 "
+                        "(port 0: a free one)")
+    return host, number
+
+
+class PtyTransport:
+    """The rig's end of a pseudo-terminal; clients open :attr:`port` (e.g. /dev/pts/5).
+
+    The rig keeps the slave end open itself, so a client may close and reopen the port
+    while the board streams on (as a real board on a USB adapter).  Lines nobody reads
+    wait in the pty's buffer (a client's pyserial discards them when it opens the port);
+    when it is full, they are dropped.
+
+    Parameters
+    ----------
+    link : str or None
+        Also make a symlink at this path pointing to the pty (a stable port name).
+    """
+
+    def __init__(self, link: str | None = None):
+        if not HAS_PTY:
+            raise LinkError("pseudo-terminals exist only on POSIX (Linux, macOS); "
+                            "use --transport socket (transport='socket')")
+        try:
+            self._master, self._slave = os.openpty()
+        except OSError as exc:
+            raise LinkError(f"cannot open a pseudo-terminal: {exc.strerror}; "
+                            "use --transport socket (transport='socket')") from None
+        # raw: no echo of our own output back to us, no \n -> \r\n mapping, no line editing
+        tty.setraw(self._slave)
+        tty.setraw(self._master)
+        os.set_blocking(self._master, False)
+        self.port = os.ttyname(self._slave)
+        self.link = link
+        if link:
+            try:
+                if os.path.islink(link):
+                    os.unlink(link)
+                os.symlink(self.port, link)
+            except OSError as exc:
+                self.close()
+                raise LinkError(f"cannot make the link {link} -> {self.port}: {exc.strerror}") from None
+
+    def describe(self) -> str:
+        """The port for a person: the path, and the link to it."""
+        return f"{self.port} (link {self.link})" if self.link else self.port
+
+    def read(self, timeout: float) -> bytes:
+        try:
+            r, _, _ = select.select([self._master], [], [], max(0.0, timeout))
+            if r:
+                return os.read(self._master, 4096)
+        except BlockingIOError:
+            pass
+        except OSError:
+            # EIO: no client has the port open right now (we keep the slave, so rare);
+            # wait a little rather than spin
+            time.sleep(min(max(0.0, timeout), 0.01))
+        return b""
+
+    def write(self, data: bytes) -> bool:
+        try:
+            return os.write(self._master, data) == len(data)  # the rest is lost, as on a UART
+        except OSError:  # BlockingIOError: the buffer is full (nobody reads)
+            return False
+
+    def close(self, partial: bytes = b"") -> None:
+        if partial:
+            self.write(partial)
+            # Linux discards a pty's unread input when the master closes: give the
+            # client time to read the bytes that "went through before the cable went"
+            time.sleep(0.1)
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if self.link and os.path.islink(self.link):
+            try:
+                os.unlink(self.link)
+            except OSError:
+                pass
+
+
+class SocketTransport:
+    """A TCP server for one client at a time; clients open :attr:`port`,
+    ``socket://HOST:PORT``, with pyserial's socket:// handler (``serial_for_url``).
+
+    It mirrors the pty: the board streams on whether a client is connected or not (lines
+    are dropped while none is), a client may disconnect and connect again, and a new
+    connection does not reset the board (the pty's open does not either; many real ESP32
+    boards reset when the port opens and DTR toggles, which neither models).  A second
+    client while one is connected is refused (accepted and closed at once: for it the port
+    vanishes), as Windows refuses a second open of a COM port; a client that has gone
+    (its end closed) makes way for the next one.
+
+    Parameters
+    ----------
+    host : str
+        Address to listen on: 127.0.0.1 (this machine only, the default); 0.0.0.0 lets
+        other machines in (no authentication: a lab's own network only).
+    port : int
+        TCP port; 0 (the default) lets the system choose a free one (see :attr:`port`).
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0):
+        self._server = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+        try:
+            if os.name != "nt":  # on Windows SO_REUSEADDR would let another process take the port
+                # a rig restarted on the same port need not wait for the old one's TIME_WAIT
+                self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._server.bind((host, int(port)))
+            self._server.listen(4)
+        except (OSError, OverflowError) as exc:
+            self._server.close()
+            raise LinkError(f"cannot listen on {host}:{port}: {getattr(exc, 'strerror', None) or exc}") from None
+        self._server.setblocking(False)
+        self._client: socket.socket | None = None
+        self.address = self._server.getsockname()[:2]  #: (host, port) listened on
+        self.connections = 0  #: clients accepted so far
+        self.refused = 0  #: clients refused because another one was connected
+        # where to connect: a wildcard address means this machine too
+        shown = {"0.0.0.0": "127.0.0.1", "::": "::1", "": "127.0.0.1"}.get(self.address[0], self.address[0])
+        self.port = f"socket://{f'[{shown}]' if ':' in shown else shown}:{self.address[1]}"
+
+    def describe(self) -> str:
+        """The port for a person: the URL to open."""
+        return self.port
+
+    @property
+    def connected(self) -> bool:
+        """Whether a client is connected now."""
+        return self._client is not None
+
+    def read(self, timeout: float) -> bytes:
+        socks = [self._server] if self._client is None else [self._server, self._client]
+        try:
+            r, _, _ = select.select(socks, [], [], max(0.0, timeout))
+        except (OSError, ValueError):  # a socket closed under us
+            return b""
+        data = self._receive() if self._client is not None and self._client in r else b""
+        if self._server in r:
+            data += self._accept()
+        return data
+
+    def _receive(self) -> bytes:
+        """What the client sent (b"" if nothing); its end closing drops it."""
+        try:
+            data = self._client.recv(4096)
+        except BlockingIOError:
+            return b""
+        except OSError:  # reset by the peer
+            data = b""
+        if not data:
+            self._drop()
+        return data
+
+    def _accept(self) -> bytes:
+        """Take the waiting connection, or refuse it if a client is still connected.
+
+        Returns what the previous client sent last (its bytes reach the board before it
+        goes, as on a serial line).
+        """
+        try:
+            conn, _ = self._server.accept()
+        except OSError:  # it went before we took it
+            return b""
+        data = b""
+        # a client that closed and reconnected at once: its end's closing may wait unread
+        # behind its last bytes; read up to it before deciding
+        while self._client is not None:
+            chunk = self._receive()
+            if not chunk:
+                break
+            data += chunk
+        if self._client is not None:
+            self.refused += 1
+            log.warning("virtual rig: refused a second client on %s (one at a time)", self.port)
+            conn.close()
+            return data
+        conn.setblocking(False)
+        # a line goes out when written, not when Nagle's algorithm has gathered more
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._client = conn
+        self.connections += 1
+        return data
+
+    def _drop(self) -> None:
+        if self._client is not None:
+            try:
+                self._client.close()
+            except OSError:
+                pass
+            self._client = None
+
+    def write(self, data: bytes) -> bool:
+        if self._client is None:
+            return False  # nobody connected: the line is lost, as on an unplugged UART
+        try:
+            return self._client.send(data) == len(data)  # the rest is lost, as on a UART
+        except BlockingIOError:  # the client reads nothing and its buffers are full
+            return False
+        except OSError:  # the client went
+            self._drop()
+            return False
+
+    def close(self, partial: bytes = b"") -> None:
+        if self._client is not None:
+            if partial:
+                self.write(partial)
+            try:
+                # unread input would make close() reset the connection, and the client
+                # could lose the bytes (``partial``) still on their way to it
+                while self._client is not None and self._receive():
+                    pass
+            finally:
+                self._drop()
+        self._server.close()
+
+
+def make_transport(transport: str = "auto", link: str | None = None,
+                   address: str | tuple[str, int] | None = None):
+    """A transport by name: "pty", "socket" or "auto" (:func:`default_transport`).
+
+    ``link``: the pty's symlink; ``address``: the socket's ``[HOST:]PORT`` or (host, port)
+    (default 127.0.0.1 and a free port).  Each belongs to its transport only.
+    """
+    name = default_transport() if transport == "auto" else transport
+    if name not in TRANSPORTS:
+        raise LinkError(f"transport {transport!r}: expected one of auto, {', '.join(TRANSPORTS)}")
+    if name == "pty":
+        if address is not None:
+            raise LinkError("an address (--listen) is for the socket transport; a pty has a path")
+        return PtyTransport(link)
+    if link:
+        raise LinkError("a symlink (--link) is for the pty transport; a socket has an address")
+    host, port = (parse_address(address) if isinstance(address, str)
+                  else address if address is not None else ("127.0.0.1", 0))
+    return SocketTransport(host, port)
+
+
 class VirtualRig:
-    """A :class:`RigModel` behind a pseudo-terminal, paced like the ESP32.
+    """A :class:`RigModel` behind a serial port (a pty or a socket), paced like the ESP32.
 
     Parameters
     ----------
@@ -234,25 +520,39 @@ class VirtualRig:
     speed : float
         Rig time runs ``speed`` times faster than the wall clock (1: real time).
     link : str or None
-        Also make a symlink at this path pointing to the pty (a stable port name).
+        pty: also make a symlink at this path pointing to the pty (a stable port name).
     keep_log : bool
         Keep every line written whole in :attr:`sent` as (kind, line) pairs.
     latency : float
         Rig time [s] from a command's write to its arrival at the board (the link's
         round trip; 0: at once).
+    transport : {"auto", "pty", "socket"} or a transport
+        Where clients connect (:attr:`port`): a pseudo-terminal (POSIX), a TCP socket,
+        or "auto": the pty where there is one, else the socket.  Or a transport object
+        (:class:`PtyTransport`, :class:`SocketTransport`).
+    address : str or (host, port) or None
+        socket: ``[HOST:]PORT`` to listen on (default 127.0.0.1, a free port).
 
     Notes
     -----
-    The rig keeps the slave end open itself, so a client may close and reopen the port
-    (the rig keeps streaming, as a real board on a USB adapter).  Writes never block:
-    when no client reads and the pty's buffer is full, lines are dropped (counted in
-    :attr:`dropped`), as a UART drops bytes nobody reads.
+    Clients may come and go; the board streams on (see the transports).  Writes never
+    block: lines no client can take are dropped (counted in :attr:`dropped`), as a UART
+    drops bytes nobody reads.
     """
 
     def __init__(self, model: RigModel, speed: float = 1.0, link: str | None = None,
-                 keep_log: bool = False, latency: float = 0.0):
+                 keep_log: bool = False, latency: float = 0.0, transport="auto",
+                 address: str | tuple[str, int] | None = None):
         if not (math.isfinite(speed) and speed > 0):
             raise ParameterError(f"speed {speed}: expected a positive factor", argument="speed")
+        # the port first: a system without the transport asked for fails before the warm-up
+        if isinstance(transport, str):
+            self.transport = make_transport(transport, link, address)
+        elif link or address is not None:
+            raise LinkError("link and address are for a transport made by name; "
+                            "give them to the transport object instead")
+        else:
+            self.transport = transport
         self.model = model
         model.warm_up()
         self.speed = float(speed)
@@ -265,28 +565,14 @@ class VirtualRig:
         self._reboot = threading.Event()
         self._lock = threading.Lock()
         self._closed = False
-        self._serving = None  # the thread in serve(), joined before the fds are closed
-        try:
-            import tty  # POSIX only
-            self.master, self._slave = os.openpty()
-        except (ImportError, AttributeError, OSError) as exc:
-            raise LinkError("the virtual rig needs a POSIX pseudo-terminal (Linux, macOS); "
-                            f"this system has none ({exc})") from None
-        # raw: no echo of our own output back to us, no \n -> \r\n mapping, no line editing
-        tty.setraw(self._slave)
-        tty.setraw(self.master)
-        os.set_blocking(self.master, False)
-        self.port = os.ttyname(self._slave)
+        self._serving = None  # the thread in serve(), joined before the transport closes
         self.link = link
-        if link:
-            try:
-                if os.path.islink(link):
-                    os.unlink(link)
-                os.symlink(self.port, link)
-            except OSError as exc:
-                self.close()
-                raise LinkError(f"cannot make the link {link} -> {self.port}: {exc.strerror}") from None
         self._t0 = time.monotonic()
+
+    @property
+    def port(self) -> str:
+        """What a client opens: a pty's path (/dev/pts/N) or ``socket://HOST:PORT``."""
+        return self.transport.port
 
     # -- clock ------------------------------------------------------------------------
     def _now_tick(self) -> float:
@@ -301,32 +587,13 @@ class VirtualRig:
 
     # -- I/O --------------------------------------------------------------------------
     def _write(self, line: bytes, kind: str) -> None:
-        try:
-            n = os.write(self.master, line)
-        except BlockingIOError:
-            self.dropped += 1
-            return
-        except OSError:
-            return
-        if n < len(line):  # the rest is lost, as on a UART nobody reads
+        if not self.transport.write(line):
             self.dropped += 1
             return
         self.counts[kind] += 1
         if self.keep_log:
             with self._lock:
                 self.sent.append((kind, line))
-
-    def _read_input(self, timeout: float) -> bytes:
-        try:
-            r, _, _ = select.select([self.master], [], [], max(0.0, timeout))
-            if r:
-                return os.read(self.master, 4096)
-        except BlockingIOError:
-            pass
-        except OSError:
-            # EIO: no client has the port open right now (we keep the slave, so rare)
-            self._stop.wait(min(timeout, 0.01))
-        return b""
 
     def _do_reboot(self) -> None:
         self._reboot.clear()
@@ -350,17 +617,18 @@ class VirtualRig:
         end = None if duration is None else time.monotonic() + duration
         self._t0 = time.monotonic() - self.model.tick / (1000.0 * self.speed)
         fw = self.firmware
+        read = self.transport.read
         while not self._stop.is_set() and (end is None or time.monotonic() < end):
             if self._reboot.is_set():
                 self._do_reboot()
             due = fw.due()
             now = self._now_tick()
             if now < due:
-                data = self._read_input((due - now) / (1000.0 * self.speed))
+                data = read((due - now) / (1000.0 * self.speed))
                 if data:
                     fw.receive(data, self._now_tick())
                 continue
-            data = self._read_input(0.0)
+            data = read(0.0)
             if data:
                 fw.receive(data, self._now_tick())
                 if fw.due() > due:  # a key that came before the sample: it drives first
@@ -387,7 +655,7 @@ class VirtualRig:
         self._reboot.set()
 
     def close(self, partial: bytes = b"") -> None:
-        """Stop serving, then close both ends of the pty: for a client the port vanishes.
+        """Stop serving, then close the port: for a client it vanishes.
 
         ``partial``: bytes written last, e.g. half a line, as when a cable is pulled in
         the middle of a line.
@@ -397,27 +665,10 @@ class VirtualRig:
         self._stop.set()
         t = self._serving
         if t is not None and t is not threading.current_thread() and t.is_alive():
-            # the serving thread must not write to a closed (possibly reused) fd number
+            # the serving thread must not use a closed port (a pty's fd number may be reused)
             t.join(timeout=5.0)
         self._closed = True
-        if partial:
-            try:
-                os.write(self.master, partial)
-            except OSError:
-                pass
-            # Linux discards a pty's unread input when the master closes: give the
-            # client time to read the bytes that "went through before the cable went"
-            time.sleep(0.1)
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-        if self.link and os.path.islink(self.link):
-            try:
-                os.unlink(self.link)
-            except OSError:
-                pass
+        self.transport.close(partial)
 
     def __enter__(self):
         return self
@@ -433,5 +684,6 @@ def start_in_thread(rig: VirtualRig) -> threading.Thread:
     return t
 
 
-__all__ = ["RigModel", "VirtualRig", "start_in_thread", "BOOT_BANNER", "BOOT_MICROS",
-           "PERIOD_MS", "FIRMWARES"]
+__all__ = ["RigModel", "VirtualRig", "PtyTransport", "SocketTransport", "make_transport",
+           "default_transport", "parse_address", "start_in_thread", "HAS_PTY", "TRANSPORTS",
+           "BOOT_BANNER", "BOOT_MICROS", "PERIOD_MS", "FIRMWARES"]
