@@ -18,7 +18,7 @@ from pendulum_twin.errors import PendulumTwinError
 from pendulum_twin.physics.params import Params, load_params, parse_assignments
 from pendulum_twin.sim.rollout import parse_state
 from pendulum_twin.sim.schedule import parse_actions, parse_keys, parse_voltage
-from pendulum_twin.sim.trajectory import COLUMNS, read_csv
+from pendulum_twin.sim.trajectory import CSV_COLUMNS, read_csv
 
 
 def test_toml_round_trip(tmp_path):
@@ -101,7 +101,7 @@ def test_simulate_cli_writes_csv_and_figures(tmp_path, capsys):
     meta = [ln for ln in lines if ln.startswith("#")]
     assert any(ln.startswith("# package_version:") for ln in meta) and any("dt: 0.001" in ln for ln in meta)
     header = next(csv.reader([lines[len(meta)]]))
-    assert tuple(header) == COLUMNS
+    assert tuple(header) == CSV_COLUMNS
     assert {"t", "x", "x_dot", "theta", "theta_dot", "current", "voltage", "energy"} <= set(header)
     tr = read_csv(out)
     assert len(tr) == 2001 and tr.theta[0] == pytest.approx(0.3)

@@ -102,7 +102,7 @@ def test_scripted_keys_equal_simulate_and_the_cli_prints_a_summary(tmp_path, cap
     text = capsys.readouterr().out
     assert "played 1.500 s of sim time" in text and "3 presses" in text
     sim_lines = [ln for ln in out.read_text().splitlines() if not ln.startswith("#")]  # past its metadata
-    play_lines = rec.read_text().splitlines()
+    play_lines = [ln for ln in rec.read_text().splitlines() if not ln.startswith("#")]  # past its metadata
     assert play_lines[0] == sim_lines[0] + ",action"
     # the same numbers, formatted the same: the recorder is simulate's CSV plus a column
     assert [ln.rsplit(",", 1)[0] for ln in play_lines[1:]] == sim_lines[1:]
@@ -220,7 +220,7 @@ def test_a_killed_recorder_leaves_a_readable_file(tmp_path):
         proc.kill()
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
-    lines = rec.read_text().split("\n")
+    lines = [ln for ln in rec.read_text().split("\n") if not ln.startswith("#")]  # past its metadata
     assert lines[0] == ",".join(RECORD_COLUMNS)
     complete = lines[1:-1]  # the text after the last newline is the only possibly partial row
     assert all(ln.count(",") == len(RECORD_COLUMNS) - 1 for ln in complete)

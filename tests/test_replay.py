@@ -86,7 +86,7 @@ def test_replay_cli_writes_pred_csv_and_prints_rms(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "angle rms" in proc.stdout and "final travel" in proc.stdout
     with open(out) as fh:
-        rows = list(csv.reader(fh))
+        rows = list(csv.reader(ln for ln in fh if not ln.startswith("#")))  # past the metadata
     assert rows[0] == ["time_us", "theta_meas", "theta_pred", "encoder_meas", "encoder_pred", "x_pred"]
     rec = load_recording(FIX / "pulse_L50_2.3cm.csv")
     assert len(rows) - 1 == len(rec)

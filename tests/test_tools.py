@@ -114,13 +114,13 @@ def test_quiet_and_verbose_together_are_refused(probe_command, capsys):
 
 
 def test_out_dash_writes_the_csv_to_stdout(tmp_path, capsys, monkeypatch):
-    from pendulum_twin.sim.trajectory import COLUMNS, read_csv
+    from pendulum_twin.sim.trajectory import CSV_COLUMNS, read_csv
     monkeypatch.chdir(tmp_path)
     assert cli.main(["simulate", "--preset", "lab1", "--init", "theta=0.3", "--duration", "0.05",
                      "--out", "-", "--plot", "none"]) == 0
     cap = capsys.readouterr()
     lines = [ln for ln in cap.out.splitlines() if not ln.startswith("#")]  # the metadata lines
-    assert lines[0] == ",".join(COLUMNS)
+    assert lines[0] == ",".join(CSV_COLUMNS)
     assert "wrote -" in cap.err and "simulated" in cap.err and "simulated" not in cap.out
     (tmp_path / "back.csv").write_text(cap.out)
     tr = read_csv(tmp_path / "back.csv")
@@ -296,39 +296,51 @@ def run():
                     duration=0.3, dt=2e-3)
 
 
-def test_to_dataframe_has_float_columns_and_units(run):
-    pytest.importorskip("pandas")
-    from pendulum_twin.sim.trajectory import COLUMNS
+def test_to_dataframe_has_float_columns_a_drive_category_and_units(run):
+    pd = pytest.importorskip("pandas")
+    from pendulum_twin.sim.trajectory import CSV_COLUMNS, DRIVE_STATES
     df = run.to_dataframe()
-    assert tuple(df.columns) == COLUMNS and len(df) == len(run)
-    assert all(dt == np.float64 for dt in df.dtypes)
+    assert tuple(df.columns) == CSV_COLUMNS and len(df) == len(run)
+    assert all(df[c].dtype == np.float64 for c in CSV_COLUMNS if c != "drive")
+    assert isinstance(df["drive"].dtype, pd.CategoricalDtype)
+    assert tuple(df["drive"].cat.categories) == DRIVE_STATES
+    assert set(df["drive"]) == {"drive", "brake"}  # one 0.05 s press, then the firmware's brake
     assert df.attrs["units"]["theta"] == "rad" and df.attrs["units"]["x_dot"] == "m/s"
     assert df.attrs["package_version"] == pendulum_twin.__version__
     assert df.attrs["dt"] == pytest.approx(2e-3) and "fit" in df.attrs["params_source"]
     np.testing.assert_array_equal(df["theta"].to_numpy(), run.theta)
     np.testing.assert_array_equal(df["energy"].to_numpy(), run.energy)
+    driven = df["drive"].to_numpy() == "drive"
+    full = run.params.drive.supply_voltage - run.params.drive.bridge_drop
+    np.testing.assert_allclose(df["voltage"][driven], -full)  # key a: a full pulse towards -x
+    assert (df["voltage"][~driven] == 0.0).all()
 
 
 def test_csv_metadata_header_reads_in_pandas_and_our_reader(run, tmp_path):
     pd = pytest.importorskip("pandas")
-    from pendulum_twin.sim.trajectory import read_csv, read_metadata
+    from pendulum_twin.sim.trajectory import params_from_line, read_csv, read_metadata
     path = tmp_path / "run.csv"
-    run.to_csv(path, metadata=True)
+    run.to_csv(path, inputs="--keys 0.05:a")
     lines = path.read_text().splitlines()
-    assert lines[0].startswith("# package_version: ") and all(ln.startswith("#") for ln in lines[:4])
+    assert lines[0].startswith("# package_version: ") and all(ln.startswith("#") for ln in lines[:6])
     meta = read_metadata(path)
-    assert meta["package_version"] == pendulum_twin.__version__
+    assert meta["package_version"] == pendulum_twin.__version__ and meta["inputs"] == "--keys 0.05:a"
     assert meta["dt"] == "0.002 s" and "theta=rad" in meta["units"] and "fit" in meta["params_source"]
+    assert params_from_line(meta["params"]).to_dict() == run.params.to_dict()  # every value, exact
     df = pd.read_csv(path, comment="#")
     expected = run.to_dataframe()
     assert list(df.columns) == list(expected.columns)
-    np.testing.assert_allclose(df.to_numpy(), expected.to_numpy(), rtol=1e-8, equal_nan=True)
+    numeric = [c for c in df.columns if c != "drive"]
+    assert all(df[c].dtype == np.float64 for c in numeric)
+    np.testing.assert_allclose(df[numeric].to_numpy(), expected[numeric].to_numpy(), rtol=1e-8)
+    assert (df["drive"].to_numpy() == expected["drive"].to_numpy()).all()
     back = read_csv(path)
     # (the CSV's current is the core's under each row's command, Trajectory.__getattr__)
     np.testing.assert_allclose(back.states[:, :4], run.states[:, :4], rtol=1e-8)
-    np.testing.assert_allclose(back.commands, run.commands, rtol=1e-8)
+    np.testing.assert_array_equal(back.commands, run.commands)  # +/-inf and 0 rebuilt exactly
+    assert back.params.to_dict() == run.params.to_dict()  # from the params line
     # without metadata the header row is the first line, as before
-    run.to_csv(tmp_path / "plain.csv")
+    run.to_csv(tmp_path / "plain.csv", metadata=False)
     assert read_metadata(tmp_path / "plain.csv") == {}
     assert (tmp_path / "plain.csv").read_text().startswith("t,x,")
 
@@ -412,3 +424,24 @@ def test_to_sb3_is_a_vecenv_that_ppo_trains_on():
     model.learn(total_timesteps=128)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (4,) + env.action_space.shape
+
+
+#: Library modules that still print, owned elsewhere (issue 15: they move to logging):
+#: rig/session.py's _stderr, identify/fit.py's ``log=print`` defaults.
+PRINTING_MODULES = {"rig/session.py", "identify/fit.py"}
+
+
+def test_library_modules_log_instead_of_printing():
+    # the command line (cli.py, commands/) prints its results; the library logs through
+    # logging.getLogger(__name__), whose level -q / -v set
+    import ast
+    root = Path(pendulum_twin.__file__).parent
+    printing = set()
+    for path in root.rglob("*.py"):
+        rel = path.relative_to(root).as_posix()
+        if rel == "cli.py" or rel.startswith("commands/"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), rel)):
+            if isinstance(node, ast.Name) and node.id == "print":  # a call, or print as a default
+                printing.add(rel)
+    assert printing <= PRINTING_MODULES, sorted(printing - PRINTING_MODULES)

@@ -63,9 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"pendulum-twin {__version__}")
     noise = parser.add_mutually_exclusive_group()
     noise.add_argument("-q", "--quiet", action="store_true",
-                       help="only warnings and errors from the library on stderr (logger 'pendulum_twin')")
+                       help="only warnings and errors from the library on stderr (logger 'pendulum_twin'), "
+                            "no progress bars")
     noise.add_argument("-v", "--verbose", action="store_true",
                        help="debug messages from the library on stderr (logger 'pendulum_twin')")
+    # its own dest: a subcommand's --no-progress default would overwrite this one's value
+    parser.add_argument("--no-progress", dest="no_progress_global", action="store_true",
+                        help="no progress bars on stderr (-q leaves them out too; so does a stderr that is "
+                             "not a terminal)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_, description=help_)

@@ -125,3 +125,72 @@ def write_text(path: str | os.PathLike, text: str, argument: str = "out") -> Non
     """Write ``text`` to ``path`` through :func:`atomic_write`."""
     with atomic_write(path, argument) as tmp:
         tmp.write_text(text)
+
+
+# -- CSV metadata: the '# key: value' lines every CSV of the twin starts with ------------
+
+#: The first character of a metadata line; ``pandas.read_csv(path, comment="#")`` skips them.
+COMMENT = "#"
+
+
+def one_line(text) -> str:
+    """``text`` with every run of white space (newlines included) one space."""
+    return " ".join(str(text).split())
+
+
+def run_metadata(params, units: dict[str, str], dt: float | None = None, inputs: str | None = None) -> dict[str, str]:
+    """The metadata of a CSV the twin writes, each value one line of text.
+
+    params : the parameters of the run (:class:`~pendulum_twin.physics.params.Params`):
+        their source and every value (``params``: ``section.key=value``, exact, which
+        :func:`pendulum_twin.sim.trajectory.params_from_line` reads back).
+    units : column -> unit, in the order of the columns.
+    dt : the step between rows [s] (omitted when None).
+    inputs : one line saying what drove the run (omitted when None or empty).
+    """
+    from .physics.params import package_version
+    meta = params.meta
+    out = {
+        "package_version": package_version(),
+        "params_source": one_line(meta.source if meta is not None and meta.source else
+                                  "parameters built in code (no [meta] table)"),
+        "params": params_line(params),
+    }
+    if inputs:
+        out["inputs"] = one_line(inputs)
+    if dt is not None:
+        out["dt"] = f"{dt:.9g} s"
+    out["units"] = " ".join(f"{c}={u}" for c, u in units.items())
+    return out
+
+
+def params_line(params) -> str:
+    """Every parameter as ``section.key=value`` on one line, the values exact (repr): the
+    ``params`` metadata line (:func:`pendulum_twin.sim.trajectory.params_from_line` reads it)."""
+    return " ".join(f"{sec}.{key}={float(v)!r}" for sec, table in params.to_dict().items()
+                    for key, v in table.items())
+
+
+def metadata_text(meta: dict[str, str]) -> str:
+    """``# key: value`` lines (each ending with a newline) of a metadata dict."""
+    return "".join(f"{COMMENT} {k}: {one_line(v)}\n" for k, v in meta.items())
+
+
+def parse_metadata(lines) -> dict[str, str]:
+    """The ``# key: value`` lines at the start of ``lines`` (stops at the first other line)."""
+    out = {}
+    for line in lines:
+        if not line.startswith(COMMENT):
+            break
+        key, sep, value = line[1:].strip().partition(":")
+        if sep:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def float_text(v: float) -> str:
+    """``v`` with 9 significant digits, always spelt as a float (``0.0``, never ``0``), so
+    that a column of whole numbers still reads as float64 in pandas."""
+    s = f"{v:.9g}"
+    return s if ("." in s or "e" in s or "n" in s) else s + ".0"  # 'n': nan, inf
+

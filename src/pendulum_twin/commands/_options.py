@@ -39,3 +39,18 @@ def params_from_args(args: argparse.Namespace, quiet: bool = False, default: str
     else:
         p = preset(name)
     return p.replace(parse_assignments(args.set)) if args.set else p
+
+
+def add_progress_option(parser: argparse.ArgumentParser) -> None:
+    """--no-progress, for a subcommand with a long run (its bar is on stderr, see
+    :mod:`pendulum_twin.progress`)."""
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar (there is none either with -q, when stderr is not a terminal "
+                             "or without tqdm, the extra 'progress')")
+
+
+def progress_wanted(args: argparse.Namespace) -> bool:
+    """Whether the command shows progress bars: not with ``-q``, nor with ``--no-progress``
+    before or after the subcommand (tqdm itself leaves them out when stderr is no terminal)."""
+    return not (getattr(args, "quiet", False) or getattr(args, "no_progress", False)
+                or getattr(args, "no_progress_global", False))

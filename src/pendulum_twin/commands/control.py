@@ -20,7 +20,12 @@ import time
 from pathlib import Path
 
 from ..errors import ScheduleError
-from ._options import add_param_options, params_from_args
+from ._options import (
+    add_param_options,
+    add_progress_option,
+    params_from_args,
+    progress_wanted,
+)
 
 
 def wrap_angle(a):
@@ -90,6 +95,7 @@ def add_arguments(parser) -> None:
     where.add_argument("--workers", type=int, default=0, metavar="N",
                        help="run the robustness checks on a local cluster of N worker processes "
                             "(default 0: in this process)")
+    add_progress_option(s)
 
     b = sub.add_parser("balance", help="energy swing-up + LQR balance with continuous voltage",
                        description="Energy-based swing-up with a switch to LQR balance, voltage within the "
@@ -129,7 +135,10 @@ def add_arguments(parser) -> None:
                        help="run the --robust sets on this Dask cluster (as `pendulum-twin sweep`)")
     where.add_argument("--workers", type=int, default=0, metavar="N",
                        help="run the --robust sets on a local cluster of N worker processes (default 0: here)")
+    add_progress_option(p)
     p.add_argument("--out", default="none", metavar="FILE.csv", help="trajectory CSV (default none)")
+    p.add_argument("--plot", default="none", metavar="FILE.png",
+                   help="figure of the run: angle from upright, cart, the pulses (default none)")
 
 
 def run(args) -> int:
@@ -168,7 +177,8 @@ def run_swingup(args) -> int:
         raise ScheduleError(f"--pop-size {args.pop_size}: must be >= 4")
     _check_outputs(args)
     with cluster(args.scheduler, args.workers) as client:
-        return _swingup(args, S, params, problem, options, executor(client, name="robustness"))
+        return _swingup(args, S, params, problem, options,
+                        executor(client, progress=progress_wanted(args), name="robustness check"))
 
 
 def _swingup(args, S, params, problem, options, check) -> int:
@@ -177,7 +187,9 @@ def _swingup(args, S, params, problem, options, check) -> int:
     from ..physics.params import stack
     from ..sim.rollout import simulate
 
-    result = S.search(problem, args.method, seed=args.seed, evaluations=args.evaluations, **options)
+    progress = progress_wanted(args)
+    result = S.search(problem, args.method, seed=args.seed, evaluations=args.evaluations, progress=progress,
+                      **options)
     results = [result]
     test = S.sample_params(params, args.test_sets, args.spread, seed=10_000 + args.seed)
     plain = S.replay(problem, result.genome, test, executor=check)
@@ -194,7 +206,8 @@ def _swingup(args, S, params, problem, options, check) -> int:
         method = "cem" if args.method in ("lab-ga", "de") else args.method
         # from scratch: started at the plain optimum, the search stays at its fragile edge
         # (docs/control.md: refinement 23 %, fresh search 46 % on the held-out sets)
-        robust = S.search(rproblem, method, seed=args.seed, evaluations=args.robust_evaluations, pop_size=100)
+        robust = S.search(rproblem, method, seed=args.seed, evaluations=args.robust_evaluations, pop_size=100,
+                          progress=progress)
         robust.method = f"{method} robust (K={args.robust})"
         results.append(robust)
         rep = S.replay(problem, robust.genome, test, executor=check)
@@ -257,9 +270,9 @@ def _kick_rejected(params, controller_factory, kick: float, duration: float, con
     """True if the controller, started upright with theta_dot = kick, is upright for good
     before ``duration - 2`` s with the cart never within ``margin`` of a stop; unless
     ``allow_fall``, the angle error must also stay below 0.8 rad (no re-swing)."""
-    from ..control.lqr import hold_time, track_clearance
     import numpy as np
 
+    from ..control.lqr import hold_time, track_clearance
     from ..errors import SimulationError
     from ..sim.rollout import simulate
     try:
@@ -331,7 +344,9 @@ def run_balance(args) -> int:
               f"LQR alone {lqr_only:.2f} rad/s (back in the box within 6 s, never 0.8 rad off); "
               f"swing-up + LQR {'>= ' if full >= 20.0 else ''}{full:.2f} rad/s (may fall and swing up again, upright for good within 10 s)")
     if args.out != "none":
-        _write(args.out, "out", tr.to_csv)
+        inputs = (f"energy swing-up + LQR (control balance), every {args.control_dt:g} s, |u| <= {args.u_max:g} V; "
+                  f"initial state {args.init or 'rest'}")
+        _write(args.out, "out", lambda tmp: tr.to_csv(tmp, inputs=inputs))
         print(f"wrote {args.out}")
     if args.plot != "none":
         from ..viz.control_figures import control_figure
@@ -346,12 +361,24 @@ def run_balance(args) -> int:
 MAX_PULSE = 0.2
 
 
+def _pulse_balance_inputs(args) -> str:
+    """The ``inputs`` metadata line of pulse-balance's CSV."""
+    return (f"pulse balance (control pulse-balance): a pulse of at most {args.max_pulse:g} s at each "
+            f"{args.sample_period:g} s sample, latency {args.latency:g} s, sensing {args.sensing}, seed {args.seed}; "
+            f"initial state {args.init}")
+
+
 def run_pulse_balance(args) -> int:
     import numpy as np
 
     from ..control import search as S
     from ..control.lqr import upright_mask
-    from ..control.pulse_feedback import BALANCED_ANGLE, PulseBalance, PulseBalanceTask, balanced
+    from ..control.pulse_feedback import (
+        BALANCED_ANGLE,
+        PulseBalance,
+        PulseBalanceTask,
+        balanced,
+    )
     from ..errors import SimulationError
     from ..sim.rollout import parse_state, simulate
 
@@ -384,9 +411,11 @@ def run_pulse_balance(args) -> int:
           f"largest |pole| {np.abs(ctrl.poles).max():.3f}, Riccati residual {ctrl.residual:.1e}")
     if tr is not None:
         err = np.abs(wrap_angle(tr.theta - math.pi))
-        box = upright_mask(tr.states)[tr.t >= 2].mean()
+        late = tr.t >= 2  # the judged stretch (a run of 2 s or less: its last row)
+        late[-1] = True
+        box = upright_mask(tr.states)[late].mean()
         print(f"{'balanced' if ok else 'NOT balanced'} (after 2 s |theta - pi| < {BALANCED_ANGLE} rad throughout, "
-              f"cart off the stops): max |theta - pi| after 2 s {err[tr.t >= 2].max():.3f} rad; "
+              f"cart off the stops): max |theta - pi| after 2 s {err[late].max():.3f} rad; "
               f"{100 * box:.0f} % of the time in the upright box; cart within {100 * np.abs(tr.x).max():.1f} cm "
               f"of centre; {len(ctrl.pulses)} pulses")
     else:
@@ -397,10 +426,18 @@ def run_pulse_balance(args) -> int:
         task = PulseBalanceTask(params, tuple(sets), x0, args.duration, args.sample_period, args.max_pulse,
                                 args.latency, args.sensing, args.seed)
         with cluster(args.scheduler, args.workers) as client:  # the sweep machinery (docs/sweeps.md)
-            wins = int(executor(client, chunk_size=1, name="robustness")(task, len(sets))["balanced"].sum())
+            run_sets = executor(client, chunk_size=1, progress=progress_wanted(args), name="robustness")
+            wins = int(run_sets(task, len(sets))["balanced"].sum())
         print(f"robust: balanced on {wins} of {len(sets)} parameter sets (spread {100 * args.spread:g} %), "
               "controller designed on the nominal set")
     if args.out != "none" and tr is not None:
-        _write(args.out, "out", tr.to_csv)
+        _write(args.out, "out", lambda tmp: tr.to_csv(tmp, inputs=_pulse_balance_inputs(args)))
         print(f"wrote {args.out}")
+    if args.plot != "none" and tr is not None:
+        from ..viz.control_figures import control_figure
+        title = (f"pulse balance: {len(ctrl.pulses)} pulses of at most {1000 * args.max_pulse:g} ms, one per "
+                 f"{1000 * args.sample_period:g} ms sample, sensing {args.sensing}; "
+                 f"{'balanced' if ok else 'NOT balanced'}; {_source(args)}")
+        _write(args.plot, "plot", lambda tmp: control_figure(tr, tmp, title=title))
+        print(f"wrote {args.plot}")
     return 0 if ok else 1

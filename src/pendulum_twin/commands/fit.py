@@ -5,7 +5,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ._options import add_param_options, params_from_args
+from ._options import (
+    add_param_options,
+    add_progress_option,
+    params_from_args,
+    progress_wanted,
+)
 
 
 def add_arguments(parser) -> None:
@@ -13,6 +18,9 @@ def add_arguments(parser) -> None:
                         help="recordings of the rig (ESP32 stream); hand-rotation files calibrate the "
                              "accelerometer, a manifest.csv beside them with tape readings the encoder")
     parser.add_argument("--out", required=True, metavar="FILE.toml", help="parameter file to write")
+    parser.add_argument("--plot", default="none", metavar="FILE.png",
+                        help="the fitted twin's replay of each recording against its measured angle and cart "
+                             "(default none)")
     parser.add_argument("--free", default=None, metavar="NAMES",
                         help="comma-separated parameters to fit (default: the identifiable set, "
                              "pendulum.equivalent_length,pendulum.dry,pendulum.drag,sensors.accel_radius,"
@@ -30,7 +38,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--drift", action="store_true",
                         help="fit a drive and a cart-friction factor per recording with pulses beside the shared "
                              "values (the rig changes between lab sessions; the factors are printed)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_option(parser)
     parser.add_argument("--max-nfev", type=int, default=25, metavar="N",
                         help="most evaluations per stage (default 25; at least 1); a last stage stopped by "
                              "it is a failed fit")
@@ -49,17 +57,19 @@ def _base_label(args) -> str:
 def run(args) -> int:
     from ..identify import fit as F
     from ..identify.free import check_free
-    from ..outputs import atomic_write, check_output
+    from ..outputs import FIGURE_SUFFIXES, atomic_write, check_output
     F._check_max_nfev(args.max_nfev)
     free = check_free(args.free.split(",")) if args.free is not None else None
     check_output(args.out, "out")  # before the fit: a bad --out must not cost a minute's work
+    if args.plot != "none":
+        check_output(args.plot, "plot", FIGURE_SUFFIXES)
     recordings = args.recordings  # fit_paths reads a file named twice once (and says so)
     base = label = None
     if args.params or args.preset or args.set:
         base = params_from_args(args)
         label = _base_label(args)
     res = F.fit_paths(recordings, free=free, base=base, strict=args.strict,
-                      progress=not args.no_progress, max_nfev=args.max_nfev, base_label=label,
+                      progress=progress_wanted(args), max_nfev=args.max_nfev, base_label=label,
                       guess=args.start == "guess", drift=args.drift)
     print(res.summary())
     if res.success or args.write_failed:
@@ -69,4 +79,30 @@ def run(args) -> int:
     else:
         print(f"no parameter file written (the fit failed: {res.message}); --write-failed writes it anyway",
               file=sys.stderr)
+    if args.plot != "none":  # a failed fit too: the figure shows where it misses
+        write_fit_figure(res, recordings, args.plot)
+        print(f"wrote {Path(args.plot)}")
     return 0 if res.success else 1
+
+
+def write_fit_figure(res, paths, plot) -> None:
+    """--plot: the fitted parameters replayed on each recording the fit used (in the
+    order given, each file once), through a temporary file renamed onto ``plot``."""
+    from ..errors import PendulumTwinError
+    from ..identify.replay import replay
+    from ..outputs import atomic_write
+    from ..viz.replay import fit_figure
+    used = {r.name.split("[")[0] for r in res.per_recording}  # an experiment's name: FILE[kind t0-t1 s]
+    replays, skipped, seen = [], [], set()
+    for p in map(Path, paths):
+        if p.name not in used or p.name in seen:
+            continue
+        seen.add(p.name)
+        try:
+            replays.append(replay(res.params, p))
+        except PendulumTwinError as exc:  # fitted from, yet not replayable: say so in the figure
+            skipped.append(f"{p.name}: not replayed ({exc})")
+    title = (f"pendulum-twin fit ({'converged' if res.success else 'FAILED'}): the fitted twin replayed on "
+             f"{len(replays)} recording(s); pulses shaded")
+    with atomic_write(plot, "plot") as tmp:
+        fit_figure(replays, tmp, title=title, skipped=skipped)

@@ -51,6 +51,21 @@ def schedule_from_args(args):
     return sch.Schedule(idle=args.idle)
 
 
+def describe_inputs(args) -> str:
+    """One line saying what drives the run (the CSV's ``inputs`` metadata line): the
+    controller or the schedule option as given, the idle driver and --init."""
+    if getattr(args, "controller", None):
+        text = f"--controller {args.controller} sampled every {args.control_period:g} s"
+    else:
+        given = [(flag, getattr(args, flag, None)) for flag in ("keys", "actions", "voltage", "sequence")]
+        flag, value = next(((f, v) for f, v in given if v), (None, None))
+        text = "no input" if flag is None else f"--{flag} {value}"
+        if flag == "actions":
+            text += f" every {args.action_period:g} s"
+    text += f"; idle {args.idle}"
+    return text + (f"; initial state {args.init}" if getattr(args, "init", None) else "; from rest")
+
+
 def add_arguments(parser) -> None:
     add_param_options(parser)
     add_input_options(parser)
@@ -156,7 +171,7 @@ def run(args) -> int:
     else:
         tr = simulate(params, x0, sched, duration=args.duration, dt=args.dt, method=args.method, idle=args.idle)
     with atomic_write(args.out, "out") as tmp:
-        tr.to_csv(tmp, metadata=True)  # '# key: value' lines first: pandas.read_csv(comment='#')
+        tr.to_csv(tmp, inputs=describe_inputs(args))  # '# key: value' lines first: pandas.read_csv(comment='#')
     written = [args.out]
     if args.plot and args.plot != "none":
         written += [str(p) for p in write_figures(tr, args.plot)]

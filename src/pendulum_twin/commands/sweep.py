@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+from ._options import add_progress_option, progress_wanted
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("spec", metavar="SPEC.toml", help="the sweep's specification (docs/sweeps.md)")
@@ -18,7 +20,7 @@ def add_arguments(parser) -> None:
                        help="a local cluster of N worker processes (default 0: in this process, on every core)")
     parser.add_argument("--chunk-size", type=int, default=None, metavar="RUNS",
                         help="runs per chunk (default: about 2 s of one core each)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_option(parser)
     parser.add_argument("--plot", default="none", metavar="FILE.png",
                         help="the success rate against two varied parameters as a map (default none)")
     parser.add_argument("--map", default=None, metavar="X,Y",
@@ -31,7 +33,7 @@ def run(args) -> int:
 
     spec = load_spec(args.spec)
     with cluster(args.scheduler, args.workers) as client:
-        df = run_sweep(spec, client, out=args.out, chunk_size=args.chunk_size, progress=not args.no_progress)
+        df = run_sweep(spec, client, out=args.out, chunk_size=args.chunk_size, progress=progress_wanted(args))
     info = df.attrs["sweep"]
     where = args.scheduler or (f"{args.workers} local workers" if args.workers else "in-process")
     line = (f"{info['runs']} runs in {info['chunks']} chunks of {info['chunk_size']} ({info['computed']} computed "

@@ -44,6 +44,7 @@ from ..errors import ParameterError, ScheduleError
 from ..physics.conventions import wrap_angle
 from ..physics.layout import P_XMAX, S_TH, S_THD, S_X
 from ..physics.params import Params, stack
+from ..progress import progress_bar
 from ..sim.rollout import simulate_batch
 from ..sim.schedule import ACTION_PULSES, from_pulses, key_for_pulse
 
@@ -256,16 +257,22 @@ class SearchResult:
 
 
 class _Tracker:
-    def __init__(self, problem: PulseProblem, fitness: str = "time"):
+    """Evaluates populations, keeps the best genome and the history, and moves the
+    progress bar: ``total`` is the number of rollouts the method will evaluate."""
+
+    def __init__(self, problem: PulseProblem, fitness: str = "time", total: int = 0, progress: bool = False,
+                 name: str = "search"):
         self.problem, self.fitness = problem, fitness
         self.best_cost, self.best = math.inf, None
         self.rows: list[list[float]] = []
         self.t0, self.c0 = time.perf_counter(), time.process_time()
         self.used = 0
+        self.bar = progress_bar(total, name, progress, unit="rollout")
 
     def __call__(self, pop: np.ndarray) -> np.ndarray:
         cost = self.problem.evaluate(pop, self.fitness)
         self.used += len(pop)
+        self.bar.update(len(pop))
         j = int(np.argmin(cost))
         if cost[j] < self.best_cost:
             self.best_cost, self.best = float(cost[j]), np.array(pop[j], dtype=float)
@@ -275,6 +282,7 @@ class _Tracker:
         self.rows.append([self.used, self.best_cost, time.perf_counter() - self.t0])
 
     def result(self, method: str) -> SearchResult:
+        self.bar.close()  # (a Lab GA that reached pi stops short of its total)
         return SearchResult(method, self.best, self.best_cost, np.array(self.rows),
                             time.perf_counter() - self.t0, time.process_time() - self.c0)
 
@@ -295,7 +303,7 @@ def _initial(problem: PulseProblem, rng: np.random.Generator, n: int, init: np.n
 
 def genetic(problem: PulseProblem, seed: int = 0, evaluations: int = 20_000, pop_size: int = 200,
             elite: int = 4, tournament: int = 3, crossover: float = 0.9, mutation: float | None = None,
-            fitness: str = "time", init: np.ndarray | None = None) -> SearchResult:
+            fitness: str = "time", init: np.ndarray | None = None, progress: bool = False) -> SearchResult:
     """The Lab's genetic algorithm on the batched engine.
 
     Tournament selection, one-point crossover (at press boundaries), per-gene mutation
@@ -309,9 +317,12 @@ def genetic(problem: PulseProblem, seed: int = 0, evaluations: int = 20_000, pop
     genome on all the problem's parameter sets); pop_size, elite, tournament : sizes;
     crossover : probability per child; mutation : probability per gene (default 1.5/dim);
     init : optional (m, dim) genomes to seed the population with.
+    progress : a progress bar of the rollouts on stderr (:mod:`pendulum_twin.progress`).
     """
     rng = np.random.default_rng(seed)
-    track = _Tracker(problem, fitness)
+    generations = max(0, (evaluations - pop_size) // (pop_size - elite))  # the loop's condition below
+    track = _Tracker(problem, fitness, pop_size + generations * (pop_size - elite), progress,
+                     "lab-ga" if fitness == "lab" else "ga")
     pm = 1.5 / problem.dim if mutation is None else mutation
     block = 2 if problem.encoding == "presses" else 1
     pop = _initial(problem, rng, pop_size, init)
@@ -345,15 +356,16 @@ def genetic(problem: PulseProblem, seed: int = 0, evaluations: int = 20_000, pop
 
 def cross_entropy(problem: PulseProblem, seed: int = 0, evaluations: int = 20_000, pop_size: int = 200,
                   elite_frac: float = 0.1, smoothing: float = 0.7, min_std: float = 0.02,
-                  init: np.ndarray | None = None) -> SearchResult:
+                  init: np.ndarray | None = None, progress: bool = False) -> SearchResult:
     """Cross-entropy method: a diagonal Gaussian refitted to the elite of each generation.
 
     ``smoothing`` blends the new mean/std with the old; ``min_std`` (fraction of each
     gene's range) keeps it exploring.  ``init`` (one genome) centres the first
-    distribution with a narrow spread (a refinement start).
+    distribution with a narrow spread (a refinement start).  ``progress``: a bar of the
+    rollouts on stderr.
     """
     rng = np.random.default_rng(seed)
-    track = _Tracker(problem)
+    track = _Tracker(problem, total=(evaluations // pop_size) * pop_size, progress=progress, name="cem")
     width = problem.upper - problem.lower
     if init is None:
         mean, std = 0.5 * (problem.lower + problem.upper), 0.5 * width
@@ -374,14 +386,17 @@ def cross_entropy(problem: PulseProblem, seed: int = 0, evaluations: int = 20_00
 
 
 def differential_evolution(problem: PulseProblem, seed: int = 0, evaluations: int = 20_000,
-                           pop_size: int = 200, init: np.ndarray | None = None) -> SearchResult:
-    """scipy's differential evolution (best1bin), vectorised: each generation is one batch."""
+                           pop_size: int = 200, init: np.ndarray | None = None,
+                           progress: bool = False) -> SearchResult:
+    """scipy's differential evolution (best1bin), vectorised: each generation is one batch.
+    ``progress``: a bar of the rollouts on stderr."""
     from scipy.optimize import differential_evolution as scipy_de
 
-    track = _Tracker(problem)
     rng = np.random.default_rng(seed)
     pop0 = _initial(problem, rng, pop_size, init)
     maxiter = max(1, evaluations // pop_size - 1)
+    # the initial population, then maxiter generations (tol = 0: scipy never stops early)
+    track = _Tracker(problem, total=(maxiter + 1) * pop_size, progress=progress, name="de")
 
     def cost(x):  # scipy passes (dim, S) with vectorized=True
         return track(np.asarray(x).T)
@@ -400,7 +415,8 @@ METHODS = {"ga": genetic, "cem": cross_entropy, "de": differential_evolution}
 
 def search(problem: PulseProblem, method: str = "cem", seed: int = 0, evaluations: int = 20_000,
            **options) -> SearchResult:
-    """Run one method by name (``ga``, ``lab-ga``, ``cem``, ``de``)."""
+    """Run one method by name (``ga``, ``lab-ga``, ``cem``, ``de``); ``options`` are the
+    method's keywords (``pop_size``, ``init``, ``progress``: a bar of the rollouts on stderr)."""
     if method == "lab-ga":
         return genetic(problem, seed=seed, evaluations=evaluations, fitness="lab", **options)
     try:

@@ -125,7 +125,7 @@ def load_replay(path: str | Path, params: Params | None = None) -> ReplayTrack:
     path = Path(path)
     try:
         with open(path, newline="") as fh:
-            first = fh.readline()
+            first = next((ln for ln in fh if not ln.startswith("#")), "")  # past a twin CSV's metadata
     except FileNotFoundError:
         raise RecordingError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -137,9 +137,17 @@ class ReplayResult:
         return fits[0].small_swing_frequency, fits[1].small_swing_frequency
 
     def to_csv(self, path: str | Path) -> None:
+        """The measured and predicted series, a row per sample, after the ``#`` metadata
+        lines of every CSV the twin writes (:func:`pendulum_twin.outputs.run_metadata`)."""
+        from ..outputs import metadata_text, run_metadata
+        units = {"time_us": "us", "theta_meas": "rad", "theta_pred": "rad", "encoder_meas": "counts",
+                 "encoder_pred": "counts", "x_pred": "m"}
         with open(path, "w", newline="") as fh:
+            if self.params is not None:
+                fh.write(metadata_text(run_metadata(self.params, units,
+                                                    inputs=f"replay of the recording {self.exp.rec.name}")))
             w = csv.writer(fh)
-            w.writerow(["time_us", "theta_meas", "theta_pred", "encoder_meas", "encoder_pred", "x_pred"])
+            w.writerow(list(units))
             for row in zip(self.time_us, self.theta_meas, self.theta_pred, self.encoder_meas,
                            self.encoder_pred, self.x_pred):
                 w.writerow([int(row[0])] + [_fmt(v) for v in row[1:]])

@@ -9,7 +9,7 @@ the same midpoint sampling and the same queueing of presses) that
 give the same trajectory to the last bit, however the run is cut into frames.
 
 :class:`CsvRecorder` writes those blocks in the schema of ``simulate --out``
-(:data:`pendulum_twin.sim.trajectory.COLUMNS`) plus an ``action`` column, flushing each
+(:data:`pendulum_twin.sim.trajectory.CSV_COLUMNS`) plus an ``action`` column, flushing each
 block of rows as soon as it exists (line-buffered file, ``os.fsync`` about once a
 second), so a killed process leaves a file that lacks at most its last, partial row.
 """
@@ -31,10 +31,11 @@ from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params
 from .rollout import _method_code, as_state
 from .schedule import ACTION_PULSES, KEY_PULSES, Schedule, from_pulses, idle_command
-from .trajectory import COLUMNS, Trajectory
+from ..outputs import metadata_text, run_metadata
+from .trajectory import CSV_COLUMNS, UNITS, Trajectory
 
 #: Columns of a recording: the ``simulate --out`` schema plus the Lab action index.
-RECORD_COLUMNS: tuple[str, ...] = COLUMNS + ("action",)
+RECORD_COLUMNS: tuple[str, ...] = CSV_COLUMNS + ("action",)
 #: Lab action index of each signed pulse length [ms].
 ACTION_OF_PULSE: dict[int, int] = {ms: a for a, ms in enumerate(ACTION_PULSES)}
 
@@ -245,8 +246,6 @@ class CsvRecorder:
     :meth:`close` writes the final state with the last command repeated.
     """
 
-    ROW_FORMAT = ",".join(["%.9g"] * len(COLUMNS) + ["%d"]) + "\n"
-
     def __init__(self, path: str | Path, params: Params, fsync_interval: float = 1.0) -> None:
         self.path = Path(path)
         self.params = params
@@ -255,7 +254,10 @@ class CsvRecorder:
             self._fh = open(self.path, "w", buffering=1, newline="")
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot write the recording ({exc.strerror})") from None
-        self._fh.write(",".join(RECORD_COLUMNS) + "\n")
+        # the '#' metadata of every twin CSV (no dt: the recorder is not told the step)
+        meta = run_metadata(params, {c: UNITS[c] for c in RECORD_COLUMNS},
+                            inputs="play: the rig's keys as pressed (column action)")
+        self._fh.write(metadata_text(meta) + ",".join(RECORD_COLUMNS) + "\n")
         self._sync()
         self.rows = 0
         self._last: tuple[float, np.ndarray, float] | None = None
@@ -271,8 +273,7 @@ class CsvRecorder:
         if n == 0:
             return
         tr = Trajectory(block.t[:n], block.states[:n], block.commands, self.params, block.actions)
-        _, data = tr.table()
-        self._fh.write("".join(self.ROW_FORMAT % tuple(row) for row in data))
+        self._fh.write("".join(tr.csv_lines()))
         self.rows += n
         self._last = (float(block.t[n]), block.states[n].copy(), float(block.commands[-1]))
         if time.monotonic() - self._synced >= self.fsync_interval:
@@ -286,7 +287,7 @@ class CsvRecorder:
             t, s, u = self._last
             tr = Trajectory(np.array([t]), s.reshape(1, N_STATE), np.array([u]), self.params,
                             np.array([-1]))
-            self._fh.write(self.ROW_FORMAT % tuple(tr.table()[1][0]))
+            self._fh.write("".join(tr.csv_lines()))
             self.rows += 1
         self._sync()
         self._fh.close()

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import sys
 import threading
 import time
 import uuid
@@ -28,6 +27,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from ..errors import LinkError, ParameterError, require
+from ..progress import progress_bar
 
 #: Physics steps (runs x steps per run) per chunk: about 2 s of one core here (~0.15 us
 #: per rig-step for the rig's preset, RK4).
@@ -111,16 +111,6 @@ def _task(task, start: int, stop: int):
         return cols, time.perf_counter() - t0
 
 
-def _progress_bar(total: int, enabled: bool, desc: str):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is in the sweep and progress extras
-        return None
-    return tqdm(total=total, unit="run", unit_scale=True, desc=desc, file=sys.stderr, smoothing=0.1)
-
-
 def map_chunks(task: Callable[[int, int], dict], chunks: list[tuple[int, int, int]], client=None,
                on_result: Callable[[int, dict, float], None] | None = None, progress: bool = False,
                name: str = "sweep", key: str | None = None) -> dict[int, dict]:
@@ -132,7 +122,7 @@ def map_chunks(task: Callable[[int, int], dict], chunks: list[tuple[int, int, in
     stop: the remaining chunks are cancelled).  Returns ``{k: cols}``.
     """
     results: dict[int, dict] = {}
-    bar = _progress_bar(sum(b - a for _, a, b in chunks), progress, name)
+    bar = progress_bar(sum(b - a for _, a, b in chunks), name, progress)
     try:
         if client is None:
             for k, a, b in chunks:
@@ -141,8 +131,7 @@ def map_chunks(task: Callable[[int, int], dict], chunks: list[tuple[int, int, in
                 results[k] = cols
                 if on_result:
                     on_result(k, cols, time.perf_counter() - t0)
-                if bar is not None:
-                    bar.update(b - a)
+                bar.update(b - a)
             return results
         distributed = require("distributed", "sweep")
         remote = client.scatter(task, broadcast=True, hash=False)
@@ -158,15 +147,13 @@ def map_chunks(task: Callable[[int, int], dict], chunks: list[tuple[int, int, in
                 fut.release()
                 if on_result:
                     on_result(k, cols, seconds)
-                if bar is not None:
-                    bar.update(b - a)
+                bar.update(b - a)
         except BaseException:
             client.cancel(list(futures))
             raise
         return results
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
 
 
 def executor(client=None, chunk_size: int | None = None, progress: bool = False, name: str = "runs"):

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..physics.dynamics import linearize
 from ..physics.params import Params, preset
+from ..progress import progress_bar
 from ..sim.rollout import simulate
 from ..sim.schedule import from_pulses
 from .theory import (
@@ -470,7 +471,7 @@ CHECKS: tuple[Callable[[Context], list[Check]], ...] = (
 
 
 def run_checks(base: Params | None = None, quick: bool = False, sim_params: ParamsHook | None = None,
-               figures: bool = True) -> tuple[list[Check], dict[str, Plot]]:
+               figures: bool = True, progress: bool = False) -> tuple[list[Check], dict[str, Plot]]:
     """Run every check; returns (rows, figure data by file name, for :func:`.report.write_report`).
 
     Parameters
@@ -479,12 +480,16 @@ def run_checks(base: Params | None = None, quick: bool = False, sim_params: Para
     quick : shorter runs and fewer step sizes (CI).
     sim_params : test hook, ``f(params) -> params`` seen by the simulator only.
     figures : return the figures' data (False: an empty dict).
+    progress : a progress bar on stderr, one step per group of :data:`CHECKS`
+        (:mod:`pendulum_twin.progress`).
     """
     base = base or preset("lab1")
     # the scenarios use the reduced motor model (L = 0) unless a check sets an inductance:
     # explicit steps of 1-20 ms need dt well below L / R otherwise
     ctx = Context(base.replace({"motor.inductance": 0.0}), quick, sim_params)
     rows: list[Check] = []
-    for check in CHECKS:
-        rows += check(ctx)
+    with progress_bar(len(CHECKS), "validate", progress, unit="check") as bar:
+        for check in CHECKS:
+            rows += check(ctx)
+            bar.update(1)
     return rows, (ctx.figures if figures else {})

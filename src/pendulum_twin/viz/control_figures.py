@@ -52,9 +52,11 @@ def convergence_figure(results: dict, path: str | Path | None = None, title: str
 
 
 def control_figure(tr, path: str | Path | None = None, title: str = ""):
-    """Angle error from upright, cart position and command voltage of a controlled run."""
+    """Angle error from upright [rad], cart position [cm] and the motor voltage [V] the
+    bridge applied (a pulse controller's pulses show as full-voltage blocks) of a
+    controlled run (a :class:`~pendulum_twin.sim.trajectory.Trajectory`)."""
     err = wrap_angle(tr.theta - math.pi)
-    v = np.clip(tr.commands, -tr.params.drive.supply_voltage, tr.params.drive.supply_voltage)
+    v = tr.voltage
     fig = Figure(figsize=(8, 7), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     axes[0].plot(tr.t, err, lw=1.2)
@@ -66,8 +68,8 @@ def control_figure(tr, path: str | Path | None = None, title: str = ""):
     for s in (-1, 1):
         axes[1].axhline(s * xm, color="r", lw=0.8, ls="--")
     axes[1].set_ylabel("cart x [cm] (stops dashed)")
-    axes[2].plot(tr.t, v, lw=0.8)
-    axes[2].set_ylabel("command [V]")
+    axes[2].plot(tr.t, v, lw=0.8, drawstyle="steps-post")
+    axes[2].set_ylabel("motor voltage [V]")
     axes[2].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(alpha=0.3)

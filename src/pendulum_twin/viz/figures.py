@@ -62,7 +62,7 @@ def figure_pendulum(tr: Trajectory, title: str = "") -> Figure:
 
 
 def _shade_pulses(axes, tr: Trajectory) -> None:
-    driving = np.isinf(tr.commands) | (np.isfinite(tr.commands) & (tr.commands != 0))
+    driving = tr.drive == "drive"
     if not driving.any():
         return
     edges = np.flatnonzero(np.diff(np.r_[0, driving.astype(int), 0]))
