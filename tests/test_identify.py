@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pendulum_twin.data.experiment import predict, prepare_all
 from pendulum_twin.data.recording import read_text_recording
 from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.errors import ParameterError
@@ -65,6 +66,51 @@ def test_drive_parameters_recovered_from_pulses():
     # final travel reproduced
     for ms, m, q in res.per_recording[0].travel:
         assert abs(q - m) <= 2.0
+
+
+def _rows_by_predict(problem, j, g, loc):
+    """Experiment j's residual rows through data.experiment.predict (one Params per rig)."""
+    e = problem.exps[j]
+    s0, zero = e.initial_state(loc)
+    th, enc, _ = predict(e, [problem.params_for(j, g, loc)], s0[None, :])
+    return problem._residual_rows(j, th, enc, np.array([zero]))[0]
+
+
+def test_the_batched_problem_is_the_per_recording_prediction(swing):
+    # every recording's candidates in one compiled batch, the parameter vectors set by
+    # column, a motion shared by the candidates that only read it differently (a sensor
+    # constant, the sensor zero), the residuals at the point reused: bit for bit the
+    # residuals and forward differences of predict(), one recording and one rig at a time
+    text, _ = synthetic_recording(TRUE, 7.0, pulses=[(0.8, -200), (3.5, 100)], rng=np.random.default_rng(5),
+                                  noise=4.0)
+    base = TRUE.replace({"sensors.accel_delay": 0.002})  # the reading's rows shifted
+    exps = prepare_all(read_text_recording(text, "pulses.csv"), base) + prepare_all(swing[0], base)
+    assert {e.kind for e in exps} == {"pulses", "swing"} and {e.n_steps for e in exps} != 1
+    free = (F.EQ_LENGTH, "pendulum.dry", "sensors.accel_radius", "motor.k", "cart.dry")
+    problem = F.Problem(exps, base, free)
+    z = problem.x0() * 1.01
+    r = problem.residuals(z)
+    g, locs = problem.unpack(z)
+    rows = [_rows_by_predict(problem, j, g, locs[j]) for j in range(len(exps))]
+    np.testing.assert_array_equal(r, np.concatenate(rows))
+    n_eval = problem.n_eval
+    J = problem.jacobian(z)
+    # a simulation per column that moves the motion: not the sensor's radius, not the zeros
+    n_zero = sum("zero" in e.local_names for e in exps)
+    assert problem.n_eval - n_eval == sum(len(free) - 1 + len(e.local_names) for e in exps) - n_zero
+    hi = problem.bounds()[1]
+    last = len(exps) - 1
+    for i in [0, 2, 3, len(free), J.shape[1] - 1]:  # globals, the first and the last local
+        dz = 1e-3 * max(abs(z[i]), 1.0)
+        dz = -dz if z[i] + dz > hi[i] else dz
+        gi, li = g.copy(), [loc.copy() for loc in locs]
+        if i < len(free):
+            gi[i] += dz * problem.scale_g[i]
+        else:
+            j, k = (0, 0) if i == len(free) else (last, len(locs[last]) - 1)
+            li[j][k] += dz * problem._lscale(j)[k]
+        col = np.concatenate([_rows_by_predict(problem, j, gi, li[j]) for j in range(len(exps))])
+        np.testing.assert_array_equal(J[:, i], (col - r) / dz)
 
 
 def test_unknown_free_name_is_an_error():

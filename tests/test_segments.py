@@ -12,7 +12,7 @@ from pendulum_twin import preset
 from pendulum_twin.data.experiment import predict, prepare_all
 from pendulum_twin.data.recording import load_recording, read_text_recording
 from pendulum_twin.data import segments
-from pendulum_twin.data.segments import rolling_median, segment, summary
+from pendulum_twin.data.segments import rolling_median, savgol_derivatives, segment, summary
 from pendulum_twin.data.synthetic import handled_recording, synthetic_recording
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
@@ -152,3 +152,20 @@ def test_rolling_median_in_blocks_equals_one_block(monkeypatch):
     whole = rolling_median(x, 7)
     monkeypatch.setattr(segments, "_MEDIAN_BLOCK", 64)
     np.testing.assert_array_equal(rolling_median(x, 7), whole)
+
+
+@pytest.mark.parametrize("window", [5, 7, 9])
+def test_savgol_derivatives_are_scipys_savgol_filter(window):
+    from scipy.signal import savgol_filter
+    rng = np.random.default_rng(window)
+    t = np.arange(60) * 0.025
+    y = np.sin(3.0 * t) + 0.01 * rng.normal(size=t.size)
+    d1, d2 = savgol_derivatives(y, window, 3, 0.025)
+    for d, got in ((1, d1), (2, d2)):
+        want = savgol_filter(y, window, 3, deriv=d, delta=0.025, mode="interp")
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.max(np.abs(want)))
+    # and a cubic is differentiated exactly, edges included
+    cubic = 1.0 + 2.0 * t - 0.5 * t ** 2 + 0.3 * t ** 3
+    d1, d2 = savgol_derivatives(cubic, window, 3, 0.025)
+    np.testing.assert_allclose(d1, 2.0 - t + 0.9 * t ** 2, atol=1e-9)
+    np.testing.assert_allclose(d2, -1.0 + 1.8 * t, atol=1e-8)

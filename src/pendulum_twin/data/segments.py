@@ -30,6 +30,7 @@ with w0 the small-swing frequency of the parameters (a rig similar to the record
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,6 +127,36 @@ def rolling_median(x, width: int) -> np.ndarray:
     return out
 
 
+def savgol_derivatives(y, window: int, order: int, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """The first and second derivatives of ``y`` (n,) sampled every ``delta`` [s] by a
+    Savitzky-Golay filter: each sample's least-squares polynomial of ``order`` over the
+    ``window`` (odd) samples around it, the first and last ``window // 2`` samples from the
+    polynomial of the first and last whole window: ``scipy.signal.savgol_filter(y, window,
+    order, deriv=1 and 2, delta=delta, mode="interp")`` to rounding (tests/test_segments.py).
+
+    Written with numpy because importing scipy.signal takes 0.7 s (it loads scipy.stats),
+    a third of a one-release fit's start-up.  Needs n >= window.
+    """
+    y = np.asarray(y, dtype=float)
+    half = window // 2
+    k = np.arange(-half, half + 1, dtype=float)
+    coef = np.linalg.pinv(np.vander(k, order + 1, increasing=True))  # (order+1, window): y -> a_j
+    # d-th derivative of sum_j a_j k^j, over the offsets `at`, as a (len(at), window) filter
+    def derivative_rows(at, d):
+        powers = np.array([[math.perm(j, d) * a ** (j - d) if j >= d else 0.0 for j in range(order + 1)]
+                           for a in at])
+        return powers @ coef / delta ** d
+    out = []
+    for d in (1, 2):
+        centre = derivative_rows([0.0], d)[0]
+        yd = np.empty_like(y)
+        yd[half:len(y) - half] = np.correlate(y, centre, mode="valid")
+        yd[:half] = derivative_rows(k[:half], d) @ y[:window]
+        yd[len(y) - half:] = derivative_rows(k[half + 1:], d) @ y[len(y) - window:]
+        out.append(yd)
+    return out[0], out[1]
+
+
 def signals(rec: Recording, params: Params) -> Signals:
     """The reading angle and its derivatives on the samples, robust to single bad samples.
 
@@ -133,10 +164,6 @@ def signals(rec: Recording, params: Params) -> Signals:
     25 ms grid (the sampling gaps of pulses are bridged too: their samples are in pulse
     segments, judged by the pulses, not by these derivatives).
     """
-    # scipy.signal takes 0.7 s to import (it loads scipy.stats): only when a file is cut,
-    # not for every user of the data package (live, the EKF)
-    from scipy.signal import savgol_filter
-
     t = rec.t
     r = rec.reading_angle(params)
     ok = np.isfinite(r)
@@ -149,8 +176,7 @@ def signals(rec: Recording, params: Params) -> Signals:
     rg = np.interp(grid, t, r)
     win = 9 if len(grid) >= 9 else (len(grid) // 2) * 2 - 1
     if win >= 5:
-        rate_g = savgol_filter(rg, win, 3, deriv=1, delta=SAMPLE_PERIOD, mode="interp")
-        acc_g = savgol_filter(rg, win, 3, deriv=2, delta=SAMPLE_PERIOD, mode="interp")
+        rate_g, acc_g = savgol_derivatives(rg, win, 3, SAMPLE_PERIOD)
     else:
         rate_g = np.gradient(rg, SAMPLE_PERIOD) if len(grid) > 1 else np.zeros(len(grid))
         acc_g = np.zeros(len(grid))
@@ -306,4 +332,4 @@ def summary(rec: Recording, segments: list[Segment]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Segment", "segment", "signals", "ballistic", "summary", "rolling_median"]
+__all__ = ["Segment", "segment", "signals", "ballistic", "summary", "rolling_median", "savgol_derivatives"]

@@ -12,8 +12,9 @@ vibration sample does not pull).  Residuals, per sample:
 
 Each recording's residuals are weighted by sqrt(n_mean / n_rec) so a long file does not
 outvote a short one.  The Jacobian is by forward differences, one parallel compiled batch
-per recording (the base run plus one run per global and local parameter): no Python
-per-step loop anywhere.
+for every recording at once (:class:`Problem`: one run per global and local parameter
+that moves the motion; the residuals at the point reused): no Python per-step loop and no
+loop over the recordings around the engine.
 
 What is identifiable (MODEL.md): motion fixes the pendulum's equivalent length
 J_p / (m l) and each pivot friction term per m l, not m or l themselves; the cart's
@@ -25,13 +26,16 @@ which combinations the data determine.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -40,8 +44,13 @@ from ..data.recording import Recording, load_recording
 from ..data.segments import segment
 from ..data.segments import summary as segments_summary
 from ..errors import ParameterError, RecordingError
+from ..integrate import batch, fixed_step, parallel
+from ..physics import sensors
 from ..physics.conventions import wrap_angle
+from ..physics.layout import N_STATE, P_FC, P_K, PARAM_NAMES, S_X
 from ..physics.params import Params, default_preset, preset
+from ..physics.sensors import SA_METRES_PER_COUNT
+from ..progress import NO_BAR, progress_bar
 from ._blas import blas_threads
 from .free import (  # noqa: F401
     DEFAULT_FREE,
@@ -52,6 +61,7 @@ from .free import (  # noqa: F401
     _typical,
     apply_values,
     check_free,
+    field_values,
     get_value,
     needs_pulses,
 )
@@ -183,13 +193,25 @@ class FitResult:
 
 
 class Problem:
-    """The stacked least-squares problem over several experiments."""
+    """The stacked least-squares problem over several experiments.
+
+    The vector z is scaled: the free globals over their typical sizes, then each
+    experiment's locals (initial state, sensor zero, session factors) over theirs.  Every
+    evaluation is one compiled batch of every experiment's candidates at once
+    (:func:`pendulum_twin.integrate.batch.rollout_rows`: each experiment with its own
+    commands, recorded only at its samples), the candidates' packed parameter vectors set
+    column by column from the base's: no Params object per candidate, no loop over the
+    experiments around the engine.  The residuals are one rig per experiment, the
+    Jacobian each experiment's forward-difference rigs (one global or one of its own
+    locals perturbed each) with the residuals at z reused when least_squares has just
+    evaluated them there (it always has).
+    """
 
     def __init__(self, experiments: list[Experiment], base: Params, free, fit_local: bool = True,
                  sigma_theta: float = SIGMA_THETA, sigma_encoder: float = SIGMA_ENCODER):
         self.exps = experiments
-        self.base = base
         self.free = tuple(free)
+        self.base = base
         self.fit_local = fit_local
         self.sig_th, self.sig_enc = sigma_theta, sigma_encoder
         self.scale_g = np.array([_typical(n) for n in self.free])
@@ -206,8 +228,39 @@ class Problem:
         mean = float(np.mean(sizes))
         self.weights = [math.sqrt(mean / s) for s in sizes]
         self.locals = [e.local_init.copy() for e in experiments]
-        self.n_eval = 0
-        self.progress = None
+        self.n_eval = 0   # rigs simulated
+        self.n_fun = 0    # residual vectors evaluated (least_squares' nfev)
+        #: the fit's progress bar, whose postfix shows ``label`` and the evaluations so far
+        self.progress = NO_BAR
+        self.label = ""
+        # the experiments' commands one after the other, and where each one's are
+        starts = np.cumsum([0] + [e.n_steps for e in experiments])
+        self._u = np.concatenate([e.u for e in experiments]) if experiments else np.zeros(0)
+        self._u_span = np.stack([starts[:-1], starts[1:]], axis=1)
+        # each free name's column in the packed vectors (p: the engine's, sa: the sensors')
+        self._columns = {}
+        for name in field_values(self.free, [0.0] * len(self.free), 1.0):
+            section, key = name.split(".")
+            if name in PARAM_NAMES:
+                self._columns[name] = ("p", PARAM_NAMES.index(name))
+            elif section == "sensors" and key in sensors.SENSOR_NAMES:
+                self._columns[name] = ("sa", sensors.SENSOR_NAMES.index(key))
+            # sensors.accel_delay moves the rows read, not a value: see _delay
+
+    @property
+    def base(self) -> Params:
+        """The values of everything not free (and the free ones' start)."""
+        return self._base
+
+    @base.setter
+    def base(self, params: Params) -> None:
+        # the packed vectors every candidate starts from; the rows the sensor reads
+        # depend on its delay (the delay scan sets a new base)
+        self._base = params
+        self._p0 = params.to_array()
+        self._sa0 = sensors.sensor_array(params)
+        self._rows = {}
+        self._last = None
 
     # vectors are scaled: z = value / typical
     def x0(self) -> np.ndarray:
@@ -255,37 +308,138 @@ class Problem:
             p = p.replace({"motor.k": p.motor.k * fk, "cart.dry": p.cart.dry * fd})
         return p
 
-    def _batch(self, j, g_list, loc_list):
+    def _packed(self, j, G, L):
+        """The packed vectors of experiment j's candidates, what :meth:`params_for` gives
+        each (the same arithmetic, so the same bits): globals G (n, n_free), locals
+        L (n, n_locals) -> (p (n, N_PARAMS), sa (n, len(SENSOR_NAMES)))."""
+        p = np.repeat(self._p0[None], len(G), axis=0)
+        sa = np.repeat(self._sa0[None], len(G), axis=0)
+        for name, col in field_values(self.free, G.T, self.base.pendulum.mass).items():
+            if name in self._columns:
+                which, k = self._columns[name]
+                (p if which == "p" else sa)[:, k] = col
         e = self.exps[j]
-        drift = [e.local_names.index(n) for n in DRIFT_NAMES if n in e.local_names]
-        plist, s0s, zeros, priors = [], [], [], []
-        for g, loc in zip(g_list, loc_list):
-            plist.append(self.params_for(j, g, loc))
+        if DRIFT_NAMES[0] in e.local_names:
+            p[:, P_K] *= L[:, e.local_names.index(DRIFT_NAMES[0])]
+            p[:, P_FC] *= L[:, e.local_names.index(DRIFT_NAMES[1])]
+        return p, sa
+
+    def _delay(self, g) -> float:
+        """The sensor's delay [s] at the globals g: one for a whole batch (the rows read)."""
+        if "sensors.accel_delay" in self.free:
+            return float(g[self.free.index("sensors.accel_delay")])
+        return self.base.sensors.accel_delay
+
+    def _sample_rows(self, delay: float):
+        """Per experiment: (the trajectory rows read: the accelerometer's (``delay``
+        older than each sample) then the encoder's, the command at each accelerometer row)."""
+        rows = self._rows.get(delay)
+        if rows is None:
+            rows = []
+            for e in self.exps:
+                ga = sensors.delayed_rows(e.t - e.t[0], delay, e.dt, e.n_steps)
+                rows.append((np.concatenate([ga, e.grid]), np.ascontiguousarray(e.u[np.minimum(ga, e.n_steps - 1)])))
+            self._rows[delay] = rows
+        return rows
+
+    def _run(self, jobs, delay: float, known=None):
+        """Residual rows of candidates, every motion among them simulated once, all in one
+        compiled batch (per physics step dt).
+
+        jobs: [(experiment j, globals G (n, n_free), locals L (n, n_locals)), ...];
+        known: {j: motion} of candidates simulated before.  Candidates of an experiment
+        with the same packed parameters and initial state (bit for bit) share one motion:
+        a sensor constant or the sensor's zero moved is the same motion read differently,
+        so its Jacobian column costs no simulation.
+        Returns ([(n, residuals of j)] with j's session-factor priors appended when it has
+        them, [the motion of each job's first candidate]); a motion is (key, the states at
+        the rows read (2 n_samples, N_STATE), status).
+        """
+        rows = self._sample_rows(delay)
+        # every distinct motion once: motions[m] is (key, states, status), filled in below
+        # for those in todo (m, job, candidate); sources[k][i]: candidate i of job k's motion
+        cands, sources, motions, todo = [], [], [], []
+        for k, (j, G, L) in enumerate(jobs):
+            p, sa = self._packed(j, G, L)
+            s0z = [self.exps[j].initial_state(loc) for loc in L]
+            s0 = np.array([s for s, _ in s0z], dtype=float).reshape(len(L), N_STATE)
+            cands.append((p, sa, s0, np.array([zr for _, zr in s0z], dtype=float)))
+            seen = {}
+            if known and j in known:
+                seen[known[j][0]] = len(motions)
+                motions.append(known[j])
+            src = []
+            for i in range(len(L)):
+                key = p[i].tobytes() + s0[i].tobytes()
+                if key not in seen:
+                    seen[key] = len(motions)
+                    motions.append(None)
+                    todo.append((seen[key], k, i, key))
+                src.append(seen[key])
+            sources.append(src)
+        row_start = np.cumsum([0] + [len(r) for r, _ in rows])
+        flat_rows = np.concatenate([r for r, _ in rows])
+        for dt in sorted({self.exps[jobs[k][0]].dt for _, k, _, _ in todo}):
+            part = [t for t in todo if self.exps[jobs[t[1]][0]].dt == dt]
+            rig_exp = np.array([jobs[k][0] for _, k, _, _ in part], dtype=np.int64)
+            out_start = np.cumsum([0] + [len(rows[j][0]) for j in rig_exp])
+            states = np.empty((int(out_start[-1]), N_STATE))
+            status = np.empty(len(part), dtype=np.int64)
+            p_all = np.ascontiguousarray([cands[k][0][i] for _, k, i, _ in part], dtype=float)
+            s0_all = np.ascontiguousarray([cands[k][2][i] for _, k, i, _ in part], dtype=float)
+            batch.rollout_rows(p_all, s0_all, self._u, self._u_span[rig_exp], flat_rows,
+                               np.stack([row_start[rig_exp], row_start[rig_exp + 1]], axis=1), out_start[:-1],
+                               1, dt, fixed_step.RK4, states, status)
+            self.n_eval += len(part)
+            for q, (m, _, _, key) in enumerate(part):
+                motions[m] = (key, states[out_start[q]:out_start[q + 1]], int(status[q]))
+        out = []
+        for (j, _, L), (p, sa, _, zero), src in zip(jobs, cands, sources):
+            e = self.exps[j]
+            n, n_s = len(L), len(e.grid)
+            got = [motions[m] for m in src]
+            st = np.array([m[1] for m in got]).reshape(n, 2 * n_s, N_STATE)
+            at_acc, at_enc = st[:, :n_s], st[:, n_s:]
+            # a rig that turned non-finite where it is read has no prediction
+            good = ~((np.array([m[2] for m in got]) >= 0) & ~np.all(np.isfinite(at_acc), axis=(1, 2)))
+            theta = np.full((n, n_s), np.nan)
+            enc = np.full((n, n_s), np.nan)
+            if good.any():
+                th = np.empty((int(good.sum()), n_s))
+                _reading_angles(np.ascontiguousarray(at_acc[good]), rows[j][1], np.ascontiguousarray(p[good]),
+                                np.ascontiguousarray(sa[good]), not e.rec.has_z, th)
+                theta[good] = th
+                enc[good] = -at_enc[good][:, :, S_X] / sa[good][:, SA_METRES_PER_COUNT, None]
+            r = self._residual_rows(j, theta, enc, zero)
+            drift = [e.local_names.index(nm) for nm in DRIFT_NAMES if nm in e.local_names]
             if drift:
                 # a weak prior keeps the factors near 1: the shared values are the centre
-                priors.append([(loc[drift[0]] - 1.0) / DRIFT_SIGMA, (loc[drift[1]] - 1.0) / DRIFT_SIGMA])
-            s0, zr = e.initial_state(loc)
-            s0s.append(s0)
-            zeros.append(zr)
-        theta_r, enc, _ = predict(e, plist, np.array(s0s))
-        self.n_eval += len(plist)
-        rows = self._residual_rows(j, theta_r, enc, np.array(zeros))
-        return np.concatenate([rows, np.array(priors)], axis=1) if drift else rows
+                r = np.concatenate([r, (L[:, drift] - 1.0) / DRIFT_SIGMA], axis=1)
+            out.append(r)
+        return out, [motions[src[0]] if src else None for src in sources]
 
     def residuals(self, z):
         g, locs = self.unpack(z)
-        out = [self._batch(j, [g], [locs[j]])[0] for j in range(len(self.exps))]
-        return np.concatenate(out)
+        rows, motions = self._run([(j, g[None], locs[j][None]) for j in range(len(self.exps))], self._delay(g))
+        self._last = (np.array(z, dtype=float), rows, dict(enumerate(motions)))
+        self.n_fun += 1
+        self.progress.set_postfix_str(f"{self.label}: {self.n_fun} evaluations", refresh=True)
+        return np.concatenate([r[0] for r in rows])
 
     def jacobian(self, z, h=1e-3):
+        """Forward differences (rows: the residuals, columns: z), one batch for every
+        experiment: its rigs with one global or one of its own locals moved by
+        ``h max(|z_i|, 1)`` (backwards at an upper bound)."""
         g, locs = self.unpack(z)
         n_g = len(self.free)
-        lo, hi = self.bounds()
-        blocks = []
+        hi = self.bounds()[1]
+        # least_squares asks for the Jacobian where it has just evaluated the residuals
+        at_z = self._last[1] if self._last is not None and np.array_equal(self._last[0], z) else None
+        jobs, steps = [], []
         for j, e in enumerate(self.exps):
             sl = self.local_slices[j]
             n_l = sl.stop - sl.start
-            g_list, l_list, steps = [g], [locs[j]], []
+            g_list, l_list, st = ([] if at_z is not None else [g]), ([] if at_z is not None else [locs[j]]), []
             for i in range(n_g):
                 dz = h * max(abs(z[i]), 1.0)
                 if z[i] + dz > hi[i]:
@@ -294,7 +448,7 @@ class Problem:
                 gg[i] += dz * self.scale_g[i]
                 g_list.append(gg)
                 l_list.append(locs[j])
-                steps.append(dz)
+                st.append(dz)
             ls = self._lscale(j)
             for i in range(n_l):
                 dz = h * max(abs(z[sl.start + i]), 1.0)
@@ -302,17 +456,31 @@ class Problem:
                 ll[i] += dz * ls[i]
                 g_list.append(g)
                 l_list.append(ll)
-                steps.append(dz)
-            r = self._batch(j, g_list, l_list)
-            d = (r[1:] - r[0]) / np.array(steps)[:, None]
-            block = np.zeros((r.shape[1], self.n_vars))
+                st.append(dz)
+            jobs.append((j, np.array(g_list, dtype=float).reshape(len(g_list), n_g),
+                         np.array(l_list, dtype=float).reshape(len(g_list), len(locs[j]))))
+            steps.append(np.array(st))
+        results, _ = self._run(jobs, self._delay(g), known=self._last[2] if at_z is not None else None)
+        blocks = []
+        for j, r in enumerate(results):
+            sl = self.local_slices[j]
+            r0, r = (at_z[j][0], r) if at_z is not None else (r[0], r[1:])
+            d = (r - r0) / steps[j][:, None]
+            block = np.zeros((d.shape[1], self.n_vars))
             block[:, :n_g] = d[:n_g].T
-            if n_l:
+            if sl.stop > sl.start:
                 block[:, sl] = d[n_g:].T
             blocks.append(block)
-        if self.progress is not None:
-            self.progress.update(1)
         return np.vstack(blocks)
+
+
+@nb.njit(cache=True, nogil=True)
+def _reading_angles(states, u, p, sa, x_only, out):
+    """:func:`pendulum_twin.physics.sensors.angles_along` for n rigs of one experiment:
+    states (n, m, N_STATE) at the accelerometer's rows, u (m,) the commands there, p
+    (n, N_PARAMS), sa (n, len(SENSOR_NAMES)) -> out (n, m) [rad]."""
+    for r in range(states.shape[0]):
+        sensors.angles_along(states[r], u, p[r], sa[r], out[r], x_only)
 
 
 def _evaluate(problem: Problem, z) -> list[RecordingError_]:
@@ -352,7 +520,7 @@ HAC_LAGS = 80
 DELAY_SCAN = (0.0, 0.002, 0.004, 0.006, 0.008, 0.010)
 
 
-def _scan_delay(problem: "Problem", z, free) -> str:
+def _scan_delay(problem: Problem, z, free) -> str:
     """Pick sensors.accel_delay from DELAY_SCAN by the fit's cost (recordings with pulses only).
 
     The delay moves readings between grid points, so it is scanned, not differentiated;
@@ -505,7 +673,7 @@ def _sd_problems(free, sd) -> list[str]:
             + ": an uncertainty of exactly 0 or nan means the data do not determine the value"]
 
 
-def _series_sizes(problem: "Problem") -> list[int]:
+def _series_sizes(problem: Problem) -> list[int]:
     """Lengths of the residual vector's time series, in order (per experiment: the valid
     angles, then the encoder)."""
     out = []
@@ -555,22 +723,67 @@ def check_drive_data(free, recordings) -> None:
             argument="free")
 
 
-def _run_stage(exps, stage, current, free, max_nfev, bar):
+@contextlib.contextmanager
+def _step(bar, label: str):
+    """One step of the bar: ``label`` shown while it runs, counted when it ends."""
+    bar.set_postfix_str(label, refresh=True)
+    yield
+    bar.update(1)
+
+
+def _side_by_side(fn, items) -> list:
+    """``[fn(x) for x in items]`` on the cores side by side (threads: the compiled kernels
+    release the GIL).  For independent least-squares problems too small to share one
+    batch between the cores (a recording's initial state: a few rigs of a few thousand
+    steps run in the calling thread alone, :data:`~pendulum_twin.integrate.batch.
+    SERIAL_BELOW_STEPS`); each result is the same as in a loop.  A call from inside a
+    worker gets its own threads (a long recording's starts beside the other recordings:
+    the longest would otherwise hold the others up; a few threads more than cores cost
+    nothing while they wait)."""
+    items = list(items)
+    n = min(parallel.check_num_threads(None), len(items))
+    if n <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(n) as pool:
+        return list(pool.map(fn, items))
+
+
+def _initial_states(exps, inits, params: Params, max_nfev: int) -> list[np.ndarray]:
+    """:func:`estimate_initial_state` of every experiment from ``inits`` (its locals'
+    starting values) under ``params``, side by side."""
+    return _side_by_side(lambda pair: estimate_initial_state(dataclasses.replace(pair[0], local_init=pair[1].copy()),
+                                                             params, max_nfev=max_nfev)[0], zip(exps, inits))
+
+
+def _run_stage(exps, stage, current, free, max_nfev, bar, label="stage"):
+    """One least-squares run over ``exps`` (their first ``stage`` seconds; None: all of
+    it) from ``current``; returns (solution, problem, fitted Params or None when not
+    physical, the locals per experiment)."""
     sub = [head(e, stage) if stage else e for e in exps]
     problem = Problem(sub, current, free)
-    problem.progress = bar
+    problem.progress, problem.label = bar, label
     z0 = problem.x0()
     lo, hi = problem.bounds()
     z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
-    sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), bounds=(lo, hi),
-                        loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
-                        xtol=TOL, ftol=TOL)
+    with _step(bar, label):
+        sol = least_squares(problem.residuals, z0, jac=problem.jacobian, bounds=(lo, hi),
+                            loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
+                            xtol=TOL, ftol=TOL)
+    problem.progress = NO_BAR  # what is evaluated after (the delay scan) is another step
     g, locs = problem.unpack(sol.x)
     try:
         params = problem.params_of(g)
     except ParameterError:
         params = None
     return sol, problem, params, locs
+
+
+#: The most evaluations each starting point gets in :func:`_screen_starts`: enough to rank
+#: them, and the first stage goes on from the winner.  On shared/data/rig and on the
+#: synthetic drives of tests/test_fit_robust.py the same start wins as after 25 (the
+#: stages' budget), and the fitted values move by at most 3 % of a sigma; 25 each made the
+#: screening a third of the whole fit's work.
+SCREEN_NFEV = 8
 
 
 def _screen_starts(exps, init0, starts, free, stage, max_nfev, bar):
@@ -588,7 +801,7 @@ def _screen_starts(exps, init0, starts, free, stage, max_nfev, bar):
         # the initial states from their measured guesses, fitted with the drive (a pulse
         # recording starts at rest: the rod's angle and the sensor's zero)
         sub = [dataclasses.replace(exps[j], local_init=init0[j].copy()) for j in idx]
-        sol, problem, params, _ = _run_stage(sub, stage, p0, drive, max_nfev, bar)
+        sol, problem, params, _ = _run_stage(sub, stage, p0, drive, max_nfev, bar, f"start '{label}'")
         cost = float(sol.cost) if params is not None and np.isfinite(sol.cost) else math.inf
         tried.append((label, cost, problem.n_eval))
         if best is None or cost < best[0]:
@@ -609,7 +822,9 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     free : names to fit (``section.key`` or ``pendulum.equivalent_length``); drive names
         need a recording with a pulse (:func:`check_drive_data`).
     base : starting / fixed values (default: :func:`initial_guess`).
-    progress : show a tqdm progress bar (the optional extra 'progress') if installed.
+    progress : show a progress bar (:func:`pendulum_twin.progress.progress_bar`: tqdm, the
+        optional extra 'progress', on a terminal): one step per least-squares run and
+        the uncertainties, the running step and its evaluations in the postfix.
     max_nfev : the most evaluations per stage (at least 1).
     stages : seconds of each recording fitted in each stage (None: all of it).
     starts : [(label, Params), ...]: starting points to try (default: ``base`` alone;
@@ -642,14 +857,29 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     if drift:
         _add_session_factors(exps, free)
     init0 = [e.local_init.copy() for e in exps]  # the measured guesses (see prepare)
-    bar = None
-    if progress:
-        try:
-            from tqdm import tqdm
-            bar = tqdm(total=max_nfev * (len(stages) + 1 + (len(starts) if len(starts) > 1 else 0)),
-                       desc="fit", unit="jac", leave=False)
-        except ImportError:
-            bar = None
+    passes = list(stages) + [None]
+    # one step per least-squares run (each start screened, each round of initial states,
+    # each stage) and the uncertainties: a total known before the fit starts
+    with progress_bar((len(starts) if len(starts) > 1 else 0) + len(passes) + 3, "fit", progress, "step") as bar:
+        sol, problem, tried, chosen = _staged(exps, init0, starts, free, passes, max_nfev, bar)
+        with _step(bar, "uncertainties"):
+            ok, message, params, g, sd, corr, per, ident, problems = _judge(problem, sol, exps, free, base,
+                                                                            max_nfev, scan_delay)
+    starts_text = [f"{label}: cost {c:.4g}" + ("  <- kept" if label == chosen else "") for label, c in tried]
+    if starts_text:
+        starts_text.insert(0, "(the drive alone fitted on the first stage of the pulse recordings; the cheapest "
+                              "went on)")
+    fixed = FIXED_NOTE if scan_delay else FIXED_NOTE.replace("sensors.accel_delay scanned",
+                                                             "sensors.accel_delay as given")
+    return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, fixed,
+                     time.perf_counter() - t_start, problem.n_eval, corr, list(sources or []), starts_text, problems)
+
+
+def _staged(exps, init0, starts, free, passes, max_nfev, bar):
+    """The stages of :func:`fit` (``passes``: seconds of each recording per stage, the
+    last None: all of it, with the initial states estimated afresh before it), after the
+    starts are screened; returns (the last stage's solution, its problem with
+    ``n_eval`` counting every stage's rigs, [(start, cost)], the start kept)."""
     # staged: the first seconds of every recording, then longer, then all of it, each
     # stage starting from the last (an oscillation fitted over its whole length at once
     # is easily caught in a neighbouring minimum, off by a swing); and a last pass over
@@ -659,34 +889,35 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     # there at twice the cost).  With several starting points, the drive alone is first
     # fitted from each (:func:`_screen_starts`) and the cheapest goes through the stages.
     n_eval = 0
-    passes = list(stages) + [None]
-    tried, chosen = [], starts[0][0]
-    try:
-        current = starts[0][1]
-        if len(starts) > 1:
-            tried, chosen, current = _screen_starts(exps, init0, starts, free, passes[0], max_nfev, bar)
-            n_eval += sum(n for *_, n in tried)
-            tried = [(label, c) for label, c, _ in tried]
-        # start every recording's initial state from its best fit under the starting values
-        for e, z in zip(exps, init0):
-            e.local_init = estimate_initial_state(dataclasses.replace(e, local_init=z.copy()), current,
-                                                  max_nfev=15)[0]
-        for n_pass, stage in enumerate(passes):
-            if n_pass == len(stages):
-                for e, z in zip(exps, init0):
-                    e.local_init = estimate_initial_state(dataclasses.replace(e, local_init=z), current,
-                                                          max_nfev=15)[0]
-            sol, problem, params, locs = _run_stage(exps, stage, current, free, max_nfev, bar)
-            n_eval += problem.n_eval
-            if params is None:
-                break
-            current = params
-            for e, loc in zip(exps, locs):
-                e.local_init = loc.copy()
-    finally:
-        if bar is not None:
-            bar.close()
+    tried, chosen, current = [], starts[0][0], starts[0][1]
+    if len(starts) > 1:
+        tried, chosen, current = _screen_starts(exps, init0, starts, free, passes[0], min(max_nfev, SCREEN_NFEV), bar)
+        n_eval += sum(n for *_, n in tried)
+        tried = [(label, c) for label, c, _ in tried]
+    for n_pass, stage in enumerate(passes):
+        if n_pass in (0, len(passes) - 1):
+            # every recording's initial state from its measured guess, fitted under the
+            # values so far (the starting ones; then the fitted ones)
+            with _step(bar, "initial states"):
+                for e, local in zip(exps, _initial_states(exps, init0, current, max_nfev=15)):
+                    e.local_init = local
+        label = f"stage {n_pass + 1}/{len(passes)} ({'all' if stage is None else f'first {stage:g} s'})"
+        sol, problem, params, locs = _run_stage(exps, stage, current, free, max_nfev, bar, label)
+        n_eval += problem.n_eval
+        if params is None:
+            break
+        current = params
+        for e, loc in zip(exps, locs):
+            e.local_init = loc.copy()
     problem.n_eval = n_eval
+    return sol, problem, tried, chosen
+
+
+def _judge(problem: Problem, sol, exps, free, base: Params, max_nfev: int, scan_delay: bool):
+    """What :func:`fit` reports on its last stage: the sensor delay scanned, the
+    uncertainties, the per-recording errors, identifiability, and whether the result is
+    a success; returns (ok, message, params, values, sd, correlation, per recording,
+    identifiability lines, problems)."""
     if scan_delay:
         delay_note = _scan_delay(problem, sol.x, free)
     else:
@@ -727,14 +958,7 @@ def fit(recordings, free=DEFAULT_FREE, base: Params | None = None, progress: boo
     if problems:
         message = ("degenerate fit: " if ok else f"{message}; and degenerate: ") + "; ".join(problems)
         ok = False
-    starts_text = [f"{label}: cost {c:.4g}" + ("  <- kept" if label == chosen else "") for label, c in tried]
-    if starts_text:
-        starts_text.insert(0, "(the drive alone fitted on the first stage of the pulse recordings; the cheapest "
-                              "went on)")
-    fixed = FIXED_NOTE if scan_delay else FIXED_NOTE.replace("sensors.accel_delay scanned",
-                                                             "sensors.accel_delay as given")
-    return FitResult(ok, message, params, free, g, sd, float(sol.cost), per, ident, fixed,
-                     time.perf_counter() - t_start, problem.n_eval, corr, list(sources or []), starts_text, problems)
+    return ok, message, params, g, sd, corr, per, ident, problems
 
 
 #: Local names of the session factors (``fit(drift=True)``) and their prior's sigma: a
@@ -774,16 +998,17 @@ def _release_spread(exps, params: Params, free, sd: np.ndarray) -> tuple[np.ndar
     swings = [e for e in exps if e.kind == "swing" and e.t[-1] - e.t[0] >= SPREAD_MIN_SECONDS]
     if len(swings) < SPREAD_MIN_RELEASES or not names:
         return sd, ""
-    rows = []
-    for e in swings:
+
+    def refit(e):
         pr = Problem([e], params, names)
         pr.locals = [e.local_init.copy()]
         lo, hi = pr.bounds()
         z0 = np.clip(pr.x0(), lo, hi)
-        one = least_squares(pr.residuals, z0, jac=lambda z, pr=pr: pr.jacobian(z), bounds=(lo, hi),
+        one = least_squares(pr.residuals, z0, jac=pr.jacobian, bounds=(lo, hi),
                             loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=10, xtol=1e-6, ftol=1e-6)
-        rows.append(pr.unpack(one.x)[0])
-    vals = np.array(rows)
+        return pr.unpack(one.x)[0]
+
+    vals = np.array(_side_by_side(refit, swings))
     of_mean = np.std(vals, axis=0, ddof=1) / math.sqrt(len(swings))
     sd = sd.copy()
     parts = []
@@ -814,7 +1039,6 @@ def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
     hand, where a wrong start can end in a neighbouring swing; on the first ``window``
     seconds first, then on the whole recording.  Returns (local values, cost).
     """
-    best = None
     starts = [exp.local_init]
     if window is not None and exp.t[-1] - exp.t[0] > 2 * window:
         # first the start alone (a model that drifts in phase later on must not pull the
@@ -827,15 +1051,15 @@ def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
             z = exp.local_init.copy()
             z[i] *= f
             starts.append(z)
-    for init in starts:
+
+    def solve(init):
         problem = Problem([exp], params, ())
         problem.locals = [init.copy()]
-        z0 = problem.x0()
-        sol = least_squares(problem.residuals, z0, jac=lambda z: problem.jacobian(z), loss="soft_l1",
+        sol = least_squares(problem.residuals, problem.x0(), jac=problem.jacobian, loss="soft_l1",
                             f_scale=3.0, x_scale="jac", max_nfev=max_nfev, xtol=1e-6, ftol=1e-6)
-        if best is None or sol.cost < best[1]:
-            best = (problem.unpack(sol.x)[1][0], float(sol.cost))
-    return best
+        return problem.unpack(sol.x)[1][0], float(sol.cost)
+
+    return min(_side_by_side(solve, starts), key=lambda fit: fit[1])  # the first of equal costs
 
 
 def unique_recordings(paths, log=print) -> list:

@@ -91,15 +91,25 @@ def get_value(p: Params, name: str) -> float:
     return p.equivalent_length if name == EQ_LENGTH else p.get(name)
 
 
-def apply_values(base: Params, names, values) -> Params:
-    """``base`` with the free parameters set (the equivalent length sets l and I)."""
+def field_values(names, values, pendulum_mass: float) -> dict:
+    """The ``section.key`` fields that free values set: ``{field: value}``.
+
+    Each name sets itself, except the equivalent length J_p / (m l) [m], which sets
+    ``pendulum.length`` (3/4 of it) and ``pendulum.inertia`` (m l^2 / 3, ``pendulum_mass``
+    m [kg]): a uniform rod.  ``values`` are floats (one set) or arrays (many sets at once,
+    one array per name, e.g. the rows of a fit's batch), with the same arithmetic.
+    """
     changes = {}
     for n, v in zip(names, values):
-        v = float(v)
         if n == EQ_LENGTH:
             l = 0.75 * v
             changes["pendulum.length"] = l
-            changes["pendulum.inertia"] = base.pendulum.mass * l * l / 3.0
+            changes["pendulum.inertia"] = pendulum_mass * l * l / 3.0
         else:
             changes[n] = v
-    return base.replace(changes)
+    return changes
+
+
+def apply_values(base: Params, names, values) -> Params:
+    """``base`` with the free parameters set (the equivalent length sets l and I)."""
+    return base.replace(field_values(names, [float(v) for v in values], base.pendulum.mass))
