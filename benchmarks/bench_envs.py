@@ -1,8 +1,9 @@
 """Steps per second of the twin's environments next to Gymnasium's CartPole, in one run.
 
 Single environments (one Python ``step`` call per step): CartPole-v1, RigPulses-v0 and
-Voltage-v0, each as ``gymnasium.make`` returns it (PassiveEnvChecker + OrderEnforcing),
-with ``disable_env_checker=True`` (OrderEnforcing only) and unwrapped.  Vector
+Voltage-v0, each as ``gymnasium.make`` returns it (TimeLimit + OrderEnforcing +
+PassiveEnvChecker, the twins' TimeLimit from their specs' step limits since issue 15, as
+CartPole-v1's), with ``disable_env_checker=True`` (no PassiveEnvChecker) and unwrapped.  Vector
 environments at ``--num-envs`` (default 4096): Gymnasium's CartPoleVectorEnv and the
 twin's compiled vector environments, all through ``gymnasium.make_vec``.
 
@@ -25,7 +26,7 @@ import gymnasium as gym
 import numba
 import numpy as np
 
-import pendulum_twin.envs  # noqa: F401  (registers the environments)
+import pendulum_twin  # noqa: F401  (registers the environments)
 
 SINGLE = ("CartPole-v1", "pendulum_twin/RigPulses-v0", "pendulum_twin/Voltage-v0")
 WRAPPINGS = ("make()", "make(disable_env_checker=True)", "make().unwrapped")

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numba
@@ -99,7 +100,10 @@ def main(argv=None) -> int:
     w0 = nominal.pendulum.mass * nominal.world.g * nominal.pendulum.length / nominal.J_p  # (rad/s)^2
     v_max = nominal.drive.supply_voltage
     rng = np.random.default_rng(args.seed)
-    kw = dict(task="swingup", params=args.params, max_time=args.episode, randomize=args.randomize)
+    # the policy's commands are volts (the environment's default action is the duty cycle)
+    kw = dict(task="swingup", params=args.params, max_time=args.episode, randomize=args.randomize,
+              normalized_action=False)
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     if args.load:
         best = np.array(json.load(open(args.load))["theta"])
@@ -138,7 +142,8 @@ def main(argv=None) -> int:
     ret, ok = rollout(eval_env, np.repeat(best[None], args.eval, axis=0), seeds, w0, v_max)
     eval_env.close()
     print("policy: " + ", ".join(f"{n}={v:.4g}" for n, v in zip(NAMES, best)))
-    print(f"training {train_time:.0f} s; evaluation on {args.eval} randomised rigs "
+    print(f"training {train_time:.0f} s (load average {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the "
+          f"end); evaluation on {args.eval} randomised rigs "
           f"(randomize={args.randomize}): success rate {ok.mean():.3f}, mean return {ret.mean():.1f}")
     if args.out:
         with open(args.out, "w") as fh:

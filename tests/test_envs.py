@@ -31,33 +31,52 @@ CONFIGS = [
     (RIG, {}),
     (RIG, {"obs_mode": "sensors"}),
     (RIG, {"task": "balance", "angle": "wrapped"}),
-    (VOLT, {"normalized_action": True}),
-    (VOLT, {"normalized_action": True, "obs_mode": "sensors", "task": "balance"}),
+    (VOLT, {}),
+    (VOLT, {"obs_mode": "sensors", "task": "balance"}),
 ]
+
+
+def _check_without_warnings(env) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning of the checker fails the test
+        check_env(env)
 
 
 @pytest.mark.parametrize("env_id,kwargs", CONFIGS)
 def test_check_env_passes_without_warnings(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # any warning of the checker fails the test
-        check_env(env.unwrapped)
+    _check_without_warnings(env.unwrapped)  # the checker itself warns about any wrapper
     env.close()
 
 
-def test_check_env_voltage_in_volts_only_warns_about_normalisation():
-    """Voltage-v0's default action is in volts ([-12, 12], the issue's spec).
+@pytest.mark.slow
+def test_check_env_passes_without_warnings_on_the_live_rig():
+    """The third id, on a virtual rig (check_env resets it several times: slow)."""
+    env = gym.make(envs.LIVE_ENV_ID, virtual=True, speed=20.0, max_time=3.0)
+    _check_without_warnings(env.unwrapped)
+    env.close()
 
-    Gymnasium's checker recommends a [-1, 1] Box for that (it warns for its own
-    Pendulum-v1 too); that recommendation must be the only warning.
-    """
+
+def test_voltage_action_is_normalised_by_default_and_volts_on_request():
+    """The duty cycle in [-1, 1] by default (no checker warning, above); in volts
+    ([-12, 12]) Gymnasium's one recommendation is the only warning, and a command of
+    d V_s in volts is the same step as the duty cycle d."""
     env = gym.make(VOLT)
+    assert (env.action_space.low[0], env.action_space.high[0]) == (-1, 1)
+    volts = gym.make(VOLT, normalized_action=False)
+    assert (volts.action_space.low[0], volts.action_space.high[0]) == (-12, 12)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        check_env(volts.unwrapped)
     messages = [str(w.message) for w in caught]
     assert len(messages) == 1 and "symmetric and normalized" in messages[0], messages
-    assert env.action_space.low[0] == -12 and env.action_space.high[0] == 12
+    a, b = envs.VoltageEnv(), envs.VoltageEnv(normalized_action=False)
+    a.reset(seed=2)
+    b.reset(seed=2)
+    for d in (0.25, -1.0, 0.5):
+        oa, ra, *_ = a.step(np.array([d]))
+        ob, rb, *_ = b.step(np.array([12.0 * d]))
+        assert np.array_equal(oa, ob) and ra == rb
 
 
 def test_registration_and_module_syntax():
@@ -65,8 +84,9 @@ def test_registration_and_module_syntax():
         assert env_id in gym.registry
         spec = gym.spec(env_id)
         assert spec.vector_entry_point is not None
-    env = gym.make("pendulum_twin.envs:pendulum_twin/Voltage-v0")
-    assert isinstance(env.unwrapped, envs.VoltageEnv)
+    for syntax in ("pendulum_twin.envs:pendulum_twin/Voltage-v0", "pendulum_twin:pendulum_twin/Voltage-v0"):
+        env = gym.make(syntax)
+        assert isinstance(env.unwrapped, envs.VoltageEnv)
     vec = gym.make_vec(RIG, num_envs=3)
     assert isinstance(vec.unwrapped, envs.RigPulsesVectorEnv)
     assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
@@ -119,7 +139,7 @@ def test_domain_randomisation_follows_the_seed():
 
 
 def test_voltage_trajectory_equals_simulate():
-    env = envs.VoltageEnv(randomize=0.05, init_spread=0.3)
+    env = envs.VoltageEnv(randomize=0.05, init_spread=0.3, normalized_action=False)
     env.reset(seed=11)
     p_ep, s0 = env.episode_params, env.state
     rng = np.random.default_rng(0)
@@ -210,7 +230,7 @@ def test_observations_stay_inside_their_spaces():
         env.reset(seed=4)
         for k in range(800):
             # bang-bang with the cart velocity: slams the end stops and spins the rod
-            u = 12.0 if (k // 60) % 2 == 0 else -12.0
+            u = 1.0 if (k // 60) % 2 == 0 else -1.0
             obs, *_, trunc, _ = env.step(np.array([u], np.float32))
             assert env.observation_space.contains(obs), (kwargs, k, obs)
             if trunc:
@@ -261,7 +281,7 @@ def test_vector_reset_mask_and_seed_list():
     o_all, _ = vec.reset(seed=[5, 6, 7, 8])
     o_int, _ = vec.reset(seed=5)
     assert np.array_equal(o_all, o_int)
-    vec.step(np.full((4, 1), 6.0, np.float32))
+    vec.step(np.full((4, 1), 0.5, np.float32))
     before = vec.states
     mask = np.array([True, False, True, False])
     o, _ = vec.reset(options={"reset_mask": mask})
@@ -314,7 +334,7 @@ def test_render_rgb_array_and_human_headless():
     human = gym.make(VOLT, render_mode="human", max_time=0.05)
     human.reset(seed=0)
     for _ in range(3):
-        human.step(np.array([5.0], np.float32))
+        human.step(np.array([0.4], np.float32))
     human.close()
     vec = gym.make_vec(VOLT, num_envs=6, render_mode="rgb_array", render_envs=3)
     vec.reset(seed=0)
@@ -384,11 +404,8 @@ def test_idle_coast_rolls_further_than_brake():
 def test_damp_task_starts_swinging_and_rewards_rest(env_id):
     """The task added as docs/architecture.md's worked example: a released 0.5 rad swing
     to bring to rest; the reward is minus the height, so a swing costs and rest is 0."""
-    kwargs = {"normalized_action": True} if env_id == VOLT else {}
-    env = gym.make(env_id, task="damp", randomize=0.0, sensor_noise=False, **kwargs)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        check_env(env.unwrapped)
+    env = gym.make(env_id, task="damp", randomize=0.0, sensor_noise=False)
+    _check_without_warnings(env.unwrapped)
     env.reset(seed=0)
     assert abs(env.unwrapped.state[2] - 0.5) <= 0.05
     zero = 0 if env_id == RIG else np.zeros(1, dtype=np.float32)
@@ -496,3 +513,168 @@ def test_vector_env_results_do_not_depend_on_the_thread_count(cls, monkeypatch):
             obs += [o, r, te, tr]
         runs.append(obs)
     assert all(np.array_equal(a, b) for a, b in zip(*runs))
+
+
+# --- issue 15: registration on import, the specs, the reward's terms ----------------------
+def test_import_pendulum_twin_registers_the_ids_without_importing_gymnasium():
+    """A fresh interpreter: ``import pendulum_twin`` imports neither gymnasium nor numba,
+    and the ids are there once gymnasium is imported, after it or before it."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n{first}\n"
+            "print('gymnasium' in sys.modules, 'numba' in sys.modules)\n"
+            "import gymnasium\n"
+            "print(sorted(i for i in gymnasium.registry if i.startswith('pendulum_twin/')))\n"
+            "print(type(gymnasium.make('pendulum_twin/Voltage-v0').unwrapped).__name__)\n")
+    ids = str(sorted(envs.ENV_IDS + (envs.LIVE_ENV_ID,)))
+    for first, loaded in (("import pendulum_twin", "False False"), ("import gymnasium, pendulum_twin", "True False")):
+        out = subprocess.run([sys.executable, "-c", code.format(first=first)], capture_output=True, text=True,
+                             timeout=300, env=dict(os.environ))
+        assert out.stdout.splitlines() == [loaded, ids, "VoltageEnv"], (first, out.stderr)
+
+
+@pytest.mark.parametrize("env_id,action", [(VOLT, np.zeros(1, np.float32)), (RIG, 0)])
+def test_the_spec_step_limit_ends_the_longest_default_episode_with_the_env(env_id, action):
+    """The spec's max_episode_steps is the step count of the longest default episode (30 s
+    of swingup): the env's own truncation by simulated time comes on that very step
+    (RigPulses: when every step is 25 ms, its shortest), so make()'s TimeLimit never
+    cuts a default episode short.  Its reward threshold is the swingup one."""
+    spec = gym.spec(env_id)
+    kind = "voltage" if env_id == VOLT else "rig"
+    assert spec.max_episode_steps == round(30.0 / {"voltage": 0.01, "rig": 0.025}[kind])
+    assert spec.reward_threshold == envs.specs.reward_threshold(kind, "swingup")
+    for task in ("swingup", "balance", "damp"):
+        env = gym.make(env_id, task=task, max_episode_steps=-1)  # no TimeLimit: the env's own end
+        env.reset(seed=0)
+        steps, term, trunc = 0, False, False
+        while not (term or trunc):
+            _, _, term, trunc, _ = env.step(action)
+            steps += 1
+        # swingup: truncated on the limit's step; balance (falls) and damp (10 s): before it
+        assert (trunc and steps == spec.max_episode_steps) if task == "swingup" else steps < spec.max_episode_steps
+    wrapped = gym.make(env_id)
+    wrapped.reset(seed=0)
+    for _ in range(spec.max_episode_steps - 1):
+        assert not wrapped.step(action)[3]
+    assert wrapped.step(action)[3] and wrapped.unwrapped.time == pytest.approx(30.0)
+
+
+@pytest.mark.parametrize("env_id", [RIG, VOLT])
+def test_a_step_limit_truncates_single_and_vector_alike(env_id):
+    """make_vec hands the step limit to the compiled vector env (make: a TimeLimit): the
+    same episodes, cut after 40 steps; None / -1 mean none."""
+    kw = {"max_time": 30.0, "max_episode_steps": 40}  # 40 steps are at most 9 s: the limit ends it
+    vec = gym.make_vec(env_id, num_envs=2, **kw)
+    assert vec.unwrapped.config.max_episode_steps == 40
+    assert gym.make_vec(env_id, num_envs=2).unwrapped.config.max_episode_steps == gym.spec(env_id).max_episode_steps
+    single = gym.make(env_id, **kw)
+    vec.action_space.seed(0)
+    actions = [vec.action_space.sample() for _ in range(41)]
+    vec.reset(seed=3)
+    single.reset(seed=3)
+    for k, a in enumerate(actions[:40]):
+        _, r, _, tr, _ = vec.step(a)
+        _, r1, _, tr1, _ = single.step(a[0])
+        assert r[0] == r1 and tr[0] == tr1 == (k == 39)
+    assert not vec.step(actions[40])[3].any()  # the autoreset step
+    for none in (None, -1):
+        assert envs.VoltageEnv(max_episode_steps=none).config.max_episode_steps is None
+    for bad in (0, 2.5, True, "40"):
+        with pytest.raises(ParameterError, match="max_episode_steps"):
+            envs.RigPulsesEnv(max_episode_steps=bad)
+
+
+def test_balance_threshold_is_a_held_episode():
+    """The balance reward threshold is the return of an episode held for its whole 10 s
+    (1 per base period), reached exactly by an LQR of the linearised twin."""
+    import scipy.linalg
+
+    from pendulum_twin.physics.dynamics import linearize
+
+    env = gym.make(VOLT, task="balance")
+    p = env.unwrapped.config.params
+    a, b = linearize(p)
+    r_u = np.array([[0.1]])
+    gain = np.linalg.solve(r_u, b.T @ scipy.linalg.solve_continuous_are(a, b, np.diag([10, 1, 100, 1.0]), r_u))[0]
+    env.reset(seed=0)
+    ret, term, trunc = 0.0, False, False
+    while not (term or trunc):
+        x, xd, th, thd = env.unwrapped.state[:4]
+        volts = -(gain @ [x, xd, K.wrap_scalar(th - np.pi), thd])
+        _, r, term, trunc, _ = env.step(np.array([volts / p.drive.supply_voltage], np.float32))
+        ret += r
+    assert trunc and not term
+    assert ret == envs.specs.reward_threshold("voltage", "balance") == 1000
+
+
+@pytest.mark.parametrize("task", ["swingup", "balance", "damp"])
+@pytest.mark.parametrize("env_id", [RIG, VOLT])
+def test_info_reward_terms_sum_to_the_reward(env_id, task):
+    """Each step's info names the task's reward terms; they sum to the reward (exactly
+    for Voltage's one base period, to rounding over a RigPulses step's several), and each
+    is its formula at the step's end (Voltage: one evaluation)."""
+    from pendulum_twin.envs.tasks import REWARD_TERMS
+
+    env = gym.make(env_id, task=task, max_time=3.0)
+    env.action_space.seed(0)
+    env.reset(seed=1)
+    x_max, w_x = env.unwrapped.config.params.track.half_length, 0.1
+    seen = {name: 0.0 for name in REWARD_TERMS[task]}
+    for _ in range(150):
+        _, r, term, trunc, info = env.step(env.action_space.sample())
+        terms = info["reward_terms"]
+        assert tuple(terms) == REWARD_TERMS[task]
+        if env_id == VOLT:
+            assert sum(terms.values()) == r
+        else:
+            assert sum(terms.values()) == pytest.approx(r, rel=1e-12, abs=1e-12)
+        if env_id == VOLT and task != "balance":
+            x, _, th = env.unwrapped.state[:3]
+            sign = -1.0 if task == "damp" else 1.0
+            assert terms["height"] == sign * 0.5 * (1 - math.cos(th))
+            xn = x / x_max
+            assert terms["cart"] == -(w_x * xn * xn)
+        for name, value in terms.items():
+            seen[name] = max(seen[name], abs(value))
+        if term or trunc:
+            env.reset()
+    assert all(v > 0 for v in seen.values()), seen  # every term took part
+
+
+def _same_info(a: dict, b: dict, where=""):
+    assert a.keys() == b.keys(), (where, a.keys(), b.keys())
+    for k, v in a.items():
+        if isinstance(v, dict):
+            _same_info(v, b[k], where + "/" + k)
+        else:
+            assert v.dtype == b[k].dtype and np.array_equal(v, b[k]), (where, k, v, b[k])
+
+
+@pytest.mark.parametrize("env_id,task", [(RIG, "swingup"), (VOLT, "swingup"), (VOLT, "balance")])
+def test_vector_info_is_what_sync_vector_env_makes_of_the_single_ones(env_id, task):
+    """Gymnasium's vector info convention, checked against Gymnasium itself: the compiled
+    vector env's info equals SyncVectorEnv's over the single envs, masks and autoreset
+    steps (no terms: all of them on Voltage swingup's common truncation) included."""
+    kw = {"task": task, "max_time": 0.3}
+    vec = gym.make_vec(env_id, num_envs=3, **kw)
+    sync = gym.make_vec(env_id, num_envs=3, vectorization_mode="sync", **kw)
+    vec.action_space.seed(4)
+    vec.reset(seed=5)
+    sync.reset(seed=5)
+    resets = False
+    for _ in range(60):
+        a = vec.action_space.sample()
+        _, r, _, _, info = vec.step(a)
+        _, r2, _, _, info2 = sync.step(a)
+        assert np.array_equal(r, r2)
+        _same_info(info, info2)
+        resets |= not info or not info["_reward_terms"].all()
+    assert resets  # some steps reset environments
+
+
+def test_an_unknown_keyword_of_make_vec_is_a_parameter_error():
+    with pytest.raises(ParameterError, match=r"unknown option 'tsak'.*valid options: .*task"):
+        gym.make_vec(VOLT, num_envs=2, tsak="balance")
+    with pytest.raises(ParameterError, match=r"unknown option 'normalized_action'"):
+        gym.make_vec(RIG, num_envs=2, normalized_action=True)  # a Voltage option

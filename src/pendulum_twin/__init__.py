@@ -37,3 +37,61 @@ def __getattr__(name: str):
 
 def __dir__():
     return sorted(set(globals()) | set(_LAZY))
+
+
+# --- the Gymnasium ids (issue 15) --------------------------------------------------------
+# ``import pendulum_twin`` makes ``gymnasium.make("pendulum_twin/Voltage-v0")`` work, but
+# importing gymnasium costs about 0.2 s (numpy with it), eight times this package's own
+# import and what ``pendulum-twin --help`` should not pay.  Hence: gymnasium already
+# imported -> register now; installed but not imported -> register right after its
+# import; not installed -> nothing.  Registering imports no environment (string entry
+# points and the specs of envs/specs.py, in envs/__init__.py).
+
+class _RegisterAfterGymnasium:
+    """A one-shot ``sys.meta_path`` finder: gymnasium's own spec, whose loader registers
+    the ids once gymnasium's ``__init__`` has run."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "gymnasium":
+            return None
+        import importlib.util
+        import sys
+
+        sys.meta_path.remove(self)  # once; and the lookup below must not find this finder
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.loader is not None:
+            exec_module = spec.loader.exec_module
+
+            def exec_then_register(module):
+                exec_module(module)
+                try:
+                    _register_gym_envs()
+                except Exception as exc:  # noqa: BLE001 - never break the user's import of gymnasium
+                    import warnings
+                    warnings.warn(f"pendulum_twin: its Gymnasium environments are not registered ({exc!r}); "
+                                  "import pendulum_twin.envs to see why", RuntimeWarning, stacklevel=2)
+
+            spec.loader.exec_module = exec_then_register
+        return spec
+
+
+def _register_gym_envs() -> None:
+    import importlib
+
+    importlib.import_module(".envs", __name__)  # registers (envs/__init__.py)
+
+
+def _register_when_gymnasium_loads() -> None:
+    import sys
+
+    if "gymnasium" in sys.modules:
+        if sys.modules["gymnasium"] is not None:  # None: blocked on purpose
+            _register_gym_envs()
+        return
+    import importlib.util
+
+    if importlib.util.find_spec("gymnasium") is not None:
+        sys.meta_path.insert(0, _RegisterAfterGymnasium())
+
+
+_register_when_gymnasium_loads()

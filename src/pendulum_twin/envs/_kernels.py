@@ -17,7 +17,10 @@ Per-environment storage (all float64 unless noted):
 
 * ``p`` (N_PARAMS,): the episode's (randomised) parameters, the engine's layout.
 * ``s`` (N_STATE,): the engine state ``x, x_dot, theta, theta_dot, current``.
-* ``tt`` (N_TT,): ``[t, last command, steps]``.
+* ``tt`` (N_TT,): ``[t, last command, steps, reward terms of the last step]`` (the
+  terms: :data:`~pendulum_twin.envs.tasks.N_TERMS` slots, named by
+  :data:`~pendulum_twin.envs.tasks.REWARD_TERMS`, each summed over the step's base periods;
+  0 after a reset).
 * ``rk`` (3,) uint64: ``[key, episode, noise draws used]``.
 """
 
@@ -42,7 +45,7 @@ _jit = nb.njit(cache=True, error_model="numpy")
 # --- configuration vector (one per environment kind, shared by all its environments) ---
 CFG_NAMES = ("dt", "base_period", "task", "obs_mode", "angle_mode", "max_time", "theta_limit",
              "w_x", "w_u", "randomize", "init_spread", "idle", "sensor_noise", "x_dot_max",
-             "theta_dot_max", "base_substeps", "u_max", "u_scale")
+             "theta_dot_max", "base_substeps", "u_max", "u_scale", "max_steps")
 # each index looked up by name (as physics/layout.py does): no second list to keep in order
 C_DT = CFG_NAMES.index("dt")
 C_TBASE = CFG_NAMES.index("base_period")
@@ -62,13 +65,14 @@ C_THDMAX = CFG_NAMES.index("theta_dot_max")
 C_BASE_SUB = CFG_NAMES.index("base_substeps")
 C_UMAX = CFG_NAMES.index("u_max")
 C_USCALE = CFG_NAMES.index("u_scale")
+C_MAXSTEPS = CFG_NAMES.index("max_steps")
 N_CFG = len(CFG_NAMES)
 
 OBS_STATE, OBS_SENSORS = 0, 1
 ANGLE_COS_SIN, ANGLE_WRAPPED = 0, 1
 
-TT_T, TT_U, TT_STEPS = 0, 1, 2
-N_TT = 3
+TT_T, TT_U, TT_STEPS, TT_TERMS = 0, 1, 2, 3
+N_TT = TT_TERMS + tasks.N_TERMS
 RK_KEY, RK_EPISODE, RK_DRAWS = 0, 1, 2
 
 # status codes returned by the step kernels
@@ -136,11 +140,28 @@ def _command_cost(u, p, cfg):
 
 
 @_jit
-def _advance(p, s, u, n_base, cfg):
+def _rate(task, x, th, cost, p, cfg, tt):
+    """The reward rate at one instant (:func:`~pendulum_twin.envs.tasks.reward_terms`
+    summed), its terms added to the step's in ``tt`` (tasks.N_TERMS == 3 of them)."""
+    a, b, c = tasks.reward_terms(task, x, th, cost, p, cfg[C_WX])
+    tt[TT_TERMS] += a
+    tt[TT_TERMS + 1] += b
+    tt[TT_TERMS + 2] += c
+    return a + b + c
+
+
+@_jit
+def _clear_terms(tt):
+    for k in range(tasks.N_TERMS):
+        tt[TT_TERMS + k] = 0.0
+
+
+@_jit
+def _advance(p, s, u, n_base, cfg, tt):
     """n_base base periods of RK4 steps of cfg[C_DT] with command u, in place.
 
-    Returns the reward: the rate of :func:`_reward_rate` at the end of every base period
-    (25 ms for RigPulses, 10 ms for Voltage), summed.
+    Returns the reward: the rate of :func:`_rate` at the end of every base period
+    (25 ms for RigPulses, 10 ms for Voltage), summed (its terms summed into ``tt``).
     """
     dt = cfg[C_DT]
     per_base = int(cfg[C_BASE_SUB])
@@ -152,7 +173,7 @@ def _advance(p, s, u, n_base, cfg):
     for _ in range(n_base):
         for _ in range(per_base):
             x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u, c, dt, fixed_step.RK4)
-        acc += tasks.reward_rate(task, x, th, cost, p, cfg[C_WX])
+        acc += _rate(task, x, th, cost, p, cfg, tt)
     s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
     return acc
 
@@ -202,7 +223,8 @@ def _finish(p, s, sa, cfg, rk, tt, u_obs, duration, obs):
         return True, False, NONFINITE
     _observe(p, s, sa, cfg, rk, u_obs, obs)
     terminated = tasks.terminated(int(cfg[C_TASK]), s, cfg[C_THLIM])
-    truncated = (not terminated) and tt[TT_T] >= cfg[C_MAXTIME] - 1e-9
+    # by simulated time; and by step count if the env has a step limit (max_episode_steps)
+    truncated = (not terminated) and (tt[TT_T] >= cfg[C_MAXTIME] - 1e-9 or tt[TT_STEPS] >= cfg[C_MAXSTEPS])
     return terminated, truncated, OK
 
 
@@ -225,6 +247,7 @@ def reset_one(pnom, p, s, sa, cfg, rk, tt, obs):
     tt[TT_T] = 0.0
     tt[TT_U] = cfg[C_IDLE]
     tt[TT_STEPS] = 0.0
+    _clear_terms(tt)
     _observe(p, s, sa, cfg, rk, tt[TT_U], obs)
 
 
@@ -238,9 +261,10 @@ def rig_step(p, s, sa, cfg, rk, tt, action, obs):
     idle = cfg[C_IDLE]
     reward = 0.0
     n_pulse = abs(ms) // 25  # in 25 ms base periods (the pulses are multiples of 25 ms)
+    _clear_terms(tt)
     if ms != 0:
-        reward += _advance(p, s, math.copysign(math.inf, ms), n_pulse, cfg)
-    reward += _advance(p, s, idle, 1, cfg)
+        reward += _advance(p, s, math.copysign(math.inf, ms), n_pulse, cfg, tt)
+    reward += _advance(p, s, idle, 1, cfg, tt)
     return _rig_end(p, s, sa, cfg, rk, tt, n_pulse, reward, obs)
 
 
@@ -266,7 +290,8 @@ def voltage_step(p, s, sa, cfg, rk, tt, u, obs):
     if math.isnan(u):
         return 0.0, False, False, BAD_ACTION
     u = _voltage_command(u, cfg)
-    reward = _advance(p, s, u, 1, cfg)
+    _clear_terms(tt)
+    reward = _advance(p, s, u, 1, cfg, tt)
     return _voltage_end(p, s, sa, cfg, rk, tt, u, reward, obs)
 
 
@@ -312,8 +337,9 @@ def _voltage_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs,
         simd.get_lane(W, j, S[n])
         u = W[simd.R_U * simd.L + j]
         x, th = simd.lane_x_th(W, j)
+        _clear_terms(TT[n])
         acc = 0.0
-        acc += tasks.reward_rate(task, x, th, _command_cost(u, P[n], cfg), P[n], cfg[C_WX])
+        acc += _rate(task, x, th, _command_cost(u, P[n], cfg), P[n], cfg, TT[n])
         r, te, tr, st = _voltage_end(P[n], S[n], sa, cfg, RK[n], TT[n], u, acc, obs[n])
         rew[n], term[n], trunc[n], status[n] = r, te, tr, st
         autoreset[n] = te or tr
@@ -344,6 +370,7 @@ def _rig_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew
             accp[m] = 0.0
             costp[m] = _command_cost(u, P[n], cfg)
             costi[m] = _command_cost(idle, P[n], cfg)
+            _clear_terms(TT[n])
             m += 1
     task = int(cfg[C_TASK])
     per_base = int(cfg[C_BASE_SUB])
@@ -354,14 +381,14 @@ def _rig_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew
             n = lane[j]
             x, th = simd.lane_x_th(W, j)
             if left[j] > 0:  # a pulse period ended
-                accp[j] += tasks.reward_rate(task, x, th, costp[j], P[n], cfg[C_WX])
+                accp[j] += _rate(task, x, th, costp[j], P[n], cfg, TT[n])
                 left[j] -= 1
                 if left[j] == 0:
                     simd.set_command(W, j, idle)
                 j += 1
                 continue
             acci = 0.0
-            acci += tasks.reward_rate(task, x, th, costi[j], P[n], cfg[C_WX])
+            acci += _rate(task, x, th, costi[j], P[n], cfg, TT[n])
             reward = 0.0
             ms = _PULSE_MS[int(actions[n])]
             if ms != 0:
@@ -435,7 +462,7 @@ def substeps_per_step(rig, cfg):
 def vector_step(rig, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status,
                 num_threads=None):
     """Step N environments (NEXT_STEP autoreset): RigPulses if ``rig`` (actions (N,) the
-    Lab's indices), else Voltage (actions (N,) [V]).
+    Lab's indices), else Voltage (actions (N,), duty cycles or volts: cfg[C_USCALE]).
 
     An environment whose previous step ended (``autoreset[n]``) is reset instead of
     stepped: its observation is the new episode's first, reward 0, not terminated, not

@@ -18,20 +18,16 @@ from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.params import Params, default_preset, load_params, preset, preset_names
 from . import _kernels as K
-from .tasks import DEFAULT_MAX_TIME, TASKS
+from .specs import COMMAND_PERIOD, DEFAULT_MAX_TIME, SAMPLE_PERIOD
+from .tasks import TASKS
 
 KINDS = ("rig", "voltage")
 OBS_MODES = {"state": K.OBS_STATE, "sensors": K.OBS_SENSORS}
 ANGLES = {"cos_sin": K.ANGLE_COS_SIN, "wrapped": K.ANGLE_WRAPPED}
 IDLES = {"brake": 0.0, "coast": math.nan}
 
-#: The rig's sample period [s] (the ESP32 streams a sample every 25 ms).
-SAMPLE_PERIOD = 0.025
-#: Voltage-v0's command period [s].
-COMMAND_PERIOD = 0.010
 #: Default RK4 step [s] of each kind (see docs/envs.md for the accuracy behind them).
 DEFAULT_DT = {"rig": 5e-3, "voltage": 2e-3}
-#: Default episode length [s] of each task (the lab1 motor pumps the rod up in about 13 s).
 #: Observation bounds of the velocities (the observation is clipped to them).
 X_DOT_MAX, THETA_DOT_MAX = 5.0, 40.0
 
@@ -70,6 +66,18 @@ def _positive(name: str, value: float) -> float:
     return v
 
 
+def _step_limit(value) -> int | None:
+    """max_episode_steps: None or -1 (gymnasium.make's "no TimeLimit") -> None, else a
+    positive integer."""
+    integer = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    if value is None or (integer and value == -1):
+        return None
+    if not (integer and value >= 1):
+        raise ParameterError(f"max_episode_steps={value!r}: expected a positive integer, or None / -1 "
+                             "for no step limit", argument="max_episode_steps")
+    return int(value)
+
+
 def _substeps(name: str, period: float, dt: float) -> int:
     n = round(period / dt)
     if n < 1 or abs(n * dt - period) > 1e-9 * period:
@@ -101,6 +109,7 @@ class EnvConfig:
     angle: str
     dt: float
     max_time: float
+    max_episode_steps: int | None  # the step limit, if any (truncation as by max_time)
     observation_space: spaces.Box
     action_space: spaces.Space
     base_period: float
@@ -134,10 +143,14 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
           angle: str = "cos_sin", dt: float | None = None, max_time: float | None = None,
           randomize: float = 0.03, init_spread: float = 0.05, theta_limit: float = 0.2,
           w_x: float = 0.1, w_u: float = 0.01, idle: str = "brake", sensor_noise: bool = True,
-          normalized_action: bool | None = None, **unknown) -> EnvConfig:
+          normalized_action: bool | None = None, max_episode_steps: int | None = None,
+          **unknown) -> EnvConfig:
     """Check the keyword arguments of an environment and pack them (see the env classes).
 
     An unknown keyword is a ParameterError naming it and the valid ones (:func:`options`).
+    normalized_action (Voltage only; None: True): the action is the duty cycle in
+    [-1, 1] rather than volts.  max_episode_steps: truncate after this many steps as well
+    (None or -1: no step limit; ``make_vec`` passes the spec's, see envs/specs.py).
     """
     if kind not in KINDS:
         raise ParameterError(f"kind={kind!r}: expected one of {KINDS}")
@@ -145,7 +158,8 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
         bad = next(iter(unknown)) if unknown else "normalized_action"
         raise ParameterError(f"unknown option {bad!r} for a {KIND_IDS[kind]} environment; valid options: "
                              f"{', '.join(options(kind))}", argument=bad)
-    normalized_action = bool(normalized_action)
+    normalized_action = True if normalized_action is None else bool(normalized_action)
+    max_episode_steps = _step_limit(max_episode_steps)
     p = resolve_params(params)
     task_code = _choice("task", task, TASKS)
     obs_code = _choice("obs_mode", obs_mode, OBS_MODES)
@@ -173,6 +187,7 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
     cfg[K.C_NOISE] = 1.0 if sensor_noise else 0.0
     cfg[K.C_XDMAX] = X_DOT_MAX
     cfg[K.C_THDMAX] = THETA_DOT_MAX
+    cfg[K.C_MAXSTEPS] = math.inf if max_episode_steps is None else max_episode_steps
     vs = p.drive.supply_voltage
     if kind == "rig":
         base = SAMPLE_PERIOD
@@ -200,4 +215,4 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
         low = -high
     obs_space = spaces.Box(low, high, dtype=np.float32)
     return EnvConfig(kind, p, np.ascontiguousarray(p.to_array()), sensors.sensor_array(p), cfg, task,
-                     obs_mode, angle, dt, max_time, obs_space, action_space, base)
+                     obs_mode, angle, dt, max_time, max_episode_steps, obs_space, action_space, base)

@@ -20,6 +20,7 @@ from ..physics.params import Params
 from . import _kernels as K
 from .config import EnvConfig, build, check_render_mode
 from .render import Renderer, RenderMixin
+from .tasks import REWARD_TERMS
 
 _COMMON_DOC = """
     Parameters
@@ -39,7 +40,11 @@ _COMMON_DOC = """
     dt : RK4 step [s] (default 5 ms for RigPulses, 2 ms for Voltage; halved while an
         inductive motor's L/R is shorter than 2 dt).
     max_time : episode length [s] after which the episode is truncated (default 30 s for
-        swingup: the lab1 motor needs about 13 s of full pumping; 10 s for balance).  Truncation is by simulated time, inside the env.
+        swingup: the lab1 motor needs about 13 s of full pumping; 10 s for balance).
+        Truncation is by simulated time, inside the env.
+    max_episode_steps : truncate after this many steps too (default None: no step limit).
+        ``gymnasium.make`` applies the spec's step limit as a ``TimeLimit`` wrapper instead
+        (see :mod:`pendulum_twin.envs.specs`); ``make_vec`` passes it here.
     angle : ``"cos_sin"`` (default) or ``"wrapped"`` (theta wrapped to [-pi, pi), 0 down).
     init_spread : half-width of the uniform initial state around the task's start
         (x [m], x_dot [m/s], theta [rad], theta_dot [rad/s]; default 0.05).
@@ -67,6 +72,9 @@ _COMMON_DOC = """
     swingup: rate ``(1 - cos theta) / 2 - w_x (x / x_max)^2 - w_u (v / V_s)^2`` with v the
     motor terminal voltage: 1 upright and centred, 0 hanging at rest, lower when the cart
     is off centre or the motor drives.  balance: rate 1 while the episode runs.
+    ``info["reward_terms"]`` of a step names each term of the rate summed over the step
+    (swingup and damp: ``height``, ``cart``, ``voltage``; balance: ``alive``); they sum to
+    the reward (to rounding over a RigPulses step's several base periods).
 
     Termination and truncation
     --------------------------
@@ -97,14 +105,14 @@ def voltage_action(action, shape=(1,)) -> float:
         a = np.asarray(None)
     if a.dtype.kind not in "iuf":
         raise ParameterError(f"action {action!r}: expected a real number array of shape {shape} "
-                             f"[V] (the Box action space), got dtype {a.dtype}", argument="action")
+                             f"(the Box action space), got dtype {a.dtype}", argument="action")
     if a.shape != tuple(shape):
         raise ParameterError(f"action {action!r}: expected shape {tuple(shape)} (the Box action space), "
                              f"got shape {a.shape}", argument="action")
     u = float(a.reshape(-1)[0])
     if not math.isfinite(u):
         raise ParameterError(f"action {action!r} is not a finite number (nan would mean 'coast' to "
-                             "the motor; expected a voltage in the Box)", argument="action")
+                             "the motor; expected a number in the Box)", argument="action")
     return u
 
 
@@ -135,6 +143,8 @@ class _TwinEnv(RenderMixin, gym.Env):
         self._tt = np.zeros(K.N_TT)
         self._rk = np.zeros(3, dtype=np.uint64)
         self._obs = np.zeros(c.observation_space.shape, dtype=np.float32)
+        self._terms = REWARD_TERMS[c.task]
+        self._term_values = self._tt[K.TT_TERMS:K.TT_TERMS + len(self._terms)]  # a view: the kernel's sums
         self._key_set = False
         self._renderer = None
         self._started = False
@@ -171,6 +181,10 @@ class _TwinEnv(RenderMixin, gym.Env):
                                   f"non-finite at t = {self._tt[K.TT_T]:.6g} s (state {self._s}); "
                                   "a smaller dt or physical parameters usually cure it")
         raise ParameterError("action is not a finite number (nan would mean 'coast' to the motor)")
+
+    def _info(self) -> dict[str, Any]:
+        """A step's info: the reward's terms (``{name: float}``, tasks.REWARD_TERMS)."""
+        return {"reward_terms": dict(zip(self._terms, self._term_values.tolist()))}
 
     def _frames(self):
         return self._renderer_().frames([self._s], [self._caption()])[0]
@@ -232,18 +246,19 @@ class RigPulsesEnv(_TwinEnv):
             self._status(st)
         if self.render_mode == "human":
             self._show()
-        return self._obs.copy(), r, te, tr, {}
+        return self._obs.copy(), r, te, tr, self._info()
 
 
 class VoltageEnv(_TwinEnv):
     __doc__ = """The rig with a continuous motor voltage, a new command every 10 ms.
 
-    Action: ``Box(-V_s, V_s, (1,))`` volts (V_s the preset's supply, 12 V), the PWM
-    voltage asked of the H-bridge for the next 10 ms command period; it is clipped to the
-    Box and the bridge delivers ``u / V_s * (V_s - V_d)`` of the episode's (randomised)
-    supply.  0 V is braking (terminals shorted), as a PWM of zero duty.  With
-    ``normalized_action=True`` the action is the duty cycle in ``Box(-1, 1, (1,))``
-    instead (what Gymnasium's checker recommends).  A nan action raises ParameterError.
+    Action: the duty cycle ``d`` in ``Box(-1, 1, (1,))`` (a normalised space, what
+    Gymnasium's and Stable-Baselines3's checkers ask for): the PWM voltage ``d V_s`` (V_s
+    the preset's supply, 12 V) asked of the H-bridge for the next 10 ms command period.
+    With ``normalized_action=False`` the action is that voltage itself, in
+    ``Box(-V_s, V_s, (1,))`` volts.  It is clipped to the Box and the bridge delivers
+    ``u / V_s * (V_s - V_d)`` of the episode's (randomised) supply.  0 is braking
+    (terminals shorted), as a PWM of zero duty.  A nan action raises ParameterError.
     Each step integrates 10 ms with RK4 steps of ``dt``; the reward's base period is
     10 ms.  In ``"sensors"`` mode the accelerations of the sample are those under the
     command just applied (the PWM still drives at the sampling instant).
@@ -252,7 +267,7 @@ class VoltageEnv(_TwinEnv):
     kind = "voltage"
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
-    def __init__(self, *args, normalized_action: bool = False, **kwargs):
+    def __init__(self, *args, normalized_action: bool = True, **kwargs):
         super().__init__(*args, normalized_action=normalized_action, **kwargs)
 
     def step(self, action):
@@ -262,4 +277,4 @@ class VoltageEnv(_TwinEnv):
             self._status(st)
         if self.render_mode == "human":
             self._show()
-        return self._obs.copy(), r, te, tr, {}
+        return self._obs.copy(), r, te, tr, self._info()

@@ -4,7 +4,7 @@
 one compiled call) an SB3 ``VecEnv``, so that ``PPO("MlpPolicy", to_sb3(venv))`` trains
 on it without SB3's per-environment Python loop::
 
-    import gymnasium, pendulum_twin.envs
+    import gymnasium, pendulum_twin
     from pendulum_twin.envs.sb3 import to_sb3
     venv = gymnasium.make_vec("pendulum_twin/Voltage-v0", num_envs=16, task="balance")
     model = PPO("MlpPolicy", VecMonitor(to_sb3(venv)))
@@ -40,11 +40,7 @@ class SameStepVecEnv:
     """
 
     def __init__(self, venv):
-        for name in ("num_envs", "single_observation_space", "single_action_space", "reset", "step"):
-            if not hasattr(venv, name):
-                raise ParameterError(f"venv = {venv!r}: expected a Gymnasium VectorEnv (no {name!r}), e.g. "
-                                     "gymnasium.make_vec('pendulum_twin/Voltage-v0', num_envs=8)",
-                                     argument="venv")
+        _check_vector_env(venv)
         self.venv = venv
         self.num_envs = int(venv.num_envs)
         self.observation_space = venv.single_observation_space
@@ -127,6 +123,24 @@ class SameStepVecEnv:
     def get_images(self) -> Sequence[np.ndarray | None]:
         frames = self.venv.render() if self.render_mode == "rgb_array" else None
         return list(frames) if frames is not None else [None] * self.num_envs
+
+
+def _check_vector_env(venv) -> None:
+    """ParameterError unless venv is a Gymnasium VectorEnv that autoresets NEXT_STEP."""
+    spec = getattr(venv, "spec", None)
+    make_vec = f"gymnasium.make_vec({getattr(spec, 'id', None) or 'pendulum_twin/Voltage-v0'!r}, num_envs=8)"
+    if not hasattr(venv, "num_envs") and hasattr(venv, "step") and hasattr(venv, "action_space"):
+        raise ParameterError(f"to_sb3 needs a vector environment; {venv} is a single environment. Make the "
+                             f"vector one with {make_vec} (one compiled call steps all N rigs), or give the "
+                             "single one to SB3's DummyVecEnv", argument="venv")
+    for name in ("num_envs", "single_observation_space", "single_action_space", "reset", "step"):
+        if not hasattr(venv, name):
+            raise ParameterError(f"venv = {venv!r}: expected a Gymnasium VectorEnv (no {name!r}), e.g. "
+                                 f"{make_vec}", argument="venv")
+    mode = getattr(venv, "metadata", {}).get("autoreset_mode")
+    if mode is not None and getattr(mode, "value", mode) != "NextStep":  # an AutoresetMode or its value
+        raise ParameterError(f"venv autoresets in mode {mode}; the SB3 adapter needs NEXT_STEP (Gymnasium's "
+                             "default, that of pendulum_twin's vector environments)", argument="venv")
 
 
 def to_sb3(venv):

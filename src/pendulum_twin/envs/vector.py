@@ -7,6 +7,12 @@ an environment terminated or was truncated resets it (its observation is the new
 episode's first, reward 0, terminated and truncated False) and ignores its action.
 Sub-environment ``i`` of ``reset(seed=s)`` is, step for step, the single environment
 ``reset(seed=s + i)`` followed by plain ``reset()`` calls at every episode end.
+
+A step's info is what Gymnasium's ``SyncVectorEnv`` makes of the single environments'
+(``info["reward_terms"][name]`` (N,) float64 with its mask ``info["reward_terms"]["_" +
+name]``, and ``info["_reward_terms"]``; the masks are False for the environments that
+were reset at that step), built from the kernel's per-environment sums without a loop
+over environments.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from . import _kernels as K
 from .config import KIND_IDS, EnvConfig, build, check_render_mode
 from .config import options as options_of
 from .render import Renderer, RenderMixin
+from .tasks import REWARD_TERMS
 
 
 @K._jit
@@ -83,6 +90,7 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
         self._started = np.zeros(n, dtype=np.bool_)
         self._renderer = None
         self._rig = self.kind == "rig"
+        self._terms = REWARD_TERMS[c.task]
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
         """Reset every environment (or those of ``options["reset_mask"]``).
@@ -140,6 +148,7 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
             raise ParameterError(f"step() before reset(): {int((~self._started).sum())} of the "
                                  f"{self.num_envs} environments were never reset; call reset() first")
         actions = self._actions(actions)
+        stepped = ~self._autoreset  # the others are reset by this step (NEXT_STEP)
         K.vector_step(self._rig, self._pnom, self._P, self._S, self._sa, self._cfg, self._RK, self._TT,
                       self._autoreset, actions, self._obs, self._rew, self._term, self._trunc, self._status,
                       self.num_threads)
@@ -147,7 +156,18 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
             self._raise()
         if self.render_mode == "human":
             self._show()
-        return self._obs.copy(), self._rew.copy(), self._term.copy(), self._trunc.copy(), {}
+        return self._obs.copy(), self._rew.copy(), self._term.copy(), self._trunc.copy(), self._info(stepped)
+
+    def _info(self, stepped: np.ndarray) -> dict[str, Any]:
+        """The step's info in Gymnasium's vector convention (as ``SyncVectorEnv`` batches
+        the single environments': nothing from an environment reset at this step)."""
+        if not stepped.any():
+            return {}
+        terms: dict[str, np.ndarray] = {}
+        for k, name in enumerate(self._terms):
+            terms[name] = np.where(stepped, self._TT[:, K.TT_TERMS + k], 0.0)
+            terms["_" + name] = stepped
+        return {"reward_terms": terms, "_reward_terms": stepped}
 
     def _raise(self):
         bad = int(np.flatnonzero(self._status)[0])
@@ -220,7 +240,7 @@ class RigPulsesVectorEnv(_TwinVectorEnv):
 class VoltageVectorEnv(_TwinVectorEnv):
     """N Voltage-v0 rigs in one compiled call per step (see :class:`~.rig.VoltageEnv`).
 
-    actions: (N, 1) or (N,) volts (or duty cycles with ``normalized_action=True``).
+    actions: (N, 1) or (N,) duty cycles in [-1, 1] (volts with ``normalized_action=False``).
     """
 
     kind = "voltage"
@@ -231,13 +251,13 @@ class VoltageVectorEnv(_TwinVectorEnv):
         n = self.num_envs
         if a.dtype.kind not in "iuf" or a.shape not in ((n, 1), (n,)):
             raise ParameterError(f"actions of shape {a.shape} and dtype {a.dtype}: expected ({n}, 1) "
-                                 f"(or ({n},)) real numbers [V] (the batched Box action space)",
+                                 f"(or ({n},)) real numbers (the batched Box action space)",
                                  argument="actions")
         a = np.ascontiguousarray(a.reshape(n), dtype=np.float64)
         if not np.isfinite(a).all():
             k = int(np.flatnonzero(~np.isfinite(a))[0])
             raise ParameterError(f"action {a[k]} of environment {k} is not a finite number (nan would "
-                                 "mean 'coast' to the motor; expected a voltage in the Box)",
+                                 "mean 'coast' to the motor; expected a number in the Box)",
                                  argument="actions")
         return a
 
