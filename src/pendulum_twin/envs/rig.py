@@ -99,6 +99,10 @@ def pulse_action(action) -> int:
 def voltage_action(action, shape=(1,)) -> float:
     """A Voltage action: a real number array of the Box's shape (1,), finite (values
     outside the Box are clipped to it, as the docstring says), as a float."""
+    if type(action) is np.ndarray and action.shape == shape and action.dtype.kind == "f":
+        u = float(action[0])  # what a policy passes: the checks below cost a third of a step
+        if math.isfinite(u):
+            return u
     try:
         a = np.asarray(action)
     except Exception:  # noqa: BLE001  (a ragged or exotic object)
