@@ -150,3 +150,29 @@ def test_an_unknown_parameter_in_the_params_line_warns_and_the_data_still_read(t
         back = read_csv(path)
     assert "cart.colour" in caplog.text and "default parameters" in caplog.text
     np.testing.assert_allclose(back.theta, tr.theta, rtol=1e-8)
+
+
+def test_recordings_replays_and_estimates_to_dataframe():
+    """to_dataframe on a recording, its replay and its smoothed estimate: the same samples,
+    int64 time stamps, float64 numbers, units for every column."""
+    from pathlib import Path
+
+    from pendulum_twin.data.recording import load_recording
+    from pendulum_twin.estimate.kalman import process_data
+    from pendulum_twin.identify.replay import replay
+
+    path = Path(__file__).parent / "fixtures" / "rig" / "pulse_L50_2.3cm.csv"
+    rig = preset("rig")
+    rec = load_recording(path)
+    frames = {"recording": rec.to_dataframe(), "replay": replay(rig, path).to_dataframe(),
+              "estimate": process_data(rec, rig).to_dataframe()}
+    for name, df in frames.items():
+        assert len(df) == len(rec), name
+        np.testing.assert_array_equal(df["time_us"].to_numpy(), rec.time_us)
+        assert df["time_us"].dtype == np.int64, name
+        assert all(df[c].dtype == np.float64 for c in df.columns if c != "time_us"), name
+        assert set(df.attrs["units"]) == set(df.columns), name
+    assert frames["recording"].attrs["pulses"][0]["ms"] == -50  # the file's one pulse, 50 ms to the left
+    np.testing.assert_array_equal(frames["recording"]["encoder"].to_numpy(), rec.encoder)
+    assert frames["replay"].attrs["angle_rms"] > 0 and frames["replay"]["theta_pred"].notna().any()
+    assert frames["estimate"]["sd_theta"].gt(0).all() and frames["estimate"].attrs["units"]["sd_theta"] == "rad"

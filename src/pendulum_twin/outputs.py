@@ -194,3 +194,17 @@ def float_text(v: float) -> str:
     s = f"{v:.9g}"
     return s if ("." in s or "e" in s or "n" in s) else s + ".0"  # 'n': nan, inf
 
+
+
+def dataframe(columns: dict, units: dict[str, str], **attrs):
+    """A ``pandas.DataFrame`` of ``columns`` (name -> (n,) array, in order; a time stamp
+    in integer microseconds stays int64, every other number float64), ``df.attrs``
+    holding ``units`` (column -> unit) and ``attrs``.  Needs pandas (the extra ``pandas``)."""
+    import numpy as np
+
+    from .errors import require
+    pd = require("pandas", "pandas")
+    df = pd.DataFrame({c: np.asarray(v, dtype=np.int64 if c == "time_us" else np.float64)
+                       for c, v in columns.items()})
+    df.attrs.update(units={c: units[c] for c in columns}, **attrs)
+    return df

@@ -183,6 +183,25 @@ class Recording:
     def duration(self) -> float:
         return float(self.t[-1]) if len(self.t) else 0.0
 
+    def to_dataframe(self):
+        """The samples as a ``pandas.DataFrame``: ``time_us`` (int64), ``t`` [s], ``ax``,
+        ``ay``, ``az`` [counts, nan: masked or absent], ``encoder`` [counts], and
+        ``pc_time`` [ms] / ``sent`` [signed ms] when the file has them; ``df.attrs``: the
+        units, ``path``, ``format``, ``clock`` and the recovered ``pulses`` (a dict each)."""
+        from dataclasses import asdict
+
+        from ..outputs import dataframe
+        cols = {"time_us": self.time_us, "t": self.t, "ax": self.ax, "ay": self.ay, "az": self.az,
+                "encoder": self.encoder}
+        if self.pc_time is not None:
+            cols["pc_time"] = self.pc_time
+        if self.sent is not None:
+            cols["sent"] = self.sent
+        units = {"time_us": "us", "t": "s", "ax": "counts", "ay": "counts", "az": "counts", "encoder": "counts",
+                 "pc_time": "ms", "sent": "ms (signed)"}
+        return dataframe(cols, units, path=str(self.path), format=self.format, clock=self.clock,
+                         pulses=[asdict(p) for p in self.pulses])
+
     def reading_angle(self, params) -> np.ndarray:
         """(n,) the angle the accelerometer shows [rad] under ``params``' sensor calibration:
         atan2 of both axes, or, in the course format (x axis only), the arcsine of the

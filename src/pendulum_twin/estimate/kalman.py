@@ -320,6 +320,17 @@ class Estimate:
     filtered: np.ndarray
     zero: float
 
+    def to_dataframe(self):
+        """The smoothed states and their standard deviations as a ``pandas.DataFrame``
+        (the columns of :meth:`to_csv`; ``df.attrs``: the units and the sensor ``zero``)."""
+        from ..outputs import dataframe
+        cols = {"time_us": self.time_us, "t": self.t, "x": self.x, "x_dot": self.x_dot, "theta": self.theta,
+                "theta_dot": self.theta_dot}
+        cols.update({f"sd_{n}": self.sd[:, k] for k, n in enumerate(("x", "x_dot", "theta", "theta_dot"))})
+        units = {"time_us": "us", "t": "s", "x": "m", "x_dot": "m/s", "theta": "rad", "theta_dot": "rad/s"}
+        units.update({f"sd_{n}": u for n, u in list(units.items())[2:]})
+        return dataframe(cols, units, zero=self.zero)
+
     def to_csv(self, path: str | Path) -> None:
         cols = ["time_us", "t", "x", "x_dot", "theta", "theta_dot", "sd_x", "sd_x_dot", "sd_theta", "sd_theta_dot"]
         with open(path, "w", newline="") as fh:

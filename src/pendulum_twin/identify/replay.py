@@ -136,12 +136,23 @@ class ReplayResult:
             return None
         return fits[0].small_swing_frequency, fits[1].small_swing_frequency
 
+    #: The columns of :meth:`to_csv` and :meth:`to_dataframe`, and their units.
+    UNITS = {"time_us": "us", "theta_meas": "rad", "theta_pred": "rad", "encoder_meas": "counts",
+             "encoder_pred": "counts", "x_pred": "m"}
+
+    def to_dataframe(self):
+        """The measured and predicted series as a ``pandas.DataFrame`` (the columns of
+        :meth:`to_csv`, nan where nothing was simulated; ``df.attrs``: the units, the
+        recording's name and the angle rms [rad])."""
+        from ..outputs import dataframe
+        return dataframe({c: getattr(self, c) for c in self.UNITS}, self.UNITS, recording=self.exp.rec.name,
+                         angle_rms=self.angle_rms)
+
     def to_csv(self, path: str | Path) -> None:
         """The measured and predicted series, a row per sample, after the ``#`` metadata
         lines of every CSV the twin writes (:func:`pendulum_twin.outputs.run_metadata`)."""
         from ..outputs import metadata_text, run_metadata
-        units = {"time_us": "us", "theta_meas": "rad", "theta_pred": "rad", "encoder_meas": "counts",
-                 "encoder_pred": "counts", "x_pred": "m"}
+        units = self.UNITS
         with open(path, "w", newline="") as fh:
             if self.params is not None:
                 fh.write(metadata_text(run_metadata(self.params, units,
