@@ -26,11 +26,11 @@ CHANGED: dict[str, tuple[float, str]] = {
     # fit keeps every value not freed (the rig's pivot friction, sensors and length were
     # replaced by built-in guesses before): another start, so another optimum
     "fit_swing": (math.inf, "fit --params keeps the values it does not free"),
-    # issue 14: sin and cos of theta from integrate.trig (vectorisable, within 1 ulp of
+    # issue 14: sin and cos of theta from physics.trig (vectorisable, within 1 ulp of
     # libm's): the RK4 runs move by rounding; the EKF smoother of a noisy swing by 2e-10
-    **{key: (1e-12, "integrate.trig's sin and cos") for key in
+    **{key: (1e-12, "physics.trig's sin and cos") for key in
        ("simulate_rig_rk4_states", "simulate_lab1_rk4_states", "simulate_batch", "env_RigPulses-v0")},
-    "ekf_swing": (1e-8, "integrate.trig's sin and cos, through the smoother"),
+    "ekf_swing": (1e-8, "physics.trig's sin and cos, through the smoother"),
 }
 
 

@@ -8,7 +8,8 @@ import pytest
 
 from pendulum_twin import preset, simulate_batch
 from pendulum_twin.errors import ParameterError
-from pendulum_twin.integrate import batch, fixed_step, parallel, simd, trig
+from pendulum_twin.integrate import batch, fixed_step, parallel, simd
+from pendulum_twin.physics import trig
 from pendulum_twin.physics.equations import constants
 from pendulum_twin.physics.params import stack
 

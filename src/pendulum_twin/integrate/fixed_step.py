@@ -33,7 +33,7 @@ from ..physics.contact import hold_margins, impact, modes_c, sign, stop_body
 from ..physics.equations import constants, deriv_c, deriv_sc
 from ..physics.layout import C_FC, C_IND, C_REST, C_TAUC, C_XMAX, S_THD, S_X, S_XD
 from ..physics.motor import current_c
-from .trig import sincos
+from ..physics.trig import sincos
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 

@@ -6,8 +6,8 @@ vectorised.  Here a block of ``LANES`` rigs is advanced step by step in four pas
 over the lanes, in structure-of-arrays form (each state component, each derived
 constant a contiguous row over the block):
 
-1. *sin, cos* of theta (vectorised: :func:`.trig.sincos_poly`, no libm call; libm, as
-   :func:`.trig.sincos`, for the rare |theta| >= POLY_MAX), and for a lane with a body at
+1. *sin, cos* of theta (vectorised: :func:`pendulum_twin.physics.trig.sincos_poly`, no libm call; libm, as
+   :func:`~pendulum_twin.physics.trig.sincos`, for the rare |theta| >= POLY_MAX), and for a lane with a body at
    rest or the cart at a stop, its modes from
    :func:`pendulum_twin.physics.contact.modes_c` (scalar: a search over mode pairs).
 2. *smooth* (vectorised: no call, every branch a select): one RK4 step of
@@ -39,7 +39,7 @@ from ..physics.equations import constants
 from ..physics.layout import C_FC, C_TAUC, C_XMAX, CONST_NAMES
 from ..physics.motor import current_c
 from . import parallel
-from .trig import POLY_MAX, sincos_poly
+from ..physics.trig import POLY_MAX, sincos_poly
 from .fixed_step import (
     ROTATE_SMALL,
     _crossing_fraction,
@@ -91,7 +91,7 @@ def _load(p, s, lo, hi, W):
 
 @jit
 def _sincos_pass(m, W):
-    """sin and cos of every lane's theta (:func:`.trig.sincos`, as the scalar step:
+    """sin and cos of every lane's theta (:func:`pendulum_twin.physics.trig.sincos`, as the scalar step:
     bit-identical), and for a lane with a body at rest or the cart at a stop, its modes
     from :func:`pendulum_twin.physics.contact.modes_c` (scalar: a search over the pairs)."""
     for j in range(m):  # vectorised
