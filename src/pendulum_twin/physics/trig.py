@@ -1,12 +1,12 @@
 """sin and cos of the rod angle, in a form the SIMD lanes can vectorise.
 
 Every RK4 step needs sin and cos of theta once (its stages rotate them:
-:func:`pendulum_twin.integrate.fixed_step._rotate`).  libm's are calls, so the loop
-over the rigs that makes them in :mod:`pendulum_twin.integrate.simd` cannot be vectorised,
-and they cost 16 ns a lane of a ~60 ns step.  :func:`sincos_poly` is the same functions
-without a call or a branch (every choice a select), 3 ns a lane: the quadrant from
-n = round(theta / (pi/2)); the reduction r + y = theta - n pi/2 of fdlibm's
-``e_rem_pio2.c`` (pi/2 in parts of 33 bits, so every n * part is exact for |n| < 2^20;
+:func:`pendulum_twin.integrate.fixed_step._rotate`).  libm's are calls, so the loop over
+the rigs that makes them in :mod:`pendulum_twin.integrate.simd` cannot be vectorised.
+:func:`sincos_poly` is the same functions without a call or a branch (every choice a
+select), which that loop vectorises (3 ns a lane against libm's 16, in a loop of their
+own): the quadrant from n = round(theta / (pi/2)); the reduction r + y = theta - n pi/2
+of fdlibm's ``e_rem_pio2.c`` (pi/2 in parts of 33 bits, so every n * part is exact for |n| < 2^20;
 its second and third rounds always taken); fdlibm's minimax polynomials of sin and cos
 on |r| <= pi/4 with the tail y (``k_sin.c``, ``k_cos.c``).  Against sin and cos in long
 double it is within 0.75 ulp for |theta| < :data:`POLY_MAX`, 0.5 next to the multiples
@@ -14,8 +14,12 @@ of pi/2 (libm: 0.51; tests/test_simd.py).
 
 The scalar step (:func:`sincos`) and the SIMD lanes both take these values, so the two
 stay bit-identical; above POLY_MAX (a rod spun round 16,000 times), and for inf and nan,
-both call libm.  (The friction modes' and the events' equations keep libm's: taking
-these there too made both engines 25-35 % slower, measured side by side.)
+both call libm.  Measured side by side on a quiet machine (benchmarks/bench_engine.py,
+this and the libm version): the SIMD batch 7 % faster (22.4-22.8 -> 24.0-24.4 M RK4
+steps/s a thread), the scalar step 8 % slower (in a dependent chain a call takes 31 ns
+against libm's 29: the reduction's rounds and two polynomials are a longer chain).  The
+friction modes' and the events' equations keep libm's: taking these there too made both
+engines 25-35 % slower.
 """
 
 from __future__ import annotations
