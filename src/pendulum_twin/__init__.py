@@ -7,6 +7,7 @@ from ._numba_cache import configure as _configure_numba_cache
 
 _configure_numba_cache()  # before any compiled module is imported
 
+from ._lazy import lazy_attributes
 from .errors import ParameterError, RecordingError, ScheduleError, SimulationError
 
 #: public name -> the module that defines it
@@ -25,18 +26,7 @@ __all__ = ["Params", "preset", "load_params", "simulate", "simulate_batch", "Tra
 __version__ = "0.1.0"
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'pendulum_twin' has no attribute {name!r}")
-    import importlib
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())
 
 
 # --- the Gymnasium ids (issue 15) --------------------------------------------------------

@@ -20,6 +20,7 @@ strings and the classes are imported on first use.  See docs/envs.md.
 
 from __future__ import annotations
 
+from .._lazy import lazy_attributes
 from ..errors import require
 from .specs import max_episode_steps, reward_threshold
 
@@ -60,15 +61,4 @@ __all__ = ["ENV_IDS", "LIVE_ENV_ID", "RigPulsesEnv", "VoltageEnv", "RigPulsesVec
            "register_envs"]
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'pendulum_twin.envs' has no attribute {name!r}")
-    import importlib
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())
