@@ -97,27 +97,28 @@ def numpy_rk4(p, s, u, steps, dt, full=False):
 
 
 @nb.njit(error_model="numpy")
+def _advance_rig(p, s, u, n, substeps, dt, method):
+    """Rig n through all its commands with step_c, in place."""
+    c = constants(p[n])
+    x, xd, th, thd, i = s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4]
+    for k in range(u.shape[1]):
+        for _ in range(substeps):
+            x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u[n, k], c, dt, method)
+    s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4] = x, xd, th, thd, i
+
+
+@nb.njit(error_model="numpy")
 def scalar_advance(p, s, u, substeps, dt, method):
     """The scalar engine of before issue 14: step_c rig by rig (one thread)."""
     for n in range(p.shape[0]):
-        c = constants(p[n])
-        x, xd, th, thd, i = s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4]
-        for k in range(u.shape[1]):
-            for _ in range(substeps):
-                x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u[n, k], c, dt, method)
-        s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4] = x, xd, th, thd, i
+        _advance_rig(p, s, u, n, substeps, dt, method)
 
 
 @nb.njit(error_model="numpy", parallel=True)
 def prange_advance(p, s, u, substeps, dt, method):
     """The same with numba's prange (the batch kernel of before issue 14)."""
     for n in nb.prange(p.shape[0]):
-        c = constants(p[n])
-        x, xd, th, thd, i = s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4]
-        for k in range(u.shape[1]):
-            for _ in range(substeps):
-                x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u[n, k], c, dt, method)
-        s[n, 0], s[n, 1], s[n, 2], s[n, 3], s[n, 4] = x, xd, th, thd, i
+        _advance_rig(p, s, u, n, substeps, dt, method)
 
 
 def best_of(fn, repeat=5):

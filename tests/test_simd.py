@@ -225,3 +225,34 @@ def test_a_forked_child_runs_its_own_threads(monkeypatch):
     with mp.get_context("fork").Pool(1) as pool:
         there = pool.apply(simulate_batch, (p, x0, u), {"dt": 1e-3, "substeps": 2, "num_threads": 2})
     assert np.array_equal(here, there)
+
+
+@pytest.mark.slow
+def test_no_literal_specialisations_of_the_engine_functions(tmp_path):
+    """A Python literal passed by compiled code (a 0, a True) is typed Literal[...] and
+    numba compiles the callee, and all it calls, once more for it: the at-rest signs,
+    stop_body's flag and _locate's coordinate are numpy scalars (physics.layout.AT_REST).
+    In a fresh process on a cold cache (signatures of callees are only seen when they are
+    compiled), after a simulate and a batch, none of those functions has a Literal
+    signature.  (rk4_sc's ``small`` stays a literal on purpose: it prunes the branch to
+    libm in the SIMD lanes.)"""
+    import os
+    import subprocess
+    import sys
+    code = """
+import sys, numpy as np, numba
+from pendulum_twin import preset, simulate, simulate_batch
+simulate(preset('rig'), [0.0, 0.0, 1.0, 0.0], None, duration=0.05)
+simulate_batch(preset('rig'), [0.0, 0.0, 1.0, 0.0, 0.0], np.full((3, 4), 6.0), record=False)
+from pendulum_twin.physics import contact, equations, friction
+from pendulum_twin.integrate import fixed_step
+for f in (equations.rhs_sc, equations.accel_sc, friction.cart_dry, friction.rod_dry, contact.stop_body,
+          fixed_step._locate):
+    assert f.signatures, f
+    for sig in f.signatures:
+        if any(type(a).__name__.startswith(("IntegerLiteral", "BooleanLiteral")) for a in sig):
+            print(f.py_func.__name__, sig)
+"""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    assert out.strip() == "", out

@@ -311,6 +311,16 @@ def _voltage_end(p, s, sa, cfg, rk, tt, u, reward, obs):
 
 # --- vector kernels: all environments in one compiled call, on integrate.parallel's threads
 @_jit
+def _autoreset(n, pnom, P, S, sa, cfg, RK, TT, autoreset, obs, rew, term, trunc, status):
+    """Environment n's NEXT_STEP autoreset: its next episode (reset_one), reward 0, not
+    terminated nor truncated, status OK."""
+    RK[n, RK_EPISODE] += np.uint64(1)
+    reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
+    rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
+    autoreset[n] = False
+
+
+@_jit
 def _voltage_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew, term, trunc, status,
                    W, lane):
     """Voltage steps of environments lo..hi (at most simd.LANES): the RK4 sub-steps of the
@@ -319,10 +329,7 @@ def _voltage_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs,
     m = 0
     for n in range(lo, hi):
         if autoreset[n]:
-            RK[n, RK_EPISODE] += np.uint64(1)
-            reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
-            rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
-            autoreset[n] = False
+            _autoreset(n, pnom, P, S, sa, cfg, RK, TT, autoreset, obs, rew, term, trunc, status)
         elif math.isnan(actions[n]):
             rew[n], term[n], trunc[n], status[n] = 0.0, False, False, BAD_ACTION
             autoreset[n] = False
@@ -356,10 +363,7 @@ def _rig_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew
     idle = cfg[C_IDLE]
     for n in range(lo, hi):
         if autoreset[n]:
-            RK[n, RK_EPISODE] += np.uint64(1)
-            reset_one(pnom, P[n], S[n], sa, cfg, RK[n], TT[n], obs[n])
-            rew[n], term[n], trunc[n], status[n] = 0.0, False, False, OK
-            autoreset[n] = False
+            _autoreset(n, pnom, P, S, sa, cfg, RK, TT, autoreset, obs, rew, term, trunc, status)
         else:
             ms = _PULSE_MS[int(actions[n])]
             n_pulse = abs(ms) // 25

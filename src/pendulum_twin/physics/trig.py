@@ -4,8 +4,8 @@ Every RK4 step needs sin and cos of theta once (its stages rotate them:
 :func:`pendulum_twin.integrate.fixed_step._rotate`).  libm's are calls, so the loop over
 the rigs that makes them in :mod:`pendulum_twin.integrate.simd` cannot be vectorised.
 :func:`sincos_poly` is the same functions without a call or a branch (every choice a
-select), which that loop vectorises (3 ns a lane against libm's 16, in a loop of their
-own): the quadrant from n = round(theta / (pi/2)); the reduction r + y = theta - n pi/2
+select), which that loop vectorises (2.8 ns a lane against libm's 9.8 in a loop of
+their own, ``python benchmarks/bench_trig.py`` at load 0.4): the quadrant from n = round(theta / (pi/2)); the reduction r + y = theta - n pi/2
 of fdlibm's ``e_rem_pio2.c`` (pi/2 in parts of 33 bits, so every n * part is exact for |n| < 2^20;
 its second and third rounds always taken); fdlibm's minimax polynomials of sin and cos
 on |r| <= pi/4 with the tail y (``k_sin.c``, ``k_cos.c``).  Against sin and cos in long
@@ -16,8 +16,9 @@ The scalar step (:func:`sincos`) and the SIMD lanes both take these values, so t
 stay bit-identical; above POLY_MAX (a rod spun round 16,000 times), and for inf and nan,
 both call libm.  Measured side by side on a quiet machine (benchmarks/bench_engine.py,
 this and the libm version): the SIMD batch 7 % faster (22.4-22.8 -> 24.0-24.4 M RK4
-steps/s a thread), the scalar step 8 % slower (in a dependent chain a call takes 31 ns
-against libm's 29: the reduction's rounds and two polynomials are a longer chain).  The
+steps/s a thread), the scalar step 8 % slower (in a dependent chain a call takes 30 ns
+against libm's 27, bench_trig.py: the reduction's rounds and two polynomials are a
+longer chain).  The
 friction modes' and the events' equations keep libm's: taking these there too made both
 engines 25-35 % slower.
 """
