@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         ratios = [statistics.median(results[(env_id, w)]) / statistics.median(results[("CartPole-v1", w)])
                   for w in WRAPPINGS]
         print(f"  {env_id} / CartPole-v1 (medians): " + ", ".join(f"{w}: {r:.2f}x" for w, r in zip(WRAPPINGS, ratios)))
-    from pendulum_twin.sim.schedule import ACTION_PULSES
+    from pendulum_twin.device.commands import ACTION_PULSES
     mean_ms = np.mean([abs(ms) for ms in ACTION_PULSES]) + 25
     print(f"  (a random RigPulses step simulates {mean_ms:.0f} ms on average, 25-225 ms, in RK4 steps of "
           f"5 ms; a Voltage step 10 ms in 5 RK4 steps of 2 ms; a CartPole step one Euler step of 20 ms)")

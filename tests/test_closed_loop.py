@@ -14,13 +14,14 @@ import numpy as np
 import pytest
 
 from pendulum_twin.cli import main
-from pendulum_twin.control.base import Actuation, Pulse
+from pendulum_twin.control.base import Actuation
 from pendulum_twin.control.pulse_mpc import PulseSwingUp
+from pendulum_twin.device.commands import Pulse
+from pendulum_twin.device.firmware import Firmware
+from pendulum_twin.device.wire import format_pulse, parse_line
 from pendulum_twin.errors import ControllerError
 from pendulum_twin.physics.params import preset
 from pendulum_twin.rig.closed_loop import UPRIGHT, ClosedLoop, run_in_process, upright_stats
-from pendulum_twin.rig.firmware import Firmware
-from pendulum_twin.rig.protocol import format_pulse, parse_line
 from pendulum_twin.rig.virtual import RigModel
 
 RIG = preset("rig")
@@ -202,7 +203,7 @@ def test_the_link_adds_nothing(tmp_path, capsys):
     pulses that were sent, and the same controller fed the recorded stream in process makes
     the same decisions at the same samples (the link adds no logic, only its delay)."""
     from pendulum_twin.commands.live import READY_SAMPLES
-    from pendulum_twin.rig.protocol import Sample
+    from pendulum_twin.device.wire import Sample
     from pendulum_twin.rig.virtual import VirtualRig, start_in_thread
     rig = VirtualRig(RigModel(QUIET, seed=1))
     thread = start_in_thread(rig)

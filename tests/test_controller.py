@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from pendulum_twin import preset, simulate
-from pendulum_twin.control.base import Observation, Pulse, StateFeedback, Voltage, run
+from pendulum_twin.control.base import Observation, StateFeedback, run
 from pendulum_twin.control.lqr import LQRBalance
 from pendulum_twin.control.pump import EnergyPump
+from pendulum_twin.device.commands import Pulse, Voltage
 from pendulum_twin.errors import ControllerError
 
 

@@ -25,11 +25,19 @@ from hypothesis import strategies as st  # noqa: E402
 
 from pendulum_twin.cli import flag_message  # noqa: E402
 from pendulum_twin.data.recording import load_recording  # noqa: E402
+from pendulum_twin.device.commands import KEY_PULSES  # noqa: E402
 from pendulum_twin.errors import PendulumTwinError  # noqa: E402
 from pendulum_twin.physics.layout import STATE_NAMES  # noqa: E402
-from pendulum_twin.physics.params import SECTIONS, Params, all_names, load_params, parse_assignments, preset  # noqa: E402
+from pendulum_twin.physics.params import (  # noqa: E402
+    SECTIONS,
+    Params,
+    all_names,
+    load_params,
+    parse_assignments,
+    preset,
+)
 from pendulum_twin.sim.rollout import parse_state  # noqa: E402
-from pendulum_twin.sim.schedule import KEY_PULSES, load_sequence, parse_actions, parse_keys, parse_voltage  # noqa: E402
+from pendulum_twin.sim.schedule import load_sequence, parse_actions, parse_keys, parse_voltage  # noqa: E402
 
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "150"))
 FUZZ = settings(max_examples=EXAMPLES, derandomize=True, deadline=timedelta(seconds=2), database=None,

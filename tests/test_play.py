@@ -30,11 +30,12 @@ pygame = pytest.importorskip("pygame")
 
 from pendulum_twin.cli import main  # noqa: E402
 from pendulum_twin.data.tracks import ReplayTrack, load_replay  # noqa: E402
+from pendulum_twin.device.commands import KEY_PULSES  # noqa: E402
 from pendulum_twin.errors import ScheduleError  # noqa: E402
 from pendulum_twin.physics.params import preset  # noqa: E402
 from pendulum_twin.sim.live import RECORD_COLUMNS, LiveTwin  # noqa: E402
 from pendulum_twin.sim.rollout import simulate  # noqa: E402
-from pendulum_twin.sim.schedule import KEY_PULSES, from_pulses  # noqa: E402
+from pendulum_twin.sim.schedule import from_pulses  # noqa: E402
 from pendulum_twin.sim.trajectory import read_csv  # noqa: E402
 from pendulum_twin.viz import viewer as V  # noqa: E402
 

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pendulum_twin.errors import LinkError, ScheduleError
-from pendulum_twin.rig.protocol import (
+from pendulum_twin.device.clock import MICROS_WRAP, time_step
+from pendulum_twin.device.commands import KEY_PULSES
+from pendulum_twin.device.wire import (
     ACCEL_MAX,
-    MICROS_WRAP,
+    BOOT_BANNER,
     Garbled,
     LineSplitter,
     MillisCommandParser,
@@ -21,10 +22,8 @@ from pendulum_twin.rig.protocol import (
     format_pulse,
     format_sample,
     parse_line,
-    time_step,
 )
-from pendulum_twin.rig.virtual import BOOT_BANNER
-from pendulum_twin.sim.schedule import KEY_PULSES
+from pendulum_twin.errors import LinkError, ScheduleError
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig_stream"
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "rig"

@@ -135,10 +135,10 @@ def _check_positive(name: str, v: float | None, allow_zero: bool = False) -> Non
 
 
 def run(args) -> int:
+    from ..device.wire import format_pulse
     from ..errors import require
     from ..physics.params import load_params
     from ..rig.link import SerialLink, StreamRecorder
-    from ..rig.protocol import format_pulse
     from ..rig.session import LiveSession
     from ..rig.shadow import ShadowTwin
     from ..sim.schedule import parse_keys
@@ -291,7 +291,7 @@ def _attach_loop(args, session, controller, params, link):
 
 def _watch(args, loop, session, link, port) -> None:
     """Refuse a port that is not a rig; stop the controller on silence."""
-    from ..rig.protocol import FIRMWARES
+    from ..device.wire import FIRMWARES
     if session.status.samples < READY_SAMPLES and link.now() > args.silence:
         other = [f for f in FIRMWARES if f != args.firmware][0]
         raise LinkError(f"{port}: {session.status.samples} lines in the {args.firmware} firmware's format "

@@ -16,8 +16,11 @@ import math
 
 import numpy as np
 
+from ..device.clock import SAMPLE_PERIOD
+from ..device.commands import Pulse
+from ..device.plant import accelerometer_counts_of
 from ..physics import sensors
-from .base import SAMPLE_PERIOD, Observation, Pulse, accelerometer_counts_of, check_command
+from .base import Observation, check_command
 
 
 class Autopilot:

@@ -3,9 +3,10 @@
 A controller drives the rig the way the rig lets itself be driven: at each sample of
 the ESP32 (every 25 ms, none during a pulse) it is given an :class:`Observation` (the
 encoder and accelerometer counts with their time, the command in effect) and answers a
-command: a :class:`Pulse` (a sign and a length, as the firmware takes them), a
-:class:`Voltage` (a PWM voltage held until the next sample, for a twin or a rig with a
-PWM firmware) or ``None`` (nothing: the driver stays idle).  The same object runs in the
+command (:mod:`pendulum_twin.device.commands`): a :class:`Pulse` (a sign and a length, as
+the firmware takes them), a :class:`Voltage` (a PWM voltage held until the next sample,
+for a twin or a rig with a PWM firmware), ``BRAKE`` or ``COAST`` (an idle state of the
+bridge until the next sample) or ``None`` (nothing: the driver stays in the run's idle).  The same object runs in the
 twin (:func:`run`) and, through the serial link, on the rig, so both are driven by
 identical code.  ``reset()`` starts a new run.
 
@@ -13,7 +14,7 @@ A controller that wants the true state (a design study in the twin) reads
 ``obs.state``, which is None on the real rig; :class:`StateFeedback` wraps the older
 ``f(t, state) -> volts`` controllers that way.
 
-Errors: a controller that raises, or returns anything but a Pulse, a Voltage or None,
+Errors: a controller that raises, or returns anything but one of these,
 stops the run with a :class:`~pendulum_twin.errors.ControllerError` naming the sample.
 """
 
@@ -25,19 +26,15 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import ControllerError, ParameterError
-from ..integrate import batch, fixed_step
-from ..physics import dynamics, sensors
+from ..device.clock import SAMPLE_PERIOD
+from ..device.commands import KEY_LENGTHS, Idle, Pulse, Voltage, idle_command, kernel_value
+from ..device.plant import Plant
+from ..errors import ControllerError, ParameterError, SimulationError
 from ..physics.layout import N_STATE
 from ..physics.params import Params
 from ..sim.rollout import as_state
-from ..sim.schedule import idle_command
 from ..sim.trajectory import Trajectory
 
-#: The firmware's sampling period [s].
-SAMPLE_PERIOD = 0.025
-#: The pulse lengths [ms] the ``letters`` firmware's keys give (a s d f, ; l k j).
-LETTERS_LENGTHS = (50, 100, 150, 200)
 #: The longest pulse a controller may ask of the ``millis`` firmware [ms]: the cart
 #: crosses half the track in about 250 ms at full supply.
 MILLIS_MAX_MS = 200
@@ -70,12 +67,12 @@ class Actuation:
         if not (math.isfinite(self.latency) and 0 <= self.latency <= 1.0):
             raise ParameterError(f"latency = {self.latency!r} s: expected a number in [0, 1]", argument="latency")
         if not self.lengths:
-            default = LETTERS_LENGTHS if self.firmware == "letters" else \
+            default = KEY_LENGTHS if self.firmware == "letters" else \
                 (5, 10, 15, 20, 25, 30, 40, 50, 60, 80, 100, 130, 160, 200)
             object.__setattr__(self, "lengths", default)
         for ms in self.lengths:
             if not self.can_give(ms):
-                can = (", ".join(map(str, LETTERS_LENGTHS)) if self.firmware == "letters"
+                can = (", ".join(map(str, KEY_LENGTHS)) if self.firmware == "letters"
                        else f"1 to {MILLIS_MAX_MS}")
                 raise ControllerError(f"a {ms} ms pulse: the {self.firmware} firmware gives pulses of {can} ms")
         object.__setattr__(self, "lengths", tuple(sorted(int(ms) for ms in self.lengths)))
@@ -84,7 +81,7 @@ class Actuation:
         """Whether the firmware drives a pulse of ``|ms|`` milliseconds."""
         ms = abs(int(ms))
         if self.firmware == "letters":
-            return ms in LETTERS_LENGTHS
+            return ms in KEY_LENGTHS
         return 1 <= ms <= (MILLIS_MAX_MS if self.firmware == "millis" else 1000)
 
     def start_delay(self, ms: int) -> float:
@@ -107,31 +104,7 @@ class Actuation:
         return SAMPLE_PERIOD * len(str(int(ms))) if self.firmware == "millis" else 0.0
 
 
-@dataclass(frozen=True)
-class Pulse:
-    """Drive at the full supply for ``abs(ms)`` milliseconds, towards +x if ms > 0, then
-    idle (brake).  The firmware takes no sample while it drives."""
-
-    ms: int
-
-    def __post_init__(self):
-        if isinstance(self.ms, bool) or not isinstance(self.ms, (int, np.integer)):
-            raise ControllerError(f"Pulse(ms={self.ms!r}): expected a whole number of milliseconds")
-
-
-@dataclass(frozen=True)
-class Voltage:
-    """Hold ``volts`` [V] (clipped to the supply; 0 is braking) until the next sample."""
-
-    volts: float
-
-    def __post_init__(self):
-        if not (isinstance(self.volts, (int, float, np.floating)) and math.isfinite(self.volts)):
-            raise ControllerError(f"Voltage(volts={self.volts!r}): expected a finite number of volts "
-                                  "(coasting is not a command: return None to leave the driver idle)")
-
-
-Command = Pulse | Voltage | None
+Command = Pulse | Voltage | Idle | None
 
 
 @dataclass(frozen=True)
@@ -183,10 +156,10 @@ class StateFeedback:
 
 def check_command(command, t: float, name: str) -> Command:
     """The command, or a ControllerError naming the controller and the sample time."""
-    if command is None or isinstance(command, (Pulse, Voltage)):
+    if command is None or isinstance(command, (Pulse, Voltage, Idle)):
         return command
     raise ControllerError(f"{name} returned {command!r} at the sample t = {t:.3f} s; expected a Pulse, "
-                          "a Voltage or None")
+                          "a Voltage, BRAKE, COAST or None")
 
 
 def run(controller: Controller, params: Params, x0=None, duration: float = 10.0, dt: float = 1e-3,
@@ -219,13 +192,12 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
     name = getattr(controller, "name", type(controller).__name__)
     if not (callable(controller) and callable(getattr(controller, "reset", None))):
         raise ControllerError(f"{name}: a controller needs reset() and __call__(observation)")
-    p = params.to_array()
-    sa = sensors.sensor_array(params)
+    plant = Plant(params, as_state(x0), dt, name="the run")
     rng = np.random.default_rng(noise_seed) if noise_seed is not None else None
     idle_u = idle_command(idle)
     delay = int(round(params.sensors.accel_delay / dt))
     states = np.empty((n + 1, N_STATE))
-    states[0] = as_state(x0)
+    states[0] = plant.state
     u = np.full(n, idle_u)
     controller.reset()
     last: Command = None
@@ -237,8 +209,8 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
         kd = max(0, k - delay)
         shown, u_shown = (states[kd], u[kd]) if kd < k else (s, u[k - 1] if k else idle_u)
         nx, nz = (rng.standard_normal(2) if rng is not None else (0.0, 0.0))
-        ax, az = accelerometer_counts_of(shown, u_shown, p, sa, params.world.g, nx, nz)
-        obs = Observation(t, float(sensors.encoder_reading(s[0], sa)), ax, az, last, s.copy())
+        ax, az, enc = plant.read(shown, u_shown, nx, nz)
+        obs = Observation(t, enc, ax, az, last, s.copy())
         try:
             command = controller(obs)
         except ControllerError:
@@ -251,29 +223,16 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
                 raise ControllerError(f"{name} asked for a {command.ms} ms pulse at t = {t:.3f} s; "
                                       f"the longest allowed is {max_pulse_ms} ms")
             # drive, then sample at once, as both firmwares do (no sample while it drives)
-            m_pulse = max(1, int(round(abs(command.ms) * 1e-3 / dt)))
-            u[k:k + min(m_pulse, n - k)] = math.copysign(math.inf, command.ms)
-            m = min(m_pulse, n - k)
+            m = min(max(1, int(round(command.seconds / dt))), n - k)
         else:
             m = min(per_sample, n - k)
-            if isinstance(command, Voltage):
-                u[k:k + m] = command.volts
+        if command is not None:
+            u[k:k + m] = kernel_value(command)
         last = command
-        bad = batch.rollout_one(p, states[k], u[k:k + m], 1, dt, fixed_step.RK4, states[k:k + m + 1])
-        if bad >= 0:
-            raise ControllerError(f"{name}: the run turned non-finite after t = {(k + bad) * dt:.3f} s")
+        try:
+            plant.advance(u[k:k + m], states[k:k + m + 1])
+        except SimulationError as exc:
+            raise ControllerError(f"{name}: {exc}") from None
         k += m
     t = np.arange(n + 1) * dt
     return Trajectory(t, states, np.append(u, u[-1] if n else idle_u), params)
-
-
-def accelerometer_counts_of(s: np.ndarray, u: float, p: np.ndarray, sa: np.ndarray, g: float,
-                            noise_x: float = 0.0, noise_z: float = 0.0) -> tuple[float, float]:
-    """The accelerometer's counts (x, z) for the state s (N_STATE,) it shows under command u:
-    the core's accelerations there (contact modes included) through the measurement model
-    (:func:`pendulum_twin.physics.sensors.accelerometer_reading`, quantised; ``noise_*``
-    in standard deviations)."""
-    cur = dynamics.motor_current(s[1], s[4], u, p)
-    sx, sth = dynamics.friction_modes(s[0], s[1], s[2], s[3], cur, p)
-    xdd, thdd = dynamics.accelerations(s[1], s[2], s[3], cur, p, sx, sth)
-    return sensors.accelerometer_reading(s[2], s[3], thdd, xdd, g, sa, noise_x, noise_z, True)

@@ -26,13 +26,14 @@ import math
 
 import numpy as np
 
+from ..device.clock import SAMPLE_PERIOD
 from ..estimate.kalman import OnlineEKF
 from ..integrate import batch, fixed_step
 from ..physics import dynamics, sensors
 from ..physics.conventions import wrap_scalar
 from ..physics.layout import N_STATE, S_I
 from ..physics.params import Params
-from .base import SAMPLE_PERIOD, Actuation, Observation
+from .base import Actuation, Observation
 
 #: Physics step of the look-ahead and of the filter's prediction [s]: pulses are whole ms.
 STEP = 1e-3

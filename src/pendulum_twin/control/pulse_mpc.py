@@ -41,11 +41,13 @@ import math
 import numpy as np
 from scipy import linalg
 
+from ..device.clock import SAMPLE_PERIOD
+from ..device.commands import Pulse
 from ..errors import ParameterError
 from ..physics.dynamics import swing_energy
 from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
-from .base import SAMPLE_PERIOD, Actuation, Command, Observation, Pulse
+from .base import Actuation, Command, Observation
 from .estimator import PulseTracker, predict_pulses
 from .lqr import design_lqr
 from .pulse_feedback import discretize

@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import math
 
+from ..device.commands import Pulse
 from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.conventions import wrap_angle
 from ..physics.dynamics import swing_energy
 from ..physics.params import Params
-from .base import Command, Observation, Pulse
+from .base import Command, Observation
 
 
 class EnergyPump:

@@ -40,13 +40,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..device.commands import ACTION_PULSES, key_for_pulse
 from ..errors import ParameterError, ScheduleError
 from ..physics.conventions import wrap_angle
 from ..physics.layout import P_XMAX, S_TH, S_THD, S_X
 from ..physics.params import Params, stack
 from ..progress import progress_bar
 from ..sim.rollout import simulate_batch
-from ..sim.schedule import ACTION_PULSES, from_pulses, key_for_pulse
+from ..sim.schedule import from_pulses
 
 #: Upright box: |wrap_angle(theta - pi)| below this [rad] ...
 UPRIGHT_ANGLE = 0.1

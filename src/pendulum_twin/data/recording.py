@@ -32,8 +32,8 @@ from the direction the encoder moves across the gap: see :func:`recover_pulses`.
 from __future__ import annotations
 
 import csv
-import itertools
 import io
+import itertools
 import math
 import tempfile
 import warnings
@@ -42,9 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..device.commands import ACTION_PULSES, KEY_PULSES
 from ..errors import RecordingError
 from ..physics.sensors import angle_from_counts, angle_from_x_counts
-from ..sim.schedule import ACTION_PULSES, KEY_PULSES, from_pulses
+from ..sim.schedule import from_pulses
 from . import formats
 from .formats import FIELDS
 

@@ -164,7 +164,7 @@ def course_recording(params: Params, duration: float, x0=None, rng=None, poll: f
         action index on the row it sends the key with (an ``action`` column), as Lab 2 asks.
     truth: "t" board sample times [s], "theta" the true angle there, "pulses" served.
     """
-    from ..sim.schedule import ACTION_PULSES
+    from ..device.commands import ACTION_PULSES
 
     rng = rng or np.random.default_rng(0)
     ts, served = sample_times(duration, list(pulses), t_first=0.0)

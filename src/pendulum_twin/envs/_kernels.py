@@ -31,13 +31,13 @@ import math
 import numba as nb
 import numpy as np
 
+from ..device.commands import ACTION_PULSES
 from ..integrate import fixed_step, parallel, simd
 from ..physics import dynamics
 from ..physics.conventions import wrap_scalar
 from ..physics.equations import constants
 from ..physics.layout import P_G, P_VS, PARAM_NAMES
 from ..physics.sensors import accelerometer_reading, encoder_reading
-from ..sim.schedule import ACTION_PULSES
 from . import tasks
 
 _jit = nb.njit(cache=True, error_model="numpy")

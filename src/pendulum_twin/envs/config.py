@@ -14,11 +14,12 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
+from ..device.clock import SAMPLE_PERIOD
 from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.params import Params, default_preset, load_params, preset, preset_names
 from . import _kernels as K
-from .specs import COMMAND_PERIOD, DEFAULT_MAX_TIME, SAMPLE_PERIOD
+from .specs import COMMAND_PERIOD, DEFAULT_MAX_TIME
 from .tasks import TASKS
 
 KINDS = ("rig", "voltage")

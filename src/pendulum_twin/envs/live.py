@@ -27,12 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from ..control.base import SAMPLE_PERIOD, Actuation, Pulse
+from ..control.base import Actuation
+from ..device.clock import SAMPLE_PERIOD
+from ..device.commands import ACTION_PULSES, Pulse
+from ..device.wire import Garbled, parse_line
 from ..errors import LinkError, require
 from ..physics.params import Params, load_params, preset
 from ..rig.closed_loop import ClosedLoop
-from ..rig.protocol import Garbled, parse_line
-from ..sim.schedule import ACTION_PULSES
 from .config import build
 from .rig import pulse_action
 
@@ -164,7 +165,7 @@ class LiveRigEnv(gym.Env):
         return self._obs(last), self._info(0, False)
 
     def _send(self, ms: int) -> bool:
-        from ..rig.protocol import format_pulse
+        from ..device.wire import format_pulse
         return self.link.send(format_pulse(ms, self.firmware))
 
     def _info(self, pulse: int, refused: bool) -> dict:

@@ -30,9 +30,8 @@ from __future__ import annotations
 
 import math
 
-#: The rig's sample period [s] (the ESP32 streams a sample every 25 ms): RigPulses'
-#: base period (its reward rate is summed per 25 ms).
-SAMPLE_PERIOD = 0.025
+from ..device.clock import SAMPLE_PERIOD  # RigPulses' base period: its reward rate is summed per sample
+
 #: Voltage-v0's command period [s], its base period.
 COMMAND_PERIOD = 0.010
 #: The base period [s] of each kind of environment.

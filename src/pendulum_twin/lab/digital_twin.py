@@ -35,12 +35,13 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
+from ..device.commands import ACTION_MAP, KEY_PULSES, idle_command
 from ..errors import ParameterError, ScheduleError, SimulationError, require
 from ..integrate import batch, fixed_step
 from ..physics import dynamics
 from ..physics.layout import N_STATE, S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params, default_preset, preset
-from ..sim.schedule import ACTION_MAP, KEY_PULSES, from_pulses, idle_command
+from ..sim.schedule import from_pulses
 from ..viz.scene import Scene, Style
 
 MODES = ("physical", "lab1")

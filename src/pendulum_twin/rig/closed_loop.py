@@ -36,14 +36,16 @@ from typing import Callable
 
 import numpy as np
 
-from ..control.base import SAMPLE_PERIOD, Actuation, Command, Observation, Voltage, check_command
+from ..control.base import Actuation, Command, Observation, check_command
 from ..control.estimator import PulseTracker, predict_pulses
+from ..device.clock import SAMPLE_PERIOD, time_step
+from ..device.commands import Voltage
+from ..device.firmware import Firmware
+from ..device.wire import Garbled, Sample, format_pulse, parse_line
 from ..errors import ControllerError
 from ..physics.conventions import wrap_angle
 from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
-from .firmware import Firmware
-from .protocol import Garbled, Sample, format_pulse, parse_line, time_step
 
 #: Upright: within this of theta = pi [rad] (17 degrees).
 UPRIGHT = 0.3

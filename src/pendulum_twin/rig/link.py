@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from ..device.wire import RECORDING_HEADER, LineSplitter, Sample
 from ..errors import LinkError, require
-from .protocol import RECORDING_HEADER, LineSplitter, Sample
 
 
 @dataclass

@@ -14,18 +14,10 @@ import sys
 from collections import Counter
 from typing import Callable
 
-from ..sim.schedule import KEY_PULSES
+from ..device.clock import SAMPLE_PERIOD, time_step
+from ..device.commands import KEY_PULSES
+from ..device.wire import Garbled, Sample, check_firmware, format_pulse, is_boot_banner, parse_line
 from .link import SerialLink, StreamRecorder
-from .protocol import (
-    SAMPLE_PERIOD,
-    Garbled,
-    Sample,
-    check_firmware,
-    format_pulse,
-    is_boot_banner,
-    parse_line,
-    time_step,
-)
 from .shadow import Comparison, ShadowTwin
 
 

@@ -27,20 +27,24 @@ the update: it is the twin's forecast of the sample, 25 ms (a gap: a pulse) ahea
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..device.clock import time_step
+from ..device.commands import pulse_value
+from ..device.plant import Plant
+from ..device.wire import Sample
+from ..errors import SimulationError
 from ..estimate.kalman import OnlineEKF
-from ..integrate import batch, fixed_step
 from ..physics import dynamics, layout, sensors
 from ..physics.conventions import wrap_angle
 from ..physics.dynamics import swing_energy
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts
-from .protocol import Sample, time_step
 
 #: A queued pulse is placed in the first gap at least this much shorter than expected [ms].
 GAP_TOLERANCE_MS = 5.0
@@ -50,6 +54,8 @@ REST_AMPLITUDE = math.radians(0.5)
 REST_SPEED = 0.002
 #: A queued pulse that found no gap within this long after it was sent is dropped [s].
 PULSE_EXPIRY = 1.0
+
+log = logging.getLogger(__name__)
 
 
 def measured_angle(sample: Sample, params: Params) -> float:
@@ -111,8 +117,9 @@ class ShadowTwin:
         self.params = params
         self.tracker = OnlineEKF(params) if track else None
         self.steps_per_ms = steps_per_ms
-        self._p = params.to_array()
-        self.s = np.zeros(layout.N_STATE)
+        self.plant = Plant(params, dt=1e-3 / steps_per_ms, name="the shadow twin")
+        self._p = self.plant.p
+        self.s = self.plant.state  # the twin's state, advanced in place by the plant
         self._u = np.empty(1)
         self._out = np.empty((2, layout.N_STATE))
         self._outputs = np.empty((1, 6))
@@ -133,8 +140,7 @@ class ShadowTwin:
         """Load (or compile) the engine's machine code before the first sample arrives,
         so that the first samples are not held up (and a stall not taken for a pulse)."""
         s = self.s.copy()
-        self._u[0] = 0.0
-        batch.rollout_one(self._p, s, self._u, 1, 1e-3, fixed_step.RK4, self._out)
+        self.plant.warm_up()
         self._predicted_counts()
         if self.tracker is not None:
             self.tracker.start(s)
@@ -172,9 +178,10 @@ class ShadowTwin:
             return
         for ms, u in segs:
             self._u[0] = u
-            batch.rollout_one(self._p, self.s, self._u, ms * n, 1e-3 / n, fixed_step.RK4, self._out)
-            if np.all(np.isfinite(self._out[1])):
-                self.s[:] = self._out[1]
+            try:
+                self.plant.advance(self._u, self._out, substeps=ms * n)
+            except SimulationError as exc:  # the twin stays where it was; the rig goes on
+                log.warning("%s", exc)
 
     def _take_estimate(self, u: float) -> None:
         """The twin's state from the tracker's (the current slot: algebraic, L = 0)."""
@@ -247,7 +254,7 @@ class ShadowTwin:
             self._advance(target_ms - drive_ms - self._twin_ms, 0.0)
             for ms in pulses:
                 self.placed.append(((self._twin_ms) / 1000.0, ms))
-                self._advance(abs(ms), math.copysign(math.inf, ms))
+                self._advance(abs(ms), pulse_value(ms))
             self._advance(target_ms - self._twin_ms, 0.0)
             self._run()
         if self._encoder_zero is None:  # after a reset: the new count is where the twin is now

@@ -38,19 +38,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..device.clock import BOOT_MICROS, BOOT_MS, MICROS_WRAP
+from ..device.commands import pulse_value
+from ..device.firmware import Firmware
+from ..device.plant import Plant
+from ..device.wire import BOOT_BANNER, FIRMWARES, Sample, check_firmware, format_sample
 from ..errors import LinkError, ParameterError, SimulationError
-from ..integrate import batch, fixed_step
-from ..physics import dynamics, layout
+from ..physics import layout
 from ..physics.params import Params
-from ..physics.sensors import accelerometer_counts, encoder_counts
-from .firmware import PERIOD_MS, Firmware
-from .protocol import (
-    FIRMWARES,
-    MICROS_WRAP,
-    Sample,
-    check_firmware,
-    format_sample,
-)
+from ..physics.sensors import encoder_counts
 
 try:  # POSIX only (tty needs termios): the pty transport; Windows serves on a socket
     import tty
@@ -63,23 +59,6 @@ HAS_PTY = tty is not None and hasattr(os, "openpty") and hasattr(os, "ttyname")
 TRANSPORTS = ("pty", "socket")
 
 log = logging.getLogger(__name__)
-
-
-#: ``micros()`` at the first sample after power-on: the recordings in shared/data/rig all
-#: start near 346570 us (boot, then the firmware's setup with its delay(300)).
-BOOT_MICROS = 346_570
-#: How long a reboot keeps the board silent [ms] (ROM boot + setup), as BOOT_MICROS.
-BOOT_MS = 347
-#: What an ESP32 prints at 115200 baud when it boots (the ROM's banner), line by line.
-BOOT_BANNER = (
-    b"ets Jun  8 2016 00:22:57\r\n",
-    b"\r\n",
-    b"rst:0x1 (POWERON_RESET),boot:0x13 (SPI_FAST_FLASH_BOOT)\r\n",
-    b"configsip: 0, SPIWP:0xee\r\n",
-    b"mode:DIO, clock div:1\r\n",
-    b"load:0x3fff0030,len:1344\r\n",
-    b"entry 0x400805f0\r\n",
-)
 
 
 @dataclass
@@ -126,13 +105,10 @@ class RigModel:
             v = getattr(self, name)
             if not (0.0 <= v <= 1.0):
                 raise LinkError(f"{name} (--{name.replace('_', '-')}) {v}: expected a probability in [0, 1]")
-        self._p = self.params.to_array()
-        s = np.zeros(layout.N_STATE) if self.state is None else np.array(self.state, float)
-        self.s = np.ascontiguousarray(s)
+        self.plant = Plant(self.params, self.state, dt=1e-3 / self.steps_per_ms, name="the virtual rig")
+        self._p = self.plant.p
+        self.s = self.plant.state  # advanced in place by the plant
         self.rng = np.random.default_rng(self.seed)
-        self._out = np.empty((2, layout.N_STATE))
-        self._outputs = np.empty((1, 6))
-        self._u = np.empty(1)
         self._micros_base = BOOT_MICROS  # micros() at tick == _tick_base
         self._tick_base = 0
         self._encoder_offset = 0.0
@@ -147,15 +123,13 @@ class RigModel:
             return
         # the state every ms, so that the accelerometer can show the state accel_delay ago
         out = np.empty((ms + 1, layout.N_STATE))
-        status = batch.rollout_one(self._p, self.s, np.full(ms, float(u)), self.steps_per_ms,
-                                    1e-3 / self.steps_per_ms, fixed_step.RK4, out)
-        if status >= 0:
-            raise SimulationError(f"virtual rig: the physics turned non-finite at rig time "
-                                  f"{self.tick / 1000:.3f} s (state {self.s})")
+        try:
+            self.plant.advance(np.full(ms, float(u)), out, substeps=self.steps_per_ms)
+        except SimulationError as exc:
+            raise SimulationError(f"{exc} (rig time {self.tick / 1000:.3f} s)") from None
         d = self._delay_ms
         for k in range(max(0, ms - d), ms):
             self._history.append((self.tick + k, out[k], u))  # state at a tick, command from it on
-        self.s[:] = out[ms]
         self.tick += ms
 
     def advance_to(self, tick: int) -> None:
@@ -165,13 +139,12 @@ class RigModel:
     def drive(self, ms: int) -> None:
         """Drive a pulse of ``ms`` ms (signed, negative = left = -x) at full supply."""
         self.pulses.append((self.tick, int(ms)))
-        self._advance(abs(int(ms)), math.copysign(math.inf, ms))
+        self._advance(abs(int(ms)), pulse_value(ms))
 
     def warm_up(self) -> None:
         """Load (or compile) the engine's machine code now, so the first line is on time."""
-        s, rng_state = self.s.copy(), self.rng.bit_generator.state
-        self._u[0] = 0.0
-        batch.rollout_one(self._p, s, self._u, 1, 1e-3, fixed_step.RK4, self._out)
+        rng_state = self.rng.bit_generator.state
+        self.plant.warm_up()
         self.read()
         self.rng.bit_generator.state = rng_state
         self._last_axes = (0, 0, 0)
@@ -192,12 +165,10 @@ class RigModel:
         """Read the sensors now (noise, quantisation, clipping, I2C failures); the
         accelerometer shows the state ``sensors.accel_delay`` before (as the twin's model)."""
         p = self.params
-        shown, self._u[0] = self._shown()
-        dynamics.outputs(shown[None, :], self._u, self._p, self._outputs)
-        xdd, thdd = self._outputs[0, 2], self._outputs[0, 3]
-        _, _, th, thd, _ = shown
+        shown, u_shown = self._shown()
+        nx, nz = self.rng.normal(size=2) if p.sensors.accel_noise > 0 else (0.0, 0.0)
+        ax, az, _ = self.plant.read(shown, u_shown, nx, nz)
         x = self.s[layout.S_X]
-        ax, az = accelerometer_counts(th, thd, thdd, xdd, p, rng=self.rng)
         ay = np.clip(np.round(self.accel_y_offset + self.rng.normal(0.0, p.sensors.accel_noise)),
                      -2048, 2047)
         enc = int(encoder_counts(x, p, offset=self._encoder_offset))
@@ -686,4 +657,4 @@ def start_in_thread(rig: VirtualRig) -> threading.Thread:
 
 __all__ = ["RigModel", "VirtualRig", "PtyTransport", "SocketTransport", "make_transport",
            "default_transport", "parse_address", "start_in_thread", "HAS_PTY", "TRANSPORTS",
-           "BOOT_BANNER", "BOOT_MICROS", "PERIOD_MS", "FIRMWARES"]
+           "FIRMWARES"]

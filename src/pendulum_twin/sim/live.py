@@ -24,14 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
+from ..device.commands import ACTION_PULSES, KEY_PULSES, idle_command
 from ..errors import ParameterError, RecordingError, ScheduleError, SimulationError
 from ..integrate import batch
+from ..outputs import metadata_text, run_metadata
 from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params
 from .rollout import _method_code, as_state
-from .schedule import ACTION_PULSES, KEY_PULSES, Schedule, from_pulses, idle_command
-from ..outputs import metadata_text, run_metadata
+from .schedule import Schedule, from_pulses
 from .trajectory import CSV_COLUMNS, UNITS, Trajectory
 
 #: Columns of a recording: the ``simulate --out`` schema plus the Lab action index.

@@ -11,12 +11,13 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from ..device.commands import idle_command
 from ..errors import ControllerError, ParameterError, ScheduleError, SimulationError
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
 from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params, preset, stack
-from .schedule import Schedule, from_pulses, idle_command
+from .schedule import Schedule, from_pulses
 from .trajectory import Trajectory
 
 #: A state-feedback law: (t [s], state (N_STATE,)) -> motor command [V] (+/-inf a full

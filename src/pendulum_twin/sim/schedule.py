@@ -1,8 +1,8 @@
 """Inputs of a run: the rig's key pulses, the Lab's action indices, voltage schedules.
 
 All of them become a :class:`Schedule`, a piecewise-constant motor command ``u(t)`` [V]
-(see :mod:`pendulum_twin.physics.engine`: ``+/-inf`` full pulse, ``0`` brake, ``nan``
-coast), sampled once per physics step by :meth:`Schedule.commands`.
+(the engine's command values, :mod:`pendulum_twin.device.commands`: ``+/-inf`` full
+pulse, ``0`` brake, ``nan`` coast), sampled once per physics step by :meth:`Schedule.commands`.
 
 Signs: "left" is towards -x (the rig's keys a s d f, encoder counts growing), "right"
 towards +x (; l k j).  A pulse drives at full supply for its length, then the driver
@@ -19,33 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..device.commands import ACTION_PULSES, IDLE, KEY_PULSES, idle_command, pulse_value
 from ..errors import ScheduleError
 from ..physics.layout import N_STATE, STATE_NAMES
-
-#: The rig's keys -> signed pulse length [ms] (negative: left, towards -x).
-KEY_PULSES: dict[str, int] = {"a": -200, "s": -150, "d": -100, "f": -50,
-                              ";": 200, "l": 150, "k": 100, "j": 50}
-#: The Lab's action indices -> signed pulse length [ms] (0: no action).
-ACTION_PULSES: tuple[int, ...] = (0, -50, -100, -150, -200, 50, 100, 150, 200)
-#: Lab-1 ``action_map`` (direction, duration ms) for each action index.
-ACTION_MAP = [("left", 0), ("left", 50), ("left", 100), ("left", 150), ("left", 200),
-              ("right", 50), ("right", 100), ("right", 150), ("right", 200)]
-IDLE = {"brake": 0.0, "coast": math.nan}
-
-
-def idle_command(idle: str) -> float:
-    try:
-        return IDLE[idle]
-    except KeyError:
-        raise ScheduleError(f"idle mode '{idle}' is not one of {', '.join(IDLE)}") from None
-
-
-def key_for_pulse(ms: int) -> str:
-    """The key of a signed pulse length (inverse of KEY_PULSES)."""
-    for k, v in KEY_PULSES.items():
-        if v == ms:
-            return k
-    raise ScheduleError(f"no key sends a pulse of {ms} ms; keys send {sorted(KEY_PULSES.values())}")
 
 
 @dataclass
@@ -94,7 +70,7 @@ def from_pulses(pulses: list[tuple[float, int]], idle: str = "brake") -> Schedul
         start = max(t, busy_until)
         end = start + abs(ms) / 1000.0
         sched.times += [start, end]
-        sched.values += [math.copysign(math.inf, ms), idle_u]
+        sched.values += [pulse_value(ms), idle_u]
         sched.pulses.append((start, ms))
         busy_until = end
     return sched

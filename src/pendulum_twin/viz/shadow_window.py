@@ -21,10 +21,10 @@ import time
 from collections import deque
 from pathlib import Path
 
+from ..device.commands import KEY_PULSES
 from ..errors import require
 from ..physics import sensors
 from ..physics.params import Params
-from ..sim.schedule import KEY_PULSES
 from .scene import GHOST, Style
 from .viewer import BG, BORDER, MUTED, PANEL, TEXT, THETA_LINE, X_LINE, WorldToScreen
 

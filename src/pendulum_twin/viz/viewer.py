@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from ..data.tracks import ReplayTrack
+from ..device.commands import ACTION_PULSES, KEY_PULSES
 from ..errors import OutputError, require
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params
 from ..sim.live import CsvRecorder, LiveTwin, numbered_path
-from ..sim.schedule import ACTION_PULSES, KEY_PULSES
 from .scene import (  # noqa: F401
     CART,
     CART_HEIGHT,

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from ..errors import LinkError, ScheduleError
-from ..sim.schedule import KEY_PULSES, key_for_pulse
+from .clock import MICROS_WRAP
+from .commands import KEY_PULSES, key_for_pulse
 
 FIRMWARES = ("letters", "millis")
 #: Header of a recording in the format of shared/data/rig (``live --record`` writes it).
@@ -48,10 +49,9 @@ FIRMWARES = ("letters", "millis")
 RECORDING_HEADER = ("xAccl", "yAccl", "zAccl", "newPosition", "time", "pcTime", "sent")
 #: The 12-bit range of the MMA8452Q's counts.
 ACCEL_MIN, ACCEL_MAX = -2048, 2047
-#: Nominal sample period of both firmwares [s].
-SAMPLE_PERIOD = 0.025
-#: ``micros()`` is an unsigned 32-bit counter.
-MICROS_WRAP = 1 << 32
+#: What the firmware prints in xAccl when an I2C read fails (its uninitialised buffer:
+#: the value seen in shared/data/rig); the virtual rig draws values of this size.
+I2C_GLITCH = 67110626
 #: A line longer than this without a newline is noise, not a sample [bytes].
 MAX_LINE = 120
 
@@ -284,16 +284,13 @@ def is_boot_banner(line: bytes) -> bool:
     return body.startswith(b"ets ") or body.startswith(b"rst:0x")
 
 
-def time_step(prev_micros: int, micros: int, wrap_window: int = 10_000_000) -> tuple[int, bool]:
-    """Time from one sample to the next [us], and whether the board was reset between.
-
-    ``micros()`` wraps at 2**32: a step that goes back from within ``wrap_window`` us
-    of the top to within ``wrap_window`` of zero is a wrap (the step is returned mod
-    2**32); any other step back is a reset (the returned step is then meaningless).
-    """
-    d = micros - prev_micros
-    if d >= 0:
-        return d, False
-    if prev_micros > MICROS_WRAP - wrap_window and micros < wrap_window:
-        return d % MICROS_WRAP, False
-    return d, True
+#: What an ESP32 prints at 115200 baud when it boots (the ROM's banner), line by line.
+BOOT_BANNER = (
+    b"ets Jun  8 2016 00:22:57\r\n",
+    b"\r\n",
+    b"rst:0x1 (POWERON_RESET),boot:0x13 (SPI_FAST_FLASH_BOOT)\r\n",
+    b"configsip: 0, SPIWP:0xee\r\n",
+    b"mode:DIO, clock div:1\r\n",
+    b"load:0x3fff0030,len:1344\r\n",
+    b"entry 0x400805f0\r\n",
+)

@@ -1,4 +1,4 @@
-"""The ESP32's two firmware loops on a :class:`~pendulum_twin.rig.virtual.RigModel`, event by event.
+"""The ESP32's firmware loops on a rig model (:class:`~pendulum_twin.rig.virtual.RigModel`), event by event.
 
 :class:`Firmware` is the board without a clock or a port: bytes are handed to it with
 the rig time at which they reach the board (:meth:`Firmware.receive`), and it says when
@@ -33,10 +33,8 @@ import math
 from collections import deque
 
 from ..errors import ParameterError
-from .protocol import MillisCommandParser, decode_letters
-
-#: Sample period of both firmwares [ms].
-PERIOD_MS = 25
+from .clock import SAMPLE_PERIOD_MS
+from .wire import MillisCommandParser, decode_letters
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +116,7 @@ class Firmware:
                 elif ms:
                     m.drive(ms)
         line, kind = m.sample_line()
-        self._next = m.tick + PERIOD_MS
+        self._next = m.tick + SAMPLE_PERIOD_MS
         return m.tick, line, kind
 
     # -- the loops' plans ---------------------------------------------------------------
