@@ -18,11 +18,11 @@ from pendulum_twin.control.base import Actuation
 from pendulum_twin.control.pulse_mpc import PulseSwingUp
 from pendulum_twin.device.commands import Pulse
 from pendulum_twin.device.firmware import Firmware
+from pendulum_twin.device.rig import RigModel
 from pendulum_twin.device.wire import format_pulse, parse_line
 from pendulum_twin.errors import ControllerError
 from pendulum_twin.physics.params import preset
 from pendulum_twin.rig.closed_loop import UPRIGHT, ClosedLoop, run_in_process, upright_stats
-from pendulum_twin.rig.virtual import RigModel
 
 RIG = preset("rig")
 QUIET = RIG.replace({"sensors.accel_noise": 0.0})  # a noise-free rig: runs repeat exactly

@@ -68,9 +68,10 @@ def test_a_drive_weaker_than_the_given_one_is_recovered(tmp_path):
 
 
 def test_a_start_where_the_cart_sticks_is_a_failed_fit(tmp_path, capsys):
-    # a quarter of the rig's motor constant: the stall force is 40 % short of the cart's
-    # dry friction, the cart cannot break away (nor can any finite-difference probe)
-    sticky = RIG.replace({"motor.k": RIG.motor.k / 4})
+    # an eighth of the rig's motor constant: the stall force is 70 % short of the cart's
+    # dry friction, the cart cannot break away (nor can any finite-difference probe, even
+    # with the rod's swing pulling on it: at a quarter, 40 % short, a probe can)
+    sticky = RIG.replace({"motor.k": RIG.motor.k / 8})
     assert _stall_force(sticky) < 0.7 * sticky.cart.dry * sticky.cart.static_ratio
     path = _write(tmp_path, RIG, "pulses.csv")
     rec = read_text_recording(path.read_text(), "pulses.csv")

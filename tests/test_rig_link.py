@@ -28,10 +28,11 @@ serial = pytest.importorskip("serial")
 from pendulum_twin.cli import main  # noqa: E402
 from pendulum_twin.device.clock import BOOT_MICROS  # noqa: E402
 from pendulum_twin.device.commands import KEY_PULSES  # noqa: E402
+from pendulum_twin.device.rig import RigModel  # noqa: E402
 from pendulum_twin.device.wire import RECORDING_HEADER, LineSplitter, Sample, parse_line  # noqa: E402
 from pendulum_twin.errors import LinkError  # noqa: E402
 from pendulum_twin.physics.params import preset, preset_names  # noqa: E402
-from pendulum_twin.rig.virtual import RigModel, VirtualRig, start_in_thread  # noqa: E402
+from pendulum_twin.rig.virtual import VirtualRig, start_in_thread  # noqa: E402
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig_stream"

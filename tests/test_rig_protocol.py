@@ -191,7 +191,7 @@ def test_virtual_rig_faults_have_the_rates_and_shapes_asked_for(firmware):
     """RigModel without a pty: I2C failures are well-formed lines with garbage xAccl and
     the previous y, z; wire noise is never a well-formed line."""
     from pendulum_twin.physics.params import preset
-    from pendulum_twin.rig.virtual import RigModel
+    from pendulum_twin.device.rig import RigModel
 
     n, rate_g, rate_n = 4000, 0.1, 0.05
     m = RigModel(preset("lab1"), firmware=firmware, glitch_rate=rate_g, noise_rate=rate_n, seed=11)

@@ -167,7 +167,8 @@ def run(args) -> int:
     rig = None
     port = args.port
     if args.virtual:
-        from ..rig.virtual import RigModel, VirtualRig, start_in_thread
+        from ..device.rig import RigModel
+        from ..rig.virtual import VirtualRig, start_in_thread
         rig_params = load_params(args.rig_params) if args.rig_params else params
         rig = VirtualRig(RigModel(rig_params, firmware=args.firmware, glitch_rate=args.glitch_rate,
                                   noise_rate=args.noise_rate, seed=args.seed),

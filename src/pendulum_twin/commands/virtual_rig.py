@@ -53,7 +53,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..rig.virtual import RigModel, VirtualRig
+    from ..device.rig import RigModel
+    from ..rig.virtual import VirtualRig
     from ..sim.rollout import parse_state
 
     params = params_from_args(args)

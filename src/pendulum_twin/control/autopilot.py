@@ -66,7 +66,7 @@ class Autopilot:
         t = twin.t
         s, u = self._shown if self._shown is not None else (twin.state, twin.command_now())
         self._shown = None
-        ax, az = accelerometer_counts_of(s, u, p, self._sa, twin.params.world.g)
+        ax, az = accelerometer_counts_of(s, u, p, self._sa)
         obs = Observation(t - self._t0, float(sensors.encoder_reading(twin.state[0], self._sa)), ax, az,
                           self._last, np.array(twin.state))
         command = check_command(self.controller(obs), obs.t, self.name)

@@ -1,11 +1,13 @@
 """Synthetic recordings in the ESP32 format, made by the twin (for tests and examples).
 
-:func:`synthetic_recording` simulates the twin (compiled core) under key presses and
-samples it as the firmware does: a sample every 25 ms, none while a pulse drives (the
-firmware blocks), the first sample after a pulse ``PULSE_END_LAG`` after it ends; the
-accelerometer through the measurement model (noise, 12-bit quantisation, clipping), the
-encoder quantised.  Quirks can be added: single-sample spikes, an I2C garbage row, a
-truncated last line.
+:func:`synthetic_recording` and :func:`course_recording` are the virtual rig run offline
+(:func:`board_run`: the device's rig model under its firmware loop, the very code
+``virtual-rig`` serves), so there is one rule for when a press is driven and when a
+sample is taken: a sample every 25 ms, none while a pulse drives, the first at its end;
+the accelerometer through the measurement model (its delay, noise, 12-bit quantisation,
+clipping), the encoder quantised.  Quirks can be added: single-sample spikes, an I2C
+garbage row, a truncated last line.  :func:`handled_recording` (a hand moving the rod)
+has no pulses and samples the twin on the same 25 ms clock.
 """
 
 from __future__ import annotations
@@ -14,74 +16,78 @@ import math
 
 import numpy as np
 
+from ..device.clock import SAMPLE_PERIOD
+from ..device.firmware import Firmware, run_offline
+from ..device.rig import RigModel
+from ..device.wire import ACCEL_MAX, ACCEL_MIN, I2C_GLITCH, RECORDING_HEADER, format_pulse, parse_line
+from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.params import Params
-from ..sim.rollout import simulate
-from ..sim.schedule import from_pulses
-from .recording import PULSE_END_LAG, SAMPLE_PERIOD
+from ..sim.rollout import as_state, simulate
 
 
-def sample_times(duration: float, pulses, t_first: float = 0.3465) -> tuple[np.ndarray, list]:
-    """Firmware sample times [s] and the actual (start, signed ms) of every pulse.
+def board_run(params: Params, duration: float, pulses=(), x0=None, rng=None, noise: float | None = None,
+              dt: float = 1e-3, firmware: str = "letters", accel_y_offset: float = 90.0):
+    """The virtual rig run offline: the board's samples and the true state at each.
 
-    A press is served right after the sample that precedes it (the firmware checks the
-    serial port once per loop); the pulse then blocks the loop.
+    The rig (:class:`~pendulum_twin.device.rig.RigModel`: physics, the sensors with the
+    accelerometer's delay, noise and quantisation) under its firmware loop
+    (:func:`pendulum_twin.device.firmware.run_offline`), the keys of ``pulses`` written at
+    their press times: the very code the virtual rig serves on a port, so a synthetic
+    recording is what ``virtual-rig`` streams for the same presses and seed.
+
+    pulses : [(press time [s] from the first sample, signed ms)];
+    x0 : initial state (x, x_dot, theta, theta_dot[, current]); default rest;
+    rng : the generator of the sensor noise (default seeded 0); noise : accelerometer
+        noise [counts] (default ``params.sensors.accel_noise``).
+    Returns (samples, t [s] of each sample from the first, states (n, N_STATE) at the
+    samples, served [(start [s] from the first sample, signed ms)]).
     """
-    times, served = [], []
-    t = t_first
-    queue = sorted(pulses)
-    while t < t_first + duration:
-        times.append(t)
-        nxt = t + SAMPLE_PERIOD
-        if queue and queue[0][0] < nxt:
-            press, ms = queue.pop(0)
-            start = max(press, t + 1e-4)
-            served.append((start, ms))
-            nxt = start + abs(ms) / 1000.0 + PULSE_END_LAG
-        t = nxt
-    return np.array(times), served
+    steps_per_ms = int(round(1e-3 / dt))
+    if steps_per_ms < 1 or abs(steps_per_ms * dt - 1e-3) > 1e-12:
+        raise ParameterError(f"dt = {dt!r} s: expected 1 ms divided by a whole number", argument="dt")
+    sigma = params.sensors.accel_noise if noise is None else noise
+    model = RigModel(params.replace({"sensors.accel_noise": sigma}), firmware=firmware,
+                     seed=rng or np.random.default_rng(0), state=as_state(x0), steps_per_ms=steps_per_ms,
+                     accel_y_offset=accel_y_offset)
+    writes = [(1000.0 * t, format_pulse(ms, firmware)) for t, ms in pulses if ms]
+    lines = run_offline(Firmware(model), 1000.0 * duration, writes)
+    samples = [parse_line(line, firmware) for _, line, _, _ in lines]
+    ticks = np.array([tick for tick, _, _, _ in lines], dtype=float)
+    states = np.array([s for _, _, _, s in lines])
+    t0 = ticks[0]
+    served = [(float(start - t0) / 1000.0, ms) for start, ms in model.pulses]
+    return samples, (ticks - t0) / 1000.0, states, served
 
 
 def synthetic_recording(params: Params, duration: float, pulses=(), x0=None, rng=None,
                         noise: float | None = None, spikes: int = 0, garbage_row: bool = False,
                         truncate_last: bool = False, dt: float = 1e-3):
-    """(csv text, truth dict) of a synthetic ESP32 recording.
+    """(csv text, truth dict) of a synthetic ESP32 recording (the ``letters`` firmware):
+    :func:`board_run`'s samples in the recorder's columns, with quirks added.
 
     pulses : [(press time [s] from the recording's first sample, signed ms), ...].
     x0 : initial state (x, x_dot, theta, theta_dot); default rest.
     noise : accelerometer noise [counts] (default params.sensors.accel_noise).
-    truth : t (sample times from 0), states at the samples, the served pulses.
+    spikes : single-sample spikes of 600 counts in xAccl; garbage_row : an I2C failure's
+        value in one row; truncate_last : a last line cut in half.
+    truth : t (sample times from 0), states at the samples, the served pulses, spike_rows.
     """
     rng = rng or np.random.default_rng(0)
-    ts, served = sample_times(duration, [(p + 0.3465, ms) for p, ms in pulses])
-    ts0 = ts - ts[0]
-    served0 = [(s - ts[0], ms) for s, ms in served]
-    sched = from_pulses(served0)
-    tr = simulate(params, x0, sched, duration=float(ts0[-1]) + 2 * dt, dt=dt)
-    idx = np.minimum(np.round(ts0 / dt).astype(int), len(tr.t) - 1)
-    states = tr.states[idx]
-    sp = params.sensors
-    # the reading is sensors.accel_delay old at its time stamp
-    ida = sensors.delayed_rows(ts0, sp.accel_delay, dt, len(tr.t) - 1)
-    sigma = sp.accel_noise if noise is None else noise
-    ax, az = sensors.accelerometer_from_states(tr.states[ida], tr.commands[ida],
-                                               params.replace({"sensors.accel_noise": sigma}), rng, quantize=True)
-    ax, az = ax.astype(int), az.astype(int)
-    ay = np.round(rng.normal(90, sigma, len(ax))).astype(int)
-    enc = (-np.round(states[:, 0] / sp.encoder_metres_per_count)).astype(int)
+    samples, ts0, states, served0 = board_run(params, duration, pulses, x0, rng, noise, dt)
+    ax = np.array([smp.ax for smp in samples])
     spike_rows = []
     if spikes:
-        spike_rows = rng.choice(np.arange(5, len(ts) - 5), size=spikes, replace=False)
+        spike_rows = rng.choice(np.arange(5, len(ax) - 5), size=spikes, replace=False)
         for k in spike_rows:
-            ax[k] = np.clip(ax[k] + rng.choice([-1, 1]) * 600, -2048, 2047)
-    micros = np.round(ts * 1e6).astype(np.int64)
-    lines = ["xAccl,yAccl,zAccl,newPosition,time"]
-    for k in range(len(ts)):
-        lines.append(f"{ax[k]},{ay[k]},{az[k]},{enc[k]},{micros[k]}")
+            ax[k] = np.clip(ax[k] + rng.choice([-1, 1]) * 600, ACCEL_MIN, ACCEL_MAX)
+    lines = [",".join(RECORDING_HEADER[:5])]
+    for k, smp in enumerate(samples):
+        lines.append(",".join(map(str, (ax[k], smp.ay, smp.az, smp.encoder, smp.micros))))
     if garbage_row:
         k = len(lines) // 2
         parts = lines[k].split(",")
-        parts[0] = "67110626"
+        parts[0] = str(I2C_GLITCH)
         lines[k] = ",".join(parts)
     if truncate_last:
         lines.append(lines[-1][: len(lines[-1]) // 2])
@@ -167,11 +173,9 @@ def course_recording(params: Params, duration: float, x0=None, rng=None, poll: f
     from ..device.commands import ACTION_PULSES
 
     rng = rng or np.random.default_rng(0)
-    ts, served = sample_times(duration, list(pulses), t_first=0.0)
-    tr = simulate(params, x0, from_pulses(served), duration=duration + 2 * dt, dt=dt)
-    idx = np.minimum(np.round(ts / dt).astype(int), len(tr.t) - 1)
-    ax, _ = sensors.accelerometer_from_states(tr.states[idx], tr.commands[idx], params, rng, quantize=True)
-    enc = (-np.round(tr.x[idx] / params.sensors.encoder_metres_per_count)).astype(int)
+    samples, ts, states, served = board_run(params, duration, list(pulses), x0, rng, dt=dt)
+    ax = np.array([smp.ax for smp in samples])
+    enc = np.array([smp.encoder for smp in samples])
     with_action = bool(pulses)
     lines = ["time,theta,x_pivot" + (",action" if with_action else "")]
     # the PC sends each key at its press time on its own clock: latency after the board's
@@ -186,4 +190,4 @@ def course_recording(params: Params, duration: float, x0=None, rng=None, poll: f
             row = f"{int(round(pc * 1000))},{int(ax[k])},{-int(enc[k])}"
             lines.append(row + (f",{action}" if with_action else ""))
         pc += poll * rng.uniform(0.8, 1.2)
-    return "\n".join(lines) + "\n", {"t": ts, "theta": tr.theta[idx], "pulses": served}
+    return "\n".join(lines) + "\n", {"t": ts, "theta": states[:, 2], "pulses": served}

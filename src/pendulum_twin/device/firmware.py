@@ -149,3 +149,22 @@ class Firmware:
         ms = p.sign * p.value
         return None if (p.sign > 0 and ms < 0) else ms
 
+
+
+def run_offline(firmware: Firmware, duration_ms: float, writes=()) -> list[tuple]:
+    """The board with no wall clock and no port: what the virtual rig would stream.
+
+    writes : [(rig time [ms], bytes)], the bytes as if written to the port then (they
+        arrive ``firmware.latency_ms`` later, as on the virtual rig);
+    duration_ms : lines are emitted while they are due by this rig time [ms].
+    Returns every line as (rig time [ms], the line, its kind, the true state then
+    (N_STATE,)).  Synthetic recordings are this run (:mod:`pendulum_twin.data.synthetic`);
+    :class:`~pendulum_twin.rig.virtual.VirtualRig` is the same loop paced by the wall clock.
+    """
+    for tick, data in sorted(writes, key=lambda w: w[0]):
+        firmware.receive(bytes(data), float(tick))
+    lines = []
+    while firmware.due() <= duration_ms:
+        tick, line, kind = firmware.emit()
+        lines.append((tick, line, kind, firmware.model.s.copy()))
+    return lines

@@ -58,7 +58,7 @@ class Plant:
     state : ndarray (N_STATE,)
         The state now (advanced in place).
     t : float
-        Time now [s] since the plant was made (``steps * dt``).
+        Time now [s] since the plant was made (the sum of the steps taken).
     steps : int
         Physics steps taken.
     """
@@ -79,6 +79,7 @@ class Plant:
             raise ParameterError(f"state of shape {self.state.shape}: expected ({N_STATE},) "
                                  f"({', '.join(STATE_NAMES)})", argument="state")
         self.steps = 0
+        self._t = 0.0
         self._u1 = np.empty(1)
         self._derived = np.empty((1, 6))
 
@@ -90,17 +91,10 @@ class Plant:
 
     @property
     def t(self) -> float:
-        return self.steps * self.dt
+        return self._t
 
     # -- time -------------------------------------------------------------------------
-    def advance(self, u, out: np.ndarray | None = None, substeps: int = 1) -> np.ndarray:
-        """Run one command per period of ``substeps`` steps; returns the states.
-
-        u : array (n,) of engine command floats (or a scalar with ``out`` of n + 1 rows);
-        out : array (n + 1, N_STATE) to fill (row 0 the state now), or None for a new one.
-        The plant's state becomes the last row.  A run that turns non-finite raises
-        SimulationError (the plant keeps its last finite state).
-        """
+    def _run(self, u, out, substeps: int, dt: float | None):
         u = np.ascontiguousarray(u, dtype=np.float64)
         if u.ndim == 0:
             if out is None:
@@ -108,17 +102,34 @@ class Plant:
             u = np.full(out.shape[0] - 1, float(u))
         if out is None:
             out = np.empty((u.shape[0] + 1, N_STATE))
-        bad = batch.rollout_one(self.p, self.state, u, substeps, self.dt, self.code, out)
+        step = self.dt if dt is None else float(dt)
+        bad = batch.rollout_one(self.p, self.state, u, substeps, step, self.code, out)
+        return u, out, bad, step
+
+    def advance(self, u, out: np.ndarray | None = None, substeps: int = 1, dt: float | None = None) -> np.ndarray:
+        """Run one command per period of ``substeps`` steps; returns the states.
+
+        u : array (n,) of engine command floats (or a scalar with ``out`` of n + 1 rows);
+        out : array (n + 1, N_STATE) to fill (row 0 the state now), or None for a new one;
+        dt : this call's step [s] (default the plant's).
+        The plant's state becomes the last row.  A run that turns non-finite raises
+        SimulationError (the plant keeps its last finite state).
+        """
+        u, out, bad, step = self._run(u, out, substeps, dt)
+        n = u.shape[0] if bad < 0 else bad
+        self.state[:] = out[n]
+        self.steps += n * substeps
+        self._t += n * substeps * step
         if bad >= 0:
-            t_bad = self.t + bad * substeps * self.dt
             last = ", ".join(f"{nm}={v:.6g}" for nm, v in zip(STATE_NAMES, out[bad]))
-            self.state[:] = out[bad]
-            self.steps += bad * substeps
-            raise SimulationError(f"{self.name} turned non-finite after t = {t_bad:.6g} s "
+            raise SimulationError(f"{self.name} turned non-finite after t = {self._t:.6g} s "
                                   f"(last finite state: {last}); a smaller dt usually cures it")
-        self.state[:] = out[u.shape[0]]
-        self.steps += u.shape[0] * substeps
         return out
+
+    def predict(self, u, out: np.ndarray | None = None, substeps: int = 1, dt: float | None = None) -> np.ndarray:
+        """The states :meth:`advance` would give, the plant left as it is (rows past a
+        non-finite period are nan)."""
+        return self._run(u, out, substeps, dt)[1]
 
     def hold(self, u: float, n_steps: int) -> np.ndarray:
         """Hold one engine command for ``n_steps`` steps; returns the states (n_steps + 1, N_STATE)."""
@@ -147,8 +158,7 @@ class Plant:
         noise_x, noise_z : standard-normal draws (scaled by ``accel_noise``);
         x : the cart position the encoder reads [m] (default the plant's now).
         """
-        ax, az = accelerometer_counts_of(shown, u_shown, self.p, self.sa, self.params.world.g,
-                                         noise_x, noise_z, quantize)
+        ax, az = accelerometer_counts_of(shown, u_shown, self.p, self.sa, noise_x, noise_z, quantize)
         enc = float(sensors.encoder_reading(self.state[0] if x is None else x, self.sa))
         return ax, az, enc
 
@@ -161,12 +171,10 @@ def accelerations_of(s: np.ndarray, u: float, p: np.ndarray) -> tuple[float, flo
     return dynamics.accelerations(s[1], s[2], s[3], cur, p, sx, sth)
 
 
-def accelerometer_counts_of(s: np.ndarray, u: float, p: np.ndarray, sa: np.ndarray, g: float,
+def accelerometer_counts_of(s: np.ndarray, u: float, p: np.ndarray, sa: np.ndarray,
                             noise_x: float = 0.0, noise_z: float = 0.0,
                             quantize: bool = True) -> tuple[float, float]:
-    """The accelerometer's counts (x, z) for the state s (N_STATE,) it shows under command u:
-    the core's accelerations there (contact modes included) through the measurement model
-    (:func:`pendulum_twin.physics.sensors.accelerometer_reading`; ``noise_*`` in standard
+    """The accelerometer's counts (x, z) for the state s (N_STATE,) it shows under command u
+    (:func:`pendulum_twin.physics.sensors.counts_of_state`; ``noise_*`` in standard
     deviations)."""
-    xdd, thdd = accelerations_of(s, u, p)
-    return sensors.accelerometer_reading(s[2], s[3], thdd, xdd, g, sa, noise_x, noise_z, quantize)
+    return sensors.counts_of_state(s[0], s[1], s[2], s[3], s[4], u, p, sa, noise_x, noise_z, quantize)

@@ -17,10 +17,11 @@ Per-environment storage (all float64 unless noted):
 
 * ``p`` (N_PARAMS,): the episode's (randomised) parameters, the engine's layout.
 * ``s`` (N_STATE,): the engine state ``x, x_dot, theta, theta_dot, current``.
-* ``tt`` (N_TT,): ``[t, last command, steps, reward terms of the last step]`` (the
-  terms: :data:`~pendulum_twin.envs.tasks.N_TERMS` slots, named by
+* ``tt`` (N_TT,): ``[t, last command, steps, reward terms of the last step, shown state]``
+  (the terms: :data:`~pendulum_twin.envs.tasks.N_TERMS` slots, named by
   :data:`~pendulum_twin.envs.tasks.REWARD_TERMS`, each summed over the step's base periods;
-  0 after a reset).
+  0 after a reset; the shown state: the 5 state variables ``sensors.accel_delay`` before
+  the step's end, which the "sensors" observation's accelerometer reads, as the device).
 * ``rk`` (3,) uint64: ``[key, episode, noise draws used]``.
 """
 
@@ -31,21 +32,25 @@ import math
 import numba as nb
 import numpy as np
 
-from ..device.commands import ACTION_PULSES
+from ..device.clock import SAMPLE_PERIOD_MS
+from ..device.commands import ACTION_PULSES, pulse_value
 from ..integrate import fixed_step, parallel, simd
 from ..physics import dynamics
 from ..physics.conventions import wrap_scalar
 from ..physics.equations import constants
-from ..physics.layout import P_G, P_VS, PARAM_NAMES
-from ..physics.sensors import accelerometer_reading, encoder_reading
+from ..physics.layout import P_VS, PARAM_NAMES
+from ..physics.sensors import counts_of_state, encoder_reading
 from . import tasks
 
 _jit = nb.njit(cache=True, error_model="numpy")
+#: the device's one conversion of a signed pulse length to the engine's command (+/-inf),
+#: compiled from the same function
+_pulse_value = _jit(pulse_value)
 
 # --- configuration vector (one per environment kind, shared by all its environments) ---
 CFG_NAMES = ("dt", "base_period", "task", "obs_mode", "angle_mode", "max_time", "theta_limit",
              "w_x", "w_u", "randomize", "init_spread", "idle", "sensor_noise", "x_dot_max",
-             "theta_dot_max", "base_substeps", "u_max", "u_scale", "max_steps")
+             "theta_dot_max", "base_substeps", "u_max", "u_scale", "max_steps", "delay_substeps")
 # each index looked up by name (as physics/layout.py does): no second list to keep in order
 C_DT = CFG_NAMES.index("dt")
 C_TBASE = CFG_NAMES.index("base_period")
@@ -66,13 +71,16 @@ C_BASE_SUB = CFG_NAMES.index("base_substeps")
 C_UMAX = CFG_NAMES.index("u_max")
 C_USCALE = CFG_NAMES.index("u_scale")
 C_MAXSTEPS = CFG_NAMES.index("max_steps")
+C_DELAY_SUB = CFG_NAMES.index("delay_substeps")
 N_CFG = len(CFG_NAMES)
 
 OBS_STATE, OBS_SENSORS = 0, 1
 ANGLE_COS_SIN, ANGLE_WRAPPED = 0, 1
 
 TT_T, TT_U, TT_STEPS, TT_TERMS = 0, 1, 2, 3
-N_TT = TT_TERMS + tasks.N_TERMS
+#: the state the accelerometer shows at the step's end (``accel_delay`` before it), 5 slots
+TT_SHOWN = TT_TERMS + tasks.N_TERMS
+N_TT = TT_SHOWN + 5
 RK_KEY, RK_EPISODE, RK_DRAWS = 0, 1, 2
 
 # status codes returned by the step kernels
@@ -89,7 +97,7 @@ RANDOMIZED: dict[str, float] = {
 _RAND_IDX = np.array([PARAM_NAMES.index(n) for n in RANDOMIZED], dtype=np.int64)
 _RAND_SPREAD = np.array(list(RANDOMIZED.values()), dtype=np.float64)
 _PULSE_MS = np.array(ACTION_PULSES, dtype=np.int64)
-assert all(ms % 25 == 0 for ms in ACTION_PULSES)  # rig_step counts pulses in 25 ms units
+assert all(ms % SAMPLE_PERIOD_MS == 0 for ms in ACTION_PULSES)  # rig_step counts pulses in sample periods
 
 # random streams (distinct hash domains)
 _STREAM_PARAMS, _STREAM_INIT, _STREAM_NOISE = 1, 2, 3
@@ -161,7 +169,7 @@ def _advance(p, s, u, n_base, cfg, tt):
     """n_base base periods of RK4 steps of cfg[C_DT] with command u, in place.
 
     Returns the reward: the rate of :func:`_rate` at the end of every base period
-    (25 ms for RigPulses, 10 ms for Voltage), summed (its terms summed into ``tt``).
+    (the sample period for RigPulses, 10 ms for Voltage), summed (its terms summed into ``tt``).
     """
     dt = cfg[C_DT]
     per_base = int(cfg[C_BASE_SUB])
@@ -169,13 +177,81 @@ def _advance(p, s, u, n_base, cfg, tt):
     task = int(cfg[C_TASK])
     x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
     c = constants(p)
+    k_a, w = _shown_substep(cfg)
     acc = 0.0
-    for _ in range(n_base):
-        for _ in range(per_base):
+    for b in range(n_base):
+        for k in range(per_base):
+            if b == n_base - 1:
+                if k == k_a:
+                    _show(tt, x, xd, th, thd, i)
+                elif k == k_a + 1 and w > 0.0:
+                    _blend(tt, w, x, xd, th, thd, i)
             x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u, c, dt, fixed_step.RK4)
         acc += _rate(task, x, th, cost, p, cfg, tt)
+    if n_base > 0:
+        if k_a == per_base:
+            _show(tt, x, xd, th, thd, i)
+        elif k_a + 1 == per_base and w > 0.0:
+            _blend(tt, w, x, xd, th, thd, i)
     s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
     return acc
+
+
+@_jit
+def _shown_substep(cfg):
+    """(k_a, w): the accelerometer shows, at a step's end, the state ``accel_delay``
+    before it: between the sub-step boundaries k_a and k_a + 1 of the last base period,
+    the fraction w of the way to k_a + 1 (w = 0: exactly boundary k_a; k_a = the base
+    period's sub-steps: the end itself)."""
+    per_base = int(cfg[C_BASE_SUB])
+    d = cfg[C_DELAY_SUB]
+    up = math.ceil(d)
+    return per_base - int(up), up - d
+
+
+@_jit
+def _show(tt, x, xd, th, thd, i):
+    """Keep the state the accelerometer will show at the step's end (tt[TT_SHOWN:])."""
+    tt[TT_SHOWN], tt[TT_SHOWN + 1], tt[TT_SHOWN + 2], tt[TT_SHOWN + 3], tt[TT_SHOWN + 4] = x, xd, th, thd, i
+
+
+@_jit
+def _blend(tt, w, x, xd, th, thd, i):
+    """Move the kept state the fraction w of the way to the next boundary's (linear in time)."""
+    for q, v in enumerate((x, xd, th, thd, i)):
+        tt[TT_SHOWN + q] += w * (v - tt[TT_SHOWN + q])
+
+
+@_jit
+def _show_lanes(m, W, TT, lane, only_idle, left, w, scratch):
+    """:func:`_show` (w < 0) or :func:`_blend` (w >= 0) for the lanes of a SIMD block (those
+    whose ``left`` is 0 when ``only_idle``: the lanes in their last base period)."""
+    for j in range(m):
+        if only_idle and left[j] != 0:
+            continue
+        simd.get_lane(W, j, scratch)
+        tt = TT[lane[j]]
+        if w < 0.0:
+            _show(tt, scratch[0], scratch[1], scratch[2], scratch[3], scratch[4])
+        else:
+            _blend(tt, w, scratch[0], scratch[1], scratch[2], scratch[3], scratch[4])
+
+
+@_jit
+def _steps_showing(m, W, TT, lane, only_idle, left, cfg, scratch):
+    """One base period of sub-steps on the block, keeping on the way the state each lane's
+    accelerometer shows at its end (:func:`_shown_substep`): bit-identical physics to one
+    call of simd.steps, which is a plain loop of sub-steps."""
+    per_base = int(cfg[C_BASE_SUB])
+    k_a, w = _shown_substep(cfg)
+    dt = cfg[C_DT]
+    simd.steps(m, W, dt, fixed_step.RK4, k_a)
+    _show_lanes(m, W, TT, lane, only_idle, left, -1.0, scratch)
+    if w > 0.0:
+        simd.steps(m, W, dt, fixed_step.RK4, 1)
+        _show_lanes(m, W, TT, lane, only_idle, left, w, scratch)
+        k_a += 1
+    simd.steps(m, W, dt, fixed_step.RK4, per_base - k_a)
 
 
 @_jit
@@ -184,20 +260,19 @@ def _clip(v, lim):
 
 
 @_jit
-def _observe(p, s, sa, cfg, rk, u, obs):
-    """Write the observation of state s (command u in effect) into obs (float32)."""
-    x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
+def _observe(p, s, sa, cfg, rk, tt, u, obs):
+    """Write the observation of state s (command u in effect) into obs (float32); the
+    "sensors" accelerometer reads the state kept in tt[TT_SHOWN:] (``accel_delay`` before)."""
+    x, xd, th, thd = s[0], s[1], s[2], s[3]
     if cfg[C_OBS] == OBS_SENSORS:
-        cur = dynamics.motor_current(xd, i, u, p)
-        sx, sth = dynamics.friction_modes(x, xd, th, thd, cur, p)
-        xdd, thdd = dynamics.accelerations(xd, th, thd, cur, p, sx, sth)
         nx, nz = 0.0, 0.0
         if cfg[C_NOISE] != 0.0:
             k = rk[RK_DRAWS]
             nx = _normal(rk[RK_KEY], rk[RK_EPISODE], _STREAM_NOISE, k)
             nz = _normal(rk[RK_KEY], rk[RK_EPISODE], _STREAM_NOISE, k + np.uint64(1))
             rk[RK_DRAWS] = k + np.uint64(2)
-        ax, az = accelerometer_reading(th, thd, thdd, xdd, p[P_G], sa, nx, nz, True)
+        ax, az = counts_of_state(tt[TT_SHOWN], tt[TT_SHOWN + 1], tt[TT_SHOWN + 2], tt[TT_SHOWN + 3],
+                                 tt[TT_SHOWN + 4], u, p, sa, nx, nz, True)
         obs[0] = ax
         obs[1] = az
         obs[2] = encoder_reading(x, sa)
@@ -221,7 +296,7 @@ def _finish(p, s, sa, cfg, rk, tt, u_obs, duration, obs):
     if not (math.isfinite(s[0]) and math.isfinite(s[1]) and math.isfinite(s[2])
             and math.isfinite(s[3]) and math.isfinite(s[4])):
         return True, False, NONFINITE
-    _observe(p, s, sa, cfg, rk, u_obs, obs)
+    _observe(p, s, sa, cfg, rk, tt, u_obs, obs)
     terminated = tasks.terminated(int(cfg[C_TASK]), s, cfg[C_THLIM])
     # by simulated time; and by step count if the env has a step limit (max_episode_steps)
     truncated = (not terminated) and (tt[TT_T] >= cfg[C_MAXTIME] - 1e-9 or tt[TT_STEPS] >= cfg[C_MAXSTEPS])
@@ -248,7 +323,8 @@ def reset_one(pnom, p, s, sa, cfg, rk, tt, obs):
     tt[TT_U] = cfg[C_IDLE]
     tt[TT_STEPS] = 0.0
     _clear_terms(tt)
-    _observe(p, s, sa, cfg, rk, tt[TT_U], obs)
+    _show(tt, s[0], s[1], s[2], s[3], s[4])  # no history at a start: the state itself
+    _observe(p, s, sa, cfg, rk, tt, tt[TT_U], obs)
 
 
 @_jit
@@ -260,10 +336,10 @@ def rig_step(p, s, sa, cfg, rk, tt, action, obs):
     ms = _PULSE_MS[action]
     idle = cfg[C_IDLE]
     reward = 0.0
-    n_pulse = abs(ms) // 25  # in 25 ms base periods (the pulses are multiples of 25 ms)
+    n_pulse = abs(ms) // SAMPLE_PERIOD_MS  # in base periods (the pulses are multiples of the sample period)
     _clear_terms(tt)
     if ms != 0:
-        reward += _advance(p, s, math.copysign(math.inf, ms), n_pulse, cfg, tt)
+        reward += _advance(p, s, _pulse_value(ms), n_pulse, cfg, tt)
     reward += _advance(p, s, idle, 1, cfg, tt)
     return _rig_end(p, s, sa, cfg, rk, tt, n_pulse, reward, obs)
 
@@ -337,7 +413,8 @@ def _voltage_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs,
             simd.put_lane(W, m, P[n], S[n], _voltage_command(float(actions[n]), cfg))
             lane[m] = n
             m += 1
-    simd.steps(m, W, cfg[C_DT], fixed_step.RK4, int(cfg[C_BASE_SUB]))
+    # the base period's sub-steps, the state the accelerometer shows kept on the way
+    _steps_showing(m, W, TT, lane, False, lane, cfg, np.empty(5))
     task = int(cfg[C_TASK])
     for j in range(m):
         n = lane[j]
@@ -366,8 +443,8 @@ def _rig_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew
             _autoreset(n, pnom, P, S, sa, cfg, RK, TT, autoreset, obs, rew, term, trunc, status)
         else:
             ms = _PULSE_MS[int(actions[n])]
-            n_pulse = abs(ms) // 25
-            u = math.copysign(math.inf, ms) if ms != 0 else idle
+            n_pulse = abs(ms) // SAMPLE_PERIOD_MS
+            u = _pulse_value(ms) if ms != 0 else idle
             simd.put_lane(W, m, P[n], S[n], u)
             lane[m] = n
             left[m] = n_pulse
@@ -377,9 +454,11 @@ def _rig_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew
             _clear_terms(TT[n])
             m += 1
     task = int(cfg[C_TASK])
-    per_base = int(cfg[C_BASE_SUB])
+    scratch = np.empty(5)
     while m > 0:
-        simd.steps(m, W, cfg[C_DT], fixed_step.RK4, per_base)
+        # a base period; the lanes in their last (idle) one keep the state the
+        # accelerometer shows at the step's end on the way
+        _steps_showing(m, W, TT, lane, True, left, cfg, scratch)
         j = 0
         while j < m:
             n = lane[j]
@@ -399,7 +478,7 @@ def _rig_lanes(lo, hi, pnom, P, S, sa, cfg, RK, TT, autoreset, actions, obs, rew
                 reward += accp[j]
             reward += acci
             simd.get_lane(W, j, S[n])
-            r, te, tr, st = _rig_end(P[n], S[n], sa, cfg, RK[n], TT[n], abs(ms) // 25, reward, obs[n])
+            r, te, tr, st = _rig_end(P[n], S[n], sa, cfg, RK[n], TT[n], abs(ms) // SAMPLE_PERIOD_MS, reward, obs[n])
             rew[n], term[n], trunc[n], status[n] = r, te, tr, st
             autoreset[n] = te or tr
             m -= 1
@@ -459,7 +538,7 @@ def substeps_per_step(rig, cfg):
     """RK4 steps of one environment step (a RigPulses step: its mean over the actions)."""
     base = int(cfg[C_BASE_SUB])
     if rig:
-        return base * (1.0 + float(np.mean(np.abs(_PULSE_MS))) / 25.0)
+        return base * (1.0 + float(np.mean(np.abs(_PULSE_MS))) / SAMPLE_PERIOD_MS)
     return float(base)
 
 

@@ -203,6 +203,10 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
         hi = 1.0 if normalized_action else vs
         action_space = spaces.Box(-hi, hi, shape=(1,), dtype=np.float32)
     cfg[K.C_TBASE] = base
+    # the accelerometer shows the state sensors.accel_delay before the sample (MODEL.md,
+    # as the device reads it): that many sub-steps (a fraction: the kernels interpolate
+    # between sub-steps) before the end of the step's last base period, at most the period
+    cfg[K.C_DELAY_SUB] = min(p.sensors.accel_delay / dt, cfg[K.C_BASE_SUB])
     xmax = p.track.half_length
     if obs_code == K.OBS_SENSORS:
         enc = math.ceil(xmax / p.sensors.encoder_metres_per_count) + 1

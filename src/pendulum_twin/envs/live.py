@@ -97,7 +97,8 @@ class LiveRigEnv(gym.Env):
         self.actuation = Actuation(firmware, (50, 100, 150, 200))
         self._rig = None
         if virtual:
-            from ..rig.virtual import RigModel, VirtualRig, start_in_thread
+            from ..device.rig import RigModel
+            from ..rig.virtual import VirtualRig, start_in_thread
             self._rig = VirtualRig(RigModel(self.params, firmware=firmware), speed=speed)
             start_in_thread(self._rig)
             port = self._rig.port

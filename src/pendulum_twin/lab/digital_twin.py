@@ -36,10 +36,11 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from ..device.commands import ACTION_MAP, KEY_PULSES, idle_command
+from ..device.plant import Plant
 from ..errors import ParameterError, ScheduleError, SimulationError, require
-from ..integrate import batch, fixed_step
+from ..integrate import fixed_step
 from ..physics import dynamics
-from ..physics.layout import N_STATE, S_TH, S_THD, S_X, S_XD
+from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params, default_preset, preset
 from ..sim.schedule import from_pulses
 from ..viz.scene import Scene, Style
@@ -158,8 +159,11 @@ class DigitalTwin:
         self._delta_t = _positive(delta_t, "delta_t")
         self.a_m = a_m
         self._params = params if params is not None else preset(default_preset())
-        self._p = self._params.to_array()
-        self._state = np.zeros(N_STATE)
+        # the engine behind one object: parameters packed once, the state held (and shown
+        # to the Lab's code as _state: the same array)
+        self._plant = Plant(self._params, dt=self._delta_t, method=method, name="DigitalTwin: the state")
+        self._p = self._plant.p
+        self._state = self._plant.state
 
         # the Lab's bookkeeping
         self.steps = 0
@@ -204,7 +208,8 @@ class DigitalTwin:
         if not isinstance(value, Params):
             raise ParameterError(f"DigitalTwin.params must be a Params, got {type(value).__name__}")
         self._params = value
-        self._p = value.to_array()
+        self._plant.set_params(value)
+        self._p = self._plant.p
         self._state_changed()
 
     mc = _param_property("mc", "cart.mass")
@@ -405,12 +410,11 @@ class DigitalTwin:
     def _step_physical(self) -> None:
         n, dt = self._substeps()
         u = self._schedule.commands(n, dt, t0=self.time)
-        out = np.empty((n + 1, N_STATE))
-        bad = batch.rollout_one(self._p, self._state, u, 1, dt, fixed_step.METHODS[self.method], out)
-        if bad >= 0:
+        try:
+            self._plant.advance(u, dt=dt)
+        except SimulationError:
             raise SimulationError(f"DigitalTwin: the state turned non-finite at t = {self.time:.6g} s; "
-                                  f"a smaller max_physics_dt or physical parameters usually cure it")
-        self._state[:] = out[-1]
+                                  f"a smaller max_physics_dt or physical parameters usually cure it") from None
         for lst in (self.future_motor_accelerations, self.future_motor_velocities, self.future_motor_positions):
             if lst:
                 lst.pop(0)
@@ -464,8 +468,7 @@ class DigitalTwin:
         n_steps = math.ceil((self._busy_until - self.time) / self._delta_t - 1e-9)
         n, dt = self._substeps()
         u = self._schedule.commands(n_steps * n, dt, t0=self.time)
-        out = np.empty((n_steps * n + 1, N_STATE))
-        batch.rollout_one(self._p, self._state, u, 1, dt, fixed_step.METHODS[self.method], out)
+        out = self._plant.predict(u, dt=dt)
         ends = out[n::n]
         u_next = np.array([self._schedule.value_at(self.time + (j + 1) * self._delta_t) for j in range(n_steps)])
         d = self._core_outputs(ends, u_next)

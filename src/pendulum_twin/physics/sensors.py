@@ -74,6 +74,23 @@ def accelerometer_reading(theta, theta_dot, theta_ddot, x_ddot, g, sa, noise_x, 
 
 
 @nb.njit(cache=True, error_model="numpy")
+def counts_of_state(x, x_dot, theta, theta_dot, current, u, p, sa, noise_x, noise_z, quantize):
+    """(x_counts, z_counts) of the accelerometer showing the state (x, x_dot, theta,
+    theta_dot, current) under engine command u: the motor current, the contact modes and
+    the accelerations of the core there, through :func:`accelerometer_reading`.
+
+    The one "state -> contact modes -> accelerations -> counts" of the package: the
+    device's plant, the controllers' loop and the environments' kernels read through it
+    (each passing the state ``accel_delay`` before the sample).  p the packed parameters,
+    sa the packed sensor constants; noise_* standard-normal draws.
+    """
+    cur = dynamics.motor_current(x_dot, current, u, p)
+    sx, sth = dynamics.friction_modes(x, x_dot, theta, theta_dot, cur, p)
+    xdd, thdd = dynamics.accelerations(x_dot, theta, theta_dot, cur, p, sx, sth)
+    return accelerometer_reading(theta, theta_dot, thdd, xdd, p[P_G], sa, noise_x, noise_z, quantize)
+
+
+@nb.njit(cache=True, error_model="numpy")
 def reading_angle(ax, az, sa):
     """The angle the accelerometer shows [rad]: atan2 of the calibrated axes (offsets
     removed, x sign and gain ratio undone).  The true angle only when the rod is at rest."""

@@ -25,9 +25,9 @@ import numpy as np
 
 from ..control.base import Actuation
 from ..control.pulse_mpc import PulseSwingUp
+from ..device.rig import RigModel
 from ..physics.params import Params
 from .closed_loop import UPRIGHT, run_in_process
-from .virtual import RigModel
 
 #: The parameters drawn around the twin's.
 VARIED = ("pendulum.length", "pendulum.dry", "pendulum.drag", "cart.dry", "cart.viscous", "motor.k",

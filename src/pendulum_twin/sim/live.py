@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from ..device.commands import ACTION_PULSES, KEY_PULSES, idle_command
-from ..errors import ParameterError, RecordingError, ScheduleError, SimulationError
-from ..integrate import batch
+from ..device.plant import Plant
+from ..errors import ParameterError, RecordingError, ScheduleError
 from ..outputs import metadata_text, run_metadata
 from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
@@ -101,12 +101,11 @@ class LiveTwin:
         if method == "reference":
             raise ScheduleError("method 'reference' (scipy's adaptive solver) is for validation; "
                                 "the live twin runs 'rk4' or 'euler'")
+        _method_code(method)  # validates, naming the methods
         self.params = params
-        self.p = params.to_array()
         self.x0 = as_state(x0)
         self.dt = float(dt)
         self.method = method
-        self._code = _method_code(method)
         idle_command(idle)  # validates
         self.idle = idle
         self.reset()
@@ -115,9 +114,15 @@ class LiveTwin:
     def reset(self) -> None:
         """Back to the initial state at t = 0; forget all presses."""
         self.step_index = 0
-        self.state = self.x0.copy()
+        self.plant = Plant(self.params, self.x0, self.dt, self.method, name="the live twin")
+        self.p = self.plant.p
         self.presses: list[Press] = []
         self.schedule = Schedule(idle=self.idle)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state now (N_STATE,), held by the plant."""
+        return self.plant.state
 
     @property
     def t(self) -> float:
@@ -163,8 +168,7 @@ class LiveTwin:
     def warm_up(self) -> None:
         """Run the compiled functions once on scratch data (loads or compiles them), so the
         first real frame does not stall; the twin's state is untouched."""
-        scratch = np.empty((2, N_STATE))
-        batch.rollout_one(self.p, self.state.copy(), np.zeros(1), 1, self.dt, self._code, scratch)
+        self.plant.warm_up()
         self.signals()
 
     # -- input ---------------------------------------------------------------------------
@@ -207,12 +211,8 @@ class LiveTwin:
         t0 = k0 * self.dt
         u = self.schedule.commands(n, self.dt, t0=t0)
         out = np.empty((n + 1, N_STATE))
-        bad = batch.rollout_one(self.p, self.state, u, 1, self.dt, self._code, out)
         t = (k0 + np.arange(n + 1)) * self.dt
-        if bad >= 0:
-            s = ", ".join(f"{nm}={v:.6g}" for nm, v in zip(STATE_NAMES, out[bad]))
-            raise SimulationError(f"the live twin turned non-finite after t = {t[bad]:.6g} s "
-                                  f"(last finite state: {s}); a smaller --dt usually cures it")
+        self.plant.advance(u, out)  # raises SimulationError naming the time and the state
         actions = np.full(n, -1, dtype=np.int64)
         for pr in reversed(self.presses):  # the newest first; stop before this block
             # step j's command is sampled at its midpoint: the step a pulse starts in
@@ -223,7 +223,6 @@ class LiveTwin:
                 break
             if j < n:
                 actions[j] = pr.action
-        self.state = out[-1].copy()
         self.step_index = k0 + n
         return Block(t, out, u, actions)
 
