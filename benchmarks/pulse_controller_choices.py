@@ -21,10 +21,10 @@ import numpy as np
 
 from pendulum_twin.control.base import Actuation, run
 from pendulum_twin.control.pulse_mpc import PulseSwingUp
+from pendulum_twin.device.rig import RigModel
 from pendulum_twin.physics.params import preset
 from pendulum_twin.rig.closed_loop import run_in_process
 from pendulum_twin.rig.robustness import true_rig
-from pendulum_twin.rig.virtual import RigModel
 
 
 def up_fraction(twin, lengths, balance_min_ms):
