@@ -38,7 +38,7 @@ import numpy as np
 from pendulum_twin.envs import _kernels as K
 from pendulum_twin.envs.vector import RigPulsesVectorEnv, VoltageVectorEnv
 from pendulum_twin.integrate import batch, parallel
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.sim.rollout import simulate_batch
 
 

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.rig.robustness import ClosedLoopTask, robustness
 
 

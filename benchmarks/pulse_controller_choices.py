@@ -21,7 +21,7 @@ import numpy as np
 
 from pendulum_twin.control.base import Actuation, run
 from pendulum_twin.control.pulse_mpc import PulseSwingUp
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.rig.closed_loop import run_in_process
 from pendulum_twin.rig.robustness import true_rig
 from pendulum_twin.rig.virtual import RigModel

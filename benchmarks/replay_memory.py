@@ -59,7 +59,7 @@ def stage(name: str, path: str) -> None:
     info = f"{len(rec)} samples kept"
     if name == "replay":
         from pendulum_twin.identify.replay import replay
-        from pendulum_twin.physics.params import preset
+        from pendulum_twin.physics.param_files import preset
         res = replay(preset("rig"), rec)
         info += f", {len(res.experiments)} segments simulated, angle rms {res.angle_rms:.4f} rad"
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB -> MB on Linux

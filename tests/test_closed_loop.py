@@ -17,7 +17,7 @@ from pendulum_twin.cli import main
 from pendulum_twin.control.base import Actuation, Pulse
 from pendulum_twin.control.pulse_mpc import PulseSwingUp
 from pendulum_twin.errors import ControllerError
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.rig.closed_loop import UPRIGHT, ClosedLoop, run_in_process, upright_stats
 from pendulum_twin.rig.firmware import Firmware
 from pendulum_twin.rig.protocol import format_pulse, parse_line

@@ -30,7 +30,7 @@ from pendulum_twin.control.pulse_feedback import PulseBalance, discrete_lqr
 from pendulum_twin.errors import ParameterError, ScheduleError
 from pendulum_twin.physics.conventions import wrap_angle
 from pendulum_twin.physics.dynamics import linearize
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.sim.rollout import simulate
 from pendulum_twin.sim.schedule import from_pulses, load_sequence
 from pendulum_twin.sim.trajectory import read_csv
@@ -289,7 +289,7 @@ def test_pulse_balance_robustness_through_the_sweep_machinery_is_the_plain_loop(
     """``control pulse-balance --robust`` runs its sets as a chunked task of the sweep
     machinery: the same verdicts as the plain loop over the sets, in any chunking."""
     from pendulum_twin.control.pulse_feedback import PulseBalance, PulseBalanceTask
-    from pendulum_twin.physics.params import preset
+    from pendulum_twin.physics.param_files import preset
     from pendulum_twin.sim.rollout import simulate
     from pendulum_twin.sweep.execute import executor
     rig = preset("rig")

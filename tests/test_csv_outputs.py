@@ -11,7 +11,7 @@ import pytest
 import pendulum_twin
 from pendulum_twin.cli import main
 from pendulum_twin.errors import RecordingError
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.sim.rollout import simulate
 from pendulum_twin.sim.schedule import parse_keys, parse_voltage
 from pendulum_twin.sim.trajectory import (

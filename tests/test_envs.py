@@ -21,7 +21,7 @@ import pendulum_twin.envs as envs  # noqa: E402
 from pendulum_twin.envs import _kernels as K  # noqa: E402
 from pendulum_twin.errors import ParameterError  # noqa: E402
 from pendulum_twin.physics import dynamics, sensors  # noqa: E402
-from pendulum_twin.physics.params import preset  # noqa: E402
+from pendulum_twin.physics.param_files import preset, save  # noqa: E402
 from pendulum_twin.sim import schedule  # noqa: E402
 from pendulum_twin.sim.rollout import simulate  # noqa: E402
 
@@ -316,7 +316,7 @@ def test_bad_arguments_name_the_value():
 
 def test_params_from_a_file(tmp_path):
     path = tmp_path / "long.toml"
-    preset().replace({"pendulum.length": 0.5}).save(path)
+    save(preset().replace({"pendulum.length": 0.5}), path)
     env = envs.VoltageEnv(params=str(path), randomize=0.0)
     env.reset(seed=0)
     assert env.episode_params.get("pendulum.length") == 0.5

@@ -22,7 +22,7 @@ from pendulum_twin import ParameterError, parse_keys, preset, simulate, simulate
 from pendulum_twin.cli import main
 from pendulum_twin.errors import OutputError, PendulumTwinError
 from pendulum_twin.outputs import atomic_write, check_output
-from pendulum_twin.physics.params import load_params
+from pendulum_twin.physics.param_files import load_params, save
 
 FIXTURES = Path(__file__).parent / "fixtures" / "rig"
 SWING = FIXTURES / "swing_90deg_b.csv"
@@ -244,7 +244,7 @@ def test_a_partial_file_is_completed_from_the_chosen_preset_and_says_so(content,
 
 def test_a_complete_file_says_nothing(tmp_path, capsys):
     f = tmp_path / "p.toml"
-    preset("lab1").save(f)
+    save(preset("lab1"), f)
     assert main(["params", "--params", str(f)]) == 0
     assert capsys.readouterr().err == ""
 

@@ -20,7 +20,8 @@ from pendulum_twin.data.recording import read_text_recording
 from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.identify import fit as F
 from pendulum_twin.identify import guess as G
-from pendulum_twin.physics.params import all_names, load_params, preset
+from pendulum_twin.physics.param_files import load_params, preset, save
+from pendulum_twin.physics.params import all_names
 
 RIG = preset("rig")
 PULSES = [(0.8, -200), (3.5, 100)]
@@ -82,7 +83,7 @@ def test_a_start_where_the_cart_sticks_is_a_failed_fit(tmp_path, capsys):
     assert "every free parameter is determined" not in text and "NOT determined" in text
     # the command: exit 1, the reason on stderr, no file
     pfile = tmp_path / "sticky.toml"
-    sticky.save(pfile)
+    save(sticky, pfile)
     out = tmp_path / "out.toml"
     args = ["fit", str(path), "--params", str(pfile), "--free", FREE, "--out", str(out), "--no-progress"]
     assert cli.main(args + ["--start", "params"]) == 1
@@ -104,7 +105,7 @@ def test_params_file_values_not_freed_are_kept_exactly(tmp_path, capsys):
     truth = given.replace({"motor.k": given.motor.k / 2.4, "cart.dry": 1.0})
     path = _write(tmp_path, truth, "pulses.csv")
     pfile = tmp_path / "given.toml"
-    given.save(pfile)
+    save(given, pfile)
     out = tmp_path / "out.toml"
     assert cli.main(["fit", str(path), "--params", str(pfile), "--free", FREE, "--out", str(out),
                      "--no-progress"]) == 0

@@ -27,7 +27,8 @@ from pendulum_twin.cli import flag_message  # noqa: E402
 from pendulum_twin.data.recording import load_recording  # noqa: E402
 from pendulum_twin.errors import PendulumTwinError  # noqa: E402
 from pendulum_twin.physics.layout import STATE_NAMES  # noqa: E402
-from pendulum_twin.physics.params import SECTIONS, Params, all_names, load_params, parse_assignments, preset  # noqa: E402
+from pendulum_twin.physics.param_files import load_params, parse_assignments, preset, to_toml  # noqa: E402
+from pendulum_twin.physics.params import SECTIONS, Params, all_names  # noqa: E402
 from pendulum_twin.sim.rollout import parse_state  # noqa: E402
 from pendulum_twin.sim.schedule import KEY_PULSES, load_sequence, parse_actions, parse_keys, parse_voltage  # noqa: E402
 
@@ -141,7 +142,7 @@ TOML_TEXT = st.dictionaries(_SECTION_NAMES, st.dictionaries(_KEYS, _VALUE, max_s
     lambda d: "\n".join(f"[{s}]\n" + "".join(f'"{k}" = {_toml_value(v)}\n' for k, v in t.items())
                         for s, t in d.items()))
 
-_GOOD = (preset("rig").to_toml()).encode()
+_GOOD = to_toml(preset("rig")).encode()
 
 
 def _mutate(data: bytes, ops) -> bytes:

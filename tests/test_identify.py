@@ -12,7 +12,7 @@ from pendulum_twin.data.recording import read_text_recording
 from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.errors import ParameterError
 from pendulum_twin.identify import fit as F
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 
 TRUE = preset("rig")
 

@@ -15,7 +15,8 @@ from pendulum_twin import (
 )
 from pendulum_twin.cli import main
 from pendulum_twin.errors import PendulumTwinError
-from pendulum_twin.physics.params import Params, load_params, parse_assignments
+from pendulum_twin.physics.param_files import load_params, parse_assignments, save
+from pendulum_twin.physics.params import Params
 from pendulum_twin.sim.rollout import parse_state
 from pendulum_twin.sim.schedule import parse_actions, parse_keys, parse_voltage
 from pendulum_twin.sim.trajectory import CSV_COLUMNS, read_csv
@@ -24,7 +25,7 @@ from pendulum_twin.sim.trajectory import CSV_COLUMNS, read_csv
 def test_toml_round_trip(tmp_path):
     p = preset("lab1").replace({"pendulum.length": 0.31, "cart.dry": 0.2})
     f = tmp_path / "p.toml"
-    p.save(f)
+    save(p, f)
     assert load_params(f) == p
 
 

@@ -116,7 +116,7 @@ def test_physics_imports_nothing_above_it():
 def test_index_constants_follow_their_name_lists():
     from pendulum_twin.physics import layout
     from pendulum_twin.physics.equations import constants
-    from pendulum_twin.physics.params import preset
+    from pendulum_twin.physics.param_files import preset
 
     p = preset("rig")
     arr = p.to_array()

@@ -31,7 +31,7 @@ pygame = pytest.importorskip("pygame")
 from pendulum_twin.cli import main  # noqa: E402
 from pendulum_twin.data.tracks import ReplayTrack, load_replay  # noqa: E402
 from pendulum_twin.errors import ScheduleError  # noqa: E402
-from pendulum_twin.physics.params import preset  # noqa: E402
+from pendulum_twin.physics.param_files import preset  # noqa: E402
 from pendulum_twin.sim.live import RECORD_COLUMNS, LiveTwin  # noqa: E402
 from pendulum_twin.sim.rollout import simulate  # noqa: E402
 from pendulum_twin.sim.schedule import KEY_PULSES, from_pulses  # noqa: E402
@@ -361,7 +361,7 @@ def test_the_window_path_runs_on_the_dummy_driver(tmp_path):
 def test_the_g_key_hands_the_rig_to_the_controller_and_back(tmp_path):
     """g: the pulse controller swings the rod up with the rig's own keys and holds it; g
     again (at 6 s): the student has it back and, with no press, it falls."""
-    from pendulum_twin.physics.params import preset
+    from pendulum_twin.physics.param_files import preset
     rig = preset("rig")
     twin = LiveTwin(rig, dt=1e-3)
     run(twin, duration=9.0, on_frame=post_at({2: ["g"], int(6 * FPS): ["g"]}), record=tmp_path / "g.csv")

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from pendulum_twin.cli import main
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
 

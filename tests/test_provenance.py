@@ -1,6 +1,6 @@
 """Provenance and defaults (issue "Calibration that works on any rig's recordings", item 10).
 
-A parameter file's [meta] table (physics.params.Provenance) round-trips and is validated
+A parameter file's [meta] table (physics.params.Provenance; physics.param_files reads and writes it) round-trips and is validated
 naming the field; "(a guess)" marks only real guesses and fitted values show their sigma;
 the calibrated preset is the default of DigitalTwin(); simulate starts at rest; a key
 sequence file's x0 is where simulate and play --sequence start.
@@ -19,15 +19,8 @@ import pytest
 from pendulum_twin.cli import main
 from pendulum_twin.errors import ParameterError, ScheduleError
 from pendulum_twin.physics.layout import N_STATE, STATE_NAMES
-from pendulum_twin.physics.params import (
-    SCHEMA_VERSIONS,
-    Params,
-    Provenance,
-    default_preset,
-    from_mapping,
-    load_params,
-    preset,
-)
+from pendulum_twin.physics.param_files import default_preset, from_mapping, load_params, preset, save
+from pendulum_twin.physics.params import SCHEMA_VERSIONS, Params, Provenance
 from pendulum_twin.sim.rollout import simulate
 from pendulum_twin.sim.schedule import Schedule, load_sequence
 from pendulum_twin.sim.trajectory import read_csv
@@ -50,14 +43,14 @@ META = Provenance(
 def test_meta_round_trips_through_toml(params, tmp_path):
     assert params.meta is not None
     f = tmp_path / "p.toml"
-    params.save(f, header="a header\nof two lines")
+    save(params, f, header="a header\nof two lines")
     back = load_params(f)
     assert back.meta == params.meta  # field by field
     assert back == params and np.array_equal(back.to_array(), params.to_array())
     assert back.to_dict() == params.to_dict()
     # and again: load -> write -> load is a fixed point
     f2 = tmp_path / "p2.toml"
-    back.save(f2, header="a header\nof two lines")
+    save(back, f2, header="a header\nof two lines")
     assert f2.read_text() == f.read_text()
 
 

@@ -179,7 +179,7 @@ def test_pulse_direction_while_the_cart_still_rolls(pulses):
     velocity change, not the displacement)."""
     from pendulum_twin.data.recording import read_text_recording
     from pendulum_twin.data.synthetic import synthetic_recording
-    from pendulum_twin.physics.params import preset
+    from pendulum_twin.physics.param_files import preset
     # a heavier, freer cart than the rig's, so that it still rolls fast at the next press
     rolling = preset("rig").replace({"cart.mass": 0.6, "cart.dry": 2.0})
     text, truth = synthetic_recording(rolling, 2.5, pulses=pulses, rng=np.random.default_rng(1))

@@ -20,7 +20,7 @@ from pendulum_twin.estimate.calibration import (
     rest_segments,
 )
 from pendulum_twin.identify.replay import replay, swing_frequency
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
 ROOT = Path(__file__).resolve().parents[1]

@@ -27,7 +27,7 @@ serial = pytest.importorskip("serial")
 
 from pendulum_twin.cli import main  # noqa: E402
 from pendulum_twin.errors import LinkError  # noqa: E402
-from pendulum_twin.physics.params import preset, preset_names  # noqa: E402
+from pendulum_twin.physics.param_files import preset, preset_names, save  # noqa: E402
 from pendulum_twin.rig.protocol import (  # noqa: E402
     RECORDING_HEADER,
     LineSplitter,
@@ -452,7 +452,7 @@ def test_shadow_twin_follows_a_rig_with_its_own_parameters_and_not_a_different_o
     assert same["dx_max_cm"] < 0.3
     assert max(same["counts_residual_rms"]) < 5.0  # the noise is 3 counts
     other = tmp_path / "other.toml"
-    LAB1.replace({"motor.k": 1.5 * LAB1.motor.k}).save(other)
+    save(LAB1.replace({"motor.k": 1.5 * LAB1.motor.k}), other)
     diff, _ = shadow(capsys, tmp_path, "--rig-params", other)
     assert diff["dx_max_cm"] > 3.0
     tracked, out = shadow(capsys, tmp_path, "--rig-params", other, "--track")

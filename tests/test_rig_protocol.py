@@ -191,7 +191,7 @@ def test_real_recording_gaps_are_pulse_length_plus_up_to_25_ms():
 def test_virtual_rig_faults_have_the_rates_and_shapes_asked_for(firmware):
     """RigModel without a pty: I2C failures are well-formed lines with garbage xAccl and
     the previous y, z; wire noise is never a well-formed line."""
-    from pendulum_twin.physics.params import preset
+    from pendulum_twin.physics.param_files import preset
     from pendulum_twin.rig.virtual import RigModel
 
     n, rate_g, rate_n = 4000, 0.1, 0.05

@@ -25,7 +25,7 @@ distributed = pytest.importorskip("distributed")
 
 from pendulum_twin import sweep  # noqa: E402
 from pendulum_twin.errors import LinkError, OutputError, ParameterError, ScheduleError  # noqa: E402
-from pendulum_twin.physics.params import preset  # noqa: E402
+from pendulum_twin.physics.param_files import preset  # noqa: E402
 
 #: A swing-up found by `control swingup` on the rig preset: upright at 1.39 s nominally,
 #: so a 3 % spread gives a mix of successes and failures.

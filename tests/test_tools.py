@@ -43,9 +43,9 @@ def test_license_is_an_spdx_expression_with_its_file():
 def test_the_version_is_written_in_one_place():
     data = _pyproject()
     assert "version" not in data["project"] and "version" in data["project"]["dynamic"]
-    assert data["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "pendulum_twin.__version__"}
-    from pendulum_twin.physics.params import package_version
-    assert package_version() == pendulum_twin.__version__
+    assert data["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "pendulum_twin._version.__version__"}
+    from pendulum_twin._version import __version__
+    assert __version__ == pendulum_twin.__version__
 
 
 def test_dependency_floors():

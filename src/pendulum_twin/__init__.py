@@ -13,7 +13,7 @@ from .errors import ParameterError, RecordingError, ScheduleError, SimulationErr
 #: public name -> the module that defines it
 _LAZY = {
     "energy": ".physics.dynamics", "linearize": ".physics.dynamics", "momentum": ".physics.dynamics",
-    "Params": ".physics.params", "load_params": ".physics.params", "preset": ".physics.params",
+    "Params": ".physics.params", "load_params": ".physics.param_files", "preset": ".physics.param_files",
     "simulate": ".sim.rollout", "simulate_batch": ".sim.rollout",
     "Schedule": ".sim.schedule", "parse_actions": ".sim.schedule", "parse_keys": ".sim.schedule",
     "parse_voltage": ".sim.schedule", "Trajectory": ".sim.trajectory",
@@ -22,8 +22,7 @@ _LAZY = {
 __all__ = ["Params", "preset", "load_params", "simulate", "simulate_batch", "Trajectory",
            "Schedule", "parse_keys", "parse_actions", "parse_voltage", "energy", "momentum",
            "linearize", "ParameterError", "RecordingError", "ScheduleError", "SimulationError"]
-#: the one place the version is written (pyproject.toml reads it: [tool.setuptools.dynamic])
-__version__ = "0.1.0"
+from ._version import __version__  # written once, in _version.py (pyproject.toml reads it there)
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())

@@ -56,7 +56,7 @@ def one_line(text: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from ._version import __version__
     parser = argparse.ArgumentParser(prog="pendulum-twin",
                                      description="A digital twin of the Lab-1 cart-pendulum rig. "
                                                  "Run `pendulum-twin COMMAND -h` for a command's options.")

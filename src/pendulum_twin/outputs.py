@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from ._version import __version__
 from .errors import OutputError
 
 #: Figure formats matplotlib's Agg/PDF/SVG/PS backends write (with pillow for jpg/tif/webp).
@@ -148,10 +149,9 @@ def run_metadata(params, units: dict[str, str], dt: float | None = None, inputs:
     dt : the step between rows [s] (omitted when None).
     inputs : one line saying what drove the run (omitted when None or empty).
     """
-    from .physics.params import package_version
     meta = params.meta
     out = {
-        "package_version": package_version(),
+        "package_version": __version__,
         "params_source": one_line(meta.source if meta is not None and meta.source else
                                   "parameters built in code (no [meta] table)"),
         "params": params_line(params),

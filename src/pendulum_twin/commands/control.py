@@ -154,7 +154,7 @@ def _dump(data: dict) -> str:
 
 
 def _source(args) -> str:
-    from ..physics.params import default_preset
+    from ..physics.param_files import default_preset
     src = args.params or f"preset {args.preset or default_preset()}"
     return src + "".join(f" --set {a}" for a in args.set)
 

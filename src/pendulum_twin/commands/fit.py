@@ -46,7 +46,7 @@ def add_arguments(parser) -> None:
 
 
 def _base_label(args) -> str:
-    from ..physics.params import default_preset
+    from ..physics.param_files import default_preset
     label = (f"--params {args.params}" if args.params else
              f"--preset {args.preset}" if args.preset else f"--preset {default_preset()} (the default)")
     if args.set:
@@ -58,6 +58,7 @@ def run(args) -> int:
     from ..identify import fit as F
     from ..identify.free import check_free
     from ..outputs import FIGURE_SUFFIXES, atomic_write, check_output
+    from ..physics.param_files import save
     F._check_max_nfev(args.max_nfev)
     free = check_free(args.free.split(",")) if args.free is not None else None
     check_output(args.out, "out")  # before the fit: a bad --out must not cost a minute's work
@@ -74,7 +75,7 @@ def run(args) -> int:
     print(res.summary())
     if res.success or args.write_failed:
         with atomic_write(args.out, "out") as tmp:
-            res.params.save(tmp, header=res.header(), fitted=res.fitted_names())
+            save(res.params, tmp, header=res.header(), fitted=res.fitted_names())
         print(f"wrote {Path(args.out)}" + ("" if res.success else " (the fit FAILED: --write-failed)"))
     else:
         print(f"no parameter file written (the fit failed: {res.message}); --write-failed writes it anyway",

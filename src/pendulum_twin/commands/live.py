@@ -136,7 +136,7 @@ def _check_positive(name: str, v: float | None, allow_zero: bool = False) -> Non
 
 def run(args) -> int:
     from ..errors import require
-    from ..physics.params import load_params
+    from ..physics.param_files import load_params
     from ..rig.link import SerialLink, StreamRecorder
     from ..rig.protocol import format_pulse
     from ..rig.session import LiveSession

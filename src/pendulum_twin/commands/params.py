@@ -2,7 +2,7 @@
 
 Each value's comment ends with "(fitted, +/- sigma)" for a value the set's ``[meta]``
 lists as fitted, "(a guess)" for a built-in guess the set did not change
-(``Params.mark``); the ``[meta]`` table (where the set came from) is printed first.
+(``physics.param_files.mark``); the ``[meta]`` table (where the set came from) is printed first.
 """
 
 from ._options import add_param_options, params_from_args
@@ -13,7 +13,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from ..physics.param_files import to_toml
     p = params_from_args(args)
-    print(p.to_toml("pendulum-twin parameters (SI units); each line of the parameter tables is section.key "
-                    "for --set"), end="")
+    print(to_toml(p, "pendulum-twin parameters (SI units); each line of the parameter tables is section.key "
+                  "for --set"), end="")
     return 0

@@ -25,7 +25,7 @@ def run(args) -> int:
     # here, not at the top: every command module is imported to build the parser, and the
     # checks pull in the simulator; called as validation.run_checks so a test can patch it
     from .. import validation
-    from ..physics.params import preset
+    from ..physics.param_files import preset
     out = validation.prepare_out_dir(args.out)  # a bad --out fails before any work
     params = params_from_args(args, default="lab1")
     t0 = time.perf_counter()

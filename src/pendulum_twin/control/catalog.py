@@ -16,7 +16,8 @@ from __future__ import annotations
 from typing import Callable
 
 from ..errors import ParameterError
-from ..physics.params import Params, suggest
+from ..physics.param_checks import suggest
+from ..physics.params import Params
 from .base import Actuation, Controller, StateFeedback
 from .lqr import LQRBalance, SwingUpBalance
 from .pulse_mpc import PulseSwingUp

@@ -22,7 +22,8 @@ from typing import Callable
 import numpy as np
 
 from ..errors import RecordingError
-from ..physics.params import Params, preset
+from ..physics.param_files import preset
+from ..physics.params import Params
 from ..sim.trajectory import read_csv
 from .recording import load_recording
 

@@ -16,7 +16,8 @@ from gymnasium import spaces
 
 from ..errors import ParameterError
 from ..physics import sensors
-from ..physics.params import Params, default_preset, load_params, preset, preset_names
+from ..physics.param_files import default_preset, load_params, preset, preset_names
+from ..physics.params import Params
 from . import _kernels as K
 from .specs import COMMAND_PERIOD, DEFAULT_MAX_TIME, SAMPLE_PERIOD
 from .tasks import TASKS

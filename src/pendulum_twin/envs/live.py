@@ -29,7 +29,8 @@ import numpy as np
 
 from ..control.base import SAMPLE_PERIOD, Actuation, Pulse
 from ..errors import LinkError, require
-from ..physics.params import Params, load_params, preset
+from ..physics.param_files import load_params, preset
+from ..physics.params import Params
 from ..rig.closed_loop import ClosedLoop
 from ..rig.protocol import Garbled, parse_line
 from ..sim.schedule import ACTION_PULSES

@@ -48,7 +48,8 @@ from ..integrate import batch, fixed_step, parallel
 from ..physics import sensors
 from ..physics.conventions import wrap_angle
 from ..physics.layout import N_STATE, P_FC, P_K, PARAM_NAMES, S_X
-from ..physics.params import Params, default_preset, preset
+from ..physics.param_files import default_preset, preset
+from ..physics.params import Params
 from ..physics.sensors import SA_METRES_PER_COUNT
 from ..progress import NO_BAR, progress_bar
 from ._blas import blas_threads

@@ -10,7 +10,8 @@ from __future__ import annotations
 import dataclasses
 
 from ..errors import ParameterError
-from ..physics.params import SECTIONS, Params, all_names, suggest
+from ..physics.param_checks import suggest
+from ..physics.params import SECTIONS, Params, all_names
 
 #: the pendulum's equivalent length J_p / (m l): a virtual free name (sets length and inertia)
 EQ_LENGTH = "pendulum.equivalent_length"

@@ -529,7 +529,7 @@ def replay(params: Params, recording: Recording | str | Path, adapt=None) -> Rep
     at the start of a lab session: the rig changes from one session to the next).
     """
     if isinstance(params, str):  # a preset's name, as simulate takes it
-        from ..physics.params import preset
+        from ..physics.param_files import preset
         params = preset(params)
     if not isinstance(params, Params):
         raise ParameterError(f"params: {type(params).__name__} {params!r:.60}: expected a Params or a preset name "

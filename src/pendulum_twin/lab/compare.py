@@ -26,7 +26,8 @@ from scipy.integrate import simpson, trapezoid
 
 from ..physics import dynamics
 from ..physics.dynamics import swing_energy
-from ..physics.params import Params, preset
+from ..physics.param_files import preset
+from ..physics.params import Params
 from ..sim.rollout import simulate
 from ..sim.schedule import from_pulses
 from .digital_twin import DigitalTwin

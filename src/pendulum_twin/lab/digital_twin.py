@@ -39,7 +39,8 @@ from ..errors import ParameterError, ScheduleError, SimulationError, require
 from ..integrate import batch, fixed_step
 from ..physics import dynamics
 from ..physics.layout import N_STATE, S_TH, S_THD, S_X, S_XD
-from ..physics.params import Params, default_preset, preset
+from ..physics.param_files import default_preset, preset
+from ..physics.params import Params
 from ..sim.schedule import ACTION_MAP, KEY_PULSES, from_pulses, idle_command
 from ..viz.scene import Scene, Style
 
@@ -120,7 +121,7 @@ class DigitalTwin:
 
     Parameters
     ----------
-    params : the parameter set (default :func:`~pendulum_twin.physics.params.default_preset`: the
+    params : the parameter set (default :func:`~pendulum_twin.physics.param_files.default_preset`: the
         calibrated ``rig`` preset when it ships, else ``lab1``; ``preset("lab1")`` for the Lab
         document's values, whose cart rolls on for tens of cm after a press).
     mode : ``"physical"`` (default) or ``"lab1"``.

@@ -15,7 +15,8 @@ from ..errors import ControllerError, ParameterError, ScheduleError, SimulationE
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
 from ..physics.layout import N_STATE, STATE_NAMES
-from ..physics.params import Params, preset, stack
+from ..physics.param_files import preset
+from ..physics.params import Params, stack
 from .schedule import Schedule, from_pulses, idle_command
 from .trajectory import Trajectory
 

@@ -35,7 +35,8 @@ from ..outputs import (
 )
 from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
-from ..physics.params import Params, from_mapping
+from ..physics.param_files import from_mapping
+from ..physics.params import Params
 
 log = logging.getLogger(__name__)
 

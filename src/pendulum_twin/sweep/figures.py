@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError
-from ..physics.params import suggest
+from ..physics.param_checks import suggest
 
 #: A column with more distinct values than this is binned (random draws); fewer: one cell each (a grid).
 MAX_LEVELS = 30

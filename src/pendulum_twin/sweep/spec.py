@@ -39,7 +39,9 @@ import numpy as np
 
 from ..errors import ParameterError, ScheduleError
 from ..physics.layout import PARAM_NAMES
-from ..physics.params import SECTIONS, Params, default_preset, load_params, parse_assignments, preset, suggest
+from ..physics.param_checks import suggest
+from ..physics.param_files import default_preset, load_params, parse_assignments, preset
+from ..physics.params import SECTIONS, Params
 from . import draws
 
 #: Every metric a sweep of inputs can report.

@@ -20,7 +20,8 @@ from typing import Callable
 import numpy as np
 
 from ..physics.dynamics import linearize
-from ..physics.params import Params, preset
+from ..physics.param_files import preset
+from ..physics.params import Params
 from ..progress import progress_bar
 from ..sim.rollout import simulate
 from ..sim.schedule import from_pulses
