@@ -7,6 +7,7 @@ importlib strings included), so the test needs no import of the package.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,10 @@ def module_graph() -> dict[str, set[str]]:
                 # a submodule import initialises its parent packages: not an edge
                 if t in modules and t != mod and t not in ancestors:
                     graph[mod].add(t)
+            if isinstance(node, ast.ImportFrom) and stem in ancestors and \
+                    any(f"{stem}.{a.name}" not in modules for a in node.names):
+                # ... but reading a name of a parent package is (``from .. import __version__``)
+                graph[mod].add(stem)
     return graph
 
 
@@ -133,3 +138,96 @@ def test_index_constants_follow_their_name_lists():
     assert np.isclose(c[layout.C_XMAX], p.track.half_length)
     assert np.isclose(c[layout.C_FS], p.cart.dry * p.cart.static_ratio)
     assert np.isclose(c[layout.C_TAUS], p.pendulum.dry * p.pendulum.static_ratio)
+
+
+# -- the layer table of docs/architecture.md -----------------------------------------------
+
+DOC = ROOT.parents[1] / "docs" / "architecture.md"
+
+
+def layer_table(text: str | None = None) -> list[tuple[int, list[str]]]:
+    """The rows of the first markdown table under the first heading of docs/architecture.md:
+    (layer number, the packages and top-level modules of its second column, in the row's
+    order).  ``physics/`` -> ``physics``, ``errors.py`` -> ``errors``, ``__init__.py`` -> ``__init__``
+    (the package root)."""
+    text = DOC.read_text() if text is None else text
+    lines = text.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("# "))
+    rows, seen_table = [], False
+    for ln in lines[start + 1:]:
+        if ln.startswith("#"):
+            break
+        if not ln.startswith("|"):
+            if seen_table:
+                break
+            continue
+        seen_table = True
+        cells = [c.strip() for c in ln.strip().strip("|").split("|")]
+        if not cells[0].isdigit():  # the header and the |---| line
+            continue
+        names = [n.rstrip("/").removesuffix(".py") for n in re.findall(r"`([^`]+)`", cells[1])]
+        rows.append((int(cells[0]), names))
+    return rows
+
+
+def _top(module: str) -> str:
+    """pendulum_twin.x.y -> x (a package or a top-level module); the root -> __init__."""
+    return module.split(".")[1] if module.count(".") else "__init__"
+
+
+def layer_violations(graph: dict[str, set[str]], rows) -> list[str]:
+    """Imports against the table: a module may import its own package, anything in a row
+    above its own, and in its own row only what is listed before its package.
+
+    Why listed-before and not the whole row: a row groups small peers (the leaf modules of
+    layer 0; lab, validation, rig and sweep) but the order still matters, e.g. outputs.py
+    imports errors.py and rig/robustness.py runs its draws through sweep/; an import the
+    other way would be a hidden cycle risk the row would not show.  A package is in one row."""
+    rank = {name: (layer, pos) for layer, names in rows for pos, name in enumerate(names)}
+    out = []
+    for mod, deps in sorted(graph.items()):
+        a = _top(mod)
+        for dep in sorted(deps):
+            b = _top(dep)
+            if a == b or a not in rank or b not in rank:
+                continue  # own package; a package missing from the table fails its own test
+            if rank[b] >= rank[a]:
+                out.append(f"{mod} (layer {rank[a][0]}: {a}) imports {dep} (layer {rank[b][0]}: {b}), "
+                           f"which is not above it in docs/architecture.md's table")
+    return out
+
+
+def _packages() -> set[str]:
+    """Every package and top-level module of src/pendulum_twin (the root as __init__)."""
+    return {p.stem if p.is_file() else p.name for p in ROOT.iterdir()
+            if (p.is_file() and p.suffix == ".py") or (p.is_dir() and (p / "__init__.py").exists())}
+
+
+def test_the_layer_table_reader_finds_a_violation():
+    rows = layer_table("# t\n\n| layer | package | what |\n|---|---|---|\n| 0 | `errors.py`, `outputs.py` | x |\n"
+                       "| 1 | `physics/` | y |\n| 2 | `later/` | not yet written |\n")
+    assert rows == [(0, ["errors", "outputs"]), (1, ["physics"]), (2, ["later"])]
+    graph = {"pendulum_twin.outputs": {"pendulum_twin.errors"},
+             "pendulum_twin.errors": {"pendulum_twin.outputs"},
+             "pendulum_twin.physics.a": {"pendulum_twin.physics.b", "pendulum_twin.errors"},
+             "pendulum_twin.physics.b": set()}
+    assert layer_violations(graph, rows) == [
+        "pendulum_twin.errors (layer 0: errors) imports pendulum_twin.outputs (layer 0: outputs), "
+        "which is not above it in docs/architecture.md's table"]
+    graph["pendulum_twin.outputs"].add("pendulum_twin.physics.b")
+    assert len(layer_violations(graph, rows)) == 2
+
+
+def test_every_package_is_in_the_layer_table():
+    listed = {n for _, names in layer_table() for n in names}
+    # a row whose package does not exist yet is allowed (the table may run ahead of the code)
+    missing = sorted(_packages() - listed)
+    assert not missing, (f"{', '.join(missing)}: not in the layer table of docs/architecture.md; add each to "
+                         "the row of the layer it belongs to (it may import only the rows above it)")
+    names = [n for _, ns in layer_table() for n in ns]
+    assert len(names) == len(set(names)), f"a package is in two rows of the layer table: {names}"
+
+
+def test_each_module_imports_only_the_layers_above_it():
+    violations = layer_violations(module_graph(), layer_table())
+    assert not violations, "\n".join(violations)

@@ -22,7 +22,7 @@ _LAZY = {
 __all__ = ["Params", "preset", "load_params", "simulate", "simulate_batch", "Trajectory",
            "Schedule", "parse_keys", "parse_actions", "parse_voltage", "energy", "momentum",
            "linearize", "ParameterError", "RecordingError", "ScheduleError", "SimulationError"]
-from ._version import __version__  # written once, in _version.py (pyproject.toml reads it there)
+from ._version import __version__  # noqa: F401 - written once, in _version.py (pyproject.toml reads it there)
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())

@@ -19,6 +19,7 @@ import math
 import time
 from pathlib import Path
 
+from ..checks import positive
 from ..errors import ScheduleError
 from ._options import (
     add_param_options,
@@ -32,12 +33,6 @@ def wrap_angle(a):
     """physics.conventions.wrap_angle, imported on call (the parser is built without numba)."""
     from ..physics.conventions import wrap_angle as wrap
     return wrap(a)
-
-
-def _positive(name: str, value: float) -> float:
-    if not (math.isfinite(value) and value > 0):
-        raise ScheduleError(f"{name} {value}: must be a positive number")
-    return value
 
 
 def _check_outputs(args) -> None:
@@ -169,7 +164,7 @@ def run_swingup(args) -> int:
     params = params_from_args(args)
     if args.evaluations < 1 or args.test_sets < 1 or args.robust < 0:
         raise ScheduleError("--evaluations and --test-sets must be >= 1, --robust >= 0")
-    _positive("--horizon", args.horizon)
+    positive("--horizon", args.horizon, error=ScheduleError)
     problem = S.PulseProblem(params, encoding=args.encoding, max_presses=args.max_presses,
                              horizon=args.horizon, action_period=args.action_period)
     options = {} if args.pop_size is None else {"pop_size": args.pop_size}
@@ -314,9 +309,9 @@ def run_balance(args) -> int:
     from ..sim.rollout import parse_state, simulate
 
     params = params_from_args(args)
-    _positive("--duration", args.duration)
-    _positive("--control-dt", args.control_dt)
-    _positive("--u-max", args.u_max)
+    positive("--duration", args.duration, error=ScheduleError)
+    positive("--control-dt", args.control_dt, error=ScheduleError)
+    positive("--u-max", args.u_max, error=ScheduleError)
     if args.u_max > params.drive.supply_voltage:
         raise ScheduleError(f"--u-max {args.u_max:g}: above the supply; expected at most "
                             f"drive.supply_voltage = {params.drive.supply_voltage:g} V")
@@ -383,9 +378,9 @@ def run_pulse_balance(args) -> int:
     from ..sim.rollout import parse_state, simulate
 
     params = params_from_args(args)
-    _positive("--duration", args.duration)
-    _positive("--sample-period", args.sample_period)
-    _positive("--max-pulse", args.max_pulse)
+    positive("--duration", args.duration, error=ScheduleError)
+    positive("--sample-period", args.sample_period, error=ScheduleError)
+    positive("--max-pulse", args.max_pulse, error=ScheduleError)
     if args.max_pulse > MAX_PULSE:
         raise ScheduleError(f"--max-pulse {args.max_pulse:g}: longer than the rig's longest pulse; expected at most "
                             f"{MAX_PULSE:g} s (the 200 ms keys a and ;)")

@@ -15,12 +15,12 @@ status line every ``--status-every`` s instead.  Both implement :class:`ShadowDi
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 from pathlib import Path
 from typing import Protocol
 
+from ..checks import positive
 from ..errors import ControllerError, LinkError, OutputError, ScheduleError
 from ._options import add_param_options, params_from_args
 
@@ -126,14 +126,6 @@ def _make_display(args, params) -> ShadowDisplay:
     return ShadowWindow(params)
 
 
-def _check_positive(name: str, v: float | None, allow_zero: bool = False) -> None:
-    if v is None:
-        return
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ScheduleError(f"--{name} {v}: expected a {'non-negative' if allow_zero else 'positive'} "
-                            "number of seconds")
-
-
 def run(args) -> int:
     from ..errors import require
     from ..physics.param_files import load_params
@@ -148,10 +140,11 @@ def run(args) -> int:
         # a recording of a lab session cannot be made again: never replace one silently
         raise OutputError(f"--record {args.record}: the file exists; a recording is not overwritten "
                           "(give another name, or --overwrite)")
-    _check_positive("duration", args.duration)
-    _check_positive("silence", args.silence)
-    _check_positive("reconnect-timeout", args.reconnect_timeout, allow_zero=True)
-    _check_positive("status-every", args.status_every, allow_zero=True)
+    for flag, v, allow_zero in (("--duration", args.duration, False), ("--silence", args.silence, False),
+                                ("--reconnect-timeout", args.reconnect_timeout, True),
+                                ("--status-every", args.status_every, True)):
+        if v is not None:
+            positive(flag, v, unit="s", allow_zero=allow_zero, error=ScheduleError)
     params = params_from_args(args)
     schedule = parse_keys(args.keys) if args.keys else None
     key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)

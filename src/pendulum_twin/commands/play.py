@@ -11,6 +11,7 @@ import os
 import sys
 from pathlib import Path
 
+from ..checks import positive
 from ..errors import RecordingError, ScheduleError
 from ._options import add_param_options, params_from_args
 from .simulate import add_input_options, schedule_from_args
@@ -87,9 +88,8 @@ def run(args) -> int:
     params = params_from_args(args)
     scripted = scripted_presses(args)
     for name in ("fps", "duration"):
-        v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise ScheduleError(f"--{name} {v}: must be a positive number")
+        if getattr(args, name) is not None:
+            positive(f"--{name}", getattr(args, name), error=ScheduleError)
     if not args.fps <= MAX_FPS:
         raise ScheduleError(f"--fps {args.fps:g}: at most {MAX_FPS} frames per second (a display shows "
                             "60-240; each frame is one physics block and one drawing)")

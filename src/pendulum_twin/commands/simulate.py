@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from ..checks import positive
 from ..errors import PendulumTwinError, ScheduleError
 from ._options import add_param_options, params_from_args
 
@@ -102,9 +103,7 @@ def check_run(args, params) -> None:
     """--duration, --dt, --control-period and the run's size, checked before any work."""
     from ..sim.rollout import check_run_size
     for name in ("duration", "dt", "control_period"):
-        v = getattr(args, name)
-        if not (math.isfinite(v) and v > 0):
-            raise ScheduleError(f"--{name.replace('_', '-')} {v}: must be a positive number of seconds")
+        positive(f"--{name.replace('_', '-')}", getattr(args, name), unit="s", error=ScheduleError)
     if args.method != "reference":
         dt_max = DT_PER_PERIOD[args.method] * params.small_swing_period
         if params.motor.inductance > 0:

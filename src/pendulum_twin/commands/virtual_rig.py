@@ -14,6 +14,7 @@ import math
 import signal
 import sys
 
+from ..checks import positive
 from ..errors import LinkError
 from ._options import add_param_options, params_from_args
 
@@ -58,9 +59,8 @@ def run(args) -> int:
 
     params = params_from_args(args)
     for name in ("duration", "reboot_every"):
-        v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise LinkError(f"--{name.replace('_', '-')} {v}: expected a positive number of seconds")
+        if getattr(args, name) is not None:
+            positive(f"--{name.replace('_', '-')}", getattr(args, name), unit="s", error=LinkError)
     if not math.isfinite(args.y_offset):
         raise LinkError(f"--y-offset {args.y_offset}: expected a finite number of counts")
     model = RigModel(params, firmware=args.firmware, glitch_rate=args.glitch_rate,

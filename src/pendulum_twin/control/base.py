@@ -25,6 +25,7 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..checks import positive
 from ..errors import ControllerError, ParameterError
 from ..integrate import batch, fixed_step
 from ..physics import dynamics, sensors
@@ -210,8 +211,7 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
     are refused: a ControllerError).
     Returns a :class:`~pendulum_twin.sim.trajectory.Trajectory` on the grid ``k dt``.
     """
-    if not (math.isfinite(dt) and dt > 0):
-        raise ParameterError(f"dt = {dt!r} s: expected a positive number")
+    positive("dt", dt, unit="s")
     per_sample = int(round(sample_period / dt))
     if per_sample < 1 or abs(per_sample * dt - sample_period) > 1e-9:
         raise ParameterError(f"sample_period = {sample_period!r} s: expected a positive multiple of dt = {dt} s")

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg
 
+from ..checks import positive
 from ..errors import ParameterError
 from ..estimate.kalman import OnlineEKF
 from ..physics.conventions import wrap_angle
@@ -106,11 +107,9 @@ class PulseBalance:
     def __init__(self, params: Params, sample_period: float = 0.025, max_pulse: float = 0.025,
                  latency: float = 0.0, sensing: str = "true", seed: int = 0, scales=DEFAULT_SCALES,
                  compensate: bool = True):
-        for name, v in (("sample_period", sample_period), ("max_pulse", max_pulse)):
-            if not (math.isfinite(v) and v > 0):
-                raise ParameterError(f"{name} = {v!r} s: must be a positive number")
-        if not (math.isfinite(latency) and latency >= 0):
-            raise ParameterError(f"latency = {latency!r} s: must be >= 0")
+        positive("sample_period", sample_period, unit="s")
+        positive("max_pulse", max_pulse, unit="s")
+        positive("latency", latency, unit="s", allow_zero=True)
         self.params = params
         if sensing not in SENSING:
             raise ParameterError(f"sensing '{sensing}' is not one of {', '.join(SENSING)}")

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import positive
 from ..errors import ParameterError, ScheduleError
 from ..physics.conventions import wrap_angle
 from ..physics.layout import P_XMAX, S_TH, S_THD, S_X
@@ -97,9 +98,7 @@ class PulseProblem:
         if self.encoding == "presses" and not (isinstance(self.max_presses, (int, np.integer)) and self.max_presses >= 1):
             raise ScheduleError(f"max_presses = {self.max_presses!r}: expected an integer >= 1")
         for name in ("horizon", "action_period", "max_gap", "grid", "dt"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ScheduleError(f"{name} = {v!r} s: must be a positive number")
+            positive(name, getattr(self, name), unit="s", error=ScheduleError)
         self.substeps = int(round(self.grid / self.dt))
         if self.substeps < 1 or abs(self.substeps * self.dt - self.grid) > 1e-9:
             raise ScheduleError(f"dt = {self.dt} s must divide the command grid {self.grid} s")

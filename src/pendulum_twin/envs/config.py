@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
+from ..checks import positive
 from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.param_files import default_preset, load_params, preset, preset_names
@@ -55,16 +56,6 @@ def _choice(name: str, value: str, options: dict) -> int | float:
         return options[value]
     except (KeyError, TypeError):
         raise ParameterError(f"{name}={value!r}: expected one of {', '.join(map(repr, options))}") from None
-
-
-def _positive(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise ParameterError(f"{name}={value!r}: expected a positive number")
-    return v
 
 
 def _step_limit(value) -> int | None:
@@ -166,9 +157,9 @@ def build(kind: str, params=None, task: str = "swingup", obs_mode: str = "state"
     obs_code = _choice("obs_mode", obs_mode, OBS_MODES)
     angle_code = _choice("angle", angle, ANGLES)
     idle_u = _choice("idle", idle, IDLES)
-    dt = _default_dt(kind, p) if dt is None else _positive("dt", dt)
-    max_time = DEFAULT_MAX_TIME[task] if max_time is None else _positive("max_time", max_time)
-    theta_limit = _positive("theta_limit", theta_limit)
+    dt = _default_dt(kind, p) if dt is None else positive("dt", dt, unit="s")
+    max_time = DEFAULT_MAX_TIME[task] if max_time is None else positive("max_time", max_time, unit="s")
+    theta_limit = positive("theta_limit", theta_limit, unit="rad")
     for name, v, hi in (("randomize", randomize, 0.3), ("init_spread", init_spread, 1.0),
                         ("w_x", w_x, math.inf), ("w_u", w_u, math.inf)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
+from ..checks import positive
 from ..errors import ParameterError, ScheduleError, SimulationError, require
 from ..integrate import batch, fixed_step
 from ..physics import dynamics
@@ -154,8 +155,8 @@ class DigitalTwin:
         self.method = method
         self.idle = idle
         self._idle_u = idle_command(idle)
-        self._max_physics_dt = _positive(max_physics_dt, "max_physics_dt")
-        self._delta_t = _positive(delta_t, "delta_t")
+        self._max_physics_dt = positive("DigitalTwin: max_physics_dt", max_physics_dt, unit="s")
+        self._delta_t = positive("DigitalTwin: delta_t", delta_t, unit="s")
         self.a_m = a_m
         self._params = params if params is not None else preset(default_preset())
         self._p = self._params.to_array()
@@ -227,7 +228,7 @@ class DigitalTwin:
 
     @delta_t.setter
     def delta_t(self, value: float) -> None:
-        self._delta_t = _positive(value, "delta_t")
+        self._delta_t = positive("DigitalTwin: delta_t", value, unit="s")
         self._state_changed()
 
     # -- state ----------------------------------------------------------------------
@@ -514,13 +515,6 @@ class DigitalTwin:
             import pygame
             pygame.display.quit()
             self.screen = None
-
-
-def _positive(value: float, name: str) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v > 0.0):
-        raise ParameterError(f"DigitalTwin: {name} = {value!r} s must be a positive number")
-    return v
 
 
 def _direction(direction: str) -> int:

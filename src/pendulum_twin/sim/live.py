@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError, RecordingError, ScheduleError, SimulationError
+from ..checks import positive
+from ..errors import RecordingError, ScheduleError, SimulationError
 from ..integrate import batch
 from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
@@ -95,8 +96,7 @@ class LiveTwin:
 
     def __init__(self, params: Params, x0=None, dt: float = 1e-3, method: str = "rk4",
                  idle: str = "brake") -> None:
-        if not (math.isfinite(dt) and dt > 0):
-            raise ParameterError(f"dt {dt}: the physics step must be a positive number of seconds", argument="dt")
+        positive("dt", dt, unit="s", argument="dt")  # the physics step
         if method == "reference":
             raise ScheduleError("method 'reference' (scipy's adaptive solver) is for validation; "
                                 "the live twin runs 'rk4' or 'euler'")

@@ -11,6 +11,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from ..checks import positive
 from ..errors import ControllerError, ParameterError, ScheduleError, SimulationError
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
@@ -175,10 +176,8 @@ def _size(n: float) -> str:
 
 def _check_dt(dt: float, duration: float) -> int:
     dt, duration = _number(dt, "dt"), _number(duration, "duration")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ParameterError(f"dt = {dt} s: must be a positive number", argument="dt")
-    if not (math.isfinite(duration) and duration >= 0):
-        raise ParameterError(f"duration = {duration} s: must be a non-negative number", argument="duration")
+    positive("dt", dt, unit="s", argument="dt")
+    positive("duration", duration, unit="s", allow_zero=True, argument="duration")
     rows = duration / dt + 1
     check_run_size(rows)
     return int(round(duration / dt))

@@ -37,6 +37,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..checks import positive
 from ..errors import ParameterError, ScheduleError
 from ..physics.layout import PARAM_NAMES
 from ..physics.param_checks import suggest
@@ -347,8 +348,8 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
         raise ParameterError(f"{w}missing field 'duration' (the length of every run [s])")
     duration = _number(w, "duration", data["duration"], "a positive number of seconds")
     dt = _number(w, "dt", data.get("dt", 1e-3), "a positive number of seconds")
-    if duration <= 0 or dt <= 0:
-        raise ParameterError(f"{w}duration = {duration!r} s and dt = {dt!r} s must be positive")
+    positive(f"{w}duration", duration, unit="s")
+    positive(f"{w}dt", dt, unit="s")
     method = data.get("method", "rk4")
     if method not in ("rk4", "euler"):
         raise ParameterError(f"{w}method = {method!r}: expected rk4 or euler")
