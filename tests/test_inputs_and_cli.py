@@ -184,3 +184,18 @@ def test_library_errors_use_library_words_and_the_cli_shows_flags(call, library_
     rc = main(["simulate", *argv, "--duration", "0.1", "--out", str(tmp_path / "x.csv"), "--plot", "none"])
     err = capsys.readouterr().err
     assert rc == 2 and flag_text in err, err
+
+
+def test_the_one_positive_check_names_the_argument_value_and_expectation():
+    from pendulum_twin.checks import positive
+    from pendulum_twin.errors import LinkError
+
+    assert positive("dt", 1e-3, unit="s") == 1e-3 and positive("latency", 0, allow_zero=True) == 0.0
+    with pytest.raises(ParameterError, match=r"^dt = 0\.0 s: expected a positive number$") as info:
+        positive("dt", 0.0, unit="s", argument="dt")
+    assert info.value.argument == "dt"
+    with pytest.raises(LinkError, match=r"^--duration -1\.0 s: expected a non-negative number$"):
+        positive("--duration", -1.0, unit="s", allow_zero=True, error=LinkError)
+    for bad in (math.nan, math.inf, True, "x", None):
+        with pytest.raises(ParameterError, match="expected a positive number"):
+            positive("max_time", bad)
