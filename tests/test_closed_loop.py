@@ -21,7 +21,7 @@ from pendulum_twin.device.firmware import Firmware
 from pendulum_twin.device.rig import RigModel
 from pendulum_twin.device.wire import format_pulse, parse_line
 from pendulum_twin.errors import ControllerError
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.rig.closed_loop import UPRIGHT, ClosedLoop, run_in_process, upright_stats
 
 RIG = preset("rig")

@@ -24,7 +24,7 @@ from pendulum_twin.device.plant import Plant
 from pendulum_twin.device.rig import RigModel
 from pendulum_twin.device.wire import format_pulse, parse_line
 from pendulum_twin.errors import ControllerError, ParameterError, SimulationError
-from pendulum_twin.physics.params import preset
+from pendulum_twin.physics.param_files import preset
 from pendulum_twin.sim.rollout import simulate
 from pendulum_twin.sim.schedule import from_pulses
 

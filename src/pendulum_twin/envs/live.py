@@ -32,7 +32,8 @@ from ..device.clock import SAMPLE_PERIOD
 from ..device.commands import ACTION_PULSES, Pulse
 from ..device.wire import Garbled, parse_line
 from ..errors import LinkError, require
-from ..physics.params import Params, load_params, preset
+from ..physics.param_files import load_params, preset
+from ..physics.params import Params
 from ..rig.closed_loop import ClosedLoop
 from .config import build
 from .rig import pulse_action

@@ -35,13 +35,15 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
+from ..checks import positive
 from ..device.commands import ACTION_MAP, KEY_PULSES, idle_command
 from ..device.plant import Plant
 from ..errors import ParameterError, ScheduleError, SimulationError, require
 from ..integrate import fixed_step
 from ..physics import dynamics
 from ..physics.layout import S_TH, S_THD, S_X, S_XD
-from ..physics.params import Params, default_preset, preset
+from ..physics.param_files import default_preset, preset
+from ..physics.params import Params
 from ..sim.schedule import from_pulses
 from ..viz.scene import Scene, Style
 
@@ -122,7 +124,7 @@ class DigitalTwin:
 
     Parameters
     ----------
-    params : the parameter set (default :func:`~pendulum_twin.physics.params.default_preset`: the
+    params : the parameter set (default :func:`~pendulum_twin.physics.param_files.default_preset`: the
         calibrated ``rig`` preset when it ships, else ``lab1``; ``preset("lab1")`` for the Lab
         document's values, whose cart rolls on for tens of cm after a press).
     mode : ``"physical"`` (default) or ``"lab1"``.
@@ -155,8 +157,8 @@ class DigitalTwin:
         self.method = method
         self.idle = idle
         self._idle_u = idle_command(idle)
-        self._max_physics_dt = _positive(max_physics_dt, "max_physics_dt")
-        self._delta_t = _positive(delta_t, "delta_t")
+        self._max_physics_dt = positive("DigitalTwin: max_physics_dt", max_physics_dt, unit="s")
+        self._delta_t = positive("DigitalTwin: delta_t", delta_t, unit="s")
         self.a_m = a_m
         self._params = params if params is not None else preset(default_preset())
         # the engine behind one object: parameters packed once, the state held (and shown
@@ -232,7 +234,7 @@ class DigitalTwin:
 
     @delta_t.setter
     def delta_t(self, value: float) -> None:
-        self._delta_t = _positive(value, "delta_t")
+        self._delta_t = positive("DigitalTwin: delta_t", value, unit="s")
         self._state_changed()
 
     # -- state ----------------------------------------------------------------------
@@ -517,13 +519,6 @@ class DigitalTwin:
             import pygame
             pygame.display.quit()
             self.screen = None
-
-
-def _positive(value: float, name: str) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v > 0.0):
-        raise ParameterError(f"DigitalTwin: {name} = {value!r} s must be a positive number")
-    return v
 
 
 def _direction(direction: str) -> int:

@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import positive
 from ..device.commands import ACTION_PULSES, KEY_PULSES, idle_command
 from ..device.plant import Plant
-from ..errors import ParameterError, RecordingError, ScheduleError
+from ..errors import RecordingError, ScheduleError
 from ..outputs import metadata_text, run_metadata
 from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
@@ -96,8 +97,7 @@ class LiveTwin:
 
     def __init__(self, params: Params, x0=None, dt: float = 1e-3, method: str = "rk4",
                  idle: str = "brake") -> None:
-        if not (math.isfinite(dt) and dt > 0):
-            raise ParameterError(f"dt {dt}: the physics step must be a positive number of seconds", argument="dt")
+        positive("dt", dt, unit="s", argument="dt")  # the physics step
         if method == "reference":
             raise ScheduleError("method 'reference' (scipy's adaptive solver) is for validation; "
                                 "the live twin runs 'rk4' or 'euler'")
