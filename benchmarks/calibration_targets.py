@@ -35,10 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from pendulum_twin import preset  # noqa: E402
+from pendulum_twin.data.experiment import prepare_all  # noqa: E402
 from pendulum_twin.data.recording import read_text_recording  # noqa: E402
 from pendulum_twin.data.synthetic import (course_recording, handled_recording,  # noqa: E402
                                           synthetic_recording)
 from pendulum_twin.identify import fit as F  # noqa: E402
+from pendulum_twin.identify.free import EQ_LENGTH, PENDULUM_FREE  # noqa: E402
 from pendulum_twin.identify.replay import replay  # noqa: E402
 
 
@@ -55,7 +57,7 @@ def halves(text: str):
     return "\n".join([head] + body[:k]) + "\n", "\n".join([head] + body[k:]) + "\n"
 
 
-def fit_pendulum(recs, base, free=F.PENDULUM_FREE):
+def fit_pendulum(recs, base, free=PENDULUM_FREE):
     res = F.fit(recs, free=free, base=base, progress=False, scan_delay=False)
     return res
 
@@ -88,7 +90,7 @@ def main(argv=None) -> int:
 
     # 4. sigma against the spread of the releases fitted one by one
     singles = []
-    for exp in [e for e in F.prepare_all(rec, ours) if e.kind == "swing"]:
+    for exp in [e for e in prepare_all(rec, ours) if e.kind == "swing"]:
         r1 = F.fit([rec], free=("pendulum.dry",), base=fitted.params, progress=False, experiments=[exp],
                    scan_delay=False)
         singles.append((r1.params.pendulum.dry, float(r1.sd[0])))
@@ -121,7 +123,7 @@ def main(argv=None) -> int:
     text, _ = course_recording(truth, 24.0, x0=[0, 0, 1.2, 0], rng=rng)
     first, second = halves(text)
     fitted = fit_pendulum([read_text_recording(first, "course_a.csv")],
-                          ours, free=(F.EQ_LENGTH, "pendulum.dry", "pendulum.drag"))
+                          ours, free=(EQ_LENGTH, "pendulum.dry", "pendulum.drag"))
     held = replay(fitted.params, read_text_recording(second, "course_b.csv"))
     rows.append(("3 course format, other half", "angle rms [rad]", held.angle_rms, 0.08))
     fits = held.swing_fits()

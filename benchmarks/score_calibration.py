@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from pendulum_twin.data.recording import load_recording  # noqa: E402
 from pendulum_twin.errors import RecordingError  # noqa: E402
 from pendulum_twin.identify import fit as F  # noqa: E402
+from pendulum_twin.identify.free import DRIVE_FREE, PENDULUM_FREE  # noqa: E402
 from pendulum_twin.identify.guess import guess_params, kind_of  # noqa: E402
 from pendulum_twin.identify.replay import BRAKING_TRANSIENT, replay  # noqa: E402
 
@@ -78,7 +79,7 @@ def main(argv=None) -> int:
             if a is b:
                 continue
             t0 = time.perf_counter()
-            res = F.fit([a], free=F.PENDULUM_FREE, base=base_for([a]), progress=False)
+            res = F.fit([a], free=PENDULUM_FREE, base=base_for([a]), progress=False)
             swing_fits[a.name] = res
             rr = replay(res.params, b)
             fr = rr.frequencies()
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
             print(f"[swing] fit {a.name} ({time.perf_counter() - t0:.1f} s) -> {b.name}: "
                   f"rms {rr.angle_rms:.4f}, freq {fr}", flush=True)
     # the pendulum from a fit on all swings, for the drive-only fits
-    pend = F.fit(swings, free=F.PENDULUM_FREE, base=base_for(swings), progress=False).params if swings else None
+    pend = F.fit(swings, free=PENDULUM_FREE, base=base_for(swings), progress=False).params if swings else None
 
     # 2. single pulses, leave one out ---------------------------------------------------
     rel, abs_err, travels = [], [], []
@@ -100,7 +101,7 @@ def main(argv=None) -> int:
                 continue
             train = [r for r in singles if r is not left]
             base = guess_params(calib + train, pend)
-            res = F.fit(train, free=F.DRIVE_FREE, base=base, progress=False)
+            res = F.fit(train, free=DRIVE_FREE, base=base, progress=False)
             rr = replay(res.params, left)
             for ms, m, q in rr.travel:
                 rel.append((q - m) / m if m else math.nan)

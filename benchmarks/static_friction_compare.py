@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from pendulum_twin.identify import fit as F  # noqa: E402
+from pendulum_twin.identify.free import DEFAULT_FREE  # noqa: E402
 from pendulum_twin.identify.replay import replay  # noqa: E402
 
 
@@ -28,7 +29,7 @@ def main(argv=None) -> int:
     six = data / "pulses_L200_R150_L150_R100_L100_R50.csv"
     files = [f for f in sorted(glob.glob(str(data / "*.csv"))) if Path(f) != six and "manifest" not in f]
     for extra in ((), ("cart.static_ratio",)):
-        res = F.fit_paths(files, free=F.DEFAULT_FREE + extra, progress=False, log=lambda *a, **k: None)
+        res = F.fit_paths(files, free=DEFAULT_FREE + extra, progress=False, log=lambda *a, **k: None)
         plain, adapted = replay(res.params, six), replay(res.params, six, adapt=2)
         print(f"{'+'.join(extra) or 'Coulomb (default)':20s} cost {res.cost:.4g}  static_ratio "
               f"{res.params.cart.static_ratio:.3f}  six-press held out: angle {plain.angle_rms:.4f} rad, travel rms "

@@ -20,6 +20,8 @@ from pendulum_twin.data.recording import read_text_recording
 from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.identify import fit as F
 from pendulum_twin.identify import guess as G
+from pendulum_twin.identify.free import DRIVE_FREE, _typical, get_value
+from pendulum_twin.identify.identifiability import _identifiability
 from pendulum_twin.physics.params import all_names, load_params, preset
 
 RIG = preset("rig")
@@ -27,7 +29,7 @@ PULSES = [(0.8, -200), (3.5, 100)]
 #: A drive 2.4x weaker than the rig preset's (motor.k / 2.4: stall force / 2.4, back-EMF
 #: damping / 5.8), on a cart with less dry friction so that it still breaks away.
 WEAK = RIG.replace({"motor.k": RIG.motor.k / 2.4, "cart.dry": 1.0})
-FREE = ",".join(F.DRIVE_FREE)
+FREE = ",".join(DRIVE_FREE)
 
 
 def _stall_force(p):
@@ -43,14 +45,14 @@ def _write(tmp_path, truth, name, duration=7.0, pulses=PULSES, seed=5, **kw):
 
 def _within(res, truth, k=3.0, floor=0.01):
     for name, v, s in zip(res.free, res.values, res.sd):
-        true = F.get_value(truth, name)
+        true = get_value(truth, name)
         assert np.isfinite(s) and s > 0, f"{name}: no uncertainty"
         assert abs(v - true) <= k * s + floor * abs(true), f"{name}: {v} vs true {true} (sd {s})"
 
 
 def test_a_drive_weaker_than_the_given_one_is_recovered(tmp_path):
     path = _write(tmp_path, WEAK, "weak.csv")
-    res = F.fit_paths([path], free=F.DRIVE_FREE, base=RIG, progress=False, log=lambda *a, **k: None,
+    res = F.fit_paths([path], free=DRIVE_FREE, base=RIG, progress=False, log=lambda *a, **k: None,
                       base_label="--preset rig")
     assert res.success, res.message
     _within(res, WEAK)
@@ -59,9 +61,9 @@ def test_a_drive_weaker_than_the_given_one_is_recovered(tmp_path):
     # the recording's own guess (its first pulse from rest: the travel and the stop),
     # before any fit of the twin: within 25 % of the truth (the guess linearises the
     # rod's reaction and sees the cart only every 25 ms)
-    start = G.starting_point([read_text_recording(path.read_text(), "weak.csv")], RIG, F.DRIVE_FREE)
+    start = G.starting_point([read_text_recording(path.read_text(), "weak.csv")], RIG, DRIVE_FREE)
     assert start.drive is not None
-    for n in F.DRIVE_FREE:
+    for n in DRIVE_FREE:
         assert abs(start.params.get(n) / WEAK.get(n) - 1) < 0.25, (n, start.params.get(n), WEAK.get(n))
     assert any("the recording's pulses" in s for s in res.sources)
     assert any("kept" in s for s in res.starts)
@@ -75,7 +77,7 @@ def test_a_start_where_the_cart_sticks_is_a_failed_fit(tmp_path, capsys):
     path = _write(tmp_path, RIG, "pulses.csv")
     rec = read_text_recording(path.read_text(), "pulses.csv")
     # from that start alone: the solver stops at once (nothing moves, nothing changes)
-    res = F.fit([rec], free=F.DRIVE_FREE, base=sticky, progress=False)
+    res = F.fit([rec], free=DRIVE_FREE, base=sticky, progress=False)
     assert not res.success
     assert "degenerate" in res.message and "moves 0.0" in res.message
     text = "\n".join(res.identifiable)
@@ -92,7 +94,7 @@ def test_a_start_where_the_cart_sticks_is_a_failed_fit(tmp_path, capsys):
     # with the recording's guess and the other starts the same file fits the truth
     assert cli.main(args) == 0
     fitted = load_params(out)
-    for n in F.DRIVE_FREE:
+    for n in DRIVE_FREE:
         assert abs(fitted.get(n) / RIG.get(n) - 1) < 0.05, (n, fitted.get(n), RIG.get(n))
 
 
@@ -112,9 +114,9 @@ def test_params_file_values_not_freed_are_kept_exactly(tmp_path, capsys):
     assert f"every other value: --params {pfile} (kept as given)" in printed
     fitted = load_params(out)
     for n in all_names():
-        if n not in F.DRIVE_FREE:
+        if n not in DRIVE_FREE:
             assert fitted.get(n) == given.get(n), f"{n}: {fitted.get(n)!r} written, {given.get(n)!r} given"
-    assert any(fitted.get(n) != given.get(n) for n in F.DRIVE_FREE)
+    assert any(fitted.get(n) != given.get(n) for n in DRIVE_FREE)
 
 
 def test_bad_free_lists_and_max_nfev_are_one_line_errors(tmp_path, capsys):
@@ -145,7 +147,7 @@ def test_the_readers_notes_are_printed(tmp_path, capsys):
 
 
 def _problem(names, values):
-    return types.SimpleNamespace(free=tuple(names), scale_g=np.array([F._typical(n) for n in names]),
+    return types.SimpleNamespace(free=tuple(names), scale_g=np.array([_typical(n) for n in names]),
                                  base=None), np.asarray(values, dtype=float)
 
 
@@ -155,20 +157,20 @@ def test_identifiability_judges_singular_values_against_a_scale():
     prob, vals = _problem(names, [0.27, 0.31, 3.3])
     J = rng.normal(size=(400, 3)) * 50.0
     r = rng.normal(size=400)
-    lines, problems = F._identifiability(prob, J, vals, r)
+    lines, problems = _identifiability(prob, J, vals, r)
     assert not problems and "every free parameter is determined" in lines[-1]
     # all zero: nothing is determined, and it is said
-    lines, problems = F._identifiability(prob, np.zeros((400, 3)), vals, r)
+    lines, problems = _identifiability(prob, np.zeros((400, 3)), vals, r)
     assert problems and not any("every free parameter" in t for t in lines)
     # two columns proportional: one combination not determined
     Jc = J.copy()
     Jc[:, 2] = 2.0 * Jc[:, 1]
-    lines, problems = F._identifiability(prob, Jc, vals, r)
+    lines, problems = _identifiability(prob, Jc, vals, r)
     assert problems and any("NOT determined" in t for t in lines)
     # a column too weak for its value: 1 sigma moves cart.dry by more than the value
     Jw = J.copy()
     Jw[:, 2] *= 1e-4
-    lines, problems = F._identifiability(prob, Jw, vals, r)
+    lines, problems = _identifiability(prob, Jw, vals, r)
     assert not problems and any("poorly determined" in t and "cart.dry" in t for t in lines)
 
 

@@ -12,6 +12,8 @@ from pendulum_twin.data.recording import read_text_recording
 from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.errors import ParameterError
 from pendulum_twin.identify import fit as F
+from pendulum_twin.identify.free import DRIVE_FREE, EQ_LENGTH, PENDULUM_FREE, apply_values, check_free, get_value
+from pendulum_twin.identify.problem import Problem
 from pendulum_twin.physics.params import preset
 
 TRUE = preset("rig")
@@ -19,7 +21,7 @@ TRUE = preset("rig")
 
 def _within(res, truth, k=3.0, floor=0.0):
     for name, v, s in zip(res.free, res.values, res.sd):
-        true = F.get_value(truth, name)
+        true = get_value(truth, name)
         assert np.isfinite(s) and s > 0, f"{name}: no uncertainty"
         assert abs(v - true) <= k * s + floor * abs(true), f"{name}: {v} vs true {true} (sd {s})"
 
@@ -41,8 +43,8 @@ def test_synthetic_swing_is_cleaned(swing):
 @pytest.mark.slow
 def test_pendulum_parameters_recovered_within_uncertainty(swing):
     rec, _ = swing
-    start = F.apply_values(TRUE, F.PENDULUM_FREE, [0.26, 1.0e-3, 1.0e-4, 0.01])  # off by 6 %, 40 %, 40 %
-    res = F.fit([rec], free=F.PENDULUM_FREE, base=start, progress=False)
+    start = apply_values(TRUE, PENDULUM_FREE, [0.26, 1.0e-3, 1.0e-4, 0.01])  # off by 6 %, 40 %, 40 %
+    res = F.fit([rec], free=PENDULUM_FREE, base=start, progress=False)
     assert res.success, res.message
     _within(res, TRUE)
     # the equivalent length is pinned far better than a percent
@@ -57,7 +59,7 @@ def test_drive_parameters_recovered_from_pulses():
     assert [p.ms for p in rec.pulses] == [-200, 100]
     served = [ms for _, ms in truth["pulses"]]
     assert served == [-200, 100]
-    free = F.DRIVE_FREE  # motor.k, cart.mass, cart.dry: the three ratios the pulses fix
+    free = DRIVE_FREE  # motor.k, cart.mass, cart.dry: the three ratios the pulses fix
     start = TRUE.replace({"motor.k": 0.8 * TRUE.motor.k, "cart.mass": 1.3 * TRUE.cart.mass,
                           "cart.dry": 1.5 * TRUE.cart.dry})
     res = F.fit([rec], free=free, base=start, progress=False)
@@ -86,8 +88,8 @@ def test_the_batched_problem_is_the_per_recording_prediction(swing):
     base = TRUE.replace({"sensors.accel_delay": 0.002})  # the reading's rows shifted
     exps = prepare_all(read_text_recording(text, "pulses.csv"), base) + prepare_all(swing[0], base)
     assert {e.kind for e in exps} == {"pulses", "swing"} and {e.n_steps for e in exps} != 1
-    free = (F.EQ_LENGTH, "pendulum.dry", "sensors.accel_radius", "motor.k", "cart.dry")
-    problem = F.Problem(exps, base, free)
+    free = (EQ_LENGTH, "pendulum.dry", "sensors.accel_radius", "motor.k", "cart.dry")
+    problem = Problem(exps, base, free)
     z = problem.x0() * 1.01
     r = problem.residuals(z)
     g, locs = problem.unpack(z)
@@ -115,15 +117,15 @@ def test_the_batched_problem_is_the_per_recording_prediction(swing):
 
 def test_unknown_free_name_is_an_error():
     with pytest.raises(ParameterError, match="unknown parameter 'pendulum.lenght'"):
-        F.check_free(["pendulum.lenght"])
+        check_free(["pendulum.lenght"])
     with pytest.raises(ParameterError, match="equivalent_length"):
-        F.check_free([F.EQ_LENGTH, "pendulum.length"])
+        check_free([EQ_LENGTH, "pendulum.length"])
 
 
 def test_a_fit_cut_short_reports_failure(swing):
     rec, _ = swing
-    start = F.apply_values(TRUE, F.PENDULUM_FREE, [0.30, 1.0e-3, 1.0e-4, 0.05])
-    res = F.fit([rec], free=F.PENDULUM_FREE, base=start, progress=False, max_nfev=1, stages=(None,))
+    start = apply_values(TRUE, PENDULUM_FREE, [0.30, 1.0e-3, 1.0e-4, 0.05])
+    res = F.fit([rec], free=PENDULUM_FREE, base=start, progress=False, max_nfev=1, stages=(None,))
     assert not res.success
     assert "did not converge" in res.message
 

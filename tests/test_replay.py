@@ -53,10 +53,11 @@ def test_swing_replay_meets_the_targets(swing90):
 def test_swing_fitted_on_the_other_recording_meets_the_targets():
     """Held out: the pendulum fitted on the 180-degree swing alone replays the 90-degree one."""
     from pendulum_twin.identify import fit as F
+    from pendulum_twin.identify.free import PENDULUM_FREE
     from pendulum_twin.identify.guess import guess_params
     calib = [load_recording(FIX / f) for f in ("calib_hand_rotation_down.csv", "calib_hand_rotation_up.csv")]
     train = load_recording(FIX / "swing_180deg_b.csv")
-    res = F.fit([train], free=F.PENDULUM_FREE, base=guess_params(calib + [train]), progress=False)
+    res = F.fit([train], free=PENDULUM_FREE, base=guess_params(calib + [train]), progress=False)
     assert res.success, res.message
     held = replay(res.params, FIX / "swing_90deg_b.csv")
     assert held.angle_rms <= 0.04

@@ -550,12 +550,13 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     from pendulum_twin.data.experiment import prepare
     from pendulum_twin.data.recording import load_recording
     from pendulum_twin.identify import fit as F
+    from pendulum_twin.identify.free import EQ_LENGTH, apply_values, get_value
     from pendulum_twin.rig.link import StreamRecorder
     from pendulum_twin.rig.shadow import ShadowTwin
     base = RIG.replace({"sensors.accel_delay": 0.0})
-    free = (F.EQ_LENGTH, "pendulum.dry", "motor.k", "cart.mass", "cart.dry")
+    free = (EQ_LENGTH, "pendulum.dry", "motor.k", "cart.mass", "cart.dry")
     factors = (1.03, 1.3, 0.92, 1.1, 1.15)
-    true = F.apply_values(base, free, [f * F.get_value(base, n) for n, f in zip(free, factors)])
+    true = apply_values(base, free, [f * get_value(base, n) for n, f in zip(free, factors)])
     path = tmp_path / "live_round_trip.csv"
     keys = [(1.0, "a"), (3.0, ";"), (5.0, "d"), (6.0, "k"), (7.0, "s"), (8.5, "l")]
     model = RigModel(true, seed=7)
@@ -572,7 +573,7 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
                 experiments=[prepare(rec, base, dt=1e-3)])
     assert res.success, res.message
     for name, v, sd in zip(res.free, res.values, res.sd):
-        truth, start = F.get_value(true, name), F.get_value(base, name)
+        truth, start = get_value(true, name), get_value(base, name)
         assert 0 < sd < 0.1 * abs(truth), f"{name}: sd {sd} of {truth}"
         assert abs(v - truth) <= 3 * sd + 0.01 * abs(truth), f"{name}: fitted {v} +/- {sd}, true {truth}"
         assert abs(start - truth) > 3 * sd + 0.01 * abs(truth)  # the start was off: the fit moved it

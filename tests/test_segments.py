@@ -122,7 +122,7 @@ def test_a_course_format_swing_is_read_and_simulated_from_the_x_axis(rig):
     assert len(exps) == 1 and exps[0].k1 - exps[0].k0 > 0.9 * len(rec)
     # the twin's x-axis reading from the estimated start follows the log (the PC's poll
     # jitter, up to 8.5 ms, is most of what is left)
-    from pendulum_twin.identify.fit import estimate_initial_state
+    from pendulum_twin.identify.stages import estimate_initial_state
 
     e = exps[0]
     local, _ = estimate_initial_state(e, rig)

@@ -30,7 +30,9 @@ from ..data.segments import rolling_median, segment
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
 from ..physics.params import Params
-from .fit import estimate_initial_state, fit, score_experiment
+from .fit import fit
+from .problem import score_experiment
+from .stages import estimate_initial_state
 
 #: The hard stop after a pulse [s] (the cart stops within ~60 ms; its ringing follows).
 BRAKING_TRANSIENT = 0.12

@@ -104,7 +104,7 @@ class Sensors:
     accel_z_offset: float = _p(0.0, "counts", "accelerometer z (along the rod) offset", lo=-math.inf)
     accel_x_sign: float = _p(1.0, "1", "+1 if x reads +f_w (tangential, increasing theta), -1 otherwise", lo=-1.0, hi=1.0)
     # the MMA8452Q's output data rate and the firmware's read order make a sample older
-    # than its micros() stamp; the fit scans it (identify.fit.DELAY_SCAN)
+    # than its micros() stamp; the fit scans it (identify.stages.DELAY_SCAN)
     accel_delay: float = _p(0.0, "s", "age of the accelerometer's reading at its time stamp (sensor latency)", hi=0.05)
     accel_noise: float = _p(3.0, "counts", "accelerometer noise standard deviation", guess=True)
     encoder_metres_per_count: float = _p(0.01 / 7.9, "m/count", "cart travel per encoder count (counts grow towards -x)", lo_open=True)
