@@ -217,6 +217,7 @@ def test_the_sigma_covers_the_spread_of_releases_fitted_one_by_one():
     their mean), and the report says it was checked."""
     from pendulum_twin.data.experiment import prepare_all
     from pendulum_twin.data.synthetic import handled_recording
+    from pendulum_twin.identify import identifiability
 
     rig = preset("rig")
     plan = [("rest", 2.0)]
@@ -235,7 +236,7 @@ def test_the_sigma_covers_the_spread_of_releases_fitted_one_by_one():
     assert joint.sd[0] >= 0.95 * of_mean
     # the check only ever raises a sigma (and without enough releases it is not made)
     monkey = pytest.MonkeyPatch()
-    monkey.setattr(F, "SPREAD_MIN_RELEASES", 99)
+    monkey.setattr(identifiability, "SPREAD_MIN_RELEASES", 99)
     try:
         unchecked = F.fit([rec], free=("pendulum.dry",), base=rig, progress=False, scan_delay=False)
     finally:
