@@ -1,5 +1,5 @@
-"""The swing frequency replay reports (identify.replay: swing_stretch, fit_swing,
-swing_frequency, ReplayResult.swing_fits), against the pendulum's closed form.
+"""The swing frequency replay reports (data.swing: swing_stretch, fit_swing,
+swing_frequency; identify.replay: ReplayResult.swing_fits), against the pendulum's closed form.
 
 The rig preset's rod released at rest from 0.5 rad with the cart held by its dry friction
 (far from the stops): its small-swing frequency is sqrt(m g l / J_p) / (2 pi); at amplitude
@@ -21,16 +21,16 @@ from pendulum_twin import preset, simulate
 from pendulum_twin.cli import main as cli_main
 from pendulum_twin.data.recording import load_recording
 from pendulum_twin.data.synthetic import synthetic_recording
-from pendulum_twin.identify.replay import (
+from pendulum_twin.data.swing import (
     MIN_PERIODS,
     SWING_BAND,
     SWING_SETTLE,
     fit_swing,
-    replay,
     swing_fit,
     swing_frequency,
     swing_stretch,
 )
+from pendulum_twin.identify.replay import replay
 
 RIG = preset("rig")
 SAMPLE = 0.025      # s, the firmware's sampling period
@@ -117,7 +117,7 @@ def test_clean_free_swing_within_0p2_percent_of_theory(free_swing):
     largest, smallest = peaks(t, theta, fit)
     slow, fast = F0 * amplitude_factor(largest), F0 * amplitude_factor(smallest)
     assert slow < fit.frequency < fast
-    assert swing_frequency(t, noisy(theta)) == fit.frequency
+    assert swing_frequency(t, noisy(theta), "mean") == fit.frequency
 
 
 def test_outliers_and_masked_samples_within_0p5_percent(free_swing):
@@ -150,7 +150,7 @@ def test_damped_sinusoid_frequency_is_exact_through_outliers_and_vibration():
     f = 0.8123
     theta = 0.45 * np.exp(-t / 9.0) * np.cos(2 * np.pi * f * t + 1.1) + 0.02
     spoilt = with_vibration(t, with_spikes(noisy(theta)), 21.0)
-    got = swing_frequency(t, spoilt)
+    got = swing_frequency(t, spoilt, "mean")
     assert got == pytest.approx(f, rel=5e-4)
 
 
@@ -167,12 +167,12 @@ def test_too_short_or_no_swing_gives_none():
     # through the band in 2 periods
     short = 0.5 * np.exp(-t / 1.3) * np.cos(2 * np.pi * t) + rng.normal(0, NOISE, t.shape)
     assert swing_stretch(t, short) is None
-    assert swing_frequency(t, short) is None
+    assert swing_frequency(t, short, "mean") is None
     # at rest, noise and vibration only
     rest = with_vibration(t, rng.normal(0, NOISE, t.shape), 20.0)
-    assert swing_frequency(t, rest) is None
-    assert swing_frequency(t[:5], short[:5]) is None
-    assert swing_frequency(t, np.full(t.shape, np.nan)) is None
+    assert swing_frequency(t, rest, "mean") is None
+    assert swing_frequency(t[:5], short[:5], "mean") is None
+    assert swing_frequency(t, np.full(t.shape, np.nan), "mean") is None
     # a flat series over a given stretch: no swing to fit
     assert fit_swing(t, np.zeros_like(t), (2.0, 10.0)) is None
 
@@ -212,3 +212,45 @@ def test_replay_cli_prints_the_frequencies_and_their_stretch(vibrating_recording
     err = float(line.rsplit("(", 1)[1].split("%")[0])
     assert abs(err) < 0.2
     assert "both over t =" in out
+
+
+def test_a_recordings_small_swing_period_is_the_theory_from_the_recording_alone():
+    """The fit's starting point measures a recording's period with the one estimate
+    (identify.guess.small_swing_period -> data.swing.swing_frequency "small-swing"): on a
+    synthetic free swing (the rig's rod released from 0.5 rad, the cart held by its dry
+    friction) it is Params.small_swing_period, the amplitude's elliptic lengthening taken
+    out; it takes no parameters, and the equivalent length the starting point derives
+    from it is the same whatever sensor calibration and pendulum the base holds."""
+    import inspect
+
+    from pendulum_twin.data.recording import read_text_recording
+    from pendulum_twin.identify.free import EQ_LENGTH
+    from pendulum_twin.identify.guess import small_swing_period, starting_point
+
+    text, _ = synthetic_recording(RIG, 25.0, x0=[0.0, 0.0, 0.5, 0.0], rng=np.random.default_rng(5))
+    rec = read_text_recording(text, "free_swing.csv")
+    period = small_swing_period(rec)
+    assert period == pytest.approx(RIG.small_swing_period, rel=0.005)
+    # the swing's own period at its amplitude is longer, by more than the tolerance above
+    theta = np.arctan2(rec.ax.astype(float), rec.az.astype(float))
+    at_amplitude = 1.0 / swing_frequency(rec.t, theta, "mean", pulses=rec.pulses)
+    assert at_amplitude > period * 1.002
+    # from the recording alone: no parameter goes in ...
+    assert list(inspect.signature(small_swing_period).parameters) == ["rec"]
+    # ... and the starting point's equivalent length does not follow the base's calibration
+    other = RIG.replace({"sensors.accel_x_offset": RIG.sensors.accel_x_offset + 40.0,
+                         "sensors.accel_z_offset": RIG.sensors.accel_z_offset - 30.0,
+                         "sensors.accel_x_gain_ratio": 1.05 * RIG.sensors.accel_x_gain_ratio,
+                         "pendulum.length": 1.3 * RIG.pendulum.length})
+    free = (EQ_LENGTH, "pendulum.dry")
+    lengths = [starting_point([rec], base, free).params.equivalent_length for base in (RIG, other)]
+    assert lengths[0] == lengths[1]
+    assert lengths[0] == pytest.approx(RIG.world.g * (period / (2 * math.pi)) ** 2, rel=1e-9)
+    assert lengths[0] == pytest.approx(RIG.equivalent_length, rel=0.01)
+
+
+def test_swing_frequency_names_the_measure_it_does_not_know():
+    from pendulum_twin.errors import ParameterError
+    t = np.arange(0.0, 10.0, SAMPLE)
+    with pytest.raises(ParameterError, match=r"measure 'zero': expected one of 'crossings', 'small-swing', 'mean'"):
+        swing_frequency(t, np.sin(t), "zero")

@@ -7,6 +7,7 @@ import pytest
 from scipy.special import ellipk
 
 from pendulum_twin import preset, simulate, simulate_batch
+from pendulum_twin.data.swing import swing_frequency
 from pendulum_twin.integrate import batch, fixed_step
 from pendulum_twin.physics import dynamics
 from pendulum_twin.physics.dynamics import derivatives, linearize
@@ -24,12 +25,6 @@ def base():
 @pytest.fixture(scope="module")
 def free(base):
     return base.replace(FRICTIONLESS)
-
-
-def _crossings(t, y):
-    """Times of upward zero crossings of y (linear interpolation)."""
-    i = np.flatnonzero((y[:-1] < 0) & (y[1:] >= 0))
-    return t[i] - y[i] * (t[i + 1] - t[i]) / (y[i + 1] - y[i])
 
 
 def test_energy_and_momentum_conserved_rk4(free):
@@ -100,7 +95,7 @@ def test_upright_is_unstable_and_hanging_stable(base):
 def test_small_swing_period_cart_held(free):
     held = free.replace({"cart.mass": 1e9})
     tr = simulate(held, [0, 0, 0.01, 0, 0], None, duration=10.0, idle="coast")
-    period = np.mean(np.diff(_crossings(tr.t, tr.theta)))
+    period = 1.0 / swing_frequency(tr.t, tr.theta, "crossings")
     assert period == pytest.approx(held.small_swing_period, rel=1e-4)
 
 
@@ -110,7 +105,7 @@ def test_small_swing_period_cart_free(free):
     j_eff = free.J_p - (m * l) ** 2 / free.M_eq
     expected = 2 * math.pi * math.sqrt(j_eff / (m * free.world.g * l))
     tr = simulate(free, [0, 0, 0.01, 0, 0], None, duration=10.0, idle="coast")
-    period = np.mean(np.diff(_crossings(tr.t, tr.theta)))
+    period = 1.0 / swing_frequency(tr.t, tr.theta, "crossings")
     assert period == pytest.approx(expected, rel=1e-4)
     assert abs(period - free.small_swing_period) > 1e-3 * period  # really different from held
 
@@ -119,7 +114,7 @@ def test_small_swing_period_cart_free(free):
 def test_large_swing_period_elliptic(free, amplitude):
     held = free.replace({"cart.mass": 1e9})
     tr = simulate(held, [0, 0, amplitude, 0, 0], None, duration=12.0, idle="coast")
-    period = np.mean(np.diff(_crossings(tr.t, tr.theta_dot)))
+    period = 1.0 / swing_frequency(tr.t, tr.theta_dot, "crossings")  # the rate crosses 0 at the turning points
     k = math.sin(amplitude / 2)
     m, l, g = held.pendulum.mass, held.pendulum.length, held.world.g
     expected = 4 * math.sqrt(held.J_p / (m * g * l)) * ellipk(k * k)

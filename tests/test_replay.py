@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from pendulum_twin.data.recording import load_recording
+from pendulum_twin.data.swing import swing_frequency
 from pendulum_twin.errors import ParameterError, RecordingError
 from pendulum_twin.estimate.calibration import (
     calibrate_accelerometer,
@@ -19,7 +20,7 @@ from pendulum_twin.estimate.calibration import (
     encoder_scale,
     rest_segments,
 )
-from pendulum_twin.identify.replay import replay, swing_frequency
+from pendulum_twin.identify.replay import replay
 from pendulum_twin.physics.params import preset
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
@@ -75,7 +76,7 @@ def test_single_pulse_final_travel_within_8_percent(name):
 def test_swing_frequency_of_a_known_sinusoid():
     t = np.arange(0, 30, 0.025)
     theta = 0.3 * np.exp(-t / 15) * np.sin(2 * np.pi * 1.0037 * t + 0.4)
-    assert abs(swing_frequency(t, theta) - 1.0037) < 1e-4
+    assert abs(swing_frequency(t, theta, "mean") - 1.0037) < 1e-4
 
 
 def test_replay_cli_writes_pred_csv_and_prints_rms(tmp_path):

@@ -21,7 +21,8 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from ..data.recording import load_recording
-    from ..identify.replay import MIN_PERIODS, SWING_BAND, replay
+    from ..data.swing import MIN_PERIODS, SWING_BAND
+    from ..identify.replay import replay
     from ..outputs import FIGURE_SUFFIXES, atomic_write, check_output
     params = params_from_args(args)
     check_output(args.out, "out")

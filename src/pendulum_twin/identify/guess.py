@@ -3,8 +3,8 @@
 * :func:`kind_of`: 'calibration' (the rod turned slowly by hand: the reading stays at
   1 g while the angle covers more than 120 degrees), 'pulses' (sampling gaps), 'swing'
   (the rod moves, no pulse) or 'rest'.
-* :func:`small_swing_period`: the period of the last small swings of a recording [s],
-  from the zero crossings of the angle about its final rest angle.
+* :func:`small_swing_period`: the small-swing period of a recording's free swing [s]
+  (:func:`pendulum_twin.data.swing.swing_frequency`, from the recording alone).
 * :func:`starting_point`: where the fit starts, and where each value came from: the
   sensors calibrated from the data where the data allow it (hand rotations, a manifest's
   tape readings), the equivalent length from the small-swing period, the drive from the
@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
 from scipy.optimize import least_squares
 
 from ..data.recording import Recording
+from ..data.swing import swing_frequency
 from ..errors import ParameterError
 from ..estimate.calibration import (
     calibrate_accelerometer,
@@ -127,43 +127,23 @@ def _has_fast_swing(ang_deg: np.ndarray, t: np.ndarray) -> bool:
     return crossings > 10
 
 
-def small_swing_period(rec: Recording, params: Params) -> tuple[float, float] | None:
-    """(period [s], amplitude [rad]) of the last clear swings (amplitude > 0.03 rad), or None."""
-    th = angle_from_counts(rec.ax, rec.az, params)
-    ok = np.isfinite(th)
-    t, th = rec.t[ok], th[ok]
-    if rec.pulses:
-        keep = t > rec.pulses[-1].end + 1.0
-        t, th = t[keep], th[keep]
-    if len(t) < 80:
-        return None
-    rest = np.median(th[-40:])
-    a = th - rest
-    # local amplitude: rolling max of |a| over ~1.5 s
-    win = 60
-    amp = maximum_filter1d(np.abs(a), size=2 * (win // 2), mode="nearest")
-    sel = (amp > 0.03) & (amp < 0.6)
-    if np.count_nonzero(sel) < 2 * win:
-        return None
-    idx = np.flatnonzero(sel)
-    ts, aa = t[idx], a[idx]
-    s = np.sign(aa)
-    k = np.flatnonzero((s[:-1] < 0) & (s[1:] > 0) & (np.diff(idx) == 1))
-    if len(k) < 4:
-        return None
-    # linear interpolation of the upward zero crossings
-    tc = ts[k] - aa[k] * (ts[k + 1] - ts[k]) / (aa[k + 1] - aa[k])
-    periods = np.diff(tc)
-    periods = periods[(periods > 0.2) & (periods < 5.0)]
-    if len(periods) < 3:
-        return None
-    return float(np.median(periods)), float(np.median(amp[idx]))
+def small_swing_period(rec: Recording) -> float | None:
+    """The small-swing period [s] of a recording's free swing, or None where it has none
+    to measure (no stretch of a few swings within the band, no z axis).
 
-
-def measured_frequency(rec: Recording, params: Params) -> float | None:
-    """Small-swing frequency [Hz] of a recording's last swings (see small_swing_period)."""
-    r = small_swing_period(rec, params)
-    return None if r is None else 1.0 / r[0]
+    1 / :func:`~pendulum_twin.data.swing.swing_frequency` ``"small-swing"`` (the twin's one
+    estimate: the pendulum's model fitted over a stretch after the last pulse and the
+    release, the amplitude's effect taken out) of the angle of the recording's own counts,
+    atan2(ax, az) with no calibration: the estimate depends on the recording alone, not on
+    a parameter set.  The accelerometer's calibration (offsets of a few counts in a
+    thousand, the x axis's gain ratio and sign) moves that angle by a constant and scales
+    (or mirrors) its swing by a percent or so; the frequency does not see it.
+    """
+    if not rec.has_z:  # the x axis alone needs the calibrated 1 g to be an angle
+        return None
+    theta = np.arctan2(np.asarray(rec.ax, dtype=float), np.asarray(rec.az, dtype=float))
+    f = swing_frequency(rec.t, theta, "small-swing", pulses=rec.pulses)
+    return None if f is None else 1.0 / f
 
 
 # -- the drive from the recording's pulses -------------------------------------------
@@ -493,11 +473,11 @@ def starting_point(recordings, base: Params | None = None, free=DEFAULT_FREE, la
              "with tape readings beside the files; give one, or --set sensors.encoder_metres_per_count=... "
              "for your encoder)")
     if (EQ_LENGTH in free and guess) or not user:
-        periods = [(r.name, small_swing_period(r, p)) for r in recordings if kind_of(r) in ("swing", "pulses")]
+        periods = [(r.name, small_swing_period(r)) for r in recordings if kind_of(r) in ("swing", "pulses")]
         periods = [(n, x) for n, x in periods if x is not None]
         if periods:
-            # finite-amplitude correction, then the median over the recordings
-            T0 = float(np.median([T / (1.0 + amp * amp / 16.0) for _, (T, amp) in periods]))
+            # each already at zero amplitude; the median over the recordings
+            T0 = float(np.median([T for _, T in periods]))
             leq = p.world.g * (T0 / (2 * math.pi)) ** 2
             p = apply_values(p, [EQ_LENGTH], [leq])
             mark((EQ_LENGTH, "pendulum.length", "pendulum.inertia"),

@@ -26,7 +26,6 @@ from .checks import (
                      ParamsHook,
                      Plot,
                      frictionless,
-                     measured_period,
                      run_checks,
 )
 from .report import check_table, prepare_out_dir, write_report
@@ -42,6 +41,6 @@ from .theory import (
 
 __all__ = [
     "CHECKS", "Check", "Context", "ParamsHook", "Plot", "cart_response", "check_table", "dry_loss_per_period",
-    "frictionless", "log_decrement", "measured_period", "period_free", "period_free_small", "period_held",
+    "frictionless", "log_decrement", "period_free", "period_free_small", "period_held",
     "prepare_out_dir", "run_checks", "stiction_edge", "theory", "write_report",
 ]

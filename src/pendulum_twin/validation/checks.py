@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..data.swing import swing_frequency
 from ..physics.dynamics import linearize
 from ..physics.params import Params, preset
 from ..progress import progress_bar
@@ -129,12 +130,6 @@ def _without_pendulum(base: Params) -> dict[str, float]:
 
 
 # -- measurements on a run ---------------------------------------------------------------
-def _upward_crossings(t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Times [s] where y crosses 0 upwards, by linear interpolation between samples."""
-    k = np.flatnonzero((y[:-1] < 0.0) & (y[1:] >= 0.0))
-    return t[k] - y[k] * (t[k + 1] - t[k]) / (y[k + 1] - y[k])
-
-
 def _maxima(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Local maxima (y > 0) refined by a parabola through the three samples around each:
     (times [s], values)."""
@@ -156,14 +151,6 @@ def _time_to_reach(t: np.ndarray, y: np.ndarray, level: float, dt: float) -> flo
 def _reversals(v: np.ndarray) -> np.ndarray:
     """Sample indices after which v changes sign (the cart bouncing off a stop)."""
     return np.flatnonzero(np.diff(np.sign(v)) != 0)
-
-
-def measured_period(tr) -> float:
-    """Mean time between upward zero crossings of theta [s] (nan with fewer than two)."""
-    c = _upward_crossings(tr.t, tr.theta)
-    if len(c) < 2:
-        return math.nan
-    return float(np.mean(np.diff(c)))
 
 
 def _held_swing_peaks(ctx: Context, p: Params) -> np.ndarray:
@@ -242,7 +229,9 @@ def check_periods(ctx: Context) -> list[Check]:
         tr = ctx.sim(p, [0.0, 0.0, amp, 0.0], None, duration=(n_periods + 0.6) * theory, dt=1e-3,
                      method="rk4", idle="coast")
         curves[name] = (tr.t, tr.theta)
-        rows.append(Check("periods", f"period, {name}", theory, measured_period(tr), tol, "s",
+        # the twin's one swing-frequency estimate; "crossings": a noiseless run, at its amplitude
+        f = swing_frequency(tr.t, tr.theta, "crossings")
+        rows.append(Check("periods", f"period, {name}", theory, 1.0 / f if f else math.nan, tol, "s",
                           note=note, figure="periods.png"))
     # the two small-swing theories differ by ~6 %: the free-cart check can tell them apart
     ctx.figures["periods.png"] = Plot(curves, "time [s]", "theta [rad]", "Swings (no friction)")
