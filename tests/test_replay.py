@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from pendulum_twin.data.recording import load_recording
+from pendulum_twin.data.swing import swing_frequency
 from pendulum_twin.errors import ParameterError, RecordingError
 from pendulum_twin.estimate.calibration import (
     calibrate_accelerometer,
@@ -19,7 +20,7 @@ from pendulum_twin.estimate.calibration import (
     encoder_scale,
     rest_segments,
 )
-from pendulum_twin.identify.replay import replay, swing_frequency
+from pendulum_twin.identify.replay import replay
 from pendulum_twin.physics.param_files import preset
 
 FIX = Path(__file__).resolve().parent / "fixtures" / "rig"
@@ -53,10 +54,11 @@ def test_swing_replay_meets_the_targets(swing90):
 def test_swing_fitted_on_the_other_recording_meets_the_targets():
     """Held out: the pendulum fitted on the 180-degree swing alone replays the 90-degree one."""
     from pendulum_twin.identify import fit as F
+    from pendulum_twin.identify.free import PENDULUM_FREE
     from pendulum_twin.identify.guess import guess_params
     calib = [load_recording(FIX / f) for f in ("calib_hand_rotation_down.csv", "calib_hand_rotation_up.csv")]
     train = load_recording(FIX / "swing_180deg_b.csv")
-    res = F.fit([train], free=F.PENDULUM_FREE, base=guess_params(calib + [train]), progress=False)
+    res = F.fit([train], free=PENDULUM_FREE, base=guess_params(calib + [train]), progress=False)
     assert res.success, res.message
     held = replay(res.params, FIX / "swing_90deg_b.csv")
     assert held.angle_rms <= 0.04
@@ -74,7 +76,7 @@ def test_single_pulse_final_travel_within_8_percent(name):
 def test_swing_frequency_of_a_known_sinusoid():
     t = np.arange(0, 30, 0.025)
     theta = 0.3 * np.exp(-t / 15) * np.sin(2 * np.pi * 1.0037 * t + 0.4)
-    assert abs(swing_frequency(t, theta) - 1.0037) < 1e-4
+    assert abs(swing_frequency(t, theta, "mean") - 1.0037) < 1e-4
 
 
 def test_replay_cli_writes_pred_csv_and_prints_rms(tmp_path):
