@@ -425,6 +425,7 @@ def test_a_long_recording_is_read_in_bounded_memory(tmp_path):
 def test_the_chunked_reader_equals_one_chunk(tmp_path, monkeypatch):
     """Chunks (parsed by numpy, or line by line where a line is odd) give the recording that
     one pass over the whole file gives."""
+    import pendulum_twin.data.reader as reader
     import pendulum_twin.data.recording as R
     f = tmp_path / "odd.csv"
     lines = (FIXTURES / "pulses_L200_R150_L150_R100_L100_R50.csv").read_text().splitlines()
@@ -434,7 +435,7 @@ def test_the_chunked_reader_equals_one_chunk(tmp_path, monkeypatch):
     lines.insert(200, "")             # blank
     f.write_text("\n".join(lines) + "\n")
     whole = R.load_recording(f)
-    monkeypatch.setattr(R, "CHUNK_LINES", 7)
+    monkeypatch.setattr(reader, "CHUNK_LINES", 7)
     chunked = R.load_recording(f)
     for name in ("t", "time_us", "ax", "ay", "az", "encoder", "line_numbers"):
         assert np.array_equal(getattr(whole, name), getattr(chunked, name), equal_nan=True), name

@@ -33,7 +33,8 @@ from ..physics.layout import N_STATE
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
 from . import segments as segments_mod
-from .recording import Recording, pulse_schedule
+from .pulses import pulse_schedule
+from .recording import Recording
 
 #: Physics step of the fits and of replay [s]: RK4 at 2 ms is far inside the 1 Hz swing's
 #: accuracy needs, dry-friction stops are located inside the step by the core, and a

@@ -20,6 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
+#: Sampling period of the firmware [s] (a ``"board"`` clock's step).
+SAMPLE_PERIOD = 0.025
+
 #: Every canonical field a format can fill, in this order.
 FIELDS = ("time", "ax", "ay", "az", "encoder", "pc_time", "sent", "action")
 

@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..physics.params import Params
-from .recording import SAMPLE_PERIOD, Recording
+from .formats import SAMPLE_PERIOD
+from .recording import Recording
 
 #: The rod counts as still below this rate [rad/s] (smoothed) ...
 STILL_RATE = 0.15

@@ -18,7 +18,8 @@ from ..physics import sensors
 from ..physics.params import Params
 from ..sim.rollout import simulate
 from ..sim.schedule import from_pulses
-from .recording import PULSE_END_LAG, SAMPLE_PERIOD
+from .formats import SAMPLE_PERIOD
+from .pulses import PULSE_END_LAG
 
 
 def sample_times(duration: float, pulses, t_first: float = 0.3465) -> tuple[np.ndarray, list]:

@@ -31,7 +31,9 @@ import numba as nb
 import numpy as np
 
 from ..data.experiment import DT, prepare
-from ..data.recording import SAMPLE_PERIOD, Recording, load_recording, pulse_schedule
+from ..data.formats import SAMPLE_PERIOD
+from ..data.pulses import pulse_schedule
+from ..data.recording import Recording, load_recording
 from ..errors import ParameterError
 from ..integrate import fixed_step
 from ..physics import dynamics, sensors
