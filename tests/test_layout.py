@@ -109,8 +109,16 @@ def test_physics_imports_nothing_above_it():
     g = module_graph()
     for mod, deps in g.items():
         if mod.startswith("pendulum_twin.physics"):
-            above = [d for d in deps if not d.startswith(("pendulum_twin.physics", "pendulum_twin.errors"))]
+            above = [d for d in deps if not d.startswith(("pendulum_twin.physics", "pendulum_twin.errors",
+                                                          "pendulum_twin.inputs"))]
             assert not above, (mod, above)
+
+
+def test_inputs_imports_only_errors():
+    """inputs.py is layer 0 (physics reads its parameter files through it): it uses errors.py alone."""
+    g = module_graph()
+    for mod in ("pendulum_twin.inputs", "pendulum_twin.errors"):
+        assert g[mod] <= {"pendulum_twin.errors"}, (mod, g[mod])
 
 
 def test_index_constants_follow_their_name_lists():

@@ -34,6 +34,11 @@ class RecordingError(PendulumTwinError, ValueError):
     """A recording file cannot be read or is unusable (names the file and the reason)."""
 
 
+class InputError(PendulumTwinError, ValueError):
+    """An input file is not what it should be: a folder, a device or a pipe, too large, UTF-16 or
+    binary (names the file, what is wrong and what was expected; :mod:`pendulum_twin.inputs`)."""
+
+
 class LinkError(PendulumTwinError, OSError):
     """The serial link to the rig failed (names the port and the reason)."""
 

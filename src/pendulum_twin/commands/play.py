@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from ..errors import RecordingError, ScheduleError
+from ..inputs import MAX_SMALL_BYTES, read_text
 from ._options import add_param_options, params_from_args
 from .simulate import add_input_options, schedule_from_args
 
@@ -76,7 +77,9 @@ def scripted_presses(args) -> list[tuple[float, str]]:
     if args.actions:
         return [(n * args.action_period, tok.strip()) for n, tok in enumerate(args.actions.split(","))]
     if args.sequence:
-        return [(float(t), str(k)) for t, k in json.loads(Path(args.sequence).read_text())["keys"]]
+        body = read_text(args.sequence, "a key sequence file SEQ.json", max_bytes=MAX_SMALL_BYTES,
+                         error=ScheduleError)  # (checked and parsed once already, by the schedule)
+        return [(float(t), str(k)) for t, k in json.loads(body)["keys"]]
     assert not sched.times
     return []
 

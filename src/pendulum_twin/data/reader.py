@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RecordingError
+from ..inputs import MAX_RECORDING_BYTES, open_text, quote
 from . import formats
 from .formats import FIELDS
 
@@ -50,20 +51,20 @@ def _parse_number(text: str) -> float:
 CHUNK_LINES = 100_000
 
 
-def read_columns(path: Path):
+def read_columns(path: Path, max_bytes: int = MAX_RECORDING_BYTES):
     """Read ``path`` into its format and raw canonical columns (see :func:`_read_table`):
     ``(fmt, name, cols, line_numbers, notes, n_lines, index)``.
 
-    Raises RecordingError naming the file: missing, a folder, unreadable, unknown format."""
-    try:
-        with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
+    The file goes through :func:`pendulum_twin.inputs.open_text` (a regular file of at
+    most ``max_bytes`` [bytes], UTF-8 text, a byte-order mark and CRLF tolerated); a byte
+    that is not UTF-8 further on becomes U+FFFD and its line is dropped as unparsable.
+    Raises RecordingError naming the file: missing, a folder, a device or a pipe, too
+    large, UTF-16 or binary, unreadable, unknown format."""
+    with open_text(path, "a recording (CSV text)", max_bytes=max_bytes, error=RecordingError) as fh:
+        try:
             return _read_table(path, fh)
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: recording not found") from None
-    except IsADirectoryError:
-        raise RecordingError(f"{path}: is a directory, not a recording") from None
-    except OSError as exc:
-        raise RecordingError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        except OSError as exc:
+            raise RecordingError(f"{path}: cannot be read ({exc.strerror or exc})") from None
 
 
 def _read_table(path: Path, fh):
@@ -103,7 +104,7 @@ def _read_table(path: Path, fh):
     else:
         fmt = next((f for f in formats.FORMATS if f.sniff(set(header))), None)
         if fmt is None:
-            raise RecordingError(f"{path}: unknown format: header {','.join(header)!r}; expected "
+            raise RecordingError(f"{path}: unknown format: header {quote(','.join(header))}; expected "
                                  f"{formats.expected()}")
         pending, first_lineno = [], n_before + 1
     colmap = fmt.columns
@@ -119,7 +120,7 @@ def _read_table(path: Path, fh):
     if missing:
         inv = {v: k for k, v in colmap.items()}
         raise RecordingError(f"{path}: {fmt.name} format without the column(s) "
-                             f"{', '.join(inv[m] for m in missing)} (header: {','.join(header)})")
+                             f"{', '.join(inv[m] for m in missing)} (header: {quote(','.join(header), 80)})")
     if extra:
         notes.append(Note("flagged", f"extra column(s) ignored: {', '.join(extra)}"))
     if fmt.has_z and "ay" not in index:

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import RecordingError
+from ..inputs import MAX_RECORDING_BYTES
 from ..physics.sensors import angle_from_counts, angle_from_x_counts
 from .cleaning import clean_columns, mask_spikes
 from .pulses import Pulse, actions_as_sent, recover_pulses
@@ -142,16 +143,19 @@ class Recording:
         return "\n".join(lines)
 
 
-def load_recording(path: str | Path, min_rows: int = 10) -> Recording:
-    """Read and clean one recording (either format); see the module docstring.
+def load_recording(path: str | Path, min_rows: int = 10, max_bytes: int = MAX_RECORDING_BYTES) -> Recording:
+    """Read and clean one recording (any registered format); see the module docstring.
+
+    min_rows : fewest usable samples accepted; max_bytes : largest file read [bytes].
 
     Raises
     ------
-    RecordingError naming the file and the reason: missing file, unknown format, no usable
-    rows, a frozen or dead accelerometer.
+    RecordingError naming the file and the reason: missing file, a folder, a device or a
+    pipe, too large, UTF-16 or binary, unknown format, no usable rows, a frozen or dead
+    accelerometer.
     """
     path = Path(path)
-    fmt, name, cols, lines, notes, n_lines, index = read_columns(path)
+    fmt, name, cols, lines, notes, n_lines, index = read_columns(path, max_bytes)
     if len(lines) < min_rows:
         raise RecordingError(f"{path}: no usable rows: {len(lines)} parsable data line(s), "
                              f"at least {min_rows} needed")

@@ -32,6 +32,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..errors import ParameterError
+from ..inputs import MAX_SMALL_BYTES, read_text
 from .layout import N_PARAMS, PARAM_NAMES
 
 
@@ -585,17 +586,9 @@ def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str
 
 
 def _read_toml(path: Path) -> dict:
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: parameter file not found") from None
-    except IsADirectoryError:
-        raise ParameterError(f"{path}: is a folder; expected a TOML parameter file") from None
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"{path}: not a text file (byte {exc.start} is not UTF-8); expected a TOML "
-                             "parameter file") from None
-    except OSError as exc:
-        raise ParameterError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    # checked by inputs.read_text: a regular UTF-8 file of at most 1 MiB (not a folder, a
+    # device, a pipe, UTF-16 or binary), a byte-order mark and CRLF tolerated
+    text = read_text(path, "a TOML parameter file", max_bytes=MAX_SMALL_BYTES, error=ParameterError)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

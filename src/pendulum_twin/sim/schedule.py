@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScheduleError
+from ..inputs import MAX_SMALL_BYTES, read_text
 from ..physics.layout import N_STATE, STATE_NAMES
 
 #: The rig's keys -> signed pulse length [ms] (negative: left, towards -x).
@@ -195,16 +196,12 @@ def load_sequence(path: str | Path, idle: str = "brake", *, with_x0: bool = Fals
     vector ``(N_STATE,)`` or None when the file has none.
     """
     path = Path(path)
+    # a regular UTF-8 file of at most 1 MiB (not a folder, a device, a pipe, UTF-16 or binary)
+    body = read_text(path, "a key sequence file SEQ.json", max_bytes=MAX_SMALL_BYTES, error=ScheduleError)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(body)
         keys = data["keys"]
         text = ",".join(f"{float(t)}:{k}" for t, k in keys)
-    except FileNotFoundError:
-        raise ScheduleError(f"{path}: sequence file not found") from None
-    except IsADirectoryError:
-        raise ScheduleError(f"{path}: is a folder; expected a sequence file SEQ.json") from None
-    except OSError as exc:
-        raise ScheduleError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     except (ValueError, KeyError, TypeError, OverflowError, RecursionError) as exc:
         raise ScheduleError(f"{path}: expected {{\"keys\": [[time_s, key], ...]}} "
                             f"({type(exc).__name__}: {exc})") from None

@@ -38,6 +38,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ParameterError, ScheduleError
+from ..inputs import MAX_SMALL_BYTES, read_text
 from ..physics.layout import PARAM_NAMES
 from ..physics.params import SECTIONS, Params, default_preset, load_params, parse_assignments, preset, suggest
 from . import draws
@@ -291,10 +292,11 @@ class Spec:
 def load_spec(path: str | Path) -> Spec:
     """Read and check a specification file (TOML); errors name the file and the field."""
     path = Path(path)
+    # a regular UTF-8 file of at most 1 MiB (not a folder, a device, a pipe, UTF-16 or binary)
+    text = read_text(path, "a TOML sweep specification", max_bytes=MAX_SMALL_BYTES, error=ParameterError,
+                     argument="spec")
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: sweep specification not found", argument="spec") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}", argument="spec") from None
     return from_mapping(data, where=str(path), folder=path.parent)
