@@ -1,8 +1,9 @@
 """Input files (inputs.py): every reader of a user's file refuses what is not a regular text
 file by name, reads nothing without bound, and never echoes binary content.
 
-The four readers: a recording (``load_recording``), a parameter file (``load_params``),
-a key-sequence file (``load_sequence``), a sweep specification (``load_spec``).  A reader
+The readers: a recording (``load_recording``), a parameter file (``load_params``),
+a key-sequence file (``load_sequence``), a sweep specification (``load_spec``), and the
+two behind ``play --replay`` (``load_replay``, a twin CSV's ``read_csv``).  A reader
 that reads ``/dev/zero`` or blocks on a FIFO is stopped by a time and memory bound
 (:func:`bounded`) and the test fails instead of hanging the run."""
 
@@ -20,10 +21,12 @@ import pytest
 
 from pendulum_twin.cli import main
 from pendulum_twin.data.recording import load_recording
+from pendulum_twin.data.tracks import load_replay
 from pendulum_twin.errors import ParameterError, PendulumTwinError, RecordingError, ScheduleError
 from pendulum_twin.inputs import MAX_SMALL_BYTES, check_input, open_text, quote, read_text
 from pendulum_twin.physics.params import load_params
 from pendulum_twin.sim.schedule import load_sequence
+from pendulum_twin.sim.trajectory import read_csv
 from pendulum_twin.sweep.spec import load_spec
 
 FIXTURES = Path(__file__).parent / "fixtures" / "rig"
@@ -35,6 +38,8 @@ READERS = {
     "params": (load_params, ParameterError, "[pendulum]\nlength = 0.3\n"),
     "sequence": (load_sequence, ScheduleError, '{"keys": [[0.5, "a"]]}'),
     "spec": (load_spec, ParameterError, 'preset = "rig"\nduration = 1.0\n'),
+    "replay": (load_replay, RecordingError, None),  # play --replay: a rig recording or a twin CSV
+    "trajectory": (read_csv, RecordingError, None),  # a twin CSV (play --record, simulate --out)
 }
 
 

@@ -287,7 +287,7 @@ def test_bad_inputs_name_the_problem(tmp_path, capsys):
     assert main(["play", "--headless", "--init", "x=5"]) == 2
     assert "beyond the end stops" in capsys.readouterr().err
     assert main(["play", "--headless", "--replay", str(tmp_path / "nope.csv")]) == 2
-    assert "nope.csv: file not found" in capsys.readouterr().err
+    assert "nope.csv: not found" in capsys.readouterr().err
     (tmp_path / "odd.csv").write_text("a,b,c\n1,2,3\n")
     assert main(["play", "--headless", "--replay", str(tmp_path / "odd.csv")]) == 2
     assert "unknown recording format" in capsys.readouterr().err

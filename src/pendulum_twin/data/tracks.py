@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import RecordingError
+from ..inputs import open_text, quote
 from ..physics.params import Params, preset
 from ..sim.trajectory import read_csv
 from .recording import load_recording
@@ -123,17 +124,16 @@ register_reader(lambda h: all(c in h for c in RIG_STREAM_COLUMNS[:4])
 def load_replay(path: str | Path, params: Params | None = None) -> ReplayTrack:
     """Read any supported recording as a :class:`ReplayTrack` (the format from its header)."""
     path = Path(path)
+    # a regular text file of at most 512 MiB (not a folder, a device, a pipe, UTF-16 or binary)
     try:
-        with open(path, newline="") as fh:
+        with open_text(path, "a recording or a twin CSV", error=RecordingError) as fh:
             first = next((ln for ln in fh if not ln.startswith("#")), "")  # past a twin CSV's metadata
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"{path}: cannot read it as a CSV ({exc})") from None
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read it as a CSV ({exc.strerror or exc})") from None
     header = [h.strip() for h in first.strip().split(",")]
     for sniff, read in _READERS:
         if sniff(header):
             return read(path, params)
     raise RecordingError(
-        f"{path}: unknown recording format (header '{first.strip()[:80]}'); expected a twin CSV "
+        f"{path}: unknown recording format (header {quote(first.strip(), 80)}); expected a twin CSV "
         f"with columns {','.join(TWIN_COLUMNS)},... or a rig recording with {','.join(RIG_STREAM_COLUMNS)}")

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, RecordingError
+from ..inputs import MAX_RECORDING_BYTES, read_text
 from ..outputs import (
     COMMENT,
     float_text,
@@ -269,10 +270,9 @@ def _params_of_file(path: Path, line: str | None) -> Params:
 
 
 def _read_lines(path: Path) -> list[str]:
-    try:
-        return path.read_text().splitlines(keepends=True)
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: file not found") from None
+    # a regular UTF-8 file of at most 512 MiB (not a folder, a device, a pipe, UTF-16 or binary)
+    return read_text(path, "a twin trajectory CSV", max_bytes=MAX_RECORDING_BYTES,
+                     error=RecordingError).splitlines(keepends=True)
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
