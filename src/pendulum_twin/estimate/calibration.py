@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,7 @@ import numpy as np
 
 from ..data.recording import Recording, load_recording
 from ..errors import RecordingError
+from ..inputs import MAX_SMALL_BYTES, read_text
 from ..physics.params import Params
 from ..physics.sensors import angle_from_counts
 
@@ -146,11 +148,9 @@ def rest_angle(rec: Recording, params: Params, segment: tuple[int, int] | None =
 def load_manifest(directory: str | Path) -> list[dict]:
     """Rows of ``manifest.csv`` (file, original, kind, pulses, tape_cm) in a data directory."""
     path = Path(directory) / "manifest.csv"
-    try:
-        with open(path, newline="") as fh:
-            return list(csv.DictReader(fh))
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: manifest not found") from None
+    # a regular UTF-8 file of at most 1 MiB (not a folder, a device, a pipe, UTF-16 or binary)
+    text = read_text(path, "a manifest of recordings (CSV)", max_bytes=MAX_SMALL_BYTES, error=RecordingError)
+    return list(csv.DictReader(io.StringIO(text, newline="")))
 
 
 @dataclass
