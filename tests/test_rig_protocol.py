@@ -11,8 +11,8 @@ import pytest
 from pendulum_twin.device.clock import MICROS_WRAP, time_step
 from pendulum_twin.device.commands import KEY_PULSES
 from pendulum_twin.device.wire import (
-    ACCEL_MAX,
     BOOT_BANNER,
+    COUNT_MAX,
     Garbled,
     LineSplitter,
     MillisCommandParser,
@@ -59,7 +59,7 @@ def test_i2c_garbage_is_a_sample_with_a_glitch_reason():
     stale = [parse_line(x) for x in lines[2:]]
     assert all(x.glitch is None for x in stale) and len({x[:4] for x in stale}) == 1
     assert parse_line(b"0,0,2048,0,1\r\n").glitch.startswith("zAccl 2048")
-    assert parse_line(f"0,{ACCEL_MAX},-2048,0,1\r\n".encode()).glitch is None
+    assert parse_line(f"0,{COUNT_MAX},-2048,0,1\r\n".encode()).glitch is None
 
 
 def test_millis_firmware_lines_and_strict_shapes():

@@ -35,8 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..device.clock import SAMPLE_PERIOD
 from ..physics.params import Params
-from .recording import SAMPLE_PERIOD, Recording
+from .recording import Recording
 
 #: The rod counts as still below this rate [rad/s] (smoothed) ...
 STILL_RATE = 0.15

@@ -19,7 +19,7 @@ import numpy as np
 from ..device.clock import SAMPLE_PERIOD
 from ..device.firmware import Firmware, run_offline
 from ..device.rig import RigModel
-from ..device.wire import ACCEL_MAX, ACCEL_MIN, I2C_GLITCH, RECORDING_HEADER, format_pulse, parse_line
+from ..device.wire import COUNT_MAX, COUNT_MIN, I2C_GLITCH, RECORDING_HEADER, format_pulse, parse_line
 from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.params import Params
@@ -80,7 +80,7 @@ def synthetic_recording(params: Params, duration: float, pulses=(), x0=None, rng
     if spikes:
         spike_rows = rng.choice(np.arange(5, len(ax) - 5), size=spikes, replace=False)
         for k in spike_rows:
-            ax[k] = np.clip(ax[k] + rng.choice([-1, 1]) * 600, ACCEL_MIN, ACCEL_MAX)
+            ax[k] = np.clip(ax[k] + rng.choice([-1, 1]) * 600, COUNT_MIN, COUNT_MAX)
     lines = [",".join(RECORDING_HEADER[:5])]
     for k, smp in enumerate(samples):
         lines.append(",".join(map(str, (ax[k], smp.ay, smp.az, smp.encoder, smp.micros))))

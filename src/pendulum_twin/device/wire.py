@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from ..errors import LinkError, ScheduleError
+from ..physics.sensors import COUNT_MAX, COUNT_MIN
 from .clock import MICROS_WRAP
 from .commands import KEY_PULSES, key_for_pulse
 
@@ -47,8 +48,6 @@ FIRMWARES = ("letters", "millis")
 #: [ms] and ``sent``, the command the recorder sent since the previous row (signed ms,
 #: empty for none): a pulse is then known, not guessed from a gap.
 RECORDING_HEADER = ("xAccl", "yAccl", "zAccl", "newPosition", "time", "pcTime", "sent")
-#: The 12-bit range of the MMA8452Q's counts.
-ACCEL_MIN, ACCEL_MAX = -2048, 2047
 #: What the firmware prints in xAccl when an I2C read fails (its uninitialised buffer:
 #: the value seen in shared/data/rig); the virtual rig draws values of this size.
 I2C_GLITCH = 67110626
@@ -79,8 +78,8 @@ class Sample(NamedTuple):
     def glitch(self) -> str | None:
         """Why the accelerometer values cannot be real (an I2C read failure), or None."""
         for name, v in (("xAccl", self.ax), ("yAccl", self.ay), ("zAccl", self.az)):
-            if not ACCEL_MIN <= v <= ACCEL_MAX:
-                return f"{name} {v} outside the 12-bit range [{ACCEL_MIN}, {ACCEL_MAX}]"
+            if not COUNT_MIN <= v <= COUNT_MAX:
+                return f"{name} {v} outside the 12-bit range [{COUNT_MIN}, {COUNT_MAX}]"
         return None
 
     def csv_fields(self) -> list[str]:

@@ -32,8 +32,16 @@ import numpy as np
 
 from ..errors import ParameterError
 from .layout import N_PARAMS, PARAM_NAMES
-from .param_checks import (as_date, as_names, as_sigma, check_consistent, check_section, meta_error, suggest,
-                           unknown_parameter)
+from .param_checks import (
+    as_date,
+    as_names,
+    as_sigma,
+    check_consistent,
+    check_section,
+    meta_error,
+    suggest,
+    unknown_parameter,
+)
 
 
 def _p(default: float, unit: str, doc: str, lo: float = 0.0, hi: float = math.inf,
