@@ -239,3 +239,108 @@ def test_every_package_is_in_the_layer_table():
 def test_each_module_imports_only_the_layers_above_it():
     violations = layer_violations(module_graph(), layer_table())
     assert not violations, "\n".join(violations)
+
+
+# --- each fact about the rig as a device is defined once (issue 22) ---------------------------
+#: fact -> (its one home, a predicate on an ast node that is a definition of it elsewhere)
+def _is_num(node, *values) -> bool:
+    return isinstance(node, ast.Constant) and type(node.value) in (int, float) and node.value in values
+
+
+def _period_definitions(tree) -> list[int]:
+    """Lines that define a sample period as a number: ``*PERIOD* = 0.025`` / ``= 25``, an
+    argument or field ``*period*`` defaulting to 0.025, arithmetic ``// 25``, ``% 25``."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names = [t.id for t in targets if isinstance(t, ast.Name)]
+            if any("period" in n.lower() for n in names) and _is_num(node.value, 0.025, 25, 25e-3):
+                out.append(node.lineno)
+        elif isinstance(node, ast.arguments):
+            args = node.args[len(node.args) - len(node.defaults):] + [a for a, d in zip(node.kwonlyargs, node.kw_defaults) if d]
+            defaults = list(node.defaults) + [d for d in node.kw_defaults if d]
+            for a, d in zip(args, defaults):
+                if "period" in a.arg.lower() and _is_num(d, 0.025, 25):
+                    out.append(d.lineno)
+        elif isinstance(node, ast.BinOp) and isinstance(node.op, (ast.FloorDiv, ast.Mod)) and _is_num(node.right, 25):
+            out.append(node.lineno)
+        elif isinstance(node, ast.keyword) and "period" in (node.arg or "") and _is_num(node.value, 0.025):
+            out.append(node.lineno)
+    return out
+
+
+def _pulse_sentinels(tree) -> list[int]:
+    """``copysign(inf, ms)``: a pulse length made into the engine's command."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) == "copysign" \
+                and node.args and "inf" in ast.dump(node.args[0]):
+            out.append(node.lineno)
+    return out
+
+
+def _constant(*values):
+    def find(tree):
+        return [n.lineno for n in ast.walk(tree) if _is_num(n, *values)]
+    return find
+
+
+def _log_columns(tree) -> list[int]:
+    """A tuple, list or dict of the log's column names spelled out (four or more of them:
+    a format's sniffing of two names is not a table of the columns)."""
+    columns = {"xaccl", "yaccl", "zaccl", "newposition", "time", "pctime", "sent"}
+    out = []
+    for node in ast.walk(tree):
+        elts = node.elts if isinstance(node, (ast.Tuple, ast.List)) else node.keys if isinstance(node, ast.Dict) else []
+        strs = {e.value.lower() for e in elts if isinstance(e, ast.Constant) and isinstance(e.value, str)}
+        if len(strs & columns) >= 4:
+            out.append(node.lineno)
+    return out
+
+
+def _key_tables(tree) -> list[int]:
+    """A dict literal of the rig's keys to pulse lengths."""
+    return [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Dict)
+            and {"a", "s", "d", "f", ";", "l", "k", "j"} <= {k.value for k in n.keys if isinstance(k, ast.Constant)}]
+
+
+def _raw_rollouts(tree) -> list[int]:
+    """A call of the single-rig compiled rollout (the Plant's job above the engine)."""
+    return [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "rollout_one"]
+
+
+DEVICE_FACTS = {
+    "the sample period": (("device/clock.py",), _period_definitions),
+    "a pulse as the engine's command (copysign(inf, ms))": (("device/commands.py",), _pulse_sentinels),
+    "the I2C glitch value": (("device/wire.py",), _constant(67110626)),
+    "micros() at power-on": (("device/clock.py",), _constant(346_570, 0.3465)),
+    "micros()' wrap": (("device/clock.py",), _constant(2 ** 32)),
+    "the log's columns": (("device/wire.py",), _log_columns),
+    "the rig's keys": (("device/commands.py",), _key_tables),
+    # the single-rig rollout is called by the Plant and by the engine's own front end
+    # (simulate: whole schedules at once), nowhere else
+    "a single rig stepped by the engine": (("device/plant.py", "sim/rollout.py", "integrate/batch.py"), _raw_rollouts),
+}
+
+
+def test_each_device_fact_is_defined_once():
+    found = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        tree = ast.parse(path.read_text())
+        for fact, (homes, finder) in DEVICE_FACTS.items():
+            if rel in homes:
+                continue
+            found += [f"{rel}:{line}: {fact} (its home: {', '.join(homes)})" for line in finder(tree)]
+    assert not found, "defined again outside its home:\n" + "\n".join(found)
+
+
+def test_the_fact_finders_find_a_second_definition():
+    tree = ast.parse("SAMPLE_PERIOD = 0.025\ndef f(sample_period=0.025):\n    return n // 25\n"
+                     "u = math.copysign(math.inf, ms)\nHEADER = ('xAccl', 'yAccl', 'zAccl', 'newPosition')\nG = 67110626\n"
+                     "K = {'a': -200, 's': -150, 'd': -100, 'f': -50, ';': 200, 'l': 150, 'k': 100, 'j': 50}\n"
+                     "batch.rollout_one(p, s, u, 1, dt, m, out)\n")
+    assert _period_definitions(tree) == [1, 2, 3]
+    assert _pulse_sentinels(tree) == [4] and _log_columns(tree) == [5] and _constant(67110626)(tree) == [6]
+    assert _key_tables(tree) == [7] and _raw_rollouts(tree) == [8]

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from ..checks import positive
+from ..device.clock import SAMPLE_PERIOD
 from ..errors import ScheduleError
 from ._options import (
     add_param_options,
@@ -111,7 +112,7 @@ def add_arguments(parser) -> None:
     add_param_options(p)
     p.add_argument("--init", default="theta=3.19", help='initial state (default "theta=3.19", 0.05 rad off)')
     p.add_argument("--duration", type=float, default=30.0, metavar="S", help="(default 30)")
-    p.add_argument("--sample-period", type=float, default=0.025, metavar="S", help="(default 0.025)")
+    p.add_argument("--sample-period", type=float, default=SAMPLE_PERIOD, metavar="S", help=f"(default {SAMPLE_PERIOD})")
     p.add_argument("--max-pulse", type=float, default=0.025, metavar="S", help="longest pulse (default 0.025)")
     p.add_argument("--latency", type=float, default=0.0, metavar="S",
                    help="delay from sample to pulse, e.g. the PC link (default 0)")

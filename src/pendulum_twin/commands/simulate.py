@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 from ..checks import positive
+from ..device.clock import SAMPLE_PERIOD
 from ..errors import PendulumTwinError, ScheduleError
 from ._options import add_param_options, params_from_args
 
@@ -73,8 +74,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--controller", default=None, metavar="NAME",
                         help="drive the twin with a controller instead of an input schedule: energy-pump, lqr, "
                              "swingup-balance (sampled as the firmware samples; see --control-period)")
-    parser.add_argument("--control-period", type=float, default=0.025, metavar="S",
-                        help="the controller's sample period (default 0.025, the firmware's)")
+    parser.add_argument("--control-period", type=float, default=SAMPLE_PERIOD, metavar="S",
+                        help=f"the controller's sample period (default {SAMPLE_PERIOD}, the firmware's)")
     parser.add_argument("--init", default=None, metavar="STATE",
                         help='initial state by name, the rest zero (default: at rest, hanging; with --sequence '
                              'the file\'s "x0" if it has one), e.g. "theta=3.0,theta_dot=0.1"; |x| at most the '

@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from ..device.clock import SAMPLE_PERIOD
+from ..device.commands import pulse_value
 from ..estimate.kalman import OnlineEKF
 from ..integrate import batch, fixed_step
 from ..physics import dynamics, sensors
@@ -151,7 +152,7 @@ class PulseTracker:
                 else:
                     self.latencies.append(start - asked_t - own)
                 k0 = min(n, max(0, int(round((start - self.t) / STEP))))
-                u[k0:min(n, k0 + int(round(length / STEP)))] = math.copysign(math.inf, ms)
+                u[k0:min(n, k0 + int(round(length / STEP)))] = pulse_value(ms)
                 ran, self._pending = ms, None
                 self._pulse_end = start + length
             elif obs.t - asked_t > self.expiry + abs(ms) * 1e-3:
@@ -161,7 +162,7 @@ class PulseTracker:
         forecast = self.ekf.x.copy()
         # the reading is accel_delay old: at the sample that ends a pulse it shows the motor
         # still driving
-        u_read = (math.copysign(math.inf, ran) if ran and abs(obs.t - self._pulse_end) < 1e-6
+        u_read = (pulse_value(ran) if ran and abs(obs.t - self._pulse_end) < 1e-6
                   and self.params.sensors.accel_delay > 0 else 0.0)
         weight = self.quiet_weight if obs.t - self._pulse_end < self.quiet else 1.0
         self.ekf.update(x_meas, z_th, u_read, angle_weight=weight)
@@ -193,7 +194,7 @@ def predict_pulses(p: np.ndarray, s0: np.ndarray, delay_ms, pulses_ms, horizon_m
         out = np.empty((k, horizon_ms + 1, N_STATE))
     grid = np.arange(horizon_ms)
     on = (grid >= delay[:, None]) & (grid < (delay + np.abs(pulses))[:, None]) & (pulses != 0)[:, None]
-    u = np.where(on, np.copysign(np.inf, pulses)[:, None], 0.0)
+    u = np.where(on, pulse_value(pulses)[:, None], 0.0)
     status = np.empty(k, dtype=np.int64)
     # np.tile, not broadcast_to: one candidate would pass a read-only view, which numba
     # compiles a second time (1.6 s in the middle of a live run)

@@ -31,6 +31,7 @@ import numpy as np
 from scipy import linalg
 
 from ..checks import positive
+from ..device.clock import SAMPLE_PERIOD
 from ..errors import ParameterError
 from ..estimate.kalman import OnlineEKF
 from ..physics.conventions import wrap_angle
@@ -104,7 +105,7 @@ class PulseBalance:
     closed-loop poles (|z| < 1 is stable for the averaged linear model).
     """
 
-    def __init__(self, params: Params, sample_period: float = 0.025, max_pulse: float = 0.025,
+    def __init__(self, params: Params, sample_period: float = SAMPLE_PERIOD, max_pulse: float = 0.025,
                  latency: float = 0.0, sensing: str = "true", seed: int = 0, scales=DEFAULT_SCALES,
                  compensate: bool = True):
         positive("sample_period", sample_period, unit="s")
@@ -226,7 +227,7 @@ class PulseBalanceTask:
     plants: tuple
     x0: np.ndarray
     duration: float = 30.0
-    sample_period: float = 0.025
+    sample_period: float = SAMPLE_PERIOD
     max_pulse: float = 0.025
     latency: float = 0.0
     sensing: str = "true"

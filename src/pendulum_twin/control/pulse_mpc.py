@@ -169,7 +169,7 @@ class PulseSwingUp:
         self.plan(s)
         tr = self.tracker
         for k, enc in enumerate((0.0, 1.0)):
-            tr.observe(Observation(0.025 * k, enc, 0.0, 1000.0))
+            tr.observe(Observation(SAMPLE_PERIOD * k, enc, 0.0, 1000.0))
         self.reset()
 
     # -- the plan ---------------------------------------------------------------------

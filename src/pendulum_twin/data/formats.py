@@ -20,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
+from ..device.wire import LOG_COLUMNS, RECORDING_HEADER
+
 #: Every canonical field a format can fill, in this order.
 FIELDS = ("time", "ax", "ay", "az", "encoder", "pc_time", "sent", "action")
 
@@ -77,13 +79,12 @@ def expected() -> str:
 
 ESP32 = register(Format(
     name="esp32",
-    columns={"xaccl": "ax", "yaccl": "ay", "zaccl": "az", "newposition": "encoder", "time": "time",
-             "pctime": "pc_time", "sent": "sent"},
+    columns={name.lower(): field for name, field in LOG_COLUMNS},  # the device's log table
     required=("ax", "az", "encoder", "time"),
     clock="board", time_scale=1.0, has_z=True, encoder_sign=1.0,
     sniff=lambda h: {"xaccl", "zaccl", "time"} <= h or "newposition" in h,
     description="the ESP32 stream xAccl,yAccl,zAccl,newPosition,time[,pcTime][,sent] (time in micros)",
-    headerless=("xaccl", "yaccl", "zaccl", "newposition", "time", "pctime"),
+    headerless=tuple(name.lower() for name in RECORDING_HEADER[:6]),
 ))
 
 COURSE = register(Format(

@@ -16,12 +16,13 @@ import math
 
 import numpy as np
 
-from ..device.clock import SAMPLE_PERIOD
+from ..device.clock import BOOT_MICROS, SAMPLE_PERIOD
 from ..device.firmware import Firmware, run_offline
 from ..device.rig import RigModel
-from ..device.wire import COUNT_MAX, COUNT_MIN, I2C_GLITCH, RECORDING_HEADER, format_pulse, parse_line
+from ..device.wire import I2C_GLITCH, STREAM_COLUMNS, format_pulse, parse_line
 from ..errors import ParameterError
 from ..physics import sensors
+from ..physics.sensors import COUNT_MAX, COUNT_MIN
 from ..physics.params import Params
 from ..sim.rollout import as_state, simulate
 
@@ -81,7 +82,7 @@ def synthetic_recording(params: Params, duration: float, pulses=(), x0=None, rng
         spike_rows = rng.choice(np.arange(5, len(ax) - 5), size=spikes, replace=False)
         for k in spike_rows:
             ax[k] = np.clip(ax[k] + rng.choice([-1, 1]) * 600, COUNT_MIN, COUNT_MAX)
-    lines = [",".join(RECORDING_HEADER[:5])]
+    lines = [",".join(STREAM_COLUMNS)]
     for k, smp in enumerate(samples):
         lines.append(",".join(map(str, (ax[k], smp.ay, smp.az, smp.encoder, smp.micros))))
     if garbage_row:
@@ -150,7 +151,7 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
         t0 += seconds
     ts, th = np.concatenate(ts_all), np.concatenate(th_all)
     ax, az = np.concatenate(ax_all).astype(int), np.concatenate(az_all).astype(int)
-    micros = np.round((ts + 0.3465) * 1e6).astype(np.int64)
+    micros = np.round(ts * 1e6 + BOOT_MICROS).astype(np.int64)
     ay = np.round(rng.normal(90, sigma, len(ts))).astype(int)
     lines = ["xAccl,yAccl,zAccl,newPosition,time"]
     lines += [f"{ax[k]},{ay[k]},{az[k]},0,{micros[k]}" for k in range(len(ts))]

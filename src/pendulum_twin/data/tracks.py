@@ -21,6 +21,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..device.wire import STREAM_COLUMNS
 from ..errors import RecordingError
 from ..inputs import open_text, quote
 from ..physics.param_files import preset
@@ -89,7 +90,6 @@ Reader = tuple[Callable[[list[str]], bool], Callable[[Path, Params | None], Repl
 _READERS: list[Reader] = []
 
 TWIN_COLUMNS = ("t", "x", "theta")
-RIG_STREAM_COLUMNS = ("xAccl", "yAccl", "zAccl", "newPosition", "time")
 RIG_COURSE_COLUMNS = ("time", "theta", "x_pivot")
 
 
@@ -118,7 +118,7 @@ def _read_rig(path: Path, params: Params | None) -> ReplayTrack:
 
 
 register_reader(lambda h: all(c in h for c in TWIN_COLUMNS) and "x_pivot" not in h, _read_twin)
-register_reader(lambda h: all(c in h for c in RIG_STREAM_COLUMNS[:4])
+register_reader(lambda h: all(c in h for c in STREAM_COLUMNS[:4])
                 or all(c in h for c in RIG_COURSE_COLUMNS), _read_rig)
 
 
@@ -137,4 +137,4 @@ def load_replay(path: str | Path, params: Params | None = None) -> ReplayTrack:
             return read(path, params)
     raise RecordingError(
         f"{path}: unknown recording format (header {quote(first.strip(), 80)}); expected a twin CSV "
-        f"with columns {','.join(TWIN_COLUMNS)},... or a rig recording with {','.join(RIG_STREAM_COLUMNS)}")
+        f"with columns {','.join(TWIN_COLUMNS)},... or a rig recording with {','.join(STREAM_COLUMNS)}")

@@ -51,9 +51,10 @@ def key_for_pulse(ms: int) -> str:
     raise ScheduleError(f"no key sends a pulse of {ms} ms; keys send {sorted(KEY_PULSES.values())}")
 
 
-def pulse_value(ms: float) -> float:
-    """The engine's command value while a signed pulse of ``ms`` drives: +/-inf."""
-    return math.copysign(math.inf, ms)
+def pulse_value(ms):
+    """The engine's command value while a signed pulse of ``ms`` drives: +/-inf (an array
+    of lengths gives an array; the environments' kernels compile this same function)."""
+    return np.copysign(np.inf, ms)
 
 
 @dataclass(frozen=True)

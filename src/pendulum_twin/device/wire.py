@@ -47,7 +47,16 @@ FIRMWARES = ("letters", "millis")
 #: The recorder's columns: the rig's stream as in shared/data/rig, the PC's receive time
 #: [ms] and ``sent``, the command the recorder sent since the previous row (signed ms,
 #: empty for none): a pulse is then known, not guessed from a gap.
-RECORDING_HEADER = ("xAccl", "yAccl", "zAccl", "newPosition", "time", "pcTime", "sent")
+#: The log's columns, each with the canonical field the reader makes of it (the one table
+#: both the writer, :class:`~pendulum_twin.rig.link.StreamRecorder`, and the reader's
+#: format, :data:`pendulum_twin.data.formats.ESP32`, are built from); the first five are
+#: the firmware's stream, the last two the recorder's own.
+LOG_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("xAccl", "ax"), ("yAccl", "ay"), ("zAccl", "az"), ("newPosition", "encoder"), ("time", "time"),
+    ("pcTime", "pc_time"), ("sent", "sent"))
+RECORDING_HEADER = tuple(name for name, _ in LOG_COLUMNS)
+#: The columns the firmware itself prints (a stream without the recorder's).
+STREAM_COLUMNS = RECORDING_HEADER[:5]
 #: What the firmware prints in xAccl when an I2C read fails (its uninitialised buffer:
 #: the value seen in shared/data/rig); the virtual rig draws values of this size.
 I2C_GLITCH = 67110626

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..device.commands import pulse_value
 from ..errors import ParameterError, RecordingError
 from ..inputs import MAX_RECORDING_BYTES, read_text
 from ..outputs import (
@@ -82,7 +83,7 @@ def commands_from_drive(drive, voltage: np.ndarray, params: Params) -> np.ndarra
     on = drive == "drive"
     if full > 0.0:
         pwm = v * (params.drive.supply_voltage / full)
-        u[on] = np.where(np.abs(v[on]) >= full * (1.0 - FULL_PULSE_TOLERANCE), np.copysign(np.inf, v[on]), pwm[on])
+        u[on] = np.where(np.abs(v[on]) >= full * (1.0 - FULL_PULSE_TOLERANCE), pulse_value(v[on]), pwm[on])
     else:  # a bridge without output: the command cannot be told from the voltage
         u[on] = v[on]
     return u

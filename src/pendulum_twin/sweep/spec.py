@@ -38,6 +38,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..checks import positive
+from ..device.clock import SAMPLE_PERIOD
 from ..errors import ParameterError, ScheduleError
 from ..inputs import MAX_SMALL_BYTES, read_text
 from ..physics.layout import PARAM_NAMES
@@ -217,7 +218,7 @@ class Spec:
     method: str = "rk4"
     u: np.ndarray | None = None
     controller: str | None = None
-    control_period: float = 0.025
+    control_period: float = SAMPLE_PERIOD
     idle: str = "brake"
     samples: int = 1
     seed: int = 0
@@ -388,7 +389,7 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
         x0 = as_state(x0)
     except (ScheduleError, ParameterError) as exc:
         raise type(exc)(f"{w}{exc}") from None
-    control_period = _number(w, "control_period", data.get("control_period", 0.025), "seconds > 0")
+    control_period = _number(w, "control_period", data.get("control_period", SAMPLE_PERIOD), "seconds > 0")
     vary_table = data.get("vary", {})
     if not isinstance(vary_table, Mapping):
         raise ParameterError(f"{w}vary: expected a table of parameter = distribution")
