@@ -1,9 +1,9 @@
 """One chunk of a sweep: runs ``start`` to ``stop - 1`` of a :class:`~.spec.Spec` -> columns.
 
 Open-loop inputs (keys, actions, voltages, a sequence) run as one compiled batch
-(:func:`.kernel.open_loop_metrics`); a controller runs each rig through
-:func:`pendulum_twin.control.base.run` (sampled as the firmware samples), scored the
-same way on its trajectory.
+(:func:`.kernel.run_open_loop`, on the blocks and threads of :mod:`pendulum_twin.integrate`);
+a controller runs each rig through :func:`pendulum_twin.control.base.run` (sampled as the
+firmware samples), scored the same way on its trajectory (:mod:`pendulum_twin.sim.metrics`).
 
 ``success``: open loop, the upright box was reached; with a controller, it was reached
 and the pendulum is still in it at the end (held).
@@ -15,8 +15,8 @@ import math
 
 import numpy as np
 
-from ..control.search import UPRIGHT_ANGLE, UPRIGHT_RATE
 from ..integrate.fixed_step import METHODS
+from ..sim.metrics import UPRIGHT_ANGLE, UPRIGHT_RATE, first_time, upright_box
 from .kernel import KERNEL_COLUMNS, run_open_loop
 from .spec import Spec
 
@@ -31,7 +31,6 @@ def _controller_metrics(spec: Spec, p: np.ndarray, values: dict) -> np.ndarray:
     from ..errors import SimulationError
     from ..physics.equations import constants, energy_c
     from ..physics.layout import P_XMAX, S_TH, S_THD, S_X, S_XD
-    from ..physics.conventions import wrap_angle
 
     out = np.full((p.shape[0], len(KERNEL_COLUMNS)), math.nan)
     names = list(values)
@@ -43,10 +42,10 @@ def _controller_metrics(spec: Spec, p: np.ndarray, values: dict) -> np.ndarray:
         except SimulationError:
             continue
         s = tr.states
-        inside = (np.abs(wrap_angle(s[:, S_TH] - math.pi)) < UPRIGHT_ANGLE) & (np.abs(s[:, S_THD]) < UPRIGHT_RATE)
+        inside = upright_box(s)
         max_x = float(np.abs(s[:, S_X]).max())
         c = constants(p[r])
-        out[r] = (tr.t[inside.argmax()] if inside.any() else math.inf, max_x,
+        out[r] = (first_time(tr.t, inside), max_x,
                   float(max_x >= p[r, P_XMAX] * (1 - 1e-12)),
                   energy_c(s[-1, S_XD], s[-1, S_TH], s[-1, S_THD], c), float(inside[-1]))
     return out
@@ -83,7 +82,8 @@ def compute_chunk(spec: Spec, start: int, stop: int) -> dict[str, np.ndarray]:
         return cols
     p = spec.param_arrays(values, n)
     if spec.controller is None:
-        m = run_open_loop(p, spec.x0, spec.u, spec.dt, METHODS[spec.method], UPRIGHT_ANGLE, UPRIGHT_RATE)
+        m = run_open_loop(p, spec.x0, spec.u, spec.dt, METHODS[spec.method], UPRIGHT_ANGLE, UPRIGHT_RATE,
+                          num_threads=_batch_threads())
     else:
         m = _controller_metrics(spec, p, values)
     k = {name: j for j, name in enumerate(KERNEL_COLUMNS)}
@@ -100,6 +100,15 @@ def compute_chunk(spec: Spec, start: int, stop: int) -> dict[str, np.ndarray]:
     }
     cols.update({name: metrics[name] for name in spec.metrics})
     return cols
+
+
+def _batch_threads() -> int | None:
+    """The compiled batch's thread count: a Dask worker's threads (a worker of one thread
+    must not run its batch on every core beside its neighbours), at most the cores this
+    process may use; None (every core, integrate/parallel.py's default) outside a worker."""
+    from ..integrate.parallel import cores
+    threads = _worker_threads()
+    return None if not threads else max(1, min(int(threads), cores()))
 
 
 def _worker_threads() -> int | None:

@@ -91,21 +91,18 @@ def cluster(scheduler: str | None = None, workers: int = 0) -> Iterator[Any]:
         yield client
 
 
-#: One compiled batch at a time per worker process: its threads are the worker's threads
-#: (numba's default threading layer must not be entered by two threads at once).
+#: One compiled batch at a time per worker process: its threads are the worker's threads,
+#: and the helper threads of integrate/parallel.py are shared by the process (a second
+#: batch submitted beside the first would take over their jobs).
 _BATCH_LOCK = threading.Lock()
 
 
 def _task(task, start: int, stop: int):
     """What a worker runs: the task on its runs, the compiled batch on the worker's threads
-    (a worker of one thread must not run a batch on every core beside its neighbours).
-    Returns (columns, compute seconds)."""
-    from .evaluate import _worker_threads
-    import numba
-    threads = _worker_threads()
-    with _BATCH_LOCK:
-        if threads:
-            numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    (:func:`.evaluate._batch_threads`).  Returns (columns, compute seconds)."""
+    from ..integrate.parallel import use_threads
+    from .evaluate import _batch_threads
+    with _BATCH_LOCK, use_threads(_batch_threads()):
         t0 = time.perf_counter()
         cols = task(start, stop)
         return cols, time.perf_counter() - t0
@@ -174,8 +171,8 @@ def executor(client=None, chunk_size: int | None = None, progress: bool = False,
 
 def _workers(client) -> int:
     if client is None:
-        import numba
-        return numba.get_num_threads()
+        from ..integrate.parallel import check_num_threads
+        return check_num_threads(None)
     info = client.scheduler_info()
     return max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
 
