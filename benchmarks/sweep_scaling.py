@@ -20,6 +20,14 @@ against the baseline's; the scheduler overhead per chunk is the workers' idle ti
 ``(wall * W - sum of chunk compute times) / chunks``, and the round trip of an empty task.
 Every table is checked identical to the in-process one.  The machine load (1-minute load
 average) is printed before and after each measurement: the machine is shared.
+
+``--engine-only --repeat K`` times only the first row (the compiled batch) K times and
+prints one ``ENGINE`` line of the times (no cluster started): the comparison of two
+versions of the engine, run alternately from two checkouts (issue 22)::
+
+    for i in 1 2 3; do for src in /tmp/sweep-old/src src; do
+        PYTHONPATH=$src .venv/bin/python benchmarks/sweep_scaling.py --runs 20000 --engine-only --repeat 3
+    done; done
 """
 
 from __future__ import annotations
@@ -104,6 +112,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--chunk-size", type=int, default=None)
     ap.add_argument("--out", default=None, help="write the numbers as JSON here")
+    ap.add_argument("--engine-only", action="store_true", help="time only the compiled batch (no Dask)")
+    ap.add_argument("--repeat", type=int, default=3, help="with --engine-only: how many times")
     args = ap.parse_args()
 
     import numba
@@ -119,6 +129,19 @@ def main() -> int:
           f"{args.duration:g} s ({s.n_steps} RK4 steps of 1 ms each); load {load():.2f}", flush=True)
     sweep.run(warm)  # compile / load the kernel in this process
     rows: list[dict] = []
+    if args.engine_only:
+        import pendulum_twin.sweep.kernel as kernel
+        times = []
+        for _ in range(args.repeat):
+            l0 = load()
+            t0 = time.perf_counter()
+            compute_chunk(s, 0, s.n_runs)
+            times.append(time.perf_counter() - t0)
+            print(f"  engine: {times[-1]:.3f} s (load {l0:.2f} -> {load():.2f})", flush=True)
+        print(f"ENGINE {kernel.__file__} runs {args.runs} min {min(times):.3f} s median "
+              f"{sorted(times)[len(times) // 2]:.3f} s rig-steps/s {args.runs * s.n_steps / min(times):.3e} "
+              f"load {load():.2f}", flush=True)
+        return 0
 
     # the baseline: every run in one compiled batch, no chunks, no Dask
     def engine():
