@@ -139,20 +139,15 @@ def main(argv=None) -> int:
 def _balance(params, spread: float) -> dict:
     """Energy swing-up + LQR from rest for 35 s, the largest theta_dot kick rejected, and the
     closed loop (designed on the nominal set) on the 100 sampled sets of the search."""
-    from pendulum_twin.commands.control import largest_kick
-    from pendulum_twin.control.lqr import (
-        LQRBalance,
-        SwingUpBalance,
-        design_lqr,
-        hold_time,
-        track_clearance,
-    )
+    from pendulum_twin.control.kick import largest_kick
+    from pendulum_twin.control.lqr import LQRBalance, SwingUpBalance, design_lqr
+    from pendulum_twin.sim.metrics import track_clearance, upright_for_good
     from pendulum_twin.sim.rollout import simulate
     design = design_lqr(params)
     print(design.summary())
     ctrl = SwingUpBalance(params, design, u_max=12.0)
     tr = simulate(params, None, ctrl, duration=35.0, dt=1e-3, control_dt=0.005)
-    t_in, held = hold_time(tr.t, tr.states)
+    t_in, held = upright_for_good(tr.t, tr.states)
     row = dict(upright_from=t_in, held=held, duration=35.0, clearance_m=track_clearance(tr.states, params),
                max_abs_command=float(np.abs(tr.commands).max()), max_theta=float(np.abs(tr.theta).max()),
                lqr_stable=design.stable, riccati_residual=design.residual,
@@ -164,7 +159,7 @@ def _balance(params, spread: float) -> dict:
     for i, plant in enumerate(S.sample_params(params, 100, spread, seed=10_000)):
         trq = simulate(plant, None, SwingUpBalance(params, design, u_max=12.0), duration=15.0, dt=1e-3,
                        control_dt=0.005)
-        t_q, held_q = hold_time(trq.t, trq.states)
+        t_q, held_q = upright_for_good(trq.t, trq.states)
         wins.append(t_q <= 5.0 and track_clearance(trq.states, plant) > 0.0)
     row["sampled_rate_upright_5s_held_to_15s"] = float(np.mean(wins))
     print("balance:", {k: v for k, v in row.items() if k != "poles"}, flush=True)
@@ -174,7 +169,7 @@ def _balance(params, spread: float) -> dict:
 
 def _pulse_balance(params, spread: float) -> dict:
     """Pulse balance at 25 ms from 0.05 rad off upright, 30 s, nominal and 100 sampled sets."""
-    from pendulum_twin.commands.control import balanced
+    from pendulum_twin.sim.metrics import balanced
     from pendulum_twin.control.pulse_feedback import PulseBalance
     from pendulum_twin.errors import SimulationError
     from pendulum_twin.sim.rollout import simulate
@@ -186,7 +181,7 @@ def _pulse_balance(params, spread: float) -> dict:
             try:
                 tr = simulate(plant, x0, PulseBalance(params, sensing=sensing, seed=i), duration=30.0, dt=1e-3,
                               control_dt=1e-3)
-                wins.append(balanced(tr, plant))
+                wins.append(balanced(tr.t, tr.states, plant))
             except SimulationError:
                 wins.append(False)
         row[sensing] = dict(nominal=wins[0], sampled_rate=float(np.mean(wins[1:])))

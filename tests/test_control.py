@@ -15,22 +15,14 @@ import pytest
 from scipy import linalg
 
 from pendulum_twin.cli import main
-from pendulum_twin.control.pulse_feedback import balanced
 from pendulum_twin.control import search as S
-from pendulum_twin.control.lqr import (
-    LQRBalance,
-    SwingUpBalance,
-    design_lqr,
-    hold_time,
-    lqr,
-    riccati_residual,
-    track_clearance,
-)
+from pendulum_twin.control.lqr import LQRBalance, SwingUpBalance, design_lqr, lqr, riccati_residual
 from pendulum_twin.control.pulse_feedback import PulseBalance, discrete_lqr
 from pendulum_twin.errors import ParameterError, ScheduleError
 from pendulum_twin.physics.conventions import wrap_angle
 from pendulum_twin.physics.dynamics import linearize
 from pendulum_twin.physics.params import preset
+from pendulum_twin.sim.metrics import balanced, first_upright, track_clearance, upright_for_good
 from pendulum_twin.sim.rollout import simulate
 from pendulum_twin.sim.schedule import from_pulses, load_sequence
 from pendulum_twin.sim.trajectory import read_csv
@@ -146,11 +138,11 @@ def test_found_sequence_replays_through_simulate_cli(rig, tmp_path):
     assert main(["simulate", *_param_args(), "--sequence", str(seq), "--init", "", "--duration", "4",
                  "--out", str(out), "--plot", "none"]) == 0
     tr = read_csv(out)
-    t_up = S.first_upright(tr.t, tr.states)
+    t_up = first_upright(tr.t, tr.states)
     assert t_up == pytest.approx(data["time_to_upright"], abs=0.006)  # states checked every 5 ms in the search
     # and the same through the library, from the file
     tr2 = simulate(rig, None, load_sequence(seq), duration=4.0)
-    assert S.first_upright(tr2.t, tr2.states) == pytest.approx(t_up, abs=1e-9)
+    assert first_upright(tr2.t, tr2.states) == pytest.approx(t_up, abs=1e-9)
 
 
 def test_replay_on_sampled_sets(rig):
@@ -190,7 +182,7 @@ def test_lqr_gains_match_scipy_riccati(rig):
                                 [-0.05, 0.1, math.pi, -0.5]])
 def test_lqr_stabilises_the_nonlinear_twin(rig, x0):
     tr = simulate(rig, x0, LQRBalance(rig), duration=6.0, control_dt=0.005)
-    t_in, held = hold_time(tr.t, tr.states)
+    t_in, held = upright_for_good(tr.t, tr.states)
     assert t_in < 2.0 and held > 4.0
     err = np.abs(wrap_angle(tr.theta - math.pi))
     assert err[tr.t > 4].max() < 0.02  # settles close to upright (dry friction leaves a little)
@@ -203,7 +195,7 @@ def test_lqr_stabilises_lab1_from_small_offsets(x0):
     # caught within 12 V, but the design is the same code on the other parameter set
     p = preset("lab1")
     tr = simulate(p, x0, LQRBalance(p), duration=6.0, control_dt=0.005)
-    t_in, held = hold_time(tr.t, tr.states)
+    t_in, held = upright_for_good(tr.t, tr.states)
     assert t_in < 2.0 and held > 4.0
     assert np.abs(wrap_angle(tr.theta - math.pi))[tr.t > 4].max() < 0.02
 
@@ -217,7 +209,7 @@ def test_no_control_falls(rig):
 def test_energy_swing_up_then_lqr_from_rest(rig):
     ctrl = SwingUpBalance(rig)
     tr = simulate(rig, None, ctrl, duration=35.0, control_dt=0.005)
-    t_in, held = hold_time(tr.t, tr.states)
+    t_in, held = upright_for_good(tr.t, tr.states)
     assert t_in < 5.0 and held >= 30.0
     assert track_clearance(tr.states, rig) > 0.02
     assert np.abs(tr.commands).max() <= rig.drive.supply_voltage + 1e-9
@@ -235,7 +227,7 @@ def test_discrete_lqr_is_stable_for_the_sampled_model(rig):
 def test_pulse_balance_holds_with_blocked_sampling(rig):
     ctrl = PulseBalance(rig, sensing="ideal", seed=0)
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.05, 0.0], ctrl, duration=10.0, control_dt=1e-3)
-    assert balanced(tr, rig)  # never 0.2 rad off after 2 s, cart off the stops
+    assert balanced(tr.t, tr.states, rig)  # never 0.2 rad off after 2 s, cart off the stops
     assert np.abs(wrap_angle(tr.theta - math.pi))[tr.t > 2].max() < 0.1
     assert track_clearance(tr.states, rig) > 0.05
     # pulses are whole milliseconds, at most 25 ms, never overlapping a sample
@@ -255,9 +247,9 @@ def test_pulse_balance_with_the_estimator_holds_where_the_raw_accelerometer_fall
     for sensing in ("accelerometer", "estimator"):
         ctrl = PulseBalance(rig, sensing=sensing, seed=0)
         runs[sensing] = ctrl, simulate(rig, x0, ctrl, duration=10.0, control_dt=1e-3)
-    assert not balanced(runs["accelerometer"][1], rig)
+    assert not balanced(runs["accelerometer"][1].t, runs["accelerometer"][1].states, rig)
     ctrl, tr = runs["estimator"]
-    assert balanced(tr, rig) and track_clearance(tr.states, rig) > 0.05
+    assert balanced(tr.t, tr.states, rig) and track_clearance(tr.states, rig) > 0.05
     # the estimate it acted on is the state's: the EKF's final angle within 0.05 rad
     assert abs(wrap_angle(ctrl.ekf.x[2] - tr.theta[-1])) < 0.05
 
@@ -276,7 +268,7 @@ def test_ekf_prediction_from_a_stuck_cart_keeps_a_bounded_covariance(rig):
 def test_pulse_balance_without_feedback_falls(rig):
     ctrl = PulseBalance(rig, max_pulse=1e-9)  # every pulse rounds to 0 ms: no control at all
     tr = simulate(rig, [0.0, 0.0, math.pi + 0.05, 0.0], ctrl, duration=4.0, control_dt=1e-3)
-    assert not ctrl.pulses and not balanced(tr, rig)
+    assert not ctrl.pulses and not balanced(tr.t, tr.states, rig)
 
 
 def test_cli_errors_are_one_line(capsys):
@@ -299,7 +291,7 @@ def test_pulse_balance_robustness_through_the_sweep_machinery_is_the_plain_loop(
     plain = []
     for k, q in enumerate(sets):
         tr = simulate(q, x0, PulseBalance(rig, seed=5 + k), duration=3.0, dt=1e-3, control_dt=1e-3)
-        plain.append(balanced(tr, q))
+        plain.append(balanced(tr.t, tr.states, q))
     for size in (1, 3):
         np.testing.assert_array_equal(executor(None, chunk_size=size)(task, 4)["balanced"], plain)
     assert main(["control", "pulse-balance", "--duration", "3", "--robust", "2"]) in (0, 1)

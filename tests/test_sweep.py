@@ -76,7 +76,7 @@ def test_the_table_has_one_row_per_run_with_the_varied_values_and_metrics(refere
 
 def test_a_run_of_the_sweep_is_the_run_simulate_gives():
     """No vary: one run; its metrics from the trajectory of the ordinary simulate path."""
-    from pendulum_twin.control.search import first_upright
+    from pendulum_twin.sim.metrics import first_upright
     from pendulum_twin.sim.rollout import simulate
     from pendulum_twin.sim.schedule import parse_keys
 
@@ -372,7 +372,7 @@ def test_a_controller_sweep_counts_success_only_when_held():
     """swing-up + LQR: success when upright at the end (held); the rows as control.base.run gives them."""
     from pendulum_twin.control.base import run as run_controller
     from pendulum_twin.control.catalog import make_controller
-    from pendulum_twin.control.lqr import upright_mask
+    from pendulum_twin.sim.metrics import upright_box
 
     spec = {"preset": "rig", "duration": 8.0, "controller": "swingup-balance", "samples": 2, "seed": 4,
             "vary": {"pendulum.length": {"dist": "normal", "rel": 0.02}}}
@@ -383,7 +383,7 @@ def test_a_controller_sweep_counts_success_only_when_held():
     for row in df.itertuples(index=False):
         p = rig.replace({"pendulum.length": row[1]})
         tr = run_controller(make_controller("swingup-balance", p), p, None, duration=8.0)
-        up = upright_mask(tr.states)
+        up = upright_box(tr.states)
         assert row.success == bool(up[-1] and up.any())
         assert row.max_abs_x == np.abs(tr.x).max()
     assert df["success"].all()

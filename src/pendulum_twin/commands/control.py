@@ -28,12 +28,6 @@ from ._options import (
 )
 
 
-def wrap_angle(a):
-    """physics.conventions.wrap_angle, imported on call (the parser is built without numba)."""
-    from ..physics.conventions import wrap_angle as wrap
-    return wrap(a)
-
-
 def _positive(name: str, value: float) -> float:
     if not (math.isfinite(value) and value > 0):
         raise ScheduleError(f"{name} {value}: must be a positive number")
@@ -225,7 +219,8 @@ def _swingup(args, S, params, problem, options, check) -> int:
     from ..sim.rollout import as_state
     x0 = as_state(None)  # the search's rollouts start at rest (PulseProblem.rollouts)
     tr = simulate(params, x0, S.schedule_of(pulses), duration=args.horizon, dt=1e-3)
-    t_check = S.first_upright(tr.t, tr.states)
+    from ..sim.metrics import first_upright
+    t_check = first_upright(tr.t, tr.states)
     data = {
         "keys": S.keys_of(pulses),
         "x0": {n: float(v) for n, v in zip(STATE_NAMES, x0)},  # simulate/play --sequence start here
@@ -265,52 +260,12 @@ def _swingup(args, S, params, problem, options, check) -> int:
 
 # -- balance ------------------------------------------------------------------------------
 
-def _kick_rejected(params, controller_factory, kick: float, duration: float, control_dt: float,
-                   margin: float, allow_fall: bool) -> bool:
-    """True if the controller, started upright with theta_dot = kick, is upright for good
-    before ``duration - 2`` s with the cart never within ``margin`` of a stop; unless
-    ``allow_fall``, the angle error must also stay below 0.8 rad (no re-swing)."""
-    import numpy as np
-
-    from ..control.lqr import hold_time, track_clearance
-    from ..errors import SimulationError
-    from ..sim.rollout import simulate
-    try:
-        tr = simulate(params, [0.0, 0.0, math.pi, kick], controller_factory(), duration=duration, dt=1e-3,
-                      control_dt=control_dt)
-    except SimulationError:
-        return False
-    t_in, _ = hold_time(tr.t, tr.states)
-    fell = np.abs(wrap_angle(tr.theta - math.pi)).max() >= 0.8
-    return bool(math.isfinite(t_in) and t_in < duration - 2.0 and (allow_fall or not fell)
-                and track_clearance(tr.states, params) > margin)
-
-
-def largest_kick(params, controller_factory, control_dt: float, duration: float = 8.0, margin: float = 0.02,
-                 hi: float = 20.0, tol: float = 0.02, allow_fall: bool = False) -> float:
-    """Largest initial theta_dot [rad/s] at upright the controller rejects, both signs
-    (bisection; assumes rejection is monotone in the kick, which the docs check by a scan)."""
-    ok = lambda k: all(_kick_rejected(params, controller_factory, s * k, duration, control_dt, margin, allow_fall)
-                       for s in (1.0, -1.0))
-    lo = 0.0
-    if ok(hi):
-        return hi
-    while hi - lo > tol:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return lo
-
-
 def run_balance(args) -> int:
     import numpy as np
 
-    from ..control.lqr import (
-        LQRBalance,
-        SwingUpBalance,
-        design_lqr,
-        hold_time,
-        track_clearance,
-    )
+    from ..control.kick import largest_kick
+    from ..control.lqr import LQRBalance, SwingUpBalance, design_lqr
+    from ..sim.metrics import UPRIGHT_ANGLE, UPRIGHT_RATE, STOP_MARGIN, track_clearance, upright_for_good
     from ..sim.rollout import parse_state, simulate
 
     params = params_from_args(args)
@@ -329,18 +284,18 @@ def run_balance(args) -> int:
     ctrl = SwingUpBalance(params, design, u_max=args.u_max)
     t0 = time.perf_counter()
     tr = simulate(params, x0, ctrl, duration=args.duration, dt=1e-3, control_dt=args.control_dt)
-    t_in, held = hold_time(tr.t, tr.states)
+    t_in, held = upright_for_good(tr.t, tr.states)
     clear = track_clearance(tr.states, params)
     vmax = float(np.nanmax(np.abs(np.clip(tr.commands, -args.u_max, args.u_max))))
     catch = next((t for t, m in ctrl.switches if m == "balance"), math.inf)
-    print(f"switch to LQR at {catch:.3f} s; upright (|theta - pi| < 0.1 rad, |theta_dot| < 1 rad/s) for good "
+    print(f"switch to LQR at {catch:.3f} s; upright (|theta - pi| < {UPRIGHT_ANGLE:g} rad, |theta_dot| < {UPRIGHT_RATE:g} rad/s) for good "
           f"from {t_in:.3f} s, held {held:.2f} s of {args.duration:g} s; closest to a stop {100 * clear:.1f} cm; "
           f"max |u| {vmax:.2f} V; ({time.perf_counter() - t0:.1f} s wall)")
     if args.disturbance:
         lqr_only = largest_kick(params, lambda: LQRBalance(params, design, args.u_max), args.control_dt)
         full = largest_kick(params, lambda: SwingUpBalance(params, design, u_max=args.u_max), args.control_dt,
                             duration=12.0, allow_fall=True)
-        print(f"largest theta_dot kick at upright rejected (both signs, cart never within 2 cm of a stop): "
+        print(f"largest theta_dot kick at upright rejected (both signs, cart never within {100 * STOP_MARGIN:g} cm of a stop): "
               f"LQR alone {lqr_only:.2f} rad/s (back in the box within 6 s, never 0.8 rad off); "
               f"swing-up + LQR {'>= ' if full >= 20.0 else ''}{full:.2f} rad/s (may fall and swing up again, upright for good within 10 s)")
     if args.out != "none":
@@ -372,13 +327,8 @@ def run_pulse_balance(args) -> int:
     import numpy as np
 
     from ..control import search as S
-    from ..control.lqr import upright_mask
-    from ..control.pulse_feedback import (
-        BALANCED_ANGLE,
-        PulseBalance,
-        PulseBalanceTask,
-        balanced,
-    )
+    from ..control.pulse_feedback import PulseBalance, PulseBalanceTask
+    from ..sim.metrics import BALANCE_SETTLE, BALANCED_ANGLE, balanced, from_upright, upright_box
     from ..errors import SimulationError
     from ..sim.rollout import parse_state, simulate
 
@@ -404,18 +354,18 @@ def run_pulse_balance(args) -> int:
             tr = simulate(plant, x0, ctrl, duration=args.duration, dt=1e-3, control_dt=1e-3)
         except SimulationError:
             return ctrl, None, False
-        return ctrl, tr, balanced(tr, plant)
+        return ctrl, tr, balanced(tr.t, tr.states, plant)
 
     ctrl, tr, ok = one(params, params, args.seed)
     print(f"discrete LQR at {1000 * args.sample_period:g} ms: gains {np.round(ctrl.K[0], 3).tolist()}, "
           f"largest |pole| {np.abs(ctrl.poles).max():.3f}, Riccati residual {ctrl.residual:.1e}")
     if tr is not None:
-        err = np.abs(wrap_angle(tr.theta - math.pi))
-        late = tr.t >= 2  # the judged stretch (a run of 2 s or less: its last row)
+        err = from_upright(tr.theta)
+        late = tr.t >= BALANCE_SETTLE  # the judged stretch (a run of 2 s or less: its last row)
         late[-1] = True
-        box = upright_mask(tr.states)[late].mean()
-        print(f"{'balanced' if ok else 'NOT balanced'} (after 2 s |theta - pi| < {BALANCED_ANGLE} rad throughout, "
-              f"cart off the stops): max |theta - pi| after 2 s {err[late].max():.3f} rad; "
+        box = upright_box(tr.states)[late].mean()
+        print(f"{'balanced' if ok else 'NOT balanced'} (after {BALANCE_SETTLE:g} s |theta - pi| < {BALANCED_ANGLE} rad throughout, "
+              f"cart off the stops): max |theta - pi| after {BALANCE_SETTLE:g} s {err[late].max():.3f} rad; "
               f"{100 * box:.0f} % of the time in the upright box; cart within {100 * np.abs(tr.x).max():.1f} cm "
               f"of centre; {len(ctrl.pulses)} pulses")
     else:

@@ -26,7 +26,6 @@ from ..physics.conventions import wrap_angle
 from ..physics.dynamics import derivatives, linearize, swing_energy
 from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
-from .search import UPRIGHT_ANGLE, UPRIGHT_RATE
 
 #: Bryson's-rule scales of the default LQR weights: the deviations that cost as much as
 #: the full supply voltage: x [m], x_dot [m/s], theta [rad], theta_dot [rad/s], current [A].
@@ -232,26 +231,3 @@ class SwingUpBalance:
             self.mode = "swing"
             self.switches.append((t, self.mode))
         return self.balance(t, state) if self.mode == "balance" else self.swing(t, state)
-
-
-# -- measures ---------------------------------------------------------------------------
-
-def upright_mask(states: np.ndarray) -> np.ndarray:
-    """(n,) True where the pendulum is in the upright box of the issue."""
-    err = np.abs(wrap_angle(states[:, S_TH] - math.pi))
-    return (err < UPRIGHT_ANGLE) & (np.abs(states[:, S_THD]) < UPRIGHT_RATE)
-
-
-def hold_time(t: np.ndarray, states: np.ndarray):
-    """(time it entered the upright box for good [s] or inf, seconds held to the end)."""
-    up = upright_mask(states)
-    if not up[-1]:
-        return math.inf, 0.0
-    last_out = np.flatnonzero(~up)
-    k = last_out[-1] + 1 if last_out.size else 0
-    return float(t[k]), float(t[-1] - t[k])
-
-
-def track_clearance(states: np.ndarray, params: Params) -> float:
-    """Closest approach of the cart to an end stop [m] (0: it touched one)."""
-    return float(params.track.half_length - np.abs(states[:, S_X]).max())

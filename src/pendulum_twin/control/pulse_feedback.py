@@ -37,6 +37,7 @@ from ..physics.dynamics import derivatives, linearize
 from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts, angle_from_counts
+from ..sim.metrics import balanced
 from .lqr import DEFAULT_SCALES
 
 #: What a :class:`PulseBalance` controller may see (see its ``sensing``).
@@ -204,22 +205,11 @@ class PulseBalance:
         return 0.0
 
 
-#: A pulse-balanced run: after ``settle`` s, |wrap_angle(theta - pi)| stays below this [rad].
-BALANCED_ANGLE = 0.2
-
-
-def balanced(tr, params: Params, settle: float = 2.0) -> bool:
-    """After ``settle`` s the angle error stays below BALANCED_ANGLE and the cart never comes
-    within 2 cm of a stop."""
-    from .lqr import track_clearance
-    err = np.abs(wrap_angle(tr.theta - math.pi))[tr.t >= settle]
-    return bool(err.size and err.max() < BALANCED_ANGLE and track_clearance(tr.states, params) > 0.02)
-
-
 @dataclass(frozen=True)
 class PulseBalanceTask:
     """The pulse balance on parameter sets as a chunked task of the sweep machinery
-    (``control pulse-balance --robust``): ``task(start, stop) -> {"balanced": (n,) bool}``,
+    (``control pulse-balance --robust``): ``task(start, stop) -> {"balanced": (n,) bool}``
+    (:func:`pendulum_twin.sim.metrics.balanced`),
     run k on ``plants[k]`` with the noise seed ``seed + k``, the controller designed on
     ``model``; any chunking, in process or on a Dask cluster, gives the same rows."""
 
@@ -248,5 +238,5 @@ class PulseBalanceTask:
                 tr = simulate(self.plants[k], self.x0, ctrl, duration=self.duration, dt=1e-3, control_dt=1e-3)
             except SimulationError:
                 continue
-            out[j] = balanced(tr, self.plants[k])
+            out[j] = balanced(tr.t, tr.states, self.plants[k])
         return {"balanced": out}

@@ -18,10 +18,12 @@ replays exactly through :func:`pendulum_twin.sim.rollout.simulate` at any physic
 that divides it.  A whole population (times the robustness parameter sets) is one call
 of the compiled batched engine (:func:`pendulum_twin.sim.rollout.simulate_batch`).
 
-Objective (minimised): the first time the pendulum is *upright*,
-``|wrap_angle(theta - pi)| < 0.1 rad`` and ``|theta_dot| < 1 rad/s``; a sequence that never
-gets there scores ``horizon + min_t d(t)`` with ``d = max(|wrap_angle(theta - pi)| / 0.1,
-|theta_dot| / 1)`` (>= 1 outside the upright box), so near misses rank above far misses.
+Objective (minimised): the first time the pendulum is in the *upright box* of
+:mod:`pendulum_twin.sim.metrics` (``|wrap_angle(theta - pi)| < UPRIGHT_ANGLE = 0.1 rad`` and
+``|theta_dot| < UPRIGHT_RATE = 1 rad/s``); a sequence that never gets there scores
+``horizon + min_t d(t)`` with ``d`` :func:`~pendulum_twin.sim.metrics.box_distance`
+(``max(|wrap_angle(theta - pi)| / 0.1, |theta_dot| / 1)``, >= 1 outside the box), so near
+misses rank above far misses.
 A cart that comes within ``track_margin`` of an end stop before reaching upright is
 penalised (1 s per cm) and does not count as a success: the rig must not hit its stops.
 
@@ -41,17 +43,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParameterError, ScheduleError
-from ..physics.conventions import wrap_angle
-from ..physics.layout import P_XMAX, S_TH, S_THD, S_X
+from ..physics.layout import P_XMAX, S_TH, S_X
 from ..physics.params import Params, stack
 from ..progress import progress_bar
+from ..sim.metrics import box_distance
 from ..sim.rollout import simulate_batch
 from ..sim.schedule import ACTION_PULSES, from_pulses, key_for_pulse
 
-#: Upright box: |wrap_angle(theta - pi)| below this [rad] ...
-UPRIGHT_ANGLE = 0.1
-#: ... and |theta_dot| below this [rad/s].
-UPRIGHT_RATE = 1.0
 #: Pulse lengths are multiples of this [ms] (the rig's keys and the Lab's actions).
 PULSE_UNIT_MS = 50
 #: Largest |level| (4 * 50 ms = 200 ms, the longest key).
@@ -196,8 +194,7 @@ class PulseProblem:
         [s, inf if never], max |theta| (M,))."""
         xmax = self.params.track.half_length if xmax is None else xmax
         xmax = np.broadcast_to(np.asarray(xmax, dtype=float), states.shape[:1])
-        err = np.abs(wrap_angle(states[:, :, S_TH] - math.pi))
-        d = np.maximum(err / UPRIGHT_ANGLE, np.abs(states[:, :, S_THD]) / UPRIGHT_RATE)
+        d = box_distance(states)
         inside = d < 1.0
         reached = inside.any(axis=1)
         first = np.where(reached, inside.argmax(axis=1), states.shape[1] - 1)
@@ -518,10 +515,3 @@ def action_indices(problem: PulseProblem, genome: np.ndarray) -> list[int]:
 def schedule_of(pulses: list[tuple[float, int]]):
     """The :class:`~pendulum_twin.sim.schedule.Schedule` of a pulse list."""
     return from_pulses(pulses)
-
-
-def first_upright(t: np.ndarray, states: np.ndarray) -> float:
-    """First time [s] a trajectory (t (n,), states (n, N_STATE)) is in the upright box, or inf."""
-    err = np.abs(wrap_angle(states[:, S_TH] - math.pi))
-    inside = (err < UPRIGHT_ANGLE) & (np.abs(states[:, S_THD]) < UPRIGHT_RATE)
-    return float(t[inside.argmax()]) if inside.any() else math.inf

@@ -36,8 +36,8 @@ import math
 
 import numba as nb
 
-from ..physics.conventions import wrap_scalar
 from ..physics.layout import P_XMAX
+from ..sim.metrics import from_upright_c
 
 _jit = nb.njit(cache=True, error_model="numpy")
 
@@ -89,5 +89,5 @@ def reward_terms(task, x, th, command_cost, p, w_x):
 def terminated(task, s, theta_limit):
     """Whether the episode ends in failure at state s."""
     if task == TASK_BALANCE:
-        return abs(wrap_scalar(s[2] - math.pi)) > theta_limit
+        return from_upright_c(s[2]) > theta_limit  # the task's own limit, not an upright notion
     return False

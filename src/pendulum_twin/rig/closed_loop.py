@@ -39,15 +39,11 @@ import numpy as np
 from ..control.base import SAMPLE_PERIOD, Actuation, Command, Observation, Voltage, check_command
 from ..control.estimator import PulseTracker, predict_pulses
 from ..errors import ControllerError
-from ..physics.conventions import wrap_angle
 from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
+from ..sim.metrics import NEAR_UPRIGHT, upright_stats
 from .firmware import Firmware
 from .protocol import Garbled, Sample, format_pulse, parse_line, time_step
-
-#: Upright: within this of theta = pi [rad] (17 degrees).
-UPRIGHT = 0.3
-
 
 class SampleClock:
     """Board time [s] of each sample, from the run's first.
@@ -94,9 +90,10 @@ class LoopStats:
     x: list = field(default_factory=list)  # estimated cart position [m]
     theta: list = field(default_factory=list)  # estimated angle [rad]
 
-    def summary(self, upright: float = UPRIGHT) -> dict:
-        """Time to upright [s] (first sample within ``upright`` of pi), the longest hold
-        [s], the pulses sent and refused, the largest cart excursion [m] (the estimate)."""
+    def summary(self, upright: float = NEAR_UPRIGHT) -> dict:
+        """Time to upright [s] (first sample within ``upright`` [rad] of pi), the longest hold
+        [s] (:func:`pendulum_twin.sim.metrics.upright_stats`), the pulses sent and refused,
+        the largest cart excursion [m] (the estimate)."""
         t, x, th = np.asarray(self.t), np.asarray(self.x), np.asarray(self.theta)
         out = {"samples": self.samples, "garbled": self.garbled, "glitches": self.glitches,
                "pulses_sent": len(self.pulses), "pulses_refused": len(self.refused),
@@ -104,26 +101,6 @@ class LoopStats:
         out.update(upright_stats(t, th, upright))
         out["max_abs_x"] = float(np.max(np.abs(x))) if x.size else 0.0
         return out
-
-
-def upright_stats(t: np.ndarray, theta: np.ndarray, upright: float = UPRIGHT) -> dict:
-    """``time_to_upright`` [s] (None if never), ``hold`` [s]: the longest stretch within
-    ``upright`` of pi, and ``hold_from`` [s], when it began."""
-    if t.size == 0:
-        return {"time_to_upright": None, "hold": 0.0, "hold_from": None}
-    up = np.abs(wrap_angle(theta - math.pi)) < upright
-    first = int(np.argmax(up)) if up.any() else None
-    best, best_from, start = 0.0, None, None
-    for k in range(t.size):
-        if up[k] and start is None:
-            start = k
-        if start is not None and (not up[k] or k == t.size - 1):
-            end = k if up[k] else k - 1
-            if t[end] - t[start] > best:
-                best, best_from = float(t[end] - t[start]), float(t[start])
-            start = None
-    return {"time_to_upright": None if first is None else float(t[first]), "hold": best,
-            "hold_from": best_from}
 
 
 class ClosedLoop:
@@ -264,7 +241,7 @@ class InProcessRun:
     stats: LoopStats
     ignored: list
 
-    def summary(self, upright: float = UPRIGHT) -> dict:
+    def summary(self, upright: float = NEAR_UPRIGHT) -> dict:
         """:meth:`LoopStats.summary` on the true states, and whether the cart hit a stop."""
         out = self.stats.summary(upright)
         out.update(upright_stats(self.t, self.states[:, S_TH], upright))

@@ -7,8 +7,9 @@ twin's, with I2C glitches and garbled lines, behind its firmware
 (:class:`~pendulum_twin.rig.firmware.Firmware`) with a link latency drawn in
 ``[0, latency_max]``; the controller, :class:`~pendulum_twin.control.pulse_mpc.PulseSwingUp`
 (swing-up and balance), plans on the twin's parameters from a guess of the latency
-(the middle of the range).  Success: a stretch upright (within 0.3 rad of pi) that begins
-by ``up_by`` s and lasts ``hold`` s, the cart never at a stop.
+(the middle of the range).  Success: a stretch near upright (within
+:data:`~pendulum_twin.sim.metrics.NEAR_UPRIGHT` = 0.3 rad of pi, the closed loop's notion)
+that begins by ``up_by`` s and lasts ``hold`` s, the cart never at a stop.
 
 :class:`ClosedLoopTask` is a chunked task of the sweep machinery
 (:func:`pendulum_twin.sweep.execute.executor`): run ``k`` draws from ``seed + k`` alone,
@@ -26,7 +27,8 @@ import numpy as np
 from ..control.base import Actuation
 from ..control.pulse_mpc import PulseSwingUp
 from ..physics.params import Params
-from .closed_loop import UPRIGHT, run_in_process
+from ..sim.metrics import hit_stop, near_upright
+from .closed_loop import run_in_process
 from .virtual import RigModel
 
 #: The parameters drawn around the twin's.
@@ -74,7 +76,7 @@ class ClosedLoopTask:
         state = {"from": None, "held": None}  # start of the stretch upright now; of a held one
 
         def until(t, s):
-            up = abs(math.remainder(s[2] - math.pi, 2 * math.pi)) < UPRIGHT
+            up = near_upright(s[2])  # one sample at a time: the run stops as soon as it is decided
             if not up:
                 state["from"] = None
             elif state["from"] is None:
@@ -86,7 +88,7 @@ class ClosedLoopTask:
 
         r = run_in_process(controller, model, self.twin, self.up_by + self.hold + 0.5, latency=latency, until=until)
         s = r.summary()
-        hit = s["max_abs_x"] >= self.twin.track.half_length - 1e-3
+        hit = hit_stop(s["max_abs_x"], self.twin.track.half_length, sampled=True)
         ok = state["held"] is not None and not hit
         up = state["held"] if ok else s["time_to_upright"]
         return ok, math.nan if up is None else up, s["pulses_sent"], s["max_abs_x"], hit, latency

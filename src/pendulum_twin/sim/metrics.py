@@ -19,6 +19,14 @@ Two notions of "upright", on purpose:
   a band of a few tenths of a radian and no rate is measured, so the box would call a
   balanced rig fallen.
 
+Two notions of "hit a stop", for the same reason (the time base):
+
+* **at a stop** on the states of every physics step (:data:`STOP_REL`): the stop holds the
+  cart at ``track.half_length`` exactly (:mod:`pendulum_twin.physics.contact`), so only
+  rounding is allowed for (a sweep's ``hit_stop``);
+* **at a stop, sampled** (:data:`STOP_SAMPLED`, 1 mm): states at the firmware's 25 ms
+  samples (the closed loop), where the cart may be sampled just after leaving the stop.
+
 Other thresholds, each one notion: :data:`BALANCED_ANGLE` (a pulse-balanced run),
 :data:`FALL_ANGLE` (a kick that made the balance lose the rod), :data:`STOP_MARGIN`
 (the clearance from an end stop that counts as off the stops).
@@ -57,6 +65,10 @@ BALANCE_SETTLE = 2.0
 FALL_ANGLE = 0.8
 #: Closest a judged run may bring the cart to an end stop [m] and count as off the stops.
 STOP_MARGIN = 0.02
+#: At a stop, every physics step: ``max |x| >= track.half_length * (1 - STOP_REL)`` (rounding).
+STOP_REL = 1e-12
+#: At a stop, on 25 ms samples: ``max |x| >= track.half_length - STOP_SAMPLED`` [m].
+STOP_SAMPLED = 1e-3
 
 
 # --- the notions on one sample (compiled, for kernels scoring on the fly) ------------------
@@ -186,6 +198,17 @@ def track_clearance(states, params: Params) -> float:
     (``track.half_length - max |x|`` of ``params``; 0: it touched one)."""
     s = _states(states)
     return float(params.track.half_length - np.abs(s[..., S_X]).max())
+
+
+def hit_stop(max_abs_x, half_length, sampled: bool = False):
+    """Whether a run whose largest ``|x|`` was ``max_abs_x`` [m] (a float or an array) reached
+    an end stop at ``half_length`` [m] (``track.half_length``; broadcast): on every physics
+    step (:data:`STOP_REL`), or with ``sampled`` on 25 ms samples (:data:`STOP_SAMPLED`)."""
+    if sampled:
+        out = np.asarray(max_abs_x) >= np.asarray(half_length) - STOP_SAMPLED
+    else:
+        out = np.asarray(max_abs_x) >= np.asarray(half_length) * (1 - STOP_REL)
+    return bool(out) if out.ndim == 0 else out
 
 
 def balanced(t, states, params: Params, settle: float = BALANCE_SETTLE) -> bool:

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from ..integrate.fixed_step import METHODS
-from ..sim.metrics import UPRIGHT_ANGLE, UPRIGHT_RATE, first_time, upright_box
+from ..sim.metrics import STOP_REL, UPRIGHT_ANGLE, UPRIGHT_RATE, first_time, hit_stop, upright_box
 from .kernel import KERNEL_COLUMNS, run_open_loop
 from .spec import Spec
 
@@ -46,7 +46,7 @@ def _controller_metrics(spec: Spec, p: np.ndarray, values: dict) -> np.ndarray:
         max_x = float(np.abs(s[:, S_X]).max())
         c = constants(p[r])
         out[r] = (first_time(tr.t, inside), max_x,
-                  float(max_x >= p[r, P_XMAX] * (1 - 1e-12)),
+                  float(hit_stop(max_x, p[r, P_XMAX])),
                   energy_c(s[-1, S_XD], s[-1, S_TH], s[-1, S_THD], c), float(inside[-1]))
     return out
 
@@ -65,7 +65,7 @@ def _recording_metrics(spec: Spec, values: dict, n: int) -> dict[str, np.ndarray
         x = res.x_pred[np.isfinite(res.x_pred)]
         if x.size:
             max_x[r] = float(np.abs(x).max())
-            hit[r] = bool(max_x[r] >= params.track.half_length * (1 - 1e-12))
+            hit[r] = hit_stop(max_x[r], params.track.half_length)
     return {"angle_rms": rms, "max_abs_x": max_x, "hit_stop": hit}
 
 
@@ -83,7 +83,7 @@ def compute_chunk(spec: Spec, start: int, stop: int) -> dict[str, np.ndarray]:
     p = spec.param_arrays(values, n)
     if spec.controller is None:
         m = run_open_loop(p, spec.x0, spec.u, spec.dt, METHODS[spec.method], UPRIGHT_ANGLE, UPRIGHT_RATE,
-                          num_threads=_batch_threads())
+                          STOP_REL, num_threads=_batch_threads())
     else:
         m = _controller_metrics(spec, p, values)
     k = {name: j for j, name in enumerate(KERNEL_COLUMNS)}

@@ -20,8 +20,9 @@ Metrics of each run, checked after every physics step (the state at ``t = k dt``
   ``|theta_dot| < UPRIGHT_RATE``, the thresholds given as arguments); inf if never (every
   metric nan if the run turned non-finite);
 * ``max_abs_x`` [m]: the largest ``|x|``;
-* ``hit_stop``: the cart reached an end stop (``|x| >= track.half_length``, the stop
-  holds it there, :mod:`pendulum_twin.physics.contact`);
+* ``hit_stop``: the cart reached an end stop (``max |x| >= track.half_length * (1 -
+  stop_rel)``, :data:`pendulum_twin.sim.metrics.STOP_REL`: the stop holds it there,
+  :mod:`pendulum_twin.physics.contact`);
 * ``final_energy`` [J]: the energy at the end (MODEL.md; ``-m g l`` hanging at rest);
 * ``held``: the state is still in the upright box at the end (controllers).
 """
@@ -70,7 +71,7 @@ def _metrics_pass(m, W, lo, k1dt, upright_angle, upright_rate, out, bad):
 
 
 @simd.jit
-def _open_loop_block(p, s0, u, dt, method, upright_angle, upright_rate, out, lo, hi, W, S, bad):
+def _open_loop_block(p, s0, u, dt, method, upright_angle, upright_rate, stop_rel, out, lo, hi, W, S, bad):
     """Rigs lo..hi (at most LANES) of :func:`run_open_loop` through the shared commands u
     (n_steps,), one physics step each, their metrics into out[lo:hi]."""
     m = hi - lo
@@ -99,12 +100,12 @@ def _open_loop_block(p, s0, u, dt, method, upright_angle, upright_rate, out, lo,
                 out[r, q] = math.nan
             continue
         c = constants(p[r])
-        out[r, 2] = 1.0 if out[r, 1] >= p[r, P_XMAX] * (1.0 - 1e-12) else 0.0
+        out[r, 2] = 1.0 if out[r, 1] >= p[r, P_XMAX] * (1.0 - stop_rel) else 0.0
         out[r, 3] = energy_c(W[(R_X + 1) * _L + j], W[(R_X + 2) * _L + j], W[(R_X + 3) * _L + j], c)
 
 
 @simd.jit
-def _open_loop_blocks(counter, block, p, s0, u, dt, method, upright_angle, upright_rate, out):
+def _open_loop_blocks(counter, block, p, s0, u, dt, method, upright_angle, upright_rate, stop_rel, out):
     """The blocks a thread claims (:func:`pendulum_twin.integrate.parallel.run`)."""
     n = p.shape[0]
     W = np.empty(simd.N_ROWS * LANES)
@@ -116,19 +117,20 @@ def _open_loop_blocks(counter, block, p, s0, u, dt, method, upright_angle, uprig
             break
         top = min(lo + block, n)
         for b in range(lo, top, LANES):
-            _open_loop_block(p, s0, u, dt, method, upright_angle, upright_rate, out, b, min(b + LANES, top), W,
-                             S, bad)
+            _open_loop_block(p, s0, u, dt, method, upright_angle, upright_rate, stop_rel, out, b,
+                             min(b + LANES, top), W, S, bad)
         parallel.finished(counter, top - lo)
 
 
 def run_open_loop(p: np.ndarray, s0: np.ndarray, u: np.ndarray, dt: float, method: int,
-                  upright_angle: float, upright_rate: float, num_threads=None) -> np.ndarray:
+                  upright_angle: float, upright_rate: float, stop_rel: float, num_threads=None) -> np.ndarray:
     """N rigs from one initial state through one command sequence, scored on the fly.
 
     p (N, N_PARAMS) parameter arrays; s0 (N_STATE,) the initial state of every rig;
     u (n_steps,) the command [V] of each physics step (shared); dt [s]; method code
     (:data:`pendulum_twin.integrate.fixed_step.METHODS`); upright_angle [rad],
-    upright_rate [rad/s]: the upright box; num_threads: None (the default of
+    upright_rate [rad/s]: the upright box; stop_rel: the rounding allowed at a stop
+    (:data:`pendulum_twin.sim.metrics.STOP_REL`); num_threads: None (the default of
     :mod:`pendulum_twin.integrate.parallel`) or 1..cores, the result does not depend on
     it.  Returns (N, 5) float64 with :data:`KERNEL_COLUMNS` per rig.
     """
@@ -139,5 +141,5 @@ def run_open_loop(p: np.ndarray, s0: np.ndarray, u: np.ndarray, dt: float, metho
     work = u.shape[0]
     parallel.run(_open_loop_blocks, n, batch._block(n, work), work, batch.SERIAL_BELOW_STEPS, num_threads,
                  p, np.ascontiguousarray(s0, dtype=np.float64), u, float(dt), int(method), float(upright_angle),
-                 float(upright_rate), out)
+                 float(upright_rate), float(stop_rel), out)
     return out

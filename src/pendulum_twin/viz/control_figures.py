@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..physics.conventions import wrap_angle
+from ..sim.metrics import UPRIGHT_ANGLE
 
 
 def convergence_figure(results: dict, path: str | Path | None = None, title: str = "", horizon: float | None = None):
@@ -60,7 +61,7 @@ def control_figure(tr, path: str | Path | None = None, title: str = ""):
     fig = Figure(figsize=(8, 7), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     axes[0].plot(tr.t, err, lw=1.2)
-    axes[0].axhspan(-0.1, 0.1, color="g", alpha=0.15, label="upright box")
+    axes[0].axhspan(-UPRIGHT_ANGLE, UPRIGHT_ANGLE, color="g", alpha=0.15, label="upright box")
     axes[0].set_ylabel("theta - pi (wrapped) [rad]")
     axes[0].legend(loc="upper right")
     axes[1].plot(tr.t, 100 * tr.x, lw=1.2)
