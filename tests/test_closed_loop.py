@@ -22,14 +22,14 @@ from pendulum_twin.rig.closed_loop import ClosedLoop, run_in_process
 from pendulum_twin.rig.firmware import Firmware
 from pendulum_twin.rig.protocol import format_pulse, parse_line
 from pendulum_twin.rig.virtual import RigModel
-from pendulum_twin.sim.metrics import NEAR_UPRIGHT, upright_stats
+from pendulum_twin.sim.metrics import UPRIGHT_BAND, upright_stats
 
 RIG = preset("rig")
 QUIET = RIG.replace({"sensors.accel_noise": 0.0})  # a noise-free rig: runs repeat exactly
 
 
 def held(run, by=3.0, hold=8.0):
-    """Upright by ``by`` s and held (within NEAR_UPRIGHT of pi) for ``hold`` s after."""
+    """Upright by ``by`` s and held (within UPRIGHT_BAND of pi) for ``hold`` s after."""
     s = upright_stats(run.t, run.states[:, 2])
     return s["time_to_upright"] is not None and s["time_to_upright"] <= by and s["hold"] >= hold
 
@@ -289,7 +289,7 @@ def test_a_port_that_is_not_a_rig_is_refused_before_any_pulse(capsys):
 def test_upright_stats_on_a_known_angle_track():
     t = np.arange(0, 10, 0.025)
     th = np.where((t >= 2) & (t < 7), math.pi + 0.1, 0.0)
-    s = upright_stats(t, th, NEAR_UPRIGHT)
+    s = upright_stats(t, th, UPRIGHT_BAND)
     assert s["time_to_upright"] == pytest.approx(2.0) and s["hold"] == pytest.approx(4.975)
 
 

@@ -41,7 +41,7 @@ from ..control.estimator import PulseTracker, predict_pulses
 from ..errors import ControllerError
 from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
-from ..sim.metrics import NEAR_UPRIGHT, upright_stats
+from ..sim.metrics import UPRIGHT_BAND, upright_stats
 from .firmware import Firmware
 from .protocol import Garbled, Sample, format_pulse, parse_line, time_step
 
@@ -90,7 +90,7 @@ class LoopStats:
     x: list = field(default_factory=list)  # estimated cart position [m]
     theta: list = field(default_factory=list)  # estimated angle [rad]
 
-    def summary(self, upright: float = NEAR_UPRIGHT) -> dict:
+    def summary(self, upright: float = UPRIGHT_BAND) -> dict:
         """Time to upright [s] (first sample within ``upright`` [rad] of pi), the longest hold
         [s] (:func:`pendulum_twin.sim.metrics.upright_stats`), the pulses sent and refused,
         the largest cart excursion [m] (the estimate)."""
@@ -241,7 +241,7 @@ class InProcessRun:
     stats: LoopStats
     ignored: list
 
-    def summary(self, upright: float = NEAR_UPRIGHT) -> dict:
+    def summary(self, upright: float = UPRIGHT_BAND) -> dict:
         """:meth:`LoopStats.summary` on the true states, and whether the cart hit a stop."""
         out = self.stats.summary(upright)
         out.update(upright_stats(self.t, self.states[:, S_TH], upright))

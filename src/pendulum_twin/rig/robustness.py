@@ -7,8 +7,8 @@ twin's, with I2C glitches and garbled lines, behind its firmware
 (:class:`~pendulum_twin.rig.firmware.Firmware`) with a link latency drawn in
 ``[0, latency_max]``; the controller, :class:`~pendulum_twin.control.pulse_mpc.PulseSwingUp`
 (swing-up and balance), plans on the twin's parameters from a guess of the latency
-(the middle of the range).  Success: a stretch near upright (within
-:data:`~pendulum_twin.sim.metrics.NEAR_UPRIGHT` = 0.3 rad of pi, the closed loop's notion)
+(the middle of the range).  Success: a stretch in the upright band (within
+:data:`~pendulum_twin.sim.metrics.UPRIGHT_BAND` = 0.3 rad of pi, the closed loop's notion)
 that begins by ``up_by`` s and lasts ``hold`` s, the cart never at a stop.
 
 :class:`ClosedLoopTask` is a chunked task of the sweep machinery
@@ -27,7 +27,7 @@ import numpy as np
 from ..control.base import Actuation
 from ..control.pulse_mpc import PulseSwingUp
 from ..physics.params import Params
-from ..sim.metrics import hit_stop, near_upright
+from ..sim.metrics import hit_stop, in_upright_band
 from .closed_loop import run_in_process
 from .virtual import RigModel
 
@@ -76,7 +76,7 @@ class ClosedLoopTask:
         state = {"from": None, "held": None}  # start of the stretch upright now; of a held one
 
         def until(t, s):
-            up = near_upright(s[2])  # one sample at a time: the run stops as soon as it is decided
+            up = in_upright_band(s[2])  # one sample at a time: the run stops as soon as it is decided
             if not up:
                 state["from"] = None
             elif state["from"] is None:

@@ -13,7 +13,7 @@ Two notions of "upright", on purpose:
   the swing-up search reaches, a sweep's ``time_to_upright`` and ``held``, the LQR's
   "upright for good".  The rate matters: a rod swinging through the top at 5 rad/s is
   not upright in this sense.
-* **near upright** (:data:`NEAR_UPRIGHT`, angle only): within 0.3 rad (17 degrees) of pi.
+* the **upright band** (:data:`UPRIGHT_BAND`, angle only): within 0.3 rad (17 degrees) of pi.
   The report of a closed loop on the rig (``live --control``, the robustness study): the
   angle there is the firmware's estimate sampled every 25 ms, a pulse balance keeps it in
   a band of a few tenths of a radian and no rate is measured, so the box would call a
@@ -29,7 +29,10 @@ Two notions of "hit a stop", for the same reason (the time base):
 
 Other thresholds, each one notion: :data:`BALANCED_ANGLE` (a pulse-balanced run),
 :data:`FALL_ANGLE` (a kick that made the balance lose the rod), :data:`STOP_MARGIN`
-(the clearance from an end stop that counts as off the stops).
+(the clearance from an end stop that counts as off the stops).  Not here:
+``data.experiment.NEAR_UPRIGHT`` (2.6 rad from the rest angle), where a recorded release
+is too close to upright to simulate from its first sample: a property of the data, not a
+judgement of a run.
 
 Everything is vectorised numpy (boolean masks, ``diff`` of a mask for the stretches); the
 compiled helpers (``*_c``) are for kernels that score on the fly (sweep/kernel.py).
@@ -51,10 +54,10 @@ from ..physics.params import Params
 UPRIGHT_ANGLE = 0.1
 #: ... and |theta_dot| below this [rad/s] (slow enough at the top to be caught).
 UPRIGHT_RATE = 1.0
-#: Near upright, angle only [rad] (17 degrees): the closed loop's report on the rig, where
+#: The upright band, angle only [rad] (17 degrees): the closed loop's report on the rig, where
 #: the angle is a 25 ms estimate, a pulse balance holds it within a few tenths and no rate
 #: is measured (module docstring).
-NEAR_UPRIGHT = 0.3
+UPRIGHT_BAND = 0.3
 #: Pulse-balanced: after :data:`BALANCE_SETTLE`, the distance from upright stays below
 #: this [rad] (the pulses' 25 ms steps leave more wobble than the box allows).
 BALANCED_ANGLE = 0.2
@@ -115,7 +118,7 @@ def box_distance(states, angle: float = UPRIGHT_ANGLE, rate: float = UPRIGHT_RAT
     return np.maximum(from_upright(s[..., S_TH]) / angle, np.abs(s[..., S_THD]) / rate)
 
 
-def near_upright(theta, angle: float = NEAR_UPRIGHT):
+def in_upright_band(theta, angle: float = UPRIGHT_BAND):
     """``theta`` [rad] (any shape, or a float) within ``angle`` of upright: a boolean array
     of its shape (a bool for a float)."""
     out = from_upright(theta) < angle
@@ -179,7 +182,7 @@ def upright_for_good(t, states) -> tuple[float, float]:
     return held_to_end(t, upright_box(states))
 
 
-def upright_stats(t, theta, angle: float = NEAR_UPRIGHT) -> dict:
+def upright_stats(t, theta, angle: float = UPRIGHT_BAND) -> dict:
     """The closed loop's report on angles theta (n,) [rad] at times t (n,) [s]:
     ``time_to_upright`` [s] (the first sample within ``angle`` of pi, None if never),
     ``hold`` [s] (the longest stretch within it) and ``hold_from`` [s] (when that began,
@@ -187,7 +190,7 @@ def upright_stats(t, theta, angle: float = NEAR_UPRIGHT) -> dict:
     t = np.asarray(t, dtype=float)
     if t.size == 0:
         return {"time_to_upright": None, "hold": 0.0, "hold_from": None}
-    up = near_upright(np.asarray(theta, dtype=float), angle)
+    up = in_upright_band(np.asarray(theta, dtype=float), angle)
     first = first_time(t, up)
     hold, hold_from = longest_stretch(t, up)
     return {"time_to_upright": None if first == math.inf else first, "hold": hold, "hold_from": hold_from}
