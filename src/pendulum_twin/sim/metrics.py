@@ -64,7 +64,7 @@ BALANCED_ANGLE = 0.2
 #: The time a balance is given to settle before :func:`balanced` judges it [s].
 BALANCE_SETTLE = 2.0
 #: A balance that let the rod get this far from upright [rad] lost it (a re-swing, not a
-#: rejected kick): :func:`pendulum_twin.control.disturbance.kick_rejected`.
+#: rejected kick): :func:`pendulum_twin.control.kick.kick_rejected`.
 FALL_ANGLE = 0.8
 #: Closest a judged run may bring the cart to an end stop [m] and count as off the stops.
 STOP_MARGIN = 0.02
