@@ -245,3 +245,18 @@ def test_the_thresholds_are_defined_in_the_metrics_module_only():
                  "def track_clearance", "def balanced", "def largest_kick"):
         where = [str(p.relative_to(SRC)) for p in SRC.rglob("*.py") if gone in p.read_text()]
         assert where in ([], ["sim/metrics.py"], ["control/kick.py"]), (gone, where)
+
+
+def test_a_small_kick_is_rejected_and_a_large_one_is_not():
+    """control/kick.py on the metrics: LQR alone brings a 0.5 rad/s kick back into the box,
+    not a 15 rad/s one (it falls: FALL_ANGLE), unless a fall is allowed and it is still
+    not back for good (LQR alone does not swing up)."""
+    from pendulum_twin.control.kick import kick_rejected
+    from pendulum_twin.control.lqr import LQRBalance
+
+    rig = preset("rig")
+    make = lambda: LQRBalance(rig)  # noqa: E731
+    assert kick_rejected(rig, make, 0.5, 6.0, 0.005)
+    assert kick_rejected(rig, make, -0.5, 6.0, 0.005)
+    assert not kick_rejected(rig, make, 15.0, 6.0, 0.005)
+    assert not kick_rejected(rig, make, 15.0, 6.0, 0.005, allow_fall=True)
