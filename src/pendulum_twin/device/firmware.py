@@ -1,4 +1,4 @@
-"""The ESP32's firmware loops on a rig model (:class:`~pendulum_twin.rig.virtual.RigModel`), event by event.
+"""The ESP32's firmware loops on a rig model (:class:`~pendulum_twin.device.rig.RigModel`), event by event.
 
 :class:`Firmware` is the board without a clock or a port: bytes are handed to it with
 the rig time at which they reach the board (:meth:`Firmware.receive`), and it says when

@@ -23,7 +23,7 @@
 The firmware brakes whenever it does not drive, so "stopping the motor" is sending
 nothing more: a pulse already sent runs to its end (200 ms at most).
 
-:func:`run_in_process` is the loop on a :class:`~pendulum_twin.rig.firmware.Firmware`
+:func:`run_in_process` is the loop on a :class:`~pendulum_twin.device.firmware.Firmware`
 without a port (tests, ``simulate --controller``, the robustness benchmark); ``live
 --control`` is the same :class:`ClosedLoop` on the serial link.
 """
@@ -255,8 +255,8 @@ class InProcessRun:
 def run_in_process(controller, model, params: Params, duration: float, latency: float = 0.0,
                    actuation: Actuation | None = None, until: Callable[[float, np.ndarray], bool] | None = None,
                    **loop_options) -> InProcessRun:
-    """Run ``controller`` on ``model`` (a :class:`~pendulum_twin.rig.virtual.RigModel`)
-    through its firmware (:class:`~pendulum_twin.rig.firmware.Firmware`) for
+    """Run ``controller`` on ``model`` (a :class:`~pendulum_twin.device.rig.RigModel`)
+    through its firmware (:class:`~pendulum_twin.device.firmware.Firmware`) for
     ``duration`` [s] of rig time, commands reaching the board ``latency`` [s] after the
     sample that asked for them.  ``params`` is the twin's (the guard's model); the
     controller stops (and the run goes on braked) when :class:`ClosedLoop` stops it.

@@ -1,10 +1,10 @@
 """The closed loop's robustness: the pulse controller on many virtual rigs unlike the twin.
 
-Each run is a virtual rig (:class:`~pendulum_twin.rig.virtual.RigModel`) whose pendulum
+Each run is a virtual rig (:class:`~pendulum_twin.device.rig.RigModel`) whose pendulum
 length (its inertia with it), pivot friction (dry and drag), cart friction (dry and
 viscous), motor constant and supply are drawn uniformly within +/- ``spread`` of the
 twin's, with I2C glitches and garbled lines, behind its firmware
-(:class:`~pendulum_twin.rig.firmware.Firmware`) with a link latency drawn in
+(:class:`~pendulum_twin.device.firmware.Firmware`) with a link latency drawn in
 ``[0, latency_max]``; the controller, :class:`~pendulum_twin.control.pulse_mpc.PulseSwingUp`
 (swing-up and balance), plans on the twin's parameters from a guess of the latency
 (the middle of the range).  Success: a stretch in the upright band (within

@@ -407,7 +407,7 @@ class VirtualRig:
     def serve(self, duration: float | None = None) -> None:
         """Run the firmware loop until :meth:`stop` (or ``duration`` s of wall time).
 
-        The loop is :class:`~pendulum_twin.rig.firmware.Firmware`, paced by the wall
+        The loop is :class:`~pendulum_twin.device.firmware.Firmware`, paced by the wall
         clock: bytes read from the port are handed to it with the rig time they came
         in, and each line is written when the rig time reaches it (none during a pulse).
         """
