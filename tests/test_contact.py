@@ -59,12 +59,18 @@ def test_sensor_reading_on_a_stop_equals_the_reading_at_rest_mid_track():
     rk = np.zeros(3, dtype=np.uint64)
     xmax = p[layout.P_XMAX]
     on_stop, mid = np.zeros(3, dtype=np.float32), np.zeros(3, dtype=np.float32)
-    K._observe(p, np.array([xmax, 0.0, 0.0, 0.0, 0.0]), sa, vec, rk, math.inf, on_stop)
-    K._observe(p, np.array([0.0, 0.0, 0.0, 0.0, 0.0]), sa, vec, rk, 0.0, mid)
+
+    def observe(s, u, obs):
+        tt = np.zeros(K.N_TT)
+        tt[K.TT_SHOWN:K.TT_SHOWN + 5] = s  # the state the accelerometer shows: this one
+        K._observe(p, s, sa, vec, rk, tt, u, obs)
+
+    observe(np.array([xmax, 0.0, 0.0, 0.0, 0.0]), math.inf, on_stop)
+    observe(np.array([0.0, 0.0, 0.0, 0.0, 0.0]), 0.0, mid)
     assert on_stop[0] == mid[0] and on_stop[1] == mid[1]
     # and mid-track the same push does accelerate the cart (the test can fail)
     pushed = np.zeros(3, dtype=np.float32)
-    K._observe(p, np.array([0.0, 0.0, 0.0, 0.0, 0.0]), sa, vec, rk, math.inf, pushed)
+    observe(np.array([0.0, 0.0, 0.0, 0.0, 0.0]), math.inf, pushed)
     assert abs(pushed[0] - mid[0]) > 20
 
 

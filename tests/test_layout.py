@@ -306,8 +306,9 @@ def _key_tables(tree) -> list[int]:
 
 
 def _raw_rollouts(tree) -> list[int]:
-    """A call of the single-rig compiled rollout (the Plant's job above the engine)."""
-    return [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "rollout_one"]
+    """A call of a compiled rollout (the Plant's job above the engine, and its batch form's)."""
+    names = {"rollout_one", "rollout_batch", "rollout_rows", "advance_batch"}
+    return [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "attr", "") in names]
 
 
 DEVICE_FACTS = {
@@ -318,9 +319,11 @@ DEVICE_FACTS = {
     "micros()' wrap": (("device/clock.py",), _constant(2 ** 32)),
     "the log's columns": (("device/wire.py",), _log_columns),
     "the rig's keys": (("device/commands.py",), _key_tables),
-    # the single-rig rollout is called by the Plant and by the engine's own front end
-    # (simulate: whole schedules at once), nowhere else
-    "a single rig stepped by the engine": (("device/plant.py", "sim/rollout.py", "integrate/batch.py"), _raw_rollouts),
+    # the compiled rollouts are called by the Plant (and its batch form, plant.rollouts),
+    # by the engine's own front end (simulate, simulate_batch: whole schedules at once) and
+    # by the fit's residuals (rollout_rows: experiments of unequal lengths in one batch)
+    "rigs stepped by the engine": (("device/plant.py", "sim/rollout.py", "identify/problem.py", "integrate/batch.py"),
+                                   _raw_rollouts),
 }
 
 

@@ -28,8 +28,8 @@ import numpy as np
 
 from ..device.clock import SAMPLE_PERIOD
 from ..device.commands import pulse_value
+from ..device.plant import rollouts
 from ..estimate.kalman import OnlineEKF
-from ..integrate import batch, fixed_step
 from ..physics import dynamics, sensors
 from ..physics.conventions import wrap_scalar
 from ..physics.layout import N_STATE, S_I
@@ -195,9 +195,7 @@ def predict_pulses(p: np.ndarray, s0: np.ndarray, delay_ms, pulses_ms, horizon_m
     grid = np.arange(horizon_ms)
     on = (grid >= delay[:, None]) & (grid < (delay + np.abs(pulses))[:, None]) & (pulses != 0)[:, None]
     u = np.where(on, pulse_value(pulses)[:, None], 0.0)
-    status = np.empty(k, dtype=np.int64)
     # np.tile, not broadcast_to: one candidate would pass a read-only view, which numba
     # compiles a second time (1.6 s in the middle of a live run)
-    batch.rollout_batch(np.tile(p, (k, 1)), np.tile(s0, (k, 1)), u, 1, STEP, fixed_step.RK4, out, status,
-                        num_threads=1)
+    rollouts(np.tile(p, (k, 1)), np.tile(s0, (k, 1)), u, STEP, out=out, num_threads=1)
     return out

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..device.plant import rollouts
 from ..errors import RecordingError
-from ..integrate import batch, fixed_step
 from ..physics import layout, sensors
 from ..physics.conventions import wrap_angle
 from ..physics.layout import N_STATE
@@ -223,12 +223,9 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     Rigs that turned non-finite get nan rows.
     """
     n_rigs = len(params_list)
-    P = np.ascontiguousarray(np.stack([p.to_array() for p in params_list]))
-    S = np.ascontiguousarray(s0, dtype=np.float64).reshape(n_rigs, N_STATE)
-    U = np.ascontiguousarray(np.broadcast_to(exp.u, (n_rigs, exp.n_steps)))
-    out = np.empty((n_rigs, exp.n_steps + 1, N_STATE))
-    status = np.empty(n_rigs, dtype=np.int64)
-    batch.rollout_batch(P, S, U, 1, exp.dt, fixed_step.RK4, out, status)
+    P = np.stack([p.to_array() for p in params_list])
+    S = np.asarray(s0, dtype=np.float64).reshape(n_rigs, N_STATE)
+    out, status = rollouts(P, S, np.broadcast_to(exp.u, (n_rigs, exp.n_steps)), exp.dt)
     g = exp.grid
     # the accelerometer's reading is older than its time stamp by sensors.accel_delay
     # (the same for every rig of the batch: it is a sensor constant, not fitted here)

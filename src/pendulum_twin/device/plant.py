@@ -178,3 +178,24 @@ def accelerometer_counts_of(s: np.ndarray, u: float, p: np.ndarray, sa: np.ndarr
     (:func:`pendulum_twin.physics.sensors.counts_of_state`; ``noise_*`` in standard
     deviations)."""
     return sensors.counts_of_state(s[0], s[1], s[2], s[3], s[4], u, p, sa, noise_x, noise_z, quantize)
+
+
+def rollouts(P: np.ndarray, S0: np.ndarray, U: np.ndarray, dt: float, substeps: int = 1,
+             method: str = "rk4", out: np.ndarray | None = None,
+             num_threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The batch form of :meth:`Plant.predict`: N rigs side by side in one compiled call.
+
+    P (N, N_PARAMS) packed parameters, S0 (N, N_STATE), U (N, n) engine command floats
+    per period of ``substeps`` steps of ``dt`` [s]; out (N, n + 1, N_STATE) or None.
+    Returns (out, status): status[i] the first period of rig i that turned non-finite
+    (its rows on nan) or -1.  A fit or a planner judges a rig that blew up as one more
+    candidate, so the batch form reports rather than raises.
+    """
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    S0 = np.ascontiguousarray(S0, dtype=np.float64)
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    if out is None:
+        out = np.empty((U.shape[0], U.shape[1] + 1, N_STATE))
+    status = np.empty(U.shape[0], dtype=np.int64)
+    batch.rollout_batch(P, S0, U, int(substeps), float(dt), METHODS[method], out, status, num_threads=num_threads)
+    return out, status
