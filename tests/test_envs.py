@@ -174,13 +174,22 @@ def test_rig_pulses_trajectory_and_sensors_equal_simulate():
     traj = simulate(p_ep, s0, schedule.from_pulses(pulses), duration=t, dt=dt)
     rows = np.round(np.array(times) / dt).astype(int)
     assert np.abs(np.array(states) - traj.states[rows]).max() <= 1e-12
-    # the sensor reading at each sample: the core's accelerations under the idle (brake)
-    # driver, because the sample is taken before the next pulse starts
-    st = np.ascontiguousarray(traj.states[rows])
+    # the sensor reading at each sample: the accelerometer shows the state accel_delay
+    # before the sample (between grid rows: linear in time; at the reset, the state
+    # itself), with the core's accelerations under the idle (brake) driver, since the
+    # last sub-period of a step is idle; the encoder reads the state at the sample
+    delay = p_ep.sensors.accel_delay
+    assert 0 < delay < dt  # the shown state lies between two grid rows: interpolated
+    back = np.array(times) / dt - delay / dt
+    lo = np.floor(back).astype(int)
+    w = (back - lo)[:, None]
+    shown = traj.states[lo] + w * (traj.states[lo + 1] - traj.states[lo])
+    shown[0] = s0
+    st = np.ascontiguousarray(shown)
     der = np.empty((len(rows), 6))
     dynamics.outputs(st, np.zeros(len(rows)), p_ep.to_array(), der)
     ax, az = sensors.accelerometer_counts(st[:, 2], st[:, 3], der[:, 3], der[:, 2], p_ep)
-    enc = sensors.encoder_counts(st[:, 0], p_ep)
+    enc = sensors.encoder_counts(traj.states[rows, 0], p_ep)
     assert np.array_equal(np.array(obs), np.stack([ax, az, enc], axis=1).astype(np.float32))
 
 
