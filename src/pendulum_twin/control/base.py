@@ -35,6 +35,10 @@ from ..physics.layout import N_STATE
 from ..physics.params import Params
 from ..sim.rollout import as_state
 from ..sim.trajectory import Trajectory
+from .loop import ClosedLoop, check_command, check_controller, controller_name
+
+__all__ = ["ACTUATIONS", "MILLIS_MAX_MS", "Actuation", "Command", "Controller", "Observation", "StateFeedback",
+           "TwinDevice", "check_command", "run"]
 
 #: The longest pulse a controller may ask of the ``millis`` firmware [ms]: the cart
 #: crosses half the track in about 250 ms at full supply.
@@ -155,14 +159,6 @@ class StateFeedback:
         return Voltage(float(self.law(obs.t, obs.state)))
 
 
-def check_command(command, t: float, name: str) -> Command:
-    """The command, or a ControllerError naming the controller and the sample time."""
-    if command is None or isinstance(command, (Pulse, Voltage, Idle)):
-        return command
-    raise ControllerError(f"{name} returned {command!r} at the sample t = {t:.3f} s; expected a Pulse, "
-                          "a Voltage, BRAKE, COAST or None")
-
-
 def run(controller: Controller, params: Params, x0=None, duration: float = 10.0, dt: float = 1e-3,
         sample_period: float = SAMPLE_PERIOD, idle: str = "brake", noise_seed: int | None = None,
         max_pulse_ms: int = 1000) -> Trajectory:
@@ -177,7 +173,8 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
     1 ms): the idealised firmware ``Actuation("twin")`` of a controller, no latency and
     any length; :func:`pendulum_twin.rig.closed_loop.run_in_process` runs the real
     firmwares.  A :class:`Voltage` is held for one sample period; None leaves the driver
-    ``idle`` for one sample period.
+    ``idle`` for one sample period.  The loop is :class:`~pendulum_twin.control.loop.ClosedLoop`
+    (the per-sample checks) on a :class:`TwinDevice`.
 
     Parameters: params, x0 (N_STATE,) or (4,), duration [s], dt physics step [s],
     sample_period [s], idle "brake" or "coast", noise_seed, max_pulse_ms (longer pulses
@@ -189,50 +186,73 @@ def run(controller: Controller, params: Params, x0=None, duration: float = 10.0,
     if per_sample < 1 or abs(per_sample * dt - sample_period) > 1e-9:
         raise ParameterError(f"sample_period = {sample_period!r} s: expected a positive multiple of dt = {dt} s")
     n = int(round(duration / dt))
-    name = getattr(controller, "name", type(controller).__name__)
-    if not (callable(controller) and callable(getattr(controller, "reset", None))):
-        raise ControllerError(f"{name}: a controller needs reset() and __call__(observation)")
-    plant = Plant(params, as_state(x0), dt, name="the run")
-    rng = np.random.default_rng(noise_seed) if noise_seed is not None else None
-    idle_u = idle_command(idle)
-    delay = int(round(params.sensors.accel_delay / dt))
-    states = np.empty((n + 1, N_STATE))
-    states[0] = plant.state
-    u = np.full(n, idle_u)
-    controller.reset()
-    last: Command = None
-    k = 0
-    while k < n:
-        s = states[k]
-        t = k * dt
+    check_controller(controller)
+    device = TwinDevice(params, x0, n, dt, per_sample, idle, noise_seed, max_pulse_ms,
+                        name=controller_name(controller))
+    ClosedLoop(controller, device).run()
+    return device.trajectory()
+
+
+class TwinDevice:
+    """The twin as a device of :class:`~pendulum_twin.control.loop.ClosedLoop`: :func:`run`'s
+    idealised firmware on a :class:`~pendulum_twin.device.plant.Plant` and the ``dt`` grid.
+
+    ``read()`` is the sample at step ``k`` (the counts of the measurement model, noise
+    from ``noise_seed``, the accelerometer ``sensors.accel_delay`` late; the true state);
+    ``act(command)`` drives it: a Pulse for its length (the next sample as it ends), a
+    Voltage or idle for ``per_sample`` steps.  ``refuse``: pulses longer than
+    ``max_pulse_ms``.  :meth:`trajectory` is the run so far on the grid ``k dt``.
+    """
+
+    def __init__(self, params: Params, x0, n: int, dt: float, per_sample: int, idle: str = "brake",
+                 noise_seed: int | None = None, max_pulse_ms: int = 1000, name: str = "the controller"):
+        self.params, self.n, self.dt, self.per_sample = params, n, dt, per_sample
+        self.max_pulse_ms, self.name = max_pulse_ms, name
+        self.plant = Plant(params, as_state(x0), dt, name="the run")
+        self.rng = np.random.default_rng(noise_seed) if noise_seed is not None else None
+        self.idle_u = idle_command(idle)
+        self.delay = int(round(params.sensors.accel_delay / dt))
+        self.states = np.empty((n + 1, N_STATE))
+        self.states[0] = self.plant.state
+        self.u = np.full(n, self.idle_u)
+        self.last: Command = None
+        self.k = 0
+
+    def read(self) -> Observation | None:
+        k = self.k
+        if k >= self.n:
+            return None
+        s, u = self.states[k], self.u
         # the accelerometer shows the state accel_delay before the sample (MODEL.md)
-        kd = max(0, k - delay)
-        shown, u_shown = (states[kd], u[kd]) if kd < k else (s, u[k - 1] if k else idle_u)
-        nx, nz = (rng.standard_normal(2) if rng is not None else (0.0, 0.0))
-        ax, az, enc = plant.read(shown, u_shown, nx, nz)
-        obs = Observation(t, enc, ax, az, last, s.copy())
-        try:
-            command = controller(obs)
-        except ControllerError:
-            raise
-        except Exception as exc:
-            raise ControllerError(f"{name} raised at the sample t = {t:.3f} s: {exc!r}") from exc
-        command = check_command(command, t, name)
+        kd = max(0, k - self.delay)
+        shown, u_shown = (self.states[kd], u[kd]) if kd < k else (s, u[k - 1] if k else self.idle_u)
+        nx, nz = (self.rng.standard_normal(2) if self.rng is not None else (0.0, 0.0))
+        ax, az, enc = self.plant.read(shown, u_shown, nx, nz)
+        return Observation(k * self.dt, enc, ax, az, self.last, s.copy())
+
+    def refuse(self, command: Command) -> str | None:
+        if isinstance(command, Pulse) and abs(command.ms) > self.max_pulse_ms:
+            return f"the longest allowed is {self.max_pulse_ms} ms"
+        return None
+
+    def act(self, command: Command) -> Command:
+        k, n = self.k, self.n
         if isinstance(command, Pulse):
-            if abs(command.ms) > max_pulse_ms:
-                raise ControllerError(f"{name} asked for a {command.ms} ms pulse at t = {t:.3f} s; "
-                                      f"the longest allowed is {max_pulse_ms} ms")
             # drive, then sample at once, as both firmwares do (no sample while it drives)
-            m = min(max(1, int(round(command.seconds / dt))), n - k)
+            m = min(max(1, int(round(command.seconds / self.dt))), n - k)
         else:
-            m = min(per_sample, n - k)
+            m = min(self.per_sample, n - k)
         if command is not None:
-            u[k:k + m] = kernel_value(command)
-        last = command
+            self.u[k:k + m] = kernel_value(command)
+        self.last = command
         try:
-            plant.advance(u[k:k + m], states[k:k + m + 1])
+            self.plant.advance(self.u[k:k + m], self.states[k:k + m + 1])
         except SimulationError as exc:
-            raise ControllerError(f"{name}: {exc}") from None
-        k += m
-    t = np.arange(n + 1) * dt
-    return Trajectory(t, states, np.append(u, u[-1] if n else idle_u), params)
+            raise ControllerError(f"{self.name}: {exc}") from None
+        self.k = k + m
+        return command
+
+    def trajectory(self) -> Trajectory:
+        n, u = self.n, self.u
+        t = np.arange(n + 1) * self.dt
+        return Trajectory(t, self.states, np.append(u, u[-1] if n else self.idle_u), self.params)
