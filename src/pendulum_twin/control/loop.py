@@ -23,7 +23,8 @@ builds on this module.)  A *device* is anything with
 and optionally ``refuse(command) -> str | None`` (why it cannot carry a command out:
 the longest pulse, the firmware's lengths, pulses only), ``fault(obs) -> str | None``
 (a reason to stop acting before deciding, e.g. the rig's watchdog), ``halt(why)`` (told
-once when the loop stops acting) and ``name``.
+once when the loop stops acting), ``stop_note`` (what the device does then, added to the
+error: the rig's "the motor is braked") and ``name``.
 
 The per-sample checks live here and only here: a controller that raises becomes a
 :class:`~pendulum_twin.errors.ControllerError` "<name> raised at the sample t = ... s:
@@ -145,8 +146,12 @@ class ClosedLoop:
         try:
             command = self.decide(obs)
         except ControllerError as exc:
+            note = getattr(self.device, "stop_note", None)
+            if note:
+                exc = ControllerError(f"{exc}; {note}")
+                exc.__cause__ = exc.__context__
             self.stop(str(exc))
-            raise
+            raise exc
         out = self.device.act(command)
         if out is not None:
             self.sent.append((obs.t, out))

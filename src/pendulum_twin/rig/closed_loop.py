@@ -1,31 +1,36 @@
 """A controller on the rig's stream: lines in, pulses out, the same code on every rig.
 
-:class:`ClosedLoop` sits between the rig's parsed samples and a
-:class:`~pendulum_twin.control.base.Controller`.  For each sample it
+:class:`RigDevice` is the rig's stream as a device of the one closed loop
+(:class:`pendulum_twin.control.loop.ClosedLoop`, where the controller is asked and its
+answer checked, the same loop as the twin's :func:`~pendulum_twin.control.base.run` and
+``play``'s autopilot).  For each sample
 
-1. puts the sample on the board's clock (:class:`SampleClock`: ``micros`` for the letters
-   firmware; for millis, which sends none, the PC's receive times snapped to the 25 ms
-   loop, a pulse's sample later by the pulse's length);
-2. makes the :class:`~pendulum_twin.control.base.Observation` (a row of I2C garbage has
-   NaN accelerometer counts) and asks the controller;
-3. checks the answer: a :class:`~pendulum_twin.control.base.Pulse` the firmware can give
-   (else :class:`~pendulum_twin.errors.ControllerError` naming the sample, and the run
-   stops with the motor braked), at most one in flight;
-4. one command at a time: none until the previous one has shown as run and the board
-   must have read and driven it (its delay and length, by the board's clock); a command
-   held back is reported to the controller as not sent (``last_command`` None);
+1. the device puts the sample on the board's clock (:class:`SampleClock`: ``micros`` for
+   the letters firmware; for millis, which sends none, the PC's receive times snapped to
+   the 25 ms loop, a pulse's sample later by the pulse's length);
+2. it makes the :class:`~pendulum_twin.control.base.Observation` (a row of I2C garbage
+   has NaN accelerometer counts) and the one loop asks the controller;
+3. the loop checks the answer: a :class:`~pendulum_twin.control.base.Pulse` the firmware
+   can give (else :class:`~pendulum_twin.errors.ControllerError` naming the sample, and
+   the run stops with the motor braked), at most one in flight;
+4. the device acts one command at a time: none until the previous one has shown as run
+   and the board must have read and driven it (its delay and length, by the board's
+   clock); a command held back is reported to the controller as not sent
+   (``last_command`` None);
 5. the end-stop guard, whatever the controller: its own estimate of the state (the same
    EKF) rolled forward on the twin through the pulse; a pulse that would take the cart
    within ``stop_margin`` of an end stop is refused (counted, not sent);
-6. the watchdog: the run stops when the estimate diverges from the readings (the
-   encoder's innovation beyond ``divergence`` on ``divergence_samples`` samples running).
+6. the watchdog (the device's ``fault``): the run stops when the estimate diverges from
+   the readings (the encoder's innovation beyond ``divergence`` on
+   ``divergence_samples`` samples running).
 
 The firmware brakes whenever it does not drive, so "stopping the motor" is sending
 nothing more: a pulse already sent runs to its end (200 ms at most).
 
-:func:`run_in_process` is the loop on a :class:`~pendulum_twin.rig.firmware.Firmware`
-without a port (tests, ``simulate --controller``, the robustness benchmark); ``live
---control`` is the same :class:`ClosedLoop` on the serial link.
+:func:`run_in_process` is the one loop on an :class:`InProcessRig` (a
+:class:`~pendulum_twin.device.firmware.Firmware` without a port: tests, the robustness
+benchmark); ``live --control`` and ``LiveRig-v0`` push the serial link's samples into
+:class:`ClosedLoop` (the one loop on a :class:`RigDevice`) one at a time.
 """
 
 from __future__ import annotations
@@ -36,13 +41,14 @@ from typing import Callable
 
 import numpy as np
 
-from ..control.base import Actuation, Command, Observation, check_command
+from ..control.base import Actuation, Command, Observation
 from ..control.estimator import PulseTracker, predict_pulses
+from ..control.loop import ClosedLoop as OneLoop
+from ..control.loop import check_controller
 from ..device.clock import SAMPLE_PERIOD, time_step
-from ..device.commands import Voltage
+from ..device.commands import Pulse
 from ..device.firmware import Firmware
 from ..device.wire import Garbled, Sample, format_pulse, parse_line
-from ..errors import ControllerError
 from ..physics.conventions import wrap_angle
 from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
@@ -128,8 +134,112 @@ def upright_stats(t: np.ndarray, theta: np.ndarray, upright: float = UPRIGHT) ->
             "hold_from": best_from}
 
 
-class ClosedLoop:
-    """A controller on a rig's samples.
+class RigDevice:
+    """The rig's stream as a device of :class:`~pendulum_twin.control.loop.ClosedLoop`:
+    the board's samples through the PC-side tracker, pulses out through ``send``.
+
+    :meth:`observe` turns a parsed sample into the Observation (steps 1-2 of the module's
+    list; the tracker's estimate recorded in :attr:`stats`); :meth:`fault` is the watchdog
+    (6); :meth:`refuse` the firmware's lengths, pulses only (3); :meth:`act` one command
+    at a time and the end-stop guard, then ``send`` (4-5); :meth:`halt` records why the
+    loop stopped.  Parameters as :class:`ClosedLoop`'s.
+    """
+
+    name = "the rig"
+    stop_note = "the motor is braked"
+
+    def __init__(self, params: Params, actuation: Actuation, send: Callable[[int], bool],
+                 time_scale: float = 1.0, stop_margin: float = 0.05, divergence: float = 0.03,
+                 divergence_samples: int = 4):
+        self.params, self.actuation, self.send = params, actuation, send
+        self.clock = SampleClock(time_scale)
+        self.guard = PulseTracker(params, actuation)
+        self.stop_margin, self.divergence, self.divergence_samples = stop_margin, divergence, divergence_samples
+        self.stats = LoopStats()
+        self._p = params.to_array()
+        self._last: Command = None
+        self._busy_until = -math.inf
+        self._diverging = 0
+        self._t = 0.0
+
+    def observe(self, sample: Sample, rx: float) -> Observation:
+        """One well-formed sample received at PC time ``rx`` [s] as the controller sees it."""
+        st = self.stats
+        t = self._t = self.clock.time(sample, rx, self.guard.pending)
+        glitch = sample.glitch is not None
+        st.glitches += glitch
+        ax, az = (math.nan, math.nan) if glitch else (float(sample.ax), float(sample.az))
+        obs = Observation(t, float(sample.encoder), ax, az, self._last)
+        self.guard.observe(obs)
+        st.samples += 1
+        st.t.append(t)
+        st.x.append(float(self.guard.x[0]))
+        st.theta.append(float(self.guard.x[2]))
+        return obs
+
+    def fault(self, obs: Observation) -> str | None:
+        """The watchdog: why to stop before deciding (the estimate left the readings)."""
+        if abs(self.guard.innovation[0]) > self.divergence:
+            self._diverging += 1
+            if self._diverging >= self.divergence_samples:
+                return (f"the estimate diverged from the readings at t = {obs.t:.3f} s (the encoder "
+                        f"{self.guard.innovation[0] * 100:+.1f} cm off the forecast for "
+                        f"{self._diverging} samples)")
+        else:
+            self._diverging = 0
+        return None
+
+    def refuse(self, command: Command) -> str | None:
+        if not isinstance(command, Pulse):
+            return "the rig takes pulses only"
+        if not self.actuation.can_give(command.ms):
+            return f"the {self.actuation.firmware} firmware gives {_lengths(self.actuation)}"
+        return None
+
+    def halt(self, why: str) -> None:
+        if self.stats.stopped is None:
+            self.stats.stopped = why
+
+    def act(self, command: Command) -> Command:
+        t, st = self._t, self.stats
+        self._last = None  # what the next observation reports as sent: only what went out
+        if command is None:
+            return None
+        ms = command.ms
+        if self.guard.pending or t < self._busy_until:
+            # one command at a time: the millis firmware would merge a second into the
+            # first's number ("50" then "-200" reads as 50200 ms), letters would queue it
+            return None
+        if not self._safe(ms):
+            st.refused.append((t, ms))
+            return None
+        if self.send(ms):
+            self.guard.asked(ms, t)
+            st.pulses.append((t, ms))
+            self._last = command
+            # the board is reading and driving it until at least then, whatever the
+            # stream seems to say (a lost line can look like the pulse's gap)
+            a = self.actuation
+            latency = max([a.latency] + self.guard.latencies[-5:])
+            a = Actuation(a.firmware, a.lengths, min(latency, 1.0))
+            self._busy_until = t + a.start_delay(ms) + abs(ms) * 1e-3 + (SAMPLE_PERIOD if a.firmware == "millis" else 0.0)
+            return command
+        return None
+
+    def _safe(self, ms: int) -> bool:
+        """Whether the twin, from the guard's estimate, keeps the cart clear of the stops
+        through the pulse and the cart's coast-down after it."""
+        delay = int(round(1000 * self.actuation.start_delay(ms)))
+        horizon = delay + abs(ms) + 300
+        traj = predict_pulses(self._p, self.guard.state(), [delay], [ms], horizon)
+        limit = self.params.track.half_length - self.stop_margin
+        return bool(np.max(np.abs(traj[0, :, S_X])) < limit)
+
+
+class ClosedLoop(OneLoop):
+    """A controller on a rig's samples, pushed one at a time (the serial link of ``live
+    --control``, ``LiveRig-v0``): the one loop
+    (:class:`~pendulum_twin.control.loop.ClosedLoop`) on a :class:`RigDevice`.
 
     Parameters
     ----------
@@ -147,108 +257,30 @@ class ClosedLoop:
     def __init__(self, controller, params: Params, actuation: Actuation, send: Callable[[int], bool],
                  time_scale: float = 1.0, stop_margin: float = 0.05, divergence: float = 0.03,
                  divergence_samples: int = 4):
-        if not (callable(controller) and callable(getattr(controller, "reset", None))):
-            raise ControllerError(f"{controller!r}: a controller needs reset() and __call__(observation)")
-        self.controller = controller
-        self.name = getattr(controller, "name", type(controller).__name__)
+        check_controller(controller)
+        device = RigDevice(params, actuation, send, time_scale, stop_margin, divergence, divergence_samples)
+        super().__init__(controller, device)
         self.params, self.actuation, self.send = params, actuation, send
-        self.clock = SampleClock(time_scale)
-        self.guard = PulseTracker(params, actuation)
-        self.stop_margin, self.divergence, self.divergence_samples = stop_margin, divergence, divergence_samples
-        self.stats = LoopStats()
-        self._p = params.to_array()
-        self._last: Command = None
-        self._busy_until = -math.inf
-        self._diverging = 0
-        controller.reset()
 
     @property
-    def active(self) -> bool:
-        """False once the loop has stopped (an error, the watchdog): it sends nothing more."""
-        return self.stats.stopped is None
+    def stats(self) -> LoopStats:
+        return self.device.stats
 
-    def stop(self, why: str) -> None:
-        """Send nothing more (the firmware brakes once its pulse, if any, has ended)."""
-        if self.stats.stopped is None:
-            self.stats.stopped = why
+    @property
+    def guard(self) -> PulseTracker:
+        return self.device.guard
+
+    @property
+    def clock(self) -> SampleClock:
+        return self.device.clock
 
     def garbled(self) -> None:
-        self.stats.garbled += 1
+        self.device.stats.garbled += 1
 
     def on_sample(self, sample: Sample, rx: float) -> int:
         """One well-formed sample received at PC time ``rx`` [s]; the pulse sent (0: none)."""
-        st = self.stats
-        t = self.clock.time(sample, rx, self.guard.pending)
-        glitch = sample.glitch is not None
-        st.glitches += glitch
-        ax, az = (math.nan, math.nan) if glitch else (float(sample.ax), float(sample.az))
-        obs = Observation(t, float(sample.encoder), ax, az, self._last)
-        self.guard.observe(obs)
-        st.samples += 1
-        st.t.append(t)
-        st.x.append(float(self.guard.x[0]))
-        st.theta.append(float(self.guard.x[2]))
-        if not self.active:
-            return 0
-        if abs(self.guard.innovation[0]) > self.divergence:
-            self._diverging += 1
-            if self._diverging >= self.divergence_samples:
-                self.stop(f"the estimate diverged from the readings at t = {t:.3f} s (the encoder "
-                          f"{self.guard.innovation[0] * 100:+.1f} cm off the forecast for "
-                          f"{self._diverging} samples)")
-                return 0
-        else:
-            self._diverging = 0
-        try:
-            command = check_command(self.controller(obs), t, self.name)
-        except ControllerError as exc:
-            self.stop(str(exc))
-            raise
-        except Exception as exc:
-            self.stop(f"{self.name} raised at the sample t = {t:.3f} s")
-            raise ControllerError(f"{self.name} raised at the sample t = {t:.3f} s (sample "
-                                  f"{st.samples}): {exc!r}; the motor is braked") from exc
-        self._last = None  # what the next observation reports as sent: only what went out
-        if command is None:
-            return 0
-        if isinstance(command, Voltage):
-            self.stop(f"{self.name} asked for a voltage at t = {t:.3f} s")
-            raise ControllerError(f"{self.name} returned {command!r} at the sample t = {t:.3f} s: the rig "
-                                  "takes pulses only; the motor is braked")
-        ms = command.ms
-        if not self.actuation.can_give(ms):
-            self.stop(f"{self.name} asked for a {ms} ms pulse at t = {t:.3f} s")
-            raise ControllerError(f"{self.name} asked for a {ms} ms pulse at the sample t = {t:.3f} s; the "
-                                  f"{self.actuation.firmware} firmware gives {_lengths(self.actuation)}; "
-                                  "the motor is braked")
-        if self.guard.pending or t < self._busy_until:
-            # one command at a time: the millis firmware would merge a second into the
-            # first's number ("50" then "-200" reads as 50200 ms), letters would queue it
-            return 0
-        if not self._safe(ms):
-            st.refused.append((t, ms))
-            return 0
-        if self.send(ms):
-            self.guard.asked(ms, t)
-            st.pulses.append((t, ms))
-            self._last = command
-            # the board is reading and driving it until at least then, whatever the
-            # stream seems to say (a lost line can look like the pulse's gap)
-            a = self.actuation
-            latency = max([a.latency] + self.guard.latencies[-5:])
-            a = Actuation(a.firmware, a.lengths, min(latency, 1.0))
-            self._busy_until = t + a.start_delay(ms) + abs(ms) * 1e-3 + (SAMPLE_PERIOD if a.firmware == "millis" else 0.0)
-            return ms
-        return 0
-
-    def _safe(self, ms: int) -> bool:
-        """Whether the twin, from the guard's estimate, keeps the cart clear of the stops
-        through the pulse and the cart's coast-down after it."""
-        delay = int(round(1000 * self.actuation.start_delay(ms)))
-        horizon = delay + abs(ms) + 300
-        traj = predict_pulses(self._p, self.guard.state(), [delay], [ms], horizon)
-        limit = self.params.track.half_length - self.stop_margin
-        return bool(np.max(np.abs(traj[0, :, S_X])) < limit)
+        sent = self.step(self.device.observe(sample, rx))
+        return sent.ms if sent is not None else 0
 
 
 def _lengths(a: Actuation) -> str:
@@ -284,31 +316,49 @@ def run_in_process(controller, model, params: Params, duration: float, latency: 
     controller stops (and the run goes on braked) when :class:`ClosedLoop` stops it.
     ``until(t [s], true state)``, called at every sample, ends the run early when True.
     """
+    check_controller(controller)
     fw = Firmware(model, 1000.0 * latency)
     actuation = actuation or getattr(controller, "actuation", None) or Actuation(model.firmware)
-    now = {"tick": model.tick}
+    device = InProcessRig(fw, params, actuation, duration, until, **loop_options)
+    OneLoop(controller, device).run(keep_going=True)  # stopped: the run goes on braked, as on the rig
+    driven = [(tk / 1000.0, ms) for tk, ms in model.pulses]
+    return InProcessRun(np.asarray(device.t), np.asarray(device.states), driven, device.stats,
+                        fw.ignored_commands)
 
-    def send(ms: int) -> bool:
-        fw.receive(format_pulse(ms, model.firmware), now["tick"])
+
+class InProcessRig(RigDevice):
+    """A :class:`RigDevice` on an in-process :class:`~pendulum_twin.device.firmware.Firmware`,
+    driven as fast as the machine goes: ``read()`` runs the firmware to its next
+    well-formed line (garbled ones counted) through the wire format; ``send`` hands the
+    pulse's bytes to the board at the sample's tick.  Records the rig's true state at each
+    sample (``t``, ``states``); the run ends after ``duration`` [s] of rig time or when
+    ``until(t, state)`` is True at a sample."""
+
+    def __init__(self, fw: Firmware, params: Params, actuation: Actuation, duration: float,
+                 until: Callable[[float, np.ndarray], bool] | None = None, **loop_options):
+        super().__init__(params, actuation, self._send_bytes, **loop_options)
+        self.fw, self.model, self.until = fw, fw.model, until
+        self._tick = self.model.tick
+        self._end = self.model.tick + int(round(duration * 1000))
+        self.t: list[float] = []
+        self.states: list[np.ndarray] = []
+
+    def _send_bytes(self, ms: int) -> bool:
+        self.fw.receive(format_pulse(ms, self.model.firmware), self._tick)
         return True
 
-    loop = ClosedLoop(controller, params, actuation, send, **loop_options)
-    t, states = [], []
-    end = model.tick + int(round(duration * 1000))
-    while model.tick < end:
-        tick, line, _ = fw.emit()
-        now["tick"] = tick
-        res = parse_line(line, model.firmware)
-        if isinstance(res, Garbled):
-            loop.garbled()
-            continue
-        t.append(tick / 1000.0)
-        states.append(model.s.copy())
-        try:
-            loop.on_sample(res, tick / 1000.0)
-        except ControllerError:
-            pass  # stopped: the run goes on braked, as on the rig
-        if until is not None and until(t[-1], model.s):
-            break
-    driven = [(tk / 1000.0, ms) for tk, ms in model.pulses]
-    return InProcessRun(np.asarray(t), np.asarray(states), driven, loop.stats, fw.ignored_commands)
+    def read(self) -> Observation | None:
+        model = self.model
+        if self.t and self.until is not None and self.until(self.t[-1], model.s):
+            return None
+        while model.tick < self._end:
+            tick, line, _ = self.fw.emit()
+            self._tick = tick
+            res = parse_line(line, model.firmware)
+            if isinstance(res, Garbled):
+                self.stats.garbled += 1
+                continue
+            self.t.append(tick / 1000.0)
+            self.states.append(model.s.copy())
+            return self.observe(res, tick / 1000.0)
+        return None
