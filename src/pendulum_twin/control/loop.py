@@ -147,11 +147,12 @@ class ClosedLoop:
             command = self.decide(obs)
         except ControllerError as exc:
             note = getattr(self.device, "stop_note", None)
-            if note:
-                exc = ControllerError(f"{exc}; {note}")
-                exc.__cause__ = exc.__context__
-            self.stop(str(exc))
-            raise exc
+            if not note:
+                self.stop(str(exc))
+                raise
+            err = ControllerError(f"{exc}; {note}")
+            self.stop(str(err))
+            raise err from (exc.__cause__ or exc)
         out = self.device.act(command)
         if out is not None:
             self.sent.append((obs.t, out))
