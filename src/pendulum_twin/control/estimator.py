@@ -3,7 +3,7 @@
 :class:`PulseTracker` runs the calibration's online extended Kalman filter
 (:class:`~pendulum_twin.estimate.kalman.OnlineEKF`, the same compiled prediction and
 update as ``live --track`` and the batch smoother) on a stream of
-:class:`~pendulum_twin.control.base.Observation`: between two samples it predicts
+:class:`~pendulum_twin.device.commands.Observation`: between two samples it predicts
 through the command the rig ran (brake, or the pulse it was sent), then corrects with the
 encoder's position and the accelerometer's angle (through the measurement model, which
 knows the cart's and rod's accelerations; a row of I2C garbage corrects with the encoder
@@ -27,14 +27,14 @@ import math
 import numpy as np
 
 from ..device.clock import SAMPLE_PERIOD
-from ..device.commands import pulse_value
+from ..device.commands import Observation, pulse_value
 from ..device.plant import rollouts
 from ..estimate.kalman import OnlineEKF
 from ..physics import dynamics, sensors
 from ..physics.conventions import wrap_scalar
 from ..physics.layout import N_STATE, S_I
 from ..physics.params import Params
-from .base import Actuation, Observation
+from .base import Actuation
 
 #: Physics step of the look-ahead and of the filter's prediction [s]: pulses are whole ms.
 STEP = 1e-3

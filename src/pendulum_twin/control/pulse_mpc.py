@@ -2,7 +2,7 @@
 
 :class:`PulseSwingUp` is a :class:`~pendulum_twin.control.base.Controller`: it sees what
 the rig gives (encoder and accelerometer counts with their time) and answers a
-:class:`~pendulum_twin.control.base.Pulse` of a length the firmware can drive, or
+:class:`~pendulum_twin.device.commands.Pulse` of a length the firmware can drive, or
 nothing.  It runs unchanged in the twin, on the virtual rig and on the real one.
 
 At each sample:
@@ -42,12 +42,12 @@ import numpy as np
 from scipy import linalg
 
 from ..device.clock import SAMPLE_PERIOD
-from ..device.commands import Pulse
+from ..device.commands import Command, Observation, Pulse
 from ..errors import ParameterError
 from ..physics.dynamics import swing_energy
 from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
-from .base import Actuation, Command, Observation
+from .base import Actuation
 from .estimator import PulseTracker, predict_pulses
 from .lqr import design_lqr
 from .pulse_feedback import discretize

@@ -2,7 +2,7 @@
 
 The worked example of a controller on the :class:`~pendulum_twin.control.base.Controller`
 protocol (docs/architecture.md): it sees only what the rig gives (accelerometer and
-encoder counts with their time) and answers a :class:`~pendulum_twin.control.base.Pulse`
+encoder counts with their time) and answers a :class:`~pendulum_twin.device.commands.Pulse`
 or nothing, so the same object runs in the twin (:func:`~pendulum_twin.control.base.run`)
 and on the rig.
 
@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import math
 
-from ..device.commands import Pulse
+from ..device.commands import Command, Observation, Pulse
 from ..errors import ParameterError
 from ..physics import sensors
 from ..physics.conventions import wrap_angle
 from ..physics.dynamics import swing_energy
 from ..physics.params import Params
-from .base import Command, Observation
 
 
 class EnergyPump:

@@ -125,3 +125,22 @@ def from_kernel(u: float) -> Command:
     if math.isinf(u):
         raise ScheduleError(f"command {u}: a full-supply drive has no length on its own; it is a Pulse(ms)")
     return BRAKE if u == 0.0 else Voltage(float(u))
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One sample as the rig gives it.
+
+    t : board time of the sample [s] from the run's start.
+    encoder : encoder count (grows towards -x).
+    accel_x, accel_z : accelerometer counts (tangential, along the rod), 12-bit.
+    last_command : the command sent at the previous sample (None before the first).
+    state : the true state (N_STATE,) in the twin; None on the real rig.
+    """
+
+    t: float
+    encoder: float
+    accel_x: float
+    accel_z: float
+    last_command: Command = None
+    state: np.ndarray | None = None
