@@ -128,7 +128,7 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
 
     A pulse's length is the key length that the gap exceeds by -3 ... +30 ms, otherwise
     gap - 12.5 ms rounded (flagged); its drive ends PULSE_END_LAG before the first sample
-    after the gap; its direction is that of the encoder's velocity change (counts growing:
+    after the gap (or starts at the sample before it, if the gap is shorter); its direction is that of the encoder's velocity change (counts growing:
     left, -x), not of its displacement (a cart still rolling from the previous pulse can
     keep moving its way through a short pulse against it).
     """
@@ -175,8 +175,10 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
             odd.append(g)
             if ms <= 0:
                 continue
-        end = t[g + 1] - PULSE_END_LAG
-        start = end - ms / 1000.0
+        # the drive ends PULSE_END_LAG before the first sample after the gap, and cannot
+        # have started before the sample that precedes it (the board samples, then
+        # drives): a gap within the lag of the pulse's length starts at that sample
+        start = max(t[g + 1] - PULSE_END_LAG - ms / 1000.0, t[g])
         stop = min(nxt, np.searchsorted(t, t[g + 1] + settle * 3))
         seg = rec.encoder[g + 1:stop + 1]
         travel = float(seg[-1] - rec.encoder[g]) if seg.size else 0.0

@@ -34,6 +34,7 @@ from ..data.experiment import DT, prepare
 from ..data.pulses import pulse_schedule
 from ..data.recording import Recording, load_recording
 from ..device.clock import SAMPLE_PERIOD
+from ..device.commands import pulse_value
 from ..errors import ParameterError
 from ..integrate import fixed_step
 from ..physics import dynamics, sensors
@@ -201,7 +202,7 @@ def likeliest_cart_mode(x, z_th, uk, p, sa, delay, hold):
 
 
 @nb.njit(cache=True)
-def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, delay, hold):
+def _ekf_rts(p, u, grid, u_read, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, delay, hold):
     n = grid.shape[0]
     xs_f = np.zeros((n, 4))
     Ps_f = np.zeros((n, 4, 4))
@@ -216,8 +217,7 @@ def _ekf_rts(p, u, grid, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, dela
             x, P, Fs[k] = ekf_predict(x, P, p, u, grid[k - 1], grid[k], dt, q_xd, q_thd, FD_EPS)
         xs_p[k] = x
         Ps_p[k] = P
-        x, P = ekf_update(x, P, z_x[k], z_th[k], r_x, r_th, u[min(grid[k], u.shape[0] - 1)], p, sa, delay, hold,
-                          FD_EPS)
+        x, P = ekf_update(x, P, z_x[k], z_th[k], r_x, r_th, u_read[k], p, sa, delay, hold, FD_EPS)
         xs_f[k] = x
         Ps_f[k] = P
     # Rauch-Tung-Striebel smoother
@@ -367,6 +367,14 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     n_steps = int(np.ceil(t[-1] / DT)) + 1
     u = np.ascontiguousarray(pulse_schedule(rec).commands(n_steps, DT, t0=0.0))
     grid = np.minimum(np.round(t / DT).astype(np.int64), n_steps)
+    # the command in force when each reading was taken (accel_delay before its stamp):
+    # a pulse's only inside it, so the sample the board takes just before it drives (in
+    # the same millisecond) and the one it takes as the drive ends read the idle driver
+    delay = params.sensors.accel_delay
+    u_read = np.zeros(len(t))
+    for pulse in rec.pulses:
+        inside = (t - delay > pulse.start + 1e-9) & (t - delay < pulse.end - 1e-9)
+        u_read[inside] = pulse_value(pulse.ms)
     theta_r = sensors.angle_from_counts(rec.ax, rec.az, params)
     if zero is None:
         segs = [s for s in rest_segments(rec)]
@@ -381,10 +389,10 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     s0 = np.array([z_x[0], 0.0, z_th[0] if np.isfinite(z_th[0]) else 0.0, 0.0])
     P0 = initial_covariance(params)
     p = params.to_array()
-    xs_f, Ps_f, xs_s, Ps_s = _ekf_rts(p, u, grid, DT, np.ascontiguousarray(z_x), np.ascontiguousarray(z_th),
+    xs_f, Ps_f, xs_s, Ps_s = _ekf_rts(p, u, grid, u_read, DT, np.ascontiguousarray(z_x), np.ascontiguousarray(z_th),
                                       mpc ** 2 / 12.0, sigma_theta ** 2, accel_noise_cart ** 2,
-                                      accel_noise_rod ** 2, s0, P0, sensors.sensor_array(params),
-                                      params.sensors.accel_delay, 0.5 * SAMPLE_PERIOD)
+                                      accel_noise_rod ** 2, s0, P0, sensors.sensor_array(params), delay,
+                                      0.5 * SAMPLE_PERIOD)
     sd = np.sqrt(np.clip(np.einsum("nii->ni", Ps_s), 0, None))
     del exp
     return Estimate(t, rec.time_us, xs_s[:, 0], xs_s[:, 1], xs_s[:, 2], xs_s[:, 3], sd, xs_f, zero)
