@@ -28,7 +28,7 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 from pendulum_twin.data.tracks import load_replay  # noqa: E402
 from pendulum_twin.physics.param_files import preset  # noqa: E402
 from pendulum_twin.sim.live import LiveTwin  # noqa: E402
-from pendulum_twin.viz.viewer import run_play  # noqa: E402
+from pendulum_twin.viz.play_loop import run_play  # noqa: E402
 
 KEYS = "asdf;lkj"
 

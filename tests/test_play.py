@@ -37,6 +37,7 @@ from pendulum_twin.sim.live import RECORD_COLUMNS, LiveTwin  # noqa: E402
 from pendulum_twin.sim.rollout import simulate  # noqa: E402
 from pendulum_twin.sim.schedule import from_pulses  # noqa: E402
 from pendulum_twin.sim.trajectory import read_csv  # noqa: E402
+from pendulum_twin.viz import play_keys, play_loop, scene, screen  # noqa: E402
 from pendulum_twin.viz import viewer as V  # noqa: E402
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -49,7 +50,7 @@ def post_at(frames: dict[int, list[str]]):
     """An on_frame callback posting KEYDOWN events (as a keyboard does) after given frames."""
     def on_frame(viewer):
         for key in frames.get(viewer.stats.frames, []):
-            pygame.event.post(V.key_event(key))
+            pygame.event.post(play_keys.key_event(key))
     return on_frame
 
 
@@ -67,7 +68,7 @@ def assert_same_run(rec, ref, k0=0):
 
 def run(twin, **kw):
     kw.setdefault("fps", FPS)
-    return V.run_play(twin, headless=True, fast=True, **kw)
+    return play_loop.run_play(twin, headless=True, fast=True, **kw)
 
 
 def test_posted_keys_move_the_cart_as_simulate_does(tmp_path):
@@ -133,27 +134,27 @@ def test_screenshot_shows_the_tip_where_theta_says(tmp_path, x_init, theta_init)
     # not blank: many colours, much drawn, the strip charts have their lines
     packed = (img[..., 0].astype(np.int64) << 16) | (img[..., 1].astype(np.int64) << 8) | img[..., 2]
     assert len(np.unique(packed)) > 50
-    assert np.mean(np.any(img != np.array(V.BG), axis=-1)) > 0.3
-    for colour in (V.THETA_LINE, V.X_LINE, V.ROD, V.CART):
+    assert np.mean(np.any(img != np.array(screen.BG), axis=-1)) > 0.3
+    for colour in (screen.THETA_LINE, screen.X_LINE, scene.ROD, scene.CART):
         assert np.any(np.all(img == np.array(colour), axis=-1)), colour
-    scene = V.Layout(V.WINDOW_SIZE).scene
-    tip = _centroid(img, V.TIP, scene)
-    pivot = _centroid(img, V.PIVOT, scene)
+    scene_rect = V.Layout(V.WINDOW_SIZE).scene
+    tip = _centroid(img, scene.TIP, scene_rect)
+    pivot = _centroid(img, scene.PIVOT, scene_rect)
     # the angle measured on screen (y grows downwards): tip - pivot = s L (sin th, cos th)
     dx, dy = tip - pivot
     assert math.degrees(abs(math.remainder(math.atan2(dx, dy) - theta, 2 * math.pi))) < 1.0
     # the cart between the end stops: the posts are at +/- (x_max + half the drawn cart)
-    stops = np.flatnonzero(np.any(np.all(img[:, :scene[3]] == np.array(V.STOP), axis=-1), axis=1))
+    stops = np.flatnonzero(np.any(np.all(img[:, :scene_rect[3]] == np.array(scene.STOP), axis=-1), axis=1))
     left, right = stops[stops < stops.mean()].mean(), stops[stops > stops.mean()].mean()
     half_px = (right - left) / 2
-    x_screen = (pivot[0] - (left + right) / 2) / half_px * (PARAMS.track.half_length + V.CART_WIDTH / 2)
+    x_screen = (pivot[0] - (left + right) / 2) / half_px * (PARAMS.track.half_length + scene.CART_WIDTH / 2)
     assert x_screen == pytest.approx(x, abs=0.004)
     # and to scale: the rod's length on screen over the stops' distance
     assert math.hypot(dx, dy) / half_px == pytest.approx(
-        V.rod_extent(PARAMS)[1] / (PARAMS.track.half_length + V.CART_WIDTH / 2), rel=0.02)
+        scene.rod_extent(PARAMS)[1] / (PARAMS.track.half_length + scene.CART_WIDTH / 2), rel=0.02)
     # the transform agrees with the independent measurement
-    w = V.WorldToScreen(PARAMS, scene)
-    np.testing.assert_allclose(tip, w(*V.pendulum_tip(PARAMS, x, theta)), atol=1.0)
+    w = screen.WorldToScreen(PARAMS, scene_rect)
+    np.testing.assert_allclose(tip, w(*screen.pendulum_tip(PARAMS, x, theta)), atol=1.0)
 
 
 def test_restart_resets_the_state(tmp_path):
@@ -262,7 +263,7 @@ def test_replay_ghost_follows_the_recording(tmp_path):
     chart = V.Layout(V.WINDOW_SIZE).chart_theta
     # the ghost's theta trace is drawn in the chart (the live one hangs still at 0)
     x, y, w, h = chart
-    assert np.sum(np.all(img[x:x + w, y:y + h] == np.array(V.GHOST), axis=-1)) > 50
+    assert np.sum(np.all(img[x:x + w, y:y + h] == np.array(scene.GHOST), axis=-1)) > 50
 
 
 @pytest.mark.parametrize("name", ["swing_90deg_b.csv", "course_format_recording.csv"])
@@ -276,7 +277,7 @@ def test_play_replays_a_real_rig_recording_as_a_ghost(tmp_path, name):
     assert main(["play", "--headless", "--replay", str(rec), "--duration", "1.5", "--screenshot", str(shot)]) == 0
     img = pygame.surfarray.array3d(pygame.image.load(str(shot)))
     x, y, w, h = V.Layout(V.WINDOW_SIZE).chart_theta
-    assert np.sum(np.all(img[x:x + w, y:y + h] == np.array(V.GHOST), axis=-1)) > 20
+    assert np.sum(np.all(img[x:x + w, y:y + h] == np.array(scene.GHOST), axis=-1)) > 20
 
 
 def test_bad_inputs_name_the_problem(tmp_path, capsys):
@@ -354,7 +355,7 @@ def test_queued_presses_and_no_action_mark_the_action_column():
 def test_the_window_path_runs_on_the_dummy_driver(tmp_path):
     # headless=False: the loop flips a real display surface (SDL's dummy driver here)
     twin = LiveTwin(PARAMS, [0.0, 0.0, 0.5, 0.0, 0.0])
-    summary = V.run_play(twin, headless=False, fast=True, duration=0.2, scripted=[(0.05, "j")],
+    summary = play_loop.run_play(twin, headless=False, fast=True, duration=0.2, scripted=[(0.05, "j")],
                          screenshot=tmp_path / "w.png")
     assert summary.frames == 12 and summary.presses == 1 and (tmp_path / "w.png").stat().st_size > 10_000
 

@@ -599,7 +599,7 @@ def test_shadow_window_sends_pressed_keys_and_draws_rig_and_twin_together(tmp_pa
     from pendulum_twin.rig.session import LiveSession
     from pendulum_twin.rig.shadow import ShadowTwin
     from pendulum_twin.viz.shadow_window import ShadowWindow
-    from pendulum_twin.viz.viewer import GHOST, PIVOT
+    from pendulum_twin.viz.scene import GHOST, PIVOT
 
     window = ShadowWindow(LAB1)
     try:

@@ -120,7 +120,7 @@ def run(args) -> int:
             args.headless, duration = True, DEMO["duration"]
             scripted = [(float(t), k) for t, k in (tok.split(":") for tok in DEMO["keys"].split(","))]
             args.record, args.screenshot = DEMO["record"], DEMO["screenshot"]
-    from ..viz.viewer import run_play
+    from ..viz.play_loop import run_play
     try:
         summary = run_play(twin, headless=args.headless, fast=args.fast, duration=duration, scripted=scripted,
                            ghost=ghost, record=args.record, screenshot=args.screenshot, fps=args.fps)

@@ -3,7 +3,7 @@
 The scene (painted by :mod:`.scene`) draws the rig as its sensors show it (cart at the
 encoder's position, rod at the accelerometer's ``atan2`` angle, an orange outline: the
 ghost of the play window) and the twin solid on top, to the scale of
-:class:`~pendulum_twin.viz.viewer.WorldToScreen`; below, strip charts of the cart
+:class:`~pendulum_twin.viz.screen.WorldToScreen`; below, strip charts of the cart
 position and the angle, rig and twin, over the last 10 s; beside, the divergence and the link's counters.  The rig's keys
 (``a s d f`` / ``; l k j``) are returned to ``live``, which sends them to the rig and
 to the twin; Esc or closing the window ends the session.
@@ -26,7 +26,7 @@ from ..errors import require
 from ..physics import sensors
 from ..physics.params import Params
 from .scene import GHOST, Style
-from .viewer import BG, BORDER, MUTED, PANEL, TEXT, THETA_LINE, X_LINE, WorldToScreen
+from .screen import BG, BORDER, MUTED, PANEL, TEXT, THETA_LINE, X_LINE, WorldToScreen
 
 #: Seconds of history in the strip charts.
 STRIP_SECONDS = 10.0
