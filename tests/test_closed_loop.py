@@ -202,7 +202,7 @@ def test_the_link_adds_nothing(tmp_path, capsys):
     """``live --control`` on a noise-free virtual rig over the pty: the board drove exactly the
     pulses that were sent, and the same controller fed the recorded stream in process makes
     the same decisions at the same samples (the link adds no logic, only its delay)."""
-    from pendulum_twin.commands.live import READY_SAMPLES
+    from pendulum_twin.rig.closed_loop import READY_SAMPLES
     from pendulum_twin.device.wire import Sample
     from pendulum_twin.rig.virtual import VirtualRig, start_in_thread
     rig = VirtualRig(RigModel(QUIET, seed=1))

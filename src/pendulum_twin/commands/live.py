@@ -10,7 +10,11 @@ happened.  ``--virtual`` runs a virtual rig in-process instead of opening a port
 
 The window (:class:`~pendulum_twin.viz.shadow_window.ShadowWindow`, pygame) shows the
 rig as measured beside the twin and returns the keys pressed; ``--headless`` prints a
-status line every ``--status-every`` s instead.  Both implement :class:`ShadowDisplay`.
+status line every ``--status-every`` s instead
+(:class:`~pendulum_twin.viz.live_display.HeadlessDisplay`).  Both implement
+:class:`~pendulum_twin.viz.live_display.ShadowDisplay`.  The session, its closed loop
+(``--control``) and the link's checks are :mod:`pendulum_twin.rig.session`'s; the
+end-of-run report is :mod:`pendulum_twin.rig.live_report`'s.
 """
 
 from __future__ import annotations
@@ -18,7 +22,6 @@ from __future__ import annotations
 import signal
 import sys
 from pathlib import Path
-from typing import Protocol
 
 from ..checks import positive
 from ..errors import ControllerError, LinkError, OutputError, ScheduleError
@@ -86,41 +89,13 @@ def add_arguments(parser) -> None:
     add_param_options(parser)
 
 
-class ShadowDisplay(Protocol):
-    """What ``live`` needs of a display (``closed`` True ends the session)."""
-
-    closed: bool
-
-    def update(self, status) -> list[str]:
-        """Show the latest state (a :class:`~pendulum_twin.rig.session.LiveStatus`, whose
-        ``last`` is the latest rig/twin comparison); return the keys pressed since."""
-
-    def close(self) -> None: ...
-
-
-class HeadlessDisplay:
-    """Status lines on stdout every ``every`` seconds."""
-
-    def __init__(self, every: float):
-        self.every = every
-        self._next = every
-        self.closed = False
-
-    def update(self, status) -> list[str]:
-        if self.every > 0 and status.t >= self._next:
-            self._next += self.every
-            print(status.line(), flush=True)
-        return []
-
-    def close(self) -> None:
-        pass
-
-
-def _make_display(args, params) -> ShadowDisplay:
+def _make_display(args, params):
+    """The window, or with --headless the status lines (a ``viz.live_display.ShadowDisplay``)."""
     if args.headless:
         if args.screenshot:
             raise ScheduleError("--screenshot needs the window (drop --headless; with no display "
                                 "set SDL_VIDEODRIVER=dummy)")
+        from ..viz.live_display import HeadlessDisplay
         return HeadlessDisplay(args.status_every)
     from ..viz.shadow_window import ShadowWindow  # pygame (the 'viewer' extra)
     return ShadowWindow(params)
@@ -131,7 +106,8 @@ def run(args) -> int:
     from ..errors import require
     from ..physics.param_files import load_params
     from ..rig.link import SerialLink, StreamRecorder
-    from ..rig.session import LiveSession
+    from ..rig.live_report import print_report
+    from ..rig.session import LiveSession, watch
     from ..rig.shadow import ShadowTwin
     from ..sim.schedule import parse_keys
 
@@ -205,7 +181,7 @@ def run(args) -> int:
                 session.send_pulse(key_queue.pop(0)[1])
             session.poll()
             if loop is not None:
-                _watch(args, loop, session, link, port)
+                watch(loop, session, args.firmware, args.silence, port)
             for key in display.update(session.status):
                 session.press(key)
             if display.closed:
@@ -230,12 +206,9 @@ def run(args) -> int:
         display.close()
         if rig is not None:
             rig.close()
-    _report(args, why, exit_code, session, link, twin, loop)
+    print_report(why, exit_code, session, link, twin, loop, firmware=args.firmware, tracked=args.track,
+                 control=args.control, dry_run=args.dry_run, path=args.report)
     return exit_code
-
-
-#: Well-formed samples the link must give before a controller may send its first pulse.
-READY_SAMPLES = 8
 
 
 def _make_controller(args, params):
@@ -258,102 +231,13 @@ def _make_controller(args, params):
 
 
 def _attach_loop(args, session, controller, params, link):
-    """The closed loop on the session's samples; it acts once the link has given
-    READY_SAMPLES well-formed samples."""
-    from ..rig.closed_loop import ClosedLoop
+    """--control: the closed loop on the session (``rig.session.attach_loop``); --dry-run
+    sends nothing and says what it would send."""
+    from ..rig.session import attach_loop
 
-    def send(ms: int) -> bool:
-        if args.dry_run:
-            print(f"live: {link.now():7.2f} s  would send a {ms:+d} ms pulse (--dry-run)", flush=True)
-            return True
-        return session.send_pulse(ms)
+    def dry_run(ms: int) -> bool:
+        print(f"live: {link.now():7.2f} s  would send a {ms:+d} ms pulse (--dry-run)", flush=True)
+        return True
 
-    scale = args.speed if args.virtual else 1.0
-    loop = ClosedLoop(controller, params, controller.actuation, send, time_scale=scale)
-    state = {"resets": 0}
-
-    def on_sample(sample, pc_t):
-        if session.status.samples < READY_SAMPLES:
-            return
-        if session.status.resets != state["resets"]:
-            loop.stop("the rig was reset (its clock and encoder restarted)")
-        loop.on_sample(sample, pc_t)
-
-    session.on_sample = on_sample
-    return loop
-
-
-def _watch(args, loop, session, link, port) -> None:
-    """Refuse a port that is not a rig; stop the controller on silence."""
-    from ..device.wire import FIRMWARES
-    if session.status.samples < READY_SAMPLES and link.now() > args.silence:
-        other = [f for f in FIRMWARES if f != args.firmware][0]
-        raise LinkError(f"{port}: {session.status.samples} lines in the {args.firmware} firmware's format "
-                        f"within {args.silence:g} s: not a rig, or not this firmware (--firmware {other}?); "
-                        "no pulse was sent")
-    if loop.active and any(e.kind == "silence" for e in link.events):
-        loop.stop("the rig fell silent")
-
-
-def _report(args, why, exit_code, session, link, twin, loop=None) -> None:
-    from ..rig.session import LiveStatus
-    status = session.status if session else LiveStatus()
-    recorder = session.recorder if session else None
-    out = sys.stdout
-    print(f"live: {why}", file=sys.stderr if exit_code else out)
-    n_bad = sum(status.garbled.values())
-    print(f"received {status.samples} rows in {status.t:.1f} s ({link.bytes_in} bytes); "
-          f"{status.glitches} rows with I2C garbage (kept, as the real recordings do); "
-          f"{n_bad} garbled lines skipped; {link.partial_dropped} partial lines cut off; "
-          f"{link.reconnects} reconnects; {status.resets} board resets", file=out)
-    for kind, n in status.garbled.most_common():
-        ex = status.examples[kind]
-        print(f"  garbled x{n} ({kind}), e.g. {ex.raw!r}: {ex.reason}", file=out)
-    if n_bad and status.other_firmware > 0.5 * n_bad:
-        other = "millis" if args.firmware == "letters" else "letters"
-        print(f"  hint: {status.other_firmware} of the garbled lines have the shape of the {other} "
-              f"firmware's lines: try --firmware {other}", file=out)
-    silences = [e for e in link.events if e.kind == "silence"]
-    if silences:
-        print(f"  silent {len(silences)} times (first at {silences[0].t:.1f} s)", file=out)
-    print(f"commands sent {status.commands_sent}, failed {status.commands_failed}", file=out)
-    if recorder:
-        print(f"recorded {recorder.rows} rows to {', '.join(str(f) for f in recorder.files)}", file=out)
-    s = twin.summary()
-    if s:
-        mode = "tracked (EKF; divergence of its forecast, before each update)" if args.track else "open loop"
-        line = (f"shadow twin ({mode}): cart rig {s['x_final_rig_cm']:+.2f} cm, twin {s['x_final_twin_cm']:+.2f} cm;"
-                f" |x rig - x twin| rms {s['dx_rms_cm']:.2f} cm, max {s['dx_max_cm']:.2f} cm; ")
-        if "rest_angle_rms_deg" in s:
-            line += (f"rest angle (atan2) - twin rms {s['rest_angle_rms_deg']:.2f} deg, "
-                     f"max {s['rest_angle_max_deg']:.2f} deg over {s['rest_samples']} rest samples; ")
-        line += (f"accelerometer counts - twin's prediction rms x {s['counts_residual_rms'][0]:.1f}, "
-                 f"z {s['counts_residual_rms'][1]:.1f}; pulses placed {s['pulses_placed']}, "
-                 f"unmatched {s['pulses_expired'] + s['pulses_pending']}")
-        print(line, file=out)
-    control = loop.stats.summary() if loop is not None else None
-    if control:
-        up = control["time_to_upright"]
-        print(f"control ({args.control}{', dry run' if args.dry_run else ''}): "
-              f"upright {'never' if up is None else f'at {up:.2f} s'}, held {control['hold']:.1f} s; "
-              f"pulses sent {control['pulses_sent']}, refused by the end-stop guard {control['pulses_refused']}; "
-              f"largest cart excursion {control['max_abs_x'] * 100:.1f} cm"
-              + (f"; stopped: {control['stopped']}" if control["stopped"] else ""), file=out)
-    out.flush()
-    if args.report:
-        import json
-        data = {
-            "ended": why, "exit_code": exit_code, "seconds": status.t, "rows": status.samples,
-            "glitch_rows": status.glitches, "garbled": dict(status.garbled),
-            "partial_lines_cut": link.partial_dropped, "reconnects": link.reconnects,
-            "resets": status.resets, "silences": sum(e.kind == "silence" for e in link.events),
-            "commands_sent": status.commands_sent, "commands_failed": status.commands_failed,
-            "recorded_rows": recorder.rows if recorder else 0,
-            "files": [str(f) for f in recorder.files] if recorder else [],
-            "shadow": s, "tracked": bool(args.track), "control": control,
-        }
-        try:
-            with open(args.report, "w") as fh:
-                json.dump(data, fh, indent=1)
-        except OSError as exc:
-            print(f"live: cannot write the report {args.report}: {exc.strerror}", file=sys.stderr)
+    return attach_loop(session, controller, params, send=dry_run if args.dry_run else None,
+                       time_scale=args.speed if args.virtual else 1.0)

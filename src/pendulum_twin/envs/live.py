@@ -34,14 +34,11 @@ from ..device.wire import Garbled, parse_line
 from ..errors import LinkError, require
 from ..physics.param_files import load_params, preset
 from ..physics.params import Params
-from ..rig.closed_loop import ClosedLoop
+from ..rig.closed_loop import READY_SAMPLES, ClosedLoop
 from .config import build
 from .rig import pulse_action
 
 gym = require("gymnasium", "rl")
-
-#: Well-formed samples the link must give before the first step (else: not a rig).
-READY_SAMPLES = 8
 
 
 class _Next:

@@ -49,6 +49,9 @@ from ..physics.params import Params
 
 #: Upright: within this of theta = pi [rad] (17 degrees).
 UPRIGHT = 0.3
+#: Well-formed samples the link must give before a controller may send its first pulse
+#: (``live --control``) or the first step is taken (``LiveRig-v0``); fewer: not a rig.
+READY_SAMPLES = 8
 
 
 class SampleClock:

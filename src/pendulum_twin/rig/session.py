@@ -5,6 +5,9 @@
 them, advances the twin and returns the new comparisons) and :meth:`LiveSession.press`
 for a key.  Nothing in it blocks for longer than the link's ``poll`` time, except a
 reconnect after the port vanished (bounded by the link's ``reconnect_timeout``).
+
+``live --control`` puts a closed loop on the session's samples (:func:`attach_loop`) and
+checks the link each poll (:func:`watch`: a port that gives no rig's lines, silence).
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from typing import Callable
 
 from ..device.clock import SAMPLE_PERIOD, time_step
 from ..device.commands import KEY_PULSES
-from ..device.wire import Garbled, Sample, check_firmware, format_pulse, is_boot_banner, parse_line
+from ..device.wire import FIRMWARES, Garbled, Sample, check_firmware, format_pulse, is_boot_banner, parse_line
+from ..errors import LinkError
 from .link import SerialLink, StreamRecorder
 from .shadow import Comparison, ShadowTwin
 
@@ -173,3 +177,44 @@ class LiveSession:
         self.link.close()
         if self.recorder:
             self.recorder.close()
+
+
+def attach_loop(session: LiveSession, controller, params, send: Callable[[int], bool] | None = None,
+                time_scale: float = 1.0):
+    """A :class:`~pendulum_twin.rig.closed_loop.ClosedLoop` on the session's samples
+    (``live --control``); it acts once the link has given ``READY_SAMPLES`` well-formed
+    samples and stops when the rig is reset.
+
+    ``send(ms) -> bool`` sends a pulse (default :meth:`LiveSession.send_pulse`; a dry run
+    gives one that only says what it would send); ``time_scale``: the virtual rig's speed.
+    """
+    from .closed_loop import READY_SAMPLES, ClosedLoop
+
+    loop = ClosedLoop(controller, params, controller.actuation, send or session.send_pulse,
+                      time_scale=time_scale)
+    state = {"resets": 0}
+
+    def on_sample(sample, pc_t):
+        if session.status.samples < READY_SAMPLES:
+            return
+        if session.status.resets != state["resets"]:
+            loop.stop("the rig was reset (its clock and encoder restarted)")
+        loop.on_sample(sample, pc_t)
+
+    session.on_sample = on_sample
+    return loop
+
+
+def watch(loop, session: LiveSession, firmware: str, silence: float, port: str) -> None:
+    """Refuse a port that is not a rig (fewer than ``READY_SAMPLES`` lines in the
+    firmware's format within ``silence`` s: :class:`~pendulum_twin.errors.LinkError`);
+    stop the controller on silence."""
+    from .closed_loop import READY_SAMPLES
+    link = session.link
+    if session.status.samples < READY_SAMPLES and link.now() > silence:
+        other = [f for f in FIRMWARES if f != firmware][0]
+        raise LinkError(f"{port}: {session.status.samples} lines in the {firmware} firmware's format "
+                        f"within {silence:g} s: not a rig, or not this firmware (--firmware {other}?); "
+                        "no pulse was sent")
+    if loop.active and any(e.kind == "silence" for e in link.events):
+        loop.stop("the rig fell silent")

@@ -8,7 +8,7 @@ position and the angle, rig and twin, over the last 10 s; beside, the divergence
 (``a s d f`` / ``; l k j``) are returned to ``live``, which sends them to the rig and
 to the twin; Esc or closing the window ends the session.
 
-It implements the ``ShadowDisplay`` protocol of :mod:`pendulum_twin.commands.live`
+It implements the ``ShadowDisplay`` protocol of :mod:`.live_display`
 (``update(status) -> keys``, ``close()``, ``closed``).  Under ``SDL_VIDEODRIVER=dummy``
 it draws the same frames without a window (the tests use that and ``screenshot``).
 """

@@ -1,0 +1,85 @@
+"""The end-of-run report of a live session (``pendulum-twin live``), as text and as JSON.
+
+:func:`print_report` says why the session ended, what the stream gave (rows, I2C
+garbage, garbled lines and what they looked like, partial lines, reconnects, resets,
+silences), the commands sent, the recording, the shadow twin's divergence from the rig
+and, with ``--control``, the controller's run.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .session import LiveSession, LiveStatus
+
+
+def print_report(why: str, exit_code: int, session: LiveSession | None, link, twin, loop=None, *,
+                 firmware: str, tracked: bool, control: str | None = None, dry_run: bool = False,
+                 path: str | Path | None = None) -> None:
+    """What happened in a session: why it ended, the stream's counters, the shadow twin's
+    divergence, the controller's run (``loop``: a ClosedLoop or None), on stdout (the
+    ending on stderr when ``exit_code`` is not 0); with ``path`` also as JSON.
+
+    ``firmware``, ``tracked``, ``control`` and ``dry_run`` are the run's own (``live``'s
+    ``--firmware``, ``--track``, ``--control``, ``--dry-run``)."""
+    status = session.status if session else LiveStatus()
+    recorder = session.recorder if session else None
+    out = sys.stdout
+    print(f"live: {why}", file=sys.stderr if exit_code else out)
+    n_bad = sum(status.garbled.values())
+    print(f"received {status.samples} rows in {status.t:.1f} s ({link.bytes_in} bytes); "
+          f"{status.glitches} rows with I2C garbage (kept, as the real recordings do); "
+          f"{n_bad} garbled lines skipped; {link.partial_dropped} partial lines cut off; "
+          f"{link.reconnects} reconnects; {status.resets} board resets", file=out)
+    for kind, n in status.garbled.most_common():
+        ex = status.examples[kind]
+        print(f"  garbled x{n} ({kind}), e.g. {ex.raw!r}: {ex.reason}", file=out)
+    if n_bad and status.other_firmware > 0.5 * n_bad:
+        other = "millis" if firmware == "letters" else "letters"
+        print(f"  hint: {status.other_firmware} of the garbled lines have the shape of the {other} "
+              f"firmware's lines: try --firmware {other}", file=out)
+    silences = [e for e in link.events if e.kind == "silence"]
+    if silences:
+        print(f"  silent {len(silences)} times (first at {silences[0].t:.1f} s)", file=out)
+    print(f"commands sent {status.commands_sent}, failed {status.commands_failed}", file=out)
+    if recorder:
+        print(f"recorded {recorder.rows} rows to {', '.join(str(f) for f in recorder.files)}", file=out)
+    s = twin.summary()
+    if s:
+        mode = "tracked (EKF; divergence of its forecast, before each update)" if tracked else "open loop"
+        line = (f"shadow twin ({mode}): cart rig {s['x_final_rig_cm']:+.2f} cm, twin {s['x_final_twin_cm']:+.2f} cm;"
+                f" |x rig - x twin| rms {s['dx_rms_cm']:.2f} cm, max {s['dx_max_cm']:.2f} cm; ")
+        if "rest_angle_rms_deg" in s:
+            line += (f"rest angle (atan2) - twin rms {s['rest_angle_rms_deg']:.2f} deg, "
+                     f"max {s['rest_angle_max_deg']:.2f} deg over {s['rest_samples']} rest samples; ")
+        line += (f"accelerometer counts - twin's prediction rms x {s['counts_residual_rms'][0]:.1f}, "
+                 f"z {s['counts_residual_rms'][1]:.1f}; pulses placed {s['pulses_placed']}, "
+                 f"unmatched {s['pulses_expired'] + s['pulses_pending']}")
+        print(line, file=out)
+    control = loop.stats.summary() if loop is not None else None
+    if control:
+        up = control["time_to_upright"]
+        print(f"control ({control}{', dry run' if dry_run else ''}): "
+              f"upright {'never' if up is None else f'at {up:.2f} s'}, held {control['hold']:.1f} s; "
+              f"pulses sent {control['pulses_sent']}, refused by the end-stop guard {control['pulses_refused']}; "
+              f"largest cart excursion {control['max_abs_x'] * 100:.1f} cm"
+              + (f"; stopped: {control['stopped']}" if control["stopped"] else ""), file=out)
+    out.flush()
+    if path:
+        import json
+        data = {
+            "ended": why, "exit_code": exit_code, "seconds": status.t, "rows": status.samples,
+            "glitch_rows": status.glitches, "garbled": dict(status.garbled),
+            "partial_lines_cut": link.partial_dropped, "reconnects": link.reconnects,
+            "resets": status.resets, "silences": sum(e.kind == "silence" for e in link.events),
+            "commands_sent": status.commands_sent, "commands_failed": status.commands_failed,
+            "recorded_rows": recorder.rows if recorder else 0,
+            "files": [str(f) for f in recorder.files] if recorder else [],
+            "shadow": s, "tracked": bool(tracked), "control": control,
+        }
+        try:
+            with open(path, "w") as fh:
+                json.dump(data, fh, indent=1)
+        except OSError as exc:
+            print(f"live: cannot write the report {path}: {exc.strerror}", file=sys.stderr)
