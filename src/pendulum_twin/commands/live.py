@@ -207,7 +207,7 @@ def run(args) -> int:
         if rig is not None:
             rig.close()
     print_report(why, exit_code, session, link, twin, loop, firmware=args.firmware, tracked=args.track,
-                 control=args.control, dry_run=args.dry_run, path=args.report)
+                 control_mode=args.control, dry_run=args.dry_run, path=args.report)
     return exit_code
 
 

@@ -15,13 +15,13 @@ from .session import LiveSession, LiveStatus
 
 
 def print_report(why: str, exit_code: int, session: LiveSession | None, link, twin, loop=None, *,
-                 firmware: str, tracked: bool, control: str | None = None, dry_run: bool = False,
+                 firmware: str, tracked: bool, control_mode: str | None = None, dry_run: bool = False,
                  path: str | Path | None = None) -> None:
     """What happened in a session: why it ended, the stream's counters, the shadow twin's
     divergence, the controller's run (``loop``: a ClosedLoop or None), on stdout (the
     ending on stderr when ``exit_code`` is not 0); with ``path`` also as JSON.
 
-    ``firmware``, ``tracked``, ``control`` and ``dry_run`` are the run's own (``live``'s
+    ``firmware``, ``tracked``, ``control_mode`` and ``dry_run`` are the run's own (``live``'s
     ``--firmware``, ``--track``, ``--control``, ``--dry-run``)."""
     status = session.status if session else LiveStatus()
     recorder = session.recorder if session else None
@@ -60,7 +60,7 @@ def print_report(why: str, exit_code: int, session: LiveSession | None, link, tw
     control = loop.stats.summary() if loop is not None else None
     if control:
         up = control["time_to_upright"]
-        print(f"control ({control}{', dry run' if dry_run else ''}): "
+        print(f"control ({control_mode}{', dry run' if dry_run else ''}): "
               f"upright {'never' if up is None else f'at {up:.2f} s'}, held {control['hold']:.1f} s; "
               f"pulses sent {control['pulses_sent']}, refused by the end-stop guard {control['pulses_refused']}; "
               f"largest cart excursion {control['max_abs_x'] * 100:.1f} cm"
