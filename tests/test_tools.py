@@ -427,8 +427,10 @@ def test_to_sb3_is_a_vecenv_that_ppo_trains_on():
 
 
 #: Library modules that still print, owned elsewhere (issue 15: they move to logging):
-#: rig/session.py's _stderr, identify/fit.py's ``log=print`` defaults.
-PRINTING_MODULES = {"rig/session.py", "identify/fit.py"}
+#: rig/session.py's _stderr, identify/fit.py's ``log=print`` defaults; and what ``live``
+#: prints as its output, moved out of commands/live.py (issue 22): the end-of-run report
+#: (rig/live_report.py) and the --headless status lines (viz/live_display.py).
+PRINTING_MODULES = {"rig/session.py", "identify/fit.py", "rig/live_report.py", "viz/live_display.py"}
 
 
 def test_library_modules_log_instead_of_printing():
