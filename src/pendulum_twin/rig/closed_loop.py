@@ -53,6 +53,10 @@ from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
 from ..sim.metrics import UPRIGHT_BAND, upright_stats
 
+#: Well-formed samples the link must give before a controller may send its first pulse
+#: (``live --control``) or the first step is taken (``LiveRig-v0``); fewer: not a rig.
+READY_SAMPLES = 8
+
 
 class SampleClock:
     """Board time [s] of each sample, from the run's first.
