@@ -177,24 +177,33 @@ def _advance(p, s, u, n_base, cfg, tt):
     task = int(cfg[C_TASK])
     x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
     c = constants(p)
-    k_a, w = _shown_substep(cfg)
+    # only a "sensors" observation reads the state accel_delay before the step's end
+    showing = cfg[C_OBS] == OBS_SENSORS
     acc = 0.0
     for b in range(n_base):
-        for k in range(per_base):
-            if b == n_base - 1:
-                if k == k_a:
-                    _show(tt, x, xd, th, thd, i)
-                elif k == k_a + 1 and w > 0.0:
-                    _blend(tt, w, x, xd, th, thd, i)
-            x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u, c, dt, fixed_step.RK4)
-        acc += _rate(task, x, th, cost, p, cfg, tt)
-    if n_base > 0:
-        if k_a == per_base:
+        if showing and b == n_base - 1:
+            # the last base period in pieces (the same sub-steps), keeping that state
+            k_a, w = _shown_substep(cfg)
+            x, xd, th, thd, i = _substeps(x, xd, th, thd, i, u, c, dt, k_a)
             _show(tt, x, xd, th, thd, i)
-        elif k_a + 1 == per_base and w > 0.0:
-            _blend(tt, w, x, xd, th, thd, i)
+            if w > 0.0:
+                x, xd, th, thd, i = _substeps(x, xd, th, thd, i, u, c, dt, 1)
+                _blend(tt, w, x, xd, th, thd, i)
+                k_a += 1
+            x, xd, th, thd, i = _substeps(x, xd, th, thd, i, u, c, dt, per_base - k_a)
+        else:
+            x, xd, th, thd, i = _substeps(x, xd, th, thd, i, u, c, dt, per_base)
+        acc += _rate(task, x, th, cost, p, cfg, tt)
     s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
     return acc
+
+
+@_jit
+def _substeps(x, xd, th, thd, i, u, c, dt, n):
+    """n RK4 sub-steps of dt [s] under command u (c the derived constants)."""
+    for _ in range(n):
+        x, xd, th, thd, i = fixed_step.step_c(x, xd, th, thd, i, u, c, dt, fixed_step.RK4)
+    return x, xd, th, thd, i
 
 
 @_jit
@@ -243,8 +252,18 @@ def _steps_showing(m, W, TT, lane, only_idle, left, cfg, scratch):
     accelerometer shows at its end (:func:`_shown_substep`): bit-identical physics to one
     call of simd.steps, which is a plain loop of sub-steps."""
     per_base = int(cfg[C_BASE_SUB])
-    k_a, w = _shown_substep(cfg)
     dt = cfg[C_DT]
+    if cfg[C_OBS] != OBS_SENSORS:  # only a "sensors" observation reads that state
+        simd.steps(m, W, dt, fixed_step.RK4, per_base)
+        return
+    if only_idle:  # none of the lanes is in its last base period: nothing to keep
+        idle = False
+        for j in range(m):
+            idle = idle or left[j] == 0
+        if not idle:
+            simd.steps(m, W, dt, fixed_step.RK4, per_base)
+            return
+    k_a, w = _shown_substep(cfg)
     simd.steps(m, W, dt, fixed_step.RK4, k_a)
     _show_lanes(m, W, TT, lane, only_idle, left, -1.0, scratch)
     if w > 0.0:
