@@ -20,7 +20,6 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from ._version import __version__
 from .errors import OutputError
 
 #: Figure formats matplotlib's Agg/PDF/SVG/PS backends write (with pillow for jpg/tif/webp).
@@ -137,38 +136,6 @@ COMMENT = "#"
 def one_line(text) -> str:
     """``text`` with every run of white space (newlines included) one space."""
     return " ".join(str(text).split())
-
-
-def run_metadata(params, units: dict[str, str], dt: float | None = None, inputs: str | None = None) -> dict[str, str]:
-    """The metadata of a CSV the twin writes, each value one line of text.
-
-    params : the parameters of the run (:class:`~pendulum_twin.physics.params.Params`):
-        their source and every value (``params``: ``section.key=value``, exact, which
-        :func:`pendulum_twin.sim.trajectory.params_from_line` reads back).
-    units : column -> unit, in the order of the columns.
-    dt : the step between rows [s] (omitted when None).
-    inputs : one line saying what drove the run (omitted when None or empty).
-    """
-    meta = params.meta
-    out = {
-        "package_version": __version__,
-        "params_source": one_line(meta.source if meta is not None and meta.source else
-                                  "parameters built in code (no [meta] table)"),
-        "params": params_line(params),
-    }
-    if inputs:
-        out["inputs"] = one_line(inputs)
-    if dt is not None:
-        out["dt"] = f"{dt:.9g} s"
-    out["units"] = " ".join(f"{c}={u}" for c, u in units.items())
-    return out
-
-
-def params_line(params) -> str:
-    """Every parameter as ``section.key=value`` on one line, the values exact (repr): the
-    ``params`` metadata line (:func:`pendulum_twin.sim.trajectory.params_from_line` reads it)."""
-    return " ".join(f"{sec}.{key}={float(v)!r}" for sec, table in params.to_dict().items()
-                    for key, v in table.items())
 
 
 def metadata_text(meta: dict[str, str]) -> str:

@@ -157,8 +157,9 @@ class ReplayResult:
 
     def to_csv(self, path: str | Path) -> None:
         """The measured and predicted series, a row per sample, after the ``#`` metadata
-        lines of every CSV the twin writes (:func:`pendulum_twin.outputs.run_metadata`)."""
-        from ..outputs import metadata_text, run_metadata
+        lines of every CSV the twin writes (:func:`pendulum_twin.sim.trajectory.run_metadata`)."""
+        from ..outputs import metadata_text
+        from ..sim.trajectory import run_metadata
         units = self.UNITS
         with open(path, "w", newline="") as fh:
             if self.params is not None:

@@ -28,13 +28,13 @@ from ..checks import positive
 from ..device.commands import ACTION_PULSES, KEY_PULSES, idle_command
 from ..device.plant import Plant
 from ..errors import RecordingError, ScheduleError
-from ..outputs import metadata_text, run_metadata
+from ..outputs import metadata_text
 from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.params import Params
 from .rollout import _method_code, as_state
 from .schedule import Schedule, from_pulses
-from .trajectory import CSV_COLUMNS, UNITS, Trajectory
+from .trajectory import CSV_COLUMNS, UNITS, Trajectory, run_metadata
 
 #: Columns of a recording: the ``simulate --out`` schema plus the Lab action index.
 RECORD_COLUMNS: tuple[str, ...] = CSV_COLUMNS + ("action",)

@@ -27,14 +27,8 @@ import numpy as np
 from ..device.commands import pulse_value
 from ..errors import ParameterError, RecordingError
 from ..inputs import MAX_RECORDING_BYTES, read_text
-from ..outputs import (
-    COMMENT,
-    float_text,
-    metadata_text,
-    params_line,
-    parse_metadata,
-    run_metadata,
-)
+from .._version import __version__
+from ..outputs import COMMENT, float_text, metadata_text, one_line, parse_metadata
 from ..physics import dynamics
 from ..physics.layout import N_STATE, STATE_NAMES
 from ..physics.param_files import from_mapping
@@ -168,7 +162,7 @@ class Trajectory:
         return float(np.median(np.diff(self.t))) if len(self.t) > 1 else math.nan
 
     def metadata(self, inputs: str | None = None) -> dict[str, str]:
-        """What the CSV's ``#`` lines say (:func:`pendulum_twin.outputs.run_metadata`):
+        """What the CSV's ``#`` lines say (:func:`pendulum_twin.sim.trajectory.run_metadata`):
         package version, where the parameters came from, every parameter (exact:
         :func:`read_csv` rebuilds the set from it), the inputs (``inputs``, when given:
         what drove the run), the step [s] and the columns' units."""
@@ -243,6 +237,38 @@ class Trajectory:
         drive = np.array([code[s] for s in self.drive.tolist()], dtype=np.int8)
         np.savez_compressed(path, columns=np.array(cols), data=data, drive=drive,
                             drive_states=np.array(DRIVE_STATES))
+
+
+def run_metadata(params, units: dict[str, str], dt: float | None = None, inputs: str | None = None) -> dict[str, str]:
+    """The metadata of a CSV the twin writes, each value one line of text.
+
+    params : the parameters of the run (:class:`~pendulum_twin.physics.params.Params`):
+        their source and every value (``params``: ``section.key=value``, exact, which
+        :func:`pendulum_twin.sim.trajectory.params_from_line` reads back).
+    units : column -> unit, in the order of the columns.
+    dt : the step between rows [s] (omitted when None).
+    inputs : one line saying what drove the run (omitted when None or empty).
+    """
+    meta = params.meta
+    out = {
+        "package_version": __version__,
+        "params_source": one_line(meta.source if meta is not None and meta.source else
+                                  "parameters built in code (no [meta] table)"),
+        "params": params_line(params),
+    }
+    if inputs:
+        out["inputs"] = one_line(inputs)
+    if dt is not None:
+        out["dt"] = f"{dt:.9g} s"
+    out["units"] = " ".join(f"{c}={u}" for c, u in units.items())
+    return out
+
+
+def params_line(params) -> str:
+    """Every parameter as ``section.key=value`` on one line, the values exact (repr): the
+    ``params`` metadata line (:func:`pendulum_twin.sim.trajectory.params_from_line` reads it)."""
+    return " ".join(f"{sec}.{key}={float(v)!r}" for sec, table in params.to_dict().items()
+                    for key, v in table.items())
 
 
 def params_from_line(line: str, where: str = "") -> Params:
