@@ -86,6 +86,7 @@ def scripted_presses(args) -> list[tuple[float, str]]:
 
 
 def run(args) -> int:
+    from ..physics.layout import S_TH, S_X
     from ..sim.live import LiveTwin
     from ..sim.rollout import parse_state
     params = params_from_args(args)
@@ -135,8 +136,8 @@ def run(args) -> int:
     rt = s.sim_time / s.wall_time if s.wall_time > 0 else math.inf
     print(f"played {s.sim_time:.3f} s of sim time in {s.wall_time:.3f} s of wall time ({rt:.2f}x real time); "
           f"{s.frames} frames ({s.fps:.1f} fps), {s.steps_per_frame:.1f} physics steps per frame; "
-          f"{s.presses} presses; final x = {100 * s.final_state[0]:.2f} cm, "
-          f"theta = {math.degrees(s.final_state[2]):.1f} deg")
+          f"{s.presses} presses; final x = {100 * s.final_state[S_X]:.2f} cm, "
+          f"theta = {math.degrees(s.final_state[S_TH]):.1f} deg")
     if s.written:
         print("wrote " + ", ".join(str(p) for p in s.written))
     return 0

@@ -21,6 +21,7 @@ from ..device.clock import SAMPLE_PERIOD
 from ..device.commands import KEY_LENGTHS, Command, Observation, Pulse
 from ..device.plant import accelerometer_counts_of
 from ..physics import sensors
+from ..physics.layout import S_X
 from .loop import ClosedLoop
 
 
@@ -57,7 +58,7 @@ class LiveTwinDevice:
         self.shown = None
         ax, az = accelerometer_counts_of(s, u, twin.p, self.sa)
         self._t = t
-        return Observation(t - self.t0, float(sensors.encoder_reading(twin.state[0], self.sa)), ax, az,
+        return Observation(t - self.t0, float(sensors.encoder_reading(twin.state[S_X], self.sa)), ax, az,
                            self.last, np.array(twin.state))
 
     def refuse(self, command: Command) -> str | None:

@@ -33,7 +33,7 @@ from ..errors import ParameterError, SimulationError
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
 from ..physics import dynamics, sensors
-from ..physics.layout import N_STATE, STATE_NAMES
+from ..physics.layout import N_STATE, S_I, S_TH, S_THD, S_X, S_XD, STATE_NAMES
 from ..physics.params import Params
 
 
@@ -159,16 +159,16 @@ class Plant:
         x : the cart position the encoder reads [m] (default the plant's now).
         """
         ax, az = accelerometer_counts_of(shown, u_shown, self.p, self.sa, noise_x, noise_z, quantize)
-        enc = float(sensors.encoder_reading(self.state[0] if x is None else x, self.sa))
+        enc = float(sensors.encoder_reading(self.state[S_X] if x is None else x, self.sa))
         return ax, az, enc
 
 
 def accelerations_of(s: np.ndarray, u: float, p: np.ndarray) -> tuple[float, float]:
     """(x_ddot, theta_ddot) of the core for the state s (N_STATE,) under command u: the
     motor current, the contact modes and the equations of motion, as the engine takes them."""
-    cur = dynamics.motor_current(s[1], s[4], u, p)
-    sx, sth = dynamics.friction_modes(s[0], s[1], s[2], s[3], cur, p)
-    return dynamics.accelerations(s[1], s[2], s[3], cur, p, sx, sth)
+    cur = dynamics.motor_current(s[S_XD], s[S_I], u, p)
+    sx, sth = dynamics.friction_modes(s[S_X], s[S_XD], s[S_TH], s[S_THD], cur, p)
+    return dynamics.accelerations(s[S_XD], s[S_TH], s[S_THD], cur, p, sx, sth)
 
 
 def accelerometer_counts_of(s: np.ndarray, u: float, p: np.ndarray, sa: np.ndarray,
@@ -177,7 +177,7 @@ def accelerometer_counts_of(s: np.ndarray, u: float, p: np.ndarray, sa: np.ndarr
     """The accelerometer's counts (x, z) for the state s (N_STATE,) it shows under command u
     (:func:`pendulum_twin.physics.sensors.counts_of_state`; ``noise_*`` in standard
     deviations)."""
-    return sensors.counts_of_state(s[0], s[1], s[2], s[3], s[4], u, p, sa, noise_x, noise_z, quantize)
+    return sensors.counts_of_state(s[S_X], s[S_XD], s[S_TH], s[S_THD], s[S_I], u, p, sa, noise_x, noise_z, quantize)
 
 
 def rollouts(P: np.ndarray, S0: np.ndarray, U: np.ndarray, dt: float, substeps: int = 1,

@@ -181,6 +181,6 @@ class RigModel:
         """Reset the board: micros and the encoder count start again; the cart stays put."""
         self.advance_to(self.tick + BOOT_MS)
         # setup() ends with encoder.setCount(0)
-        self._encoder_offset = -encoder_counts(self.s[0], self.params, offset=0.0)
+        self._encoder_offset = -encoder_counts(self.s[layout.S_X], self.params, offset=0.0)
         self._micros_base = BOOT_MICROS
         self._tick_base = self.tick

@@ -38,7 +38,7 @@ from ..integrate import fixed_step, parallel, simd
 from ..physics import dynamics
 from ..physics.conventions import wrap_scalar
 from ..physics.equations import constants
-from ..physics.layout import P_VS, PARAM_NAMES
+from ..physics.layout import N_STATE, P_VS, PARAM_NAMES, S_I, S_TH, S_THD, S_X, S_XD
 from ..physics.sensors import counts_of_state, encoder_reading
 from . import tasks
 
@@ -80,7 +80,7 @@ ANGLE_COS_SIN, ANGLE_WRAPPED = 0, 1
 TT_T, TT_U, TT_STEPS, TT_TERMS = 0, 1, 2, 3
 #: the state the accelerometer shows at the step's end (``accel_delay`` before it), 5 slots
 TT_SHOWN = TT_TERMS + tasks.N_TERMS
-N_TT = TT_SHOWN + 5
+N_TT = TT_SHOWN + N_STATE
 RK_KEY, RK_EPISODE, RK_DRAWS = 0, 1, 2
 
 # status codes returned by the step kernels
@@ -175,7 +175,7 @@ def _advance(p, s, u, n_base, cfg, tt):
     per_base = int(cfg[C_BASE_SUB])
     cost = _command_cost(u, p, cfg)
     task = int(cfg[C_TASK])
-    x, xd, th, thd, i = s[0], s[1], s[2], s[3], s[4]
+    x, xd, th, thd, i = s[S_X], s[S_XD], s[S_TH], s[S_THD], s[S_I]
     c = constants(p)
     # only a "sensors" observation reads the state accel_delay before the step's end
     showing = cfg[C_OBS] == OBS_SENSORS
@@ -194,7 +194,7 @@ def _advance(p, s, u, n_base, cfg, tt):
         else:
             x, xd, th, thd, i = _substeps(x, xd, th, thd, i, u, c, dt, per_base)
         acc += _rate(task, x, th, cost, p, cfg, tt)
-    s[0], s[1], s[2], s[3], s[4] = x, xd, th, thd, i
+    s[S_X], s[S_XD], s[S_TH], s[S_THD], s[S_I] = x, xd, th, thd, i
     return acc
 
 
@@ -221,7 +221,8 @@ def _shown_substep(cfg):
 @_jit
 def _show(tt, x, xd, th, thd, i):
     """Keep the state the accelerometer will show at the step's end (tt[TT_SHOWN:])."""
-    tt[TT_SHOWN], tt[TT_SHOWN + 1], tt[TT_SHOWN + 2], tt[TT_SHOWN + 3], tt[TT_SHOWN + 4] = x, xd, th, thd, i
+    tt[TT_SHOWN + S_X], tt[TT_SHOWN + S_XD], tt[TT_SHOWN + S_TH] = x, xd, th
+    tt[TT_SHOWN + S_THD], tt[TT_SHOWN + S_I] = thd, i
 
 
 @_jit
@@ -241,9 +242,9 @@ def _show_lanes(m, W, TT, lane, only_idle, left, w, scratch):
         simd.get_lane(W, j, scratch)
         tt = TT[lane[j]]
         if w < 0.0:
-            _show(tt, scratch[0], scratch[1], scratch[2], scratch[3], scratch[4])
+            _show(tt, scratch[S_X], scratch[S_XD], scratch[S_TH], scratch[S_THD], scratch[S_I])
         else:
-            _blend(tt, w, scratch[0], scratch[1], scratch[2], scratch[3], scratch[4])
+            _blend(tt, w, scratch[S_X], scratch[S_XD], scratch[S_TH], scratch[S_THD], scratch[S_I])
 
 
 @_jit
@@ -282,7 +283,7 @@ def _clip(v, lim):
 def _observe(p, s, sa, cfg, rk, tt, u, obs):
     """Write the observation of state s (command u in effect) into obs (float32); the
     "sensors" accelerometer reads the state kept in tt[TT_SHOWN:] (``accel_delay`` before)."""
-    x, xd, th, thd = s[0], s[1], s[2], s[3]
+    x, xd, th, thd = s[S_X], s[S_XD], s[S_TH], s[S_THD]
     if cfg[C_OBS] == OBS_SENSORS:
         nx, nz = 0.0, 0.0
         if cfg[C_NOISE] != 0.0:
@@ -290,8 +291,8 @@ def _observe(p, s, sa, cfg, rk, tt, u, obs):
             nx = _normal(rk[RK_KEY], rk[RK_EPISODE], _STREAM_NOISE, k)
             nz = _normal(rk[RK_KEY], rk[RK_EPISODE], _STREAM_NOISE, k + np.uint64(1))
             rk[RK_DRAWS] = k + np.uint64(2)
-        ax, az = counts_of_state(tt[TT_SHOWN], tt[TT_SHOWN + 1], tt[TT_SHOWN + 2], tt[TT_SHOWN + 3],
-                                 tt[TT_SHOWN + 4], u, p, sa, nx, nz, True)
+        ax, az = counts_of_state(tt[TT_SHOWN + S_X], tt[TT_SHOWN + S_XD], tt[TT_SHOWN + S_TH], tt[TT_SHOWN + S_THD],
+                                 tt[TT_SHOWN + S_I], u, p, sa, nx, nz, True)
         obs[0] = ax
         obs[1] = az
         obs[2] = encoder_reading(x, sa)
@@ -312,8 +313,8 @@ def _finish(p, s, sa, cfg, rk, tt, u_obs, duration, obs):
     """After the sub-steps: time, observation, termination, truncation, status."""
     tt[TT_T] += duration
     tt[TT_STEPS] += 1.0
-    if not (math.isfinite(s[0]) and math.isfinite(s[1]) and math.isfinite(s[2])
-            and math.isfinite(s[3]) and math.isfinite(s[4])):
+    if not (math.isfinite(s[S_X]) and math.isfinite(s[S_XD]) and math.isfinite(s[S_TH])
+            and math.isfinite(s[S_THD]) and math.isfinite(s[S_I])):
         return True, False, NONFINITE
     _observe(p, s, sa, cfg, rk, tt, u_obs, obs)
     terminated = tasks.terminated(int(cfg[C_TASK]), s, cfg[C_THLIM])
@@ -335,14 +336,14 @@ def reset_one(pnom, p, s, sa, cfg, rk, tt, obs):
     w = cfg[C_INIT]
     for j in range(4):
         s[j] = w * (2.0 * _uniform(key, ep, _STREAM_INIT, np.uint64(j)) - 1.0)
-    s[4] = 0.0
+    s[S_I] = 0.0
     tasks.start(int(cfg[C_TASK]), s)
     rk[RK_DRAWS] = 0
     tt[TT_T] = 0.0
     tt[TT_U] = cfg[C_IDLE]
     tt[TT_STEPS] = 0.0
     _clear_terms(tt)
-    _show(tt, s[0], s[1], s[2], s[3], s[4])  # no history at a start: the state itself
+    _show(tt, s[S_X], s[S_XD], s[S_TH], s[S_THD], s[S_I])  # no history at a start: the state itself
     _observe(p, s, sa, cfg, rk, tt, tt[TT_U], obs)
 
 

@@ -32,6 +32,7 @@ from ..device.clock import SAMPLE_PERIOD
 from ..device.commands import ACTION_PULSES, Pulse
 from ..device.wire import Garbled, parse_line
 from ..errors import LinkError, require
+from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.param_files import load_params, preset
 from ..physics.params import Params
 from ..rig.closed_loop import READY_SAMPLES, ClosedLoop
@@ -156,7 +157,7 @@ class LiveRigEnv(gym.Env):
                 continue
             last = sample
             x = self.loop.guard.x
-            if abs(math.remainder(x[2], 2 * math.pi)) > 0.05 or abs(x[3]) > 0.2 or abs(x[1]) > 0.01:
+            if abs(math.remainder(x[S_TH], 2 * math.pi)) > 0.05 or abs(x[S_THD]) > 0.2 or abs(x[S_XD]) > 0.01:
                 still_since = self._t()
             elif self._t() - still_since >= 1.0:
                 break
@@ -173,7 +174,7 @@ class LiveRigEnv(gym.Env):
 
     def _rate(self, driving: bool) -> float:
         x = self.loop.guard.x
-        return float((1 - math.cos(x[2])) / 2 - self.w_x * (x[0] / self.params.track.half_length) ** 2
+        return float((1 - math.cos(x[S_TH])) / 2 - self.w_x * (x[S_X] / self.params.track.half_length) ** 2
                      - self.w_u * (1.0 if driving else 0.0))
 
     def step(self, action):

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from ..errors import require
+from ..physics.layout import S_TH, S_X
 from ..viz.scene import Scene, Style
 
 WIDTH, HEIGHT = 600, 300
@@ -41,7 +42,7 @@ def draw(surface, state, half_length: float, length: float, caption: str = "") -
     The scale fits the track (+/- half_length [m]) and the rod (drawn 2 l long, the Lab-1
     rod pivoted at its end) into the surface.
     """
-    _scene(surface, half_length, length).draw(surface, float(state[0]), float(state[2]), STYLE)
+    _scene(surface, half_length, length).draw(surface, float(state[S_X]), float(state[S_TH]), STYLE)
     pg = _pygame()
     if caption and pg.font.get_init():
         font = _font(pg)

@@ -219,7 +219,7 @@ class _TwinEnv(RenderMixin, gym.Env):
         return self._renderer
 
     def _caption(self) -> str:
-        return f"t = {self._tt[K.TT_T]:6.2f} s   theta = {math.degrees(self._s[2]):7.1f} deg"
+        return f"t = {self._tt[K.TT_T]:6.2f} s   theta = {math.degrees(self._s[layout.S_TH]):7.1f} deg"
 
     def _show(self, reset: bool = False) -> None:
         self._renderer_().show([self._s], float(self._tt[K.TT_T]), [self._caption()], reset=reset)

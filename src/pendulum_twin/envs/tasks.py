@@ -36,7 +36,7 @@ import math
 
 import numba as nb
 
-from ..physics.layout import P_XMAX
+from ..physics.layout import P_XMAX, S_TH
 from ..sim.metrics import from_upright_c
 
 _jit = nb.njit(cache=True, error_model="numpy")
@@ -58,9 +58,9 @@ DAMP_ANGLE = 0.5
 def start(task, s):
     """Move the initial state s (N_STATE,), drawn around 0, to the task's start (in place)."""
     if task == TASK_BALANCE:
-        s[2] += math.pi
+        s[S_TH] += math.pi
     elif task == TASK_DAMP:
-        s[2] += DAMP_ANGLE
+        s[S_TH] += DAMP_ANGLE
 
 
 @_jit
@@ -89,5 +89,5 @@ def reward_terms(task, x, th, command_cost, p, w_x):
 def terminated(task, s, theta_limit):
     """Whether the episode ends in failure at state s."""
     if task == TASK_BALANCE:
-        return from_upright_c(s[2]) > theta_limit  # the task's own limit, not an upright notion
+        return from_upright_c(s[S_TH]) > theta_limit  # the task's own limit, not an upright notion
     return False

@@ -27,6 +27,7 @@ import numpy as np
 from ..control.base import Actuation
 from ..control.pulse_mpc import PulseSwingUp
 from ..device.rig import RigModel
+from ..physics.layout import S_TH
 from ..physics.params import Params
 from ..sim.metrics import hit_stop, in_upright_band
 from .closed_loop import run_in_process
@@ -76,7 +77,7 @@ class ClosedLoopTask:
         state = {"from": None, "held": None}  # start of the stretch upright now; of a held one
 
         def until(t, s):
-            up = in_upright_band(s[2])  # one sample at a time: the run stops as soon as it is decided
+            up = in_upright_band(s[S_TH])  # one sample at a time: the run stops as soon as it is decided
             if not up:
                 state["from"] = None
             elif state["from"] is None:

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..data.tracks import ReplayTrack
 from ..errors import require
+from ..physics.layout import S_TH, S_X
 from ..sim.live import CsvRecorder, LiveTwin
 from .play_charts import STRIP_RATE, STRIP_SECONDS, ChartsMixin, Strip
 from .play_keys import KeysMixin
@@ -140,7 +141,7 @@ class Viewer(KeysMixin, RecordingMixin, PanelsMixin, ChartsMixin):
         self.stats.record_s += t2 - t1
 
     def _push_strip(self, t: np.ndarray, states: np.ndarray) -> None:
-        self.strip.extend(np.column_stack([t, states[:, 2], states[:, 0]]))
+        self.strip.extend(np.column_stack([t, states[:, S_TH], states[:, S_X]]))
 
     # -- drawing --------------------------------------------------------------------------
     def _text(self, text: str, pos, colour=TEXT, font=None, anchor="topleft", cache=True) -> None:
@@ -213,7 +214,7 @@ class Viewer(KeysMixin, RecordingMixin, PanelsMixin, ChartsMixin):
         # the ghost first, so the live twin stays on top; an outline in light colours
         # (an alpha overlay would cost more than the rest of the scene)
         s = self.twin.state
-        w.draw(surf, float(s[0]), float(s[2]), self.style, track=False,
+        w.draw(surf, float(s[S_X]), float(s[S_TH]), self.style, track=False,
                ghost=None if self.ghost is None else self.ghost.at(self.twin.t))
         elapsed = time.perf_counter() - self.wall_start
         line = (f"sim {self.twin.t:8.3f} s    wall {elapsed:8.3f} s    "
