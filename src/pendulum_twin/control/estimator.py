@@ -32,7 +32,7 @@ from ..device.plant import rollouts
 from ..estimate.kalman import OnlineEKF
 from ..physics import dynamics, sensors
 from ..physics.conventions import wrap_scalar
-from ..physics.layout import N_STATE, S_I
+from ..physics.layout import N_STATE, S_I, S_TH, S_X, S_XD
 from ..physics.params import Params
 from .base import Actuation
 
@@ -166,7 +166,7 @@ class PulseTracker:
                   and self.params.sensors.accel_delay > 0 else 0.0)
         weight = self.quiet_weight if obs.t - self._pulse_end < self.quiet else 1.0
         self.ekf.update(x_meas, z_th, u_read, angle_weight=weight)
-        self.innovation = (x_meas - forecast[0], wrap_scalar(z_th - forecast[2]) if math.isfinite(z_th) else 0.0)
+        self.innovation = (x_meas - forecast[S_X], wrap_scalar(z_th - forecast[S_TH]) if math.isfinite(z_th) else 0.0)
         self.x, self.t = self.ekf.x.copy(), obs.t
         return ran
 
@@ -174,7 +174,7 @@ class PulseTracker:
         """The estimate as a full model state (N_STATE,), the current algebraic (braking)."""
         s = np.zeros(N_STATE)
         s[:4] = self.x
-        s[S_I] = dynamics.motor_current(self.x[1], 0.0, 0.0, self._p)
+        s[S_I] = dynamics.motor_current(self.x[S_XD], 0.0, 0.0, self._p)
         return s
 
 

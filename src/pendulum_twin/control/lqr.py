@@ -193,9 +193,9 @@ class EnergySwingUp:
         the equations) at commands on the side of ``a`` give the command for ``a``; a cart
         that even the full supply cannot move gets the full supply."""
         s = np.asarray(state, dtype=float)
-        side = 1.0 if a >= derivatives(s, 0.0, self.params)[1] else -1.0
+        side = 1.0 if a >= derivatives(s, 0.0, self.params)[S_XD] else -1.0
         u1, u2 = 0.5 * side * self.u_max * self._scale, side * self.u_max * self._scale
-        a1, a2 = derivatives(s, u1, self.params)[1], derivatives(s, u2, self.params)[1]
+        a1, a2 = derivatives(s, u1, self.params)[S_XD], derivatives(s, u2, self.params)[S_XD]
         if a1 == a2:
             return side * self.u_max
         v = (u1 + (a - a1) * (u2 - u1) / (a2 - a1)) / self._scale

@@ -36,7 +36,7 @@ from ..errors import ParameterError
 from ..estimate.kalman import OnlineEKF
 from ..physics.conventions import wrap_angle
 from ..physics.dynamics import derivatives, linearize
-from ..physics.layout import S_TH, S_X
+from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
 from ..physics.sensors import accelerometer_counts, angle_from_counts
 from ..sim.metrics import balanced
@@ -139,7 +139,7 @@ class PulseBalance:
         axial counts (measurement model: noise, 12 bits, and the bias of the cart's and
         rod's accelerations), the axes' offsets known; the bridge brakes at a sample."""
         d = derivatives(state, 0.0, self.params)
-        ax, az = accelerometer_counts(state[S_TH], state[3], d[3], d[1], self.params, self.rng)
+        ax, az = accelerometer_counts(state[S_TH], state[S_THD], d[S_THD], d[S_XD], self.params, self.rng)
         return float(angle_from_counts(ax, az, self.params))
 
     def _estimate(self, t: float, x: float, state: np.ndarray) -> np.ndarray:
@@ -160,12 +160,12 @@ class PulseBalance:
         ekf.update(x, z_th, 0.0)
         self._last = (t, x, z_th)
         e = ekf.x
-        return np.array([e[0], e[1], float(wrap_angle(e[2] - math.pi)), e[3]])
+        return np.array([e[S_X], e[S_XD], float(wrap_angle(e[S_TH] - math.pi)), e[S_THD]])
 
     def _measure(self, t: float, state: np.ndarray) -> np.ndarray:
         x, th = float(state[S_X]), float(wrap_angle(state[S_TH] - math.pi))
         if self.sensing == "true":
-            return np.array([x, state[1], th, state[3]])
+            return np.array([x, state[S_XD], th, state[S_THD]])
         x = round(x / self.count) * self.count
         if self.ekf is not None:
             return self._estimate(t, x, state)

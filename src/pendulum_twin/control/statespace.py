@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ParameterError, require
 from ..physics import dynamics
-from ..physics.layout import STATE_NAMES
+from ..physics.layout import S_TH, S_THD, S_X, S_XD, STATE_NAMES
 from ..physics.params import Params
 from ..physics.sensors import STANDARD_G, accelerometer_counts
 
@@ -65,12 +65,12 @@ def output_matrices(params: Params, A: np.ndarray, B: np.ndarray, theta_eq: floa
     n = A.shape[0]
     C = np.zeros((2, n))
     D = np.zeros((2, 1))
-    C[0, 0] = -1.0 / params.sensors.encoder_metres_per_count
+    C[0, S_X] = -1.0 / params.sensors.encoder_metres_per_count
     k, d, g, c = _tangential_gain(params), params.sensors.accel_radius, params.world.g, math.cos(theta_eq)
     # f_w = d thdd + g sin(theta) + xdd cos(theta), linearized at rest (xdd = 0)
-    C[1] = k * (d * A[3] + c * A[1])
-    C[1, 2] += k * g * c
-    D[1, 0] = k * (d * B[3, 0] + c * B[1, 0])
+    C[1] = k * (d * A[S_THD] + c * A[S_XD])
+    C[1, S_TH] += k * g * c
+    D[1, 0] = k * (d * B[S_THD, 0] + c * B[S_XD, 0])
     return C, D
 
 
@@ -115,8 +115,8 @@ def nonlinear_system(params: Params, name: str = "pendulum_twin_nl"):
     def output(t, x, u, _p=None):
         x = np.asarray(x, dtype=float)
         der = dynamics.derivatives(x, float(np.ravel(u)[0]), params)
-        ax, _ = accelerometer_counts(x[2], x[3], der[3], der[1], params, quantize=False)
-        return np.array([-x[0] / mpc, float(ax)])
+        ax, _ = accelerometer_counts(x[S_TH], x[S_THD], der[S_THD], der[S_XD], params, quantize=False)
+        return np.array([-x[S_X] / mpc, float(ax)])
 
     return ct.nlsys(update, output, name=name, states=list(STATE_NAMES), inputs=[INPUT],
                     outputs=list(OUTPUTS))

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..data.swing import swing_frequency
 from ..physics.dynamics import linearize
+from ..physics.layout import S_I, S_THD, S_XD
 from ..physics.param_files import preset
 from ..physics.params import Params
 from ..progress import progress_bar
@@ -419,7 +420,7 @@ def check_inductance(ctx: Context) -> list[Check]:
     p = ctx.base.replace({"motor.inductance": 1e-2, **_HELD})
     dt, n, u = 1e-5, 20000, 6.0  # 0.2 s ~ 160 L / R, and L / R ~ 120 steps
     tr = ctx.sim(p, None, np.full(n, u), duration=n * dt, dt=dt, method="rk4")
-    i = tr.states[:, 4]
+    i = tr.states[:, S_I]
     i_ss = steady_current(p, u)
     tau = _time_to_reach(tr.t, i, (1.0 - math.exp(-1.0)) * i_ss, dt)
     return [Check("motor", "current rise time constant, L = 10 mH, cart held", current_time_constant(p),
@@ -447,9 +448,9 @@ def check_linearize(ctx: Context) -> list[Check]:
     return [Check("linearize", "upright growth rate (no friction)", rate, top, 1e-6, "1/s",
                   note="sqrt(m g l / (J_p - (m l)^2 / M_eq)); central differences, eps = 1e-6"),
             Check("linearize", "hanging angular frequency (no friction)", rate, bottom, 1e-6, "rad/s"),
-            Check("linearize", "upright input gain on x_ddot", gain_x, float(B[1, 0]), 1e-6, "m/s^2/V",
+            Check("linearize", "upright input gain on x_ddot", gain_x, float(B[S_XD, 0]), 1e-6, "m/s^2/V",
                   note="k / (R r) J_p / (M_eq J_p - (m l)^2)"),
-            Check("linearize", "upright input gain on theta_ddot", gain_theta, float(B[3, 0]), 1e-6, "rad/s^2/V",
+            Check("linearize", "upright input gain on theta_ddot", gain_theta, float(B[S_THD, 0]), 1e-6, "rad/s^2/V",
                   note="k / (R r) m l / (M_eq J_p - (m l)^2): pushing the cart right tips the upright rod towards +theta")]
 
 
