@@ -39,18 +39,18 @@ from ..errors import ParameterError
 from ..integrate import fixed_step
 from ..physics import dynamics, sensors
 from ..physics.conventions import wrap_scalar
-from ..physics.layout import P_G
+from ..physics.layout import P_G, S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
 from .calibration import rest_segments
 
 
 @nb.njit(cache=True)
 def _propagate(s, p, u, g0, g1, dt):
-    x, xd, th, thd, i = s[0], s[1], s[2], s[3], 0.0
+    x, xd, th, thd, i = s[S_X], s[S_XD], s[S_TH], s[S_THD], 0.0
     for k in range(g0, g1):
         x, xd, th, thd, i = fixed_step.step(x, xd, th, thd, i, u[k], p, dt, fixed_step.RK4)
     out = np.empty(4)
-    out[0], out[1], out[2], out[3] = x, xd, th, thd
+    out[S_X], out[S_XD], out[S_TH], out[S_THD] = x, xd, th, thd
     return out
 
 
@@ -61,7 +61,7 @@ def _reading(s, uk, p, sa, delay, sx, sth):
     core's accelerations.  The reading is ``delay`` [s] old, so the state is first taken
     back by one Euler step of that length.  Dry-friction modes sx, sth are given (held
     fixed while differentiating: the stick/slip switch is not a slope)."""
-    xd, th, thd = s[1], s[2], s[3]
+    xd, th, thd = s[S_XD], s[S_TH], s[S_THD]
     if delay > 0.0:
         xdd, thdd = dynamics.accelerations(xd, th, thd, dynamics.motor_current(xd, 0.0, uk, p), p, sx, sth)
         xd, th, thd = xd - delay * xdd, th - delay * thd, thd - delay * thdd
@@ -77,9 +77,9 @@ def _reading_modes(s, uk, p, hold):
     full F_c / M_eq (about 0.5 g on the tangential axis), and the filter would chase that."""
     a_x = abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0])   # F_c / M_eq
     a_th = abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 0, 1)[1])  # tau_c / J_p
-    xd = 0.0 if abs(s[1]) < a_x * hold else s[1]
-    thd = 0.0 if abs(s[3]) < a_th * hold else s[3]
-    return dynamics.friction_modes(s[0], xd, s[2], thd, dynamics.motor_current(xd, 0.0, uk, p), p)
+    xd = 0.0 if abs(s[S_XD]) < a_x * hold else s[S_XD]
+    thd = 0.0 if abs(s[S_THD]) < a_th * hold else s[S_THD]
+    return dynamics.friction_modes(s[S_X], xd, s[S_TH], thd, dynamics.motor_current(xd, 0.0, uk, p), p)
 
 
 #: Finite-difference steps of the Jacobians [m, m/s, rad, rad/s].
@@ -122,8 +122,10 @@ def ekf_predict(x, P, p, u, g0, g1, dt, q_xd, q_thd, eps):
         F[:, j] = (_propagate(xp, p, u, g0, g1, dt) - xn) / e
     # white acceleration noise on each velocity over h
     Q = np.zeros((4, 4))
-    Q[0, 0], Q[0, 1], Q[1, 0], Q[1, 1] = q_xd * h ** 3 / 3, q_xd * h ** 2 / 2, q_xd * h ** 2 / 2, q_xd * h
-    Q[2, 2], Q[2, 3], Q[3, 2], Q[3, 3] = q_thd * h ** 3 / 3, q_thd * h ** 2 / 2, q_thd * h ** 2 / 2, q_thd * h
+    Q[S_X, S_X], Q[S_X, S_XD] = q_xd * h ** 3 / 3, q_xd * h ** 2 / 2
+    Q[S_XD, S_X], Q[S_XD, S_XD] = q_xd * h ** 2 / 2, q_xd * h
+    Q[S_TH, S_TH], Q[S_TH, S_THD] = q_thd * h ** 3 / 3, q_thd * h ** 2 / 2
+    Q[S_THD, S_TH], Q[S_THD, S_THD] = q_thd * h ** 2 / 2, q_thd * h
     return xn, F @ P @ F.T + Q, F
 
 
@@ -147,11 +149,11 @@ def encoder_update(x, P, z_x, r_x):
     """Scalar update (x (4,), P (4, 4)) with the encoder position z_x [m] (variance r_x
     [m^2]; NaN: skipped)."""
     if np.isfinite(z_x):
-        y = z_x - x[0]
-        S = P[0, 0] + r_x
-        K = P[:, 0] / S
+        y = z_x - x[S_X]
+        S = P[S_X, S_X] + r_x
+        K = P[:, S_X] / S
         x = x + K * y
-        P = P - np.outer(K, P[0, :])
+        P = P - np.outer(K, P[S_X, :])
     return x, P
 
 
@@ -189,10 +191,10 @@ def likeliest_cart_mode(x, z_th, uk, p, sa, delay, hold):
     closer to z_th.  Sliding tilts the reading by F_c / M_eq (up to 0.8 g on ``rig``):
     the reading itself tells stick from slip better than a velocity estimate near 0."""
     sx, sth = _reading_modes(x, uk, p, hold)
-    slow = abs(x[1]) < abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0]) * hold
+    slow = abs(x[S_XD]) < abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0]) * hold
     best, best_err = sx, np.inf
     for cand in (0, 1, -1):
-        if not slow and cand != 0 and (cand > 0) != (x[1] > 0):
+        if not slow and cand != 0 and (cand > 0) != (x[S_XD] > 0):
             continue
         h, sat = _reading(x, uk, p, sa, delay, cand, sth)
         err = abs(wrap_scalar(z_th - h))
@@ -386,7 +388,8 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     mpc = params.sensors.encoder_metres_per_count
     z_x = -(rec.encoder - rec.encoder[0]) * mpc
     z_th = theta_r - zero
-    s0 = np.array([z_x[0], 0.0, z_th[0] if np.isfinite(z_th[0]) else 0.0, 0.0])
+    s0 = np.zeros(4)
+    s0[S_X], s0[S_TH] = z_x[0], (z_th[0] if np.isfinite(z_th[0]) else 0.0)
     P0 = initial_covariance(params)
     p = params.to_array()
     xs_f, Ps_f, xs_s, Ps_s = _ekf_rts(p, u, grid, u_read, DT, np.ascontiguousarray(z_x), np.ascontiguousarray(z_th),
@@ -395,4 +398,4 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
                                       0.5 * SAMPLE_PERIOD)
     sd = np.sqrt(np.clip(np.einsum("nii->ni", Ps_s), 0, None))
     del exp
-    return Estimate(t, rec.time_us, xs_s[:, 0], xs_s[:, 1], xs_s[:, 2], xs_s[:, 3], sd, xs_f, zero)
+    return Estimate(t, rec.time_us, xs_s[:, S_X], xs_s[:, S_XD], xs_s[:, S_TH], xs_s[:, S_THD], sd, xs_f, zero)
