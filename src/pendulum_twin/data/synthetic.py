@@ -22,6 +22,7 @@ from ..device.rig import RigModel
 from ..device.wire import I2C_GLITCH, STREAM_COLUMNS, format_pulse, parse_line
 from ..errors import ParameterError
 from ..physics import sensors
+from ..physics.layout import N_STATE, S_TH, S_X
 from ..physics.sensors import COUNT_MAX, COUNT_MIN
 from ..physics.params import Params
 from ..sim.rollout import as_state, simulate
@@ -125,7 +126,7 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
             * SAMPLE_PERIOD - phase
         ts = ts[(ts >= t0) & (ts < t0 + seconds)]
         if kind in ("lift", "hold"):
-            a = state[2]
+            a = state[S_TH]
             b = float(step[2]) if kind == "lift" else a
             s = (ts - t0) / seconds
             th = a + (b - a) * 0.5 * (1 - np.cos(np.pi * s))
@@ -134,10 +135,12 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
             if kind == "hold":
                 th = th + rng.normal(0.0, tremor, len(ts))
             ax, az = sensors.accelerometer_counts(th, thd, thdd, np.zeros_like(th), noisy, rng)
-            state = np.array([state[0], 0.0, b, 0.0, 0.0])
+            held = np.zeros(N_STATE)  # set down at rest at b, the cart where it was
+            held[S_X], held[S_TH] = state[S_X], b
+            state = held
         else:
             if kind == "swing":
-                releases.append((t0, float(state[2])))
+                releases.append((t0, float(state[S_TH])))
             tr = simulate(params, state, None, duration=seconds + 2 * dt, dt=dt)
             idx = np.minimum(np.round((ts - t0) / dt).astype(int), len(tr.t) - 1)
             th = tr.theta[idx]
@@ -191,4 +194,4 @@ def course_recording(params: Params, duration: float, x0=None, rng=None, poll: f
             row = f"{int(round(pc * 1000))},{int(ax[k])},{-int(enc[k])}"
             lines.append(row + (f",{action}" if with_action else ""))
         pc += poll * rng.uniform(0.8, 1.2)
-    return "\n".join(lines) + "\n", {"t": ts, "theta": states[:, 2], "pulses": served}
+    return "\n".join(lines) + "\n", {"t": ts, "theta": states[:, S_TH], "pulses": served}

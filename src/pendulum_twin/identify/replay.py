@@ -30,6 +30,7 @@ from ..data.segments import segment
 from ..data.swing import SWING_BAND, SWING_SETTLE, SwingFit, fit_swing, swing_frequency, swing_stretch
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
+from ..physics.layout import S_X
 from ..physics.params import Params
 from .fit import fit
 from .problem import score_experiment
@@ -288,7 +289,7 @@ def replay(params: Params, recording: Recording | str | Path, adapt=None) -> Rep
         sl = slice(exp.k0, exp.k1)
         theta_pred[sl] = wrap_angle(th[0] + zero)
         enc_pred[sl] = enc[0]
-        x_pred[sl] = states[0, :, 0]
+        x_pred[sl] = states[0, :, S_X]
         score = score_experiment(exp, th[0] + zero, enc[0], dict(zip(exp.local_names, local)))
         scored = exp.rec.t[exp.k0:exp.k1] >= scored_from
         ok = np.isfinite(exp.theta_meas) & np.isfinite(th[0]) & scored

@@ -26,6 +26,7 @@ from scipy.integrate import simpson, trapezoid
 
 from ..physics import dynamics
 from ..physics.dynamics import swing_energy
+from ..physics.layout import S_I
 from ..physics.param_files import preset
 from ..physics.params import Params
 from ..sim.rollout import simulate
@@ -116,7 +117,7 @@ def coupled_energy_residual(tr) -> float:
             continue
         seg = slice(a, b + 1)
         xd, w = tr.x_dot[seg], tr.theta_dot[seg]
-        cur = np.array([dynamics.motor_current(v, i, float(u[a]), pa) for v, i in zip(xd, tr.states[seg, 4])])
+        cur = np.array([dynamics.motor_current(v, i, float(u[a]), pa) for v, i in zip(xd, tr.states[seg, S_I])])
         power = (p.motor.k * cur / r * xd - (p.cart.viscous + p.motor.viscous / r ** 2) * xd * xd
                  - p.cart.dry * np.abs(xd) - p.pendulum.viscous * w * w - p.pendulum.dry * np.abs(w)
                  - p.pendulum.drag * np.abs(w) ** 3)

@@ -155,8 +155,8 @@ class RigDevice:
         self.guard.observe(obs)
         st.samples += 1
         st.t.append(t)
-        st.x.append(float(self.guard.x[0]))
-        st.theta.append(float(self.guard.x[2]))
+        st.x.append(float(self.guard.x[S_X]))
+        st.theta.append(float(self.guard.x[S_TH]))
         return obs
 
     def fault(self, obs: Observation) -> str | None:

@@ -188,7 +188,7 @@ class ShadowTwin:
         x = self.tracker.x
         if np.all(np.isfinite(x)):
             self.s[:4] = x
-            self.s[layout.S_I] = dynamics.motor_current(x[1], 0.0, u, self._p)
+            self.s[layout.S_I] = dynamics.motor_current(x[layout.S_XD], 0.0, u, self._p)
 
     def _predicted_counts(self) -> tuple[float, float]:
         self._u[0] = 0.0

@@ -36,7 +36,7 @@ import numpy as np
 from ..integrate import batch, parallel, simd
 from ..integrate.simd import LANES, R_U, R_X
 from ..physics.equations import constants, energy_c
-from ..physics.layout import P_XMAX
+from ..physics.layout import P_XMAX, S_TH, S_THD, S_X
 from ..sim.metrics import in_upright_box_c
 
 #: Columns of :func:`run_open_loop`'s output, in order.
@@ -82,7 +82,7 @@ def _open_loop_block(p, s0, u, dt, method, upright_angle, upright_rate, stop_rel
     for j in range(m):
         bad[j] = False
         r = lo + j
-        x, th, thd = s0[0], s0[2], s0[3]
+        x, th, thd = s0[S_X], s0[S_TH], s0[S_THD]
         inside = in_upright_box_c(th, thd, upright_angle, upright_rate)
         out[r, 0] = 0.0 if inside else math.inf
         out[r, 1] = abs(x)
