@@ -16,7 +16,7 @@ from ..device.commands import idle_command
 from ..errors import ControllerError, ParameterError, ScheduleError, SimulationError
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
-from ..physics.layout import N_STATE, STATE_NAMES
+from ..physics.layout import N_STATE, S_X, STATE_NAMES
 from ..physics.param_files import preset
 from ..physics.params import Params, stack
 from .schedule import Schedule, from_pulses
@@ -62,7 +62,7 @@ def parse_state(text: str | None, params: Params | None = None) -> np.ndarray:
 def check_state(state: np.ndarray, params: Params, argument: str = "x0") -> None:
     """Raise ScheduleError if the cart of ``state`` (..., N_STATE) is beyond the end stops
     (|x| > track.half_length): the engine would teleport it onto the stop."""
-    x = np.asarray(state, dtype=float)[..., 0]
+    x = np.asarray(state, dtype=float)[..., S_X]
     xmax = params.track.half_length
     bad = np.flatnonzero(np.abs(np.atleast_1d(x)) > xmax)
     if bad.size:
