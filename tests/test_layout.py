@@ -347,3 +347,49 @@ def test_the_fact_finders_find_a_second_definition():
     assert _period_definitions(tree) == [1, 2, 3]
     assert _pulse_sentinels(tree) == [4] and _log_columns(tree) == [5] and _constant(67110626)(tree) == [6]
     assert _key_tables(tree) == [7] and _raw_rollouts(tree) == [8]
+
+
+# --- a state's components by name outside the engine (issue 22) -----------------------------
+#: variables that hold one state (N_STATE,) or an array of states (..., N_STATE)
+STATE_VARIABLES = {"s", "s0", "state", "x0"}
+STATES_VARIABLES = {"states"}
+#: the engine: it defines the layout and may index it as it likes
+ENGINE = ("physics/", "integrate/")
+
+
+def _raw_state_indices(tree) -> list[int]:
+    """Lines that index a state variable (``s``, ``s0``, ``state``, ``x0``, ``states``; a bare
+    name or any object's attribute) with an integer literal 0-4 as its last index:
+    ``s[2]``, ``state[:, 0]``, ``tr.states[:, 3]``, ``x0[..., 2]``.  A lone integer into
+    ``states`` is a row (``states[0]``, the first state), not a component."""
+    out = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Subscript):
+            continue
+        value = node.value
+        name = value.id if isinstance(value, ast.Name) else value.attr if isinstance(value, ast.Attribute) else None
+        tuple_slice = isinstance(node.slice, ast.Tuple) and bool(node.slice.elts)
+        last = node.slice.elts[-1] if tuple_slice else node.slice
+        if not (isinstance(last, ast.Constant) and type(last.value) is int and 0 <= last.value <= 4):
+            continue
+        if name in STATE_VARIABLES or (name in STATES_VARIABLES and tuple_slice):
+            out.append(node.lineno)
+    return out
+
+
+def test_states_are_indexed_by_name_outside_the_engine():
+    found = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith(ENGINE):
+            continue
+        found += [f"{rel}:{line}" for line in _raw_state_indices(ast.parse(path.read_text()))]
+    assert not found, ("a state indexed by a number; use physics.layout's S_X, S_XD, S_TH, S_THD, S_I:\n"
+                       + "\n".join(found))
+
+
+def test_the_state_index_finder_finds_raw_indices():
+    tree = ast.parse("th = s[2]\nx = tr.states[:, 0]\nstate[4] = 0.0\ny = x0[..., 3]\nz = self.s0[1]\n"
+                     "first = states[0]\nok = s[S_TH] + tr.states[:, S_X].sum() + s[5] + obs[2] + s[k]\n"
+                     "rows = states[1:3]\n")
+    assert _raw_state_indices(tree) == [1, 2, 3, 4, 5]
