@@ -69,7 +69,8 @@ FALLBACK = {"__init__": "cli", "__main__": "cli", "_lazy": "errors", "_numba_cac
 
 def layer_table(text: str) -> list[tuple[int, list[str]]]:
     """The rows of the first markdown table under the first heading (tests/test_layout.py's
-    reader): (layer number, the names of its second column in the row's order);
+    reader, copied: the script also runs on trees older than that reader, to compare):
+    (layer number, the names of its second column in the row's order);
     ``physics/`` -> ``physics``, ``errors.py`` -> ``errors``, ``__init__.py`` -> ``__init__``."""
     lines = text.splitlines()
     start = next(i for i, ln in enumerate(lines) if ln.startswith("# "))
