@@ -22,7 +22,8 @@ from pendulum_twin import ParameterError, parse_keys, preset, simulate, simulate
 from pendulum_twin.cli import main
 from pendulum_twin.errors import OutputError, PendulumTwinError
 from pendulum_twin.outputs import atomic_write, check_output
-from pendulum_twin.physics.param_files import load_params, save
+from pendulum_twin.physics.param_files import save
+from pendulum_twin.sim.param_file import load_params
 
 FIXTURES = Path(__file__).parent / "fixtures" / "rig"
 SWING = FIXTURES / "swing_90deg_b.csv"

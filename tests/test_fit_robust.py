@@ -22,8 +22,9 @@ from pendulum_twin.identify import fit as F
 from pendulum_twin.identify import guess as G
 from pendulum_twin.identify.free import DRIVE_FREE, _typical, get_value
 from pendulum_twin.identify.identifiability import _identifiability
-from pendulum_twin.physics.param_files import load_params, preset, save
+from pendulum_twin.physics.param_files import preset, save
 from pendulum_twin.physics.params import all_names
+from pendulum_twin.sim.param_file import load_params
 
 RIG = preset("rig")
 PULSES = [(0.8, -200), (3.5, 100)]

@@ -28,8 +28,9 @@ from pendulum_twin.data.recording import load_recording  # noqa: E402
 from pendulum_twin.device.commands import KEY_PULSES  # noqa: E402
 from pendulum_twin.errors import PendulumTwinError  # noqa: E402
 from pendulum_twin.physics.layout import STATE_NAMES  # noqa: E402
-from pendulum_twin.physics.param_files import load_params, parse_assignments, preset, to_toml  # noqa: E402
+from pendulum_twin.physics.param_files import parse_assignments, preset, to_toml  # noqa: E402
 from pendulum_twin.physics.params import SECTIONS, Params, all_names  # noqa: E402
+from pendulum_twin.sim.param_file import load_params  # noqa: E402
 from pendulum_twin.sim.rollout import parse_state  # noqa: E402
 from pendulum_twin.sim.schedule import load_sequence, parse_actions, parse_keys, parse_voltage  # noqa: E402
 

@@ -24,7 +24,7 @@ from pendulum_twin.data.recording import load_recording
 from pendulum_twin.data.tracks import load_replay
 from pendulum_twin.errors import ParameterError, PendulumTwinError, RecordingError, ScheduleError
 from pendulum_twin.inputs import MAX_SMALL_BYTES, check_input, open_text, quote, read_text
-from pendulum_twin.physics.param_files import load_params
+from pendulum_twin.sim.param_file import load_params
 from pendulum_twin.sim.schedule import load_sequence
 from pendulum_twin.sim.trajectory import read_csv
 from pendulum_twin.sweep.spec import load_spec

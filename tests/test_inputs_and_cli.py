@@ -15,8 +15,9 @@ from pendulum_twin import (
 )
 from pendulum_twin.cli import main
 from pendulum_twin.errors import PendulumTwinError
-from pendulum_twin.physics.param_files import load_params, parse_assignments, save
+from pendulum_twin.physics.param_files import parse_assignments, save
 from pendulum_twin.physics.params import Params
+from pendulum_twin.sim.param_file import load_params
 from pendulum_twin.sim.rollout import parse_state
 from pendulum_twin.sim.schedule import parse_actions, parse_keys, parse_voltage
 from pendulum_twin.sim.trajectory import CSV_COLUMNS, read_csv

@@ -114,13 +114,15 @@ def test_physics_imports_nothing_above_it():
     g = module_graph()
     for mod, deps in g.items():
         if mod.startswith("pendulum_twin.physics"):
+            # the model, its errors and the version it stamps on a [meta] table; reading a
+            # user's file is sim.param_file's (through inputs.py), not physics'
             above = [d for d in deps if not d.startswith(("pendulum_twin.physics", "pendulum_twin.errors",
-                                                          "pendulum_twin.inputs"))]
+                                                          "pendulum_twin._version"))]
             assert not above, (mod, above)
 
 
 def test_inputs_imports_only_errors():
-    """inputs.py is layer 0 (physics reads its parameter files through it): it uses errors.py alone."""
+    """inputs.py is layer 0 (every reader of a user's file goes through it): it uses errors.py alone."""
     g = module_graph()
     for mod in ("pendulum_twin.inputs", "pendulum_twin.errors"):
         assert g[mod] <= {"pendulum_twin.errors"}, (mod, g[mod])

@@ -19,8 +19,9 @@ import pytest
 from pendulum_twin.cli import main
 from pendulum_twin.errors import ParameterError, ScheduleError
 from pendulum_twin.physics.layout import N_STATE, STATE_NAMES
-from pendulum_twin.physics.param_files import default_preset, from_mapping, load_params, preset, save
+from pendulum_twin.physics.param_files import default_preset, from_mapping, preset, save
 from pendulum_twin.physics.params import SCHEMA_VERSIONS, Params, Provenance
+from pendulum_twin.sim.param_file import load_params
 from pendulum_twin.sim.rollout import simulate
 from pendulum_twin.sim.schedule import Schedule, load_sequence
 from pendulum_twin.sim.trajectory import read_csv

@@ -13,7 +13,7 @@ from .errors import ParameterError, RecordingError, ScheduleError, SimulationErr
 #: public name -> the module that defines it
 _LAZY = {
     "energy": ".physics.dynamics", "linearize": ".physics.dynamics", "momentum": ".physics.dynamics",
-    "Params": ".physics.params", "load_params": ".physics.param_files", "preset": ".physics.param_files",
+    "Params": ".physics.params", "load_params": ".sim.param_file", "preset": ".physics.param_files",
     "simulate": ".sim.rollout", "simulate_batch": ".sim.rollout",
     "Schedule": ".sim.schedule", "parse_actions": ".sim.schedule", "parse_keys": ".sim.schedule",
     "parse_voltage": ".sim.schedule", "Trajectory": ".sim.trajectory",
@@ -23,7 +23,6 @@ __all__ = ["Params", "preset", "load_params", "simulate", "simulate_batch", "Tra
            "Schedule", "parse_keys", "parse_actions", "parse_voltage", "energy", "momentum",
            "linearize", "ParameterError", "RecordingError", "ScheduleError", "SimulationError"]
 from ._version import __version__  # noqa: F401 - written once, in _version.py (pyproject.toml reads it there)
-
 
 __getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())
 

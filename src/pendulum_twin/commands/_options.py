@@ -28,7 +28,8 @@ def params_from_args(args: argparse.Namespace, quiet: bool = False, default: str
     """The parameter set of --preset / --params / --set.  A --params file that lacks
     entries is completed from --preset (or the default preset) and the completion is
     reported on stderr (one line) unless ``quiet``."""
-    from ..physics.param_files import default_preset, load_params_completed, parse_assignments, preset
+    from ..physics.param_files import default_preset, parse_assignments, preset
+    from ..sim.param_file import load_params_completed
     name = args.preset or default or default_preset()
     if args.params:
         p, missing = load_params_completed(args.params, preset(name))

@@ -104,11 +104,11 @@ def _make_display(args, params):
 def run(args) -> int:
     from ..device.wire import format_pulse
     from ..errors import require
-    from ..physics.param_files import load_params
     from ..rig.link import SerialLink, StreamRecorder
     from ..rig.live_report import print_report
     from ..rig.session import LiveSession, watch
     from ..rig.shadow import ShadowTwin
+    from ..sim.param_file import load_params
     from ..sim.schedule import parse_keys
 
     require("serial", "rig")

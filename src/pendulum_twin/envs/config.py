@@ -18,8 +18,9 @@ from ..checks import positive
 from ..device.clock import SAMPLE_PERIOD
 from ..errors import ParameterError
 from ..physics import sensors
-from ..physics.param_files import default_preset, load_params, preset, preset_names
+from ..physics.param_files import default_preset, preset, preset_names
 from ..physics.params import Params
+from ..sim.param_file import load_params
 from . import _kernels as K
 from .specs import COMMAND_PERIOD, DEFAULT_MAX_TIME
 from .tasks import TASKS

@@ -33,9 +33,10 @@ from ..device.commands import ACTION_PULSES, Pulse
 from ..device.wire import Garbled, parse_line
 from ..errors import LinkError, require
 from ..physics.layout import S_TH, S_THD, S_X, S_XD
-from ..physics.param_files import load_params, preset
+from ..physics.param_files import preset
 from ..physics.params import Params
 from ..rig.closed_loop import READY_SAMPLES, ClosedLoop
+from ..sim.param_file import load_params
 from .config import build
 from .rig import pulse_action
 

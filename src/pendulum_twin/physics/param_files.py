@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from ..errors import ParameterError
-from ..inputs import MAX_SMALL_BYTES, read_text
 from .param_checks import check_physical, suggest, unknown_parameter
 from .params import SCHEMA_VERSIONS, SECTIONS, Params, Provenance, all_names, field_of
 
@@ -100,7 +99,7 @@ def mark(params: Params, name: str, fitted: Iterable[str] = ()) -> str:
 
 def to_toml(params: Params, header: str = "", fitted: tuple[str, ...] = ()) -> str:
     """The whole set as TOML with units as comments, and ``meta`` as a ``[meta]`` table
-    (before the parameters) if set; round-trips through :func:`load_params`.
+    (before the parameters) if set; round-trips through :func:`pendulum_twin.sim.param_file.load_params`.
 
     fitted: ``section.key`` names determined from data (beside ``meta.fitted``),
     marked "(fitted)"; see :func:`mark` for the marks.
@@ -150,34 +149,28 @@ def from_mapping(data: Mapping[str, Any], base: Params | None = None, where: str
     return out.with_meta(meta) if meta is not None else out
 
 
-def _read_toml(path: Path) -> dict:
-    # checked by inputs.read_text: a regular UTF-8 file of at most 1 MiB (not a folder, a
-    # device, a pipe, UTF-16 or binary), a byte-order mark and CRLF tolerated
-    text = read_text(path, "a TOML parameter file", max_bytes=MAX_SMALL_BYTES, error=ParameterError)
+def parse_toml(text: str, where: str) -> dict:
+    """The tables of a parameter file's TOML text (``where``: the file, for the message).
+
+    Reading the file is the caller's: a user's file through the checked reader
+    (:func:`pendulum_twin.sim.param_file.load_params`), a shipped preset directly."""
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+        raise ParameterError(f"{where}: not valid TOML: {exc}") from None
     except RecursionError:
-        raise ParameterError(f"{path}: not valid TOML: nested too deeply") from None
+        raise ParameterError(f"{where}: not valid TOML: nested too deeply") from None
 
 
-def load_params(path: str | Path, base: Params | None = None) -> Params:
-    """Read a TOML parameter file; missing entries come from ``base`` (the lab1 preset).
+def from_toml(text: str, base: Params | None = None, where: str = "") -> tuple[Params, list[str]]:
+    """Params from a parameter file's text over ``base`` (the lab1 values if None), and the
+    ``section.key`` names the text did not give (taken from ``base``), in file order.
 
     Its ``[meta]`` table (optional) becomes ``.meta`` (:class:`Provenance`); a bad field
-    or an unknown schema version is a :class:`ParameterError` naming the file and the field.
-    :func:`load_params_completed` also says which entries came from ``base``."""
-    return load_params_completed(path, base)[0]
-
-
-def load_params_completed(path: str | Path, base: Params | None = None) -> tuple[Params, list[str]]:
-    """:func:`load_params`, and the ``section.key`` names the file did not give (taken from
-    ``base``), in file order."""
-    path = Path(path)
-    data = _read_toml(path)
+    or an unknown schema version is a :class:`ParameterError` naming ``where`` and the field."""
+    data = parse_toml(text, where)
     given = {f"{s}.{k}" for s, t in data.items() if s != "meta" and isinstance(t, Mapping) for k in t}
-    params = from_mapping(data, base, where=f"{path}: ")
+    params = from_mapping(data, base, where=f"{where}: ")
     return params, [n for n in all_names() if n not in given]
 
 
@@ -235,4 +228,5 @@ def preset(name: str = "lab1") -> Params:
     if not path.exists():
         raise ParameterError(f"preset: unknown preset '{name}'; available: {', '.join(preset_names())}",
                              argument="preset")
-    return load_params(path, Params())
+    # a file the package ships: read as it is (a user's file goes through inputs.read_text)
+    return from_toml(path.read_text(encoding="utf-8"), Params(), str(path))[0]

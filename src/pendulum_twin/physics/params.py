@@ -143,7 +143,7 @@ def field_of(name: str) -> dataclasses.Field:
     return next(f for f in dataclasses.fields(SECTIONS[section]) if f.name == key)
 
 
-#: The ``[meta]`` schema versions :func:`~.param_files.load_params` reads (the one written is the last).
+#: The ``[meta]`` schema versions :func:`pendulum_twin.sim.param_file.load_params` reads (the one written is the last).
 SCHEMA_VERSIONS: tuple[int, ...] = (1,)
 
 #: Names a fit may set that are not fields: a combination and the fields it sets.

@@ -43,8 +43,9 @@ from ..errors import ParameterError, ScheduleError
 from ..inputs import MAX_SMALL_BYTES, read_text
 from ..physics.layout import PARAM_NAMES
 from ..physics.param_checks import suggest
-from ..physics.param_files import default_preset, load_params, parse_assignments, preset
+from ..physics.param_files import default_preset, parse_assignments, preset
 from ..physics.params import SECTIONS, Params
+from ..sim.param_file import load_params
 from . import draws
 
 #: Every metric a sweep of inputs can report.
