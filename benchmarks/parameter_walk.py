@@ -55,7 +55,6 @@ import contextlib
 import io
 import json
 import os
-import re
 import sys
 import tempfile
 import threading
@@ -68,27 +67,15 @@ FALLBACK = {"__init__": "cli", "__main__": "cli", "_lazy": "errors", "_numba_cac
 
 
 def layer_table(text: str) -> list[tuple[int, list[str]]]:
-    """The rows of the first markdown table under the first heading (tests/test_layout.py's
-    reader, copied: the script also runs on trees older than that reader, to compare):
-    (layer number, the names of its second column in the row's order);
-    ``physics/`` -> ``physics``, ``errors.py`` -> ``errors``, ``__init__.py`` -> ``__init__``."""
-    lines = text.splitlines()
-    start = next(i for i, ln in enumerate(lines) if ln.startswith("# "))
-    rows, seen_table = [], False
-    for ln in lines[start + 1:]:
-        if ln.startswith("#"):
-            break
-        if not ln.startswith("|"):
-            if seen_table:
-                break
-            continue
-        seen_table = True
-        cells = [c.strip() for c in ln.strip().strip("|").split("|")]
-        if not cells[0].isdigit():  # the header and the |---| line
-            continue
-        names = [n.rstrip("/").removesuffix(".py") for n in re.findall(r"`([^`]+)`", cells[1])]
-        rows.append((int(cells[0]), names))
-    return rows
+    """The rows of a layer table (tests/test_layout.py's reader, loaded from this script's
+    own checkout, so that the same parser reads the table of any ``--tree``)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "_layout_reader", Path(__file__).resolve().parents[1] / "tests" / "test_layout.py")
+    reader = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reader)
+    return reader.layer_table(text)
 
 
 def top(module: str) -> str:
@@ -332,7 +319,7 @@ def main(argv=None) -> int:
     print(f"modules that touch Params (called with one, or calling its methods): {len(walk.touch_params)}: "
           f"{', '.join(sorted(walk.touch_params))}")
     if fell_back:
-        print(f"not in this tree's layer table, given issue 22's row: "
+        print("not in this tree's layer table, given issue 22's row: "
               + ", ".join(f"{t} (as {FALLBACK.get(t, '?')}, layer {rank_of('pendulum_twin.' + t)[0]})"
                           for t in sorted(fell_back)))
     if args.list:
