@@ -13,7 +13,6 @@ from pendulum_twin.device.clock import SAMPLE_PERIOD, SAMPLE_PERIOD_MS
 from pendulum_twin.device.commands import (
     BRAKE,
     COAST,
-    KEY_PULSES,
     Pulse,
     Voltage,
     from_kernel,
@@ -42,7 +41,7 @@ def test_typed_commands_become_the_engines_floats_in_one_place():
     assert kernel_value(Pulse(-50)) == -math.inf and kernel_value(Pulse(200)) == math.inf
     assert kernel_value(Voltage(3.5)) == 3.5
     assert kernel_value(BRAKE) == 0.0 and math.isnan(kernel_value(COAST))
-    assert kernel_value(None, idle="coast") != kernel_value(None, idle="coast")  # nan
+    assert math.isnan(kernel_value(None, idle="coast")) and kernel_value(None) == 0.0
     assert from_kernel(0.0) == BRAKE and from_kernel(math.nan) == COAST and from_kernel(2.0) == Voltage(2.0)
     with pytest.raises(ControllerError, match="whole number of milliseconds"):
         Pulse(1.5)
@@ -127,8 +126,10 @@ def test_the_millis_firmware_offline_starts_a_command_one_loop_a_character_later
     assert model.pulses and model.pulses[0][1] == -50
     # b"-50" arrives at 100 ms: the loops at 100, 125, 150 read its 3 bytes, 175 drives it
     assert model.pulses[0][0] == 175
-    assert all(parse_line(line, "millis").encoder is not None for _, line, _, _ in lines)
-    assert set(KEY_PULSES.values()) >= {-50}
+    # every line is the millis firmware's (no time stamp), none while it drives
+    assert all(parse_line(line, "millis").micros is None for _, line, _, _ in lines)
+    ticks = [tick for tick, _, _, _ in lines]
+    assert not any(175 < t < 225 for t in ticks) and 225 in ticks
 
 
 @pytest.mark.parametrize("env_id, action, dt", [("pendulum_twin/RigPulses-v0", 4, None),

@@ -25,10 +25,10 @@ The batch form of the same engine (many rigs, one call) stays
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
+from ..checks import positive
 from ..errors import ParameterError, SimulationError
 from ..integrate import batch
 from ..integrate.fixed_step import METHODS
@@ -65,8 +65,7 @@ class Plant:
 
     def __init__(self, params: Params, state=None, dt: float = 1e-3, method: str = "rk4",
                  name: str = "the twin"):
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ParameterError(f"dt = {dt!r} s: expected a positive number", argument="dt")
+        dt = positive("dt", dt, unit="s", argument="dt")
         if method not in METHODS:
             raise ParameterError(f"method '{method}' is not one of {', '.join(METHODS)}", argument="method")
         self.dt = float(dt)
@@ -96,10 +95,6 @@ class Plant:
     # -- time -------------------------------------------------------------------------
     def _run(self, u, out, substeps: int, dt: float | None):
         u = np.ascontiguousarray(u, dtype=np.float64)
-        if u.ndim == 0:
-            if out is None:
-                raise ParameterError("a scalar command needs out (n + 1, N_STATE) to say how many periods")
-            u = np.full(out.shape[0] - 1, float(u))
         if out is None:
             out = np.empty((u.shape[0] + 1, N_STATE))
         step = self.dt if dt is None else float(dt)
@@ -109,7 +104,7 @@ class Plant:
     def advance(self, u, out: np.ndarray | None = None, substeps: int = 1, dt: float | None = None) -> np.ndarray:
         """Run one command per period of ``substeps`` steps; returns the states.
 
-        u : array (n,) of engine command floats (or a scalar with ``out`` of n + 1 rows);
+        u : array (n,) of engine command floats;
         out : array (n + 1, N_STATE) to fill (row 0 the state now), or None for a new one;
         dt : this call's step [s] (default the plant's).
         The plant's state becomes the last row.  A run that turns non-finite raises
@@ -130,10 +125,6 @@ class Plant:
         """The states :meth:`advance` would give, the plant left as it is (rows past a
         non-finite period are nan)."""
         return self._run(u, out, substeps, dt)[1]
-
-    def hold(self, u: float, n_steps: int) -> np.ndarray:
-        """Hold one engine command for ``n_steps`` steps; returns the states (n_steps + 1, N_STATE)."""
-        return self.advance(np.full(int(n_steps), float(u)))
 
     def warm_up(self) -> None:
         """Run the compiled functions once on scratch data (loads or compiles them), so the
