@@ -151,11 +151,12 @@ def test_rest_segments_at_start_and_end():
 
 # -- state estimation -------------------------------------------------------------------
 @pytest.mark.slow
-def test_kalman_smoother_tracks_a_synthetic_recording_within_its_uncertainty():
+@pytest.mark.parametrize("press", [1.0, 1.013])  # in a sample's millisecond (1.0 s), between samples
+def test_kalman_smoother_tracks_a_synthetic_recording_within_its_uncertainty(press):
     from pendulum_twin.data.recording import read_text_recording
     from pendulum_twin.data.synthetic import synthetic_recording
     from pendulum_twin.estimate.kalman import process_data
-    text, truth = synthetic_recording(RIG.replace({"sensors.accel_delay": 0.0}), 6.0, pulses=[(1.0, -150)],
+    text, truth = synthetic_recording(RIG.replace({"sensors.accel_delay": 0.0}), 6.0, pulses=[(press, -150)],
                                       rng=np.random.default_rng(2), noise=4.0)
     rec = read_text_recording(text, "synthetic.csv")
     est = process_data(rec, RIG.replace({"sensors.accel_delay": 0.0}), zero=0.0)
