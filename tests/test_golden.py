@@ -33,8 +33,9 @@ CHANGED: dict[str, tuple[float, str]] = {
     "ekf_swing": (1e-8, "physics.trig's sin and cos, through the smoother"),
     # issue 22: the "sensors" observation's accelerometer shows the state accel_delay
     # (2 ms) before the sample, as the device reads it (it read the sample instant): its
-    # xAccl, zAccl columns move (median 17 counts, 860 where the cart comes to rest within
-    # the 2 ms); the encoder, the reward and the flags do not
+    # xAccl, zAccl columns move (median 18 and 16 counts, up to 821 and 863 where the cart
+    # comes to rest within the 2 ms); the encoder and the flags do not, the reward only by
+    # the trig entry's rounding (`python tests/golden/runs.py --compare` prints these)
     "env_RigPulses-v0": (math.inf, "the accelerometer's delay in the sensors observation"),
 }
 

@@ -1,6 +1,7 @@
 """Seeded runs through every public path of the twin, for the refactoring check.
 
-``python tests/golden/runs.py`` writes ``tests/golden/runs.npz`` (done once, before the
+``python tests/golden/runs.py`` writes ``tests/golden/runs.npz`` (``--compare`` prints how far
+today's runs are from it instead) (done once, before the
 layout of issue "One house" moved any code); ``tests/test_golden.py`` runs the same
 function after the move and compares.  Only public entry points are used, so the runs
 survive a move of the modules behind them.
@@ -80,6 +81,29 @@ def runs() -> dict[str, np.ndarray]:
     return out
 
 
+def compare() -> None:
+    """Print, per run, how far today's numbers are from runs.npz: the largest difference
+    and, for a table of a few columns, the largest and the median nonzero difference of each
+    column that differs (what tests/test_golden.py's CHANGED entries quote)."""
+    before, after = np.load(HERE / "runs.npz"), runs()
+    for key in before.files:
+        d = np.abs(np.asarray(after[key], float) - before[key])
+        if not d.any():
+            print(f"{key}: identical")
+            continue
+        line = f"{key}: largest {d.max():.4g}"
+        if d.ndim == 2 and d.shape[1] <= 10:
+            line += "; by column " + ", ".join(
+                f"{c}: {d[:, c].max():.4g} (median {np.median(d[d[:, c] > 0, c]):.4g})"
+                for c in range(d.shape[1]) if d[:, c].any())
+        print(line)
+
+
 if __name__ == "__main__":
-    np.savez_compressed(HERE / "runs.npz", **runs())
-    print("wrote", HERE / "runs.npz")
+    import sys
+
+    if sys.argv[1:] == ["--compare"]:
+        compare()
+    else:
+        np.savez_compressed(HERE / "runs.npz", **runs())
+        print("wrote", HERE / "runs.npz")
