@@ -55,3 +55,42 @@ def progress_wanted(args: argparse.Namespace) -> bool:
     before or after the subcommand (tqdm itself leaves them out when stderr is no terminal)."""
     return not (getattr(args, "quiet", False) or getattr(args, "no_progress", False)
                 or getattr(args, "no_progress_global", False))
+
+
+def add_rig_truth_options(group) -> None:
+    """--disturbance, --accel-noise, --truth: the virtual rig's vibration, its accelerometer's
+    noise and its true state (``virtual-rig`` and ``live --virtual``)."""
+    group.add_argument("--disturbance", type=float, default=0.0, metavar="NM",
+                       help="rms [N m] of a random torque on the rod at the pivot, band-limited to "
+                            "3 Hz: the rig's vibration, so that a rod is kept up by control, not by "
+                            "resting on the pivot's dry friction (default 0: none; the rig preset's "
+                            "pivot friction is 0.0016 N m)")
+    group.add_argument("--accel-noise", type=float, default=None, metavar="COUNTS",
+                       help="the accelerometer's noise [counts rms] (default: the parameters' "
+                            "sensors.accel_noise)")
+    group.add_argument("--truth", metavar="FILE.csv",
+                       help="write the rig's true state at each line it emits (t [s, the board's "
+                            "clock], x, x_dot, theta, theta_dot); an existing file is refused "
+                            "unless --overwrite")
+
+
+def check_rig_truth_options(args, virtual: bool = True) -> None:
+    """The flags of :func:`add_rig_truth_options` checked before anything starts (a clear
+    error naming the flag); ``virtual`` False: a real rig, where none of them applies."""
+    from ..checks import positive
+    from ..errors import ParameterError
+    from ..rig.virtual import check_truth_path
+
+    if not virtual:
+        given = [flag for flag, v in (("--disturbance", args.disturbance != 0.0),
+                                      ("--accel-noise", args.accel_noise is not None),
+                                      ("--truth", args.truth is not None)) if v]
+        if given:
+            raise ParameterError(f"{', '.join(given)}: {'is' if len(given) == 1 else 'are'} for a virtual "
+                                 "rig (--virtual); a real rig's vibration, noise and true state are its own")
+        return
+    positive("--disturbance", args.disturbance, unit="N m", allow_zero=True, error=ParameterError)
+    if args.accel_noise is not None:
+        positive("--accel-noise", args.accel_noise, unit="counts", allow_zero=True, error=ParameterError)
+    if args.truth is not None:
+        check_truth_path(args.truth, args.overwrite)

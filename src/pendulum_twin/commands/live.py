@@ -25,7 +25,7 @@ from pathlib import Path
 
 from ..checks import positive
 from ..errors import ControllerError, LinkError, OutputError, ScheduleError
-from ._options import add_param_options, params_from_args
+from ._options import add_param_options, add_rig_truth_options, check_rig_truth_options, params_from_args
 
 
 def add_arguments(parser) -> None:
@@ -44,7 +44,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--record", metavar="FILE.csv",
                         help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime,sent); an existing "
                              "file is refused unless --overwrite")
-    parser.add_argument("--overwrite", action="store_true", help="let --record replace an existing file")
+    parser.add_argument("--overwrite", action="store_true", help="let --record (and --truth) replace an existing file")
     parser.add_argument("--headless", action="store_true", help="no window: status lines on stdout")
     parser.add_argument("--screenshot", metavar="FILE.png", help="save the window's last frame")
     parser.add_argument("--report", metavar="FILE.json", help="also write the end-of-run report as JSON")
@@ -86,6 +86,7 @@ def add_arguments(parser) -> None:
                    help="the virtual rig's time runs X times faster than the wall clock (default 1)")
     g.add_argument("--link-latency", type=float, default=0.0, metavar="S",
                    help="the virtual rig's delay from a command's write to its arrival (default 0)")
+    add_rig_truth_options(g)
     add_param_options(parser)
 
 
@@ -116,6 +117,7 @@ def run(args) -> int:
         # a recording of a lab session cannot be made again: never replace one silently
         raise OutputError(f"--record {args.record}: the file exists; a recording is not overwritten "
                           "(give another name, or --overwrite)")
+    check_rig_truth_options(args, virtual=args.virtual)
     for flag, v, allow_zero in (("--duration", args.duration, False), ("--silence", args.silence, False),
                                 ("--reconnect-timeout", args.reconnect_timeout, True),
                                 ("--status-every", args.status_every, True)):
@@ -140,8 +142,9 @@ def run(args) -> int:
         from ..rig.virtual import VirtualRig, start_in_thread
         rig_params = load_params(args.rig_params) if args.rig_params else params
         rig = VirtualRig(RigModel(rig_params, firmware=args.firmware, glitch_rate=args.glitch_rate,
-                                  noise_rate=args.noise_rate, seed=args.seed),
-                         speed=args.speed, latency=args.link_latency)
+                                  noise_rate=args.noise_rate, seed=args.seed, disturbance=args.disturbance,
+                                  accel_noise=args.accel_noise),
+                         speed=args.speed, latency=args.link_latency, truth=args.truth, overwrite=args.overwrite)
         start_in_thread(rig)
         port = rig.port
 

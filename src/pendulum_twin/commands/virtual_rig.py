@@ -16,7 +16,7 @@ import sys
 
 from ..checks import positive
 from ..errors import LinkError
-from ._options import add_param_options, params_from_args
+from ._options import add_param_options, add_rig_truth_options, check_rig_truth_options, params_from_args
 
 
 def add_arguments(parser) -> None:
@@ -51,6 +51,8 @@ def add_arguments(parser) -> None:
                         help="pty: also make a symlink PATH -> the pty, a stable port name (e.g. /tmp/rig)")
     parser.add_argument("--y-offset", type=float, default=0.0, metavar="COUNTS",
                         help="yAccl reading (across the swing; the planar model has none; default 0)")
+    add_rig_truth_options(parser)
+    parser.add_argument("--overwrite", action="store_true", help="let --truth replace an existing file")
 
 
 def run(args) -> int:
@@ -64,11 +66,13 @@ def run(args) -> int:
             positive(f"--{name.replace('_', '-')}", getattr(args, name), unit="s", error=LinkError)
     if not math.isfinite(args.y_offset):
         raise LinkError(f"--y-offset {args.y_offset}: expected a finite number of counts")
+    check_rig_truth_options(args)
     model = RigModel(params, firmware=args.firmware, glitch_rate=args.glitch_rate,
                      noise_rate=args.noise_rate, seed=args.seed, state=parse_state(args.init, params),
-                     accel_y_offset=args.y_offset)
+                     accel_y_offset=args.y_offset, disturbance=args.disturbance, accel_noise=args.accel_noise)
     rig = VirtualRig(model, speed=args.speed, link=args.link, address=args.listen,
-                     transport=args.transport or ("socket" if args.listen else "auto"))
+                     transport=args.transport or ("socket" if args.listen else "auto"),
+                     truth=args.truth, overwrite=args.overwrite)
 
     def _terminate(signum, frame):  # SIGTERM ends the loop like Ctrl-C
         rig.stop()
@@ -76,8 +80,10 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     # stdout: the port alone (for scripts); stderr: what it is
     print(rig.port, flush=True)
-    print(f"virtual rig ({args.firmware} firmware, {args.speed:g}x real time) on "
-          f"{rig.transport.describe()}; Ctrl-C to stop", file=sys.stderr, flush=True)
+    print(f"virtual rig ({args.firmware} firmware, {args.speed:g}x real time"
+          + (f", a {args.disturbance:g} N m rms disturbance" if args.disturbance else "")
+          + f") on {rig.transport.describe()}" + (f", truth to {args.truth}" if args.truth else "")
+          + "; Ctrl-C to stop", file=sys.stderr, flush=True)
     try:
         if args.reboot_every:
             import time

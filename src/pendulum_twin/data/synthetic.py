@@ -29,7 +29,8 @@ from ..sim.rollout import as_state, simulate
 
 
 def board_run(params: Params, duration: float, pulses=(), x0=None, rng=None, noise: float | None = None,
-              dt: float = 1e-3, firmware: str = "letters", accel_y_offset: float = 90.0):
+              dt: float = 1e-3, firmware: str = "letters", accel_y_offset: float = 90.0,
+              disturbance: float = 0.0):
     """The virtual rig run offline: the board's samples and the true state at each.
 
     The rig (:class:`~pendulum_twin.device.rig.RigModel`: physics, the sensors with the
@@ -41,7 +42,8 @@ def board_run(params: Params, duration: float, pulses=(), x0=None, rng=None, noi
     pulses : [(press time [s] from the first sample, signed ms)];
     x0 : initial state (x, x_dot, theta, theta_dot[, current]); default rest;
     rng : the generator of the sensor noise (default seeded 0); noise : accelerometer
-        noise [counts] (default ``params.sensors.accel_noise``).
+        noise [counts] (default ``params.sensors.accel_noise``); disturbance : rms [N m]
+        of the rig's random pivot torque (``RigModel(disturbance=...)``; default 0: none).
     Returns (samples, t [s] of each sample from the first, states (n, N_STATE) at the
     samples, served [(start [s] from the first sample, signed ms)]).
     """
@@ -51,7 +53,7 @@ def board_run(params: Params, duration: float, pulses=(), x0=None, rng=None, noi
     sigma = params.sensors.accel_noise if noise is None else noise
     model = RigModel(params.replace({"sensors.accel_noise": sigma}), firmware=firmware,
                      seed=rng or np.random.default_rng(0), state=as_state(x0), steps_per_ms=steps_per_ms,
-                     accel_y_offset=accel_y_offset)
+                     accel_y_offset=accel_y_offset, disturbance=disturbance)
     writes = [(1000.0 * t, format_pulse(ms, firmware)) for t, ms in pulses if ms]
     lines = run_offline(Firmware(model), 1000.0 * duration, writes)
     samples = [parse_line(line, firmware) for _, line, _, _ in lines]

@@ -50,7 +50,10 @@ def true_rig(base: Params, spread: float, rng: np.random.Generator) -> Params:
 class ClosedLoopTask:
     """Runs ``start..stop`` of a robustness study: ``task(start, stop) -> dict of (n,) arrays``
     ``success``, ``time_to_upright`` [s] (the start of the 30 s stretch, else the first
-    upright, NaN if never), ``pulses``, ``max_abs_x`` [m], ``hit_stop``, ``latency`` [s]."""
+    upright, NaN if never), ``pulses``, ``max_abs_x`` [m], ``hit_stop``, ``latency`` [s].
+
+    ``disturbance`` [N m rms] and ``accel_noise`` [counts rms, None: the rig's own] are the
+    virtual rigs' (:class:`~pendulum_twin.device.rig.RigModel`)."""
 
     twin: Params
     firmware: str = "letters"
@@ -61,6 +64,8 @@ class ClosedLoopTask:
     seed: int = 0
     up_by: float = 10.0
     hold: float = 30.0
+    disturbance: float = 0.0
+    accel_noise: float | None = None
 
     @property
     def n_steps(self) -> int:
@@ -73,7 +78,7 @@ class ClosedLoopTask:
         latency = rng.uniform(0.0, self.latency_max)
         controller = PulseSwingUp(self.twin, Actuation(self.firmware, latency=0.5 * self.latency_max))
         model = RigModel(rig, firmware=self.firmware, glitch_rate=self.glitch_rate, noise_rate=self.noise_rate,
-                         seed=self.seed + k)
+                         seed=self.seed + k, disturbance=self.disturbance, accel_noise=self.accel_noise)
         state = {"from": None, "held": None}  # start of the stretch upright now; of a held one
 
         def until(t, s):

@@ -15,6 +15,9 @@ of what a client opens as the serial port (:attr:`VirtualRig.port`):
 Both carry the same bytes both ways; ``transport="auto"`` (the default) takes the pty
 where there is one and the socket elsewhere.  Between pulses the bridge brakes (both
 inputs LOW), as after the firmware's setup.
+
+``truth=PATH`` also writes the rig's true state at every line it emits
+(:class:`TruthRecorder`): what a controller's estimate can be judged against.
 """
 
 from __future__ import annotations
@@ -26,11 +29,14 @@ import select
 import socket
 import threading
 import time
+from pathlib import Path
 
 from ..device.firmware import Firmware
 from ..device.rig import RigModel
 from ..device.wire import BOOT_BANNER, FIRMWARES
-from ..errors import LinkError, ParameterError
+from ..errors import LinkError, OutputError, ParameterError
+from ..outputs import CSV_SUFFIXES, check_output, metadata_text
+from ..physics.layout import S_TH, S_THD, S_X, S_XD
 
 try:  # POSIX only (tty needs termios): the pty transport; Windows serves on a socket
     import tty
@@ -310,6 +316,71 @@ def make_transport(transport: str = "auto", link: str | None = None,
     return SocketTransport(host, port)
 
 
+
+# -- the truth file: the rig's true state at each line ---------------------------------------
+
+#: The truth file's columns and their units: ``t`` the board's clock (rig tick / 1000:
+#: the ``micros`` of the letters firmware less its start, but on through reboots), the
+#: rest the true state (SI).
+TRUTH_UNITS = {"t": "s", "x": "m", "x_dot": "m/s", "theta": "rad", "theta_dot": "rad/s"}
+TRUTH_COLUMNS = tuple(TRUTH_UNITS)
+
+
+def check_truth_path(path, overwrite: bool = False, argument: str = "truth") -> Path:
+    """The truth file's path, checked before anything starts: a .csv that can be written,
+    an existing file refused unless ``overwrite`` (as ``live --record``)."""
+    p = check_output(path, argument, CSV_SUFFIXES)
+    if p.exists() and not overwrite:
+        raise OutputError(f"{argument} {path}: the file exists; a truth file is not overwritten "
+                          "(give another name, or --overwrite)", argument=argument)
+    return p
+
+
+class TruthRecorder:
+    """The rig's true state at each line it emits, as CSV (:data:`TRUTH_COLUMNS`).
+
+    The file starts with the ``# key: value`` lines of every CSV of the twin (the rig's
+    true parameters, the units, what made it); then one row per line the firmware
+    emitted (a sample, an I2C glitch or a line garbled on the wire; also one no client
+    took), the values exact (``repr``: they read back bit for bit).  Each row is one
+    ``write`` of a whole line, flushed, as :class:`~pendulum_twin.rig.link.StreamRecorder`
+    does: the file only ever ends in a whole row, and a killed process loses none.
+
+    path : the file (checked by :func:`check_truth_path` first); model : the rig.
+    """
+
+    def __init__(self, path, model: RigModel, overwrite: bool = False):
+        from ..sim.trajectory import run_metadata
+
+        self.path = check_truth_path(path, overwrite)
+        self.rows = 0
+        m = model
+        noise = m.params.sensors.accel_noise
+        inputs = (f"virtual rig: the true state at each line it emitted ({m.firmware} firmware, "
+                  f"seed {m.seed if isinstance(m.seed, (int, type(None))) else 'a generator'}, "
+                  f"disturbance {m.disturbance:g} N m rms (corner {m.disturbance_corner:g} Hz), "
+                  f"accel_noise {noise:g} counts, glitch_rate {m.glitch_rate:g}, noise_rate {m.noise_rate:g}); "
+                  "t: the board's clock, rig time [ms] / 1000")
+        meta = run_metadata(m.params, TRUTH_UNITS, inputs=inputs)
+        try:
+            self._fh = open(self.path, "w", encoding="ascii", newline="")
+            self._fh.write(metadata_text(meta) + ",".join(TRUTH_COLUMNS) + "\n")
+            self._fh.flush()
+        except OSError as exc:
+            raise OutputError(f"truth {path}: cannot be written ({exc.strerror or exc})", argument="truth") from None
+
+    def write(self, tick: int, state) -> None:
+        """One row: rig time ``tick`` [ms] and the state (N_STATE,) then."""
+        values = (tick / 1000.0, state[S_X], state[S_XD], state[S_TH], state[S_THD])
+        self._fh.write(",".join(repr(float(v)) for v in values) + "\n")
+        self._fh.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+
 class VirtualRig:
     """A :class:`RigModel` behind a serial port (a pty or a socket), paced like the ESP32.
 
@@ -332,6 +403,11 @@ class VirtualRig:
         (:class:`PtyTransport`, :class:`SocketTransport`).
     address : str or (host, port) or None
         socket: ``[HOST:]PORT`` to listen on (default 127.0.0.1, a free port).
+    truth : path or None
+        Also write the rig's true state at each line it emits to this CSV
+        (:class:`TruthRecorder`); an existing file is refused unless ``overwrite``.
+    overwrite : bool
+        Let ``truth`` replace an existing file.
 
     Notes
     -----
@@ -342,9 +418,11 @@ class VirtualRig:
 
     def __init__(self, model: RigModel, speed: float = 1.0, link: str | None = None,
                  keep_log: bool = False, latency: float = 0.0, transport="auto",
-                 address: str | tuple[str, int] | None = None):
+                 address: str | tuple[str, int] | None = None, truth=None, overwrite: bool = False):
         if not (math.isfinite(speed) and speed > 0):
             raise ParameterError(f"speed {speed}: expected a positive factor", argument="speed")
+        if truth is not None:  # refused before the port opens
+            check_truth_path(truth, overwrite)
         # the port first: a system without the transport asked for fails before the warm-up
         if isinstance(transport, str):
             self.transport = make_transport(transport, link, address)
@@ -354,6 +432,13 @@ class VirtualRig:
         else:
             self.transport = transport
         self.model = model
+        self.truth: TruthRecorder | None = None
+        if truth is not None:
+            try:
+                self.truth = TruthRecorder(truth, model, overwrite)
+            except OutputError:
+                self.transport.close()
+                raise
         model.warm_up()
         self.speed = float(speed)
         self.keep_log = keep_log
@@ -433,7 +518,9 @@ class VirtualRig:
                 fw.receive(data, self._now_tick())
                 if fw.due() > due:  # a key that came before the sample: it drives first
                     continue
-            _, line, kind = fw.emit()
+            tick, line, kind = fw.emit()
+            if self.truth is not None:  # first: the truth has every row a client can have
+                self.truth.write(tick, self.model.s)
             self._write(line, kind)
 
     # -- control from other threads ---------------------------------------------------
@@ -469,6 +556,8 @@ class VirtualRig:
             t.join(timeout=5.0)
         self._closed = True
         self.transport.close(partial)
+        if self.truth is not None:
+            self.truth.close()
 
     def __enter__(self):
         return self
@@ -484,6 +573,6 @@ def start_in_thread(rig: VirtualRig) -> threading.Thread:
     return t
 
 
-__all__ = ["VirtualRig", "PtyTransport", "SocketTransport", "make_transport",
+__all__ = ["VirtualRig", "TruthRecorder", "TRUTH_COLUMNS", "check_truth_path", "PtyTransport", "SocketTransport", "make_transport",
            "default_transport", "parse_address", "start_in_thread", "HAS_PTY", "TRANSPORTS",
            "FIRMWARES"]
