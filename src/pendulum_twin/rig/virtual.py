@@ -316,7 +316,6 @@ def make_transport(transport: str = "auto", link: str | None = None,
     return SocketTransport(host, port)
 
 
-
 # -- the truth file: the rig's true state at each line ---------------------------------------
 
 #: The truth file's columns and their units: ``t`` the board's clock (rig tick / 1000:
@@ -573,6 +572,7 @@ def start_in_thread(rig: VirtualRig) -> threading.Thread:
     return t
 
 
-__all__ = ["VirtualRig", "TruthRecorder", "TRUTH_COLUMNS", "check_truth_path", "PtyTransport", "SocketTransport", "make_transport",
+__all__ = ["VirtualRig", "TruthRecorder", "TRUTH_COLUMNS", "check_truth_path", "PtyTransport",
+           "SocketTransport", "make_transport",
            "default_transport", "parse_address", "start_in_thread", "HAS_PTY", "TRANSPORTS",
            "FIRMWARES"]
