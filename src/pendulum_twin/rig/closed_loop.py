@@ -200,11 +200,13 @@ class RigDevice:
             st.pulses.append((t, ms))
             self._last = command
             # the board is reading and driving it until at least then, whatever the
-            # stream seems to say (a lost line can look like the pulse's gap)
+            # stream seems to say (a lost line can look like the pulse's gap); the sample
+            # that ends the pulse comes at that time, and the next command may go out
+            # then (half a sample's slack for the clocks' rounding)
             a = self.actuation
             latency = max([a.latency] + self.guard.latencies[-5:])
             a = Actuation(a.firmware, a.lengths, min(latency, 1.0))
-            self._busy_until = t + a.start_delay(ms) + abs(ms) * 1e-3 + (SAMPLE_PERIOD if a.firmware == "millis" else 0.0)
+            self._busy_until = t + a.start_delay(ms) + abs(ms) * 1e-3 - 0.5 * SAMPLE_PERIOD
             return command
         return None
 
