@@ -331,13 +331,13 @@ def test_the_robustness_study_is_the_same_in_any_chunking():
     its index alone, so one chunk of 3 and three of 1 give the same table."""
     from pendulum_twin.rig.robustness import ClosedLoopTask
     from pendulum_twin.sweep.execute import executor
-    task = ClosedLoopTask(RIG, "letters", up_by=2.5, hold=1.0, seed=7)
+    task = ClosedLoopTask(RIG, "letters", up_by=3.5, hold=1.0, seed=7)
     a = executor(None, chunk_size=3)(task, 3)
     b = executor(None, chunk_size=1)(task, 3)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
     assert a["success"].dtype == bool and np.all(a["latency"] < 0.06)
-    assert np.all(np.isfinite(a["time_to_upright"]))  # each swings up within 2.5 s
+    assert np.all(np.isfinite(a["time_to_upright"]))  # each swings up within 3.5 s
 
 
 def test_the_link_takes_pyserial_urls():

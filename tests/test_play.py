@@ -362,7 +362,8 @@ def test_the_window_path_runs_on_the_dummy_driver(tmp_path):
 
 def test_the_g_key_hands_the_rig_to_the_controller_and_back(tmp_path):
     """g: the pulse controller swings the rod up with the rig's own keys and holds it; g
-    again (at 6 s): the student has it back and, with no press, it falls."""
+    again (at 6 s): the student has it back, and the controller presses nothing more (the
+    rod may fall, or rest upright on the pivot's dry friction: the twin has no vibration)."""
     from pendulum_twin.physics.param_files import preset
     rig = preset("rig")
     twin = LiveTwin(rig, dt=1e-3)
@@ -372,4 +373,3 @@ def test_the_g_key_hands_the_rig_to_the_controller_and_back(tmp_path):
     assert np.max(dev[(rec.t > 3.0) & (rec.t < 6.0)]) < 0.5  # held up from 3 to 6 s
     assert len(twin.presses) > 6 and {abs(p.ms) for p in twin.presses} <= {50, 100, 150, 200}
     assert all(p.time < 6.05 for p in twin.presses)  # none after it was taken back
-    assert dev[-1] > 0.5  # and it fell

@@ -80,7 +80,18 @@ class PulseTracker:
         self._sa = sensors.sensor_array(params)
         self._count = params.sensors.encoder_metres_per_count
         self.ekf = OnlineEKF(params, pick_cart_mode=True)
+        self.learner = None
         self.reset()
+
+    def learn(self, learner) -> None:
+        """Predict with what ``learner`` (:class:`~.adapt.RigLearner`) learns of the rig
+        and hand it every sample: the drive of each pulse's direction, the cart's dry
+        friction, the accelerometer's offset once read."""
+        self.learner = learner
+
+    def use_offset(self, accel_x_offset: float) -> None:
+        """Read the accelerometer's angle with this x offset [counts] from now on."""
+        self._sa = sensors.sensor_array(self.params.replace({"sensors.accel_x_offset": accel_x_offset}))
 
     def reset(self) -> None:
         self.x: np.ndarray | None = None
@@ -158,6 +169,9 @@ class PulseTracker:
             elif obs.t - asked_t > self.expiry + abs(ms) * 1e-3:
                 self.lost += 1
                 self._pending, self._late = None, self._pending
+        if self.learner is not None:
+            arrays = self.learner.arrays_for()
+            self.ekf.use_arrays(arrays[int(np.sign(ran))], self._sa)
         self.ekf.predict(u, STEP)
         forecast = self.ekf.x.copy()
         # the reading is accel_delay old: at the sample that ends a pulse it shows the motor
@@ -168,6 +182,8 @@ class PulseTracker:
         self.ekf.update(x_meas, z_th, u_read, angle_weight=weight)
         self.innovation = (x_meas - forecast[S_X], wrap_scalar(z_th - forecast[S_TH]) if math.isfinite(z_th) else 0.0)
         self.x, self.t = self.ekf.x.copy(), obs.t
+        if self.learner is not None:
+            self.learner.sample(obs.t, x_meas, u, self.x, ran)
         return ran
 
     def state(self) -> np.ndarray:
@@ -184,7 +200,8 @@ def predict_pulses(p: np.ndarray, s0: np.ndarray, delay_ms, pulses_ms, horizon_m
     (signed; 0 none), brake to ``horizon_ms`` in all.  One compiled batch (the candidates
     are the rigs of :func:`~pendulum_twin.integrate.batch.rollout_batch`), on this thread.
 
-    p (N_PARAMS,), s0 (N_STATE,), delay_ms and pulses_ms (K,) whole ms.
+    p (N_PARAMS,) or (K, N_PARAMS) (each candidate's: a learned drive per direction),
+    s0 (N_STATE,), delay_ms and pulses_ms (K,) whole ms.
     Returns (K, horizon_ms + 1, N_STATE), the state every ms.
     """
     delay = np.asarray(delay_ms, dtype=np.int64)
@@ -195,7 +212,8 @@ def predict_pulses(p: np.ndarray, s0: np.ndarray, delay_ms, pulses_ms, horizon_m
     grid = np.arange(horizon_ms)
     on = (grid >= delay[:, None]) & (grid < (delay + np.abs(pulses))[:, None]) & (pulses != 0)[:, None]
     u = np.where(on, pulse_value(pulses)[:, None], 0.0)
-    # np.tile, not broadcast_to: one candidate would pass a read-only view, which numba
-    # compiles a second time (1.6 s in the middle of a live run)
-    rollouts(np.tile(p, (k, 1)), np.tile(s0, (k, 1)), u, STEP, out=out, num_threads=1)
+    # a copy, not broadcast_to's view: one candidate would pass a read-only array, which
+    # numba compiles a second time (1.6 s in the middle of a live run)
+    rows = np.array(np.broadcast_to(p, (k, p.shape[-1])))  # one per candidate, or its own
+    rollouts(rows, np.tile(s0, (k, 1)), u, STEP, out=out, num_threads=1)
     return out

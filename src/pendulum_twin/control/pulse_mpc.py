@@ -47,12 +47,22 @@ from ..errors import ParameterError
 from ..physics.dynamics import swing_energy
 from ..physics.layout import S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
+from .adapt import RigLearner
 from .base import Actuation
 from .estimator import PulseTracker, predict_pulses
 from .lqr import design_lqr
 from .pulse_feedback import discretize
 
 MODES = ("swingup-balance", "swingup", "balance")
+#: The identification's pulses [signed ms] (the firmware's nearest lengths), alternating
+#: so that the cart stays near the centre; two lengths per direction tell the drive from
+#: the cart's dry friction.
+IDENTIFY = (50, -50, 100, -100, 50, -50)
+#: Samples of a cart at rest before the next identification pulse.
+IDENTIFY_CALM = 6
+#: With ``learn``, the first samples (the rod hanging at rest) give the accelerometer's
+#: offset, and the controller acts only after them.
+REST_SAMPLES = 10
 
 
 def _cost_to_go(design, period: float) -> np.ndarray:
@@ -96,10 +106,17 @@ class PulseSwingUp:
         which is then only the first guess.  A pulse 30 ms earlier than planned is
         enough to drop the rod at upright (its time constant is 80 ms).
     latency_window : how many of the last measured latencies the median takes.
+    learn : learn the rig's drive per direction, the cart's dry friction and the
+        accelerometer's x offset while it runs (:class:`~.adapt.RigLearner`), and plan
+        and track with them: a team's rig is not the twin (drives 0.3-3x the preset's).
+    identify : before the swing-up, a short identification: the rod's reading at rest,
+        then :data:`IDENTIFY` pulses, each from a cart at rest (about 2 s): for a rig
+        with no parameter file of its own.
 
     Attributes
     ----------
-    tracker : the estimator.  mode_log : list of (t [s], "swingup" | "balance") changes.
+    tracker : the estimator.  learner : the :class:`~.adapt.RigLearner` (None without
+        ``learn``).  mode_log : list of (t [s], "swingup" | "balance") changes.
     sent : list of (t [s], signed ms) asked for.
     """
 
@@ -107,7 +124,7 @@ class PulseSwingUp:
                  x_guard: float | None = None, catch_angle: float = 0.5, swing_tail: float = 0.25,
                  centre_weight: float = 0.05, value_period: float | None = None,
                  adapt_latency: bool = True, latency_window: int = 5, energy_ratio: float = 1.0,
-                 scales=None, balance_min_ms: int = 40):
+                 scales=None, balance_min_ms: int = 40, learn: bool = True, identify: bool = False):
         if mode not in MODES:
             raise ParameterError(f"mode {mode!r}: expected one of {', '.join(MODES)}", argument="mode")
         self.params = params
@@ -123,6 +140,10 @@ class PulseSwingUp:
         self.adapt_latency, self.latency_window = adapt_latency, latency_window
         self.balance_min_ms = balance_min_ms
         self.tracker = PulseTracker(params, self.actuation)
+        self.learner = RigLearner(params) if learn else None
+        if self.learner is not None:
+            self.tracker.learn(self.learner)
+        self.identify = identify
         self._p = params.to_array()
         self.e_up = float(swing_energy(math.pi, 0.0, params)) * energy_ratio
         a = self.actuation
@@ -153,6 +174,11 @@ class PulseSwingUp:
     def reset(self) -> None:
         self._set_latency(self.actuation.latency)
         self.tracker.reset()
+        if self.learner is not None:
+            self.learner.reset()
+        self._rest_ax: list[float] = []
+        self._identify = list(IDENTIFY) if self.identify else []
+        self._calm = 0
         self.samples = 0
         self._prev_t = None
         self.balancing = False
@@ -217,7 +243,11 @@ class PulseSwingUp:
         else:
             cands, delay = self._cands, self._delay
             horizon = int((delay + np.abs(cands)).max() + round(1000 * self.swing_tail))
-        traj = predict_pulses(self._p, s, delay, cands, horizon)
+        p = self._p
+        if self.learner is not None:  # each candidate with its direction's learned drive
+            arrays = self.learner.arrays_for()
+            p = np.stack([arrays[int(np.sign(c))] for c in cands])
+        traj = predict_pulses(p, s, delay, cands, horizon)
         cost = self._balance_cost(traj, cands, ends) if self.balancing else self._swing_cost(traj)
         # the guard: the whole look-ahead, and the cart's coast-down after it; a cart
         # already beyond x_guard may not go further out
@@ -229,6 +259,20 @@ class PulseSwingUp:
         waits = self.balancing and best >= (len(cands) - 1) // 2
         return (0 if waits else int(cands[best])), cost
 
+    def _identification(self, obs: Observation, s: np.ndarray) -> Command:
+        """The next of the identification's pulses once the cart is at rest (and the
+        twin predicts it stays inside the guard), else nothing."""
+        self._calm = self._calm + 1 if abs(s[S_XD]) < 0.01 else 0
+        if self._calm < IDENTIFY_CALM:
+            return None
+        ms = min(self.actuation.lengths, key=lambda m: abs(m - abs(self._identify[0])))
+        ms = int(math.copysign(ms, self._identify[0]))
+        self._identify.pop(0)
+        self._calm = 0
+        self.tracker.asked(ms, obs.t)
+        self.sent.append((obs.t, ms))
+        return Pulse(ms)
+
     # -- the Controller protocol ---------------------------------------------------------
     def __call__(self, obs: Observation) -> Command:
         tr = self.tracker
@@ -239,9 +283,16 @@ class PulseSwingUp:
         if tr.observe(obs) and self.adapt_latency:
             self._set_latency(self._measured_latency())
         self.samples += 1
-        if tr.pending or self.samples < 4:
+        if self.learner is not None and self.learner.accel_x_offset is None and self.samples <= REST_SAMPLES:
+            self._rest_ax.append(obs.accel_x)
+            if self.samples == REST_SAMPLES and abs(tr.x[S_TH]) < 0.2 and self.mode != "balance" \
+                    and self.learner.rest_offset(np.array(self._rest_ax)) is not None:
+                tr.use_offset(self.learner.accel_x_offset)
+        if tr.pending or self.samples < (REST_SAMPLES if self.learner is not None else 4):
             return None
         s = tr.state()
+        if self._identify:
+            return self._identification(obs, s)
         err = abs(((s[S_TH] % (2 * math.pi)) - math.pi))
         balancing = err < (1.5 * self.catch_angle if self.balancing else self.catch_angle)
         if self.mode == "swingup":

@@ -277,6 +277,13 @@ class OnlineEKF:
         self.x = np.array(x0[:4], dtype=np.float64)
         self.P = initial_covariance(self.params)
 
+    def use_arrays(self, p: np.ndarray, sa: np.ndarray | None = None) -> None:
+        """Go on with other packed parameters p (N_PARAMS,) (and sensor constants sa): a
+        controller's learned drive (control/adapt.py), the pulse's direction's."""
+        self._p = p
+        if sa is not None:
+            self._sa = sa
+
     def predict(self, u: np.ndarray, dt: float) -> None:
         """Advance by ``len(u)`` steps of dt [s] under the commands u (n,) [V]."""
         u = np.ascontiguousarray(u, dtype=np.float64)
