@@ -24,6 +24,8 @@ import sys
 from pathlib import Path
 
 from ..checks import positive
+from ..outputs import check_output, write_text
+from ..physics import param_files
 from ..errors import ControllerError, LinkError, OutputError, ScheduleError
 from ._options import add_param_options, add_rig_truth_options, check_rig_truth_options, params_from_args
 
@@ -66,6 +68,14 @@ def add_arguments(parser) -> None:
     c.add_argument("--latency", type=float, default=0.0, metavar="S",
                    help="the link's delay the controller plans with, from a sample to its command's "
                         "arrival at the board (default 0)")
+    c.add_argument("--identify", action="store_true",
+                   help="before the swing-up, a short identification (the rod at rest, then 6 pulses "
+                        "from a cart at rest, about 3 s): for a rig with no parameter file of its own")
+    c.add_argument("--no-learn", action="store_true",
+                   help="plan on --params as they are (by default the controller learns the rig's drive per "
+                        "direction, its cart's dry friction and its accelerometer's offset as it runs)")
+    c.add_argument("--save-params", metavar="FILE.toml",
+                   help="at the end, write --params with what the controller learned (and its provenance)")
     c.add_argument("--pulse-lengths", metavar="MS,...",
                    help="the pulse lengths the controller may use (default: all the firmware gives; "
                         "letters 50,100,150,200)")
@@ -118,6 +128,12 @@ def run(args) -> int:
         raise OutputError(f"--record {args.record}: the file exists; a recording is not overwritten "
                           "(give another name, or --overwrite)")
     check_rig_truth_options(args, virtual=args.virtual)
+    if args.save_params:
+        if not args.control or args.no_learn:
+            raise ScheduleError("--save-params writes what --control learns: give --control (without --no-learn)")
+        check_output(args.save_params, "save_params", suffixes=(".toml",))
+        if Path(args.save_params).exists() and not args.overwrite:
+            raise OutputError(f"--save-params {args.save_params}: the file exists (give another name, or --overwrite)")
     for flag, v, allow_zero in (("--duration", args.duration, False), ("--silence", args.silence, False),
                                 ("--reconnect-timeout", args.reconnect_timeout, True),
                                 ("--status-every", args.status_every, True)):
@@ -211,6 +227,14 @@ def run(args) -> int:
             rig.close()
     print_report(why, exit_code, session, link, twin, loop, firmware=args.firmware, tracked=args.track,
                  control_mode=args.control, dry_run=args.dry_run, path=args.report)
+    learner = getattr(controller, "learner", None)
+    if learner is not None:
+        print(f"  {learner.summary()}")
+        if args.save_params:
+            source = (f"live --control {args.control} on {args.port or 'a virtual rig'} ({args.firmware}): "
+                      f"learned from {learner.pulses} pulses")
+            write_text(args.save_params, param_files.to_toml(learner.learned_params(source)), "save_params")
+            print(f"live: wrote {args.save_params}", file=sys.stderr)
     return exit_code
 
 
@@ -230,7 +254,7 @@ def _make_controller(args, params):
             raise ScheduleError(f"--pulse-lengths {args.pulse_lengths!r}: expected whole milliseconds "
                                 "separated by commas, e.g. 50,100") from None
     actuation = Actuation(args.firmware, lengths, args.latency)
-    return PulseSwingUp(params, actuation, mode=args.control)
+    return PulseSwingUp(params, actuation, mode=args.control, learn=not args.no_learn, identify=args.identify)
 
 
 def _attach_loop(args, session, controller, params, link):

@@ -35,14 +35,16 @@ no longer understands (a disconnected motor reads as a drive near 0).
 
 from __future__ import annotations
 
+import datetime
 import math
 
 import numpy as np
 
+from .._version import __version__
 from ..device.plant import rollouts
 from ..errors import ControllerError
 from ..physics.layout import N_STATE, S_X, S_XD
-from ..physics.params import Params
+from ..physics.params import Params, Provenance
 
 #: Physics step of the learner's predictions [s] (pulses are whole ms).
 STEP = 1e-3
@@ -80,7 +82,7 @@ class RigLearner:
         counts, or None.
     """
 
-    def __init__(self, params: Params, prior_sd=(0.5, 0.5, 0.5), window: float = 0.1,
+    def __init__(self, params: Params, prior_sd=(0.5, 0.5, 0.3), window: float = 0.1,
                  model_error: float = 0.05, drift: float = 0.005):
         self.params = params
         self.prior_sd = np.asarray(prior_sd, dtype=float)
@@ -120,16 +122,23 @@ class RigLearner:
             self._cache = {key: {s: p.to_array() for s, p in self.params_for().items()}}
         return self._cache[key]
 
-    def learned_params(self) -> Params:
+    def learned_params(self, source: str = "learned by the pulse controller") -> Params:
         """The twin with what was learned, for a parameter file: the two gains' geometric
         mean on ``drive.supply_voltage``, ``cart.dry`` scaled, the accelerometer's x
-        offset if it was read."""
+        offset if it was read; its ``meta`` says so (``source``, today, the version, the
+        learned names with their 1-sigma, the two gains in the source text)."""
         g = math.sqrt(max(self.theta[0], 1e-6) * max(self.theta[1], 1e-6))
         values = {"drive.supply_voltage": self.params.drive.supply_voltage * g,
                   "cart.dry": self.params.cart.dry * max(self.theta[2], 0.0)}
         if self.accel_x_offset is not None:
             values["sensors.accel_x_offset"] = self.accel_x_offset
-        return self.params.replace(values)
+        sd = self.sd
+        sigma = {"drive.supply_voltage": self.params.drive.supply_voltage * g * 0.5 * math.hypot(
+                     sd[0] / max(self.theta[0], 1e-6), sd[1] / max(self.theta[1], 1e-6)),
+                 "cart.dry": self.params.cart.dry * sd[2]}
+        meta = Provenance(source=f"{source}; {self.summary()}", date=datetime.date.today().isoformat(),
+                          package_version=__version__, fitted=tuple(values), sigma=sigma)
+        return self.params.replace(values).with_meta(meta)
 
     # -- the measurements -----------------------------------------------------------------
     def rest_offset(self, ax: np.ndarray) -> float | None:

@@ -1,0 +1,91 @@
+"""The pulse controller learns the rig it drives (control/adapt.py): against virtual rigs
+whose true drive, friction and sensor offset differ from the twin's by known factors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pendulum_twin.control.adapt import RigLearner
+from pendulum_twin.control.base import Actuation
+from pendulum_twin.control.pulse_mpc import PulseSwingUp
+from pendulum_twin.device.rig import RigModel
+from pendulum_twin.errors import ControllerError
+from pendulum_twin.physics import param_files
+from pendulum_twin.physics.param_files import preset
+from pendulum_twin.rig.closed_loop import run_in_process
+
+TWIN = preset("rig")
+#: 2x the pivot's dry friction: the rod cannot rest upright on it (issue 23)
+DISTURBANCE = 2 * TWIN.pendulum.dry
+
+
+def learn_on(rig, pulses: int, firmware: str = "letters", seed: int = 0, duration: float = 20.0):
+    """The controller (identification on) on a virtual rig with true parameters ``rig``,
+    until its learner has taken ``pulses`` pulses; returns the learner and the run."""
+    c = PulseSwingUp(TWIN, Actuation(firmware, latency=0.03), identify=True)
+    model = RigModel(rig, firmware=firmware, seed=seed, disturbance=DISTURBANCE)
+    run = run_in_process(c, model, TWIN, duration, latency=0.03, until=lambda t, s: c.learner.pulses >= pulses)
+    return c.learner, run
+
+
+@pytest.mark.parametrize("factor, seed", [(0.75, 0), (0.75, 1), (2.0, 0)])
+def test_a_drive_unlike_the_twins_is_learnt_within_5_percent_in_20_pulses(factor, seed):
+    """The virtual rig's supply is ``factor`` times the twin's (the drive's full voltage):
+    within 20 pulses both directions' gains come out within 5 % of it, the cart's friction
+    factor near 1, and the 1-sigma it reports covers the error."""
+    rig = TWIN.replace({"drive.supply_voltage": TWIN.drive.supply_voltage * factor})
+    learner, _ = learn_on(rig, 20, seed=seed, duration=40.0)
+    assert learner.pulses <= 20 + 6  # (the last travel may hold a few back to back)
+    np.testing.assert_allclose(learner.theta[:2], factor, rtol=0.05)
+    assert abs(learner.theta[2] - 1.0) < 0.25
+    assert np.all(np.abs(learner.theta[:2] - factor) < 3 * learner.sd[:2])
+
+
+def test_the_twin_itself_is_learnt_as_the_twin():
+    learner, _ = learn_on(TWIN, 12, firmware="millis", seed=3)
+    np.testing.assert_allclose(learner.theta, 1.0, atol=0.04)
+
+
+def test_the_accelerometers_offset_is_read_from_the_rest():
+    """A rig whose tangential axis is 40 counts off the twin's: the rod hanging at rest
+    shows it, to the sensor's noise over the rest samples and the pivot's stiction."""
+    offset = TWIN.sensors.accel_x_offset + 40.0
+    learner, _ = learn_on(TWIN.replace({"sensors.accel_x_offset": offset}), 2)
+    noise = TWIN.sensors.accel_noise
+    assert abs(learner.accel_x_offset - offset) < 3 * noise + 1
+
+
+def test_a_drive_that_does_not_move_the_cart_stops_the_loop():
+    """The supply at a quarter: the motor's stall force is below the cart's dry friction
+    (the cart never moves): the loop stops with a message that says so."""
+    rig = TWIN.replace({"drive.supply_voltage": TWIN.drive.supply_voltage * 0.25})
+    stall = 0.25 * TWIN.motor.k * TWIN.drive.supply_voltage / (TWIN.motor.resistance * TWIN.drive.pulley_radius)
+    assert stall < TWIN.cart.dry  # the premise
+    learner, run = learn_on(rig, 30)
+    assert "did not move in 4 pulses in a row" in run.stats.stopped
+    assert len(run.stats.pulses) == 4  # and nothing was sent after
+
+
+def test_an_implausible_value_is_an_error():
+    learner = RigLearner(TWIN)
+    learner.theta = np.array([0.05, 1.0, 1.0])
+    with pytest.raises(ControllerError, match=r"drive gain -x .* is 0\.05 .*expected 0\.15 to 5"):
+        learner.check()
+
+
+def test_the_learned_parameters_round_trip_through_a_file(tmp_path):
+    learner = RigLearner(TWIN)
+    learner.theta = np.array([0.8, 0.9, 1.2])
+    learner.accel_x_offset = 5.0
+    p = learner.learned_params("a test")
+    path = tmp_path / "learned.toml"
+    path.write_text(param_files.to_toml(p))
+    back, _ = param_files.from_toml(path.read_text(), where=str(path))
+    assert back.drive.supply_voltage == pytest.approx(TWIN.drive.supply_voltage * math.sqrt(0.72))
+    assert back.cart.dry == pytest.approx(TWIN.cart.dry * 1.2)
+    assert back.sensors.accel_x_offset == 5.0
+    assert "a test" in back.meta.source and "drive gain -x 0.800" in back.meta.source
+    assert set(back.meta.fitted) == {"drive.supply_voltage", "cart.dry", "sensors.accel_x_offset"}
