@@ -107,6 +107,41 @@ def test_pulses_that_move_the_cart_are_still_found(presses):
     assert [p.ms for p in rec.pulses] == [-200, 150] and rec.lost_gaps == []
 
 
+#: A press this long after a pulse's end [s] is driven after the sample that ends it, as a
+#: controller answering that sample does (a byte there at the very end would be driven in
+#: the same gap: the letters firmware's ``while (Serial.available())``).
+AFTER = 1e-6
+
+
+@pytest.mark.parametrize("pulses", [
+    [(1.0, -200), (1.225, -100)],                                    # one clean interval between: on
+    [(1.0, 200), (1.225, 100), (1.35, -50), (1.4 + AFTER, -50)],     # on, back, back again
+    [(1.0, -100), (1.1 + AFTER, -50), (1.15 + AFTER, -50)],          # back to back: on, on
+    [(1.0, -100), (1.1 + AFTER, 50)],                                # back to back: back
+    [(1.0, -150), (1.15 + AFTER, -50), (1.2 + AFTER, 50), (1.25 + AFTER, 50)],
+])
+def test_the_direction_of_pulses_a_balancing_controller_sends_close_together(rig, pulses):
+    """Pulses one interval apart or back to back, as a controller balancing the rod sends
+    them, on a cart still rolling fast from the last: each one's direction as driven.
+    (A pulse that keeps a fast cart going adds little, the back-EMF near its top speed;
+    read against the velocity change across the previous pulse's gap taken for braking,
+    it looked like a pulse the other way.)"""
+    text, truth = synthetic_recording(rig, 3.0, pulses=pulses, rng=np.random.default_rng(0))
+    rec = read_text_recording(text)
+    assert [(round(p.start, 3), p.ms) for p in rec.pulses] == [(round(s, 3), ms) for s, ms in truth["pulses"]]
+
+
+def test_a_controller_pulsing_back_to_back_keeps_its_time_unit(rig):
+    """More pulse gaps than sample periods (the median step a pulse's): still micros."""
+    train = [(1.0 + k * 0.05 + AFTER, 50 if k % 2 else -50) for k in range(60)]  # 1-4 s
+    text, truth = synthetic_recording(rig, 4.2, pulses=train, rng=np.random.default_rng(0))
+    rec = read_text_recording(text)
+    steps = np.diff(rec.t)
+    assert np.median(steps) > 0.04  # the premise: most steps are pulses
+    assert "time stamps in" not in notes(rec)
+    assert np.allclose(rec.t, truth["t"], atol=1e-5) and len(rec.pulses) == len(truth["pulses"])
+
+
 def test_the_recorders_log_decides_and_a_lost_line_while_rolling_is_not_a_pulse(presses):
     """With a ``sent`` column the pulses are the logged commands: a gap of lost lines just
     after a press, while the cart still rolls (encoder moving), is not taken for one."""

@@ -59,6 +59,11 @@ def _time_scale(path: Path, fmt, time: np.ndarray, notes: list) -> float:
     step_us = float(np.median(steps)) * fmt.time_scale
     if abs(step_us / (SAMPLE_PERIOD * 1e6) - 1.0) < 0.2:
         return fmt.time_scale
+    # a controller pulsing back to back (balancing) leaves more pulse gaps than sample
+    # periods, and the median step is a pulse's: a quarter of the steps one period long
+    # still tells the unit
+    if np.mean(np.abs(steps * fmt.time_scale / (SAMPLE_PERIOD * 1e6) - 1.0) < 0.2) >= 0.25:
+        return fmt.time_scale
     median = float(np.median(steps))
     for scale, unit in ((1.0, "microseconds"), (1e3, "milliseconds"), (1e6, "seconds")):
         if abs(median * scale / (SAMPLE_PERIOD * 1e6) - 1.0) < 0.2:

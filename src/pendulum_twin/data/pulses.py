@@ -75,7 +75,17 @@ def actions_as_sent(path: Path, cols: dict, lines: np.ndarray) -> None:
     cols["sent"] = np.where(np.isfinite(cols["sent"]), cols["sent"], np.where(idx > 0, ms[idx], np.nan))
 
 
-def _velocity_change(t, enc, g, nxt) -> float:
+def _hardest_braking(t, enc, clean) -> float:
+    """The largest braking deceleration [counts/s^2] between two neighbouring clean
+    intervals of the recording (t [s], enc counts; ``clean`` (n - 1,) bool: interval k
+    holds no gap), 0 if there is none: how fast the shorted motor can slow this cart."""
+    v = np.diff(enc) / np.diff(t)
+    both = clean[1:] & clean[:-1] & (v[1:] * v[:-1] > 0)
+    slowing = (np.abs(v[:-1]) - np.abs(v[1:])) / (0.5 * (t[2:] - t[:-2]))
+    return float(np.max(slowing[both], initial=0.0))
+
+
+def _velocity_change(t, enc, g, nxt, clean, hardest) -> float:
     """Change of the encoder's velocity [counts/s] that the pulse in the gap after sample
     g made: the velocity just after the gap minus the one braking alone would have left.
 
@@ -84,17 +94,34 @@ def _velocity_change(t, enc, g, nxt) -> float:
     slows the cart towards 0 (at most at the deceleration seen before the gap, never
     through 0); so a reversal, a speed-up, or a slow-down beyond braking is the pulse's
     doing, whichever way the cart was rolling.  nxt is the index of the next gap's
-    first sample (the interval after it is not clean).  Returns 0.0 when the change is
-    below half a count per sample period (nothing to tell).
+    first sample (the interval after it is not clean); ``clean`` (n - 1,) bool: the
+    intervals that hold no gap; ``hardest``: :func:`_hardest_braking`.  Returns 0.0 when
+    the change is below half a count per sample period (nothing to tell).
+
+    Pulses a few samples apart (a controller balancing the rod): where the earlier of the
+    two intervals before the gap is a pulse's gap, the difference across them is no
+    braking (0 or less after a pulse that sped the cart up); taken as the bound, a pulse
+    that kept a fast cart going (the back-EMF leaves it little to add) looked slower than
+    braking alone, a pulse the other way, so the recording's hardest braking bounds it
+    instead.  Back to back (the interval before is itself a pulse's gap), the change is
+    this gap's mean velocity less that one's: the pulse before left the cart beyond its
+    mean its own way, so beyond it is this pulse driving on, short of it driving back.
     """
     def vel(i):
         return (enc[i + 1] - enc[i]) / (t[i + 1] - t[i]), 0.5 * (t[i] + t[i + 1])
 
     vb, tb = vel(g - 1) if g >= 1 else (0.0, t[g])
+    if g >= 1 and not clean[g - 1]:  # back to back
+        dv = vel(g)[0] - vb
+        if abs(dv) >= 0.5 / SAMPLE_PERIOD:
+            return dv
     decel = 0.0  # braking deceleration before the gap [counts/s^2], >= 0
     if g >= 2 and vb != 0.0:
         v2, t2 = vel(g - 2)
-        decel = max(0.0, (abs(v2) - abs(vb)) / (tb - t2)) if v2 * vb > 0 else 0.0
+        if clean[g - 1] and not clean[g - 2]:
+            decel = hardest
+        else:
+            decel = max(0.0, (abs(v2) - abs(vb)) / (tb - t2)) if v2 * vb > 0 else 0.0
     # first the interval just after the gap; if that shows nothing (the cart stopped
     # inside the gap), the gap's own mean velocity
     for i in ((g + 1, g) if g + 2 < len(t) and g + 1 < nxt else (g,)):
@@ -140,6 +167,8 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
     regular = dt[dt < 1.6 * SAMPLE_PERIOD]
     period = float(np.median(regular)) if regular.size >= 5 else SAMPLE_PERIOD
     gaps = np.flatnonzero(dt > 1.6 * SAMPLE_PERIOD)
+    clean = dt <= 1.6 * SAMPLE_PERIOD
+    hardest = _hardest_braking(t, rec.encoder, clean)
     logged = _logged_pulses(rec, gaps)
     pulses: list[Pulse] = []
     unknown, odd, lost, breaks = [], [], [], []
@@ -164,7 +193,7 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
         standard = ms is not None
         if logged is not None:
             ms, standard = abs(ms_logged), abs(ms_logged) in KEY_LENGTHS
-        dv = _velocity_change(t, rec.encoder, g, nxt)
+        dv = _velocity_change(t, rec.encoder, g, nxt, clean, hardest)
         if logged is None and dv == 0.0:
             cycles = gap / period
             if abs(cycles - round(cycles)) * period < 0.5e-3 or not standard:

@@ -11,19 +11,43 @@ encoder (quantisation noise mpc / sqrt(12)) and the angle from the accelerometer
 (atan2 of the calibrated axes minus the recording's zero offset, compared with the
 reading the twin's measurement model, physics/sensors.py, gives for the state, with the
 cart's and the rod's accelerations from the core and the sensor's latency; masked and
-saturated samples are skipped).  The smoother then runs backwards.  The whole loop is one
-numba function, built on the per-sample compiled predict and update.  The filter's state
-has no current: the reduced motor model (``motor.inductance = 0``, as the rig's fit) is
-assumed.
+saturated samples are skipped).  The cart's stick/slip mode at a reading moves it by the
+cart's dry friction, F_c / M_eq (0.8 rad on ``rig``); it is stuck where the core's
+prediction held it at rest over the last two intervals, else the likeliest given both
+the velocity estimate and the reading (:func:`probable_cart_mode`).  For :data:`QUIET`
+after each pulse's end the angle counts with :data:`QUIET_WEIGHT` times its standard
+deviation, as the pulse controller's tracker does: the reading there mostly shows the
+drive's and the braking's accelerations, which a rig's drive off the twin's by a few per
+cent misplaces most.  The smoother then runs backwards.  The whole loop is one numba
+function, built on the per-sample compiled predict and update.  The filter's state has no
+current: the reduced motor model (``motor.inductance = 0``, as the rig's fit) is assumed.
+
+Why it diverged on balancing recordings (issue 23): the mode came from the velocity
+estimate alone (a cart slower than F_c / M_eq times half a sample period taken for
+stopped), but that estimate is some 0.2 m/s uncertain, and a balancing controller's
+pulses leave the cart braking through that band at sample after sample: read as stopped,
+its 0.8 rad of friction deceleration went on the angle, and near upright, where the rod's
+own instability makes any error grow, the filter fell over to the other side (3.1 rad off
+the truth on the balancing recordings of tests/test_kalman_balance.py).  Taking the mode
+from the reading alone fixed that but let a slide explain away any angle error on the
+real recordings (a cart at rest for seconds read as sliding); hence the prediction's
+rest, then velocity and reading together.  The rest of the fix was upstream: on a cart
+rolling fast from the last pulse, the pulses' directions read from the sampling gaps
+(:func:`pendulum_twin.data.pulses.recover_pulses`) were sometimes reversed, and a
+controller pulsing back to back made the time column's median step a pulse's
+(data/cleaning.py).
 
 :func:`process_data` returns calibrated, filtered signals with 1-sigma uncertainties.
 :class:`OnlineEKF` runs the same compiled predict and update (:func:`ekf_predict`,
-:func:`ekf_update`) one sample at a time: the live twin's tracker (``live --track``).
+:func:`ekf_update`, which takes the cart's mode from the velocity estimate, or with
+``pick_cart_mode`` the reading's :func:`likeliest_cart_mode`) one sample at a time: the
+live twin's tracker (``live --track``) and the pulse controller's (``control/estimator.py``).
 """
 
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,6 +114,14 @@ SIGMA_THETA = 0.03
 #: [m/s^2/sqrt(Hz)] and on the rod [rad/s^2/sqrt(Hz)], for what the model leaves out.
 ACCEL_NOISE_CART = 2.0
 ACCEL_NOISE_ROD = 2.0
+#: After a pulse's end the accelerometer's angle counts with QUIET_WEIGHT times its
+#: standard deviation for this long [s] (the sample that ends the pulse, with the drive
+#: still in the reading's 2 ms delay, and the next, in the hardest braking), whose
+#: accelerations a drive off the twin's misplaces most.  The pulse controller's tracker
+#: (control/estimator.py) uses the same 30 ms and 10.  Not skipped: a controller pulsing
+#: back to back leaves no other reading of the angle.
+QUIET = 0.03
+QUIET_WEIGHT = 10.0
 
 
 def initial_covariance(params: Params) -> np.ndarray:
@@ -158,6 +190,20 @@ def encoder_update(x, P, z_x, r_x):
 
 
 @nb.njit(cache=True)
+def _reading_slope(x, h0, uk, p, sa, delay, sx, sth, eps):
+    """H (4,): the slope of :func:`_reading` at x (h0 its value there) by finite
+    differences (steps eps), the dry-friction modes sx, sth held."""
+    H = np.zeros(4)
+    for j in range(4):
+        xp = x.copy()
+        xp[j] += eps[j]
+        hj, _ = _reading(xp, uk, p, sa, delay, sx, sth)
+        dh = wrap_scalar(hj - h0)
+        H[j] = dh / eps[j]
+    return H
+
+
+@nb.njit(cache=True)
 def reading_update(x, P, z_th, r_th, uk, p, sa, delay, sx, sth, eps):
     """Scalar update (x (4,), P (4, 4)) with the accelerometer's angle z_th [rad] for the
     dry-friction modes sx, sth of the reading (see :func:`ekf_update`)."""
@@ -166,13 +212,7 @@ def reading_update(x, P, z_th, r_th, uk, p, sa, delay, sx, sth, eps):
         # a saturated axis carries no angle: skip it
         h0, sat = _reading(x, uk, p, sa, delay, sx, sth)
         if not sat:
-            H = np.zeros(4)
-            for j in range(4):
-                xp = x.copy()
-                xp[j] += eps[j]
-                hj, _ = _reading(xp, uk, p, sa, delay, sx, sth)
-                dh = wrap_scalar(hj - h0)
-                H[j] = dh / eps[j]
+            H = _reading_slope(x, h0, uk, p, sa, delay, sx, sth, eps)
             y = z_th - h0
             y = wrap_scalar(y)
             PH = P @ H
@@ -204,7 +244,50 @@ def likeliest_cart_mode(x, z_th, uk, p, sa, delay, hold):
 
 
 @nb.njit(cache=True)
+def _normal_cdf(z):
+    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+@nb.njit(cache=True)
+def probable_cart_mode(x, P, z_th, r_th, uk, p, sa, delay, hold, eps):
+    """Dry-friction modes (sx, sth) of the reading z_th [rad] (variance r_th [rad^2]) at
+    the state x (4,) with covariance P (4, 4): the cart's the likeliest of stuck (0) and
+    sliding either way (+1, -1), each weighed by how probable the velocity estimate makes
+    it (N(x_dot, P_vv) inside the hold band ``F_c / M_eq * hold`` [m/s] of 0, or beyond it
+    that way) times how well its reading explains z_th (N(y; 0, H P H' + r_th)).  A
+    clipped reading competes with its clipped angle (the update then skips it); the rod's
+    mode is the hold rule's (:func:`_reading_modes`); a NaN reading keeps the hold rule.
+
+    Neither alone will do: the velocity estimate is some 0.2 m/s uncertain, so near the
+    stop the hold rule takes a cart still braking for stopped (its 0.8 rad of friction
+    deceleration then goes on the angle: the divergence at upright), and the reading alone
+    (:func:`likeliest_cart_mode`) lets a slide explain any angle error of 0.3-0.8 rad (on
+    a real recording's swing, a cart at rest taken for sliding for seconds on end)."""
+    sx, sth = _reading_modes(x, uk, p, hold)
+    if not np.isfinite(z_th):
+        return sx, sth
+    band = abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0]) * hold
+    sv = np.sqrt(max(P[S_XD, S_XD], 1e-18))
+    below = _normal_cdf((-band - x[S_XD]) / sv)
+    above = 1.0 - _normal_cdf((band - x[S_XD]) / sv)
+    best, best_score = sx, -np.inf
+    for cand in (0, 1, -1):
+        prior = above if cand > 0 else (below if cand < 0 else 1.0 - above - below)
+        if prior <= 0.0:
+            continue
+        h, _ = _reading(x, uk, p, sa, delay, cand, sth)
+        H = _reading_slope(x, h, uk, p, sa, delay, cand, sth, eps)
+        S = H @ P @ H + r_th
+        y = wrap_scalar(z_th - h)
+        score = np.log(prior) - 0.5 * (y * y / S + np.log(S))
+        if score > best_score:
+            best, best_score = cand, score
+    return best, sth
+
+
+@nb.njit(cache=True)
 def _ekf_rts(p, u, grid, u_read, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, sa, delay, hold):
+    # r_th (n,): each reading's angle variance [rad^2]
     n = grid.shape[0]
     xs_f = np.zeros((n, 4))
     Ps_f = np.zeros((n, 4, 4))
@@ -214,12 +297,24 @@ def _ekf_rts(p, u, grid, u_read, dt, z_x, z_th, r_x, r_th, q_xd, q_thd, s0, P0, 
     x = s0.copy()
     P = P0.copy()
     eye = np.eye(4)
+    held = True  # the prediction ended the last interval with the cart stuck (s0: at rest)
     for k in range(n):
+        was_held = held
         if k > 0:
             x, P, Fs[k] = ekf_predict(x, P, p, u, grid[k - 1], grid[k], dt, q_xd, q_thd, FD_EPS)
+        # the core sets a stuck cart's velocity to exactly 0
+        held = x[S_XD] == 0.0
         xs_p[k] = x
         Ps_p[k] = P
-        x, P = ekf_update(x, P, z_x[k], z_th[k], r_x, r_th, u_read[k], p, sa, delay, hold, FD_EPS)
+        x, P = encoder_update(x, P, z_x[k], r_x)
+        if held and was_held:
+            # stuck at the end of this interval and of the last: only the motor moves
+            # it against its dry friction, and no reading may (a slide taken from the
+            # reading would explain away an angle error)
+            sx, sth = 0, _reading_modes(x, u_read[k], p, hold)[1]
+        else:
+            sx, sth = probable_cart_mode(x, P, z_th[k], r_th[k], u_read[k], p, sa, delay, hold, FD_EPS)
+        x, P = reading_update(x, P, z_th[k], r_th[k], u_read[k], p, sa, delay, sx, sth, FD_EPS)
         xs_f[k] = x
         Ps_f[k] = P
     # Rauch-Tung-Striebel smoother
@@ -347,7 +442,7 @@ class Estimate:
 
 def process_data(recording: Recording | str | Path, params: Params, sigma_theta: float = SIGMA_THETA,
                  accel_noise_cart: float = ACCEL_NOISE_CART, accel_noise_rod: float = ACCEL_NOISE_ROD,
-                 zero: float | None = None) -> Estimate:
+                 zero: float | None = None, quiet: float = QUIET, quiet_weight: float = QUIET_WEIGHT) -> Estimate:
     """Calibrated and filtered signals of a recording (Lab 2's process_data).
 
     Parameters
@@ -357,8 +452,11 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     sigma_theta : angle measurement noise [rad] (vibration, sample-time jitter).
     accel_noise_cart, accel_noise_rod : process noise, white acceleration spectral density
         sqrt [m/s^2/sqrt(Hz), rad/s^2/sqrt(Hz)] for what the model leaves out.
-    zero : the sensor's zero offset [rad]; default the median reading of the first rest
-        segment minus the ... (0 if the recording starts moving).
+    zero : the sensor's zero offset [rad]; default the median reading of the last rest
+        segment with the rod hanging (0 if there is none, or if that median is more than
+        0.1 rad off 0).
+    quiet, quiet_weight : for ``quiet`` [s] after each pulse's end the angle's standard
+        deviation is ``quiet_weight`` times sigma_theta (:data:`QUIET`; 0: no window).
 
     Returns an :class:`Estimate` (smoothed, filtered, uncertainties).
     """
@@ -377,11 +475,19 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     for pulse in rec.pulses:
         inside = (t - delay > pulse.start + 1e-9) & (t - delay < pulse.end - 1e-9)
         u_read[inside] = pulse_value(pulse.ms)
+    # each reading's angle variance: worth less just after a pulse (QUIET)
+    since = np.full(len(t), np.inf)  # time since the last pulse's end [s]
+    for pulse in rec.pulses:
+        after = t >= pulse.end - 1e-9
+        since[after] = np.minimum(since[after], t[after] - pulse.end)
+    r_th = np.where(since < quiet, (sigma_theta * quiet_weight) ** 2, sigma_theta ** 2)
     theta_r = sensors.angle_from_counts(rec.ax, rec.az, params)
     if zero is None:
-        segs = [s for s in rest_segments(rec)]
         # the rod settles at the end of most recordings; its reading there is the zero
-        # up to the pivot's stiction (a few hundredths of a radian at most)
+        # up to the pivot's stiction (a few hundredths of a radian at most).  A rod held
+        # upright by that stiction is still too (a balancing recording), and its
+        # readings straddle +/-pi, whose median can be ~0: hanging segments only
+        segs = [(a, b) for a, b in rest_segments(rec) if np.nanmax(np.abs(theta_r[a:b])) < 0.5 * np.pi]
         zero = float(np.nanmedian(theta_r[segs[-1][0]:segs[-1][1]])) if segs else 0.0
         if abs(zero) > 0.1:
             zero = 0.0
@@ -393,7 +499,7 @@ def process_data(recording: Recording | str | Path, params: Params, sigma_theta:
     P0 = initial_covariance(params)
     p = params.to_array()
     xs_f, Ps_f, xs_s, Ps_s = _ekf_rts(p, u, grid, u_read, DT, np.ascontiguousarray(z_x), np.ascontiguousarray(z_th),
-                                      mpc ** 2 / 12.0, sigma_theta ** 2, accel_noise_cart ** 2,
+                                      mpc ** 2 / 12.0, r_th, accel_noise_cart ** 2,
                                       accel_noise_rod ** 2, s0, P0, sensors.sensor_array(params), delay,
                                       0.5 * SAMPLE_PERIOD)
     sd = np.sqrt(np.clip(np.einsum("nii->ni", Ps_s), 0, None))
