@@ -6,6 +6,7 @@ is drawn and what counts as success), run through the sweep machinery: in this p
 (``--scheduler tcp://HOST:8786``); the table is the same either way.
 
     python benchmarks/closed_loop_targets.py --rigs 100                       # the targets' table
+    python benchmarks/closed_loop_targets.py --rigs 100 --conditions          # issue 23's conditions
     python benchmarks/closed_loop_targets.py --rigs 0 --plots docs/figures --plot-rigs 10   # the two sweeps
 
 Prints one line per configuration: success rate, median time to upright, pulses, the
@@ -25,20 +26,32 @@ from pendulum_twin.physics.param_files import preset
 from pendulum_twin.rig.robustness import ClosedLoopTask, robustness
 
 
-def configuration(client, twin, firmware, spread, latency_max, rigs, seed0=0):
+#: Issue 23's conditions: each on virtual rigs with a pivot disturbance of twice the
+#: pivot's dry friction (the rod cannot rest upright on it), 1 % I2C glitches and 1 %
+#: garbled lines; (name, firmware, spread, largest latency [s], ClosedLoopTask options).
+CONDITIONS = (
+    ("10 % spread", "letters", 0.10, 0.06, {}),
+    ("10 % spread", "millis", 0.10, 0.06, {}),
+    ("drive 0.7-1.3x", "letters", 0.05, 0.06, {"drive": (0.7, 1.3)}),
+    ("latency 0-100 ms", "letters", 0.05, 0.10, {}),
+    ("accel noise 20, 5 % glitches", "letters", 0.05, 0.06, {"accel_noise": 20.0, "glitch_rate": 0.05}),
+)
+
+
+def configuration(client, twin, firmware, spread, latency_max, rigs, seed0=0, name="", **options):
     t0 = time.perf_counter()
-    task = ClosedLoopTask(twin, firmware, spread, latency_max, seed=seed0)
+    task = ClosedLoopTask(twin, firmware, spread, latency_max, seed=seed0, **options)
     r = robustness(task, rigs, client)
     wall = (time.perf_counter() - t0) / rigs
     ups = r["time_to_upright"][np.isfinite(r["time_to_upright"])]
-    return {"firmware": firmware, "spread": spread, "latency": latency_max, "rigs": rigs,
+    return {"name": name, "firmware": firmware, "spread": spread, "latency": latency_max, "rigs": rigs,
             "success": float(np.mean(r["success"])), "median_up": float(np.median(ups)) if ups.size else math.nan,
             "pulses": float(np.mean(r["pulses"])), "max_x": float(np.max(r["max_abs_x"])),
             "hits": int(np.sum(r["hit_stop"])), "wall_per_run": wall}
 
 
 def show(c):
-    print(f"{c['firmware']:8s} spread {c['spread'] * 100:4.1f} %  latency 0-{c['latency'] * 1000:3.0f} ms  "
+    print(f"{c['name']:30s} {c['firmware']:8s} spread {c['spread'] * 100:4.1f} %  latency 0-{c['latency'] * 1000:3.0f} ms  "
           f"rigs {c['rigs']:3d}: success {c['success'] * 100:5.1f} %  median upright {c['median_up']:.2f} s  "
           f"pulses {c['pulses']:6.1f}  max |x| {c['max_x'] * 100:.1f} cm  stop hits {c['hits']}  "
           f"({c['wall_per_run']:.1f} s a run)", flush=True)
@@ -48,6 +61,11 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rigs", type=int, default=100)
     ap.add_argument("--firmware", default="millis,letters")
+    ap.add_argument("--conditions", action="store_true",
+                    help="issue 23's conditions (CONDITIONS) instead of the 5 %% spread of each firmware")
+    ap.add_argument("--disturbance", type=float, default=None, metavar="NM",
+                    help="pivot disturbance [N m rms] (default: twice the pivot's dry friction with "
+                         "--conditions, else none)")
     ap.add_argument("--plots", metavar="DIR", help="also sweep spread and latency, plots into DIR")
     ap.add_argument("--plot-rigs", type=int, default=12)
     ap.add_argument("--workers", type=int, default=0, help="a local Dask cluster of N workers (0: this process)")
@@ -57,8 +75,15 @@ def main():
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     from pendulum_twin.sweep.execute import cluster
     with cluster(args.scheduler, args.workers) as client:
-        for fw in args.firmware.split(",") if args.rigs > 0 else ():
-            show(configuration(client, twin, fw, 0.05, 0.06, args.rigs))
+        dist = args.disturbance if args.disturbance is not None else \
+            (2 * twin.pendulum.dry if args.conditions else 0.0)
+        if args.conditions:
+            print(f"pivot disturbance {dist:.4f} N m rms (the pivot's dry friction: {twin.pendulum.dry:.4f} N m)")
+            for name, fw, spread, lat, options in CONDITIONS if args.rigs > 0 else ():
+                show(configuration(client, twin, fw, spread, lat, args.rigs, name=name, disturbance=dist, **options))
+        else:
+            for fw in args.firmware.split(",") if args.rigs > 0 else ():
+                show(configuration(client, twin, fw, 0.05, 0.06, args.rigs, disturbance=dist))
         if args.plots:
             plots(client, twin, args)
 

@@ -53,7 +53,9 @@ class ClosedLoopTask:
     upright, NaN if never), ``pulses``, ``max_abs_x`` [m], ``hit_stop``, ``latency`` [s].
 
     ``disturbance`` [N m rms] and ``accel_noise`` [counts rms, None: the rig's own] are the
-    virtual rigs' (:class:`~pendulum_twin.device.rig.RigModel`)."""
+    virtual rigs' (:class:`~pendulum_twin.device.rig.RigModel`); ``drive`` (lo, hi): each
+    rig's full-pulse voltage (``drive.supply_voltage``) is also scaled by U(lo, hi), a drive
+    unlike the twin's (drawn from its own stream, so the other draws stay as they were)."""
 
     twin: Params
     firmware: str = "letters"
@@ -66,6 +68,7 @@ class ClosedLoopTask:
     hold: float = 30.0
     disturbance: float = 0.0
     accel_noise: float | None = None
+    drive: tuple[float, float] = (1.0, 1.0)
 
     @property
     def n_steps(self) -> int:
@@ -76,6 +79,9 @@ class ClosedLoopTask:
         rng = np.random.default_rng(self.seed + k)
         rig = true_rig(self.twin, self.spread, rng)
         latency = rng.uniform(0.0, self.latency_max)
+        if self.drive != (1.0, 1.0):  # a drive unlike the twin's (its own draw: the rest stays as it was)
+            f = np.random.default_rng([self.seed + k, 1]).uniform(*self.drive)
+            rig = rig.replace({"drive.supply_voltage": rig.drive.supply_voltage * f})
         controller = PulseSwingUp(self.twin, Actuation(self.firmware, latency=0.5 * self.latency_max))
         model = RigModel(rig, firmware=self.firmware, glitch_rate=self.glitch_rate, noise_rate=self.noise_rate,
                          seed=self.seed + k, disturbance=self.disturbance, accel_noise=self.accel_noise)
