@@ -170,6 +170,22 @@ def held_to_end(t, mask) -> tuple[float, float]:
     return float(t[k]), float(t[-1] - t[k])
 
 
+def held_stretch(t, mask, up_by: float, hold: float) -> float | None:
+    """The start [s] of the first stretch of ``mask`` (n,) over ``t`` (n,) [s] that begins
+    by ``up_by`` [s] and lasts ``hold`` [s] or more, None if there is none: the closed
+    loop's success (issue 23: upright by 10 s, held 30 s)."""
+    t, m = _series(t, mask)
+    edges = np.diff(np.concatenate(([0], m.view(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    for a, b in zip(starts, ends):
+        if t[a] > up_by:
+            break
+        if t[b] - t[a] >= hold:
+            return float(t[a])
+    return None
+
+
 # --- the judgements -----------------------------------------------------------------------
 
 def first_upright(t, states) -> float:
