@@ -89,3 +89,33 @@ def test_the_learned_parameters_round_trip_through_a_file(tmp_path):
     assert back.sensors.accel_x_offset == 5.0
     assert "a test" in back.meta.source and "drive gain -x 0.800" in back.meta.source
     assert set(back.meta.fitted) == {"drive.supply_voltage", "cart.dry", "sensors.accel_x_offset"}
+
+
+@pytest.mark.slow
+def test_live_learns_a_weaker_rig_over_the_pty_and_saves_it(tmp_path, capsys):
+    """``live --virtual --control swingup-balance --identify --save-params`` on a virtual rig
+    whose supply is 0.75x the twin's, over a real pty: the report says what was learnt and
+    the file has the rig's supply within 5 %, with its provenance."""
+    from pendulum_twin.cli import main
+    rig_file, out_file = tmp_path / "weak.toml", tmp_path / "learned.toml"
+    rig_file.write_text(param_files.to_toml(TWIN.replace({"drive.supply_voltage": 0.75 * TWIN.drive.supply_voltage})))
+    code = main(["live", "--virtual", "--rig-params", str(rig_file), "--preset", "rig", "--control", "swingup-balance",
+                 "--identify", "--save-params", str(out_file), "--duration", "8", "--headless", "--status-every", "0",
+                 "--seed", "1", "--disturbance", str(DISTURBANCE)])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "learned from" in out and "drive gain -x" in out
+    learned, _ = param_files.from_toml(out_file.read_text(), where=str(out_file))
+    assert learned.drive.supply_voltage == pytest.approx(0.75 * TWIN.drive.supply_voltage, rel=0.05)
+    assert learned.meta.source.startswith("live --control swingup-balance on a virtual rig (letters)")
+
+
+def test_save_params_is_checked_before_the_run(tmp_path, capsys):
+    from pendulum_twin.cli import main
+    code = main(["live", "--virtual", "--control", "balance", "--save-params", str(tmp_path / "no" / "x.toml"),
+                 "--duration", "1", "--headless"])
+    out, err = capsys.readouterr()
+    assert code != 0 and "--save-params" in err and "Traceback" not in err
+    code = main(["live", "--virtual", "--save-params", str(tmp_path / "x.toml"), "--duration", "1", "--headless"])
+    out, err = capsys.readouterr()
+    assert code != 0 and "give --control" in err
