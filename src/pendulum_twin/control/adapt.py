@@ -15,10 +15,14 @@ end, the encoder's displacement against the twin's prediction from the tracker's
 estimate there under the commands that ran (the pulse where the tracker placed it, and
 any that followed within the window), through the compiled core.  The prediction's
 slope in each parameter comes from the same batch (one rig per perturbed parameter).
-A travel counts only from a cart at rest (its encoder still for :data:`STILL_SAMPLES`:
-the cart's dry friction holds it, so its velocity is 0, which the tracker's estimate
-cannot say to better than 0.1 m/s): the first pulse of a swing-up, most of a balance's,
-every one of the identification's.  The measurement's variance is the encoder's
+From a cart at rest (its encoder still for :data:`STILL_SAMPLES`: the cart's dry
+friction holds it) the start's velocity is 0; from a moving one, once the drive is known
+to :data:`TRUSTED_SD`, it is the tracker's, with :data:`VELOCITY_ERROR` carried over the
+coast in the measurement's variance.  A travel
+counts only with a rod swinging slowly enough that its pull on the cart (m l theta_dot^2)
+is under a quarter of the cart's dry friction.  A travel still
+more than :data:`GATE` standard deviations off after the update is an outlier and is
+dropped.  The measurement's variance is the encoder's
 quantisation at both ends and a model error of ``model_error`` of the travel (the twin is
 never the rig).
 
@@ -43,7 +47,7 @@ import numpy as np
 from .._version import __version__
 from ..device.plant import rollouts
 from ..errors import ControllerError
-from ..physics.layout import N_STATE, S_X, S_XD
+from ..physics.layout import N_STATE, S_THD, S_X, S_XD
 from ..physics.params import Params, Provenance
 
 #: Physics step of the learner's predictions [s] (pulses are whole ms).
@@ -56,6 +60,15 @@ PLAUSIBLE = ((0.15, 5.0), (0.15, 5.0), (0.0, 8.0))
 STILL_SAMPLES = 1
 #: This many travels in a row within 2 encoder counts: the drive does not reach the cart.
 UNMOVED_PULSES = 4
+#: The tracker's velocity error [m/s] at a cart not at rest: its rms on the twin's own rig
+#: (0.02 m/s; the filter's own 1-sigma, 0.17 m/s, is 8x that), with a margin.
+VELOCITY_ERROR = 0.03
+#: ... and only once the drive is known this well (the gains' 1-sigma): before, the
+#: tracker predicts a moving cart with the wrong drive and its velocity errs with it.
+TRUSTED_SD = 0.1
+#: A travel whose innovation, after the update, is beyond this many of its standard
+#: deviations is an outlier and is not learnt from.
+GATE = 4.0
 #: Gauss-Newton iterations of each update.
 IEKF_ITERATIONS = 3
 NAMES = ("drive gain -x", "drive gain +x", "cart dry friction factor")
@@ -88,6 +101,9 @@ class RigLearner:
         self.prior_sd = np.asarray(prior_sd, dtype=float)
         self.window, self.model_error, self.drift = window, model_error, drift
         self._count = params.sensors.encoder_metres_per_count
+        # the rod's pull on the cart (m l theta_dot^2) at most a quarter of its dry friction
+        m_l = params.pendulum.mass * params.pendulum.length
+        self._thd_calm = math.sqrt(0.25 * params.cart.dry / m_l) if m_l > 0 else math.inf
         self.reset()
 
     def reset(self) -> None:
@@ -169,10 +185,9 @@ class RigLearner:
         if w is not None and t >= w["end_t"] - 1e-9:
             self._open = None
             self._update(self._log[w["start"]:])
-        if ran and self._open is None and len(self._log) >= 2 and self._log[-2][4] >= STILL_SAMPLES:
-            # from a cart at rest (its dry friction holds it: its velocity is 0, which the
-            # tracker's estimate, 0.1-0.2 m/s uncertain, cannot say) to ``window`` after
-            # the pulse's end, through whatever else ran meanwhile
+        if ran and self._open is None and len(self._log) >= 2:
+            # from the sample before the pulse to ``window`` after its end, through whatever
+            # else ran meanwhile
             self._open = {"start": len(self._log) - 2, "end_t": t + self.window}
         keep = self._open["start"] if self._open else len(self._log) - 1
         if keep > 0:
@@ -195,10 +210,19 @@ class RigLearner:
             raise ControllerError(
                 f"the cart did not move in {self._unmoved} pulses in a row (encoder within 2 counts): the "
                 "motor is not driving it (its supply off, the strap off, the encoder unplugged); the loop stopped")
+        if abs(s0[S_THD]) > self._thd_calm:
+            return  # the rod's swing pulls on the cart more than the prediction can say
         start = np.zeros(N_STATE)
         start[:4] = s0
-        start[S_X], start[S_XD] = x0, 0.0
+        start[S_X] = x0
         r = 2 * self._count ** 2 / 12 + (self.model_error * travel) ** 2
+        if rows[0][4] >= STILL_SAMPLES:
+            start[S_XD] = 0.0  # at rest: its dry friction holds it
+        elif np.max(self.sd[:2]) < TRUSTED_SD:
+            # the start's velocity error, as far as a braked cart coasts on it (~0.1 s)
+            r += (VELOCITY_ERROR * 0.1) ** 2
+        else:  # the tracker's velocity is only as good as the drive it predicts with
+            return
         prior, P = self.theta.copy(), self.P + np.diag(np.full(3, self.drift ** 2))
         theta = prior.copy()
         eps = np.array([0.01, 0.01, 0.05])
@@ -213,6 +237,8 @@ class RigLearner:
             step = prior + K * (travel - ends[0] - H @ (prior - theta)) - theta
             # no more than a factor 1.5 a step: a rig is not learnt from one travel
             theta = np.clip(theta + step, theta / 1.5, theta * 1.5 + 1e-3)
+        if (travel - ends[0]) ** 2 > GATE ** 2 * S:
+            return  # an outlier (a hand on the cart, a stop, a bad start estimate): not learnt from
         self.theta = theta
         self.P = P - np.outer(K, H @ P)
         self.P = 0.5 * (self.P + self.P.T)

@@ -64,6 +64,8 @@ class PulseTracker:
     x : (4,) the estimate [x, x_dot, theta, theta_dot] [m, m/s, rad, rad/s] at :attr:`t`
         (None before the first observation).  t : its time [s].
     innovation : (x [m], angle [rad]) reading minus forecast at the last sample.
+    forecast_travel : the cart's travel [m] the forecast of the last sample predicted
+        from the one before.
     lost : pulses asked for that never showed.
     latencies : for each pulse that ran, the time [s] from the sample that asked for it
         to its start, less the firmware's reading of the command
@@ -97,6 +99,7 @@ class PulseTracker:
         self.x: np.ndarray | None = None
         self.t = 0.0
         self.innovation = (0.0, 0.0)
+        self.forecast_travel = 0.0
         self.lost = 0
         self.latencies: list[float] = []
         self._encoder0: float | None = None
@@ -181,6 +184,7 @@ class PulseTracker:
         weight = self.quiet_weight if obs.t - self._pulse_end < self.quiet else 1.0
         self.ekf.update(x_meas, z_th, u_read, angle_weight=weight)
         self.innovation = (x_meas - forecast[S_X], wrap_scalar(z_th - forecast[S_TH]) if math.isfinite(z_th) else 0.0)
+        self.forecast_travel = float(forecast[S_X] - self.x[S_X])
         self.x, self.t = self.ekf.x.copy(), obs.t
         if self.learner is not None:
             self.learner.sample(obs.t, x_meas, u, self.x, ran)

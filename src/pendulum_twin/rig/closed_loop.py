@@ -21,8 +21,9 @@ answer checked, the same loop as the twin's :func:`~pendulum_twin.control.base.r
    EKF) rolled forward on the twin through the pulse; a pulse that would take the cart
    within ``stop_margin`` of an end stop is refused (counted, not sent);
 6. the watchdog (the device's ``fault``): the run stops when the estimate diverges from
-   the readings (the encoder's innovation beyond ``divergence`` on
-   ``divergence_samples`` samples running).
+   the readings (the encoder's innovation beyond ``divergence`` plus half the travel the
+   forecast predicted, on ``divergence_samples`` samples running), or when the drive the
+   guard learns (:class:`~pendulum_twin.control.adapt.RigLearner`) is none a rig has.
 
 The firmware brakes whenever it does not drive, so "stopping the motor" is sending
 nothing more: a pulse already sent runs to its end (200 ms at most).
@@ -41,6 +42,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..control.adapt import RigLearner
 from ..control.base import Actuation
 from ..control.estimator import PulseTracker, predict_pulses
 from ..control.loop import ClosedLoop as OneLoop
@@ -49,6 +51,7 @@ from ..device.clock import SAMPLE_PERIOD, time_step
 from ..device.commands import Command, Observation, Pulse
 from ..device.firmware import Firmware
 from ..device.wire import Garbled, Sample, format_pulse, parse_line
+from ..errors import ControllerError
 from ..physics.layout import S_TH, S_X
 from ..physics.params import Params
 from ..sim.metrics import UPRIGHT_BAND, upright_stats
@@ -136,9 +139,13 @@ class RigDevice:
         self.params, self.actuation, self.send = params, actuation, send
         self.clock = SampleClock(time_scale)
         self.guard = PulseTracker(params, actuation)
+        # the guard learns the rig's drive too (whatever the controller does): a drive unlike
+        # the twin's would otherwise read as a diverging estimate, and the stops be misjudged
+        self.learner = RigLearner(params)
+        self.guard.learn(self.learner)
+        self._learner_fault: str | None = None
         self.stop_margin, self.divergence, self.divergence_samples = stop_margin, divergence, divergence_samples
         self.stats = LoopStats()
-        self._p = params.to_array()
         self._last: Command = None
         self._busy_until = -math.inf
         self._diverging = 0
@@ -152,7 +159,10 @@ class RigDevice:
         st.glitches += glitch
         ax, az = (math.nan, math.nan) if glitch else (float(sample.ax), float(sample.az))
         obs = Observation(t, float(sample.encoder), ax, az, self._last)
-        self.guard.observe(obs)
+        try:
+            self.guard.observe(obs)
+        except ControllerError as exc:  # what the guard learnt is not a rig: the watchdog stops
+            self._learner_fault = self._learner_fault or str(exc)
         st.samples += 1
         st.t.append(t)
         st.x.append(float(self.guard.x[S_X]))
@@ -160,8 +170,13 @@ class RigDevice:
         return obs
 
     def fault(self, obs: Observation) -> str | None:
-        """The watchdog: why to stop before deciding (the estimate left the readings)."""
-        if abs(self.guard.innovation[0]) > self.divergence:
+        """The watchdog: why to stop before deciding (the estimate left the readings, or
+        the drive it learnt is none a rig has)."""
+        if self._learner_fault:
+            return self._learner_fault
+        # a pulse's travel may be off by half while the drive is being learnt (the rigs of
+        # the course differ by factors); a blocked cart or a lost encoder is off by all of it
+        if abs(self.guard.innovation[0]) > self.divergence + 0.5 * abs(self.guard.forecast_travel):
             self._diverging += 1
             if self._diverging >= self.divergence_samples:
                 return (f"the estimate diverged from the readings at t = {obs.t:.3f} s (the encoder "
@@ -215,7 +230,8 @@ class RigDevice:
         through the pulse and the cart's coast-down after it."""
         delay = int(round(1000 * self.actuation.start_delay(ms)))
         horizon = delay + abs(ms) + 300
-        traj = predict_pulses(self._p, self.guard.state(), [delay], [ms], horizon)
+        p = self.learner.arrays_for()[1 if ms > 0 else -1]  # the drive learnt that way
+        traj = predict_pulses(p, self.guard.state(), [delay], [ms], horizon)
         limit = self.params.track.half_length - self.stop_margin
         return bool(np.max(np.abs(traj[0, :, S_X])) < limit)
 
