@@ -8,6 +8,12 @@ skipped, silence and a vanished port are reported and survived (reconnect attemp
 ``--reconnect-timeout`` s, then a clear message); the report at the end says what
 happened.  ``--virtual`` runs a virtual rig in-process instead of opening a port.
 
+Threads: the port is read on a thread of its own (``LiveSession.start``,
+:mod:`pendulum_twin.rig.realtime`), which stamps each line on arrival and, with
+``--control``, runs the tracker and the controller and sends the pulse before the
+sample's deadline; this (main) thread sends the keys, shows the window or the status
+lines, records the stream and runs the shadow twin, from a queue.
+
 The window (:class:`~pendulum_twin.viz.shadow_window.ShadowWindow`, pygame) shows the
 rig as measured beside the twin and returns the keys pressed; ``--headless`` prints a
 status line every ``--status-every`` s instead
@@ -168,9 +174,10 @@ def run(args) -> int:
     session = None
     loop = None
     try:
-        session = LiveSession(link, args.firmware, twin, recorder)
+        session = LiveSession(link, args.firmware, twin, recorder, time_scale=args.speed if args.virtual else 1.0)
         if controller is not None:
             loop = _attach_loop(args, session, controller, params, link)
+        session.start()  # the port read, and --control decided, on a thread of its own
         print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
               + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)
         while not stop["flag"]:
@@ -239,5 +246,4 @@ def _attach_loop(args, session, controller, params, link):
         print(f"live: {link.now():7.2f} s  would send a {ms:+d} ms pulse (--dry-run)", flush=True)
         return True
 
-    return attach_loop(session, controller, params, send=dry_run if args.dry_run else None,
-                       time_scale=args.speed if args.virtual else 1.0)
+    return attach_loop(session, controller, params, send=dry_run if args.dry_run else None)

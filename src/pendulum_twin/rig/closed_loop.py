@@ -22,7 +22,11 @@ answer checked, the same loop as the twin's :func:`~pendulum_twin.control.base.r
    within ``stop_margin`` of an end stop is refused (counted, not sent);
 6. the watchdog (the device's ``fault``): the run stops when the estimate diverges from
    the readings (the encoder's innovation beyond ``divergence`` on
-   ``divergence_samples`` samples running).
+   ``divergence_samples`` samples running);
+7. the deadline (``live``: :func:`pendulum_twin.rig.realtime.deadline`, the next sample's
+   expected arrival less a margin): a pulse decided after it is not sent (the
+   controller hears it was not, as for 4) and counted late; the decision time of each
+   sample, from its arrival to the pulse sent or not, is kept (:class:`LoopStats`).
 
 The firmware brakes whenever it does not drive, so "stopping the motor" is sending
 nothing more: a pulse already sent runs to its end (200 ms at most).
@@ -36,6 +40,8 @@ benchmark); ``live --control`` and ``LiveRig-v0`` push the serial link's samples
 from __future__ import annotations
 
 import math
+import threading
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -91,28 +97,62 @@ class SampleClock:
 
 @dataclass
 class LoopStats:
-    """What a closed-loop run did (for the report)."""
+    """What a closed-loop run did (for the report).
+
+    The times ``t`` are the board's (:class:`SampleClock`: ``micros`` for the letters
+    firmware), from the first sample the loop was given; ``t0_micros`` is the board's
+    ``micros`` there (None for millis), to put them on the board's own clock.  The
+    decisions' fields are filled by :meth:`ClosedLoop.on_sample` given deadlines.
+    """
 
     samples: int = 0
     garbled: int = 0
     glitches: int = 0
     pulses: list = field(default_factory=list)  # (board time [s], signed ms) sent
     refused: list = field(default_factory=list)  # (board time [s], signed ms) the guard refused
+    dropped: list = field(default_factory=list)  # (board time [s], signed ms) decided after the deadline
     stopped: str | None = None  # why the loop stopped acting (None: it did not)
     t: list = field(default_factory=list)  # board time [s] of each sample
     x: list = field(default_factory=list)  # estimated cart position [m]
     theta: list = field(default_factory=list)  # estimated angle [rad]
+    t0_micros: int | None = None  # the board's micros at the first sample (letters)
+    decision: list = field(default_factory=list)  # arrival to pulse sent or not [s], each decided sample
+    late: int = 0  # decisions that ended after their deadline
+    budget: float | None = None  # the deadline after a sample's arrival [s of the PC's clock]
+    priority: str | None = None  # what the deciding thread got (rig.realtime.raise_priority)
 
     def summary(self, upright: float = UPRIGHT_BAND) -> dict:
-        """Time to upright [s] (first sample within ``upright`` [rad] of pi), the longest hold
-        [s] (:func:`pendulum_twin.sim.metrics.upright_stats`), the pulses sent and refused,
-        the largest cart excursion [m] (the estimate)."""
+        """What the run did, for the report (times [s], lengths [m]).
+
+        ``time_to_upright`` (the first sample within ``upright`` [rad] of pi), ``hold``
+        (the longest stretch within it) and ``hold_from`` (when it began;
+        :func:`pendulum_twin.sim.metrics.upright_stats`): board time from the loop's first
+        sample, by the estimate.  ``board_t0``: the board's own clock there (``micros`` /
+        1e6, letters; None for millis, which sends no clock), and ``upright_at_board``,
+        ``hold_from_board`` the same two times on it (None without it): what a virtual
+        rig's truth is stamped with.  The pulses sent, refused and dropped late, the
+        largest cart excursion (the estimate).  ``decision`` (None when no sample had a
+        deadline: a run in process): ``samples`` decided, the decision times' ``p50_ms``,
+        ``p99_ms``, ``max_ms`` (a sample's arrival to its pulse sent or not), the
+        ``deadline_ms`` after the arrival, ``late`` (decisions that ended after it),
+        ``dropped`` (their pulses, not sent) and the deciding thread's ``priority``."""
         t, x, th = np.asarray(self.t), np.asarray(self.x), np.asarray(self.theta)
         out = {"samples": self.samples, "garbled": self.garbled, "glitches": self.glitches,
                "pulses_sent": len(self.pulses), "pulses_refused": len(self.refused),
-               "stopped": self.stopped}
+               "pulses_dropped": len(self.dropped), "stopped": self.stopped}
         out.update(upright_stats(t, th, upright))
+        t0 = None if self.t0_micros is None else self.t0_micros * 1e-6
+        out["board_t0"] = t0
+        for key, rel in (("upright_at_board", "time_to_upright"), ("hold_from_board", "hold_from")):
+            out[key] = None if t0 is None or out[rel] is None else t0 + out[rel]
         out["max_abs_x"] = float(np.max(np.abs(x))) if x.size else 0.0
+        out["decision"] = None
+        if self.decision:
+            d = np.asarray(self.decision) * 1e3
+            out["decision"] = {"samples": int(d.size), "p50_ms": float(np.percentile(d, 50)),
+                               "p99_ms": float(np.percentile(d, 99)), "max_ms": float(d.max()),
+                               "deadline_ms": None if self.budget is None else self.budget * 1e3,
+                               "late": self.late, "dropped": len(self.dropped), "priority": self.priority}
         return out
 
 
@@ -125,6 +165,9 @@ class RigDevice:
     (6); :meth:`refuse` the firmware's lengths, pulses only (3); :meth:`act` one command
     at a time and the end-stop guard, then ``send`` (4-5); :meth:`halt` records why the
     loop stopped.  Parameters as :class:`ClosedLoop`'s.
+
+    :attr:`deadline` [s, the ``now`` clock]: the current sample's (None: none); a pulse
+    that would go out after it is dropped (7).
     """
 
     name = "the rig"
@@ -132,8 +175,10 @@ class RigDevice:
 
     def __init__(self, params: Params, actuation: Actuation, send: Callable[[int], bool],
                  time_scale: float = 1.0, stop_margin: float = 0.05, divergence: float = 0.03,
-                 divergence_samples: int = 4):
-        self.params, self.actuation, self.send = params, actuation, send
+                 divergence_samples: int = 4, now: Callable[[], float] = time.monotonic):
+        self.params, self.actuation, self.now = params, actuation, now
+        self._send, self.send = send, self._send_in_time  # act() sends through the deadline (7)
+        self.deadline: float | None = None
         self.clock = SampleClock(time_scale)
         self.guard = PulseTracker(params, actuation)
         self.stop_margin, self.divergence, self.divergence_samples = stop_margin, divergence, divergence_samples
@@ -147,6 +192,8 @@ class RigDevice:
     def observe(self, sample: Sample, rx: float) -> Observation:
         """One well-formed sample received at PC time ``rx`` [s] as the controller sees it."""
         st = self.stats
+        if self.clock.t is None:
+            st.t0_micros = sample.micros
         t = self._t = self.clock.time(sample, rx, self.guard.pending)
         glitch = sample.glitch is not None
         st.glitches += glitch
@@ -208,6 +255,16 @@ class RigDevice:
             return command
         return None
 
+    def _send_in_time(self, ms: int) -> bool:
+        """``send``, unless the sample's :attr:`deadline` has passed (7): then the pulse is
+        dropped (counted in ``stats.dropped``) and, as for any pulse not sent, the
+        controller hears so at the next sample (``last_command`` None)."""
+        if self.deadline is not None and self.now() > self.deadline:
+            # the next sample is (nearly) here and the plan assumed this one's state
+            self.stats.dropped.append((self._t, ms))
+            return False
+        return self._send(ms)
+
     def _safe(self, ms: int) -> bool:
         """Whether the twin, from the guard's estimate, keeps the cart clear of the stops
         through the pulse and the cart's coast-down after it."""
@@ -234,15 +291,22 @@ class ClosedLoop(OneLoop):
         of an end stop [m].
     divergence, divergence_samples : the watchdog's limit on the encoder's innovation
         [m] and how many samples in a row it may exceed it.
+    now : the clock of the receive times and deadlines [s] (``live``: the link's).
+
+    Notes
+    -----
+    Thread-safe: :meth:`on_sample` (the deciding thread) and :meth:`stop` (any thread)
+    take one lock, so once :meth:`stop` has returned nothing more is sent.
     """
 
     def __init__(self, controller, params: Params, actuation: Actuation, send: Callable[[int], bool],
                  time_scale: float = 1.0, stop_margin: float = 0.05, divergence: float = 0.03,
-                 divergence_samples: int = 4):
+                 divergence_samples: int = 4, now: Callable[[], float] = time.monotonic):
         check_controller(controller)
-        device = RigDevice(params, actuation, send, time_scale, stop_margin, divergence, divergence_samples)
+        device = RigDevice(params, actuation, send, time_scale, stop_margin, divergence, divergence_samples, now)
         super().__init__(controller, device)
         self.params, self.actuation, self.send = params, actuation, send
+        self._lock = threading.RLock()  # re-entered: a fault stops the loop inside on_sample
 
     @property
     def stats(self) -> LoopStats:
@@ -259,9 +323,27 @@ class ClosedLoop(OneLoop):
     def garbled(self) -> None:
         self.device.stats.garbled += 1
 
-    def on_sample(self, sample: Sample, rx: float) -> int:
-        """One well-formed sample received at PC time ``rx`` [s]; the pulse sent (0: none)."""
-        sent = self.step(self.device.observe(sample, rx))
+    def stop(self, why: str) -> None:
+        with self._lock:
+            super().stop(why)
+
+    def on_sample(self, sample: Sample, rx: float, deadline: float | None = None) -> int:
+        """One well-formed sample received at ``rx`` [s, the ``now`` clock]; the pulse sent
+        (0: none).  With a ``deadline`` [s, the same clock] a pulse decided after it is
+        dropped, and the decision time (``rx`` to the pulse sent or not) is recorded."""
+        with self._lock:
+            dev = self.device
+            dev.deadline = deadline
+            deciding = self.active and deadline is not None
+            try:
+                sent = self.step(dev.observe(sample, rx))
+            finally:
+                if deciding:
+                    end = dev.now()
+                    st = dev.stats
+                    st.decision.append(end - rx)
+                    st.late += end > deadline
+                    st.budget = round(deadline - rx, 9)  # the same each sample: no float noise
         return sent.ms if sent is not None else 0
 
 

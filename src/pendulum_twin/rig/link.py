@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import select
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,7 +66,14 @@ class SerialLink:
     poll : float
         Longest wait of one :meth:`read_lines` for the first byte [s].
     on_event : callable or None
-        Called with every :class:`LinkEvent` as it happens (e.g. to print it).
+        Called with every :class:`LinkEvent` as it happens (e.g. to print it), on the
+        thread that met it.
+
+    Notes
+    -----
+    Threads: one thread reads (:meth:`read_lines`, which also reconnects); any thread
+    may :meth:`send`, one writer at a time (a lock, also held while the port is swapped
+    on a reconnect, so a command never goes to a port being closed).
     """
 
     port: str
@@ -86,6 +94,8 @@ class SerialLink:
         self._ser: _Port | None = None
         self._spy = None  # spy://: (the port inside, its formatter, show_all), for the session
         self._splitter = LineSplitter()
+        self._write_lock = threading.Lock()  # one writer at a time; held to swap the port
+        self._cancel = threading.Event()  # cancel(): a reconnect in progress gives up
         self._t0 = time.monotonic()
         self._last_byte = self._t0
         self._silent = False
@@ -127,14 +137,22 @@ class SerialLink:
         res = self._try_open()
         if isinstance(res, Exception):
             raise LinkError(f"cannot open serial port {self.port}: {_reason(res)}")
-        self._ser = res
+        with self._write_lock:
+            self._ser = res
+        self._cancel.clear()
         self._t0 = self._last_byte = time.monotonic()  # pcTime counts from here
         return self
 
+    def cancel(self) -> None:
+        """Make a reconnect in progress (on the reading thread) give up at once, with
+        :class:`~pendulum_twin.errors.LinkError` (thread-safe: the session is ending)."""
+        self._cancel.set()
+
     def _close_port(self) -> None:
-        if self._ser is not None:
-            self._ser.close()
-            self._ser = None
+        with self._write_lock:
+            ser, self._ser = self._ser, None
+        if ser is not None:
+            ser.close()
 
     def close(self) -> None:
         """Close the port (and a spy:// dump's file: the session ends)."""
@@ -206,30 +224,36 @@ class SerialLink:
         while True:
             res = self._try_open()
             if not isinstance(res, Exception):
-                self._ser = res
+                with self._write_lock:
+                    self._ser = res
                 self._last_byte = time.monotonic()
                 self._silent = False
                 self.reconnects += 1
                 self._event("reconnected", f"port {self.port} is back (reconnect {self.reconnects})")
                 return
             last = _reason(res)
-            if time.monotonic() >= give_up:
+            if time.monotonic() >= give_up or self._cancel.is_set():
                 raise LinkError(f"serial port {self.port} vanished and did not come back within "
                                 f"{self.reconnect_timeout:g} s (last error: {last})")
-            time.sleep(self.retry_every)
+            if self._cancel.wait(self.retry_every):
+                raise LinkError(f"serial port {self.port} vanished; the session ended before it came back")
 
     # -- writing ----------------------------------------------------------------------
     def send(self, data: bytes) -> bool:
-        """Write a command; False (and an event) when the port is gone."""
-        if self._ser is None:
-            self._event("write-failed", f"command {data!r} not sent: port {self.port} is not open")
-            return False
-        try:
-            self._ser.write(data)
-            return True
-        except (self._serial_mod.SerialException, OSError, TypeError, AttributeError) as exc:
-            self._event("write-failed", f"command {data!r} not sent: {_reason(exc)}")
-            return False
+        """Write a command; False (and an event) when the port is gone.  Thread-safe: one
+        writer at a time."""
+        with self._write_lock:
+            ser = self._ser
+            if ser is not None:
+                try:
+                    ser.write(data)
+                    return True
+                except (self._serial_mod.SerialException, OSError, TypeError, AttributeError) as exc:
+                    why = _reason(exc)
+            else:
+                why = f"port {self.port} is not open"
+        self._event("write-failed", f"command {data!r} not sent: {why}")
+        return False
 
 
 class _Port:

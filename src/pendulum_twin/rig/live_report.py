@@ -3,7 +3,10 @@
 :func:`print_report` says why the session ended, what the stream gave (rows, I2C
 garbage, garbled lines and what they looked like, partial lines, reconnects, resets,
 silences), the commands sent, the recording, the shadow twin's divergence from the rig
-and, with ``--control``, the controller's run.
+and, with ``--control``, the controller's run: upright at, held (the longest stretch,
+and from when) on the board's clock (letters: its micros; millis: from the loop's first
+sample), by the estimate; the pulses sent, refused and dropped late; the decision times
+(p50, p99, largest), the deadline and the late decisions (docs/live.md).
 """
 
 from __future__ import annotations
@@ -12,6 +15,19 @@ import sys
 from pathlib import Path
 
 from .session import LiveSession, LiveStatus
+
+
+def _upright(c: dict) -> str:
+    """"upright at A s, held H s from B s", on the board's clock when the stream gives it
+    (letters: micros / 1e6), else from the loop's first sample (millis)."""
+    board = c["board_t0"] is not None
+    up, start = (c["upright_at_board"], c["hold_from_board"]) if board else (c["time_to_upright"], c["hold_from"])
+    text = f"upright {'never' if up is None else f'at {up:.2f} s'}, held {c['hold']:.1f} s"
+    if start is not None:
+        text += f" from {start:.2f} s"
+    if board:
+        return text + f" (the board's clock, micros / 1e6; the loop's first sample at {c['board_t0']:.2f} s)"
+    return text + " (board time from the loop's first sample: the millis firmware sends no clock)"
 
 
 def print_report(why: str, exit_code: int, session: LiveSession | None, link, twin, loop=None, *,
@@ -59,12 +75,17 @@ def print_report(why: str, exit_code: int, session: LiveSession | None, link, tw
         print(line, file=out)
     control = loop.stats.summary() if loop is not None else None
     if control:
-        up = control["time_to_upright"]
-        print(f"control ({control_mode}{', dry run' if dry_run else ''}): "
-              f"upright {'never' if up is None else f'at {up:.2f} s'}, held {control['hold']:.1f} s; "
-              f"pulses sent {control['pulses_sent']}, refused by the end-stop guard {control['pulses_refused']}; "
+        print(f"control ({control_mode}{', dry run' if dry_run else ''}): {_upright(control)}; "
+              f"pulses sent {control['pulses_sent']}, refused by the end-stop guard {control['pulses_refused']}, "
+              f"dropped late {control['pulses_dropped']}; "
               f"largest cart excursion {control['max_abs_x'] * 100:.1f} cm"
               + (f"; stopped: {control['stopped']}" if control["stopped"] else ""), file=out)
+        d = control["decision"]
+        if d:
+            print(f"decisions ({d['priority']}): {d['samples']}, a sample's arrival to its pulse sent or not "
+                  f"p50 {d['p50_ms']:.1f} ms, p99 {d['p99_ms']:.1f} ms, max {d['max_ms']:.1f} ms; "
+                  f"late (after the {d['deadline_ms']:.1f} ms deadline) {d['late']}, "
+                  f"their pulses dropped (not sent) {d['dropped']}", file=out)
     out.flush()
     if path:
         import json
