@@ -18,6 +18,7 @@ import pytest
 from scipy import integrate, signal as sps
 
 from pendulum_twin.cli import main
+from pendulum_twin.device.clock import BOOT_MICROS
 from pendulum_twin.device.firmware import Firmware, run_offline
 from pendulum_twin.device.plant import Plant
 from pendulum_twin.device.rig import PivotDisturbance, RigModel, torque_kick
@@ -285,7 +286,7 @@ def test_the_truth_file_holds_the_states_the_in_process_run_records(tmp_path):
     meta, rows = read_truth(path)
     assert any(m.startswith("# units: t=s x=m") for m in meta) and any(f"disturbance {2 * DRY:g} N m rms" in m for m in meta)
     assert len(rows) == sum(rig.counts[k] for k in ("sample", "glitch", "noise")) + rig.dropped > 100
-    ticks = np.round(rows[:, 0] * 1000).astype(int)
+    ticks = np.round(rows[:, 0] * 1000 - BOOT_MICROS / 1000).astype(int)  # t: micros / 1e6
     assert np.array_equal(ticks, 25 * np.arange(len(rows)))  # no pulses: one line every 25 ms
     # (the in-process run emits lines while its tick is before the end: up to ticks[-1])
     run = run_in_process(Never(), RigModel(RIG, **kw), RIG, ticks[-1] / 1000.0 - 0.001)
@@ -299,10 +300,9 @@ def test_the_truth_file_holds_the_states_the_in_process_run_records(tmp_path):
 def test_the_truth_file_survives_a_kill(tmp_path):
     """``virtual-rig --truth`` read over its pty, then killed with SIGKILL: every line the
     client got has its row (a row is written and flushed before its line goes out; nothing
-    waits in a buffer), at the line's board time (``micros`` less the first sample's); every
+    waits in a buffer), at the line's board time (its ``micros`` / 1e6); every
     row is whole, and the rows are the rig's states (the same board run offline)."""
     serial = pytest.importorskip("serial")
-    from pendulum_twin.device.clock import BOOT_MICROS
     from pendulum_twin.device.wire import Sample, parse_line
 
     path = tmp_path / "truth.csv"
@@ -331,8 +331,8 @@ def test_the_truth_file_survives_a_kill(tmp_path):
     assert proc.returncode == -signal.SIGKILL and len(got) == 40
     meta, rows = read_truth(path)
     assert any("accel_noise 7 counts" in m for m in meta) and len(rows) >= len(got)
-    ticks = np.round(rows[:, 0] * 1000).astype(int)
-    assert set((np.array(got) - BOOT_MICROS) // 1000) <= set(ticks.tolist())
+    assert set(np.array(got) * 1e-6) <= set(rows[:, 0].tolist())  # each line's micros, a row's t
+    ticks = np.round(rows[:, 0] * 1000 - BOOT_MICROS / 1000).astype(int)
     model = RigModel(RIG, seed=2, disturbance=0.004, accel_noise=7.0, state=np.array([0.0, 0.0, 3.0, 0.0, 0.0]))
     lines = run_offline(Firmware(model), ticks[-1])
     assert [t for t, _, _, _ in lines] == ticks.tolist()

@@ -62,17 +62,11 @@ class Sleepy:
         return Pulse(50 if self.asked % 2 else -50)
 
 
-class TruthRig(VirtualRig):
-    """A virtual rig that keeps its true state at each line it writes: (board clock [s] =
-    micros / 1e6, state (N_STATE,)), as ``--truth`` files are stamped."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.truth = []
-
-    def _write(self, line, kind):
-        self.truth.append((self.model.micros * 1e-6, self.model.s.copy()))
-        super()._write(line, kind)
+def read_truth(path):
+    """(t [s], theta [rad]) of a ``--truth`` file (t: the board's micros / 1e6)."""
+    rows = [ln for ln in path.read_text().splitlines() if ln and not ln.startswith("#")][1:]
+    data = np.array([[float(v) for v in ln.split(",")] for ln in rows])
+    return data[:, 0], data[:, 3]
 
 
 @contextmanager
@@ -242,13 +236,12 @@ def test_upright_at_and_held_are_on_the_boards_clock(tmp_path, capsys):
     ShadowTwin(QUIET).warm_up()
     rep = tmp_path / "run.json"
     thrown = np.array([0.0, 0.0, 0.0, 14.0, 0.0])  # hanging, 14 rad/s: over the top once
-    with serving(TruthRig(RigModel(QUIET, seed=2, state=thrown))) as rig:
+    with serving(VirtualRig(RigModel(QUIET, seed=2, state=thrown), truth=tmp_path / "truth.csv")) as rig:
         code, out, err = _live(capsys, "--port", rig.port, "--control", "balance", "--dry-run",
                                "--duration", "4", "--report", rep)
     assert code == 0, err
     c = json.loads(rep.read_text())["control"]
-    t = np.array([tt for tt, _ in rig.truth])
-    th = np.array([s[2] for _, s in rig.truth])
+    t, th = read_truth(tmp_path / "truth.csv")
     assert np.min(np.abs(t - c["board_t0"])) < 1e-9  # the loop's first sample, as the rig stamped it
     seen = t >= c["board_t0"] - 1e-9  # the truth from there on
     truth = upright_stats(t[seen], th[seen], UPRIGHT_BAND)

@@ -31,6 +31,7 @@ import threading
 import time
 from pathlib import Path
 
+from ..device.clock import BOOT_MICROS
 from ..device.firmware import Firmware
 from ..device.rig import RigModel
 from ..device.wire import BOOT_BANNER, FIRMWARES
@@ -318,11 +319,18 @@ def make_transport(transport: str = "auto", link: str | None = None,
 
 # -- the truth file: the rig's true state at each line ---------------------------------------
 
-#: The truth file's columns and their units: ``t`` the board's clock (rig tick / 1000:
-#: the ``micros`` of the letters firmware less its start, but on through reboots), the
-#: rest the true state (SI).
+#: The truth file's columns and their units: ``t`` the board's clock, ``micros`` / 1e6 as
+#: the letters firmware stamps its lines (the rig's time since power-on, which ``live``'s
+#: report also gives its times on), but unwrapped and on through reboots; the rest the
+#: true state (SI).
 TRUTH_UNITS = {"t": "s", "x": "m", "x_dot": "m/s", "theta": "rad", "theta_dot": "rad/s"}
 TRUTH_COLUMNS = tuple(TRUTH_UNITS)
+
+
+def truth_time(tick: int) -> float:
+    """The truth file's ``t`` [s] of rig time ``tick`` [ms]: the board's ``micros`` then
+    (from power-on, :data:`~pendulum_twin.device.clock.BOOT_MICROS` at the first line)."""
+    return (BOOT_MICROS + 1000 * int(tick)) * 1e-6
 
 
 def check_truth_path(path, overwrite: bool = False, argument: str = "truth") -> Path:
@@ -359,7 +367,7 @@ class TruthRecorder:
                   f"seed {m.seed if isinstance(m.seed, (int, type(None))) else 'a generator'}, "
                   f"disturbance {m.disturbance:g} N m rms (corner {m.disturbance_corner:g} Hz), "
                   f"accel_noise {noise:g} counts, glitch_rate {m.glitch_rate:g}, noise_rate {m.noise_rate:g}); "
-                  "t: the board's clock, rig time [ms] / 1000")
+                  "t: the board's clock, micros / 1e6 from power-on (unwrapped, on through reboots)")
         meta = run_metadata(m.params, TRUTH_UNITS, inputs=inputs)
         try:
             self._fh = open(self.path, "w", encoding="ascii", newline="")
@@ -370,7 +378,7 @@ class TruthRecorder:
 
     def write(self, tick: int, state) -> None:
         """One row: rig time ``tick`` [ms] and the state (N_STATE,) then."""
-        values = (tick / 1000.0, state[S_X], state[S_XD], state[S_TH], state[S_THD])
+        values = (truth_time(tick), state[S_X], state[S_XD], state[S_TH], state[S_THD])
         self._fh.write(",".join(repr(float(v)) for v in values) + "\n")
         self._fh.flush()
         self.rows += 1
