@@ -3,6 +3,7 @@ whose true drive, friction and sensor offset differ from the twin's by known fac
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -97,14 +98,15 @@ def test_live_learns_a_weaker_rig_over_the_pty_and_saves_it(tmp_path, capsys):
     whose supply is 0.75x the twin's, over a real pty: the report says what was learnt and
     the file has the rig's supply within 5 %, with its provenance."""
     from pendulum_twin.cli import main
-    rig_file, out_file = tmp_path / "weak.toml", tmp_path / "learned.toml"
+    rig_file, out_file, rep = tmp_path / "weak.toml", tmp_path / "learned.toml", tmp_path / "r.json"
     rig_file.write_text(param_files.to_toml(TWIN.replace({"drive.supply_voltage": 0.75 * TWIN.drive.supply_voltage})))
     code = main(["live", "--virtual", "--rig-params", str(rig_file), "--preset", "rig", "--control", "swingup-balance",
                  "--identify", "--save-params", str(out_file), "--duration", "8", "--headless", "--status-every", "0",
-                 "--seed", "1", "--disturbance", str(DISTURBANCE)])
+                 "--seed", "1", "--disturbance", str(DISTURBANCE), "--report", str(rep)])
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "learned from" in out and "drive gain -x" in out
+    assert json.loads(rep.read_text())["control"]["learned"]["pulses"] > 0
     learned, _ = param_files.from_toml(out_file.read_text(), where=str(out_file))
     assert learned.drive.supply_voltage == pytest.approx(0.75 * TWIN.drive.supply_voltage, rel=0.05)
     assert learned.meta.source.startswith("live --control swingup-balance on a virtual rig (letters)")

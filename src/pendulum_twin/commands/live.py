@@ -233,10 +233,10 @@ def run(args) -> int:
         if rig is not None:
             rig.close()
     print_report(why, exit_code, session, link, twin, loop, firmware=args.firmware, tracked=args.track,
-                 control_mode=args.control, dry_run=args.dry_run, path=args.report)
+                 control_mode=args.control, dry_run=args.dry_run, path=args.report,
+                 learner=getattr(controller, "learner", None))
     learner = getattr(controller, "learner", None)
     if learner is not None:
-        print(f"  {learner.summary()}")
         if args.save_params:
             source = (f"live --control {args.control} on {args.port or 'a virtual rig'} ({args.firmware}): "
                       f"learned from {learner.pulses} pulses")

@@ -32,13 +32,14 @@ def _upright(c: dict) -> str:
 
 def print_report(why: str, exit_code: int, session: LiveSession | None, link, twin, loop=None, *,
                  firmware: str, tracked: bool, control_mode: str | None = None, dry_run: bool = False,
-                 path: str | Path | None = None) -> None:
+                 path: str | Path | None = None, learner=None) -> None:
     """What happened in a session: why it ended, the stream's counters, the shadow twin's
     divergence, the controller's run (``loop``: a ClosedLoop or None), on stdout (the
     ending on stderr when ``exit_code`` is not 0); with ``path`` also as JSON.
 
     ``firmware``, ``tracked``, ``control_mode`` and ``dry_run`` are the run's own (``live``'s
-    ``--firmware``, ``--track``, ``--control``, ``--dry-run``)."""
+    ``--firmware``, ``--track``, ``--control``, ``--dry-run``); ``learner`` the controller's
+    :class:`~pendulum_twin.control.adapt.RigLearner` (what it learnt of the rig), or None."""
     status = session.status if session else LiveStatus()
     recorder = session.recorder if session else None
     out = sys.stdout
@@ -86,6 +87,9 @@ def print_report(why: str, exit_code: int, session: LiveSession | None, link, tw
                   f"p50 {d['p50_ms']:.1f} ms, p99 {d['p99_ms']:.1f} ms, max {d['max_ms']:.1f} ms; "
                   f"late (after the {d['deadline_ms']:.1f} ms deadline) {d['late']}, "
                   f"their pulses dropped (not sent) {d['dropped']}", file=out)
+        if learner is not None:
+            print(f"  {learner.summary()}", file=out)
+            control["learned"] = learner.report()
     out.flush()
     if path:
         import json
