@@ -85,29 +85,38 @@ def main():
             for fw in args.firmware.split(",") if args.rigs > 0 else ():
                 show(configuration(client, twin, fw, 0.05, 0.06, args.rigs, disturbance=dist))
         if args.plots:
-            plots(client, twin, args)
+            plots(client, twin, args, dist)
 
 
-def plots(client, twin, args):
+def plots(client, twin, args, disturbance=0.0):
+    """Success against the spread, the latency and the drive (10 rigs a point by default,
+    the same draws at every point), one line a firmware."""
     from matplotlib.figure import Figure
-    spreads, latencies = (0.01, 0.03, 0.05, 0.1), (0.0, 0.03, 0.06, 0.1, 0.15)
-    for what, values, xlabel, fname in (
-            ("spread", spreads, "parameter spread [%] (uniform +/-)", "control_spread.png"),
-            ("latency", latencies, "largest link latency [ms] (drawn in 0..L)", "control_latency.png")):
+    sweeps = (
+        ("spread", (0.01, 0.03, 0.05, 0.1), "parameter spread [%] (uniform +/-)", "control_spread.png",
+         lambda v: dict(spread=v), lambda v: 100 * v),
+        ("latency", (0.0, 0.03, 0.06, 0.1, 0.15), "largest link latency [ms] (drawn in 0..L)", "control_latency.png",
+         lambda v: dict(latency_max=v), lambda v: 1000 * v),
+        ("drive", (0.5, 0.7, 1.0, 1.3, 2.0), "the rig's drive (full-pulse voltage) / the twin's",
+         "control_drive.png", lambda v: dict(drive=(v, v)), lambda v: v),
+    )
+    for what, values, xlabel, fname, option, xval in sweeps:
         fig = Figure(figsize=(6, 3.6), layout="constrained")
         ax = fig.add_subplot()
         for fw in args.firmware.split(","):
             ys = []
             for v in values:
-                c = configuration(client, twin, fw, v if what == "spread" else 0.05,
-                                  v if what == "latency" else 0.06, args.plot_rigs, seed0=1000)
+                kw = dict(spread=0.05, latency_max=0.06, disturbance=disturbance) | option(v)
+                spread, lat = kw.pop("spread"), kw.pop("latency_max")
+                c = configuration(client, twin, fw, spread, lat, args.plot_rigs, seed0=1000, name=f"{what} {v:g}", **kw)
                 show(c)
                 ys.append(100 * c["success"])
-            ax.plot([100 * v if what == "spread" else 1000 * v for v in values], ys, "o-", label=fw)
+            ax.plot([xval(v) for v in values], ys, "o-", label=fw)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(f"success [%] of {args.plot_rigs} rigs")
         ax.set_ylim(-5, 105)
-        ax.set_title(f"pulse swing-up + balance against the {what}")
+        ax.set_title(f"pulse swing-up + balance against the {what}"
+                     + (f" (pivot disturbance {disturbance * 1000:.1f} mN m)" if disturbance else ""))
         ax.grid(alpha=0.3)
         ax.legend()
         fig.savefig(os.path.join(args.plots, fname), dpi=110)
