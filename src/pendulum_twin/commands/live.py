@@ -31,7 +31,6 @@ from pathlib import Path
 
 from ..checks import positive
 from ..outputs import check_output, write_text
-from ..physics import param_files
 from ..errors import ControllerError, LinkError, OutputError, ScheduleError
 from ._options import add_param_options, add_rig_truth_options, check_rig_truth_options, params_from_args
 
@@ -240,7 +239,8 @@ def run(args) -> int:
         if args.save_params:
             source = (f"live --control {args.control} on {args.port or 'a virtual rig'} ({args.firmware}): "
                       f"learned from {learner.pulses} pulses")
-            write_text(args.save_params, param_files.to_toml(learner.learned_params(source)), "save_params")
+            from ..physics.param_files import to_toml
+            write_text(args.save_params, to_toml(learner.learned_params(source)), "save_params")
             print(f"live: wrote {args.save_params}", file=sys.stderr)
     return exit_code
 
