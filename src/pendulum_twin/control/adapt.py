@@ -15,12 +15,13 @@ end, the encoder's displacement against the twin's prediction from the tracker's
 estimate there under the commands that ran (the pulse where the tracker placed it, and
 any that followed within the window), through the compiled core.  The prediction's
 slope in each parameter comes from the same batch (one rig per perturbed parameter).
-From a cart at rest (its encoder still for :data:`STILL_SAMPLES`: the cart's dry
-friction holds it) the start's velocity is 0; from a moving one, once the drive is known
-to :data:`TRUSTED_SD`, it is the tracker's, with :data:`VELOCITY_ERROR` carried over the
-coast in the measurement's variance.  A travel
-counts only with a rod swinging slowly enough that its pull on the cart (m l theta_dot^2)
-is under a quarter of the cart's dry friction.  A travel still
+A travel runs from a cart at rest (its encoder still for :data:`STILL_SAMPLES`: its dry
+friction holds it, so its velocity is 0; the tracker's estimate of a moving cart's
+velocity errs with the drive it predicts with, and a travel started there comes out
+biased) to ``window`` after the pulse's end, through whatever else ran meanwhile: the
+first pulse of a swing-up, a balance's from a cart at rest, every one of the
+identification's.  A travel counts only with a rod swinging slowly enough that its
+pull on the cart (m l theta_dot^2) is under a quarter of the cart's dry friction.  A travel still
 more than :data:`GATE` standard deviations off after the update is an outlier and is
 dropped.  The measurement's variance is the encoder's
 quantisation at both ends and a model error of ``model_error`` of the travel (the twin is
@@ -60,12 +61,6 @@ PLAUSIBLE = ((0.15, 5.0), (0.15, 5.0), (0.0, 8.0))
 STILL_SAMPLES = 1
 #: This many travels in a row within 2 encoder counts: the drive does not reach the cart.
 UNMOVED_PULSES = 4
-#: The tracker's velocity error [m/s] at a cart not at rest: its rms on the twin's own rig
-#: (0.02 m/s; the filter's own 1-sigma, 0.17 m/s, is 8x that), with a margin.
-VELOCITY_ERROR = 0.03
-#: ... and only once the drive is known this well (the gains' 1-sigma): before, the
-#: tracker predicts a moving cart with the wrong drive and its velocity errs with it.
-TRUSTED_SD = 0.1
 #: A travel whose innovation, after the update, is beyond this many of its standard
 #: deviations is an outlier and is not learnt from.
 GATE = 4.0
@@ -183,11 +178,13 @@ class RigLearner:
         self._log.append((t, x, np.asarray(u, dtype=float), np.array(state[:4], dtype=float), self._still))
         w = self._open
         if w is not None and t >= w["end_t"] - 1e-9:
-            self._open = None
+            self._open = None  # (a pulse that began meanwhile is in the prediction as far as it ran)
             self._update(self._log[w["start"]:])
-        if ran and self._open is None and len(self._log) >= 2:
-            # from the sample before the pulse to ``window`` after its end, through whatever
-            # else ran meanwhile
+        if ran and self._open is None and len(self._log) >= 2 and self._log[-2][4] >= STILL_SAMPLES:
+            # from the cart at rest before the pulse (its dry friction held it: its velocity
+            # is 0, which the tracker's estimate, 0.1-0.2 m/s uncertain, cannot say; started
+            # from that estimate, a travel comes out biased by the drive the tracker
+            # predicts with) to ``window`` after its end
             self._open = {"start": len(self._log) - 2, "end_t": t + self.window}
         keep = self._open["start"] if self._open else len(self._log) - 1
         if keep > 0:
@@ -216,13 +213,7 @@ class RigLearner:
         start[:4] = s0
         start[S_X] = x0
         r = 2 * self._count ** 2 / 12 + (self.model_error * travel) ** 2
-        if rows[0][4] >= STILL_SAMPLES:
-            start[S_XD] = 0.0  # at rest: its dry friction holds it
-        elif np.max(self.sd[:2]) < TRUSTED_SD:
-            # the start's velocity error, as far as a braked cart coasts on it (~0.1 s)
-            r += (VELOCITY_ERROR * 0.1) ** 2
-        else:  # the tracker's velocity is only as good as the drive it predicts with
-            return
+        start[S_XD] = 0.0  # at rest: its dry friction holds it
         prior, P = self.theta.copy(), self.P + np.diag(np.full(3, self.drift ** 2))
         theta = prior.copy()
         eps = np.array([0.01, 0.01, 0.05])
@@ -235,7 +226,7 @@ class RigLearner:
             S = H @ P @ H + r
             K = P @ H / S
             step = prior + K * (travel - ends[0] - H @ (prior - theta)) - theta
-            # no more than a factor 1.5 a step: a rig is not learnt from one travel
+            # no more than a factor 1.5 an iteration: a rig is not learnt from one travel
             theta = np.clip(theta + step, theta / 1.5, theta * 1.5 + 1e-3)
         if (travel - ends[0]) ** 2 > GATE ** 2 * S:
             return  # an outlier (a hand on the cart, a stop, a bad start estimate): not learnt from
@@ -287,9 +278,9 @@ class RigLearner:
     def summary(self) -> str:
         """One line of :meth:`report`."""
         g_m, g_p, f = self.theta
-        s = self.sd
-        line = (f"learned from {self.pulses} pulses ({self.travels} travels): drive gain -x {g_m:.3f} +/- {s[0]:.3f}, +x {g_p:.3f} "
-                f"+/- {s[1]:.3f}; cart dry friction x{f:.2f} +/- {s[2]:.2f}")
+        sd_m, sd_p, sd_f = self.sd
+        line = (f"learned from {self.pulses} pulses ({self.travels} travels): drive gain -x {g_m:.3f} +/- {sd_m:.3f}, "
+                f"+x {g_p:.3f} +/- {sd_p:.3f}; cart dry friction x{f:.2f} +/- {sd_f:.2f}")
         if self.accel_x_offset is not None:
             line += f"; accelerometer x offset {self.accel_x_offset:.1f} counts"
         return line
