@@ -12,8 +12,17 @@ alone).
 Where the pulse ran: both firmwares drive a pulse to its end and sample at once, so a
 pulse ends at the sample that follows it; that sample comes later than the sampling
 period would bring it.  A pulse that was asked for is placed, ending at the first sample
-whose gap can hold it; one that shows in no gap within ``expiry`` is taken as lost (and
-placed after all in the next gap that nothing else explains: a slow link).
+whose gap can hold it (not a gap of whole periods that ends before the usual delay
+would have the pulse end: garbled lines lost); one that shows in no gap within
+``expiry`` is taken as lost (and placed after all in the next gap that nothing else
+explains: a slow link).
+
+How much a reading counts: the sensor's noise where the cart is still, and the twin's
+error in the cart's acceleration where it drives or brakes (``drive_error``,
+``brake_error``), whose tilt the reading carries; likewise a pulse's effect on the state
+is uncertain by ``drive_error``.
+A cart held by its dry friction stands still: its velocity is taken as exactly 0, so
+the encoder's quantised count does not read as a cart still sliding.
 
 :func:`predict_pulses` rolls the twin forward from a state under candidate pulses (the
 compiled engine, one rig per candidate): the look-ahead of the controller and of the
@@ -29,10 +38,10 @@ import numpy as np
 from ..device.clock import SAMPLE_PERIOD
 from ..device.commands import Observation, pulse_value
 from ..device.plant import rollouts
-from ..estimate.kalman import OnlineEKF
+from ..estimate.kalman import FD_EPS, OnlineEKF, encoder_update, likeliest_cart_mode, reading_update
 from ..physics import dynamics, sensors
 from ..physics.conventions import wrap_scalar
-from ..physics.layout import N_STATE, S_I, S_TH, S_X, S_XD
+from ..physics.layout import N_STATE, S_I, S_TH, S_THD, S_X, S_XD
 from ..physics.params import Params
 from .base import Actuation
 
@@ -51,13 +60,27 @@ class PulseTracker:
     sample_period : the firmware's sampling period [s].
     expiry : a pulse asked for and seen in no gap this long after [s] is dropped.
     actuation : the firmware's (its command-reading delay: see ``latencies``).
-    quiet, quiet_weight : for this long after a pulse's end [s] the accelerometer's
-        angle counts with ``quiet_weight`` times its standard deviation: the motor has
-        just switched from driving to braking, the cart's acceleration jumps by some 3 g
-        within the reading's 2 ms delay, and the reading says little of the angle (7 of 8
-        rigs 5 % off the twin hold 8 s against 4 of 8 at full weight:
-        benchmarks/pulse_controller_choices.py).  Not
-        skipped: back-to-back pulses leave no other sample to read the angle at.
+    sigma_theta : the accelerometer's angle noise [rad] at rest (default its calibrated
+        noise and the rounding to whole counts, ``sensors.accel_noise`` over
+        ``accel_counts_per_g``: 0.003 rad on ``rig``, as the rig's own recordings at rest
+        show).
+    drive_error : the twin's relative error in the drive's force on this rig (its supply,
+        its motor constant): a reading under the drive counts with this share of the tilt
+        the drive gives it, and each pulse's effect on the state is that uncertain (a
+        rig 10 % off moves 10 % more or less, its cart and rod together, so the
+        encoder's count after a pulse corrects the rod too).
+    brake_error : the same for the rest of the cart's acceleration (the shorted motor's
+        brake, dry friction), which depends on fewer of the rig's parameters (a braking
+        cart tilts the reading by some 0.8 rad; a rig 5 % off the twin reads within 1-2 %
+        of that at its true state: ``python benchmarks/pulse_controller_choices.py``).
+    accel_noise_cart, accel_noise_rod : white acceleration noise on the cart [m/s^2/sqrt(Hz)]
+        and the rod [rad/s^2/sqrt(Hz)] besides (:class:`~..estimate.kalman.OnlineEKF`).
+        The rod's: a pivot vibration of twice its dry friction (0.0033 N m rms on ``rig``,
+        band-limited at 3 Hz: the benchmarks') is 0.3 rad/s^2/sqrt(Hz) at low frequency,
+        and a rig off the twin adds its rod's model error.  The cart's pulses are
+        ``drive_error``'s, a cart held by friction has no velocity (exactly: see
+        :meth:`observe`); the recordings' 2 would have the filter read a cart sliding
+        at 0.3 m/s within a sample, and the model's friction kick the rod stopping it.
 
     Attributes
     ----------
@@ -72,14 +95,22 @@ class PulseTracker:
     """
 
     def __init__(self, params: Params, actuation: Actuation | None = None, sample_period: float = SAMPLE_PERIOD,
-                 expiry: float = 0.6, quiet: float = 0.03, quiet_weight: float = 10.0):
+                 expiry: float = 0.6, sigma_theta: float | None = None, drive_error: float = 0.1,
+                 brake_error: float = 0.02, accel_noise_cart: float = 0.1, accel_noise_rod: float = 0.5):
         self.params = params
         self.actuation = actuation or Actuation()
-        self.T, self.expiry, self.quiet, self.quiet_weight = sample_period, expiry, quiet, quiet_weight
+        self.T, self.expiry = sample_period, expiry
         self._p = params.to_array()
         self._sa = sensors.sensor_array(params)
         self._count = params.sensors.encoder_metres_per_count
-        self.ekf = OnlineEKF(params, pick_cart_mode=True)
+        self._r_x = self._count ** 2 / 12.0
+        sn = params.sensors
+        # the noise and the whole counts' rounding, as an angle
+        self.sigma_theta = (math.hypot(sn.accel_noise, math.sqrt(1 / 12)) / sn.accel_counts_per_g
+                            if sigma_theta is None else float(sigma_theta))
+        self.drive_error, self.brake_error = float(drive_error), float(brake_error)
+        # its prediction; the update is this tracker's (:meth:`_update`)
+        self.ekf = OnlineEKF(params, accel_noise_cart=accel_noise_cart, accel_noise_rod=accel_noise_rod)
         self.reset()
 
     def reset(self) -> None:
@@ -101,8 +132,10 @@ class PulseTracker:
         return -(obs.encoder - self._encoder0) * self._count
 
     def angle(self, obs: Observation) -> float:
-        """atan2 of the accelerometer's axes [rad]; NaN for a row of I2C garbage."""
-        if not (math.isfinite(obs.accel_x) and math.isfinite(obs.accel_z)):
+        """atan2 of the accelerometer's axes [rad]; NaN for a row of I2C garbage or an axis
+        at its clip (+/-2 g: the angle is not read)."""
+        lo, hi = sensors.COUNT_MIN, sensors.COUNT_MAX
+        if not (lo < obs.accel_x < hi and lo < obs.accel_z < hi):  # NaN fails too
             return math.nan
         return float(sensors.reading_angle(obs.accel_x, obs.accel_z, self._sa))
 
@@ -138,13 +171,18 @@ class PulseTracker:
         if self._pending is not None:
             asked_t, ms = self._pending
             length = abs(ms) * 1e-3
-            if gap >= self.T + GAP_SLACK and gap >= length - GAP_SLACK:
+            own = self.actuation.reading_delay(ms)
+            usual = asked_t + float(np.median(self.latencies[-5:])) + own if self.latencies else None
+            periods = gap / self.T
+            # a gap of whole periods that the usual delay has the pulse end after: lost
+            # lines (garbled), the pulse still to come
+            lost_lines = (usual is not None and abs(periods - round(periods)) * self.T < GAP_SLACK
+                          and usual + length > obs.t + 0.5 * self.T)
+            if gap >= self.T + GAP_SLACK and gap >= length - GAP_SLACK and not lost_lines:
                 # it ended at this sample, unless the sample that ended it was lost (a
                 # garbled line): then it started the usual delay after it was asked for
                 start = obs.t - length
-                own = self.actuation.reading_delay(ms)
-                if self.latencies:
-                    usual = asked_t + float(np.median(self.latencies[-5:])) + own
+                if usual is not None:
                     if abs(usual - start) > 0.5 * self.T:
                         start = min(max(usual, self.t), obs.t - length)
                     else:
@@ -158,24 +196,76 @@ class PulseTracker:
             elif obs.t - asked_t > self.expiry + abs(ms) * 1e-3:
                 self.lost += 1
                 self._pending, self._late = None, self._pending
+        x0 = self._full(self.ekf.x)
         self.ekf.predict(u, STEP)
+        if ran and self.drive_error > 0:
+            # the pulse's effect (with it less without it, over this gap) is known to
+            # drive_error, in the cart's and the rod's motion together
+            out, _ = rollouts(np.tile(self._p, (2, 1)), np.tile(x0, (2, 1)), np.stack([u, np.zeros(n)]), STEP,
+                              num_threads=1)
+            d = (out[0, -1, :4] - out[1, -1, :4]) * self.drive_error
+            self.ekf.P = self.ekf.P + np.outer(d, d)
         forecast = self.ekf.x.copy()
         # the reading is accel_delay old: at the sample that ends a pulse it shows the motor
         # still driving
         u_read = (pulse_value(ran) if ran and abs(obs.t - self._pulse_end) < 1e-6
                   and self.params.sensors.accel_delay > 0 else 0.0)
-        weight = self.quiet_weight if obs.t - self._pulse_end < self.quiet else 1.0
-        self.ekf.update(x_meas, z_th, u_read, angle_weight=weight)
+        self.ekf.x, self.ekf.P = self._update(self.ekf.x, self.ekf.P, x_meas, z_th, u_read)
         self.innovation = (x_meas - forecast[S_X], wrap_scalar(z_th - forecast[S_TH]) if math.isfinite(z_th) else 0.0)
         self.x, self.t = self.ekf.x.copy(), obs.t
         return ran
 
+    def _update(self, x: np.ndarray, P: np.ndarray, z_x: float, z_th: float, u: float):
+        """The forecast x (4,), P (4, 4) corrected with the encoder's position z_x [m] and
+        the accelerometer's angle z_th [rad] (NaN: none), read under command u [V]."""
+        delay, hold = self.params.sensors.accel_delay, self.ekf.hold
+        read = math.isfinite(z_th)
+        if read:
+            # the cart's stick or slip from the reading itself (sliding tilts it by 0.8 g)
+            sx, sth = likeliest_cart_mode(x, z_th, u, self._p, self._sa, delay, hold, math.sqrt(P[S_XD, S_XD]))
+        else:
+            sx, sth = int(np.sign(x[S_XD])), 0  # the forecast's: the engine stops a held cart at 0
+        if sx == 0 and u == 0.0:
+            # a cart held by its dry friction stands still, exactly; said before the
+            # encoder, a count more than forecast is where the cart went (and, through
+            # the covariance, what the rod did meanwhile), not a cart still sliding, which
+            # the model's friction would stop within ms, kicking the rod a second time
+            x, P = _known(x, P, S_XD, 0.0)
+        x, P = encoder_update(x, P, z_x, self._r_x)
+        if not read:
+            return x, P
+        # the reading counts with the sensor's noise, drive_error of the tilt that the
+        # drive gives it and brake_error of the rest of the cart's (brake, dry friction)
+        g = self.params.world.g
+        tilt = []
+        for command in (u, 0.0):
+            i = dynamics.motor_current(x[S_XD], 0.0, command, self._p)
+            xdd, thdd = dynamics.accelerations(x[S_XD], x[S_TH], x[S_THD], i, self._p, sx, sth)
+            tilted, _ = sensors.predicted_angle(x[S_TH], x[S_THD], thdd, xdd, g, self._sa)
+            level, _ = sensors.predicted_angle(x[S_TH], x[S_THD], thdd, 0.0, g, self._sa)
+            tilt.append(wrap_scalar(tilted - level))
+        r_th = (self.sigma_theta ** 2 + (self.drive_error * (tilt[0] - tilt[1])) ** 2
+                + (self.brake_error * tilt[1]) ** 2)
+        return reading_update(x, P, z_th, r_th, u, self._p, self._sa, delay, sx, sth, FD_EPS)
+
+    def _full(self, x: np.ndarray) -> np.ndarray:
+        """x (4,) as a full model state (N_STATE,), the current algebraic (braking)."""
+        s = np.zeros(N_STATE)
+        s[:4] = x
+        s[S_I] = dynamics.motor_current(x[S_XD], 0.0, 0.0, self._p)
+        return s
+
     def state(self) -> np.ndarray:
         """The estimate as a full model state (N_STATE,), the current algebraic (braking)."""
-        s = np.zeros(N_STATE)
-        s[:4] = self.x
-        s[S_I] = dynamics.motor_current(self.x[S_XD], 0.0, 0.0, self._p)
-        return s
+        return self._full(self.x)
+
+
+def _known(x: np.ndarray, P: np.ndarray, j: int, value: float, var: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Scalar update (x (4,), P (4, 4)) with state j measured as ``value``, variance ``var``."""
+    K = P[:, j] / (P[j, j] + var)
+    x = x + K * (value - x[j])
+    P = P - np.outer(K, P[j, :])
+    return x, 0.5 * (P + P.T)
 
 
 def predict_pulses(p: np.ndarray, s0: np.ndarray, delay_ms, pulses_ms, horizon_ms: int,

@@ -184,21 +184,30 @@ def reading_update(x, P, z_th, r_th, uk, p, sa, delay, sx, sth, eps):
 
 
 @nb.njit(cache=True)
-def likeliest_cart_mode(x, z_th, uk, p, sa, delay, hold):
+def likeliest_cart_mode(x, z_th, uk, p, sa, delay, hold, sd_xd=np.inf):
     """Dry-friction modes (sx, sth) of the reading z_th [rad] at state x: the cart's mode
     is whichever of stuck (0) and sliding with the estimate's velocity (its sign; either
     sign for a cart slower than its friction stops within ``hold`` [s]) gives the reading
     closer to z_th.  Sliding tilts the reading by F_c / M_eq (up to 0.8 g on ``rig``):
-    the reading itself tells stick from slip better than a velocity estimate near 0."""
+    the reading itself tells stick from slip better than a velocity estimate near 0.
+    A candidate's reading is compared clipped, as the sensor gives it (one near the
+    clip, braking at the bottom of a swing, is still the likeliest).  ``sd_xd`` [m/s],
+    the velocity's standard deviation: a cart more than 3 of them (and ``hold``) from
+    rest is not stuck (a reading that a wrong angle fits better with a stuck cart is
+    not taken for one)."""
     sx, sth = _reading_modes(x, uk, p, hold)
-    slow = abs(x[S_XD]) < abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0]) * hold
+    a_x = abs(dynamics.accelerations(0.0, 0.0, 0.0, 0.0, p, 1, 0)[0])
+    slow = abs(x[S_XD]) < a_x * hold
+    may_stop = abs(x[S_XD]) < a_x * hold + 3.0 * sd_xd
     best, best_err = sx, np.inf
     for cand in (0, 1, -1):
         if not slow and cand != 0 and (cand > 0) != (x[S_XD] > 0):
             continue
-        h, sat = _reading(x, uk, p, sa, delay, cand, sth)
+        if cand == 0 and not may_stop:
+            continue
+        h, _ = _reading(x, uk, p, sa, delay, cand, sth)
         err = abs(wrap_scalar(z_th - h))
-        if not sat and err < best_err:
+        if err < best_err:
             best, best_err = cand, err
     return best, sth
 

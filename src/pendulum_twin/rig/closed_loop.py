@@ -58,12 +58,19 @@ from ..sim.metrics import UPRIGHT_BAND, upright_stats
 READY_SAMPLES = 8
 
 
+def _off_loops(gap: float) -> float:
+    """How far ``gap`` [s] is from a whole number (at least one) of 25 ms loops [s]."""
+    return abs(gap - SAMPLE_PERIOD * max(1, round(gap / SAMPLE_PERIOD)))
+
+
 class SampleClock:
     """Board time [s] of each sample, from the run's first.
 
     letters: ``micros`` (unwrapped).  millis: the PC's receive time times
     ``time_scale`` (the virtual rig's speed), snapped to whole 25 ms loops, plus the
-    pulse's length for the sample that ends one (``pending_ms``: the pulse in flight).
+    pulse's length for the sample that ends one (``pending_ms``: the pulse in flight;
+    taken as run when whole loops and it explain the gap at least as well as whole loops
+    alone, lost lines).
     """
 
     def __init__(self, time_scale: float = 1.0):
@@ -82,7 +89,10 @@ class SampleClock:
         else:
             gap = (rx - self._rx) * self.time_scale
             pulse = abs(pending_ms) * 1e-3
-            ran = pending_ms and gap > SAMPLE_PERIOD + 0.5 * pulse
+            # the pulse ran if whole loops and it explain the gap at least as well as whole
+            # loops alone (a garbled line lost: a 40 ms pulse's gap is 65 ms, a lost line's 50)
+            ran = bool(pending_ms) and gap > SAMPLE_PERIOD + 0.5 * pulse \
+                and _off_loops(gap - pulse) <= _off_loops(gap)
             loops = max(1, round((gap - (pulse if ran else 0.0)) / SAMPLE_PERIOD))
             self.t += loops * SAMPLE_PERIOD + (pulse if ran else 0.0)
         self._micros, self._rx = sample.micros, rx
