@@ -57,7 +57,7 @@ MODES = ("swingup-balance", "swingup", "balance")
 #: The identification's pulses [signed ms] (the firmware's nearest lengths), alternating
 #: so that the cart stays near the centre; two lengths per direction tell the drive from
 #: the cart's dry friction.
-IDENTIFY = (50, -50, 100, -100, 50, -50)
+IDENTIFY = (100, -100, 200, -200, 100, -100)
 #: Samples of a cart at rest before the next identification pulse.
 IDENTIFY_CALM = 6
 #: With ``learn``, the first samples (the rod hanging at rest) give the accelerometer's
@@ -110,7 +110,7 @@ class PulseSwingUp:
         accelerometer's x offset while it runs (:class:`~.adapt.RigLearner`), and plan
         and track with them: a team's rig is not the twin (drives 0.3-3x the preset's).
     identify : before the swing-up, a short identification: the rod's reading at rest,
-        then :data:`IDENTIFY` pulses, each from a cart at rest (about 2 s): for a rig
+        then :data:`IDENTIFY` pulses, each from a cart at rest (about 3 s): for a rig
         with no parameter file of its own.
 
     Attributes
