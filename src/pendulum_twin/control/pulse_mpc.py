@@ -106,6 +106,10 @@ class PulseSwingUp:
         which is then only the first guess.  A pulse 30 ms earlier than planned is
         enough to drop the rod at upright (its time constant is 80 ms).
     latency_window : how many of the last measured latencies the median takes.
+    plan_delay : plan each pulse from when the firmware will start it (the link's latency
+        and, for millis, its reading of the command: 75-125 ms); False plans as if it
+        started at the asking sample (what a controller unaware of the firmware does; for
+        the tests that show the difference).
     learn : learn the rig's drive per direction, the cart's dry friction and the
         accelerometer's x offset while it runs (:class:`~.adapt.RigLearner`), and plan
         and track with them: a team's rig is not the twin (drives 0.3-3x the preset's).
@@ -124,7 +128,8 @@ class PulseSwingUp:
                  x_guard: float | None = None, catch_angle: float = 0.5, swing_tail: float = 0.25,
                  centre_weight: float = 0.05, value_period: float | None = None,
                  adapt_latency: bool = True, latency_window: int = 5, energy_ratio: float = 1.0,
-                 scales=None, balance_min_ms: int = 40, learn: bool = True, identify: bool = False):
+                 scales=None, balance_min_ms: int = 40, learn: bool = True, identify: bool = False,
+                 plan_delay: bool = True):
         if mode not in MODES:
             raise ParameterError(f"mode {mode!r}: expected one of {', '.join(MODES)}", argument="mode")
         self.params = params
@@ -138,6 +143,7 @@ class PulseSwingUp:
                                  "(inside the end stops)", argument="x_guard")
         self.catch_angle, self.swing_tail, self.centre_weight = catch_angle, swing_tail, centre_weight
         self.adapt_latency, self.latency_window = adapt_latency, latency_window
+        self.plan_delay = plan_delay
         self.balance_min_ms = balance_min_ms
         self.tracker = PulseTracker(params, self.actuation)
         self.learner = RigLearner(params) if learn else None
@@ -163,7 +169,8 @@ class PulseSwingUp:
         """Plan with this link latency [s]: each candidate's delay before its pulse starts."""
         a = Actuation(self.actuation.firmware, self.actuation.lengths, min(max(latency, 0.0), 1.0))
         self.latency = a.latency
-        self._delay = np.array([round(1000 * a.start_delay(ms if ms else 1)) for ms in self._cands], dtype=np.int64)
+        self._delay = np.array([round(1000 * a.start_delay(ms if ms else 1)) if self.plan_delay else 0
+                                for ms in self._cands], dtype=np.int64)
         self._next_ms = int(round(1000 * (SAMPLE_PERIOD + a.start_delay(min(a.lengths)))))
 
     def _measured_latency(self) -> float | None:
