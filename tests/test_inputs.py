@@ -165,6 +165,24 @@ def test_a_utf8_bom_and_crlf_recording_reads_as_the_plain_file(tmp_path):
     _same_recording(a, b)
 
 
+@pytest.mark.parametrize("ends", ["\r\n", "\r"], ids=["crlf", "cr"])
+def test_a_course_log_with_a_utf8_bom_reads_as_the_plain_file(tmp_path, ends):
+    """The course software's log as a spreadsheet saves it (a byte-order mark, CRLF or CR
+    line ends): the same samples, notes and pulses (here found from the encoder: the log
+    has no action column) as the plain file."""
+    from pendulum_twin import preset
+    from pendulum_twin.data.synthetic import course_recording
+
+    text, _ = course_recording(preset("rig"), 6.0, rng=np.random.default_rng(4), pulses=[(1.0, -150), (3.5, 100)],
+                               action=False)
+    plain, bom = tmp_path / "plain.csv", tmp_path / "bom.csv"
+    plain.write_text(text)
+    bom.write_bytes(b"\xef\xbb\xbf" + text.replace("\n", ends).encode())
+    a, b = load_recording(plain), load_recording(bom)
+    assert a.format == "course" and len(a) > 100 and len(a.pulses) == 2
+    _same_recording(a, b)
+
+
 @pytest.mark.parametrize("reader", ["params", "sequence", "spec"])
 def test_a_utf8_bom_and_crlf_small_file_reads_as_the_plain_file(reader, tmp_path):
     load, _, content = READERS[reader]

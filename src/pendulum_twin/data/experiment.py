@@ -143,32 +143,38 @@ def prepare(rec: Recording, params: Params, max_after_last_pulse: float = 5.0, d
 X_ONLY_LIMIT = math.radians(80)
 #: Releases from a hold this close to upright [rad] are simulated from the first sample
 #: START_ANGLE away (the fall time from near upright hangs on micro-radians).
-NEAR_UPRIGHT = 2.6
+NEAR_UPRIGHT = segments_mod.NEAR_UPRIGHT
+
+
+def compared_angle(rec: Recording, params: Params) -> np.ndarray:
+    """(n,) the measured angle the twin is compared with [rad], the one definition of the
+    fit, the replay's score and its pred.csv: the reading angle (:meth:`Recording.
+    reading_angle`), nan where masked and, in a log without the z axis, beyond
+    :data:`X_ONLY_LIMIT` (the arcsine of the x axis cannot tell theta from pi - theta,
+    and its slope vanishes at 90 degrees)."""
+    theta = rec.reading_angle(params)
+    if not rec.has_z:
+        theta = np.where(np.abs(theta) <= X_ONLY_LIMIT, theta, np.nan)
+    return theta
 
 
 def prepare_all(rec: Recording, params: Params, dt: float = DT, settle_after: float = 5.0) -> list[Experiment]:
     """One :class:`Experiment` per simulated segment of the recording (free swings and
     pulse clusters; :func:`pendulum_twin.data.segments.segment`), each from its own
-    initial state: a release from a hold at the hold's angle (rate 0, both refined as
-    local unknowns), a swing caught moving or a pulse cluster at the smoothed angle and
-    rate there, the cart's position and velocity from the encoder.
+    initial state: a release from a hold at the first sample after the release, in the
+    state of a fall from rest at the hold's angle since the release instant
+    (:func:`pendulum_twin.data.segments.release`; angle and rate then refined as local
+    unknowns), a swing caught moving or a pulse cluster at the smoothed angle and rate
+    there, the cart's position and velocity from the encoder.
 
-    Raises RecordingError when the file cannot be simulated (no z axis, a PC clock) or
-    when no segment is simulated (the reason in the message, with the segments found).
+    Raises RecordingError when no segment is simulated (the reason in the message, with
+    the segments found).
     """
-    if rec.clock != "board" and rec.pulses and rec.sent is None:
-        raise RecordingError(f"{rec.path}: pulses on a PC clock cannot be placed without the commands logged "
-                             "(an action column); use the ESP32 stream")
     sig = segments_mod.signals(rec, params)
     segs = segments_mod.segment(rec, params, settle_after=settle_after)
-    theta = rec.reading_angle(params)
-    if not rec.has_z:
-        # the x axis alone: the arcsine cannot tell theta from pi - theta, and its slope
-        # vanishes at 90 degrees: only samples well below are compared
-        theta = np.where(np.abs(theta) <= X_ONLY_LIMIT, theta, np.nan)
+    theta = compared_angle(rec, params)
     mpc = params.sensors.encoder_metres_per_count
     sched = pulse_schedule(rec)
-    w2 = params.pendulum.mass * params.world.g * params.pendulum.length / params.J_p
     out = []
     for seg in segs:
         if seg.kind not in ("swing", "pulses") or seg.i1 - seg.i0 < 10:
@@ -176,21 +182,20 @@ def prepare_all(rec: Recording, params: Params, dt: float = DT, settle_after: fl
         k0, k1 = seg.i0, seg.i1
         th0, thd0 = float(sig.r[k0]), float(sig.rate[k0])
         if seg.start == "hold":
-            # released at rest from the hold's angle at an unknown instant before the next
-            # sample: start there, with the rate a fall from rest gives for the drop seen
-            # (theta_h - theta = w^2 sin(theta_h) tau^2 / 2, rate = -w^2 sin(theta_h) tau)
-            held = float(np.median(sig.r[max(k0 - 8, 0):k0 + 1]))
-            k0 += 1
-            th0 = float(theta[k0]) if np.isfinite(theta[k0]) else float(sig.r[k0])
-            g = w2 * math.sin(held - sig.rest_angle)
-            drop = held - th0
-            tau = math.sqrt(2.0 * drop / g) if g != 0.0 and drop / g > 0 else 0.0
-            thd0 = -g * min(tau, float(rec.t[k0] - rec.t[k0 - 1]))
-            if abs(wrap_angle(held - sig.rest_angle)) > NEAR_UPRIGHT:
+            k0 += 1  # the first sample after the release
+            if math.isfinite(seg.release):
+                # released at rest from the hold at the instant the fall's first samples
+                # show (segments.release): the fall's state at this sample
+                th, thd = segments_mod.fall(seg.held - sig.rest_angle, seg.fall_w2, [rec.t[k0] - seg.release])
+                th0, thd0 = float(th[0]) + sig.rest_angle, float(thd[0])
+            else:
+                # near upright (the fall time hangs on micro-radians): from the first sample
+                # START_ANGLE away, at the smoothed angle and rate there
+                th0 = float(sig.r[k0])
                 away = np.flatnonzero(np.abs(wrap_angle(sig.r[k0:k1] - th0)) > START_ANGLE)
                 if away.size:
                     k0 = k0 + int(away[0])
-                    th0, thd0 = float(sig.r[k0]), float(sig.rate[k0])
+                th0, thd0 = float(sig.r[k0]), float(sig.rate[k0])
         if seg.kind == "pulses" and sig.still[k0]:
             names, init = ("theta0", "zero"), np.array([th0, 0.0])
         else:

@@ -133,7 +133,7 @@ def _velocity_change(t, enc, g, nxt, clean, hardest) -> float:
 
 
 def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
-    """The motor pulses of a board-clocked recording, from its sampling gaps and evidence.
+    """The motor pulses of a recording, from its sampling gaps and evidence.
 
     The firmware takes no sample while it drives, so every pulse is a gap; but not every
     gap is a pulse (lost serial lines, rows the reader dropped, a paused logger).  A gap
@@ -144,34 +144,50 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
        other gap is a pulse;
     2. otherwise the encoder's velocity changes across the gap as a drive would change it
        (:func:`_velocity_change`: a reversal, a speed-up or more slowing than braking);
-    3. otherwise, a gap that is a whole number of the file's own sample periods (within
-       0.5 ms: samples lost on the board's steady clock) is not a pulse, and one whose
-       length fits a key's pulse (50/100/150/200 ms plus 0-30 ms) is a pulse that did not
-       move the cart (flagged; direction from the accelerometer's jump).
+    3. otherwise, on the board's clock, a gap that is a whole number of the file's own
+       sample periods (within 0.5 ms: samples lost on the board's steady clock) is not a
+       pulse, and one whose length fits a key's pulse (50/100/150/200 ms plus 0-30 ms) is
+       a pulse that did not change the cart's velocity (flagged; direction from the
+       accelerometer's jump).  On a PC's clock (the course log without an action column)
+       only the encoder's evidence counts: a gap there is also what dropping a repeated
+       reading leaves.
     Gaps longer than :data:`MAX_PULSE` plus a period are never pulses (a break in the
     stream).  Every gap that is not a pulse is reported in ``rec.report`` and listed in
     ``rec.lost_gaps`` (index of the sample before it, its length [s]); the simulation goes
     on through it with the driver idle.
 
-    A pulse's length is the key length that the gap exceeds by -3 ... +30 ms, otherwise
+    A pulse after which the encoder has not moved at all, from the sample before the gap
+    to the cart's settling (``3 * settle`` s or the next gap), did not move the cart
+    (blocked, at an end stop, held by a hand): it goes to ``rec.blocked_pulses``, not to
+    the returned pulses, so it is reported and simulated with the driver idle (the cart
+    stays where it was), not as free travel.
+
+    A pulse's length is the key length that the gap exceeds by -3 ... +30 ms (on a PC's
+    clock widened by the spread of its regular intervals, the nearest key), otherwise
     gap - 12.5 ms rounded (flagged); its drive ends PULSE_END_LAG before the first sample
-    after the gap (or starts at the sample before it, if the gap is shorter); its direction is that of the encoder's velocity change (counts growing:
-    left, -x), not of its displacement (a cart still rolling from the previous pulse can
-    keep moving its way through a short pulse against it).
+    after the gap (or starts at the sample before it, if the gap is shorter); its direction
+    is that of the encoder's velocity change (counts growing: left, -x), not of its
+    displacement (a cart still rolling from the previous pulse can keep moving its way
+    through a short pulse against it).
     """
     t = rec.t
     rec.lost_gaps = []
+    rec.blocked_pulses = []
     if len(t) < 2:
         return []
+    board = getattr(rec, "clock", "board") == "board"
     dt = np.diff(t)
     regular = dt[dt < 1.6 * SAMPLE_PERIOD]
     period = float(np.median(regular)) if regular.size >= 5 else SAMPLE_PERIOD
+    # a PC's receive time: each sample late by its own part of a poll, so a gap is the
+    # board's within the spread of the regular intervals
+    jitter = 0.0 if board or regular.size < 5 else float(np.percentile(np.abs(regular - period), 95))
     gaps = np.flatnonzero(dt > 1.6 * SAMPLE_PERIOD)
     clean = dt <= 1.6 * SAMPLE_PERIOD
     hardest = _hardest_braking(t, rec.encoder, clean)
-    logged = _logged_pulses(rec, gaps)
+    logged = _logged_pulses(rec, gaps, jitter)
     pulses: list[Pulse] = []
-    unknown, odd, lost, breaks = [], [], [], []
+    unknown, odd, lost, breaks, blocked = [], [], [], [], []
     for j, g in enumerate(gaps):
         gap = float(dt[g])
         nxt = gaps[j + 1] if j + 1 < len(gaps) else len(t) - 1
@@ -182,21 +198,17 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
                 continue
             ms_logged = logged[g]
             sign = 1 if ms_logged > 0 else -1
-        elif gap > MAX_PULSE + 0.03:
+        elif gap > MAX_PULSE + 0.03 + jitter:
             breaks.append(g)
             continue
-        ms = None
-        for cand in sorted(KEY_LENGTHS, reverse=True):
-            if -0.003 <= gap - cand / 1000.0 <= 0.030:
-                ms = cand
-                break
+        ms = _key_length(gap, jitter)
         standard = ms is not None
         if logged is not None:
             ms, standard = abs(ms_logged), abs(ms_logged) in KEY_LENGTHS
         dv = _velocity_change(t, rec.encoder, g, nxt, clean, hardest)
         if logged is None and dv == 0.0:
             cycles = gap / period
-            if abs(cycles - round(cycles)) * period < 0.5e-3 or not standard:
+            if not board or abs(cycles - round(cycles)) * period < 0.5e-3 or not standard:
                 lost.append(g)  # on the sampling grid, or no key's length: samples lost
                 continue
         if ms is None:
@@ -213,7 +225,6 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
         travel = float(seg[-1] - rec.encoder[g]) if seg.size else 0.0
         if sign == 0:
             if dv == 0.0:
-                unknown.append(g)
                 # the rod's tangential axis jumps against the cart's acceleration
                 a = rec.ax
                 after = a[g + 1] if np.isfinite(a[g + 1]) else 0.0
@@ -221,11 +232,23 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
                 sign = 1 if after - before < 0 else -1
             else:
                 sign = -1 if dv > 0 else 1  # counts grow towards -x (left)
-        pulses.append(Pulse(float(start), sign * ms, gap, int(g), travel, standard))
+        pulse = Pulse(float(start), sign * ms, gap, int(g), travel, standard)
+        if np.all(rec.encoder[max(g - 1, 0):stop + 1] == rec.encoder[g]):
+            blocked.append(g)
+            rec.blocked_pulses.append(pulse)
+            continue
+        if logged is None and dv == 0.0:
+            unknown.append(g)
+        pulses.append(pulse)
     rows = rec.line_numbers if rec.line_numbers is not None else np.arange(len(t))
     if unknown:
-        rec.report.append(Note("flagged", "pulse(s) of a key's length that did not move the encoder: direction "
-                                          "taken from the accelerometer", [int(rows[g + 1]) for g in unknown]))
+        rec.report.append(Note("flagged", "pulse(s) of a key's length that did not change the cart's velocity: "
+                                          "direction taken from the accelerometer", [int(rows[g + 1]) for g in unknown]))
+    if blocked:
+        rec.report.append(Note("flagged", "pulse(s) that did not move the cart (the encoder still from before the "
+                                          "pulse until it would have settled: blocked, at an end stop or held): "
+                                          "simulated with the driver idle, not as travel",
+                               [int(rows[g + 1]) for g in blocked]))
     if odd:
         rec.report.append(Note("flagged", "sampling gap(s) taken as pulses that match no key's length "
                                           "(taken as gap - 12.5 ms)", [int(rows[g + 1]) for g in odd]))
@@ -241,17 +264,34 @@ def recover_pulses(rec, settle: float = 1.0) -> list[Pulse]:
     return pulses
 
 
-def _logged_pulses(rec, gaps: np.ndarray) -> dict[int, int] | None:
+def _key_length(gap: float, jitter: float = 0.0) -> int | None:
+    """The key's pulse length [ms] a sampling gap of ``gap`` [s] holds: the gap exceeds
+    it by -3 ... +30 ms (a sample every 25 ms, the first at the drive's end), widened by
+    ``jitter`` [s] either way on a PC's clock; the nearest of several; None: no key's."""
+    fits = [c for c in KEY_LENGTHS if -0.003 - jitter <= gap - c / 1000.0 <= 0.030 + jitter]
+    return min(fits, key=lambda c: abs(gap - c / 1000.0 - 0.0135)) if fits else None
+
+
+def _logged_pulses(rec, gaps: np.ndarray, jitter: float = 0.0) -> dict[int, int] | None:
     """Gap index -> signed ms for the commands the recorder logged (``rec.sent``), each
-    in the first gap at or after the sample before the row that logged it; None when the
-    file has no log."""
+    in the first gap at or after the sample before the row that logged it, within a few
+    samples; of those, the first whose length fits the command's (:func:`_key_length`,
+    ``jitter`` [s] as there) across which the encoder moves, else the first that fits
+    (a PC logger's gaps include the ones that dropping a repeated reading leaves, 50 ms
+    like a short pulse's, before the pulse's own); None when the file has no log."""
     if rec.sent is None:
         return None
     out: dict[int, int] = {}
+    dt = np.diff(rec.t)
     for k in np.flatnonzero(np.isfinite(rec.sent) & (rec.sent != 0)):
-        later = gaps[gaps >= k - 1]
-        if later.size and later[0] - k < 8:  # the pulse follows within a few samples
-            out[int(later[0])] = int(rec.sent[k])
+        later = gaps[(gaps >= k - 1) & (gaps - k < 8)]  # the pulse follows within a few samples
+        later = later[[int(g) not in out for g in later]]
+        if not later.size:
+            continue
+        ms = abs(int(rec.sent[k]))
+        fits = [g for g in later if _key_length(float(dt[g]), jitter) == ms]
+        moved = [g for g in fits if rec.encoder[g + 1] != rec.encoder[g]]  # moving during the gap
+        out[int((moved or fits or list(later))[0])] = int(rec.sent[k])
     return out
 
 

@@ -19,7 +19,9 @@ dropped or flagged and why (one :class:`~.reader.Note` per reason, with the rows
    (refused with :class:`~pendulum_twin.errors.RecordingError`), single-sample spikes;
 3. :mod:`.pulses`: the motor pulses, from the recorder's log (``sent`` or a Lab
    ``action`` column) or from the sampling gaps (the firmware blocks while it drives)
-   and the encoder's velocity change across each (:func:`~.pulses.recover_pulses`).
+   and the encoder's velocity change across each (:func:`~.pulses.recover_pulses`; on the
+   course log's PC clock too, from the cart's motion, when it has no action column);
+   the pulses that did not move the cart apart (``blocked_pulses``).
 """
 
 from __future__ import annotations
@@ -61,7 +63,10 @@ class Recording:
     encoder : (n,) encoder counts (growing towards -x).
     pc_time : (n,) PC receive time [ms] or None.
     report : list of :class:`~.reader.Note`.
-    pulses : list of :class:`~.pulses.Pulse` recovered from the gaps.
+    pulses : list of :class:`~.pulses.Pulse` recovered from the gaps (the ones the twin
+        simulates).
+    blocked_pulses : the pulses after which the encoder did not move at all (blocked, at
+        an end stop, held by a hand): reported, simulated with the driver idle.
     """
 
     path: Path
@@ -81,6 +86,7 @@ class Recording:
     sent: np.ndarray | None = None
     line_numbers: np.ndarray | None = None
     lost_gaps: list = field(default_factory=list)
+    blocked_pulses: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -118,7 +124,8 @@ class Recording:
         units = {"time_us": "us", "t": "s", "ax": "counts", "ay": "counts", "az": "counts", "encoder": "counts",
                  "pc_time": "ms", "sent": "ms (signed)"}
         return dataframe(cols, units, path=str(self.path), format=self.format, clock=self.clock,
-                         pulses=[asdict(p) for p in self.pulses])
+                         pulses=[asdict(p) for p in self.pulses],
+                         blocked_pulses=[asdict(p) for p in self.blocked_pulses])
 
     def reading_angle(self, params) -> np.ndarray:
         """(n,) the angle the accelerometer shows [rad] under ``params``' sensor calibration:
@@ -140,6 +147,9 @@ class Recording:
         if self.pulses:
             lines.append("  pulses: " + ", ".join(
                 f"{p.ms:+d} ms at {p.start:.3f} s ({p.travel:+.0f} counts)" for p in self.pulses))
+        if self.blocked_pulses:
+            lines.append("  pulses that did not move the cart (not simulated): " + ", ".join(
+                f"{abs(p.ms)} ms at {p.start:.3f} s" for p in self.blocked_pulses))
         return "\n".join(lines)
 
 
@@ -176,10 +186,10 @@ def load_recording(path: str | Path, min_rows: int = 10, max_bytes: int = MAX_RE
     if np.isfinite(cols["sent"]).any():
         rec.sent = cols["sent"].copy()
     del cols, tt  # the rest of the columns: a long file's memory goes to the pulses and spikes
-    if board or rec.sent is not None:
-        # a PC clock's gaps are the board's, shifted by the link's latency: with the
-        # commands logged, the pulses are placed the same way
-        rec.pulses = recover_pulses(rec)
+    # a PC clock's gaps are the board's, shifted by the link's latency and each sample's
+    # part of a poll: the pulses are placed the same way, from the commands logged or,
+    # without them, from the cart's motion across the gaps
+    rec.pulses = recover_pulses(rec)
     mask_spikes(rec, lines)
     if np.count_nonzero(rec.valid) < min_rows:
         raise RecordingError(f"{path}: no usable rows: only {np.count_nonzero(rec.valid)} samples with a valid "

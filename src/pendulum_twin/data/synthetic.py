@@ -108,8 +108,9 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
         a rod at rest stays), ``("lift", seconds, angle)`` (the hand moves the rod from
         where it is to ``angle`` [rad] along a smooth cosine ramp, the cart still),
         ``("hold", seconds)`` (the hand holds it there, with a ``tremor`` [rad] of hand
-        shake) or ``("swing", seconds)`` (released: the twin runs free from the hand's
-        last angle, at rest).  ``"rest"`` and ``"swing"`` differ only in what the truth
+        shake; ``("hold", seconds, angle)`` holds it at ``angle`` from the step's start: a
+        file that starts with the rod held) or ``("swing", seconds)`` (released: the twin
+        runs free from the hand's last angle, at rest).  ``"rest"`` and ``"swing"`` differ only in what the truth
         calls them.
     truth : "t" sample times from 0 [s], "theta" (n,) the true angle at the samples,
         "steps" [(kind, t0, t1)], "releases" [(t [s], angle [rad])].
@@ -124,12 +125,13 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
     phase = rng.uniform(0.0, SAMPLE_PERIOD)
     for step in plan:
         kind, seconds = step[0], float(step[1])
-        ts = np.arange(math.ceil((t0 + phase) / SAMPLE_PERIOD), math.floor((t0 + seconds + phase) / SAMPLE_PERIOD)) \
+        # the samples of one 25 ms clock that fall in [t0, t0 + seconds): none lost at a step's edge
+        ts = np.arange(math.floor((t0 + phase) / SAMPLE_PERIOD), math.ceil((t0 + seconds + phase) / SAMPLE_PERIOD) + 1) \
             * SAMPLE_PERIOD - phase
         ts = ts[(ts >= t0) & (ts < t0 + seconds)]
         if kind in ("lift", "hold"):
-            a = state[S_TH]
-            b = float(step[2]) if kind == "lift" else a
+            a = float(step[2]) if kind == "hold" and len(step) > 2 else state[S_TH]
+            b = float(step[2]) if len(step) > 2 else a
             s = (ts - t0) / seconds
             th = a + (b - a) * 0.5 * (1 - np.cos(np.pi * s))
             thd = (b - a) * 0.5 * np.pi / seconds * np.sin(np.pi * s)
@@ -166,14 +168,16 @@ def handled_recording(params: Params, plan, rng=None, noise: float | None = None
 
 
 def course_recording(params: Params, duration: float, x0=None, rng=None, poll: float = 0.0085,
-                     latency: float = 0.09, dt: float = 1e-3, pulses=()):
+                     latency: float = 0.09, dt: float = 1e-3, pulses=(), action: bool | None = None):
     """(csv text, truth) of the course software's log: ``time,theta,x_pivot[,action]``.
 
     The board samples every 25 ms (none while a pulse drives); the PC polls every ``poll``
     s (with jitter) and logs the latest sample it has, ``latency`` s after the board took
     it: PC time [ms] from the log's start, the raw x counts, the negated encoder count.
     pulses : [(press time [s], signed ms)] of Lab pulses (ACTION_PULSES); the PC logs the
-        action index on the row it sends the key with (an ``action`` column), as Lab 2 asks.
+        action index on the row it sends the key with (an ``action`` column), as Lab 2 asks;
+    action : whether the log has that column (default: when there are pulses; False: a
+        log of pulses without it, whose pulses only the cart's motion shows).
     truth: "t" board sample times [s], "theta" the true angle there, "pulses" served.
     """
     from ..device.commands import ACTION_PULSES
@@ -182,7 +186,7 @@ def course_recording(params: Params, duration: float, x0=None, rng=None, poll: f
     samples, ts, states, served = board_run(params, duration, list(pulses), x0, rng, dt=dt)
     ax = np.array([smp.ax for smp in samples])
     enc = np.array([smp.encoder for smp in samples])
-    with_action = bool(pulses)
+    with_action = bool(pulses) if action is None else bool(action)
     lines = ["time,theta,x_pivot" + (",action" if with_action else "")]
     # the PC sends each key at its press time on its own clock: latency after the board's
     presses = sorted((s + latency, ACTION_PULSES.index(ms)) for s, ms in served)

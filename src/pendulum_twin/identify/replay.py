@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.experiment import Experiment, head, predict, prepare_all
+from ..data.experiment import Experiment, compared_angle, head, predict, prepare_all
 from ..data.recording import Recording, load_recording
 from ..data.segments import segment
 from ..data.swing import SWING_BAND, SWING_SETTLE, SwingFit, fit_swing, swing_frequency, swing_stretch
@@ -280,7 +280,7 @@ def replay(params: Params, recording: Recording | str | Path, adapt=None) -> Rep
     theta_pred = np.full(n, np.nan)
     enc_pred = np.full(n, np.nan)
     x_pred = np.full(n, np.nan)
-    theta_meas = rec.reading_angle(params)
+    theta_meas = compared_angle(rec, params)  # the score's angle: pred.csv's rms is the printed one
     scores, locals_ = [], []
     for exp in exps:
         local, _ = estimate_initial_state(exp, params)
