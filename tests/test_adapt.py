@@ -125,3 +125,30 @@ def test_save_params_is_checked_before_the_run(tmp_path, capsys):
     code = main(["live", "--virtual", "--save-params", str(tmp_path / "x.toml"), "--duration", "1", "--headless"])
     out, err = capsys.readouterr()
     assert code != 0 and "give --control" in err
+
+
+def _time_to_fall(plan_delay: bool, seed: int) -> float:
+    """millis, ``balance`` from 0.02 rad off upright on the twin's rig with the pivot
+    disturbance: the rig time [s] until the rod leaves the upright band (15 s at most)."""
+    from pendulum_twin.physics.layout import N_STATE, S_TH
+    from pendulum_twin.sim.metrics import in_upright_band
+    c = PulseSwingUp(TWIN, Actuation("millis"), mode="balance", plan_delay=plan_delay)
+    s0 = np.zeros(N_STATE)
+    s0[S_TH] = math.pi + 0.02
+    run = run_in_process(c, RigModel(TWIN, firmware="millis", seed=seed, disturbance=DISTURBANCE, state=s0), TWIN,
+                         15.0, until=lambda t, s: not in_upright_band(s[S_TH]))
+    return float(run.t[-1])
+
+
+@pytest.mark.slow
+def test_the_millis_balance_lasts_longer_when_it_plans_the_firmwares_delay():
+    """The millis firmware starts a pulse 75-125 ms after the sample that asked for it
+    (the rod's time constant at upright is 150 ms): planned from then, the balance holds
+    longer than planned as if the pulse started at once (8 seeds: medians 2.2 s against
+    1.3 s, the longest 6.3 s against 2.0 s).  (Issue
+    23 asks for a 30 s hold here; the tracker's rate noise, 0.05-0.1 rad/s, is what still
+    drops it: see the note.)"""
+    aware = [_time_to_fall(True, k) for k in range(8)]
+    unaware = [_time_to_fall(False, k) for k in range(8)]
+    assert np.median(aware) > 1.4 * np.median(unaware), (aware, unaware)
+    assert max(aware) > 2 * max(unaware), (aware, unaware)
