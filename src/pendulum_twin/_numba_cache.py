@@ -1,5 +1,8 @@
 """Where numba caches the compiled core: a folder keyed by a hash of this package's source.
 
+(:func:`cache_folder` is the project's one cache location, also for the rig firmware's
+core compiled for the PC.)
+
 numba's own cache (``cache=True``, in ``__pycache__``) is invalidated only by a change of
 the file that defines the cached function, not of the files it calls into: after an edit
 or a ``git pull`` that changes ``physics/engine.py`` alone, the environments', the
@@ -41,6 +44,25 @@ def source_key() -> str:
     return h.hexdigest()[:16]
 
 
+def cache_folder(kind: str, key: str) -> Path:
+    """``$XDG_CACHE_HOME/pendulum-twin/<kind>-<key>`` (default ``~/.cache``), made if need be;
+    on making it, the other ``<kind>-*`` folders unused for STALE_DAYS are removed, and a
+    folder in use is touched.  Raises OSError (or RuntimeError: no home) where it cannot be
+    made.  numba's cache is one (:func:`configure`), the compiled rig firmware's another
+    (:mod:`pendulum_twin.device.sil`)."""
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pendulum-twin"
+    folder = root / f"{kind}-{key}"
+    if not folder.is_dir():
+        folder.mkdir(parents=True, exist_ok=True)
+        cutoff = time.time() - STALE_DAYS * 86400
+        for old in root.glob(f"{kind}-*"):
+            if old != folder and old.stat().st_mtime < cutoff:
+                shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.utime(folder)  # in use: keeps it from looking stale to other versions
+    return folder
+
+
 def configure() -> None:
     """Point numba's cache at ``$XDG_CACHE_HOME/pendulum-twin/numba-<key>`` (before any
     cached function of the package is defined); folders unused for STALE_DAYS are removed."""
@@ -50,16 +72,7 @@ def configure() -> None:
     import sys
 
     try:
-        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pendulum-twin"
-        folder = root / f"numba-{source_key()}"
-        if not folder.is_dir():
-            folder.mkdir(parents=True)
-            cutoff = time.time() - STALE_DAYS * 86400
-            for old in root.glob("numba-*"):
-                if old != folder and old.stat().st_mtime < cutoff:
-                    shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.utime(folder)  # in use: keeps it from looking stale to other versions
+        folder = cache_folder("numba", source_key())
     except (OSError, RuntimeError):
         return  # no home, or not writable: numba's default (__pycache__) stays
     if "numba" in sys.modules:

@@ -47,6 +47,11 @@ class OutputError(PendulumTwinError, OSError):
     """An output path cannot be written (names the path and why, e.g. a file where a folder is needed)."""
 
 
+class FirmwareBuildError(PendulumTwinError, RuntimeError):
+    """The rig firmware's core cannot be compiled for the PC (no C++ compiler, or the build
+    failed; the message says which and what to do)."""
+
+
 class MissingExtraError(PendulumTwinError, ImportError):
     """An optional dependency is missing; the message names the extra to install."""
 

@@ -46,9 +46,12 @@ def add_arguments(parser) -> None:
                           "default the twin's), on a pty, or a local socket where there are no "
                           "pseudo-terminals (Windows)")
     parser.add_argument("--baud", type=int, default=115200, help="(default 115200)")
-    parser.add_argument("--firmware", choices=("letters", "millis"), default="letters",
+    parser.add_argument("--firmware", choices=("letters", "millis", "ours", "ours-sil"), default="letters",
                         help="letters: one byte per key, lines x,y,z,enc,micros (default); "
-                             "millis: the course firmware, signed ms as text, lines x,y,z,enc,")
+                             "millis: the course firmware, signed ms as text, lines x,y,z,enc,; "
+                             "ours: this project's firmware (docs/firmware.md), command lines, lines "
+                             "x,y,z,enc,micros,command,start,seq; ours-sil (with --virtual): the virtual "
+                             "rig runs that firmware's C++ core compiled for this machine")
     parser.add_argument("--record", metavar="FILE.csv",
                         help="record the stream (xAccl,yAccl,zAccl,newPosition,time,pcTime,sent); an existing "
                              "file is refused unless --overwrite")
@@ -129,6 +132,11 @@ def run(args) -> int:
     from ..sim.schedule import parse_keys
 
     require("serial", "rig")
+    from ..device.firmware import protocol
+    if args.firmware == "ours-sil" and not args.virtual:
+        raise LinkError("--firmware ours-sil runs the ours firmware's C++ core in a virtual rig: give "
+                        "--virtual (a board flashed with it is --firmware ours)")
+    variant, args.firmware = args.firmware, protocol(args.firmware)  # the protocol from here on
     if args.record and Path(args.record).exists() and not args.overwrite:
         # a recording of a lab session cannot be made again: never replace one silently
         raise OutputError(f"--record {args.record}: the file exists; a recording is not overwritten "
@@ -166,7 +174,8 @@ def run(args) -> int:
         rig = VirtualRig(RigModel(rig_params, firmware=args.firmware, glitch_rate=args.glitch_rate,
                                   noise_rate=args.noise_rate, seed=args.seed, disturbance=args.disturbance,
                                   accel_noise=args.accel_noise),
-                         speed=args.speed, latency=args.link_latency, truth=args.truth, overwrite=args.overwrite)
+                         speed=args.speed, latency=args.link_latency, truth=args.truth, overwrite=args.overwrite,
+                         variant=variant)
         start_in_thread(rig)
         port = rig.port
 
@@ -197,6 +206,9 @@ def run(args) -> int:
         if controller is not None:
             loop = _attach_loop(args, session, controller, params, link)
         session.start()  # the port read, and --control decided, on a thread of its own
+        if args.firmware == "ours":
+            # its version and settings: the board printed them at power-on, maybe before the port opened
+            link.send(b"?\n")
         print(f"live: connected to {port} at {args.baud} baud ({args.firmware} firmware)"
               + (f", recording to {args.record}" if recorder else ""), file=sys.stderr, flush=True)
         while not stop["flag"]:

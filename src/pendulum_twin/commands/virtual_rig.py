@@ -21,10 +21,13 @@ from ._options import add_param_options, add_rig_truth_options, check_rig_truth_
 
 def add_arguments(parser) -> None:
     add_param_options(parser)
-    parser.add_argument("--firmware", choices=("letters", "millis"), default="letters",
+    parser.add_argument("--firmware", choices=("letters", "millis", "ours", "ours-sil"), default="letters",
                         help="letters: one byte per key, lines x,y,z,enc,micros (the recordings' "
                              "firmware, default); millis: the course firmware, signed ms as text, "
-                             "lines x,y,z,enc,")
+                             "lines x,y,z,enc,; ours: this project's firmware (docs/firmware.md; its "
+                             "Python model), command lines such as P-200, lines x,y,z,enc,micros,"
+                             "command,start,seq; ours-sil: the same firmware's C++ core compiled for "
+                             "this machine (needs a C++ compiler; built once, cached)")
     parser.add_argument("--glitch-rate", type=float, default=0.0, metavar="R",
                         help="probability per sample of an I2C read failure (xAccl garbage such as "
                              "67110626, y and z stale; default 0)")
@@ -56,6 +59,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from ..device.firmware import protocol
     from ..device.rig import RigModel
     from ..rig.virtual import VirtualRig
     from ..sim.rollout import parse_state
@@ -67,12 +71,12 @@ def run(args) -> int:
     if not math.isfinite(args.y_offset):
         raise LinkError(f"--y-offset {args.y_offset}: expected a finite number of counts")
     check_rig_truth_options(args)
-    model = RigModel(params, firmware=args.firmware, glitch_rate=args.glitch_rate,
+    model = RigModel(params, firmware=protocol(args.firmware), glitch_rate=args.glitch_rate,
                      noise_rate=args.noise_rate, seed=args.seed, state=parse_state(args.init, params),
                      accel_y_offset=args.y_offset, disturbance=args.disturbance, accel_noise=args.accel_noise)
     rig = VirtualRig(model, speed=args.speed, link=args.link, address=args.listen,
                      transport=args.transport or ("socket" if args.listen else "auto"),
-                     truth=args.truth, overwrite=args.overwrite)
+                     truth=args.truth, overwrite=args.overwrite, variant=args.firmware)
 
     def _terminate(signum, frame):  # SIGTERM ends the loop like Ctrl-C
         rig.stop()
@@ -102,7 +106,8 @@ def run(args) -> int:
     c = rig.counts
     pulses = rig.model.pulses
     print(f"virtual rig stopped after {rig.model.tick / 1000:.2f} s of rig time: {c['sample']} lines, "
-          f"{c['glitch']} with I2C garbage, {c['noise']} corrupted, {rig.dropped} dropped (no reader); "
+          + (f"{c['event']} event lines, " if c['event'] else "")
+          + f"{c['glitch']} with I2C garbage, {c['noise']} corrupted, {rig.dropped} dropped (no reader); "
           f"{len(pulses)} pulses driven" + (f" ({', '.join(f'{ms:+d} ms' for _, ms in pulses[:12])}"
                                             f"{' ...' if len(pulses) > 12 else ''})" if pulses else ""),
           file=sys.stderr)

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from ..device.clock import BOOT_MICROS, SAMPLE_PERIOD
-from ..device.firmware import Firmware, run_offline
+from ..device.firmware import make_firmware, run_offline
 from ..device.rig import RigModel
 from ..device.wire import I2C_GLITCH, STREAM_COLUMNS, format_pulse, parse_line
 from ..errors import ParameterError
@@ -55,7 +55,7 @@ def board_run(params: Params, duration: float, pulses=(), x0=None, rng=None, noi
                      seed=rng or np.random.default_rng(0), state=as_state(x0), steps_per_ms=steps_per_ms,
                      accel_y_offset=accel_y_offset, disturbance=disturbance)
     writes = [(1000.0 * t, format_pulse(ms, firmware)) for t, ms in pulses if ms]
-    lines = run_offline(Firmware(model), 1000.0 * duration, writes)
+    lines = [ln for ln in run_offline(make_firmware(model), 1000.0 * duration, writes) if ln[2] != "event"]
     samples = [parse_line(line, firmware) for _, line, _, _ in lines]
     ticks = np.array([tick for tick, _, _, _ in lines], dtype=float)
     states = np.array([s for _, _, _, s in lines])

@@ -57,6 +57,15 @@ def pulse_value(ms):
     return np.copysign(np.inf, ms)
 
 
+def duty_value(permille: int, supply: float) -> float:
+    """The engine's command value of the H-bridge driving at a signed duty [permille]
+    (the ``ours`` firmware's PWM): full duty is a full-supply pulse (+/-inf, as
+    :func:`pulse_value`), any other the mean voltage ``permille / 1000 * supply`` [V]."""
+    if abs(permille) >= 1000:
+        return float(pulse_value(permille))
+    return permille * 1e-3 * float(supply)
+
+
 @dataclass(frozen=True)
 class Pulse:
     """Drive at the full supply for ``abs(ms)`` milliseconds, towards +x if ms > 0, then

@@ -178,8 +178,9 @@ class RigModel:
     ----------
     params : Params
         The rig's "true" parameters (dynamics and sensors).
-    firmware : {"letters", "millis"}
-        The line format printed by :meth:`sample_line`.
+    firmware : {"letters", "millis", "ours"}
+        The line format printed by :meth:`sample_line` (``ours``: the firmware's core
+        prints its own lines, :class:`~pendulum_twin.device.firmware.TickFirmware`).
     glitch_rate : float
         Probability per sample of an I2C read failure (a well-formed line with a garbage
         xAccl and stale yAccl, zAccl).
@@ -317,6 +318,15 @@ class RigModel:
         """Brake (the bridge's idle state) until rig time ``tick`` [ms]."""
         self._advance(int(tick) - self.tick, 0.0)
 
+    def hold(self, ms: int, u: float) -> None:
+        """Run ``ms`` ms with the engine command ``u`` held (0 brake, nan coast, +/-inf a
+        full-supply drive, else volts: :mod:`pendulum_twin.device.commands`)."""
+        self._advance(int(ms), float(u))
+
+    def encoder(self) -> int:
+        """The encoder's count now (as the board's counter holds it; no noise)."""
+        return int(encoder_counts(self.s[layout.S_X], self.params, offset=self._encoder_offset))
+
     def drive(self, ms: int) -> None:
         """Drive a pulse of ``ms`` ms (signed, negative = left = -x) at full supply."""
         self.pulses.append((self.tick, int(ms)))
@@ -351,10 +361,9 @@ class RigModel:
         shown, u_shown = self._shown()
         nx, nz = self.rng.normal(size=2) if p.sensors.accel_noise > 0 else (0.0, 0.0)
         ax, az, _ = self.plant.read(shown, u_shown, nx, nz)
-        x = self.s[layout.S_X]
         ay = np.clip(np.round(self.accel_y_offset + self.rng.normal(0.0, p.sensors.accel_noise)),
                      -2048, 2047)
-        enc = int(encoder_counts(x, p, offset=self._encoder_offset))
+        enc = self.encoder()
         if self.glitch_rate and self.rng.random() < self.glitch_rate:
             # a failed I2C read leaves the firmware's buffer as it was: uninitialised
             # bytes (in the real stream an address-like 67110626) in xAccl, stale y, z

@@ -1,7 +1,7 @@
 """The ESP32 rig's serial protocol as pure functions on bytes (no I/O here).
 
-Two firmware variants are in use (shared/data/rig/README.md); both stream one line per
-sample, ``Serial.println`` terminated (``\\r\\n``) at 115200 baud:
+Three firmware variants (two from the course, shared/data/rig/README.md); each streams
+one line per sample, ``Serial.println`` terminated (``\\r\\n``) at 115200 baud:
 
 ``letters`` (the firmware of the recordings in shared/data/rig)
     line ``xAccl,yAccl,zAccl,encoder,micros``, a sample every 25 ms paced on
@@ -17,6 +17,16 @@ sample, ``Serial.println`` terminated (``\\r\\n``) at 115200 baud:
     n * 25 ms after it is sent, and two commands sent within 25 ms merge into one
     number.  A newline must not be sent: the firmware takes the first byte of a command
     as a digit whatever it is (``'\\n' - '0'`` = -38 ms, a ``delay`` of 49 days).
+
+``ours`` (this project's firmware, ``pendulum_twin/firmware``; docs/firmware.md)
+    line ``xAccl,yAccl,zAccl,encoder,micros,command,commandStart,seq``: the stock
+    columns first, then the command in force as the board echoes it, the ``micros`` it
+    started at and the number of the command line that set it; 40 samples a second by
+    default (``S<hz>``: up to 200), during pulses too.  A command is a line (``P-200\\n``:
+    a pulse of 1 to 1000 ms; the rest in docs/firmware.md), taken whole as it arrives;
+    what the board has to say otherwise is an event line ``#kind,seq,micros[,text]``
+    (:func:`parse_event`): its version at start, its settings, a refused or malformed
+    command, a safety's stop.
 
 What goes wrong on the wire, and what the functions here make of it:
 
@@ -41,8 +51,9 @@ from ..errors import LinkError, ScheduleError
 from ..physics.sensors import COUNT_MAX, COUNT_MIN
 from .clock import MICROS_WRAP
 from .commands import KEY_PULSES, key_for_pulse
+from .ours import MAX_MS as OURS_MAX_MS
 
-FIRMWARES = ("letters", "millis")
+FIRMWARES = ("letters", "millis", "ours")
 #: Header of a recording in the format of shared/data/rig (``live --record`` writes it).
 #: The recorder's columns: the rig's stream as in shared/data/rig, the PC's receive time
 #: [ms] and ``sent``, the command the recorder sent since the previous row (signed ms,
@@ -57,6 +68,9 @@ LOG_COLUMNS: tuple[tuple[str, str], ...] = (
 RECORDING_HEADER = tuple(name for name, _ in LOG_COLUMNS)
 #: The columns the firmware itself prints (a stream without the recorder's).
 STREAM_COLUMNS = RECORDING_HEADER[:5]
+#: The ``ours`` firmware's columns after the stock ones: the command in force (as the
+#: board echoes it), the ``micros`` it started at, the number of the line that set it.
+OURS_COLUMNS = ("command", "commandStart", "seq")
 #: What the firmware prints in xAccl when an I2C read fails (its uninitialised buffer:
 #: the value seen in shared/data/rig); the virtual rig draws values of this size.
 I2C_GLITCH = 67110626
@@ -75,6 +89,8 @@ class Sample(NamedTuple):
         Motor encoder count (grows towards the rig's left, -x).
     micros : int or None
         The ESP32's ``micros()`` at the sample [us]; None for the ``millis`` firmware.
+    command, command_start, seq
+        None here; the ``ours`` firmware's samples (:class:`OursSample`) have them.
     """
 
     ax: int
@@ -82,6 +98,9 @@ class Sample(NamedTuple):
     az: int
     encoder: int
     micros: int | None
+    command = None
+    command_start = None
+    seq = None
 
     @property
     def glitch(self) -> str | None:
@@ -95,6 +114,75 @@ class Sample(NamedTuple):
         """The first five fields of a recording row (time empty when the line had none)."""
         return [str(self.ax), str(self.ay), str(self.az), str(self.encoder),
                 "" if self.micros is None else str(self.micros)]
+
+
+class OursSample(Sample):
+    """A sample of the ``ours`` firmware: a :class:`Sample` (the stock columns: the same
+    tuple, so everything that reads a sample reads it) with what it adds.
+
+    command : the command in force as the board echoes it (``P-200``, ``D-500:120``, ``B``,
+        ``C``); command_start : the ``micros`` it started at [us]; seq : the number of the
+        command line that set it (the board counts the non-empty lines it received; 0:
+        power-on).
+    """
+
+    def __new__(cls, ax, ay, az, encoder, micros, command: str, command_start: int, seq: int):
+        self = super().__new__(cls, ax, ay, az, encoder, micros)
+        self.command, self.command_start, self.seq = command, command_start, seq
+        return self
+
+    def __repr__(self) -> str:
+        return (f"OursSample({', '.join(map(repr, self))}, command={self.command!r}, "
+                f"command_start={self.command_start!r}, seq={self.seq!r})")
+
+
+class Event(NamedTuple):
+    """A line of the ``ours`` firmware that is not a sample (``#kind,seq,micros[,text]``).
+
+    kind : "version", "config" (the settings), "error" (a malformed or oversized line,
+        ignored), "refused" (a command the board will not run), "stop" (a safety stopped
+        the drive), "armed" (after ``R``).
+    seq : the number of the command line it answers (0: power-on).
+    micros : the board's ``micros()`` then [us].
+    text : the rest of the line.
+    """
+
+    kind: str
+    seq: int
+    micros: int
+    text: str
+
+
+#: The kinds of :class:`Event` the ``ours`` firmware prints.
+EVENT_KINDS = ("version", "config", "error", "refused", "stop", "armed")
+
+
+def parse_event(line: bytes) -> Event | None:
+    """The ``ours`` firmware's event line as an :class:`Event` (None: not one)."""
+    try:
+        text = bytes(line).rstrip(b"\r\n").decode("ascii")
+    except UnicodeDecodeError:
+        return None
+    if not text.startswith("#"):
+        return None
+    parts = text[1:].split(",", 3)
+    if len(parts) < 3 or parts[0] not in EVENT_KINDS or not (parts[1].isdigit() and parts[2].isdigit()):
+        return None
+    return Event(parts[0], int(parts[1]), int(parts[2]), parts[3] if len(parts) > 3 else "")
+
+
+def _ours_command(text: str) -> bool:
+    """Whether ``text`` is a command as the ``ours`` board echoes it (P-200, D500:10, B, C)."""
+    if text in ("B", "C"):
+        return True
+    body = text[1:]
+    if text[:1] == "P":
+        body = body.removeprefix("-")
+        return body.isdigit() and body.isascii()
+    if text[:1] == "D":
+        duty, sep, ms = body.removeprefix("-").partition(":")
+        return bool(sep) and duty.isdigit() and ms.isdigit() and (duty + ms).isascii()
+    return False
 
 
 class Garbled(NamedTuple):
@@ -116,10 +204,12 @@ def parse_line(line: bytes, firmware: str | None = None) -> Sample | Garbled:
     ----------
     line : bytes
         One line as split from the stream.
-    firmware : {"letters", "millis"} or None
+    firmware : {"letters", "millis", "ours"} or None
         With a firmware, only its exact shape is a sample (``x,y,z,enc,micros`` /
-        ``x,y,z,enc,``), so a line that lost a field or a comma is caught.  None
-        accepts either shape and also ``x,y,z,enc`` (hand-made files).
+        ``x,y,z,enc,`` / ``x,y,z,enc,micros,command,start,seq``), so a line that lost a
+        field or a comma is caught; the ``ours`` firmware's event lines (``#...``,
+        :func:`parse_event`) are Garbled of kind "event".  None accepts any of the
+        shapes and also ``x,y,z,enc`` (hand-made files).
 
     Returns
     -------
@@ -136,10 +226,24 @@ def parse_line(line: bytes, firmware: str | None = None) -> Sample | Garbled:
         text = body.decode("ascii")
     except UnicodeDecodeError:
         return Garbled("non-ascii", "non-ASCII bytes (noise on the line, or a wrong baud rate)", raw)
+    if text.startswith("#") and firmware in ("ours", None) and parse_event(raw) is not None:
+        return Garbled("event", "an event line of the ours firmware (not a sample)", raw)
     fields = text.split(",")
+    ours = None
+    if len(fields) == 8 and firmware in ("ours", None):
+        ours = fields[5:]
+        fields = fields[:5]
+        if not _ours_command(ours[0]):
+            return Garbled("not-command", f"command '{ours[0]}' is not one the ours firmware echoes", raw)
+    elif firmware == "ours":
+        return Garbled("fields", f"{len(fields)} fields; the ours firmware sends "
+                       "xAccl,yAccl,zAccl,encoder,micros,command,commandStart,seq", raw)
     trailing_comma = len(fields) == 5 and fields[4] == ""
     if trailing_comma:
         fields = fields[:4]  # the course firmware ends every line with a comma
+    if ours is not None and len(fields) != 5:
+        return Garbled("fields", "no micros: the ours firmware sends "
+                       "xAccl,yAccl,zAccl,encoder,micros,command,commandStart,seq", raw)
     if firmware == "letters" and len(fields) != 5:
         return Garbled("fields", f"{len(fields)} fields; the letters firmware sends "
                        "xAccl,yAccl,zAccl,encoder,micros", raw)
@@ -159,7 +263,13 @@ def parse_line(line: bytes, firmware: str | None = None) -> Sample | Garbled:
     micros = values[4] if len(values) == 5 else None
     if micros is not None and not 0 <= micros < MICROS_WRAP:
         return Garbled("micros-range", f"micros {micros} outside the 32-bit range of micros()", raw)
-    return Sample(values[0], values[1], values[2], values[3], micros)
+    if ours is None:
+        return Sample(values[0], values[1], values[2], values[3], micros)
+    start, seq = (f.strip() for f in ours[1:])
+    for name, f in (("commandStart", start), ("seq", seq)):
+        if not (f.isdigit() and f.isascii() and int(f) < MICROS_WRAP):
+            return Garbled("not-integer", f"{name} '{f}' is not a 32-bit count", raw)
+    return OursSample(values[0], values[1], values[2], values[3], micros, ours[0], int(start), int(seq))
 
 
 class LineSplitter:
@@ -215,7 +325,8 @@ def format_pulse(ms: int, firmware: str) -> bytes:
     """The bytes that ask the rig for a pulse of ``ms`` (signed, negative = left) ms.
 
     ``letters`` can only send the eight key pulses (+/-50, 100, 150, 200 ms); ``millis``
-    sends any non-zero whole number of ms as text, e.g. ``-200`` -> ``b"-200"``.
+    sends any non-zero whole number of ms as text, e.g. ``-200`` -> ``b"-200"``; ``ours``
+    a command line of 1 to 1000 ms, ``-200`` -> ``b"P-200\n"``.
     """
     check_firmware(firmware)
     if isinstance(ms, float):
@@ -226,6 +337,10 @@ def format_pulse(ms: int, firmware: str) -> bytes:
         raise ScheduleError("pulse of 0 ms: nothing to send")
     if firmware == "letters":
         return key_for_pulse(ms).encode("ascii")
+    if firmware == "ours":
+        if abs(ms) > OURS_MAX_MS:
+            raise ScheduleError(f"pulse of {ms} ms: the ours firmware drives 1 to {OURS_MAX_MS} ms")
+        return f"P{ms}\n".encode("ascii")
     return str(ms).encode("ascii")
 
 
@@ -242,6 +357,9 @@ def format_sample(sample: Sample, firmware: str) -> bytes:
     head = f"{sample.ax},{sample.ay},{sample.az},{sample.encoder},"
     if firmware == "letters":
         return f"{head}{sample.micros}\r\n".encode("ascii")
+    if firmware == "ours":
+        return (f"{head}{sample.micros},{sample.command},{sample.command_start},{sample.seq}\r\n"
+                .encode("ascii"))
     return f"{head}\r\n".encode("ascii")
 
 

@@ -55,7 +55,7 @@ from ..control.loop import ClosedLoop as OneLoop
 from ..control.loop import check_controller
 from ..device.clock import SAMPLE_PERIOD, time_step
 from ..device.commands import Command, Observation, Pulse
-from ..device.firmware import Firmware
+from ..device.firmware import Firmware, make_firmware
 from ..device.wire import Garbled, Sample, format_pulse, parse_line
 from ..errors import ControllerError
 from ..physics.layout import S_TH, S_X
@@ -390,16 +390,18 @@ class InProcessRun:
 
 def run_in_process(controller, model, params: Params, duration: float, latency: float = 0.0,
                    actuation: Actuation | None = None, until: Callable[[float, np.ndarray], bool] | None = None,
-                   **loop_options) -> InProcessRun:
+                   variant: str | None = None, **loop_options) -> InProcessRun:
     """Run ``controller`` on ``model`` (a :class:`~pendulum_twin.device.rig.RigModel`)
     through its firmware (:class:`~pendulum_twin.device.firmware.Firmware`) for
     ``duration`` [s] of rig time, commands reaching the board ``latency`` [s] after the
     sample that asked for them.  ``params`` is the twin's (the guard's model); the
     controller stops (and the run goes on braked) when :class:`ClosedLoop` stops it.
     ``until(t [s], true state)``, called at every sample, ends the run early when True.
+    ``variant``: the firmware loop (``device.firmware.VARIANTS``; default the model's
+    firmware; ``ours-sil`` the ours firmware's C++ core).
     """
     check_controller(controller)
-    fw = Firmware(model, 1000.0 * latency)
+    fw = make_firmware(model, 1000.0 * latency, variant)
     actuation = actuation or getattr(controller, "actuation", None) or Actuation(model.firmware)
     device = InProcessRig(fw, params, actuation, duration, until, **loop_options)
     OneLoop(controller, device).run(keep_going=True)  # stopped: the run goes on braked, as on the rig
@@ -438,7 +440,8 @@ class InProcessRig(RigDevice):
             self._tick = tick
             res = parse_line(line, model.firmware)
             if isinstance(res, Garbled):
-                self.stats.garbled += 1
+                if res.kind != "event":  # the ours firmware's event lines are not garbled
+                    self.stats.garbled += 1
                 continue
             self.t.append(tick / 1000.0)
             self.states.append(model.s.copy())

@@ -53,9 +53,12 @@ def print_report(why: str, exit_code: int, session: LiveSession | None, link, tw
         ex = status.examples[kind]
         print(f"  garbled x{n} ({kind}), e.g. {ex.raw!r}: {ex.reason}", file=out)
     if n_bad and status.other_firmware > 0.5 * n_bad:
-        other = "millis" if firmware == "letters" else "letters"
+        other = status.other_name
         print(f"  hint: {status.other_firmware} of the garbled lines have the shape of the {other} "
               f"firmware's lines: try --firmware {other}", file=out)
+    if status.events:
+        print(f"  the board ({status.firmware_version or 'no version line seen'}) printed "
+              + ", ".join(f"{n} {kind}" for kind, n in sorted(status.events.items())) + " event lines", file=out)
     silences = [e for e in link.events if e.kind == "silence"]
     if silences:
         print(f"  silent {len(silences)} times (first at {silences[0].t:.1f} s)", file=out)

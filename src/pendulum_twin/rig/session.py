@@ -31,7 +31,8 @@ from typing import Callable
 
 from ..device.clock import SAMPLE_PERIOD, time_step
 from ..device.commands import KEY_PULSES
-from ..device.wire import FIRMWARES, Garbled, Sample, check_firmware, format_pulse, is_boot_banner, parse_line
+from ..device.wire import (FIRMWARES, Garbled, Sample, check_firmware, format_pulse, is_boot_banner, parse_event,
+                           parse_line)
 from ..errors import LinkError
 from .link import SerialLink, StreamRecorder
 from .shadow import Comparison, ShadowTwin
@@ -46,10 +47,13 @@ class LiveStatus:
         self.glitches = 0
         self.garbled = Counter()  # Garbled.kind -> count
         self.examples = {}  # Garbled.kind -> the first such line
-        self.other_firmware = 0  # garbled lines that the other firmware's shape accepts
+        self.other_firmware = 0  # garbled lines that another firmware's shape accepts
+        self.other_name: str | None = None  # ... the last such firmware
         self.resets = 0
         self.commands_sent = 0
         self.commands_failed = 0
+        self.events = Counter()  # the ours firmware's event lines: Event.kind -> count
+        self.firmware_version: str | None = None  # its version line's text
         self.last: Comparison | None = None
 
     def line(self) -> str:
@@ -113,7 +117,7 @@ class LiveSession:
     ----------
     link : SerialLink
         An open link.
-    firmware : {"letters", "millis"}
+    firmware : {"letters", "millis", "ours"}
         The rig's firmware (line shape and command format).
     twin : ShadowTwin
         The shadow twin (gets the same commands, clocked by the samples).
@@ -254,11 +258,17 @@ class LiveSession:
     def _consume(self, line: bytes, pc_t: float, sent_t: float | None, res, reset) -> Comparison | None:
         """The main thread's part of a line: counters, recording, shadow twin."""
         st = self.status
+        if isinstance(res, Garbled) and res.kind == "event":
+            self._event(parse_event(line), pc_t)
+            return None
         if isinstance(res, Garbled):
             st.garbled[res.kind] += 1
             st.examples.setdefault(res.kind, res)
-            if not isinstance(parse_line(line), Garbled):
+            other = next((f for f in FIRMWARES if f != self.firmware
+                          and not isinstance(parse_line(line, f), Garbled)), None)
+            if other is not None:
                 st.other_firmware += 1
+                st.other_name = other
             return None
         if reset is not None:
             self._reset(pc_t, *reset)
@@ -277,6 +287,14 @@ class LiveSession:
         if c is not None:
             st.last = c
         return c
+
+    def _event(self, ev, pc_t: float) -> None:
+        """An event line of the ours firmware: counted; what it refused or stopped said."""
+        self.status.events[ev.kind] += 1
+        if ev.kind == "version":
+            self.status.firmware_version = ev.text
+        elif ev.kind in ("error", "refused", "stop"):
+            self.on_message(f"live: {pc_t:7.2f} s  the rig: {ev.kind} (its line {ev.seq}): {ev.text}")
 
     def _reset(self, pc_t: float, before: int | None, micros: int | None) -> None:
         self.status.resets += 1
@@ -338,7 +356,7 @@ def watch(loop, session: LiveSession, firmware: str, silence: float, port: str) 
     from .closed_loop import READY_SAMPLES
     link = session.link
     if session.status.samples < READY_SAMPLES and link.now() > silence:
-        other = [f for f in FIRMWARES if f != firmware][0]
+        other = " or ".join(f for f in FIRMWARES if f != firmware)
         raise LinkError(f"{port}: {session.status.samples} lines in the {firmware} firmware's format "
                         f"within {silence:g} s: not a rig, or not this firmware (--firmware {other}?); "
                         "no pulse was sent")

@@ -3,8 +3,10 @@
 The board without I/O is :class:`~pendulum_twin.device.rig.RigModel` (physics, sensors,
 faults).  :class:`VirtualRig` runs one in real time (or ``speed`` times faster)
 with the firmware's loop, :class:`~pendulum_twin.device.firmware.Firmware` (``letters`` or
-``millis``: a line every 25 ms, none during a pulse; see that module), the same object
-the in-process closed loop drives.  The loop talks through a *transport*, the rig's end
+``millis``: a line every 25 ms, none during a pulse; see that module) or
+:class:`~pendulum_twin.device.firmware.TickFirmware` (``ours``: the project's firmware,
+its core's Python model, or ``ours-sil``: its C++ core compiled for the PC, driving the
+twin tick by tick), the same objects the in-process closed loop drives.  The loop talks through a *transport*, the rig's end
 of what a client opens as the serial port (:attr:`VirtualRig.port`):
 
 - :class:`PtyTransport`: a pseudo-terminal (``os.openpty``, POSIX only); the client opens
@@ -32,7 +34,7 @@ import time
 from pathlib import Path
 
 from ..device.clock import BOOT_MICROS
-from ..device.firmware import Firmware
+from ..device.firmware import VARIANTS, make_firmware
 from ..device.rig import RigModel
 from ..device.wire import BOOT_BANNER, FIRMWARES
 from ..errors import LinkError, OutputError, ParameterError
@@ -415,6 +417,9 @@ class VirtualRig:
         (:class:`TruthRecorder`); an existing file is refused unless ``overwrite``.
     overwrite : bool
         Let ``truth`` replace an existing file.
+    variant : str or None
+        The firmware loop (:data:`~pendulum_twin.device.firmware.VARIANTS`; default the
+        model's ``firmware``): ``ours-sil`` runs the ``ours`` firmware's C++ core.
 
     Notes
     -----
@@ -425,11 +430,14 @@ class VirtualRig:
 
     def __init__(self, model: RigModel, speed: float = 1.0, link: str | None = None,
                  keep_log: bool = False, latency: float = 0.0, transport="auto",
-                 address: str | tuple[str, int] | None = None, truth=None, overwrite: bool = False):
+                 address: str | tuple[str, int] | None = None, truth=None, overwrite: bool = False,
+                 variant: str | None = None):
         if not (math.isfinite(speed) and speed > 0):
             raise ParameterError(f"speed {speed}: expected a positive factor", argument="speed")
         if truth is not None:  # refused before the port opens
             check_truth_path(truth, overwrite)
+        # the firmware before the port too: a variant that cannot be built fails first
+        firmware = make_firmware(model, 1000.0 * latency, variant)
         # the port first: a system without the transport asked for fails before the warm-up
         if isinstance(transport, str):
             self.transport = make_transport(transport, link, address)
@@ -450,9 +458,9 @@ class VirtualRig:
         self.speed = float(speed)
         self.keep_log = keep_log
         self.sent: list[tuple[str, bytes]] = []
-        self.counts = {"sample": 0, "glitch": 0, "noise": 0, "banner": 0}
+        self.counts = {"sample": 0, "glitch": 0, "noise": 0, "banner": 0, "event": 0}
         self.dropped = 0
-        self.firmware = Firmware(model, 1000.0 * latency)
+        self.firmware = firmware
         self._stop = threading.Event()
         self._reboot = threading.Event()
         self._lock = threading.Lock()
@@ -523,12 +531,12 @@ class VirtualRig:
             data = read(0.0)
             if data:
                 fw.receive(data, self._now_tick())
-                if fw.due() > due:  # a key that came before the sample: it drives first
+                if fw.due() != due:  # a key that came before the sample: it drives (or is read) first
                     continue
-            tick, line, kind = fw.emit()
-            if self.truth is not None:  # first: the truth has every row a client can have
-                self.truth.write(tick, self.model.s)
-            self._write(line, kind)
+            for tick, line, kind in fw.step():
+                if self.truth is not None:  # first: the truth has every row a client can have
+                    self.truth.write(tick, self.model.s)
+                self._write(line, kind)
 
     # -- control from other threads ---------------------------------------------------
     def stop(self) -> None:
@@ -583,4 +591,4 @@ def start_in_thread(rig: VirtualRig) -> threading.Thread:
 __all__ = ["VirtualRig", "TruthRecorder", "TRUTH_COLUMNS", "check_truth_path", "PtyTransport",
            "SocketTransport", "make_transport",
            "default_transport", "parse_address", "start_in_thread", "HAS_PTY", "TRANSPORTS",
-           "FIRMWARES"]
+           "FIRMWARES", "VARIANTS"]
