@@ -216,6 +216,22 @@ def test_the_twin_runs_the_same_under_the_compiled_core_and_its_model(rig):
     np.testing.assert_array_equal(np.array([s for *_, s in a]), np.array([s for *_, s in b]))
 
 
+def test_the_core_polled_only_at_its_wake_ups_is_the_core_polled_every_tick(rig):
+    """The virtual rig runs the core at its wake-ups (its next sample, a byte's arrival;
+    every tick while it drives) and the physics in one piece between: the same lines,
+    pulses and states as a pass at every millisecond, with a disturbance and I2C glitches."""
+    writes = [(120.0, b"P-180\n"), (500.5, b"S90\n"), (700.0, b"D400:300\n"), (800.0, b"C\n"),
+              (1300.0, b"U600:400\n"), (1310.0, b"P1000\n")]
+    runs = []
+    for every in (False, True):
+        m = RigModel(rig, firmware="ours", seed=8, disturbance=0.002, glitch_rate=0.05)
+        runs.append((m, run_offline(TickFirmware(m, 2.0, every_tick=every), 2500.0, writes)))
+    (m1, a), (m2, b) = runs
+    assert [(t, ln, k) for t, ln, k, _ in a] == [(t, ln, k) for t, ln, k, _ in b]
+    np.testing.assert_array_equal(np.array([s for *_, s in a]), np.array([s for *_, s in b]))
+    assert m1.pulses == m2.pulses and len(m1.pulses) == 2
+
+
 # -- the firmware on the virtual rig -------------------------------------------------------------
 
 def _samples(lines):
@@ -367,7 +383,8 @@ def test_a_python_model_pass_brakes_like_the_board_after_begin():
 
 def test_live_reads_the_virtual_rig_running_the_compiled_core(capsys, tmp_path):
     """``live --virtual --firmware ours-sil``: the session reads the stream (samples during
-    the pulse, the event lines counted, not garbled) and records it in the stock format."""
+    the pulse, the event lines counted, not garbled, the shadow twin on the command the
+    samples name) and records it in the stock format."""
     pytest.importorskip("serial")
     from pendulum_twin.cli import main
     from pendulum_twin.data.recording import load_recording
@@ -379,5 +396,6 @@ def test_live_reads_the_virtual_rig_running_the_compiled_core(capsys, tmp_path):
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "0 garbled lines skipped" in out and "pendulum-rig,1" in out and "version" in out
+    assert "pulses placed 1, unmatched 0" in out  # the shadow twin ran the pulse the samples named
     r = load_recording(rec)
     assert len(r.time_us) > 60 and np.all(np.diff(r.time_us) == 25_000)  # no gap for the 200 ms pulse

@@ -188,12 +188,15 @@ class TickFirmware:
         Run the C++ core compiled for the PC (:class:`~pendulum_twin.device.sil.SilCore`;
         built on first use, :class:`~pendulum_twin.errors.FirmwareBuildError` without a
         compiler) instead of its Python model.
+    every_tick : bool
+        Poll the core at every tick, not only at its wake-ups (the same lines and states:
+        between wake-ups a pass has nothing to do; ``tests/test_firmware.py`` holds it).
 
     ``due``/``step``/``emit``/``receive``/``restart`` as :class:`Firmware`'s; the lines'
     kinds are "sample", "glitch", "noise" and "event" (the firmware's ``#`` lines).
     """
 
-    def __init__(self, model, latency_ms: float = 0.0, sil: bool = False):
+    def __init__(self, model, latency_ms: float = 0.0, sil: bool = False, every_tick: bool = False):
         if model.firmware != "ours":
             raise LinkError(f"the ours firmware on a rig model of the {model.firmware} firmware's lines; "
                             "make it RigModel(firmware='ours')")
@@ -202,6 +205,7 @@ class TickFirmware:
         self.model = model
         self.latency_ms = float(latency_ms)
         self.sil = bool(sil)
+        self.every_tick = bool(every_tick)
         self.ignored_commands: list[int] = []  # as Firmware's: the ours board ignores none silently
         self._supply = model.params.drive.supply_voltage
         self.restart()
@@ -237,7 +241,7 @@ class TickFirmware:
             return self._out[0][0]
         if self._polled is None:
             return self.model.tick
-        nxt = self._polled + max(1, -(-self._until_us // 1000))
+        nxt = self._polled + (1 if self.every_tick else max(1, -(-self._until_us // 1000)))
         if self._inbox:
             nxt = min(nxt, max(self._polled + 1, math.ceil(self._inbox[0][0])))
         return nxt

@@ -167,7 +167,10 @@ class SilCore:
     def __del__(self):
         h, self._h = getattr(self, "_h", None), None
         if h:
-            self._lib.rig_sil_free(h)
+            try:
+                self._lib.rig_sil_free(h)
+            except Exception:  # interpreter shutdown: the library may be gone already
+                pass
 
     def begin(self, now: int) -> None:
         self._lib.rig_sil_begin(self._h, now & 0xFFFF_FFFF)

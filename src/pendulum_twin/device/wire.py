@@ -51,6 +51,7 @@ from ..errors import LinkError, ScheduleError
 from ..physics.sensors import COUNT_MAX, COUNT_MIN
 from .clock import MICROS_WRAP
 from .commands import KEY_PULSES, key_for_pulse
+from .ours import BRAKE, COAST, DRIVE, FULL_DUTY
 from .ours import MAX_MS as OURS_MAX_MS
 
 FIRMWARES = ("letters", "millis", "ours")
@@ -183,6 +184,24 @@ def _ours_command(text: str) -> bool:
         duty, sep, ms = body.removeprefix("-").partition(":")
         return bool(sep) and duty.isdigit() and ms.isdigit() and (duty + ms).isascii()
     return False
+
+
+def echo_drive(command: str) -> tuple[int, int, int | None]:
+    """What an ``ours`` sample's command (:attr:`OursSample.command`) has the bridge do:
+    (mode: :data:`~pendulum_twin.device.ours.BRAKE`, ``COAST`` or ``DRIVE``; the signed
+    duty [permille]; the drive's length [ms], None for brake and coast, held until
+    replaced).  ``P-200`` -> (DRIVE, -1000, 200), ``D300:20`` -> (DRIVE, 300, 20)."""
+    if not _ours_command(command):
+        raise LinkError(f"command '{command}' is not one the ours firmware echoes (P<ms>, D<permille>:<ms>, B, C)")
+    if command == "B":
+        return BRAKE, 0, None
+    if command == "C":
+        return COAST, 0, None
+    if command[0] == "P":
+        ms = int(command[1:])
+        return DRIVE, FULL_DUTY if ms > 0 else -FULL_DUTY, abs(ms)
+    duty, ms = command[1:].split(":")
+    return DRIVE, int(duty), int(ms)
 
 
 class Garbled(NamedTuple):

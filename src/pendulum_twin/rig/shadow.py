@@ -7,6 +7,9 @@ rig is queued; the firmware drives a pulse and then samples at once, so the firs
 the stream that can hold the queued pulse is where it ran, and it ended at the sample
 that closes the gap.  The twin brakes for the rest of that gap and drives the pulse
 into that sample: the twin's pulse and the rig's are then aligned to the physics step.
+The ``ours`` firmware samples during its pulses and says in each sample which command is
+in force and since when: the twin runs exactly that (:meth:`ShadowTwin._follow_echo`),
+no gap needed.
 
 The comparison (:class:`Comparison`, one per sample) is made both ways MODEL.md allows:
 
@@ -34,10 +37,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..device.clock import time_step
-from ..device.commands import pulse_value
+from ..device.clock import MICROS_WRAP, time_step
+from ..device.commands import IDLE, duty_value, pulse_value
+from ..device.ours import COAST, DRIVE, FULL_DUTY
 from ..device.plant import Plant
-from ..device.wire import Sample
+from ..device.wire import Sample, echo_drive
 from ..errors import SimulationError
 from ..estimate.kalman import OnlineEKF
 from ..physics import dynamics, layout, sensors
@@ -135,6 +139,8 @@ class ShadowTwin:
         self._last_micros = None
         self._last_pc = 0.0
         self._encoder_zero = 0.0
+        self._echo = None  # ours: (command, its start [us, the twin's clock], seq) at the last sample
+        self._u_now = 0.0  # the bridge's command at the last sample (ours; the others brake there)
 
     def warm_up(self) -> None:
         """Load (or compile) the engine's machine code before the first sample arrives,
@@ -191,7 +197,7 @@ class ShadowTwin:
             self.s[layout.S_I] = dynamics.motor_current(x[layout.S_XD], 0.0, u, self._p)
 
     def _predicted_counts(self) -> tuple[float, float]:
-        self._u[0] = 0.0
+        self._u[0] = self._u_now  # the bridge at the sample (the course firmwares brake there)
         dynamics.outputs(self.s[None, :], self._u, self._p, self._outputs)
         ax, az = accelerometer_counts(self.s[layout.S_TH], self.s[layout.S_THD], self._outputs[0, 3],
                                       self._outputs[0, 2], self.params, rng=None, quantize=False)
@@ -245,17 +251,23 @@ class ShadowTwin:
             if self.tracker is not None:
                 self.tracker.start(self.s)
             pulses = ()
+            if sample.command is not None:
+                self._echo = None
+                self._follow_echo(sample, t_us, 0)
         else:
             gap_ms = (t_us - self._t_us) / 1000.0
             self._t_us = t_us
             target_ms = int(math.floor((t_us - self._t0_us) / 1000.0))
-            pulses = self._place_pulses(gap_ms, pc_time)
-            drive_ms = sum(abs(ms) for ms in pulses)
-            self._advance(target_ms - drive_ms - self._twin_ms, 0.0)
-            for ms in pulses:
-                self.placed.append(((self._twin_ms) / 1000.0, ms))
-                self._advance(abs(ms), pulse_value(ms))
-            self._advance(target_ms - self._twin_ms, 0.0)
+            if sample.command is not None:
+                pulses = self._follow_echo(sample, t_us, target_ms)
+            else:
+                pulses = self._place_pulses(gap_ms, pc_time)
+                drive_ms = sum(abs(ms) for ms in pulses)
+                self._advance(target_ms - drive_ms - self._twin_ms, 0.0)
+                for ms in pulses:
+                    self.placed.append(((self._twin_ms) / 1000.0, ms))
+                    self._advance(abs(ms), pulse_value(ms))
+                self._advance(target_ms - self._twin_ms, 0.0)
             self._run()
         if self._encoder_zero is None:  # after a reset: the new count is where the twin is now
             self._encoder_zero = sample.encoder + self.s[layout.S_X] / p.sensors.encoder_metres_per_count
@@ -277,9 +289,46 @@ class ShadowTwin:
         return c
 
     def _correct(self, x_meas: float, angle: float) -> None:
-        # between pulses the bridge brakes: the command at a sample is 0
-        self.tracker.update(x_meas, angle, 0.0)
-        self._take_estimate(0.0)
+        # the course firmwares brake at every sample (none during a pulse); ours says
+        self.tracker.update(x_meas, angle, self._u_now)
+        self._take_estimate(self._u_now)
+
+    def _bridge_value(self, command: str) -> float:
+        """The engine's command for a command the ours firmware echoes."""
+        mode, duty, _ = echo_drive(command)
+        if mode == DRIVE:
+            return duty_value(duty, self.params.drive.supply_voltage)
+        return IDLE["coast"] if mode == COAST else IDLE["brake"]
+
+    def _follow_echo(self, sample, t_us: float, target_ms: int) -> list[int]:
+        """ours: queue the bridge since the last sample from the commands the two samples
+        name: the last one's to its end (or to the new one's start), the brake between, the
+        new one from its start to this sample (a command that began and ended between two
+        samples is not seen).  The full-duty drives begun here, signed ms."""
+        age = (sample.micros - sample.command_start) % MICROS_WRAP
+        cur = (sample.command, t_us - age, sample.seq)
+        prev, self._echo = self._echo, cur
+
+        def tick(us: float) -> int:
+            return int(math.floor((us - self._t0_us) / 1000.0))
+
+        pulses: list[int] = []
+        if prev is not None and prev[1:] != cur[1:]:
+            _, _, length = echo_drive(prev[0])
+            end = prev[1] + 1000.0 * length if length is not None else math.inf
+            self._advance(tick(min(end, cur[1])) - self._twin_ms, self._bridge_value(prev[0]))
+            self._advance(tick(cur[1]) - self._twin_ms, IDLE["brake"])
+            mode, duty, length = echo_drive(cur[0])
+            if mode == DRIVE and abs(duty) == FULL_DUTY:
+                ms = length if duty > 0 else -length
+                pulses.append(ms)
+                self.placed.append((max(tick(cur[1]), self._twin_ms) / 1000.0, ms))
+                self._place_pulses(0.0, self._last_pc)  # the queue's old ones expire
+                if self.pending:
+                    self.pending.popleft()  # the command sent that the board now runs
+        self._u_now = self._bridge_value(cur[0])
+        self._advance(target_ms - self._twin_ms, self._u_now)
+        return pulses
 
     def _place_pulses(self, gap_ms: float, pc_time: float) -> list[int]:
         """The queued pulses the rig ran in a gap of ``gap_ms`` (oldest first)."""
