@@ -26,7 +26,6 @@ from pendulum_twin.device.rig import RigModel
 from pendulum_twin.device.wire import (OURS_COLUMNS, STREAM_COLUMNS, Garbled, OursSample, format_pulse,
                                        parse_event, parse_line)
 from pendulum_twin.errors import FirmwareBuildError
-from pendulum_twin.physics.layout import S_X, S_XD
 from pendulum_twin.physics.param_files import preset
 
 TESTS = Path(__file__).resolve().parent / "firmware"
