@@ -152,3 +152,11 @@ def test_the_millis_balance_lasts_longer_when_it_plans_the_firmwares_delay():
     unaware = [_time_to_fall(False, k) for k in range(8)]
     assert np.median(aware) > 1.4 * np.median(unaware), (aware, unaware)
     assert max(aware) > 2 * max(unaware), (aware, unaware)
+
+
+def test_the_learners_packed_parameters_are_its_parameter_sets():
+    learner = RigLearner(TWIN)
+    theta = np.array([0.7, 1.6, 1.3])
+    arrays, sets = learner.arrays_for(theta), learner.params_for(theta)
+    for sign in (-1, 0, 1):
+        np.testing.assert_array_equal(arrays[sign], sets[sign].to_array())

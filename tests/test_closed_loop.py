@@ -211,11 +211,14 @@ def test_the_link_adds_nothing(tmp_path, capsys):
     rec = tmp_path / "run.csv"
     try:
         code, out, err = _live(capsys, "--port", rig.port, "--control", "swingup-balance", "--duration", "3",
-                               "--record", rec)
+                               "--record", rec, "--report", tmp_path / "r.json")
     finally:
         rig.close()
         thread.join(timeout=5)
     assert code == 0, err
+    late = json.loads((tmp_path / "r.json").read_text())["control"]["decision"]["late"]
+    if late:  # a decision past its deadline is not sent live; the replay has no deadline
+        pytest.skip(f"{late} decisions were late on this loaded machine (load {os.getloadavg()[0]:.1f})")
     with open(rec, newline="") as fh:
         rows = list(csv.DictReader(fh))
     sent = [(k, int(r["sent"])) for k, r in enumerate(rows) if r["sent"]]

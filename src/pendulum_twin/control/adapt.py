@@ -48,7 +48,7 @@ import numpy as np
 from .._version import __version__
 from ..device.plant import rollouts
 from ..errors import ControllerError
-from ..physics.layout import N_STATE, S_THD, S_X, S_XD
+from ..physics.layout import N_STATE, P_FC, P_VS, S_THD, S_X, S_XD
 from ..physics.params import Params, Provenance
 
 #: Physics step of the learner's predictions [s] (pulses are whole ms).
@@ -96,6 +96,7 @@ class RigLearner:
         self.prior_sd = np.asarray(prior_sd, dtype=float)
         self.window, self.model_error, self.drift = window, model_error, drift
         self._count = params.sensors.encoder_metres_per_count
+        self._base = params.to_array()
         # the rod's pull on the cart (m l theta_dot^2) at most a quarter of its dry friction
         m_l = params.pendulum.mass * params.pendulum.length
         self._thd_calm = math.sqrt(0.25 * params.cart.dry / m_l) if m_l > 0 else math.inf
@@ -125,13 +126,22 @@ class RigLearner:
                 for s, g in ((-1, g_minus), (1, g_plus), (0, 1.0))}
 
     def arrays_for(self, theta=None) -> dict[int, np.ndarray]:
-        """:meth:`params_for` as packed parameter arrays (the current theta's cached)."""
-        if theta is not None and tuple(theta) != tuple(self.theta):
-            return {s: p.to_array() for s, p in self.params_for(theta).items()}
-        key = tuple(self.theta)
-        if key not in self._cache:
-            self._cache = {key: {s: p.to_array() for s, p in self.params_for().items()}}
-        return self._cache[key]
+        """:meth:`params_for` as packed parameter arrays: the twin's with the supply and the
+        cart's friction entries scaled (what ``to_array`` of :meth:`params_for` gives,
+        without building three Params a prediction; the current theta's cached)."""
+        key = tuple(self.theta if theta is None else theta)
+        if key in self._cache:
+            return self._cache[key]
+        g_minus, g_plus, f = key
+        out = {}
+        for sign, g in ((-1, g_minus), (1, g_plus), (0, 1.0)):
+            p = self._base.copy()
+            p[P_VS] *= max(g, 1e-3)
+            p[P_FC] *= max(f, 0.0)
+            out[sign] = p
+        if theta is None or key == tuple(self.theta):
+            self._cache = {key: out}
+        return out
 
     def learned_params(self, source: str = "learned by the pulse controller") -> Params:
         """The twin with what was learned, for a parameter file: the two gains' geometric
@@ -220,9 +230,8 @@ class RigLearner:
         for _ in range(IEKF_ITERATIONS):
             # the iterated EKF (Gauss-Newton on prior + one travel): the travel is far from
             # linear in the friction near where the drive just overcomes it
-            ends = [self._travel(self.arrays_for(th), start, u)
-                    for th in [theta] + [theta + np.eye(3)[j] * eps[j] for j in range(3)]]
-            H = (np.array(ends[1:]) - ends[0]) / eps
+            ends = self._travels([theta] + [theta + np.eye(3)[j] * eps[j] for j in range(3)], start, u)
+            H = (ends[1:] - ends[0]) / eps
             S = H @ P @ H + r
             K = P @ H / S
             step = prior + K * (travel - ends[0] - H @ (prior - theta)) - theta
@@ -238,18 +247,21 @@ class RigLearner:
         self._cache = {}
         self.check()
 
-    def _travel(self, arrays: dict, start: np.ndarray, u: np.ndarray) -> float:
-        """The twin's x displacement [m] from ``start`` under u (n,), each stretch of one
-        pulse with that direction's parameters (the brake between is the same in all)."""
-        s = start.copy()
-        # runs of equal commands: each pulse with its direction's supply
+    def _travels(self, thetas, start: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The twin's x displacement [m] (K,) from ``start`` (N_STATE,) under u (n,) for
+        each of ``thetas`` (K of (g-, g+, f)), each pulse with its direction's parameters
+        (the brake between is the same in all): one compiled batch a run of equal commands."""
+        rows = [self.arrays_for(th) for th in thetas]
+        k = len(rows)
+        s = np.tile(start, (k, 1))
         edges = np.flatnonzero(u[1:] != u[:-1]) + 1  # (not np.diff: inf - inf)
         for seg in np.split(u, edges):
             sign = int(np.sign(seg[0])) if np.isinf(seg[0]) else 0
-            traj = np.empty((1, seg.size + 1, N_STATE))
-            rollouts(arrays[sign][None, :], s[None, :], seg[None, :], STEP, out=traj, num_threads=1)
-            s = traj[0, -1]
-        return float(s[S_X] - start[S_X])
+            p = np.stack([r[sign] for r in rows])
+            traj = np.empty((k, seg.size + 1, N_STATE))
+            rollouts(p, s, np.tile(seg, (k, 1)), STEP, out=traj, num_threads=1)
+            s = traj[:, -1].copy()
+        return s[:, S_X] - start[S_X]
 
     # -- the checks and the report ---------------------------------------------------------
     def check(self) -> None:
