@@ -9,7 +9,7 @@ for 20-30 s):
 
 * ``fit``: ``pendulum-twin fit DIR/* --out ...`` on every recording (target < 8 s);
 * ``release``: ``pendulum-twin fit DIR/swing_90deg_b.csv`` on one free-swing release
-  (target < 2 s; the library's own time, printed by the fit, is shown beside it);
+  (target < 1.5 s, issue 24; the library's own time, printed by the fit, is shown beside it);
 * ``swingup``: ``pendulum-twin control swingup`` with its default budget (target < 10 s).
 
 Each row: the median and the range of ``--repeat`` runs [s wall], the CPU seconds of the
@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: and {release} are filled in.
 COMMANDS = {
     "fit": (["fit", "{data}/*", "--out", "{out}/all.toml", "--no-progress"], 8.0),
-    "release": (["fit", "{release}", "--out", "{out}/release.toml", "--no-progress"], 2.0),
+    "release": (["fit", "{release}", "--out", "{out}/release.toml", "--no-progress"], 1.5),
     "swingup": (["control", "swingup", "--out", "{out}/seq.json"], 10.0),
 }
 #: What each command prints about its own time [s] (the library's, without start-up).

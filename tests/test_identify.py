@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pendulum_twin.data.experiment import predict, prepare_all
+from pendulum_twin.data.experiment import cart_held, predict, prepare_all
 from pendulum_twin.data.recording import read_text_recording
 from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.errors import ParameterError
@@ -104,9 +104,12 @@ def test_the_batched_problem_is_the_per_recording_prediction(swing):
     np.testing.assert_array_equal(r, np.concatenate(rows))
     n_eval = problem.n_eval
     J = problem.jacobian(z)
-    # a simulation per column that moves the motion: not the sensor's radius, not the zeros
+    # a simulation per column that moves the motion: not the sensor's radius, not the zeros,
+    # not the dry friction of a cart the recording shows still (held: data.experiment.cart_held)
     n_zero = sum("zero" in e.local_names for e in exps)
-    assert problem.n_eval - n_eval == sum(len(free) - 1 + len(e.local_names) for e in exps) - n_zero
+    n_held = sum(cart_held(e) for e in exps)
+    assert n_held == 1  # the swing
+    assert problem.n_eval - n_eval == sum(len(free) - 1 + len(e.local_names) for e in exps) - n_zero - n_held
     hi = problem.bounds()[1]
     last = len(exps) - 1
     for i in [0, 2, 3, len(free), J.shape[1] - 1]:  # globals, the first and the last local
@@ -134,7 +137,7 @@ def test_a_fit_cut_short_reports_failure(swing):
     start = apply_values(TRUE, PENDULUM_FREE, [0.30, 1.0e-3, 1.0e-4, 0.05])
     res = F.fit([rec], free=PENDULUM_FREE, base=start, progress=False, max_nfev=1, stages=(None,))
     assert not res.success
-    assert "did not converge" in res.message
+    assert "did not converge" in res.message and "limit of 1 least-squares evaluations" in res.message
 
 
 @pytest.mark.slow

@@ -24,11 +24,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--free", default=None, metavar="NAMES",
                         help="comma-separated parameters to fit (default: the identifiable set, "
                              "pendulum.equivalent_length,pendulum.dry,pendulum.drag,sensors.accel_radius,"
-                             "motor.k,cart.mass,cart.dry; pulse-free recordings drop the drive); with "
-                             "--params/--preset every value not named here is kept as given")
+                             "motor.k,cart.mass,cart.dry; pulse-free recordings drop the drive; pendulum.viscous too where "
+                             "--params/--preset has one); with --params/--preset every value not named "
+                             "here is kept as given")
     parser.add_argument("--start", choices=("guess", "params"), default="guess",
                         help="guess (default): the free values start from the recordings' own guesses (the "
-                             "swing's period, the pulses' travel and stop), a drive fit also from the given "
+                             "swing's period and decay, the pulses' travel and stop), a drive fit also from the given "
                              "drive and one twice and half as strong, the best kept; params: start from "
                              "--params/--preset as given, one start")
     parser.add_argument("--strict", action="store_true",
@@ -40,8 +41,8 @@ def add_arguments(parser) -> None:
                              "values (the rig changes between lab sessions; the factors are printed)")
     add_progress_option(parser)
     parser.add_argument("--max-nfev", type=int, default=25, metavar="N",
-                        help="most evaluations per stage (default 25; at least 1); a last stage stopped by "
-                             "it is a failed fit")
+                        help="most least-squares evaluations per stage (default 25; at least 1); a last "
+                             "stage stopped by it is a failed fit, whose message says so")
     add_param_options(parser)
 
 

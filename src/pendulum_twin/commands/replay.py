@@ -21,7 +21,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from ..data.recording import load_recording
-    from ..data.swing import MIN_PERIODS, SWING_BAND
+    from ..data.swing import MIN_PERIODS, RECORDING_BANDS
     from ..identify.replay import replay
     from ..outputs import FIGURE_SUFFIXES, atomic_write, check_output
     params = params_from_args(args)
@@ -44,7 +44,7 @@ def run(args) -> int:
               f"amplitude falls from {meas.amplitude[0]:.2f} to {meas.amplitude[1]:.2f} rad)")
     else:
         print(f"  small-swing frequency: not estimated (no free swing of {MIN_PERIODS:g} periods or more with "
-              f"amplitude {SWING_BAND[0]:g}-{SWING_BAND[1]:g} rad after the last pulse)")
+              f"amplitude {RECORDING_BANDS[0][0]:g}-{RECORDING_BANDS[-1][1]:g} rad after the last pulse)")
     written = [args.out]
     if args.plot:
         from ..viz.replay import replay_figure

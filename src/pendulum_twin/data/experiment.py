@@ -213,6 +213,30 @@ def prepare_all(rec: Recording, params: Params, dt: float = DT, settle_after: fl
     return out
 
 
+#: The cart's dry friction [N] the twin holds a cart with that the recording shows still
+#: (:func:`cart_held`): no rod's reaction comes near it, so the cart sticks.
+HELD_FRICTION = 1.0e6
+
+
+def cart_held(exp: Experiment) -> bool:
+    """Whether the recording shows the cart still over the whole experiment: no pulse
+    drives it (one command throughout) and the encoder never moves.  The twin then holds
+    the cart (its dry friction :data:`HELD_FRICTION`, :func:`held_rows`), a measured
+    boundary condition like the initial state: a rod's swing fitted or replayed with a
+    parameter set whose cart would roll under the rod (the lab1 preset's cart has no dry
+    friction) is still the swing on the cart the recording shows.  A cart the parameters
+    hold anyway (the rig's) runs the same equations either way (the stuck mode)."""
+    return bool(exp.n_steps and np.all(exp.u == exp.u[0]) and np.ptp(exp.enc_meas) == 0)
+
+
+def held_rows(exp: Experiment, P: np.ndarray) -> np.ndarray:
+    """The packed parameter rows ``P`` (n, N_PARAMS) of an experiment's rigs, the cart's
+    dry friction set to :data:`HELD_FRICTION` where :func:`cart_held` (in place)."""
+    if cart_held(exp):
+        P[:, layout.P_FC] = HELD_FRICTION
+    return P
+
+
 def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     """Predicted readings of N rigs at the experiment's samples.
 
@@ -220,10 +244,11 @@ def predict(exp: Experiment, params_list: list[Params], s0: np.ndarray):
     Returns (theta_reading (N, n), encoder (N, n), states (N, n, N_STATE)): the angle the
     accelerometer would show (atan2 of the simulated, clipped counts, calibrated like the
     measured ones), the continuous encoder count, the simulated states at the samples.
-    Rigs that turned non-finite get nan rows.
+    Rigs that turned non-finite get nan rows; a cart the recording shows still is held
+    (:func:`cart_held`).
     """
     n_rigs = len(params_list)
-    P = np.stack([p.to_array() for p in params_list])
+    P = held_rows(exp, np.stack([p.to_array() for p in params_list]))
     S = np.asarray(s0, dtype=np.float64).reshape(n_rigs, N_STATE)
     out, status = rollouts(P, S, np.broadcast_to(exp.u, (n_rigs, exp.n_steps)), exp.dt)
     g = exp.grid

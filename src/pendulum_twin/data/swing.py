@@ -33,6 +33,12 @@ MIN_PERIODS = 3.0
 SWING_SETTLE = 1.0
 #: Frequencies [Hz] searched for the swing (the start of the fit): a lab pendulum.
 SWING_SEARCH = (0.1, 5.0)
+#: The bands [rad] a recording's own swing is looked for in, in turn (:func:`recording_swing`):
+#: :data:`SWING_BAND` first, then wider ones for a swing that never shrinks into it over
+#: :data:`MIN_PERIODS` periods (the first half of a release near upright).  The pendulum's
+#: model takes the amplitude's lengthening out (the elliptic integral: T = T0 (1 + A^2/16
+#: + ...); docs/calibration.md has what the wider bands give on the shared swings.
+RECORDING_BANDS = (SWING_BAND, (0.08, 1.0), (0.08, 2.0), (0.08, 2.8))
 
 
 @dataclass(frozen=True)
@@ -107,6 +113,21 @@ def _peak_frequency(t, a, fmin: float, fmax: float) -> float | None:
     return float(f[k])
 
 
+def free_swing_start(t, theta, pulses=(), start: float | None = None) -> float:
+    """The time [s] from which a series (t, theta: (n,), finite) swings freely: after the
+    last pulse's end and after the first motion (a release by hand: the angle
+    :data:`~pendulum_twin.data.experiment.MOVE_THRESHOLD` from its first samples'), each
+    by :data:`SWING_SETTLE`, and after ``start`` if given (-inf: from the start)."""
+    t_start = -math.inf if start is None else float(start)
+    if pulses:
+        t_start = max(t_start, pulses[-1].end + SWING_SETTLE)
+    ref = float(np.median(theta[:5]))
+    moved = np.flatnonzero(np.abs(wrap_angle(theta - ref)) > MOVE_THRESHOLD)
+    if moved.size:  # a release by hand (or the first pulse, already left behind)
+        t_start = max(t_start, float(t[moved[0]]) + SWING_SETTLE)
+    return t_start
+
+
 def swing_stretch(t, theta, pulses=(), lo: float = SWING_BAND[0], hi: float = SWING_BAND[1],
                   start: float | None = None) -> tuple[float, float] | None:
     """The stretch (t0, t1) [s] of a free swing whose amplitude is within lo..hi [rad].
@@ -122,14 +143,7 @@ def swing_stretch(t, theta, pulses=(), lo: float = SWING_BAND[0], hi: float = SW
     t, theta = _finite(t, theta)
     if len(t) < 8:
         return None
-    t_start = -math.inf if start is None else float(start)
-    if pulses:
-        t_start = max(t_start, pulses[-1].end + SWING_SETTLE)
-    ref = float(np.median(theta[:5]))
-    moved = np.flatnonzero(np.abs(wrap_angle(theta - ref)) > MOVE_THRESHOLD)
-    if moved.size:  # a release by hand (or the first pulse, already left behind)
-        t_start = max(t_start, t[moved[0]] + SWING_SETTLE)
-    keep = t >= t_start
+    keep = t >= free_swing_start(t, theta, pulses, start)
     t, theta = t[keep], theta[keep]
     if len(t) < 8:
         return None
@@ -295,6 +309,32 @@ def swing_fit(t, theta, pulses=(), lo: float = SWING_BAND[0], hi: float = SWING_
         if stretch is None:
             return None
     return fit_swing(t, theta, stretch)
+
+
+def raw_angle(rec) -> np.ndarray:
+    """atan2(ax, az) [rad] of a recording's own counts, (n,), nan where masked: no
+    calibration, so what is measured on it depends on the recording alone.  An offset of
+    a few counts in a thousand, the x axis's gain ratio or sign move it by a constant or
+    scale its swing by a percent or so: a frequency does not see them."""
+    return np.arctan2(np.asarray(rec.ax, dtype=float), np.asarray(rec.az, dtype=float))
+
+
+def recording_swing(rec) -> SwingFit | None:
+    """The free swing of a :class:`~pendulum_twin.data.recording.Recording`, from the
+    recording alone: :func:`swing_fit` of :func:`raw_angle` after its last pulse and its
+    first motion, in the first of :data:`RECORDING_BANDS` that holds a stretch; None
+    without a z axis (the x axis alone needs the calibrated 1 g to be an angle) or
+    without :data:`MIN_PERIODS` periods of free swing in any band.  Its
+    ``small_swing_frequency`` is what the fit's start and replay's "measured" frequency
+    read: the same number whatever parameter set is given."""
+    if not rec.has_z:
+        return None
+    theta = raw_angle(rec)
+    for lo, hi in RECORDING_BANDS:
+        fit = swing_fit(rec.t, theta, rec.pulses, lo, hi)
+        if fit is not None:
+            return fit
+    return None
 
 
 #: What :func:`swing_frequency` can measure (its ``measure`` argument).

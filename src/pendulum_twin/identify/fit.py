@@ -31,25 +31,25 @@ from ..data.recording import Recording, load_recording
 from ..data.segments import segment
 from ..data.segments import summary as segments_summary
 from ..errors import ParameterError, RecordingError
-from ..physics.param_files import default_preset, preset
 from ..physics.params import Params
 from ..progress import progress_bar
 from ._blas import blas_threads
-from .free import DEFAULT_FREE, EQ_LENGTH, PENDULUM_FREE, check_free, needs_pulses
+from .free import DEFAULT_FREE, EQ_LENGTH, check_free, default_free, needs_pulses
 from .guess import candidate_starts, guess_params, kind_of, starting_point
 from .identifiability import _judge
 from .problem import DRIFT_NAMES
 from .stages import _add_session_factors, _staged, _step
 
 FIXED_NOTE = (
-    "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE); pendulum.mass fixed (motion determines "
+    "pendulum.viscous fixed at 0 unless freed (see PENDULUM_FREE; freed by default where the given parameters "
+    "have one: identify.free.default_free); pendulum.mass fixed (motion determines "
     "only m l-ratios: the fit reports J_p/(m l) and friction/(m l), not m); pendulum.length = 3/4 of the "
     "equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; drive.pulley_radius fixed "
     "at 0.05 m with motor.resistance, motor.inertia, motor.viscous, motor.inductance, drive.bridge_drop "
     "(0) and cart.viscous (the pulses fix the drive per effective mass: stall force, back-EMF damping, dry "
     "friction; with J/r^2 << M only k/r enters, so motor.k carries it, and cart.mass the time constant); "
-    "world.g, drive.supply_voltage and the track fixed (known); the sensors as the sources above say"
-    "tape, sensors.accel_delay scanned.")
+    "world.g, drive.supply_voltage and the track fixed (known); the sensors as the sources above say; "
+    "sensors.accel_delay scanned.")
 
 
 @dataclass
@@ -66,6 +66,8 @@ class FitResult:
     (1/2 sum of the robust loss of the weighted residuals); per_recording :
     :class:`~.problem.RecordingError_` per recording; identifiable : text on which combinations the
     data determine; fixed : what was kept fixed and why; seconds : wall time;
+    n_evaluations : rigs simulated over every stage (each least-squares evaluation
+    simulates one per recording, a Jacobian one per free value that moves the motion);
     sources : which starting values came from where (the user's file, a calibration, a
     guess); starts : the starting points tried and their costs; problems : the reasons
     the result is degenerate (empty when it is not).
@@ -108,7 +110,7 @@ class FitResult:
 
     def summary(self) -> str:
         lines = [f"fit {'converged' if self.success else 'FAILED'}: {self.message} "
-                 f"(cost {self.cost:.4g}, {self.n_evaluations} evaluations, {self.seconds:.1f} s)"]
+                 f"(cost {self.cost:.4g}, {self.n_evaluations} rig simulations over every stage, {self.seconds:.1f} s)"]
         for n, v, s in zip(self.free, self.values, self.sd):
             lines.append(f"  {n:28s} = {v:.6g} +/- {s:.2g}")
         if self.sources:
@@ -268,8 +270,10 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
     (``strict``: raised); the reader's notes on each file (rows dropped, masked, gaps
     flagged) are logged; hand-rotation files calibrate the accelerometer, a manifest
     beside the files with tape readings the encoder; swings and pulse recordings are
-    fitted.  ``free`` None: :data:`DEFAULT_FREE`, or :data:`PENDULUM_FREE` without pulses;
-    drive names without a pulse recording are refused.  ``base``: the user's parameters
+    fitted.  ``free`` None: :func:`~.free.default_free` (:data:`DEFAULT_FREE`, or
+    :data:`PENDULUM_FREE` without pulses, and the pivot's viscous term where ``base`` has
+    one); drive names without a pulse recording are refused.  Recordings are cut into
+    segments with the starting values (their own rod).  ``base``: the user's parameters
     (named ``base_label`` in the report): every value not freed is kept as it is (the
     sensor delay is then not scanned either), except the sensor constants the recordings
     calibrate (hand rotations, a manifest's tape readings).
@@ -302,11 +306,18 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
                 "compared below 80 degrees")
         elif kind == "rest":
             log(f"skipped {rec.path}: the rod never moves", file=sys.stderr)
-    # only recordings with a segment to simulate (a free swing, a pulse cluster) are fitted
-    cut_with = base if base is not None else preset(default_preset())
+    if not dyn:
+        raise RecordingError("no usable swing or pulse recording among " + ", ".join(map(str, paths)))
+    if free is None:
+        free = default_free(any(r.pulses for r in dyn), base)
+    check_drive_data(free, dyn)
+    start = starting_point(recs, base, free, label=base_label, guess=guess)
+    # only recordings with a segment to simulate (a free swing, a pulse cluster) are fitted,
+    # cut as the fit will cut them: with the starting values (the recordings' own
+    # pendulum), not a preset's rod, whose swing may read as a hand's
     kept = []
     for rec in dyn:
-        segs = segment(rec, cut_with)
+        segs = segment(rec, start.params)
         if any(sg.kind in ("swing", "pulses") for sg in segs):
             kept.append(rec)
         else:
@@ -315,10 +326,7 @@ def fit_paths(paths, free=None, base: Params | None = None, strict: bool = False
     dyn = kept
     if not dyn:
         raise RecordingError("no usable swing or pulse recording among " + ", ".join(map(str, paths)))
-    if free is None:
-        free = DEFAULT_FREE if any(r.pulses for r in dyn) else PENDULUM_FREE
     check_drive_data(free, dyn)
-    start = starting_point(recs, base, free, label=base_label, guess=guess)
     starts = candidate_starts(start, free, dyn) if guess else [("start", start.params)]
     log(f"fitting {len(free)} parameters to {len(dyn)} recordings: " + ", ".join(r.name for r in dyn))
     return fit(dyn, free=free, base=start.params, progress=progress, max_nfev=max_nfev, starts=starts,

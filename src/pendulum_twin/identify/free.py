@@ -38,6 +38,20 @@ PENDULUM_FREE = (EQ_LENGTH, "pendulum.dry", "pendulum.drag", "sensors.accel_radi
 DRIVE_FREE = ("motor.k", "cart.mass", "cart.dry")
 DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
 
+def default_free(pulses: bool, base=None) -> tuple[str, ...]:
+    """The free names of a fit not told which (``fit`` without ``--free``):
+    :data:`DEFAULT_FREE` with a pulse recording, else :data:`PENDULUM_FREE`; and the
+    pivot's viscous term too when ``base`` (the given parameters) has one.  The default
+    model's pivot has none (Coulomb + air drag, above); a given non-zero value (the lab1
+    preset's 1e-3 N m s, a document's guess) kept as it is would hold the fit to a decay
+    the recording may not show (the rig's swing loses less than that term alone would
+    take), so the recording's decay decides its share instead (tests/test_fit_start.py)."""
+    free = DEFAULT_FREE if pulses else PENDULUM_FREE
+    if base is not None and base.pendulum.viscous != 0.0:
+        free = free + ("pendulum.viscous",)
+    return free
+
+
 def _typical(name: str) -> float:
     return {EQ_LENGTH: 0.3, "pendulum.viscous": 1e-4, "pendulum.dry": 1e-3, "pendulum.drag": 1e-4,
             "sensors.accel_radius": 0.3, "motor.k": 0.02, "drive.pulley_radius": 0.005, "cart.dry": 1.0,

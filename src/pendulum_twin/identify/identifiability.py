@@ -93,7 +93,8 @@ def _judge(problem: Problem, sol, exps, free, base: Params, max_nfev: int, scan_
     ident += [spread_note] if spread_note else []
     problems = _motion_problems(per) + problems + _sd_problems(free, sd)
     if not ok and sol.status == 0:
-        message = f"did not converge within {max_nfev} evaluations ({sol.message})"
+        message = (f"did not converge: the last stage used up its limit of {max_nfev} least-squares evaluations "
+                   f"per stage (max_nfev; raise it: `fit --max-nfev {2 * max_nfev}`)")
     if problems:
         message = ("degenerate fit: " if ok else f"{message}; and degenerate: ") + "; ".join(problems)
         ok = False

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from ..data.experiment import Experiment, predict
+from ..data.experiment import Experiment, held_rows, predict
 from ..integrate import batch, fixed_step, parallel
 from ..physics import sensors
 from ..physics.conventions import wrap_angle
@@ -174,8 +174,10 @@ class Problem:
 
     def _packed(self, j, G, L):
         """The packed vectors of experiment j's candidates, what :meth:`params_for` gives
-        each (the same arithmetic, so the same bits): globals G (n, n_free), locals
-        L (n, n_locals) -> (p (n, N_PARAMS), sa (n, len(SENSOR_NAMES)))."""
+        each (the same arithmetic, so the same bits; a cart the recording shows still
+        held, :func:`~pendulum_twin.data.experiment.held_rows`, as ``predict`` does):
+        globals G (n, n_free), locals L (n, n_locals) -> (p (n, N_PARAMS), sa (n,
+        len(SENSOR_NAMES)))."""
         p = np.repeat(self._p0[None], len(G), axis=0)
         sa = np.repeat(self._sa0[None], len(G), axis=0)
         for name, col in field_values(self.free, G.T, self.base.pendulum.mass).items():
@@ -186,7 +188,7 @@ class Problem:
         if DRIFT_NAMES[0] in e.local_names:
             p[:, P_K] *= L[:, e.local_names.index(DRIFT_NAMES[0])]
             p[:, P_FC] *= L[:, e.local_names.index(DRIFT_NAMES[1])]
-        return p, sa
+        return held_rows(e, p), sa
 
     def _delay(self, g) -> float:
         """The sensor's delay [s] at the globals g: one for a whole batch (the rows read)."""

@@ -11,7 +11,8 @@ the angle the recording shows (before a release); it runs to the recording's las
 The angle rms counts the simulated rows only; :meth:`ReplayResult.angle_rms_outside_braking`
 is the same without the ~0.1 s of hard braking after each pulse (a diagnostic).
 :meth:`ReplayResult.swing_fits` fits the measured and the predicted swing over one stretch
-of the free swing chosen from the measurement (:mod:`pendulum_twin.data.swing`).
+of the free swing, the recording's own (:func:`pendulum_twin.data.swing.recording_swing`:
+from its counts alone, so the measured frequency does not depend on the parameters).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 from ..data.experiment import Experiment, head, predict, prepare_all
 from ..data.recording import Recording, load_recording
 from ..data.segments import segment
-from ..data.swing import SWING_BAND, SWING_SETTLE, SwingFit, fit_swing, swing_frequency, swing_stretch
+from ..data.swing import SwingFit, fit_swing, recording_swing
 from ..errors import ParameterError
 from ..physics.conventions import wrap_angle
 from ..physics.layout import S_X
@@ -98,51 +99,38 @@ class ReplayResult:
         """Relative final-travel error of each pulse (predicted / measured - 1)."""
         return [(q - m) / m if m else math.nan for _, m, q in self.travel]
 
-    def swing_fits(self, lo: float = SWING_BAND[0], hi: float = SWING_BAND[1]) -> tuple[SwingFit, SwingFit] | None:
+    def swing_fits(self) -> tuple[SwingFit, SwingFit] | None:
         """(measured, predicted) :class:`SwingFit` over ONE stretch, or None.
 
-        The stretch is chosen once, from the measured angle (:meth:`swing_stretch`: after
-        the last pulse and the release by hand, amplitude within lo..hi [rad], at least
-        :data:`~pendulum_twin.data.swing.MIN_PERIODS` periods), and both readings are fitted
-        over it.
+        The measured swing is the recording's own
+        (:func:`~pendulum_twin.data.swing.recording_swing`: its raw angle, after the last
+        pulse and the release, in the first amplitude band that holds
+        :data:`~pendulum_twin.data.swing.MIN_PERIODS` periods), so the measured frequency
+        is the same whatever parameter set is replayed; the predicted reading is fitted
+        over the same stretch.
         """
-        t = self.exp.rec.t
-        stretch = self.swing_stretch(lo, hi)
-        if stretch is None:
+        meas = recording_swing(self.exp.rec)
+        if meas is None:
             return None
-        meas = fit_swing(t, self.theta_meas, stretch)
-        pred = fit_swing(t, self.theta_pred, stretch)
-        if meas is None or pred is None:
+        pred = fit_swing(self.exp.rec.t, self.theta_pred, meas.stretch)
+        if pred is None:
             return None
         return meas, pred
 
     def frequencies(self) -> tuple[float, float] | None:
-        """(measured, predicted) small-swing frequency [Hz] over the same stretch, or None.
+        """(measured, predicted) small-swing frequency [Hz] over the same stretch, or None:
+        the :attr:`SwingFit.small_swing_frequency` of :meth:`swing_fits` (the pendulum
+        model's rate at zero amplitude, so that a twin whose swing decays faster or slower
+        than the rig's is not credited with the period's amplitude dependence or dry
+        friction's lag)."""
+        fits = self.swing_fits()
+        return None if fits is None else (fits[0].small_swing_frequency, fits[1].small_swing_frequency)
 
-        :func:`~pendulum_twin.data.swing.swing_frequency` ``"small-swing"`` of each reading
-        over :meth:`swing_stretch` (the :attr:`SwingFit.small_swing_frequency` of
-        :meth:`swing_fits`): the pendulum model's rate at zero amplitude, so that a twin whose swing decays faster or slower than the
-        rig's is not credited with the period's amplitude dependence or dry friction's lag.
-        """
-        stretch = self.swing_stretch()
-        if stretch is None:
-            return None
-        t = self.exp.rec.t
-        meas = swing_frequency(t, self.theta_meas, "small-swing", stretch=stretch)
-        pred = swing_frequency(t, self.theta_pred, "small-swing", stretch=stretch)
-        if meas is None or pred is None:
-            return None
-        return meas, pred
-
-    def swing_stretch(self, lo: float = SWING_BAND[0], hi: float = SWING_BAND[1]) -> tuple[float, float] | None:
+    def swing_stretch(self) -> tuple[float, float] | None:
         """The stretch (t0, t1) [s] of the free swing both readings are fitted over
-        (:func:`~pendulum_twin.data.swing.swing_stretch` of the measured angle: after the
-        last pulse and the release by hand), or None."""
-        t = self.exp.rec.t
-        start = None
-        if "theta_dot0" in self.exp.local_names:  # released by hand: the twin starts at k0
-            start = float(t[self.exp.k0]) + SWING_SETTLE
-        return swing_stretch(t, self.theta_meas, self.exp.rec.pulses, lo, hi, start=start)
+        (:meth:`swing_fits`), or None."""
+        meas = recording_swing(self.exp.rec)
+        return None if meas is None else meas.stretch
 
     #: The columns of :meth:`to_csv` and :meth:`to_dataframe`, and their units.
     UNITS = {"time_us": "us", "theta_meas": "rad", "theta_pred": "rad", "encoder_meas": "counts",

@@ -32,6 +32,17 @@ from .problem import DRIFT_NAMES, Problem, _side_by_side
 #: tells them apart); at 1e-6 the solver stopped halfway along it.
 TOL = 1e-9
 
+#: The same for a fit of the pendulum alone (no drive name free): a swing's cost has no
+#: such valley; below 1e-6 the solver spent its evaluations on steps that change nothing.
+PENDULUM_TOL = 1e-6
+#: The last stage (the initial states estimated afresh under the fitted values) is skipped
+#: when the fresh states do not lower the cost of the stage before (over every sample too)
+#: by more than this fraction and that stage converged: it would start where that stage
+#: stopped and end there (one that ran out of evaluations goes on from where it stopped).  With PENDULUM_TOL, a
+#: single swing's fit simulates 1.2-3.3x fewer rigs and its values move by at most 0.07
+#: of their sigmas (``python benchmarks/fit_start.py --stopping``).
+FRESH_GAIN = 1e-3
+
 #: The most evaluations each starting point gets in :func:`_screen_starts`: enough to rank
 #: them, and the first stage goes on from the winner.  On shared/data/rig and on the
 #: synthetic drives of tests/test_fit_robust.py the same start wins as after 25 (the
@@ -58,16 +69,21 @@ def estimate_initial_state(exp: Experiment, params: Params, max_nfev: int = 30,
 
     A least-squares fit of only the local parameters (see :mod:`.experiment`), started
     from a few initial rates (the measured one scaled by 0.7, 1 and 1.3) for a release by
-    hand, where a wrong start can end in a neighbouring swing; on the first ``window``
-    seconds first, then on the whole recording.  Returns (local values, cost).
+    hand, where a wrong start can end in a neighbouring swing; on a recording longer than
+    twice ``window`` seconds, those starts on its first ``window`` seconds, then the whole
+    recording from the best of them alone.  Returns (local values, cost).
     """
     starts = [exp.local_init]
     if window is not None and exp.t[-1] - exp.t[0] > 2 * window:
         # first the start alone (a model that drifts in phase later on must not pull the
-        # initial state to a neighbouring swing), then the whole recording from there
+        # initial state to a neighbouring swing), then the whole recording from there: the
+        # rates were tried on the window (from the raw guess, the whole recording's solves
+        # ended in the window's minimum, within 0.2 % of its cost, or a costlier one on
+        # the swings of shared/data/rig and synthetic releases, and took two thirds of
+        # the time)
         local, _ = estimate_initial_state(head(exp, window), params, max_nfev, window=None)
         starts = [local]
-    if "theta_dot0" in exp.local_names:
+    elif "theta_dot0" in exp.local_names:
         i = exp.local_names.index("theta_dot0")
         for f in (0.7, 1.3):
             z = exp.local_init.copy()
@@ -101,10 +117,11 @@ def _run_stage(exps, stage, current, free, max_nfev, bar, label="stage"):
     z0 = problem.x0()
     lo, hi = problem.bounds()
     z0 = np.clip(z0, lo + 1e-12, hi - 1e-12)
+    tol = TOL if any(needs_pulses(n) for n in free) else PENDULUM_TOL
     with _step(bar, label):
         sol = least_squares(problem.residuals, z0, jac=problem.jacobian, bounds=(lo, hi),
                             loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=max_nfev,
-                            xtol=TOL, ftol=TOL)
+                            xtol=tol, ftol=tol)
     problem.progress = NO_BAR  # what is evaluated after (the delay scan) is another step
     g, locs = problem.unpack(sol.x)
     try:
@@ -139,8 +156,9 @@ def _screen_starts(exps, init0, starts, free, stage, max_nfev, bar):
 
 def _staged(exps, init0, starts, free, passes, max_nfev, bar):
     """The stages of :func:`~.fit.fit` (``passes``: seconds of each recording per stage, the
-    last None: all of it, with the initial states estimated afresh before it), after the
-    starts are screened; returns (the last stage's solution, its problem with
+    last None: all of it, with the initial states estimated afresh before it; skipped
+    when those do not lower the cost, :func:`_fresh_states_help`, and the stage before
+    converged), after the starts are screened; returns (the last stage's solution, its problem with
     ``n_eval`` counting every stage's rigs, [(start, cost)], the start kept)."""
     # staged: the first seconds of every recording, then longer, then all of it, each
     # stage starting from the last (an oscillation fitted over its whole length at once
@@ -157,12 +175,21 @@ def _staged(exps, init0, starts, free, passes, max_nfev, bar):
         n_eval += sum(n for *_, n in tried)
         tried = [(label, c) for label, c, _ in tried]
     for n_pass, stage in enumerate(passes):
-        if n_pass in (0, len(passes) - 1):
+        last = n_pass == len(passes) - 1
+        if n_pass == 0 or last:
             # every recording's initial state from its measured guess, fitted under the
             # values so far (the starting ones; then the fitted ones)
             with _step(bar, "initial states"):
-                for e, local in zip(exps, _initial_states(exps, init0, current, max_nfev=15)):
-                    e.local_init = local
+                fresh = _initial_states(exps, init0, current, max_nfev=15)
+            if last and n_pass and stage is None and passes[n_pass - 1] is None:
+                n_eval += len(exps)
+                if not _fresh_states_help(problem, sol, fresh):
+                    if sol.status != 0:  # it converged: the last stage would start and end there
+                        bar.update(1)
+                        break
+                    fresh = [e.local_init for e in exps]  # it ran out: go on from where it stopped
+            for e, local in zip(exps, fresh):
+                e.local_init = local
         label = f"stage {n_pass + 1}/{len(passes)} ({'all' if stage is None else f'first {stage:g} s'})"
         sol, problem, params, locs = _run_stage(exps, stage, current, free, max_nfev, bar, label)
         n_eval += problem.n_eval
@@ -173,6 +200,18 @@ def _staged(exps, init0, starts, free, passes, max_nfev, bar):
             e.local_init = loc.copy()
     problem.n_eval = n_eval
     return sol, problem, tried, chosen
+
+
+def _fresh_states_help(problem: Problem, sol, fresh) -> bool:
+    """Whether the initial states ``fresh`` (one local vector per experiment of
+    ``problem``) lower the cost of the solution ``sol`` of ``problem`` (the stage over
+    every sample) by more than :data:`FRESH_GAIN` of it, the globals kept."""
+    z = np.array(sol.x, dtype=float)
+    for j, sl in enumerate(problem.local_slices):
+        z[sl] = fresh[j] / problem._lscale(j)
+    r = problem.residuals(z)
+    cost = 0.5 * 9.0 * float(np.sum(2.0 * (np.sqrt(1.0 + (r / 3.0) ** 2) - 1.0)))  # soft_l1, f_scale 3
+    return cost < (1.0 - FRESH_GAIN) * float(sol.cost)
 
 
 def _add_session_factors(exps, free) -> None:
