@@ -84,9 +84,9 @@ def test_the_start_reads_the_rod_its_friction_and_the_sensor_from_the_swing(leng
     calibration = {f"sensors.{k}": v for k, v in RIG.to_dict()["sensors"].items() if k != "accel_radius"}
     for base in (RIG, LAB1.replace({"pendulum.viscous": 0.0, **calibration})):
         p = G.starting_point([rec], base, PENDULUM_FREE).params
-        # the period of a swing that shrinks into 0.08-0.4 rad over 3 periods or more is
-        # within 0.3 %; a long rod with no dry friction swings large throughout 30 s: the
-        # 0.08-2 rad band's fit, within 1.5 % (2.5 % in the length)
+        # none of these releases shrinks into 0.08-0.4 rad for three periods within 30 s:
+        # the wider bands' fit (data.swing.RECORDING_BANDS), worst on the long rod without
+        # dry friction, which swings above 1.5 rad throughout (1.2 % in the frequency)
         assert p.equivalent_length == pytest.approx(truth.equivalent_length, rel=0.025)
         pml = p.pendulum.mass * p.pendulum.length
         assert p.pendulum.dry / pml == pytest.approx(truth.pendulum.dry / ml, rel=0.02, abs=0.002)
