@@ -27,8 +27,9 @@ dropped.  The measurement's variance is the encoder's
 quantisation at both ends and a model error of ``model_error`` of the travel (the twin is
 never the rig).
 
-It also takes the accelerometer's x offset from the rod hanging at rest before the first
-pulse (the reading's zero: :meth:`RigLearner.rest_offset`), and reads the link latency the
+It also takes the accelerometer's x offset and noise from the rod hanging at rest before
+the first pulse (the reading's zero, and how much a reading is worth:
+:meth:`RigLearner.rest_offset`), and reads the link latency the
 tracker measures.  :meth:`RigLearner.report` says what was learned, with its 1-sigma;
 :meth:`RigLearner.learned_params` is the twin with it (the gains' geometric mean on the
 supply: a parameter file has one drive), for ``--save-params``.
@@ -108,6 +109,7 @@ class RigLearner:
         self.pulses = 0
         self.travels = 0
         self.accel_x_offset: float | None = None
+        self.accel_noise: float | None = None
         self._open: dict | None = None  # the travel being measured: its start row, its end time
         self._log: list[tuple] = []  # (t [s], x [m], u since the previous sample (n,), state (4,), sd_xd)
         self._cache: dict = {}
@@ -164,14 +166,21 @@ class RigLearner:
     # -- the measurements -----------------------------------------------------------------
     def rest_offset(self, ax: np.ndarray) -> float | None:
         """The accelerometer's x offset [counts] from readings ``ax`` (n,) of a rod hanging
-        at rest (the tangential axis reads only its offset there); None when they do not
-        look like rest (spread over 4x the sensor's noise)."""
+        at rest (the tangential axis reads only its offset there, and its noise), and its
+        noise (:attr:`accel_noise`, counts rms); None when they do not look like rest: a
+        spread over 4x the sensor's calibrated noise that is not white (a swing's readings
+        follow each other: their lag-1 correlation is near 1, a noisier sensor's near 0)."""
         ax = np.asarray(ax, dtype=float)
         ax = ax[np.isfinite(ax)]
-        noise = max(self.params.sensors.accel_noise, 1.0)
-        if ax.size < 5 or np.std(ax) > 4 * noise:
+        if ax.size < 5:
+            return None
+        d = ax - ax.mean()
+        spread = float(np.std(ax))
+        white = spread == 0 or float(d[1:] @ d[:-1]) / float(d @ d) < 0.5
+        if spread > 4 * max(self.params.sensors.accel_noise, 1.0) and not white:
             return None
         self.accel_x_offset = float(np.median(ax))
+        self.accel_noise = spread
         return self.accel_x_offset
 
     def sample(self, t: float, x: float, u: np.ndarray, state: np.ndarray, ran: int) -> None:
@@ -285,6 +294,8 @@ class RigLearner:
         out["pulses"], out["travels"] = self.pulses, self.travels
         if self.accel_x_offset is not None:
             out["accel x offset [counts]"] = self.accel_x_offset
+        if self.accel_noise is not None:
+            out["accel noise [counts rms]"] = self.accel_noise
         return out
 
     def summary(self) -> str:
@@ -295,5 +306,7 @@ class RigLearner:
                 f"+x {g_p:.3f} +/- {sd_p:.3f}; cart dry friction x{f:.2f} +/- {sd_f:.2f}")
         if self.accel_x_offset is not None:
             line += f"; accelerometer x offset {self.accel_x_offset:.1f} counts"
+        if self.accel_noise is not None:
+            line += f", noise {self.accel_noise:.1f} counts rms"
         return line
 

@@ -122,6 +122,12 @@ class PulseTracker:
         friction, the accelerometer's offset once read."""
         self.learner = learner
 
+    def use_noise(self, accel_noise: float) -> None:
+        """Weigh the readings by this noise [counts rms] (as measured at rest) where it is
+        more than the calibrated: a noisier sensor than the twin's is trusted less."""
+        sn = self.params.sensors
+        self.sigma_theta = max(self.sigma_theta, math.hypot(accel_noise, math.sqrt(1 / 12)) / sn.accel_counts_per_g)
+
     def use_offset(self, accel_x_offset: float) -> None:
         """Read the accelerometer's angle with this x offset [counts] from now on."""
         self._sa = sensors.sensor_array(self.params.replace({"sensors.accel_x_offset": accel_x_offset}))

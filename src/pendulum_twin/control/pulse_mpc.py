@@ -295,6 +295,7 @@ class PulseSwingUp:
             if self.samples == REST_SAMPLES and abs(tr.x[S_TH]) < 0.2 and self.mode != "balance" \
                     and self.learner.rest_offset(np.array(self._rest_ax)) is not None:
                 tr.use_offset(self.learner.accel_x_offset)
+                tr.use_noise(self.learner.accel_noise)
         if tr.pending or self.samples < (REST_SAMPLES if self.learner is not None else 4):
             return None
         s = tr.state()
