@@ -80,12 +80,12 @@ def main():
             for k in range(args.runs):
                 r = one_run(k, twin, args.spread, Path(tmp), args.firmware, args.up_by, args.hold)
                 ok += r["ok"]
-                c = r["control"]
+                d = r["control"].get("decision") or {}
                 upright = "-" if r["start"] is None else f"{r['start']:.2f} s"
                 print(f"run {k}: {'held' if r['ok'] else 'FAILED'}  upright from {upright}"
                       f"  stop hit {r['hit']}  link latency {1000 * r['latency']:.0f} ms  exit {r['exit']}"
-                      f"  decisions p50/p99 {c.get('decision_p50_ms', math.nan)}/{c.get('decision_p99_ms', math.nan)} ms"
-                      f"  late {c.get('late_decisions', '-')}  load {os.getloadavg()[0]:.1f}", flush=True)
+                      f"  decisions p50/p99 {d.get('p50_ms', math.nan):.1f}/{d.get('p99_ms', math.nan):.1f} ms"
+                      f"  late {d.get('late', '-')}  load {os.getloadavg()[0]:.1f}", flush=True)
                 if r["exit"] not in (0,):
                     print("   ", r["stderr"].strip().splitlines()[-1] if r["stderr"].strip() else "")
     finally:
