@@ -116,7 +116,8 @@ def plots(client, twin, args, disturbance=0.0):
         ax.set_ylabel(f"success [%] of {args.plot_rigs} rigs")
         ax.set_ylim(-5, 105)
         ax.set_title(f"pulse swing-up + balance against the {what}"
-                     + (f" (pivot disturbance {disturbance * 1000:.1f} mN m)" if disturbance else ""))
+                     + (f"\n(pivot disturbance {disturbance * 1000:.1f} mN m rms)" if disturbance else ""),
+                     fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend()
         fig.savefig(os.path.join(args.plots, fname), dpi=110)
