@@ -31,15 +31,8 @@ import numpy as np
 from pendulum_twin.physics import param_files
 from pendulum_twin.physics.param_files import preset
 from pendulum_twin.rig.robustness import true_rig
+from pendulum_twin.rig.virtual import read_truth
 from pendulum_twin.sim.metrics import held_stretch, hit_stop, in_upright_band
-
-
-def read_truth(path: Path) -> dict[str, np.ndarray]:
-    """The truth file's columns (t, x, x_dot, theta, theta_dot)."""
-    lines = [ln for ln in path.read_text().splitlines() if ln and not ln.startswith("#")]
-    names = lines[0].split(",")
-    data = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
-    return {n: data[:, j] for j, n in enumerate(names)}
 
 
 def one_run(k: int, twin, spread: float, folder: Path, firmware: str, up_by: float, hold: float) -> dict:

@@ -29,7 +29,7 @@ from pendulum_twin.rig.realtime import DEADLINE_MARGIN, deadline
 from pendulum_twin.sim.metrics import UPRIGHT_BAND, upright_stats
 
 serial = pytest.importorskip("serial")
-from pendulum_twin.rig.virtual import HAS_PTY, VirtualRig, start_in_thread  # noqa: E402
+from pendulum_twin.rig.virtual import HAS_PTY, VirtualRig, read_truth, start_in_thread  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not HAS_PTY, reason="needs pseudo-terminals")
 
@@ -60,13 +60,6 @@ class Sleepy:
         time.sleep(self.sleep)
         self.asked += 1
         return Pulse(50 if self.asked % 2 else -50)
-
-
-def read_truth(path):
-    """(t [s], theta [rad]) of a ``--truth`` file (t: the board's micros / 1e6)."""
-    rows = [ln for ln in path.read_text().splitlines() if ln and not ln.startswith("#")][1:]
-    data = np.array([[float(v) for v in ln.split(",")] for ln in rows])
-    return data[:, 0], data[:, 3]
 
 
 @contextmanager
@@ -241,7 +234,8 @@ def test_upright_at_and_held_are_on_the_boards_clock(tmp_path, capsys):
                                "--duration", "4", "--report", rep)
     assert code == 0, err
     c = json.loads(rep.read_text())["control"]
-    t, th = read_truth(tmp_path / "truth.csv")
+    truth = read_truth(tmp_path / "truth.csv")
+    t, th = truth["t"], truth["theta"]
     assert np.min(np.abs(t - c["board_t0"])) < 1e-9  # the loop's first sample, as the rig stamped it
     seen = t >= c["board_t0"] - 1e-9  # the truth from there on
     truth = upright_stats(t[seen], th[seen], UPRIGHT_BAND)

@@ -345,6 +345,16 @@ def check_truth_path(path, overwrite: bool = False, argument: str = "truth") -> 
     return p
 
 
+def read_truth(path) -> dict:
+    """A truth file's columns (:data:`TRUTH_COLUMNS`, each an (n,) array), as
+    :class:`TruthRecorder` wrote them (its ``# key: value`` lines skipped)."""
+    import numpy as np
+    lines = [ln for ln in Path(path).read_text().splitlines() if ln and not ln.startswith("#")]
+    names = lines[0].split(",")
+    data = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]]).reshape(-1, len(names))
+    return {n: data[:, j] for j, n in enumerate(names)}
+
+
 class TruthRecorder:
     """The rig's true state at each line it emits, as CSV (:data:`TRUTH_COLUMNS`).
 
@@ -588,7 +598,7 @@ def start_in_thread(rig: VirtualRig) -> threading.Thread:
     return t
 
 
-__all__ = ["VirtualRig", "TruthRecorder", "TRUTH_COLUMNS", "check_truth_path", "PtyTransport",
+__all__ = ["VirtualRig", "TruthRecorder", "TRUTH_COLUMNS", "check_truth_path", "read_truth", "PtyTransport",
            "SocketTransport", "make_transport",
            "default_transport", "parse_address", "start_in_thread", "HAS_PTY", "TRANSPORTS",
            "FIRMWARES", "VARIANTS"]
