@@ -67,6 +67,11 @@ UNMOVED_PULSES = 4
 GATE = 4.0
 #: Gauss-Newton iterations of each update.
 IEKF_ITERATIONS = 3
+#: The prior correlation of the two directions' gains (one motor, one supply; a bridge
+#: or a strap may still favour a direction by some per cent).
+GAIN_CORRELATION = 0.5
+#: How many sigma of the learned drive a guard allows for (:meth:`RigLearner.cautious`).
+CAUTION = 2.0
 NAMES = ("drive gain -x", "drive gain +x", "cart dry friction factor")
 
 
@@ -106,6 +111,9 @@ class RigLearner:
     def reset(self) -> None:
         self.theta = np.ones(3)
         self.P = np.diag(self.prior_sd ** 2)
+        # the two directions' gains are one motor on one supply: what one direction's
+        # pulses show of the drive holds mostly for the other (a 3x rig is 3x both ways)
+        self.P[0, 1] = self.P[1, 0] = GAIN_CORRELATION * self.prior_sd[0] * self.prior_sd[1]
         self.pulses = 0
         self.travels = 0
         self.accel_x_offset: float | None = None
@@ -271,6 +279,23 @@ class RigLearner:
             rollouts(p, s, np.tile(seg, (k, 1)), STEP, out=traj, num_threads=1)
             s = traj[:, -1].copy()
         return s[:, S_X] - start[S_X]
+
+    def cautious(self, k: float = CAUTION) -> tuple[float, float, float]:
+        """(g-, g+, f) at their far bounds: each gain ``k`` sigma up, the friction ``k``
+        sigma down (not below 0): the drive that carries the cart furthest that the
+        pulses so far do not rule out."""
+        sd = self.sd
+        return (self.theta[0] + k * sd[0], self.theta[1] + k * sd[1], max(self.theta[2] - k * sd[2], 0.0))
+
+    @property
+    def measuring(self) -> bool:
+        """Whether a pulse's travel is being measured (the cart not yet ``window`` past its end)."""
+        return self._open is not None
+
+    def uncertain(self, k: float = CAUTION, tolerance: float = 0.3) -> bool:
+        """Whether a gain's ``k``-sigma bound is more than ``tolerance`` of it away (at the
+        start, before a pulse in each direction has been measured)."""
+        return bool(np.any(k * self.sd[:2] > tolerance * np.maximum(self.theta[:2], 1e-3)))
 
     # -- the checks and the report ---------------------------------------------------------
     def check(self) -> None:

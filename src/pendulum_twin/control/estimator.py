@@ -72,7 +72,11 @@ class PulseTracker:
     brake_error : the same for the rest of the cart's acceleration (the shorted motor's
         brake, dry friction), which depends on fewer of the rig's parameters (a braking
         cart tilts the reading by some 0.8 rad; a rig 5 % off the twin reads within 1-2 %
-        of that at its true state: ``python benchmarks/pulse_controller_choices.py``).
+        of that at its true state: ``python benchmarks/pulse_controller_choices.py``; but
+        the course's rigs are 10 % off in the motor constant, the cart's friction and
+        the rod, and the brake's deceleration with them: at 0.02 the swing-up + balance
+        held 48 % of 40 such rigs, at 0.05 70 %, the reading after a pulse then trusted
+        less than the prediction through it; issue 23).
     accel_noise_cart, accel_noise_rod : white acceleration noise on the cart [m/s^2/sqrt(Hz)]
         and the rod [rad/s^2/sqrt(Hz)] besides (:class:`~..estimate.kalman.OnlineEKF`).
         The rod's: a pivot vibration of twice its dry friction (0.0033 N m rms on ``rig``,
@@ -98,7 +102,7 @@ class PulseTracker:
 
     def __init__(self, params: Params, actuation: Actuation | None = None, sample_period: float = SAMPLE_PERIOD,
                  expiry: float = 0.6, sigma_theta: float | None = None, drive_error: float = 0.1,
-                 brake_error: float = 0.02, accel_noise_cart: float = 0.1, accel_noise_rod: float = 0.5):
+                 brake_error: float = 0.05, accel_noise_cart: float = 0.1, accel_noise_rod: float = 0.5):
         self.params = params
         self.actuation = actuation or Actuation()
         self.T, self.expiry = sample_period, expiry

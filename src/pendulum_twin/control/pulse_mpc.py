@@ -259,6 +259,13 @@ class PulseSwingUp:
         # the guard: the whole look-ahead, and the cart's coast-down after it; a cart
         # already beyond x_guard may not go further out
         reach = np.max(np.abs(traj[:, :, S_X]), axis=1)
+        if self.learner is not None and self.learner.uncertain():
+            # a drive not yet learnt may be 2-3x the twin's: the guard's look-ahead also
+            # runs with the drive and the friction at their cautious bounds (a 200 ms
+            # swing-up pulse of a 2x rig reaches the stop from the centre)
+            hi = self.learner.arrays_for(self.learner.cautious())
+            far = predict_pulses(np.stack([hi[int(np.sign(c))] for c in cands]), s, delay, cands, horizon)
+            reach = np.maximum(reach, np.max(np.abs(far[:, :, S_X]), axis=1))
         cost = np.where(reach > max(self.x_guard, abs(s[S_X]) + 0.002), np.inf, cost)
         if not np.isfinite(cost).any():
             return 0, cost
@@ -311,6 +318,8 @@ class PulseSwingUp:
         if not balancing:
             if self.mode == "balance":
                 return None
+            if self.learner is not None and self.learner.measuring and self.learner.uncertain():
+                return None  # a drive not yet known: the travel of its first pulse before another
             if self.mode == "swingup" and float(swing_energy(s[S_TH], s[S_THD], self.params)) >= self.e_up:
                 return None
         ms, _ = self.plan(s)
