@@ -265,15 +265,111 @@ def test_statespace_outputs_match_the_nonlinear_measurement_model(theta_eq):
 
 
 def test_nonlinear_system_is_the_compiled_core():
+    """Sliding faster than ~3 velocity scales, the smooth law is the engine's dry friction:
+    the smooth system's field is the compiled core's (to rounding)."""
     pytest.importorskip("control")
     from pendulum_twin import preset
-    from pendulum_twin.control.statespace import nonlinear_system
+    from pendulum_twin.control.statespace import CART_VELOCITY_SCALE, ROD_VELOCITY_SCALE, nonlinear_system
     from pendulum_twin.physics.dynamics import derivatives
     p = preset("rig")
     nl = nonlinear_system(p)
-    x = np.array([0.05, -0.2, 2.5, 1.3, 0.0])
-    assert np.array_equal(nl.dynamics(0.0, x, np.array([3.0])), derivatives(x, 3.0, p))
+    for x in ([0.05, -0.2, 2.5, 1.3, 0.0], [0.0, 3.2 * CART_VELOCITY_SCALE, 1.0, -3.2 * ROD_VELOCITY_SCALE, 0.0]):
+        x = np.array(x)
+        assert np.allclose(nl.dynamics(0.0, x, np.array([3.0])), derivatives(x, 3.0, p), rtol=1e-11, atol=1e-12)
     assert nl.state_labels == ["x", "x_dot", "theta", "theta_dot", "current"]
+    # without dry friction it is the core with the friction set to 0
+    q = p.replace({"cart.dry": 0.0, "pendulum.dry": 0.0})
+    x = np.array([0.1, 0.0, 3.0, 0.0, 0.0])
+    assert np.allclose(nonlinear_system(p, "none").dynamics(0.0, x, [2.0]), derivatives(x, 2.0, q),
+                       rtol=1e-12, atol=1e-14)
+
+
+def test_smooth_sign_is_flat_at_rest_and_the_sign_beyond_three_scales():
+    from pendulum_twin.physics.friction import smooth_sign
+    v = np.arange(-2000, 2001) / 200.0  # symmetric exactly
+    f = np.array([smooth_sign(a, 1.0) for a in v])
+    assert np.array_equal(f, -f[::-1]) and np.all(np.diff(f) >= 0)  # odd, monotone
+    far = np.abs(v) > 3.1
+    assert np.allclose(f[far], np.sign(v[far]), rtol=0, atol=1e-12)
+    assert smooth_sign(0.0, 1.0) == 0.0 and abs(smooth_sign(1e-3, 1.0)) < 1.1e-9  # flat: ~ (v/s)^3
+    slope = np.diff(f) / np.diff(v)
+    assert 1.5 < slope.max() < 1.55 and 0.8 < abs(v[:-1] + 0.0025)[np.argmax(slope)] < 0.9  # the docstring's stiffness
+
+
+@pytest.mark.parametrize("name", ["rig", "lab1"])
+@pytest.mark.parametrize("friction", ["smooth", "none"])
+@pytest.mark.parametrize("theta_eq", [math.pi, 0.0])
+def test_control_linearize_is_the_projects_linearize(name, friction, theta_eq):
+    """python-control's own linearize (its forward differences, default eps) of the
+    continuous systems at rest gives pendulum_twin.linearize's A and B to 1e-6: not the
+    dry friction's slope (issue 28: A[1,1] = -9.8e6 with the exact law)."""
+    ct = pytest.importorskip("control")
+    from pendulum_twin import linearize, preset
+    from pendulum_twin.control.statespace import nonlinear_system
+    p = preset(name)
+    A, B = linearize(p, theta_eq)
+    n = A.shape[0]
+    lin = ct.linearize(nonlinear_system(p, friction), np.array([0.0, 0.0, theta_eq, 0.0, 0.0]), [0.0])
+    assert np.abs(lin.A[:n, :n] - A).max() < 1e-6, lin.A[:n, :n] - A
+    assert np.abs(lin.B[:n] - B).max() < 1e-6
+    assert abs(lin.A[1, 1]) < 100 and abs(lin.A[3, 1]) < 1000  # the scale: ~ -10.8 and -43.9 for rig
+
+
+def _exact_run(ct, p, U, x0, dt):
+    from pendulum_twin.control.statespace import nonlinear_system
+    ex = nonlinear_system(p, "exact", dt=dt, outputs="states")
+    T = np.arange(len(U)) * dt
+    return ex, ct.input_output_response(ex, T, U, x0).outputs
+
+
+def test_exact_system_is_the_twin_bit_for_bit():
+    """The discrete-time system is the engine: python-control's response equals
+    pendulum_twin.simulate's rows at the period (the command held over each period)."""
+    ct = pytest.importorskip("control")
+    from pendulum_twin import preset, simulate
+    p = preset("rig")
+    rng = np.random.default_rng(3)
+    U = np.repeat(rng.uniform(-12, 12, 30), 4)  # volts, changing every 4 periods of 10 ms
+    x0 = np.array([0.0, 0.0, 2.8, 0.5, 0.0])
+    ex, Y = _exact_run(ct, p, U, x0, 0.01)
+    assert ex.isdtime() and ex.dt == 0.01
+    tr = simulate(p, x0, np.repeat(U, 10), duration=len(U) * 0.01, dt=1e-3)
+    states = np.column_stack([tr.x, tr.x_dot, tr.theta, tr.theta_dot])
+    assert np.array_equal(Y[:4].T, states[:-1:10][:len(U)])
+    # the engine's dry friction holds: a cart at rest under a voltage below its
+    # break-away force stays exactly put there, and creeps with the smooth approximation
+    V = 0.5 * p.cart.dry * p.drive.pulley_radius * p.motor.resistance / p.motor.k  # half the break-away
+    hang = np.zeros(5)
+    _, Yh = _exact_run(ct, p, np.full(100, V), hang, 0.01)
+    assert np.all(Yh[0] == 0.0) and np.all(Yh[1] == 0.0)
+    from pendulum_twin.control.statespace import nonlinear_system
+    sm = ct.input_output_response(nonlinear_system(p, outputs="states"), np.arange(100) * 0.01,
+                                  np.full(100, V), hang)
+    assert sm.outputs[0, -1] > 1e-4  # the approximation's creep [m]
+
+
+def test_exact_closed_loop_of_10_s_runs_in_under_2_s():
+    """Issue 28's target: an LQR (designed on to_statespace) balancing the exact twin for
+    10 s through control.input_output_response, held upright, in under 2 s (measured in
+    benchmarks/statespace_speed.py)."""
+    ct = pytest.importorskip("control")
+    import time
+    from pendulum_twin import preset
+    from pendulum_twin.control.statespace import nonlinear_system, to_statespace
+    p = preset("rig")
+    K, _, _ = ct.lqr(to_statespace(p), np.diag([10, 0, 10, 0]), 0.1)
+    plant = nonlinear_system(p, "exact", outputs="states")
+    plant.updfcn(0.0, np.zeros(5), np.zeros(1), {})  # compiled code loaded before the clock
+    K5, eq = np.append(K[0], 0.0), np.array([0.0, 0.0, math.pi, 0.0, 0.0])
+    lqr = ct.nlsys(None, lambda t, x, u, params: np.array([-K5 @ (np.asarray(u) - eq)]),
+                   inputs=plant.output_labels, outputs=["voltage"], dt=plant.dt, name="lqr")
+    loop = ct.interconnect([plant, lqr], inplist=[], outlist=plant.output_labels)
+    T = np.arange(0, 10 + 1e-9, plant.dt)
+    t0 = time.perf_counter()
+    r = ct.input_output_response(loop, T, 0, [0.0, 0.0, math.pi - 0.1, 0.0, 0.0])
+    elapsed = time.perf_counter() - t0
+    assert len(T) == 1001 and elapsed < 2.0, elapsed
+    assert np.abs(r.outputs[2] - math.pi).max() < 0.2 and abs(r.outputs[2, -1] - math.pi) < 0.05
 
 
 def test_statespace_refuses_bad_arguments():
@@ -284,6 +380,13 @@ def test_statespace_refuses_bad_arguments():
         to_statespace("lab1")
     with pytest.raises(ParameterError, match=r"theta_eq = nan: expected a finite angle"):
         to_statespace(preset("lab1"), theta_eq=math.nan)
+    from pendulum_twin.control.statespace import nonlinear_system
+    with pytest.raises(ParameterError, match=r"friction = 'coulomb': expected one of 'smooth', 'none', 'exact'"):
+        nonlinear_system(preset("lab1"), "coulomb")
+    with pytest.raises(ParameterError, match=r"outputs = 'all': expected 'sensors' or 'states'"):
+        nonlinear_system(preset("lab1"), outputs="all")
+    with pytest.raises(ParameterError, match=r"dt"):
+        nonlinear_system(preset("lab1"), "exact", dt=0.0)
 
 
 # --- pandas ------------------------------------------------------------------------------

@@ -16,10 +16,24 @@ States, inputs and outputs are deviations from the equilibrium (x = 0, at rest,
 ``theta = theta_eq``, 0 V; the readings' offsets and the equilibrium's own reading left
 out); unquantized and unclipped.
 
-:func:`nonlinear_system` wraps the compiled core (:func:`pendulum_twin.physics.dynamics.derivatives`,
-dry friction and the end stops' holding modes included, the impacts not) as a
-``control.NonlinearIOSystem`` with the same outputs, noise-free, continuous and clipped
-to the 12-bit range as the rig's.
+:func:`nonlinear_system` is the nonlinear twin, with the same outputs (noise-free,
+continuous, clipped to the 12-bit range as the rig's), in one of three forms
+(``friction=``):
+
+- ``"smooth"`` (default): a continuous ``control.NonlinearIOSystem`` whose dry friction is
+  the smooth approximation :func:`pendulum_twin.physics.friction.smooth_sign`
+  (``tanh((v / scale)^3)`` times the kinetic level; :data:`CART_VELOCITY_SCALE`,
+  :data:`ROD_VELOCITY_SCALE`), both bodies always free, the end stops left out.  For
+  ``control.linearize`` (about rest it gives :func:`~pendulum_twin.physics.dynamics.linearize`'s
+  A and B: the law is flat there) and for adaptive solvers.  An approximation: no
+  stiction (a body the rig's friction holds creeps at about the velocity scale).
+- ``"none"``: the same without dry friction (what ``linearize`` models).
+- ``"exact"``: the twin itself as a discrete-time system: each period ``dt`` is the
+  compiled fixed-step engine of :mod:`pendulum_twin.integrate` (through
+  :class:`~pendulum_twin.device.plant.Plant`: stiction, break-away, the end stops and
+  their impacts, RK4), the command held over the period as the rig's firmware holds it.
+  ``control.input_output_response`` on it runs at the engine's speed plus
+  python-control's per-period overhead (benchmarks/statespace_speed.py).
 """
 
 from __future__ import annotations
@@ -31,9 +45,13 @@ import numpy as np
 
 from ..errors import ParameterError, require
 from ..physics import dynamics
-from ..physics.layout import S_TH, S_THD, S_X, S_XD, STATE_NAMES
+from ..physics.layout import P_FC, P_TAUC, S_TH, S_THD, S_X, S_XD, STATE_NAMES
 from ..physics.params import Params
-from ..physics.sensors import STANDARD_G, accelerometer_counts
+from ..physics.layout import N_STATE
+from ..physics import sensors
+from ..physics.sensors import STANDARD_G
+from ..device.plant import Plant, accelerometer_counts_of
+from ..checks import positive
 
 log = logging.getLogger(__name__)
 
@@ -95,28 +113,114 @@ def to_statespace(params: Params, theta_eq: float = math.pi, name: str = "pendul
                  outputs=list(OUTPUTS))
 
 
-def nonlinear_system(params: Params, name: str = "pendulum_twin_nl"):
-    """The compiled core as a ``control.NonlinearIOSystem``.
+#: the velocity scales of the smooth friction law (``friction="smooth"``): the cart's [m/s]
+#: and the rod's [rad/s]; the law is the exact kinetic force above about 3 scales
+CART_VELOCITY_SCALE = 0.05
+ROD_VELOCITY_SCALE = 0.05
+#: the forms of :func:`nonlinear_system`
+FRICTION = ("smooth", "none", "exact")
+#: the default period of the exact (discrete-time) system [s] and its engine step [s]
+EXACT_DT = 0.01
+ENGINE_DT = 1e-3
 
-    States ``x, x_dot, theta, theta_dot, current`` (all five: with inductance 0 the
-    current slot stays as the core leaves it), input ``voltage`` (the command [V] the
-    H-bridge is given, as :func:`~pendulum_twin.physics.dynamics.derivatives` takes),
-    outputs ``encoder`` and ``accel_x`` [counts] (continuous, noise-free, clipped).
-    The dynamics are :func:`dynamics.derivatives` with dry friction; end-stop impacts are
-    events of the fixed-step engine and are not part of this vector field.
+
+def nonlinear_system(params: Params, friction: str = "smooth", name: str = "pendulum_twin_nl", *,
+                     outputs: str = "sensors",
+                     dt: float = EXACT_DT, engine_dt: float = ENGINE_DT,
+                     cart_velocity_scale: float = CART_VELOCITY_SCALE,
+                     rod_velocity_scale: float = ROD_VELOCITY_SCALE):
+    """The nonlinear twin as a python-control ``NonlinearIOSystem`` (module docstring).
+
+    Parameters
+    ----------
+    params : Params
+        The rig's parameters.
+    friction : {"smooth", "none", "exact"}
+        ``"smooth"``: continuous, dry friction smoothed (an approximation: no stiction, the
+        end stops left out; for ``control.linearize`` and adaptive solvers);
+        ``"none"``: continuous, no dry friction; ``"exact"``: discrete-time with period
+        ``dt``, the compiled engine itself.
+    name : str
+        The system's name.
+    dt : float
+        ``"exact"`` only: the period [s] (the command is held over it); default 10 ms,
+        the period of ``Voltage-v0``.
+    engine_dt : float
+        ``"exact"`` only: the engine's step [s] within a period (``dt`` is rounded to a
+        whole number of them: ``substeps = round(dt / engine_dt)``).
+    outputs : {"sensors", "states"}
+        ``"sensors"``: ``encoder`` and ``accel_x`` [counts] (continuous, noise-free,
+        clipped); ``"states"``: the five states, for state feedback
+        (``control.create_statefbk_iosystem``).
+    cart_velocity_scale, rod_velocity_scale : float
+        ``"smooth"`` only: the scales of :func:`~pendulum_twin.physics.friction.smooth_sign`
+        [m/s] and [rad/s].
+
+    States ``x, x_dot, theta, theta_dot, current`` (all five: with inductance 0 the current
+    slot is the algebraic current, as the engine leaves it), input ``voltage`` (the command
+    [V] the H-bridge is given, as :func:`~pendulum_twin.physics.dynamics.derivatives` takes
+    it; ``"exact"`` takes the engine's floats too: +/-inf a full pulse, nan coasting).
+
+    ``"smooth"`` and ``"none"`` linearised about rest by ``control.linearize`` give
+    :func:`~pendulum_twin.physics.dynamics.linearize`'s A and B (tests/test_tools.py checks
+    1e-6 at upright); ``"exact"`` is the twin the rest of the package runs, so a
+    controller designed on the others can be checked on it.
     """
     ct = _control()
     params = _check_params(params)
+    if friction not in FRICTION:
+        raise ParameterError(f"friction = {friction!r}: expected one of {', '.join(map(repr, FRICTION))}",
+                             argument="friction")
+    if outputs not in ("sensors", "states"):
+        raise ParameterError(f"outputs = {outputs!r}: expected 'sensors' or 'states'", argument="outputs")
+    out_names = list(OUTPUTS) if outputs == "sensors" else list(STATE_NAMES)
+    if friction == "exact":
+        return _exact_system(ct, params, name, dt, engine_dt, outputs == "sensors")
+    vc = positive("cart_velocity_scale", cart_velocity_scale, unit="m/s", argument="cart_velocity_scale")
+    vr = positive("rod_velocity_scale", rod_velocity_scale, unit="rad/s", argument="rod_velocity_scale")
+    p = params.to_array()
+    if friction == "none":
+        p[P_FC] = 0.0
+        p[P_TAUC] = 0.0
+    sa = sensors.sensor_array(params)
+    g = params.world.g
     mpc = params.sensors.encoder_metres_per_count
 
     def update(t, x, u, _p=None):
-        return dynamics.derivatives(np.asarray(x, dtype=float), float(np.ravel(u)[0]), params)
+        return dynamics.smooth_derivative_vector(np.asarray(x, dtype=float), float(np.ravel(u)[0]), p, vc, vr)
 
     def output(t, x, u, _p=None):
         x = np.asarray(x, dtype=float)
-        der = dynamics.derivatives(x, float(np.ravel(u)[0]), params)
-        ax, _ = accelerometer_counts(x[S_TH], x[S_THD], der[S_THD], der[S_XD], params, quantize=False)
-        return np.array([-x[S_X] / mpc, float(ax)])
+        der = dynamics.smooth_derivative_vector(x, float(np.ravel(u)[0]), p, vc, vr)
+        ax, _ = sensors.accelerometer_reading(x[S_TH], x[S_THD], der[S_THD], der[S_XD], g, sa, 0.0, 0.0, False)
+        return np.array([-x[S_X] / mpc, ax])
 
-    return ct.nlsys(update, output, name=name, states=list(STATE_NAMES), inputs=[INPUT],
-                    outputs=list(OUTPUTS))
+    return ct.nlsys(update, output if outputs == "sensors" else None, name=name, states=list(STATE_NAMES),
+                    inputs=[INPUT], outputs=out_names)
+
+
+def _exact_system(ct, params: Params, name: str, dt: float, engine_dt: float, sensors_out: bool):
+    dt = positive("dt", dt, unit="s", argument="dt")
+    engine_dt = positive("engine_dt", engine_dt, unit="s", argument="engine_dt")
+    substeps = max(1, round(dt / engine_dt))
+    step = dt / substeps
+    plant = Plant(params, dt=step, name=f"the python-control system {name!r}")
+    plant.warm_up()
+    u1 = np.empty(1)
+    rows = np.empty((2, N_STATE))
+    mpc = params.sensors.encoder_metres_per_count
+
+    def update(t, x, u, _p=None):
+        plant.state[:] = x
+        u1[0] = u[0] if np.ndim(u) else u
+        plant.predict(u1, rows, substeps)
+        return rows[1].copy()
+
+    def output(t, x, u, _p=None):
+        s = np.asarray(x, dtype=float)
+        ax, _ = accelerometer_counts_of(s, float(u[0] if np.ndim(u) else u), plant.p, plant.sa, 0.0, 0.0, False)
+        return np.array([-s[S_X] / mpc, ax])
+
+    log.debug("exact system: %g s periods of %d engine steps of %g s", dt, substeps, step)
+    return ct.nlsys(update, output if sensors_out else None, dt=dt, name=name, states=list(STATE_NAMES),
+                    inputs=[INPUT], outputs=list(OUTPUTS) if sensors_out else list(STATE_NAMES))

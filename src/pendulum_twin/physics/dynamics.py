@@ -15,8 +15,8 @@ import numpy as np
 
 from .contact import modes_c, sign
 from .equations import accel_c, constants, deriv_c, energy_c, momentum_c, rhs_c
-from .friction import rod_dry, rod_static
-from .layout import AT_REST, C_TAUC, N_STATE, P_FC, P_TAUC
+from .friction import rod_dry, rod_static, smooth_sign
+from .layout import AT_REST, C_FC, C_IND, C_INVIND, C_KR, C_R, C_TAUC, N_STATE, P_FC, P_TAUC
 from .motor import current_c, voltage_c
 from .params import Params
 
@@ -89,6 +89,33 @@ def derivative_vector(state, u, p, sx, sth):
     d = deriv_c(state[0], state[1], state[2], state[3], state[4], u, constants(p), sx, sth)
     out = np.empty(5)
     out[0], out[1], out[2], out[3], out[4] = d
+    return out
+
+
+@jit
+def smooth_derivative_vector(state, u, p, v_cart, v_rod):
+    """d(state)/dt (N_STATE,) with dry friction smoothed: the cart's force
+    ``F_c smooth_sign(x_dot, v_cart)``, the pivot's torque ``tau_c smooth_sign(theta_dot,
+    v_rod)`` (:func:`.friction.smooth_sign`; v_cart [m/s], v_rod [rad/s] > 0), both bodies
+    always free, the end stops left out.  An approximation of the engine's law for tools
+    that need a smooth vector field; everything else (motor, viscous terms, drag, the mass
+    matrix) is the compiled core's."""
+    c = constants(p)
+    xd, th, thd, i = state[1], state[2], state[3], state[4]
+    cur = current_c(xd, i, u, c)
+    # the dry terms left out (signs 0), then the smooth ones added to the right-hand sides
+    a11, a12, a22, b1, b2 = rhs_c(xd, th, thd, cur, c, 0.0, 0.0)
+    b1 -= c[C_FC] * smooth_sign(xd, v_cart)
+    b2 -= c[C_TAUC] * smooth_sign(thd, v_rod)
+    inv_det = 1.0 / (a11 * a22 - a12 * a12)
+    out = np.empty(5)
+    out[0] = xd
+    out[1] = (a22 * b1 - a12 * b2) * inv_det
+    out[2] = thd
+    out[3] = (a11 * b2 - a12 * b1) * inv_det
+    out[4] = 0.0
+    if c[C_IND] > 0.0 and not math.isnan(u):
+        out[4] = (voltage_c(u, c) - c[C_R] * i - c[C_KR] * xd) * c[C_INVIND]
     return out
 
 

@@ -14,6 +14,12 @@ measured.  Evaluated in every RK4 stage it made the compiled step 1.35x slower f
 rig, Stribeck or not (the branch alone changes LLVM's inlining of the step; a rational
 dip still cost 1.3x), and the sharp static-to-kinetic drop is its limit v_s -> 0.
 
+A smooth approximation for tools that need a differentiable vector field (python-control's
+``linearize`` and adaptive solvers, :func:`pendulum_twin.control.statespace.nonlinear_system`
+with ``friction="smooth"``): :func:`smooth_sign` in place of the sign, the kinetic level
+only (no stiction: a body the exact law holds creeps at about the velocity scale).  The
+engine never uses it.
+
 Every other module asks this one: :func:`cart_dry` / :func:`rod_dry` for the dry force
 of a sliding body (the equations of motion), :func:`cart_static` / :func:`rod_static` for
 the break-away limit of a held one (the contact modes).  A new friction law goes here;
@@ -23,6 +29,8 @@ if it needs new parameters, they are added to ``physics/params.py`` (the field),
 """
 
 from __future__ import annotations
+
+import math
 
 import numba as nb
 
@@ -53,3 +61,19 @@ def cart_static(c):
 def rod_static(c):
     """The largest torque [N m] the pivot's dry friction holds the rod against."""
     return c[C_TAUS]
+
+
+@jit
+def smooth_sign(v, scale):
+    """A smooth stand-in for ``sign(v)`` [-]: ``tanh((v / scale)^3)``, for the smooth
+    approximation of dry friction (``scale`` > 0 in v's unit, m/s or rad/s).
+
+    Analytic, odd, within 1e-12 of the sign for ``|v| > 3.1 scale``, and flat at rest
+    (value, slope and curvature 0 at v = 0): the friction adds nothing to a linearisation
+    about rest, as :func:`pendulum_twin.physics.dynamics.linearize` leaves it out, instead
+    of an arbitrary viscous slope ``F_c / scale`` (plain ``tanh(v / scale)``); its largest
+    slope, about ``1.5 / scale`` near ``|v| = 0.85 scale``, sets the stiffness an adaptive
+    solver sees.
+    """
+    r = v / scale
+    return math.tanh(r * r * r)
