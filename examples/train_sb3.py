@@ -53,6 +53,7 @@ import gymnasium
 import numpy as np
 
 import pendulum_twin  # noqa: F401  (registers the environments)
+from pendulum_twin.envs import VoltageVectorEnv
 from pendulum_twin.envs.sb3 import to_sb3
 
 ENV_ID = "pendulum_twin/Voltage-v0"
@@ -77,6 +78,7 @@ def held_fraction(model, num_envs: int, task: str, seed: int, hold: float) -> fl
     """Fraction of num_envs episodes (one per fresh rig, seeds seed..seed+num_envs-1) with
     the rod within UPRIGHT of upright for their last ``hold`` s, not terminated."""
     env = gymnasium.make_vec(ENV_ID, num_envs=num_envs, task=task, num_threads=1)
+    assert isinstance(env.unwrapped, VoltageVectorEnv)  # and for type checkers: it has a config
     steps = round(env.unwrapped.config.max_time / 0.01)  # Voltage: one step per 10 ms
     hold_from = steps - round(hold / 0.01)
     obs, _ = env.reset(seed=seed)

@@ -94,7 +94,7 @@ def main(argv=None) -> int:
                          "pay for thread hand-offs on a shared 2-core machine)")
     ap.add_argument("--load", default=None, help="skip training: evaluate this policy file")
     args = ap.parse_args(argv)
-    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]  # set at import
 
     nominal = resolve_params(args.params)
     w0 = nominal.pendulum.mass * nominal.world.g * nominal.pendulum.length / nominal.J_p  # (rad/s)^2

@@ -3,6 +3,8 @@
 The public names are imported on first use (PEP 562), so ``pendulum-twin --help`` and
 the command-line parser start without numba, scipy or matplotlib."""
 
+from typing import TYPE_CHECKING
+
 from ._numba_cache import configure as _configure_numba_cache
 
 _configure_numba_cache()  # before any compiled module is imported
@@ -25,6 +27,15 @@ __all__ = ["Params", "preset", "load_params", "simulate", "simulate_batch", "Tra
 from ._version import __version__  # noqa: F401 - written once, in _version.py (pyproject.toml reads it there)
 
 __getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())
+
+if TYPE_CHECKING:  # what type checkers see of the lazy names (tests/test_typing.py keeps _LAZY and this equal)
+    from .physics.dynamics import energy, linearize, momentum
+    from .physics.param_files import preset
+    from .physics.params import Params
+    from .sim.param_file import load_params
+    from .sim.rollout import simulate, simulate_batch
+    from .sim.schedule import Schedule, parse_actions, parse_keys, parse_voltage
+    from .sim.trajectory import Trajectory
 
 
 # --- the Gymnasium ids (issue 15) --------------------------------------------------------

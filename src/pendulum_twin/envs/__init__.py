@@ -20,6 +20,8 @@ strings and the classes are imported on first use.  See docs/envs.md.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from .._lazy import lazy_attributes
 from ..errors import require
 from .specs import max_episode_steps, reward_threshold
@@ -56,6 +58,10 @@ register_envs()
 #: public name -> the module that defines it (imported on first use, PEP 562)
 _LAZY = {"RigPulsesEnv": ".rig", "VoltageEnv": ".rig",
          "RigPulsesVectorEnv": ".vector", "VoltageVectorEnv": ".vector"}
+
+if TYPE_CHECKING:  # what type checkers see of the lazy names
+    from .rig import RigPulsesEnv, VoltageEnv
+    from .vector import RigPulsesVectorEnv, VoltageVectorEnv
 
 __all__ = ["ENV_IDS", "LIVE_ENV_ID", "RigPulsesEnv", "VoltageEnv", "RigPulsesVectorEnv", "VoltageVectorEnv",
            "register_envs"]

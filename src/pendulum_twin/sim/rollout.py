@@ -204,7 +204,7 @@ def _raise_nonfinite(t: np.ndarray, states: np.ndarray, k: int) -> None:
                           "a smaller dt or physical parameters usually cure it")
 
 
-def simulate(params: Params, x0=None, inputs: Schedule | np.ndarray | FeedbackLaw | None = None,
+def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | FeedbackLaw | None = None,
              duration: float = 10.0, dt: float = 1e-3, method: str = "rk4",
              control_dt: float | None = None, idle: str | None = None) -> Trajectory:
     """Simulate one rig.
