@@ -131,6 +131,16 @@ def nonlinear_system(params: Params, friction: str = "smooth", name: str = "pend
                      rod_velocity_scale: float = ROD_VELOCITY_SCALE):
     """The nonlinear twin as a python-control ``NonlinearIOSystem`` (module docstring).
 
+    States ``x, x_dot, theta, theta_dot, current`` (all five: with inductance 0 the current
+    slot is the algebraic current, as the engine leaves it), input ``voltage`` (the command
+    [V] the H-bridge is given, as :func:`~pendulum_twin.physics.dynamics.derivatives` takes
+    it; ``"exact"`` takes the engine's floats too: +/-inf a full pulse, nan coasting).
+
+    ``"smooth"`` and ``"none"`` linearised about rest by ``control.linearize`` give
+    :func:`~pendulum_twin.physics.dynamics.linearize`'s A and B (tests/test_tools.py checks
+    1e-6 at upright); ``"exact"`` is the twin the rest of the package runs, so a
+    controller designed on the others can be checked on it.
+
     Parameters
     ----------
     params : Params
@@ -142,29 +152,24 @@ def nonlinear_system(params: Params, friction: str = "smooth", name: str = "pend
         ``dt``, the compiled engine itself.
     name : str
         The system's name.
+    outputs : {"sensors", "states"}
+        ``"sensors"``: ``encoder`` and ``accel_x`` [counts] (continuous, noise-free,
+        clipped); ``"states"``: the five states, for state feedback
+        (``control.create_statefbk_iosystem``).
     dt : float
         ``"exact"`` only: the period [s] (the command is held over it); default 10 ms,
         the period of ``Voltage-v0``.
     engine_dt : float
         ``"exact"`` only: the engine's step [s] within a period (``dt`` is rounded to a
         whole number of them: ``substeps = round(dt / engine_dt)``).
-    outputs : {"sensors", "states"}
-        ``"sensors"``: ``encoder`` and ``accel_x`` [counts] (continuous, noise-free,
-        clipped); ``"states"``: the five states, for state feedback
-        (``control.create_statefbk_iosystem``).
     cart_velocity_scale, rod_velocity_scale : float
         ``"smooth"`` only: the scales of :func:`~pendulum_twin.physics.friction.smooth_sign`
         [m/s] and [rad/s].
 
-    States ``x, x_dot, theta, theta_dot, current`` (all five: with inductance 0 the current
-    slot is the algebraic current, as the engine leaves it), input ``voltage`` (the command
-    [V] the H-bridge is given, as :func:`~pendulum_twin.physics.dynamics.derivatives` takes
-    it; ``"exact"`` takes the engine's floats too: +/-inf a full pulse, nan coasting).
-
-    ``"smooth"`` and ``"none"`` linearised about rest by ``control.linearize`` give
-    :func:`~pendulum_twin.physics.dynamics.linearize`'s A and B (tests/test_tools.py checks
-    1e-6 at upright); ``"exact"`` is the twin the rest of the package runs, so a
-    controller designed on the others can be checked on it.
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Continuous (``"smooth"``, ``"none"``) or discrete-time with period ``dt``.
     """
     ct = _control()
     params = _check_params(params)

@@ -226,11 +226,15 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
         default the Schedule's own (brake without one).  Given with a key/action
         Schedule, its pulses are re-queued with this idle between them.
 
-    Raises ParameterError / ScheduleError (PendulumTwinError) naming the argument.
-
     Returns
     -------
-    Trajectory with ``round(duration / dt) + 1`` rows at ``t = k dt``.
+    Trajectory
+        ``round(duration / dt) + 1`` rows at ``t = k dt``.
+
+    Raises
+    ------
+    ParameterError, ScheduleError
+        (PendulumTwinError) naming the argument.
     """
     params = params_from(params)
     n = _check_dt(dt, duration)
@@ -310,7 +314,10 @@ def simulate_batch(params, x0, commands: np.ndarray, dt: float = 1e-3, substeps:
         (every core; a batch too small to gain runs on the calling thread).  The result
         does not depend on it; outside 1..cores is a ParameterError naming the range.
 
-    Raises SimulationError naming the rig, the time and the state if one turns non-finite.
+    Raises
+    ------
+    SimulationError
+        Naming the rig, the time and the state if one turns non-finite.
     """
     substeps = check_batch_args(dt, substeps)
     p = stack(params)
