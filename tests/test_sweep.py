@@ -302,7 +302,7 @@ def test_the_command_line_writes_the_table_and_names_bad_input(tmp_path, capsys)
     spec.write_text(_toml({**SPEC, "samples": 25}))
     out = tmp_path / "results.csv"
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "0", "--no-progress"]) == 0
-    df = pd.read_csv(out)
+    df = pd.read_csv(out, comment="#")  # the metadata lines first
     assert len(df) == 100 and list(df.columns) == ["run", "pendulum.length", "motor.k", "cart.dry", *sweep.METRICS]
     pd.testing.assert_frame_equal(df, sweep.run({**SPEC, "samples": 25}), check_dtype=False, rtol=1e-15)
     assert "100 runs" in capsys.readouterr().out
@@ -314,6 +314,91 @@ def test_the_command_line_writes_the_table_and_names_bad_input(tmp_path, capsys)
     assert main(["sweep", str(spec), "--out", str(tmp_path / "w.csv"), "--workers", "-1", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith("--workers = -1: expected a number of worker processes >= 0 (0: in-process)")
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_the_table_carries_the_spec_version_parameters_and_units(tmp_path, suffix):
+    """The metadata round trip (issue 28): Parquet through pandas (df.attrs, which pandas
+    writes into the schema metadata as PANDAS_ATTRS) and pyarrow's schema metadata;
+    CSV through its '#' lines."""
+    from pendulum_twin import __version__
+    from pendulum_twin.physics.params import field_of
+    from pendulum_twin.sim.trajectory import params_from_line
+    from pendulum_twin.sweep.store import read_table
+    text = _toml({**SPEC, "samples": 2, "set": ["cart.mass=0.45"]}) + "# a comment   kept  as written\n"
+    path = tmp_path / "spec.toml"
+    path.write_text(text)
+    out = tmp_path / f"results{suffix}"
+    df = sweep.run(str(path), out=out)
+    if suffix == ".parquet":
+        back = pd.read_parquet(out)
+        pa_meta = pytest.importorskip("pyarrow.parquet").read_schema(out).metadata
+        assert json.loads(pa_meta[b"PANDAS_ATTRS"]) == back.attrs
+    else:
+        back = read_table(out)
+        pd.testing.assert_frame_equal(pd.read_csv(out, comment="#"), back)
+    attrs = back.attrs
+    assert "sweep" not in attrs  # the run's timing stays in memory, the file is the same whoever ran it
+    assert attrs == {k: v for k, v in df.attrs.items() if k != "sweep"}
+    assert attrs["spec"] == text and attrs["spec_file"] == str(path)
+    assert attrs["package_version"] == __version__
+    assert attrs["params_from"] == "preset 'rig' with set cart.mass=0.45"
+    assert attrs["params_source"] == preset("rig").meta.source
+    assert np.array_equal(params_from_line(attrs["params"]).to_array(),
+                          preset("rig").replace({"cart.mass": 0.45}).to_array())
+    units = attrs["units"]
+    assert list(units) == list(back.columns)
+    assert units["pendulum.length"] == field_of("pendulum.length").metadata["unit"] == "m"
+    assert units["cart.dry"] == "N" and units["time_to_upright"] == "s" and units["final_energy"] == "J"
+    assert attrs["fingerprint"] == sweep.load_spec(path).fingerprint()
+    pd.testing.assert_frame_equal(back, sweep.run(str(path)), check_dtype=False)
+
+
+def test_a_local_cluster_opens_no_dashboard_unless_asked(recwarn, caplog):
+    """No dashboard pages unless asked, and no warning even with Dask's default port 8787
+    taken (as by another user's cluster on a shared machine)."""
+    import logging
+    import urllib.error
+    import urllib.request
+    caplog.set_level(logging.WARNING)
+    squat = socket.socket()
+    try:
+        squat.bind(("127.0.0.1", 8787))
+        squat.listen()
+    except OSError:
+        pass  # taken already: the same situation
+    try:
+        with sweep.cluster(workers=1) as client:
+            link = client.dashboard_link
+            assert ":8787/" not in link
+            with pytest.raises(urllib.error.HTTPError) as exc:
+                urllib.request.urlopen(link, timeout=30)
+            assert exc.value.code == 404  # the scheduler's HTTP server answers, with no dashboard
+    finally:
+        squat.close()
+    with sweep.cluster(workers=1, dashboard=True) as client:
+        link = client.dashboard_link
+        assert link.startswith("http://") and link.endswith("/status")
+        with urllib.request.urlopen(link, timeout=30) as page:  # a real page from bokeh's server
+            assert page.status == 200 and b"Dask" in page.read()
+    assert not [str(w.message) for w in recwarn.list]
+    assert not [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    with pytest.raises(ParameterError, match="in-process sweep .* has no Dask dashboard"):
+        with sweep.cluster(workers=0, dashboard=True):
+            pass
+
+
+@pytest.mark.slow
+def test_the_command_line_prints_the_dashboard_and_warns_of_nothing(tmp_path):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(_toml({**SPEC, "samples": 2}))
+    res = subprocess.run([sys.executable, "-W", "default", "-m", "pendulum_twin", "sweep", str(spec),
+                          "--out", str(tmp_path / "r.parquet"), "--workers", "1", "--dashboard", "--no-progress"],
+                         capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert lines[0].startswith("dashboard: http://127.0.0.1:") and lines[0].endswith("/status"), lines
+    assert "8 runs" in lines[1] and res.stderr == ""
 
 
 def test_the_sequence_file_and_its_start_are_read_relative_to_the_spec(tmp_path):

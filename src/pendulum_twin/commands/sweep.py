@@ -18,6 +18,9 @@ def add_arguments(parser) -> None:
                        help="an existing Dask cluster's scheduler (dask scheduler / dask worker)")
     where.add_argument("--workers", type=int, default=0, metavar="N",
                        help="a local cluster of N worker processes (default 0: in this process, on every core)")
+    parser.add_argument("--dashboard", action="store_true",
+                        help="print the address of the Dask dashboard (a local cluster opens one on a free "
+                             "port; needs --workers N or --scheduler)")
     parser.add_argument("--chunk-size", type=int, default=None, metavar="RUNS",
                         help="runs per chunk (default: about 2 s of one core each)")
     add_progress_option(parser)
@@ -32,7 +35,9 @@ def run(args) -> int:
     from ..sweep import cluster, load_spec, run as run_sweep
 
     spec = load_spec(args.spec)
-    with cluster(args.scheduler, args.workers) as client:
+    with cluster(args.scheduler, args.workers, dashboard=args.dashboard) as client:
+        if args.dashboard:
+            print(f"dashboard: {client.dashboard_link}", flush=True)
         df = run_sweep(spec, client, out=args.out, chunk_size=args.chunk_size, progress=progress_wanted(args))
     info = df.attrs["sweep"]
     where = args.scheduler or (f"{args.workers} local workers" if args.workers else "in-process")

@@ -68,10 +68,17 @@ def connect(address: str, timeout: float = 10.0):
 
 
 @contextlib.contextmanager
-def cluster(scheduler: str | None = None, workers: int = 0) -> Iterator[Any]:
+def cluster(scheduler: str | None = None, workers: int = 0, dashboard: bool = False) -> Iterator[Any]:
     """The client a sweep runs on: ``scheduler`` (an existing cluster's address), else a
     local cluster of ``workers`` worker processes (one thread each), else None (in-process,
-    ``workers = 0``).  Closes what it opened."""
+    ``workers = 0``).  Closes what it opened.
+
+    A local cluster opens no dashboard unless ``dashboard`` (then on a free port, with
+    bokeh, the ``sweep`` extra; ``client.dashboard_link`` is its address); a scheduler's
+    dashboard is the scheduler's own."""
+    if dashboard and not scheduler and workers == 0:
+        raise ParameterError("dashboard: an in-process sweep (workers = 0) has no Dask dashboard; "
+                             "expected workers >= 1 or a scheduler", argument="dashboard")
     if scheduler:
         client = connect(scheduler)
         try:
@@ -86,8 +93,15 @@ def cluster(scheduler: str | None = None, workers: int = 0) -> Iterator[Any]:
         yield None
         return
     distributed = require("distributed", "sweep")
+    if dashboard:
+        require("bokeh", "sweep")  # the dashboard's server
+    # the scheduler always serves HTTP (health, metrics) and binds 8787 unless told a port;
+    # on a machine where 8787 is taken it warns and moves: a free port from the start, and
+    # the dashboard's pages on it only when asked
     with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as lc, distributed.Client(lc) as client:
+                                  dashboard_address="127.0.0.1:0",
+                                  scheduler_kwargs={"dashboard": bool(dashboard)}) as lc, \
+            distributed.Client(lc) as client:
         yield client
 
 
@@ -199,7 +213,8 @@ def run(spec, client=None, *, out=None, chunk_size: int | None = None, progress:
     progress : a progress bar on stderr.
     on_chunk : ``on_chunk(chunk index, chunks done so far)`` after each chunk is stored.
 
-    ``df.attrs["sweep"]``: ``runs``, ``chunks`` (total), ``computed`` (chunks computed by
+    ``df.attrs``: the table's provenance and units (:meth:`.spec.Spec.metadata`, also in
+    the file ``out``), and ``df.attrs["sweep"]`` (not in the file): ``runs``, ``chunks`` (total), ``computed`` (chunks computed by
     this call), ``chunk_size``, ``seconds`` (wall), ``compute_seconds`` (sum of the chunks'
     compute times where they ran), ``fingerprint``.
     """
@@ -250,6 +265,7 @@ def run(spec, client=None, *, out=None, chunk_size: int | None = None, progress:
         map_chunks(task, todo, client, stored, progress, name="sweep", key=fp[:16])
         cols = _concat([parts[k] for k, _, _ in chunks], spec.columns)
         df = pd.DataFrame(cols)
+        df.attrs.update(spec.metadata())
         if store is not None:
             store.finish(df)
         df.attrs["sweep"] = dict(runs=n, chunks=len(chunks), computed=len(todo), chunk_size=size,

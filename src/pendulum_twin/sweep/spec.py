@@ -44,7 +44,7 @@ from ..inputs import MAX_SMALL_BYTES, read_text
 from ..physics.layout import PARAM_NAMES
 from ..physics.param_checks import suggest
 from ..physics.param_files import default_preset, parse_assignments, preset
-from ..physics.params import SECTIONS, Params
+from ..physics.params import SECTIONS, Params, field_of
 from ..sim.param_file import load_params
 from . import draws
 
@@ -54,6 +54,9 @@ METRICS: tuple[str, ...] = ("success", "time_to_upright", "max_abs_x", "hit_stop
 #: the replay [rad] (:func:`pendulum_twin.identify.replay.replay`), the predicted cart's
 #: largest |x| [m] and whether it reached a stop.
 RECORDING_METRICS: tuple[str, ...] = ("angle_rms", "max_abs_x", "hit_stop")
+#: The unit of each metric column ("" for a yes/no or a count)
+METRIC_UNITS: dict[str, str] = {"success": "", "time_to_upright": "s", "max_abs_x": "m", "hit_stop": "",
+                                "final_energy": "J", "angle_rms": "rad"}
 #: Top-level fields of a specification and what each expects.
 FIELDS: dict[str, str] = {
     "preset": "a preset name", "params": "a parameter file (TOML)", "set": "a list of 'section.key=VALUE'",
@@ -229,6 +232,10 @@ class Spec:
     inputs: dict = field(default_factory=dict)
     recording: Any = None
     recording_sha: str = ""
+    #: the specification as given: the TOML file's text, or a mapping as JSON
+    text: str = ""
+    #: where the base set came from: ``preset 'rig'`` or ``params file my.toml``, and the ``set`` overrides
+    base_from: str = ""
 
     # -- the runs --------------------------------------------------------------------
     @property
@@ -281,6 +288,30 @@ class Spec:
             p[:, PARAM_NAMES.index(name)] = v
         return p
 
+    def units(self) -> dict[str, str]:
+        """Column -> unit of the table (a varied parameter's from its field, "" for ``run``)."""
+        out = {"run": ""}
+        out.update({v.name: field_of(v.name).metadata["unit"] for v in self.vary})
+        out.update({m: METRIC_UNITS[m] for m in self.metrics})
+        return out
+
+    def metadata(self) -> dict[str, Any]:
+        """What a results table carries about itself (``df.attrs``; written into the
+        Parquet's schema metadata by pandas, as ``#`` lines into a CSV): ``spec`` (the
+        specification's text), ``spec_file``, ``package_version``, ``params_from`` (the
+        base set's preset or file and overrides), ``params_source`` (its ``[meta]``
+        source), ``params`` (every base value, ``section.key=value``), ``units`` (column
+        -> unit), ``fingerprint``."""
+        from .._version import __version__
+        from ..sim.trajectory import params_line
+        meta = self.base.meta
+        return {
+            "spec": self.text, "spec_file": self.source, "package_version": __version__,
+            "params_from": self.base_from,
+            "params_source": meta.source if meta is not None and meta.source else "parameters built in code (no [meta] table)",
+            "params": params_line(self.base), "units": self.units(), "fingerprint": self.fingerprint(),
+        }
+
     def fingerprint(self) -> str:
         """A hash of everything that decides the table (not of the chunking)."""
         doc = {
@@ -304,7 +335,9 @@ def load_spec(path: str | Path) -> Spec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}", argument="spec") from None
-    return from_mapping(data, where=str(path), folder=path.parent)
+    spec = from_mapping(data, where=str(path), folder=path.parent)
+    spec.text = text
+    return spec
 
 
 def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = ".") -> Spec:
@@ -328,6 +361,10 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
             raise ParameterError(f"set = {sets!r}: expected a list of 'section.key=VALUE'")
         if sets:
             base = base.replace(parse_assignments([str(s) for s in sets]))
+        base_from = (f"params file {data['params']}" if "params" in data else
+                     f"preset {str(data.get('preset', default_preset()))!r}")
+        if sets:
+            base_from += " with set " + ", ".join(str(s) for s in sets)
     except ParameterError as exc:
         raise ParameterError(f"{w}{exc}") from None
     given = [k for k in INPUTS if k in data]
@@ -424,7 +461,8 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
     return Spec(base=base, x0=x0, duration=duration, dt=dt, method=method, u=u, controller=controller,
                 control_period=control_period, idle=idle, samples=int(samples), seed=int(seed), vary=vary,
                 metrics=tuple(dict.fromkeys(metrics)), source=where, inputs=inputs, recording=recording,
-                recording_sha=recording_sha)
+                recording_sha=recording_sha, text=json.dumps(dict(data), default=str, sort_keys=True),
+                base_from=base_from)
 
 
 def as_spec(spec: "Spec | str | Path | Mapping[str, Any]") -> Spec:

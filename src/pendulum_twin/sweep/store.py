@@ -3,7 +3,12 @@
 ``results.parquet`` (or ``.csv``) is written from the parts in ``results.parquet.parts/``
 (``manifest.json``: the specification's fingerprint, the chunk size, the number of runs;
 ``chunk-000012.npz``: the rows of chunk 12), which are removed once the table is
-written; ``results.parquet.sweep.json`` beside the table keeps the fingerprint.  A sweep
+written; ``results.parquet.sweep.json`` beside the table keeps the fingerprint.  The
+table carries its provenance (:meth:`.spec.Spec.metadata`: the specification, the package
+version, the parameters' source and values, the columns' units) as ``df.attrs``: pandas
+writes them into the Parquet's schema metadata (key ``PANDAS_ATTRS``, JSON) and
+``pandas.read_parquet`` gives them back as ``.attrs``; a CSV starts with them as
+``# key: JSON`` lines (:func:`read_table` reads them back).  A sweep
 started again with the same specification reads the parts there are and computes only
 the missing chunks; a table or parts of another specification are refused (an
 :class:`~pendulum_twin.errors.OutputError`), never mixed in.
@@ -19,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OutputError
+from ..outputs import COMMENT, parse_metadata
 
 SUFFIXES = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv"}
 
@@ -114,8 +120,7 @@ class PartStore:
 
     def read_table(self):
         """The finished table (a sweep whose table is already written)."""
-        import pandas as pd
-        return pd.read_parquet(self.out) if self.format == "parquet" else pd.read_csv(self.out)
+        return read_table(self.out)
 
     def finish(self, df) -> None:
         """Write the table (atomically), its fingerprint beside it, and remove the parts."""
@@ -124,11 +129,32 @@ class PartStore:
             if self.format == "parquet":
                 from ..errors import require
                 require("pyarrow", "sweep")
-                df.to_parquet(tmp, index=False)
+                df.to_parquet(tmp, index=False)  # df.attrs into the schema metadata (pandas >= 2.1)
             else:
-                df.to_csv(tmp, index=False)
+                with open(tmp, "w", newline="") as f:
+                    f.write(csv_metadata(df.attrs))
+                    df.to_csv(f, index=False)
             os.replace(tmp, self.out)
             self._write_json(self.sidecar, {"fingerprint": self.fingerprint, "n_runs": self.n_runs})
         except OSError as exc:
             raise OutputError(f"out: cannot write {self.out}: {exc.strerror or exc}", argument="out") from None
         shutil.rmtree(self.parts, ignore_errors=True)
+
+
+def csv_metadata(attrs: dict) -> str:
+    """``# key: JSON`` lines of a table's attrs (one line each, exact on reading back)."""
+    return "".join(f"{COMMENT} {k}: {json.dumps(v)}\n" for k, v in attrs.items())
+
+
+def read_table(path: str | Path):
+    """A sweep's table with its metadata in ``df.attrs`` (Parquet: pandas' own reading of
+    the schema metadata; CSV: the ``#`` lines)."""
+    import pandas as pd
+    path = Path(path)
+    if table_format(path) == "parquet":
+        return pd.read_parquet(path)
+    with open(path, newline="") as f:
+        attrs = {k: json.loads(v) for k, v in parse_metadata(f).items()}
+    df = pd.read_csv(path, comment=COMMENT)
+    df.attrs.update(attrs)
+    return df
