@@ -61,6 +61,103 @@ def test_dependency_floors():
     assert not any(d.startswith(("torch", "stable-baselines3")) for d in extras["test"])
 
 
+def _names(reqs) -> set[str]:
+    """Distribution names (lower case, extras kept: ``dask[distributed]``) of requirement strings."""
+    import re
+    return {re.split(r"[<>=!~ ;]", r, maxsplit=1)[0].lower().replace("_", "-") for r in reqs}
+
+
+#: the test tools, in the test extra and not in all
+TEST_TOOLS = {"pytest", "hypothesis", "mypy"}
+
+
+def test_all_is_every_users_extra_and_test_every_extra_the_tests_need():
+    extras = _pyproject()["project"]["optional-dependencies"]
+    users = set(extras) - {"all", "test", "docs"}
+    assert users == {"viewer", "rl", "rig", "progress", "control", "pandas", "sb3", "sweep", "video",
+                     "completion", "notebooks"}
+    every = set().union(*(_names(extras[e]) for e in users))
+    assert _names(extras["all"]) == every  # everything, and nothing else (no test tools)
+    # test: every extra (docs included) but torch's stable-baselines3 and the notebook server,
+    # plus the test tools; the README says so
+    needed = set().union(*(_names(extras[e]) for e in set(extras) - {"all", "test"}))
+    assert _names(extras["test"]) == (needed - {"stable-baselines3", "notebook"}) | TEST_TOOLS
+    readme = (ROOT / "README.md").read_text()
+    assert "every extra but `sb3` (torch) and Jupyter's `notebook` server" in readme
+
+
+#: the module a test skips without -> the distribution of the test extra that installs it
+TEST_MODULES = {"control": "control", "distributed": "dask[distributed]", "gymnasium": "gymnasium",
+                "hypothesis": "hypothesis", "ipykernel": "ipykernel", "mkdocs": "mkdocs",
+                "mkdocstrings": "mkdocstrings[python]", "mypy": "mypy", "nbclient": "nbclient",
+                "nbformat": "nbformat", "pandas": "pandas", "pyarrow": "pyarrow", "pygame": "pygame",
+                "serial": "pyserial", "shtab": "shtab", "threadpoolctl": "threadpoolctl", "tqdm": "tqdm",
+                "moviepy": "moviepy", "bokeh": "bokeh"}
+
+
+def test_the_test_extra_installs_every_module_a_test_skips_without():
+    """Every ``pytest.importorskip`` of the tests is installed by ``.[test]`` (or the core),
+    but Stable-Baselines3 (torch): a skip in CI means a missing install line, not a pass."""
+    import re
+    data = _pyproject()["project"]
+    have = _names(data["optional-dependencies"]["test"]) | _names(data["dependencies"])
+    skipped = set()
+    for path in (ROOT / "tests").glob("test_*.py"):
+        skipped |= {m.split(".")[0] for m in re.findall(r'importorskip\("([\w.]+)"', path.read_text())}
+    skipped -= {"stable_baselines3"}
+    assert skipped <= set(TEST_MODULES), skipped - set(TEST_MODULES)
+    assert {TEST_MODULES[m] for m in skipped} <= have
+
+
+def test_package_metadata():
+    project = _pyproject()["project"]
+    assert project["authors"] == [{"name": "the pendulum-twin developers"}]  # as LICENSE says
+    classifiers = project["classifiers"]
+    assert "Typing :: Typed" in classifiers  # py.typed ships
+    # the SPDX license expression says the license; a License :: classifier beside it is an error
+    assert not any(c.startswith("License ::") for c in classifiers)
+    floor = int(project["requires-python"].removeprefix(">=3."))
+    versions = [int(c.rsplit(".", 1)[1]) for c in classifiers if c.startswith("Programming Language :: Python :: 3.")]
+    assert versions and min(versions) == floor
+    try:
+        from trove_classifiers import classifiers as known
+    except ImportError:
+        known = None
+    if known is not None:
+        assert set(classifiers) <= known, set(classifiers) - known
+    assert project["keywords"]
+
+
+def test_record_video_writes_the_episode_with_the_video_extra(tmp_path):
+    """gymnasium.wrappers.RecordVideo (moviepy, the `video` extra) on Voltage-v0's
+    rgb_array frames: an mp4 of the episode's frames, read back."""
+    gym = pytest.importorskip("gymnasium")
+    pytest.importorskip("moviepy")
+    pytest.importorskip("pygame")
+    import pendulum_twin.envs  # noqa: F401
+    from gymnasium.wrappers import RecordVideo
+    from moviepy import VideoFileClip
+    env = gym.make("pendulum_twin/Voltage-v0", task="balance", render_mode="rgb_array", max_episode_steps=20)
+    env = RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda e: True, disable_logger=True)
+    env.reset(seed=0)
+    frame = env.render()
+    steps = 0
+    while True:
+        steps += 1
+        _, _, term, trunc, _ = env.step(np.zeros(1, dtype=np.float32))
+        if term or trunc:
+            break
+    env.close()
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    clip = VideoFileClip(str(video))
+    try:
+        assert clip.fps == env.metadata["render_fps"]  # the env's control rate: real time
+        assert tuple(clip.size) == (frame.shape[1], frame.shape[0])
+        assert round(clip.duration * clip.fps) == steps + 1  # the reset frame and one a step
+    finally:
+        clip.close()
+
+
 # --- the command line --------------------------------------------------------------------
 
 def test_version_flag(capsys):
@@ -93,7 +190,7 @@ def probe_command(monkeypatch):
 
 @pytest.mark.parametrize("flags,shown,level", [
     ([], ("info", "warning"), logging.INFO),
-    (["-q"], ("warning",), logging.WARNING),
+    (["-q"], (), logging.ERROR),
     (["--verbose"], ("debug", "info", "warning"), logging.DEBUG),
 ])
 def test_quiet_and_verbose_set_the_library_logger(probe_command, capsys, flags, shown, level):
@@ -105,6 +202,70 @@ def test_quiet_and_verbose_set_the_library_logger(probe_command, capsys, flags, 
         assert (f"pendulum-twin: a{'n' if name == 'info' else ''} {name} line" in err) == (name in shown), (name, err)
     assert logging.getLogger("pendulum_twin").level == before  # restored for the caller
     assert not logging.getLogger("pendulum_twin").handlers
+
+
+def test_quiet_shows_errors_only(probe_command, capsys, monkeypatch):
+    """-q: an error record still reaches stderr; a command's own prints do not."""
+    mod = sys.modules["pendulum_twin_probe_command"]
+
+    def run(args):
+        print("a summary")
+        print("a message", file=sys.stderr)
+        logging.getLogger("pendulum_twin.probe").error("an error line")
+        return 0
+
+    monkeypatch.setattr(mod, "run", run)
+    assert cli.main(["-q", "probe"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err == "pendulum-twin: an error line\n"
+    assert cli.main(["probe"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "a summary\n" and "a message" in cap.err
+
+
+def _simulate(tmp_path, *flags):
+    """pendulum-twin as a user runs it: a real process, its own stdout and stderr."""
+    return subprocess.run([sys.executable, "-m", "pendulum_twin", *flags], capture_output=True, text=True,
+                          cwd=tmp_path, timeout=300, env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))
+
+
+def test_quiet_simulate_prints_nothing_and_verbose_shows_the_steps(tmp_path):
+    run = ["simulate", "--preset", "lab1", "--keys", "0.1:a", "--duration", "0.3", "--out", "q.csv"]
+    quiet = _simulate(tmp_path, "-q", *run)
+    assert quiet.returncode == 0 and quiet.stdout == "" and quiet.stderr == "", quiet
+    assert (tmp_path / "q.csv").is_file() and (tmp_path / "q.png").is_file()
+    normal = _simulate(tmp_path, *run)
+    assert normal.stdout.startswith("simulated 0.3 s") and "pendulum-twin:" not in normal.stderr
+    verbose = _simulate(tmp_path, "-v", *run)
+    assert verbose.stdout == normal.stdout
+    detail = verbose.stderr.splitlines()
+    assert "pendulum-twin: parameters: preset lab1 (" in detail[0]
+    assert "pendulum-twin: inputs: --keys 0.1:a; idle brake; from rest; 1 pulses" in detail
+    assert any(ln.startswith("pendulum-twin: ran 300 steps (rk4) in ") for ln in detail), detail
+    bad = _simulate(tmp_path, "-q", *run[:-2], "--out", "q.txt", "--dt", "-1")
+    assert bad.returncode == 2 and bad.stdout == "" and len(bad.stderr.splitlines()) == 1
+    assert bad.stderr.startswith("pendulum-twin simulate: error: ")
+    # -q keeps a command's output on stdout
+    toml = _simulate(tmp_path, "-q", "params", "--preset", "lab1")
+    assert toml.returncode == 0 and "[pendulum]" in toml.stdout and toml.stderr == ""
+    csv = _simulate(tmp_path, "-q", *run[:-2], "--out", "-")
+    assert csv.stdout.splitlines()[0].startswith("# ") and csv.stderr == ""
+
+
+def test_simulate_writes_its_figures_beside_its_csv(tmp_path, capsys, monkeypatch):
+    """--plot follows --out (issue 28: `--out X.csv` overwrote simulation.png unasked)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "simulation.png").write_bytes(b"another run's figure")
+    argv = ["simulate", "--preset", "lab1", "--init", "theta=0.3", "--duration", "0.05"]
+    assert cli.main(argv + ["--out", "sub_run.csv"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "wrote sub_run.csv, sub_run.png, sub_run_motor.png"
+    assert (tmp_path / "simulation.png").read_bytes() == b"another run's figure"
+    assert cli.main(argv + ["--out", "-"]) == 0  # the CSV on stdout, no figure unless --plot
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["simulation.png", "sub_run.csv", "sub_run.png",
+                                                         "sub_run_motor.png"]
+    capsys.readouterr()
+    assert cli.main(argv) == 0  # the defaults: simulation.csv and simulation.png
+    assert capsys.readouterr().out.splitlines()[-1] == "wrote simulation.csv, simulation.png, simulation_motor.png"
 
 
 def test_quiet_and_verbose_together_are_refused(probe_command, capsys):

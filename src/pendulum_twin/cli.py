@@ -55,18 +55,58 @@ def one_line(text: str) -> str:
     return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
 
 
+#: the shells ``--print-completion`` writes a script for (shtab's)
+COMPLETION_SHELLS = ("bash", "zsh", "tcsh")
+
+
+class _PrintCompletion(argparse.Action):
+    """``--print-completion SHELL``: shtab's script for the whole parser, printed; shtab
+    is imported only here (the parser is built without it)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=None, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .errors import MissingExtraError, require
+        try:
+            shtab = require("shtab", "completion")
+        except MissingExtraError as exc:
+            parser.exit(2, f"pendulum-twin: error: {exc}\n")
+        _mark_paths(parser, shtab)
+        sys.stdout.write(shtab.complete(parser, shell=values))
+        parser.exit(0)
+
+
+def _mark_paths(parser: argparse.ArgumentParser, shtab) -> None:
+    """Options and arguments that name a file (metavar ``FILE...``, ``X.csv``, ``SPEC.toml``)
+    or a folder (``DIR``) complete paths."""
+    for action in parser._actions:
+        meta = str(action.metavar or "")
+        if meta == "DIR":
+            action.complete = shtab.DIRECTORY  # type: ignore[attr-defined]
+        elif "FILE" in meta or os.path.splitext(meta)[1] in (".csv", ".toml", ".json", ".png", ".parquet"):
+            action.complete = shtab.FILE  # type: ignore[attr-defined]
+        if isinstance(action, argparse._SubParsersAction):
+            for sp in action.choices.values():
+                _mark_paths(sp, shtab)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from ._version import __version__
     parser = argparse.ArgumentParser(prog="pendulum-twin",
                                      description="A digital twin of the Lab-1 cart-pendulum rig. "
                                                  "Run `pendulum-twin COMMAND -h` for a command's options.")
     parser.add_argument("--version", action="version", version=f"pendulum-twin {__version__}")
+    parser.add_argument("--print-completion", action=_PrintCompletion, choices=COMPLETION_SHELLS, metavar="SHELL",
+                        help="print a tab-completion script for bash, zsh or tcsh and exit (the extra "
+                             "'completion'; e.g. pendulum-twin --print-completion bash > "
+                             "~/.local/share/bash-completion/completions/pendulum-twin)")
     noise = parser.add_mutually_exclusive_group()
     noise.add_argument("-q", "--quiet", action="store_true",
-                       help="only warnings and errors from the library on stderr (logger 'pendulum_twin'), "
-                            "no progress bars")
+                       help="only errors: no summaries, no messages, no progress bars (what a command "
+                            "writes to stdout as its output, `params` or `--out -`, still goes there)")
     noise.add_argument("-v", "--verbose", action="store_true",
-                       help="debug messages from the library on stderr (logger 'pendulum_twin')")
+                       help="progress detail: the library's debug messages on stderr (logger 'pendulum_twin')")
     # its own dest: a subcommand's --no-progress default would overwrite this one's value
     parser.add_argument("--no-progress", dest="no_progress_global", action="store_true",
                         help="no progress bars on stderr (-q leaves them out too; so does a stderr that is "
@@ -99,26 +139,51 @@ LOGGER = "pendulum_twin"
 
 
 class _StderrHandler(logging.StreamHandler):
-    """A handler writing to the *current* ``sys.stderr`` (a test's capture included)."""
+    """A handler writing to the ``sys.stderr`` of when the command started (a test's
+    capture included; not the null stream ``-q`` puts in its place for the command)."""
+
+    def __init__(self):
+        super().__init__()
+        self._target = sys.stderr
 
     @property
     def stream(self):
-        return sys.stderr
+        return self._target
 
     @stream.setter
     def stream(self, value):
         pass
 
 
+#: Commands whose stdout is their output (a TOML, a port to connect to), kept under -q.
+STDOUT_IS_OUTPUT = ("params", "virtual-rig")
+
+
+@contextlib.contextmanager
+def _quiet(on: bool, keep_stdout: bool):
+    """``-q``: the command's own messages (stdout, unless it is the command's output, and
+    stderr) go nowhere; errors are printed by :func:`main` after, on the real stderr, and
+    the logger's handler keeps the real stderr for ERROR records."""
+    if not on:
+        yield
+        return
+    with open(os.devnull, "w") as null, contextlib.redirect_stderr(null):
+        if keep_stdout:
+            yield
+        else:
+            with contextlib.redirect_stdout(null):
+                yield
+
+
 @contextlib.contextmanager
 def _logging_level(quiet: bool, verbose: bool):
-    """The ``pendulum_twin`` logger at WARNING (-q), DEBUG (-v) or INFO, printing
+    """The ``pendulum_twin`` logger at ERROR (-q), DEBUG (-v) or INFO, printing
     ``pendulum-twin: message`` on stderr, for the duration of one command (restored after:
     ``main`` may be called in-process, by a test or a notebook)."""
     log = logging.getLogger(LOGGER)
     before, handler = log.level, _StderrHandler()
     handler.setFormatter(logging.Formatter("pendulum-twin: %(message)s"))
-    log.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    log.setLevel(logging.ERROR if quiet else logging.DEBUG if verbose else logging.INFO)
     log.addHandler(handler)
     try:
         yield
@@ -143,9 +208,11 @@ class _Renamed:
         return getattr(self._stream, name)
 
 
-def _run_to_stdout(args, run) -> int:
+def _run_to_stdout(args, run, stdout=None) -> int:
     """``--out -``: run the command with ``--out`` a temporary file of its format, its own
-    messages on stderr, then copy the file to stdout (nothing when the command failed)."""
+    messages on stderr, then copy the file to ``stdout`` (default ``sys.stdout``; nothing
+    when the command failed).  ``args._to_stdout`` tells the command (its other outputs'
+    defaults do not follow the temporary name)."""
     from .errors import OutputError
     suffix = getattr(args, "_out_suffix", "")
     if not suffix:
@@ -153,13 +220,14 @@ def _run_to_stdout(args, run) -> int:
                           "expected a file name", argument="out")
     with tempfile.TemporaryDirectory(prefix="pendulum-twin-") as folder:
         tmp = os.path.join(folder, "stdout" + suffix)
-        args.out = tmp
+        args.out, args._to_stdout = tmp, True
         with contextlib.redirect_stdout(_Renamed(sys.stderr, tmp)):
             code = int(run(args) or 0)
         if code == 0 and os.path.exists(tmp):
+            out = stdout or sys.stdout
             with open(tmp, encoding="utf-8") as f:
-                shutil.copyfileobj(f, sys.stdout)
-            sys.stdout.flush()
+                shutil.copyfileobj(f, out)
+            out.flush()
     return code
 
 
@@ -169,11 +237,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.command:
         parser.print_help()
         return 2
+    stdout = sys.stdout
     try:
-        with _logging_level(args.quiet, args.verbose):
+        with _logging_level(args.quiet, args.verbose), _quiet(args.quiet, args.command in STDOUT_IS_OUTPUT):
             run = importlib.import_module(args._module).run
             if getattr(args, "out", None) == "-":
-                return _run_to_stdout(args, run)
+                return _run_to_stdout(args, run, stdout)
             return int(run(args) or 0)
     except PendulumTwinError as exc:
         print(f"pendulum-twin {args.command}: error: {flag_message(exc)}", file=sys.stderr)

@@ -89,8 +89,9 @@ def add_arguments(parser) -> None:
                         help=f"refuse a run of more than N rows (duration / dt + 1; default {MAX_ROWS:,}, "
                              "about 0.5 GB in memory and 0.35 GB of CSV)")
     parser.add_argument("--out", default="simulation.csv", metavar="FILE.csv", help="(default simulation.csv)")
-    parser.add_argument("--plot", default="simulation.png", metavar="FILE.png",
-                        help="Figure 3 here, Figure 2 as FILE_motor.png (default simulation.png; 'none' to skip)")
+    parser.add_argument("--plot", default=None, metavar="FILE.png",
+                        help="Figure 3 here, Figure 2 as FILE_motor.png (default: beside --out, its name with "
+                             ".png, simulation.png for the default --out; none with --out -; 'none' to skip)")
 
 
 #: Default of --max-rows: 2 M rows (200 s at the default 1 ms step).
@@ -123,9 +124,20 @@ def check_run(args, params) -> None:
         raise ScheduleError(f"--duration {args.duration:g} s at --dt {args.dt:g} s {rest}") from None
 
 
+def default_plot(args) -> str:
+    """--plot when not given: --out's name with ``.png`` (``run.csv`` -> ``run.png``, so a
+    run written elsewhere never overwrites another run's ``simulation.png``); ``none``
+    when the CSV goes to stdout (``--out -``)."""
+    if getattr(args, "_to_stdout", False):
+        return "none"
+    return str(Path(args.out).with_suffix(".png"))
+
+
 def check_outputs(args) -> None:
     """--out and --plot (and FILE_motor.png) writable and of a format we write, before any work."""
     from ..outputs import FIGURE_SUFFIXES, check_output
+    if args.plot is None:
+        args.plot = default_plot(args)
     check_output(args.out, "out")
     if args.plot and args.plot != "none":
         check_output(args.plot, "plot", FIGURE_SUFFIXES)
@@ -154,15 +166,26 @@ def write_figures(tr, plot, title: str = "") -> list[Path]:
 
 
 def run(args) -> int:
+    import logging
+    import time
+
     from ..outputs import atomic_write
     from ..sim.rollout import parse_state, simulate
+    log = logging.getLogger(__name__)
     params = params_from_args(args)
+    meta = params.meta
+    log.debug("parameters: %s (%s)", args.params or f"preset {args.preset or 'default'}",
+              meta.source if meta is not None and meta.source else "no [meta] source")
     sched = schedule_from_args(args)
     x0 = parse_state(args.init, params)
+    log.debug("inputs: %s; %d pulses", describe_inputs(args), len(sched.pulses))
     check_run(args, params)
     if args.controller and (args.keys or args.actions or args.voltage or args.sequence):
         raise ScheduleError("--controller drives the twin itself: give no --keys/--actions/--voltage/--sequence")
     check_outputs(args)
+    log.debug("writing %s and %s", args.out, "no figure" if args.plot == "none" else
+              f"{args.plot}, {motor_path(args.plot)}")
+    t0 = time.perf_counter()
     if args.controller:
         from ..control.base import run as run_controller
         from ..control.catalog import make_controller
@@ -170,6 +193,7 @@ def run(args) -> int:
                             dt=args.dt, sample_period=args.control_period, idle=args.idle)
     else:
         tr = simulate(params, x0, sched, duration=args.duration, dt=args.dt, method=args.method, idle=args.idle)
+    log.debug("ran %d steps (%s) in %.3f s", len(tr) - 1, args.controller or args.method, time.perf_counter() - t0)
     with atomic_write(args.out, "out") as tmp:
         tr.to_csv(tmp, inputs=describe_inputs(args))  # '# key: value' lines first: pandas.read_csv(comment='#')
     written = [args.out]
