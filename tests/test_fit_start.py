@@ -204,3 +204,21 @@ def test_a_fit_that_runs_out_says_which_limit_and_how_to_raise_it():
     assert f"{res.n_evaluations} rig simulations" in summary
     assert "saytape" not in summary and "say; sensors.accel_delay" in res.fixed
     assert not math.isnan(res.cost)
+
+
+def test_fit_of_a_folder_glob_leaves_its_manifest_out_and_says_so(tmp_path, capsys):
+    """`fit ../shared/data/rig/*.csv` picks up manifest.csv (issue 28): it is not tried as
+    a recording (no 'skipped ... unknown format'), even with --strict, and one line says
+    why; the recordings beside it are fitted as before."""
+    from pathlib import Path
+
+    from pendulum_twin.cli import main
+    fix = Path(__file__).parent / "fixtures" / "rig"
+    argv = ["fit", str(fix / "swing_90deg_b.csv"), str(fix / "manifest.csv"), "--free", "pendulum.dry",
+            "--start", "params", "--preset", "rig", "--max-nfev", "1", "--write-failed", "--strict",
+            "--no-progress", "--out", str(tmp_path / "f.toml")]
+    assert main(argv) in (0, 1)
+    err = capsys.readouterr().err
+    assert f"{fix / 'manifest.csv'}: the manifest of the recordings beside it" in err
+    assert "skipped" not in err and "unknown format" not in err
+    assert (tmp_path / "f.toml").is_file()

@@ -714,3 +714,22 @@ def test_live_never_overwrites_a_recording_unless_told(tmp_path, capsys):
                  "--record", str(precious), "--overwrite"])
     capsys.readouterr()
     assert code == 0 and precious.read_text().startswith("xAccl,yAccl,zAccl,newPosition,time,pcTime,sent")
+
+
+def test_the_status_line_shows_both_angles_in_one_convention():
+    """The rig's atan2 is in (-180, 180] deg; the twin's state is unwrapped: shown wrapped
+    too (issue 28: `rig -179.8 twin -361.6 deg`), so their difference reads off the line."""
+    import math
+
+    from pendulum_twin.rig.session import LiveStatus
+    from pendulum_twin.rig.shadow import Comparison
+    status = LiveStatus()
+    for twin_deg, shown in ((-361.6, "-1.6"), (-179.9 - 360 * 3, "-179.9"), (540.0, "-180.0"), (10.0, "+10.0")):
+        status.last = Comparison(t=1.0, x_rig=0.0, x_twin=0.0, angle_rig=math.radians(-179.8),
+                                 theta_twin=math.radians(twin_deg), ax_rig=0, az_rig=0, ax_twin=0.0, az_twin=0.0,
+                                 twin_at_rest=False, pulses=())
+        line = status.line()
+        assert f"angle rig -179.8 twin {shown:>6s} deg" in line, line
+        rig, twin = (float(v) for v in line.split("angle rig")[1].split("deg")[0].split("twin"))
+        assert -180.0 <= twin < 180.0
+        assert math.isclose(math.remainder(rig - twin, 360), math.degrees(status.last.dangle), abs_tol=0.11)

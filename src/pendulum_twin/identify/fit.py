@@ -247,11 +247,22 @@ def check_drive_data(free, recordings) -> None:
             argument="free")
 
 
+#: The file a recordings folder lists its recordings and tape readings in
+#: (:func:`pendulum_twin.estimate.calibration.load_manifest`): not itself a recording.
+MANIFEST = "manifest.csv"
+
+
 def unique_recordings(paths, log=print) -> list:
     """The recordings with each file once: the same file named twice, or through a link or
-    another path, would count twice; each repeat is reported through ``log`` (to stderr)."""
+    another path, would count twice; each repeat is reported through ``log`` (to stderr).
+    A folder's ``manifest.csv`` (what ``fit DIR/*.csv`` picks up) is left out, and said so
+    once: it is read as the manifest of the recordings beside it, not as a recording."""
     seen, unique = {}, []
     for path in paths:
+        if os.path.basename(os.fspath(path)) == MANIFEST:
+            log(f"{path}: the manifest of the recordings beside it (their tape readings calibrate the "
+                "encoder), not a recording: left out of the recordings", file=sys.stderr)
+            continue
         key = os.path.realpath(path)
         if key in seen:
             log(f"{path}: the same file as {seen[key]}; read once", file=sys.stderr)

@@ -62,7 +62,7 @@ class LiveStatus:
         c = self.last
         if c is not None:
             s += (f"  x rig {c.x_rig * 100:+6.1f} twin {c.x_twin * 100:+6.1f} cm"
-                  f"  angle rig {math.degrees(c.angle_rig):+6.1f} twin {math.degrees(c.theta_twin):+6.1f} deg")
+                  f"  angle rig {math.degrees(c.angle_rig):+6.1f} twin {math.degrees(c.theta_twin_wrapped):+6.1f} deg")
         n_bad = sum(self.garbled.values())
         if n_bad or self.glitches:
             s += f"  garbled {n_bad} glitches {self.glitches}"

@@ -101,6 +101,12 @@ class Comparison:
     def dangle(self) -> float:
         return wrap_angle(self.angle_rig - self.theta_twin)
 
+    @property
+    def theta_twin_wrapped(self) -> float:
+        """The twin's angle in the rig's atan2 convention, [-pi, pi) [rad]: what a display
+        shows beside ``angle_rig`` (the state's own is unwrapped: -361.6 deg shows as -1.6)."""
+        return wrap_angle(self.theta_twin)
+
 
 class ShadowTwin:
     """The twin, fed the rig's commands and clocked by the rig's samples.

@@ -74,7 +74,7 @@ class ShadowWindow:
         self.font_small = pg.font.Font(None, 18)
         self.min_frame = 1.0 / fps
         self._last_frame = -math.inf
-        self.history: deque = deque()  # (t, x_rig, x_twin, angle_rig, theta_twin, twin atan2)
+        self.history: deque = deque()  # (t, x_rig, x_twin, angle_rig, theta_twin wrapped, twin atan2): one convention
         self.closed = False
         self.frames = 0
 
@@ -87,7 +87,7 @@ class ShadowWindow:
             # the twin's angle as the accelerometer would show it (atan2 of its predicted
             # counts): the like-for-like trace to the rig's atan2 during a swing
             seen = sensors.reading_angle(float(c.ax_twin), float(c.az_twin), self._sa)
-            self.history.append((c.t, c.x_rig, c.x_twin, c.angle_rig, c.theta_twin, seen))
+            self.history.append((c.t, c.x_rig, c.x_twin, c.angle_rig, c.theta_twin_wrapped, seen))
             while self.history and self.history[0][0] < c.t - STRIP_SECONDS:
                 self.history.popleft()
         now = time.monotonic()
@@ -152,7 +152,7 @@ class ShadowWindow:
             rows += [f"cart rig  {c.x_rig * 100:+7.2f} cm", f"cart twin {c.x_twin * 100:+7.2f} cm",
                      f"  rig - twin {c.dx * 100:+6.2f} cm",
                      f"angle rig  {math.degrees(c.angle_rig):+7.2f} deg",
-                     f"angle twin {math.degrees(c.theta_twin):+7.2f} deg",
+                     f"angle twin {math.degrees(c.theta_twin_wrapped):+7.2f} deg",
                      f"  rig - twin {math.degrees(c.dangle):+6.2f} deg" + (" (rest)" if c.twin_at_rest else "")]
         rows += ["", f"commands sent {status.commands_sent}", f"I2C glitches {status.glitches}",
                  f"garbled lines {sum(status.garbled.values())}", f"board resets {status.resets}",
