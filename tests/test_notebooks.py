@@ -27,8 +27,9 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 #: seconds any one cell may take (the notebooks run in well under a minute warm; the
 #: margin is for a loaded 2-core machine and a cold numba cache)
 CELL_TIMEOUT = 180
-#: notebooks that need an optional package CI does not install
-NEEDS = {"04_train_sb3.ipynb": "stable_baselines3"}
+#: notebooks that need an optional package CI does not install (04 runs its SB3 cell only
+#: where Stable-Baselines3 is installed, and trains without it)
+NEEDS: dict[str, str] = {}
 
 
 @pytest.fixture
