@@ -43,15 +43,13 @@ import math
 
 import numpy as np
 
-from ..errors import ParameterError, require
-from ..physics import dynamics
-from ..physics.layout import P_FC, P_TAUC, S_TH, S_THD, S_X, S_XD, STATE_NAMES
-from ..physics.params import Params
-from ..physics.layout import N_STATE
-from ..physics import sensors
-from ..physics.sensors import STANDARD_G
-from ..device.plant import Plant, accelerometer_counts_of
 from ..checks import positive
+from ..device.plant import Plant, accelerometer_counts_of
+from ..errors import ParameterError, require
+from ..physics import dynamics, sensors
+from ..physics.layout import N_STATE, P_FC, P_TAUC, S_TH, S_THD, S_X, S_XD, STATE_NAMES
+from ..physics.params import Params
+from ..physics.sensors import STANDARD_G
 
 log = logging.getLogger(__name__)
 
