@@ -89,7 +89,7 @@ def test_all_is_every_users_extra_and_test_every_extra_the_tests_need():
 #: the module a test skips without -> the distribution of the test extra that installs it
 TEST_MODULES = {"control": "control", "distributed": "dask[distributed]", "gymnasium": "gymnasium",
                 "hypothesis": "hypothesis", "ipykernel": "ipykernel", "mkdocs": "mkdocs",
-                "mkdocstrings": "mkdocstrings[python]", "mypy": "mypy", "nbclient": "nbclient",
+                "mkdocstrings": "mkdocstrings", "mypy": "mypy", "nbclient": "nbclient",
                 "nbformat": "nbformat", "pandas": "pandas", "pyarrow": "pyarrow", "pygame": "pygame",
                 "serial": "pyserial", "shtab": "shtab", "threadpoolctl": "threadpoolctl", "tqdm": "tqdm",
                 "moviepy": "moviepy", "bokeh": "bokeh"}
