@@ -61,6 +61,103 @@ def test_dependency_floors():
     assert not any(d.startswith(("torch", "stable-baselines3")) for d in extras["test"])
 
 
+def _names(reqs) -> set[str]:
+    """Distribution names (lower case, extras kept: ``dask[distributed]``) of requirement strings."""
+    import re
+    return {re.split(r"[<>=!~ ;]", r, maxsplit=1)[0].lower().replace("_", "-") for r in reqs}
+
+
+#: the test tools, in the test extra and not in all
+TEST_TOOLS = {"pytest", "hypothesis", "mypy"}
+
+
+def test_all_is_every_users_extra_and_test_every_extra_the_tests_need():
+    extras = _pyproject()["project"]["optional-dependencies"]
+    users = set(extras) - {"all", "test", "docs"}
+    assert users == {"viewer", "rl", "rig", "progress", "control", "pandas", "sb3", "sweep", "video",
+                     "completion", "notebooks"}
+    every = set().union(*(_names(extras[e]) for e in users))
+    assert _names(extras["all"]) == every  # everything, and nothing else (no test tools)
+    # test: every extra (docs included) but torch's stable-baselines3 and the notebook server,
+    # plus the test tools; the README says so
+    needed = set().union(*(_names(extras[e]) for e in set(extras) - {"all", "test"}))
+    assert _names(extras["test"]) == (needed - {"stable-baselines3", "notebook"}) | TEST_TOOLS
+    readme = (ROOT / "README.md").read_text()
+    assert "every extra but `sb3` (torch) and Jupyter's `notebook` server" in readme
+
+
+#: the module a test skips without -> the distribution of the test extra that installs it
+TEST_MODULES = {"control": "control", "distributed": "dask[distributed]", "gymnasium": "gymnasium",
+                "hypothesis": "hypothesis", "ipykernel": "ipykernel", "mkdocs": "mkdocs",
+                "mkdocstrings": "mkdocstrings", "mypy": "mypy", "nbclient": "nbclient",
+                "nbformat": "nbformat", "pandas": "pandas", "pyarrow": "pyarrow", "pygame": "pygame",
+                "serial": "pyserial", "shtab": "shtab", "threadpoolctl": "threadpoolctl", "tqdm": "tqdm",
+                "moviepy": "moviepy", "bokeh": "bokeh"}
+
+
+def test_the_test_extra_installs_every_module_a_test_skips_without():
+    """Every ``pytest.importorskip`` of the tests is installed by ``.[test]`` (or the core),
+    but Stable-Baselines3 (torch): a skip in CI means a missing install line, not a pass."""
+    import re
+    data = _pyproject()["project"]
+    have = _names(data["optional-dependencies"]["test"]) | _names(data["dependencies"])
+    skipped = set()
+    for path in (ROOT / "tests").glob("test_*.py"):
+        skipped |= {m.split(".")[0] for m in re.findall(r'importorskip\("([\w.]+)"', path.read_text())}
+    skipped -= {"stable_baselines3"}
+    assert skipped <= set(TEST_MODULES), skipped - set(TEST_MODULES)
+    assert {TEST_MODULES[m] for m in skipped} <= have
+
+
+def test_package_metadata():
+    project = _pyproject()["project"]
+    assert project["authors"] == [{"name": "the pendulum-twin developers"}]  # as LICENSE says
+    classifiers = project["classifiers"]
+    assert "Typing :: Typed" in classifiers  # py.typed ships
+    # the SPDX license expression says the license; a License :: classifier beside it is an error
+    assert not any(c.startswith("License ::") for c in classifiers)
+    floor = int(project["requires-python"].removeprefix(">=3."))
+    versions = [int(c.rsplit(".", 1)[1]) for c in classifiers if c.startswith("Programming Language :: Python :: 3.")]
+    assert versions and min(versions) == floor
+    try:
+        from trove_classifiers import classifiers as known
+    except ImportError:
+        known = None
+    if known is not None:
+        assert set(classifiers) <= known, set(classifiers) - known
+    assert project["keywords"]
+
+
+def test_record_video_writes_the_episode_with_the_video_extra(tmp_path):
+    """gymnasium.wrappers.RecordVideo (moviepy, the `video` extra) on Voltage-v0's
+    rgb_array frames: an mp4 of the episode's frames, read back."""
+    gym = pytest.importorskip("gymnasium")
+    pytest.importorskip("moviepy")
+    pytest.importorskip("pygame")
+    import pendulum_twin.envs  # noqa: F401
+    from gymnasium.wrappers import RecordVideo
+    from moviepy import VideoFileClip
+    env = gym.make("pendulum_twin/Voltage-v0", task="balance", render_mode="rgb_array", max_episode_steps=20)
+    env = RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda e: True, disable_logger=True)
+    env.reset(seed=0)
+    frame = env.render()
+    steps = 0
+    while True:
+        steps += 1
+        _, _, term, trunc, _ = env.step(np.zeros(1, dtype=np.float32))
+        if term or trunc:
+            break
+    env.close()
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    clip = VideoFileClip(str(video))
+    try:
+        assert clip.fps == env.metadata["render_fps"]  # the env's control rate: real time
+        assert tuple(clip.size) == (frame.shape[1], frame.shape[0])
+        assert round(clip.duration * clip.fps) == steps + 1  # the reset frame and one a step
+    finally:
+        clip.close()
+
+
 # --- the command line --------------------------------------------------------------------
 
 def test_version_flag(capsys):
@@ -93,7 +190,7 @@ def probe_command(monkeypatch):
 
 @pytest.mark.parametrize("flags,shown,level", [
     ([], ("info", "warning"), logging.INFO),
-    (["-q"], ("warning",), logging.WARNING),
+    (["-q"], (), logging.ERROR),
     (["--verbose"], ("debug", "info", "warning"), logging.DEBUG),
 ])
 def test_quiet_and_verbose_set_the_library_logger(probe_command, capsys, flags, shown, level):
@@ -105,6 +202,70 @@ def test_quiet_and_verbose_set_the_library_logger(probe_command, capsys, flags, 
         assert (f"pendulum-twin: a{'n' if name == 'info' else ''} {name} line" in err) == (name in shown), (name, err)
     assert logging.getLogger("pendulum_twin").level == before  # restored for the caller
     assert not logging.getLogger("pendulum_twin").handlers
+
+
+def test_quiet_shows_errors_only(probe_command, capsys, monkeypatch):
+    """-q: an error record still reaches stderr; a command's own prints do not."""
+    mod = sys.modules["pendulum_twin_probe_command"]
+
+    def run(args):
+        print("a summary")
+        print("a message", file=sys.stderr)
+        logging.getLogger("pendulum_twin.probe").error("an error line")
+        return 0
+
+    monkeypatch.setattr(mod, "run", run)
+    assert cli.main(["-q", "probe"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err == "pendulum-twin: an error line\n"
+    assert cli.main(["probe"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "a summary\n" and "a message" in cap.err
+
+
+def _simulate(tmp_path, *flags):
+    """pendulum-twin as a user runs it: a real process, its own stdout and stderr."""
+    return subprocess.run([sys.executable, "-m", "pendulum_twin", *flags], capture_output=True, text=True,
+                          cwd=tmp_path, timeout=300, env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))
+
+
+def test_quiet_simulate_prints_nothing_and_verbose_shows_the_steps(tmp_path):
+    run = ["simulate", "--preset", "lab1", "--keys", "0.1:a", "--duration", "0.3", "--out", "q.csv"]
+    quiet = _simulate(tmp_path, "-q", *run)
+    assert quiet.returncode == 0 and quiet.stdout == "" and quiet.stderr == "", quiet
+    assert (tmp_path / "q.csv").is_file() and (tmp_path / "q.png").is_file()
+    normal = _simulate(tmp_path, *run)
+    assert normal.stdout.startswith("simulated 0.3 s") and "pendulum-twin:" not in normal.stderr
+    verbose = _simulate(tmp_path, "-v", *run)
+    assert verbose.stdout == normal.stdout
+    detail = verbose.stderr.splitlines()
+    assert "pendulum-twin: parameters: preset lab1 (" in detail[0]
+    assert "pendulum-twin: inputs: --keys 0.1:a; idle brake; from rest; 1 pulses" in detail
+    assert any(ln.startswith("pendulum-twin: ran 300 steps (rk4) in ") for ln in detail), detail
+    bad = _simulate(tmp_path, "-q", *run[:-2], "--out", "q.txt", "--dt", "-1")
+    assert bad.returncode == 2 and bad.stdout == "" and len(bad.stderr.splitlines()) == 1
+    assert bad.stderr.startswith("pendulum-twin simulate: error: ")
+    # -q keeps a command's output on stdout
+    toml = _simulate(tmp_path, "-q", "params", "--preset", "lab1")
+    assert toml.returncode == 0 and "[pendulum]" in toml.stdout and toml.stderr == ""
+    csv = _simulate(tmp_path, "-q", *run[:-2], "--out", "-")
+    assert csv.stdout.splitlines()[0].startswith("# ") and csv.stderr == ""
+
+
+def test_simulate_writes_its_figures_beside_its_csv(tmp_path, capsys, monkeypatch):
+    """--plot follows --out (issue 28: `--out X.csv` overwrote simulation.png unasked)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "simulation.png").write_bytes(b"another run's figure")
+    argv = ["simulate", "--preset", "lab1", "--init", "theta=0.3", "--duration", "0.05"]
+    assert cli.main(argv + ["--out", "sub_run.csv"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "wrote sub_run.csv, sub_run.png, sub_run_motor.png"
+    assert (tmp_path / "simulation.png").read_bytes() == b"another run's figure"
+    assert cli.main(argv + ["--out", "-"]) == 0  # the CSV on stdout, no figure unless --plot
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["simulation.png", "sub_run.csv", "sub_run.png",
+                                                         "sub_run_motor.png"]
+    capsys.readouterr()
+    assert cli.main(argv) == 0  # the defaults: simulation.csv and simulation.png
+    assert capsys.readouterr().out.splitlines()[-1] == "wrote simulation.csv, simulation.png, simulation_motor.png"
 
 
 def test_quiet_and_verbose_together_are_refused(probe_command, capsys):
@@ -265,15 +426,111 @@ def test_statespace_outputs_match_the_nonlinear_measurement_model(theta_eq):
 
 
 def test_nonlinear_system_is_the_compiled_core():
+    """Sliding faster than ~3 velocity scales, the smooth law is the engine's dry friction:
+    the smooth system's field is the compiled core's (to rounding)."""
     pytest.importorskip("control")
     from pendulum_twin import preset
-    from pendulum_twin.control.statespace import nonlinear_system
+    from pendulum_twin.control.statespace import CART_VELOCITY_SCALE, ROD_VELOCITY_SCALE, nonlinear_system
     from pendulum_twin.physics.dynamics import derivatives
     p = preset("rig")
     nl = nonlinear_system(p)
-    x = np.array([0.05, -0.2, 2.5, 1.3, 0.0])
-    assert np.array_equal(nl.dynamics(0.0, x, np.array([3.0])), derivatives(x, 3.0, p))
+    for x in ([0.05, -0.2, 2.5, 1.3, 0.0], [0.0, 3.2 * CART_VELOCITY_SCALE, 1.0, -3.2 * ROD_VELOCITY_SCALE, 0.0]):
+        x = np.array(x)
+        assert np.allclose(nl.dynamics(0.0, x, np.array([3.0])), derivatives(x, 3.0, p), rtol=1e-11, atol=1e-12)
     assert nl.state_labels == ["x", "x_dot", "theta", "theta_dot", "current"]
+    # without dry friction it is the core with the friction set to 0
+    q = p.replace({"cart.dry": 0.0, "pendulum.dry": 0.0})
+    x = np.array([0.1, 0.0, 3.0, 0.0, 0.0])
+    assert np.allclose(nonlinear_system(p, "none").dynamics(0.0, x, [2.0]), derivatives(x, 2.0, q),
+                       rtol=1e-12, atol=1e-14)
+
+
+def test_smooth_sign_is_flat_at_rest_and_the_sign_beyond_three_scales():
+    from pendulum_twin.physics.friction import smooth_sign
+    v = np.arange(-2000, 2001) / 200.0  # symmetric exactly
+    f = np.array([smooth_sign(a, 1.0) for a in v])
+    assert np.array_equal(f, -f[::-1]) and np.all(np.diff(f) >= 0)  # odd, monotone
+    far = np.abs(v) > 3.1
+    assert np.allclose(f[far], np.sign(v[far]), rtol=0, atol=1e-12)
+    assert smooth_sign(0.0, 1.0) == 0.0 and abs(smooth_sign(1e-3, 1.0)) < 1.1e-9  # flat: ~ (v/s)^3
+    slope = np.diff(f) / np.diff(v)
+    assert 1.5 < slope.max() < 1.55 and 0.8 < abs(v[:-1] + 0.0025)[np.argmax(slope)] < 0.9  # the docstring's stiffness
+
+
+@pytest.mark.parametrize("name", ["rig", "lab1"])
+@pytest.mark.parametrize("friction", ["smooth", "none"])
+@pytest.mark.parametrize("theta_eq", [math.pi, 0.0])
+def test_control_linearize_is_the_projects_linearize(name, friction, theta_eq):
+    """python-control's own linearize (its forward differences, default eps) of the
+    continuous systems at rest gives pendulum_twin.linearize's A and B to 1e-6: not the
+    dry friction's slope (issue 28: A[1,1] = -9.8e6 with the exact law)."""
+    ct = pytest.importorskip("control")
+    from pendulum_twin import linearize, preset
+    from pendulum_twin.control.statespace import nonlinear_system
+    p = preset(name)
+    A, B = linearize(p, theta_eq)
+    n = A.shape[0]
+    lin = ct.linearize(nonlinear_system(p, friction), np.array([0.0, 0.0, theta_eq, 0.0, 0.0]), [0.0])
+    assert np.abs(lin.A[:n, :n] - A).max() < 1e-6, lin.A[:n, :n] - A
+    assert np.abs(lin.B[:n] - B).max() < 1e-6
+    assert abs(lin.A[1, 1]) < 100 and abs(lin.A[3, 1]) < 1000  # the scale: ~ -10.8 and -43.9 for rig
+
+
+def _exact_run(ct, p, U, x0, dt):
+    from pendulum_twin.control.statespace import nonlinear_system
+    ex = nonlinear_system(p, "exact", dt=dt, outputs="states")
+    T = np.arange(len(U)) * dt
+    return ex, ct.input_output_response(ex, T, U, x0).outputs
+
+
+def test_exact_system_is_the_twin_bit_for_bit():
+    """The discrete-time system is the engine: python-control's response equals
+    pendulum_twin.simulate's rows at the period (the command held over each period)."""
+    ct = pytest.importorskip("control")
+    from pendulum_twin import preset, simulate
+    p = preset("rig")
+    rng = np.random.default_rng(3)
+    U = np.repeat(rng.uniform(-12, 12, 30), 4)  # volts, changing every 4 periods of 10 ms
+    x0 = np.array([0.0, 0.0, 2.8, 0.5, 0.0])
+    ex, Y = _exact_run(ct, p, U, x0, 0.01)
+    assert ex.isdtime() and ex.dt == 0.01
+    tr = simulate(p, x0, np.repeat(U, 10), duration=len(U) * 0.01, dt=1e-3)
+    states = np.column_stack([tr.x, tr.x_dot, tr.theta, tr.theta_dot])
+    assert np.array_equal(Y[:4].T, states[:-1:10][:len(U)])
+    # the engine's dry friction holds: a cart at rest under a voltage below its
+    # break-away force stays exactly put there, and creeps with the smooth approximation
+    V = 0.5 * p.cart.dry * p.drive.pulley_radius * p.motor.resistance / p.motor.k  # half the break-away
+    hang = np.zeros(5)
+    _, Yh = _exact_run(ct, p, np.full(100, V), hang, 0.01)
+    assert np.all(Yh[0] == 0.0) and np.all(Yh[1] == 0.0)
+    from pendulum_twin.control.statespace import nonlinear_system
+    sm = ct.input_output_response(nonlinear_system(p, outputs="states"), np.arange(100) * 0.01,
+                                  np.full(100, V), hang)
+    assert sm.outputs[0, -1] > 1e-4  # the approximation's creep [m]
+
+
+def test_exact_closed_loop_of_10_s_runs_in_under_2_s():
+    """Issue 28's target: an LQR (designed on to_statespace) balancing the exact twin for
+    10 s through control.input_output_response, held upright, in under 2 s (measured in
+    benchmarks/statespace_speed.py)."""
+    ct = pytest.importorskip("control")
+    import time
+    from pendulum_twin import preset
+    from pendulum_twin.control.statespace import nonlinear_system, to_statespace
+    p = preset("rig")
+    K, _, _ = ct.lqr(to_statespace(p), np.diag([10, 0, 10, 0]), 0.1)
+    plant = nonlinear_system(p, "exact", outputs="states")
+    plant.updfcn(0.0, np.zeros(5), np.zeros(1), {})  # compiled code loaded before the clock
+    K5, eq = np.append(K[0], 0.0), np.array([0.0, 0.0, math.pi, 0.0, 0.0])
+    lqr = ct.nlsys(None, lambda t, x, u, params: np.array([-K5 @ (np.asarray(u) - eq)]),
+                   inputs=plant.output_labels, outputs=["voltage"], dt=plant.dt, name="lqr")
+    loop = ct.interconnect([plant, lqr], inplist=[], outlist=plant.output_labels)
+    T = np.arange(0, 10 + 1e-9, plant.dt)
+    t0 = time.perf_counter()
+    r = ct.input_output_response(loop, T, 0, [0.0, 0.0, math.pi - 0.1, 0.0, 0.0])
+    elapsed = time.perf_counter() - t0
+    assert len(T) == 1001 and elapsed < 2.0, elapsed
+    assert np.abs(r.outputs[2] - math.pi).max() < 0.2 and abs(r.outputs[2, -1] - math.pi) < 0.05
 
 
 def test_statespace_refuses_bad_arguments():
@@ -284,6 +541,13 @@ def test_statespace_refuses_bad_arguments():
         to_statespace("lab1")
     with pytest.raises(ParameterError, match=r"theta_eq = nan: expected a finite angle"):
         to_statespace(preset("lab1"), theta_eq=math.nan)
+    from pendulum_twin.control.statespace import nonlinear_system
+    with pytest.raises(ParameterError, match=r"friction = 'coulomb': expected one of 'smooth', 'none', 'exact'"):
+        nonlinear_system(preset("lab1"), "coulomb")
+    with pytest.raises(ParameterError, match=r"outputs = 'all': expected 'sensors' or 'states'"):
+        nonlinear_system(preset("lab1"), outputs="all")
+    with pytest.raises(ParameterError, match=r"dt"):
+        nonlinear_system(preset("lab1"), "exact", dt=0.0)
 
 
 # --- pandas ------------------------------------------------------------------------------
