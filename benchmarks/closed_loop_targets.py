@@ -7,6 +7,7 @@ is drawn and what counts as success), run through the sweep machinery: in this p
 
     python benchmarks/closed_loop_targets.py --rigs 100                       # the targets' table
     python benchmarks/closed_loop_targets.py --rigs 100 --conditions          # issue 23's conditions
+    python benchmarks/closed_loop_targets.py --rigs 100 --conditions --identify   # ... after an identification
     python benchmarks/closed_loop_targets.py --rigs 0 --plots docs/figures --plot-rigs 10   # the two sweeps
 
 Prints one line per configuration: success rate, median time to upright, pulses, the
@@ -66,6 +67,9 @@ def main():
     ap.add_argument("--disturbance", type=float, default=None, metavar="NM",
                     help="pivot disturbance [N m rms] (default: twice the pivot's dry friction with "
                          "--conditions, else none)")
+    ap.add_argument("--identify", action="store_true",
+                    help="the controller starts with its identification (live --identify: a rig with no "
+                         "parameter file of its own)")
     ap.add_argument("--plots", metavar="DIR", help="also sweep spread and latency, plots into DIR")
     ap.add_argument("--plot-rigs", type=int, default=12)
     ap.add_argument("--workers", type=int, default=0, help="a local Dask cluster of N workers (0: this process)")
@@ -80,10 +84,11 @@ def main():
         if args.conditions:
             print(f"pivot disturbance {dist:.4f} N m rms (the pivot's dry friction: {twin.pendulum.dry:.4f} N m)")
             for name, fw, spread, lat, options in CONDITIONS if args.rigs > 0 else ():
-                show(configuration(client, twin, fw, spread, lat, args.rigs, name=name, disturbance=dist, **options))
+                show(configuration(client, twin, fw, spread, lat, args.rigs, name=name, disturbance=dist,
+                                   identify=args.identify, **options))
         else:
             for fw in args.firmware.split(",") if args.rigs > 0 else ():
-                show(configuration(client, twin, fw, 0.05, 0.06, args.rigs, disturbance=dist))
+                show(configuration(client, twin, fw, 0.05, 0.06, args.rigs, disturbance=dist, identify=args.identify))
         if args.plots:
             plots(client, twin, args, dist)
 

@@ -55,7 +55,9 @@ class ClosedLoopTask:
     ``disturbance`` [N m rms] and ``accel_noise`` [counts rms, None: the rig's own] are the
     virtual rigs' (:class:`~pendulum_twin.device.rig.RigModel`); ``drive`` (lo, hi): each
     rig's full-pulse voltage (``drive.supply_voltage``) is also scaled by U(lo, hi), a drive
-    unlike the twin's (drawn from its own stream, so the other draws stay as they were)."""
+    unlike the twin's (drawn from its own stream, so the other draws stay as they were);
+    ``identify``: the controller starts with its identification (``live --identify``: the
+    rod at rest, then six probe pulses from a cart at rest, about 3 s)."""
 
     twin: Params
     firmware: str = "letters"
@@ -69,6 +71,7 @@ class ClosedLoopTask:
     disturbance: float = 0.0
     accel_noise: float | None = None
     drive: tuple[float, float] = (1.0, 1.0)
+    identify: bool = False
 
     @property
     def n_steps(self) -> int:
@@ -82,7 +85,8 @@ class ClosedLoopTask:
         if self.drive != (1.0, 1.0):  # a drive unlike the twin's (its own draw: the rest stays as it was)
             f = np.random.default_rng([self.seed + k, 1]).uniform(*self.drive)
             rig = rig.replace({"drive.supply_voltage": rig.drive.supply_voltage * f})
-        controller = PulseSwingUp(self.twin, Actuation(self.firmware, latency=0.5 * self.latency_max))
+        controller = PulseSwingUp(self.twin, Actuation(self.firmware, latency=0.5 * self.latency_max),
+                                  identify=self.identify)
         model = RigModel(rig, firmware=self.firmware, glitch_rate=self.glitch_rate, noise_rate=self.noise_rate,
                          seed=self.seed + k, disturbance=self.disturbance, accel_noise=self.accel_noise)
         state = {"from": None, "held": None}  # start of the stretch upright now; of a held one
