@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "live": ("pendulum_twin.commands.live", "connect to the rig: send keys, record, shadow twin"),
     "control": ("pendulum_twin.commands.control", "swing-up key sequences, LQR and pulse balance"),
     "sweep": ("pendulum_twin.commands.sweep", "parameter studies and robustness runs, in-process or on a Dask cluster"),
+    "serve": ("pendulum_twin.commands.serve", "the remote lab: the twin and the rig in a browser, for a whole class"),
 }
 
 

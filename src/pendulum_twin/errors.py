@@ -66,3 +66,9 @@ def require(module: str, extra: str):
         raise MissingExtraError(
             f"'{module}' is not installed; install it with: pip install 'pendulum-twin[{extra}]'"
         ) from exc
+
+
+class WebError(PendulumTwinError, ValueError):
+    """A message of the remote lab's websocket is malformed, unknown, too large or too
+    frequent, or a client may not do what it asked (names the field, the value and what
+    was expected; :mod:`pendulum_twin.web.protocol`)."""
