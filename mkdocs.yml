@@ -18,6 +18,7 @@ nav:
       - Sweeps: sweeps.md
   - The rig:
       - The live twin: live.md
+      - The remote lab (serve): remote-lab.md
       - Our rig firmware: firmware.md
       - Recordings: recordings.md
       - Calibration: calibration.md
