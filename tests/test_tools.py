@@ -68,14 +68,14 @@ def _names(reqs) -> set[str]:
 
 
 #: the test tools, in the test extra and not in all
-TEST_TOOLS = {"pytest", "hypothesis", "mypy"}
+TEST_TOOLS = {"pytest", "hypothesis", "mypy", "playwright"}  # playwright: the browser tests' driver
 
 
 def test_all_is_every_users_extra_and_test_every_extra_the_tests_need():
     extras = _pyproject()["project"]["optional-dependencies"]
     users = set(extras) - {"all", "test", "docs"}
     assert users == {"viewer", "rl", "rig", "progress", "control", "pandas", "sb3", "sweep", "video",
-                     "completion", "notebooks"}
+                     "completion", "notebooks", "web"}
     every = set().union(*(_names(extras[e]) for e in users))
     assert _names(extras["all"]) == every  # everything, and nothing else (no test tools)
     # test: every extra (docs included) but torch's stable-baselines3 and the notebook server,
