@@ -19,6 +19,7 @@ from pendulum_twin import cli
 from pendulum_twin.data.recording import read_text_recording
 from pendulum_twin.data.synthetic import synthetic_recording
 from pendulum_twin.identify import fit as F
+from pendulum_twin.identify import drive_start
 from pendulum_twin.identify import guess as G
 from pendulum_twin.identify.free import DRIVE_FREE, _typical, get_value
 from pendulum_twin.identify.identifiability import _identifiability
@@ -187,7 +188,7 @@ def test_cart_model_of_the_guess_matches_the_twin(T):
         tr = simulate(p, None, from_pulses([(0.0, -int(T * 1000))]), duration=1.5, dt=1e-3)
         t = np.arange(T, 1.4, 0.025)
         sim = np.interp(t, tr.t, np.abs(tr.states[:, 0]))
-        model = G.cart_travel(G._cart_values(p), T, t)
+        model = drive_start.cart_travel(drive_start._cart_values(p), T, t)
         tol = 0.03 * sim + 0.5 * p.sensors.encoder_metres_per_count
         assert np.all(np.abs(model - sim) <= tol), (p.motor.k, np.abs(model - sim).max())
 

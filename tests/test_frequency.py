@@ -216,7 +216,7 @@ def test_replay_cli_prints_the_frequencies_and_their_stretch(vibrating_recording
 
 def test_a_recordings_small_swing_period_is_the_theory_from_the_recording_alone():
     """The fit's starting point measures a recording's period with the one estimate
-    (identify.guess.small_swing_period -> data.swing.swing_frequency "small-swing"): on a
+    (identify.swing_start.small_swing_period -> data.swing.swing_frequency "small-swing"): on a
     synthetic free swing (the rig's rod released from 0.5 rad, the cart held by its dry
     friction) it is Params.small_swing_period, the amplitude's elliptic lengthening taken
     out; it takes no parameters, and the equivalent length the starting point derives
@@ -225,7 +225,8 @@ def test_a_recordings_small_swing_period_is_the_theory_from_the_recording_alone(
 
     from pendulum_twin.data.recording import read_text_recording
     from pendulum_twin.identify.free import EQ_LENGTH
-    from pendulum_twin.identify.guess import small_swing_period, starting_point
+    from pendulum_twin.identify.guess import starting_point
+    from pendulum_twin.identify.swing_start import small_swing_period
 
     text, _ = synthetic_recording(RIG, 25.0, x0=[0.0, 0.0, 0.5, 0.0], rng=np.random.default_rng(5))
     rec = read_text_recording(text, "free_swing.csv")

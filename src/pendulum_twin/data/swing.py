@@ -2,7 +2,7 @@
 
 :func:`swing_frequency` is what every part of the twin measures a swing's period with
 (:mod:`pendulum_twin.validation.checks` against theory, the fit's starting point in
-:mod:`pendulum_twin.identify.guess`, the replay report in
+:mod:`pendulum_twin.identify.swing_start`, the replay report in
 :mod:`pendulum_twin.identify.replay`); its ``measure`` argument names which of three
 measurements, because what a series allows depends on where it comes from (see its
 docstring).  On a recording the swing is fitted over ONE stretch of the free swing
