@@ -15,6 +15,9 @@ zero estimated).  Nothing is fitted on a file that is scored.  The candidates
 * ``static``: the cart's static friction above the kinetic (``cart.static_ratio`` free);
 * ``bridge_drop``, ``viscous``: the bridge's voltage drop, the cart's viscous term free;
 * ``inductance``: the motor's electrical onset (``motor.inductance`` free, from 50 mH);
+* ``bridge_resistance``: the bridge's series resistance while it drives (the brake's loop
+  through its low sides without it: a braking stronger than the drive's back-EMF
+  damping), ``drive.bridge_resistance`` free from 2 ohm;
 * ``mass0.3``, ``mass0.5``: a heavier rod (its pull on the cart), the rod refitted;
 * ``dead6``, ``dead10``: a dead time before the torque (each pulse's drive starts 6 or
   10 ms late, its end kept); ``deadfit``: the dead time chosen per fold by the training
@@ -72,6 +75,7 @@ CANDIDATES = {
     "bridge_drop": (("drive.bridge_drop",), {"drive.bridge_drop": 1.0}, {}),
     "viscous": (("cart.viscous",), {}, {}),
     "inductance": (("motor.inductance",), {"motor.inductance": 0.05}, {}),
+    "bridge_resistance": (("drive.bridge_resistance",), {"drive.bridge_resistance": 2.0}, {}),
     "mass0.3": ((), {}, {"pendulum.mass": 0.3}),
     "mass0.5": ((), {}, {"pendulum.mass": 0.5}),
 }

@@ -181,10 +181,13 @@ def test_identifiability_judges_singular_values_against_a_scale():
 @pytest.mark.parametrize("T", [0.05, 0.2])
 def test_cart_model_of_the_guess_matches_the_twin(T):
     """The guess's linear cart-and-rod model against the compiled twin (a rig at rest, one
-    pulse): the travel agrees within 3 % plus half a count."""
+    pulse): the travel agrees within 3 % plus half a count; also for a drive whose bridge
+    adds a series resistance while it drives (braked through R alone: drive.bridge_resistance,
+    the twin at the value the shared pulses ask for, docs/calibration.md)."""
     from pendulum_twin.sim.rollout import simulate
     from pendulum_twin.sim.schedule import from_pulses
-    for p in (RIG, WEAK):
+    split = RIG.replace({"drive.bridge_resistance": 9.0, "motor.k": 0.31, "cart.mass": 0.2, "cart.dry": 1.2})
+    for p in (RIG, WEAK, split):
         tr = simulate(p, None, from_pulses([(0.0, -int(T * 1000))]), duration=1.5, dt=1e-3)
         t = np.arange(T, 1.4, 0.025)
         sim = np.interp(t, tr.t, np.abs(tr.states[:, 0]))

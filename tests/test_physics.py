@@ -322,3 +322,52 @@ def test_pulse_drives_then_brakes(base):
     driving = tr.voltage == v_full
     assert driving.sum() == 50 and np.all(tr.voltage[~driving] == 0.0)
     assert tr.x_dot[150] > 0 and tr.x[-1] > 0  # right is +x
+
+
+@pytest.mark.parametrize("r_d", [0.0, 3.0])
+def test_bridge_resistance_drives_through_r_plus_r_d_and_brakes_through_r(base, r_d):
+    """MODEL.md's cart alone (m = 0, L = 0, no dry friction) with the bridge's series
+    resistance R_d while it drives: a first-order rise to k v r / (k^2 + (B + c_x r^2)(R + R_d))
+    with the time constant M_eq (R + R_d) r^2 / (k^2 + ...), the current (v - k omega) / (R + R_d);
+    then braked (terminals shorted through the low sides) a decay with R alone,
+    M_eq R r^2 / (k^2 + (B + c_x r^2) R), whatever R_d; energy only falls while braked."""
+    p = base.replace({"pendulum.mass": 0.0, "pendulum.inertia": 1e-4, "cart.dry": 0.0,
+                      "cart.viscous": 0.2, "motor.viscous": 1e-6, "track.half_length": 1e3,
+                      "drive.pulley_radius": 0.01, "drive.bridge_resistance": r_d})
+    v = 6.0
+    k, R, B, r, cx = p.motor.k, p.motor.resistance, p.motor.viscous, p.drive.pulley_radius, p.cart.viscous
+
+    def law(res):
+        denom = k * k + B * res + cx * res * r * r
+        return k * v * r / denom, p.M_eq * res * r * r / denom
+
+    v_ss, tau_d = law(R + r_d)
+    _, tau_b = law(R)
+    dt = tau_b / 2000
+    t_off = round(3 * tau_d / dt) * dt  # on the grid: the brake starts exactly there
+    tr = simulate(p, None, parse_voltage(f"0:6,{t_off}:0"), duration=t_off + 3 * tau_b, dt=dt)
+    on = tr.t <= t_off
+    np.testing.assert_allclose(tr.x_dot[on], v_ss * (1 - np.exp(-tr.t[on] / tau_d)), atol=1e-8 * v_ss)
+    driving = (tr.t > 0.5 * dt) & (tr.t < t_off - 0.5 * dt)  # the rows a driven step led to
+    np.testing.assert_allclose(tr.current[driving], (v - k * tr.x_dot[driving] / r) / (R + r_d), rtol=1e-9)
+    braked = tr.t > t_off + 0.5 * dt
+    np.testing.assert_allclose(tr.current[braked], -k * tr.x_dot[braked] / r / R, rtol=1e-9)
+    v_off = v_ss * (1 - math.exp(-t_off / tau_d))
+    off = tr.t >= t_off - 0.5 * dt
+    np.testing.assert_allclose(tr.x_dot[off], v_off * np.exp(-(tr.t[off] - t_off) / tau_b), atol=1e-8 * v_ss)
+    assert np.all(np.diff(tr.energy[off]) <= 1e-15)
+
+
+def test_bridge_resistance_with_inductance_converges_to_the_reduced_model(base):
+    """With L > 0 the current through L di/dt = v - (R + R_d) i - k omega while driving
+    (R alone braking) approaches the reduced model's as L -> 0."""
+    p0 = base.replace({"drive.pulley_radius": 0.01, "drive.bridge_resistance": 4.0})
+    sched = parse_keys("0.05:a,0.4:l")
+    reduced = simulate(p0, [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-4)
+    errs = []
+    for ind in (1e-3, 1e-4):
+        full = simulate(p0.replace({"motor.inductance": ind}), [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-5)
+        errs.append(np.max(np.abs(full.x[::10] - reduced.x)))
+    assert errs[1] < 0.2 * errs[0] and errs[1] < 1e-3
+    plain = simulate(p0.replace({"drive.bridge_resistance": 0.0}), [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-4)
+    assert np.max(np.abs(plain.x - reduced.x)) > 10 * errs[1]  # and R_d matters at all

@@ -96,7 +96,8 @@ def pulse_responses(recordings, params: Params, max_pulses: int = MAX_GUESS_PULS
 #: The values the cart's response to a pulse depends on (:func:`cart_travel`).
 _CART_NAMES = ("motor.k", "motor.resistance", "motor.inertia", "motor.viscous", "drive.supply_voltage",
                "drive.bridge_drop", "drive.pulley_radius", "cart.mass", "cart.dry", "cart.viscous",
-               "cart.static_ratio", "pendulum.mass", "pendulum.length", "pendulum.inertia", "world.g")
+               "cart.static_ratio", "pendulum.mass", "pendulum.length", "pendulum.inertia", "world.g",
+               "drive.bridge_resistance")
 #: Time step [s] of the grid that brackets the braked cart's stop (then bisected).
 _STOP_STEP = 5e-3
 
@@ -108,14 +109,23 @@ def _cart_values(p: Params, names=(), values=()) -> dict:
 
 
 def _drive_forces(v: dict) -> tuple[float, float, float, float]:
-    """(stall force F_s [N], damping D [N s/m], dry friction F_c [N], M_eq [kg]) of the
-    values ``v`` (:func:`_cart_values`): F_s = (k / r) (V_s - V_d) / R,
-    D = (k / r)^2 / R + c_x + B / r^2, M_eq = M + m + J / r^2."""
-    r, R, k = v["drive.pulley_radius"], v["motor.resistance"], v["motor.k"]
+    """(stall force F_s [N], damping D [N s/m] while driven, dry friction F_c [N], M_eq [kg])
+    of the values ``v`` (:func:`_cart_values`): F_s = (k / r) (V_s - V_d) / (R + R_d),
+    D = (k / r)^2 / (R + R_d) + c_x + B / r^2, M_eq = M + m + J / r^2 (R_d the bridge's
+    series resistance while it drives, MODEL.md)."""
+    r, k = v["drive.pulley_radius"], v["motor.k"]
+    R = v["motor.resistance"] + v["drive.bridge_resistance"]
     F_s = k * (v["drive.supply_voltage"] - v["drive.bridge_drop"]) / (R * r)
     D = k * k / (R * r * r) + v["cart.viscous"] + v["motor.viscous"] / (r * r)
     M = v["cart.mass"] + v["pendulum.mass"] + v["motor.inertia"] / (r * r)
     return F_s, D, v["cart.dry"], M
+
+
+def _brake_damping(v: dict) -> float:
+    """The damping [N s/m] while braked (terminals shorted through the bridge's low sides,
+    R alone): (k / r)^2 / R + c_x + B / r^2."""
+    r, R, k = v["drive.pulley_radius"], v["motor.resistance"], v["motor.k"]
+    return k * k / (R * r * r) + v["cart.viscous"] + v["motor.viscous"] / (r * r)
 
 
 def cart_travel(v: dict, T: float, t) -> np.ndarray:
@@ -124,9 +134,10 @@ def cart_travel(v: dict, T: float, t) -> np.ndarray:
     shorted) until it stops; ``v``: the values of :data:`_CART_NAMES`.
 
     The physics (MODEL.md with L = 0, the rod's equation linearised about hanging, the
-    pivot's friction left out): the cart sees the stall force F_s = (k / r) (V_s - V_d) / R
-    while driven, the damping D = (k / r)^2 / R + c_x + B / r^2 (back-EMF, driven or
-    braked alike) and the dry friction F_c against the motion::
+    pivot's friction left out): the cart sees the stall force F_s = (k / r) (V_s - V_d) /
+    (R + R_d) while driven, the damping D = (k / r)^2 / (R + R_d) + c_x + B / r^2 driven
+    and with R alone braked (back-EMF; R_d the bridge's series resistance while it drives)
+    and the dry friction F_c against the motion::
 
         M_eq xdd + m l thdd = F - D xd,     m l xdd + J_p thdd = -m g l theta,
 
@@ -140,20 +151,27 @@ def cart_travel(v: dict, T: float, t) -> np.ndarray:
     adds.  A stall force below the static friction never breaks away: 0.
     """
     t = np.asarray(t, dtype=float)
-    F_s, D, F_c, M = _drive_forces(v)
-    if F_s <= F_c * v["cart.static_ratio"] or D <= 0.0:
+    F_s, D_drive, F_c, M = _drive_forces(v)
+    D_brake = _brake_damping(v)
+    if F_s <= F_c * v["cart.static_ratio"] or D_drive <= 0.0 or D_brake <= 0.0:
         return np.zeros_like(t)
     ml = v["pendulum.mass"] * v["pendulum.length"]
     J = v["pendulum.inertia"] + ml * v["pendulum.length"]
     mgl = ml * v["world.g"]
     det = M * J - ml * ml
     p11, p12, p22 = J / det, -ml / det, M / det
-    B = np.array([[-p11 * D, -p12 * mgl, 0.0], [0.0, 0.0, 1.0], [-p12 * D, -p22 * mgl, 0.0]])
-    lam, V = np.linalg.eig(B)
-    Vinv = np.linalg.inv(V)
 
-    def phase(y0, F, s):
+    def system(D):
+        B = np.array([[-p11 * D, -p12 * mgl, 0.0], [0.0, 0.0, 1.0], [-p12 * D, -p22 * mgl, 0.0]])
+        lam, V = np.linalg.eig(B)
+        return D, lam, V, np.linalg.inv(V)
+
+    driven = system(D_drive)
+    braked = driven if D_brake == D_drive else system(D_brake)
+
+    def phase(sys_, y0, F, s):
         """(x (n,), y (n, 3)) after s (n,) [s] of the phase with force F from y0 = (xd, th, thd)."""
+        D, lam, V, Vinv = sys_
         ys = np.array([F / D, 0.0, 0.0])
         c = Vinv @ (y0 - ys)
         e = np.exp(np.outer(s, lam))
@@ -162,10 +180,11 @@ def cart_travel(v: dict, T: float, t) -> np.ndarray:
         return x.real, y.real
 
     def speed(y0, F, s):
+        D, lam, V, Vinv = braked
         c0 = V[0] * (Vinv @ (y0 - np.array([F / D, 0.0, 0.0])))
         return F / D + (np.exp(np.multiply.outer(s, lam)) @ c0).real
 
-    xT, yT = phase(np.zeros(3), F_s - F_c, np.array([T]))
+    xT, yT = phase(driven, np.zeros(3), F_s - F_c, np.array([T]))
     xT, yT = float(xT[0]), yT[0]
     if yT[0] <= 0.0:
         return np.zeros_like(t)
@@ -184,7 +203,7 @@ def cart_travel(v: dict, T: float, t) -> np.ndarray:
         s_stop = 0.5 * (lo_s + hi_s)
     else:
         s_stop = math.inf
-    xs, _ = phase(yT, -F_c, np.clip(t - T, 0.0, s_stop))
+    xs, _ = phase(braked, yT, -F_c, np.clip(t - T, 0.0, s_stop))
     return xT + xs
 
 

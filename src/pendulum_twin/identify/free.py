@@ -56,7 +56,7 @@ def _typical(name: str) -> float:
     return {EQ_LENGTH: 0.3, "pendulum.viscous": 1e-4, "pendulum.dry": 1e-3, "pendulum.drag": 1e-4,
             "sensors.accel_radius": 0.3, "motor.k": 0.02, "drive.pulley_radius": 0.005, "cart.dry": 1.0,
             "drive.bridge_drop": 1.0, "cart.viscous": 1.0, "motor.inertia": 1e-6, "motor.resistance": 5.0,
-            "motor.inductance": 1e-3, "cart.mass": 0.5}.get(name, 1.0)
+            "motor.inductance": 1e-3, "cart.mass": 0.5, "drive.bridge_resistance": 5.0}.get(name, 1.0)
 
 
 def _bounds(name: str, base: Params) -> tuple[float, float]:

@@ -52,7 +52,7 @@ from .fixed_step import (
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy", nogil=True, boundscheck=False)
 
 N_CONST = len(CONST_NAMES)
-assert N_CONST == 20, "physics/layout.py gained a constant: add it to simd._c_at"
+assert N_CONST == 22, "physics/layout.py gained a constant: add it to simd._c_at"
 #: rk4_sc inlined into the lane loop by numba (LLVM leaves a call, which stops the
 #: vectoriser): the same function, compiled once more with inline="always".
 _rk4 = nb.njit(inline="always", cache=True, error_model="numpy")(rk4_sc.py_func)
@@ -75,7 +75,7 @@ def _c_at(W, j):
     return (W[0 * L + j], W[1 * L + j], W[2 * L + j], W[3 * L + j], W[4 * L + j], W[5 * L + j],
             W[6 * L + j], W[7 * L + j], W[8 * L + j], W[9 * L + j], W[10 * L + j], W[11 * L + j],
             W[12 * L + j], W[13 * L + j], W[14 * L + j], W[15 * L + j], W[16 * L + j], W[17 * L + j],
-            W[18 * L + j], W[19 * L + j])
+            W[18 * L + j], W[19 * L + j], W[20 * L + j], W[21 * L + j])
 
 
 @jit

@@ -27,6 +27,7 @@ from .layout import (
     C_MGL,
     C_ML,
     C_R,
+    C_RD,
     P_B,
     P_CD,
     P_CTH,
@@ -42,6 +43,7 @@ from .layout import (
     P_MP,
     P_R,
     P_REST,
+    P_RD,
     P_RP,
     P_STH,
     P_SX,
@@ -74,7 +76,9 @@ def constants(p):
             ind, 1.0 / ind if ind > 0.0 else 0.0, p[P_R],
             p[P_XMAX], p[P_REST],
             p[P_FC] * p[P_SX],                          # the cart's break-away limit
-            p[P_TAUC] * p[P_STH])                       # the pivot's
+            p[P_TAUC] * p[P_STH],                       # the pivot's
+            p[P_R] + p[P_RD],                           # the circuit's resistance while driving
+            1.0 / (p[P_R] + p[P_RD]))
 
 
 @jit
@@ -126,7 +130,10 @@ def deriv_sc(x, xd, s, co, thd, i, u, c, sx, sth):
     xdd, thdd = accel_sc(xd, s, co, thd, cur, c, sx, sth)
     di = 0.0
     if c[C_IND] > 0.0 and not math.isnan(u):
-        di = (voltage_c(u, c) - c[C_R] * i - c[C_KR] * xd) * c[C_INVIND]
+        v = voltage_c(u, c)
+        # the bridge driving adds its resistance to the circuit; braking (v = 0) shorts
+        # the motor through the low sides: R alone
+        di = (v - (c[C_RD] if v != 0.0 else c[C_R]) * i - c[C_KR] * xd) * c[C_INVIND]
     return xd, xdd, thd, thdd, di
 
 

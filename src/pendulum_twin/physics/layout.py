@@ -35,7 +35,7 @@ PARAM_NAMES: tuple[str, ...] = (
     "motor.k", "motor.resistance", "motor.inductance", "motor.inertia", "motor.viscous",
     "drive.supply_voltage", "drive.bridge_drop", "drive.pulley_radius",
     "track.half_length", "track.restitution", "world.g",
-    "cart.static_ratio", "pendulum.static_ratio",
+    "cart.static_ratio", "pendulum.static_ratio", "drive.bridge_resistance",
 )
 N_PARAMS = len(PARAM_NAMES)
 P_M = PARAM_NAMES.index("cart.mass")
@@ -60,6 +60,7 @@ P_REST = PARAM_NAMES.index("track.restitution")
 P_G = PARAM_NAMES.index("world.g")
 P_SX = PARAM_NAMES.index("cart.static_ratio")
 P_STH = PARAM_NAMES.index("pendulum.static_ratio")
+P_RD = PARAM_NAMES.index("drive.bridge_resistance")
 
 #: The derived constants of one rig (:func:`pendulum_twin.physics.dynamics.constants`),
 #: computed once per step or once per rig in the batch kernels, so the hot path
@@ -85,6 +86,8 @@ CONST_NAMES: tuple[str, ...] = (
     "restitution",    # e of the end stops
     "f_s",            # cart's static dry friction (break-away limit) [N]
     "tau_s",          # pivot's static dry friction (break-away limit) [N m]
+    "r_drive",        # R + R_d, the motor circuit's resistance while the bridge drives [Ohm]
+    "inv_r_drive",    # 1 / (R + R_d) [1/Ohm]
 )
 C_MEQ = CONST_NAMES.index("m_eq")
 C_ML = CONST_NAMES.index("m_l")
@@ -106,6 +109,8 @@ C_XMAX = CONST_NAMES.index("x_max")
 C_REST = CONST_NAMES.index("restitution")
 C_FS = CONST_NAMES.index("f_s")
 C_TAUS = CONST_NAMES.index("tau_s")
+C_RD = CONST_NAMES.index("r_drive")
+C_INVRD = CONST_NAMES.index("inv_r_drive")
 
 #: The [sensors] fields a compiled reading needs (:func:`pendulum_twin.physics.sensors.sensor_array`).
 SENSOR_NAMES: tuple[str, ...] = ("accel_radius", "accel_counts_per_g", "accel_x_offset",

@@ -3,7 +3,9 @@
 ``u`` [V] is the voltage asked of the H-bridge, held for one command period.  It is
 clipped to the supply, ``v = clip(u / V_s, -1, 1) * (V_s - V_d)`` (a PWM duty cycle times
 the bridge's output), so ``u = +inf`` / ``-inf`` is a full pulse and ``u = 0`` braking
-(terminals shorted); ``u = nan`` is coasting (bridge open, i = 0).  ``c`` is the tuple of
+(terminals shorted); ``u = nan`` is coasting (bridge open, i = 0).  Driving, the circuit
+has the bridge's series resistance ``drive.bridge_resistance`` beside the armature's;
+braking shorts the terminals through the bridge's low sides, the armature's alone.  ``c`` is the tuple of
 :func:`pendulum_twin.physics.equations.constants`.
 """
 
@@ -13,7 +15,7 @@ import math
 
 import numba as nb
 
-from .layout import C_IND, C_INVR, C_INVVS, C_KR, C_VFULL
+from .layout import C_IND, C_INVR, C_INVRD, C_INVVS, C_KR, C_VFULL
 
 jit = nb.njit(cache=True, fastmath=False, error_model="numpy")
 
@@ -34,4 +36,7 @@ def current_c(xd, i_state, u, c):
         return 0.0
     if c[C_IND] > 0.0:
         return i_state
-    return (voltage_c(u, c) - c[C_KR] * xd) * c[C_INVR]
+    v = voltage_c(u, c)
+    # driving, the bridge's series resistance R_d is in the circuit; braking (v = 0: the
+    # terminals shorted through the low sides) it is not
+    return (v - c[C_KR] * xd) * (c[C_INVRD] if v != 0.0 else c[C_INVR])

@@ -34,6 +34,7 @@ PHYSICAL_MAX: dict[str, float] = {
     "motor.k": 100.0, "motor.resistance": 1e6, "motor.inductance": 100.0, "motor.inertia": 100.0,
     "motor.viscous": 100.0,
     "drive.supply_voltage": 1e3, "drive.bridge_drop": 1e3, "drive.pulley_radius": 10.0,
+    "drive.bridge_resistance": 1e3,
     "track.half_length": 100.0, "world.g": 1e3,
     "sensors.accel_counts_per_g": 1e7, "sensors.accel_x_offset": 1e7, "sensors.accel_z_offset": 1e7,
     "sensors.accel_noise": 1e7, "sensors.encoder_metres_per_count": 1.0,

@@ -83,6 +83,7 @@ class Motor:
 class Drive:
     supply_voltage: float = _p(12.0, "V", "H-bridge supply (V_s)", lo_open=True)
     bridge_drop: float = _p(0.0, "V", "voltage lost in the bridge while driving (V_d)")
+    bridge_resistance: float = _p(0.0, "ohm", "series resistance of the bridge while driving (R_d: its high side; the brake's loop through the low sides has R alone)", hi=100.0)
     pulley_radius: float = _p(0.05, "m", "motor pulley radius (r)", lo_open=True)
 
 
