@@ -46,7 +46,7 @@ FIXED_NOTE = (
     "only m l-ratios: the fit reports J_p/(m l) and friction/(m l), not m); pendulum.length = 3/4 of the "
     "equivalent length (a uniform rod) and pendulum.inertia = m l^2/3 follow it; drive.pulley_radius fixed "
     "at 0.05 m with motor.resistance, motor.inertia, motor.viscous, motor.inductance, drive.bridge_drop "
-    "(0) and cart.viscous (the pulses fix the drive per effective mass: stall force, back-EMF damping, dry "
+    "(0), drive.bridge_resistance (0 unless freed: identify.free.DRIVE_SPLIT_FREE) and cart.viscous (the pulses fix the drive per effective mass: stall force, back-EMF damping, dry "
     "friction; with J/r^2 << M only k/r enters, so motor.k carries it, and cart.mass the time constant); "
     "world.g, drive.supply_voltage and the track fixed (known); the sensors as the sources above say; "
     "sensors.accel_delay scanned.")

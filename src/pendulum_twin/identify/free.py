@@ -37,6 +37,18 @@ PENDULUM_FREE = (EQ_LENGTH, "pendulum.dry", "pendulum.drag", "sensors.accel_radi
 #: the coupling could tell, and these recordings hardly do).
 DRIVE_FREE = ("motor.k", "cart.mass", "cart.dry")
 DEFAULT_FREE = PENDULUM_FREE + DRIVE_FREE
+#: The drive with its braking apart (issue 24, item 3): DRIVE_FREE and the bridge's series
+#: resistance while it drives (``drive.bridge_resistance``, MODEL.md: braked, the motor's
+#: terminals are shorted through the bridge's low sides, R alone), a fourth ratio the
+#: pulses fix, the braked cart's damping over the driven one's.  On the shared rig it
+#: predicts a session's later presses from its first ones far better, while a file of
+#: another session held out is predicted no better (docs/calibration.md,
+#: benchmarks/pulse_response.py); it trades off with the cart's dry friction, and a fit
+#: started at 0 stays near 0 (start it from a few ohm: ``--set
+#: drive.bridge_resistance=9``).  Not in DEFAULT_FREE (that would change every fit with a
+#: pulse and the shipped preset).  ``fit --free`` with these names, or
+#: ``free=DRIVE_SPLIT_FREE``.
+DRIVE_SPLIT_FREE = DRIVE_FREE + ("drive.bridge_resistance",)
 
 def default_free(pulses: bool, base=None) -> tuple[str, ...]:
     """The free names of a fit not told which (``fit`` without ``--free``):
