@@ -18,7 +18,7 @@ import os
 import stat
 import tempfile
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Iterable, Iterator, Mapping
 
 from .errors import OutputError
 
@@ -28,6 +28,8 @@ FIGURE_SUFFIXES: tuple[str, ...] = (".png", ".pdf", ".svg", ".svgz", ".jpg", ".j
 CSV_SUFFIXES: tuple[str, ...] = (".csv",)
 TOML_SUFFIXES: tuple[str, ...] = (".toml",)
 JSON_SUFFIXES: tuple[str, ...] = (".json",)
+#: What pygame saves a window's frame as (``play``/``live --screenshot``).
+SCREENSHOT_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".tga")
 
 
 def _error(argument: str, path, message: str) -> OutputError:
@@ -70,13 +72,26 @@ def check_output(path: str | os.PathLike, argument: str = "out",
         raise _error(argument, path, f"the folder {folder} does not exist")
     if not folder.is_dir():
         raise _error(argument, path, f"{folder} is not a folder")
+    remove_stale(p)
     try:
-        fd, probe = tempfile.mkstemp(dir=folder, prefix=f".{p.name}.", suffix=".probe")
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=_temp_prefix(p), suffix=PROBE_SUFFIX)
     except OSError as exc:
         raise _error(argument, path, f"the folder {folder} cannot be written ({exc.strerror or exc})") from None
     os.close(fd)
     os.unlink(probe)
     return p
+
+
+def check_outputs(outputs: Iterable[tuple[str, str | os.PathLike | None, Iterable[str] | None]],
+                  inputs=()) -> list[Path]:
+    """Every output of a command checked before any work, in one call: each by
+    :func:`check_output` (argument, path, the suffixes its writer writes), then all of them
+    by :func:`check_distinct` against each other and against the run's ``inputs``.
+    An output of None, "" or "none" is skipped.  Returns the checked paths."""
+    given = [(arg, path, sfx) for arg, path, sfx in outputs if path not in (None, "", "none")]
+    checked = [check_output(path, arg, sfx) for arg, path, sfx in given]
+    check_distinct([(arg, path) for arg, path, _ in given], inputs)
+    return checked
 
 
 def _umask() -> int:
@@ -90,13 +105,16 @@ def atomic_write(path: str | os.PathLike, argument: str = "out") -> Iterator[Pat
     """Context manager: a temporary path beside ``path`` to write; renamed onto ``path``
     when the block ends without an exception, removed otherwise.
 
-    The temporary file is ``.<name>.<random><suffix>`` in the same folder (the rename is
-    atomic on one file system).  An OSError while writing or renaming (a full disk) is an
+    The temporary file is ``.<name>.<pid>.<random>.tmp<suffix>`` in the same folder (the
+    rename is atomic on one file system; the suffix kept, so matplotlib writes the same
+    format); one left by a killed run is removed by the next write of the same output
+    (:func:`remove_stale`).  An OSError while writing or renaming (a full disk) is an
     OutputError naming the option and the path; the old file is left as it was.
     """
     p = Path(os.fspath(path))
+    remove_stale(p)
     try:
-        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.stem}.", suffix=f".tmp{p.suffix}")
+        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=_temp_prefix(p), suffix=_temp_suffix(p))
     except OSError as exc:
         raise _error(argument, path, f"cannot be written ({exc.strerror or exc})") from None
     os.close(fd)
@@ -114,6 +132,123 @@ def atomic_write(path: str | os.PathLike, argument: str = "out") -> Iterator[Pat
     except BaseException:
         _remove(tmp_path)
         raise
+
+
+#: The suffix of the probe file :func:`check_output` creates and removes.
+PROBE_SUFFIX = ".probe"
+#: A temporary file whose writer's process id cannot be asked (Windows) is stale after this [s].
+STALE_AFTER = 24 * 3600.0
+
+
+def _temp_prefix(p: Path) -> str:
+    """The start of every temporary name of output ``p``: ``.<name>.<pid>.``; the process id
+    says whether the writer still runs."""
+    return f".{p.name}.{os.getpid()}."
+
+
+def _temp_suffix(p: Path) -> str:
+    return f".tmp{p.suffix}"
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a process of another user counts as running)."""
+    if pid == os.getpid():
+        return True
+    if os.name == "nt":  # os.kill(pid, 0) would end the process there; judged by age instead
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def stale_temporaries(path: str | os.PathLike) -> list[Path]:
+    """The temporary files of output ``path`` (``.<name>.<pid>.<random>.tmp<suffix>`` and
+    the check's ``.probe``) left by a writer that no longer runs: a run killed (``kill -9``,
+    a power cut) while it wrote.  A file of a running writer is never listed."""
+    p = Path(os.fspath(path))
+    folder = p.parent if str(p.parent) else Path(".")
+    start = f".{p.name}."
+    out = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return out
+    for name in names:
+        if not name.startswith(start) or not name.endswith((_temp_suffix(p), PROBE_SUFFIX)):
+            continue
+        pid_text = name[len(start):].split(".", 1)[0]
+        if not pid_text.isdigit():
+            continue
+        f = folder / name
+        if os.name == "nt":
+            try:
+                old = (__import__("time").time() - f.stat().st_mtime) > STALE_AFTER
+            except OSError:
+                continue
+            if old:
+                out.append(f)
+        elif not _alive(int(pid_text)):
+            out.append(f)
+    return out
+
+
+def remove_stale(path: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files :func:`stale_temporaries` lists for output ``path``;
+    returns them.  Called by :func:`check_output` and :func:`atomic_write`, so the next
+    run of the same output cleans up after a killed one."""
+    gone = stale_temporaries(path)
+    for f in gone:
+        _remove(f)
+    return gone
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether ``a`` and ``b`` name one file: the same inode on the same device
+    (:func:`os.path.samefile`: through links, ``..`` and hard links) when both exist, else
+    the same resolved path."""
+    try:
+        return os.path.samefile(a, b)
+    except (OSError, ValueError):
+        return os.path.realpath(os.fspath(a)) == os.path.realpath(os.fspath(b))
+
+
+def _pairs(items) -> list[tuple[str, Path]]:
+    out = []
+    for label, value in (items.items() if isinstance(items, Mapping) else items):
+        if value is None or value == "" or value == "-" or value == "none":
+            continue
+        values = value if isinstance(value, (list, tuple)) else [value]
+        out += [(label, Path(os.fspath(v))) for v in values if v not in (None, "", "-", "none")]
+    return out
+
+
+def check_distinct(outputs, inputs=()) -> None:
+    """No output of a run is one of its inputs, nor another of its outputs.
+
+    outputs : (argument, path) pairs or a mapping argument -> path (None, "", "-" and
+        "none" skipped): ``{"out": args.out, "plot": args.plot}``.
+    inputs : (what, path) pairs or a mapping, ``what`` as a message says it ("the recording",
+        "--params"); a value may be a list of paths.
+    Raises OutputError naming the output's argument, both paths and what to do: writing
+    would overwrite the input (``replay in.csv --out in.csv``) or one output would land
+    on another (``--out x.png --plot x.png``).  Compared by :func:`same_file` (inode and
+    device, else the resolved path).
+    """
+    outs, ins = _pairs(outputs), _pairs(inputs)
+    for i, (arg, path) in enumerate(outs):
+        for what, src in ins:
+            if same_file(path, src):
+                shown = f"{what} {src}" if str(src) != str(path) else what
+                raise _error(arg, path, f"is {shown}, an input of this run: writing it would overwrite the "
+                                        "input; expected another file name")
+        for arg2, other in outs[:i]:
+            if same_file(path, other):
+                raise _error(arg, path, f"is the same file as {arg2} {other}: each output needs a file of its "
+                                        "own; expected another file name")
 
 
 def _remove(path: Path) -> None:

@@ -42,6 +42,25 @@ def params_from_args(args: argparse.Namespace, quiet: bool = False, default: str
     return p.replace(parse_assignments(args.set)) if args.set else p
 
 
+#: Attributes of a command's arguments that name a file it reads, and how a message names each.
+INPUT_FLAGS = (("params", "the --params file"), ("rig_params", "the --rig-params file"),
+               ("sequence", "the --sequence file"), ("recording", "the recording"),
+               ("recordings", "a recording"), ("replay", "the --replay file"), ("spec", "the specification"))
+
+
+def inputs_of(args: argparse.Namespace) -> list[tuple[str, object]]:
+    """The files a command reads, from its arguments (:data:`INPUT_FLAGS`), for
+    :func:`pendulum_twin.outputs.check_distinct`: no output may be one of them."""
+    return [(what, getattr(args, name)) for name, what in INPUT_FLAGS if getattr(args, name, None)]
+
+
+def check_command_outputs(args: argparse.Namespace, outputs) -> None:
+    """Every output of the command (``(argument, path, suffixes)``) checked before any work
+    and against its inputs (:func:`pendulum_twin.outputs.check_outputs`)."""
+    from ..outputs import check_outputs
+    check_outputs(outputs, inputs_of(args))
+
+
 def add_progress_option(parser: argparse.ArgumentParser) -> None:
     """--no-progress, for a subcommand with a long run (its bar is on stderr, see
     :mod:`pendulum_twin.progress`)."""

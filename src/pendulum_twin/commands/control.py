@@ -22,6 +22,7 @@ from pathlib import Path
 from ..checks import positive
 from ..device.clock import SAMPLE_PERIOD
 from ..errors import ScheduleError
+from ..outputs import CSV_SUFFIXES, JSON_SUFFIXES
 from ._options import (
     add_param_options,
     add_progress_option,
@@ -30,13 +31,12 @@ from ._options import (
 )
 
 
-def _check_outputs(args) -> None:
-    """--out and --plot writable (and --plot a figure format), before any work."""
-    from ..outputs import FIGURE_SUFFIXES, check_output
-    if args.out != "none":
-        check_output(args.out, "out")
-    if getattr(args, "plot", "none") not in (None, "none"):
-        check_output(args.plot, "plot", FIGURE_SUFFIXES)
+def _check_outputs(args, suffixes) -> None:
+    """--out (of ``suffixes``) and --plot (a figure format) writable, neither an input nor
+    the other, before any work."""
+    from ..outputs import FIGURE_SUFFIXES
+    from ._options import check_command_outputs
+    check_command_outputs(args, [("out", args.out, suffixes), ("plot", getattr(args, "plot", None), FIGURE_SUFFIXES)])
 
 
 def _write(path, argument: str, writer) -> None:
@@ -165,7 +165,7 @@ def run_swingup(args) -> int:
     options = {} if args.pop_size is None else {"pop_size": args.pop_size}
     if args.pop_size is not None and args.pop_size < 4:
         raise ScheduleError(f"--pop-size {args.pop_size}: must be >= 4")
-    _check_outputs(args)
+    _check_outputs(args, JSON_SUFFIXES)
     with cluster(args.scheduler, args.workers) as client:
         return _swingup(args, S, params, problem, options,
                         executor(client, progress=progress_wanted(args), name="robustness check"))
@@ -272,7 +272,7 @@ def run_balance(args) -> int:
         raise ScheduleError(f"--u-max {args.u_max:g}: above the supply; expected at most "
                             f"drive.supply_voltage = {params.drive.supply_voltage:g} V")
     x0 = parse_state(args.init, params)
-    _check_outputs(args)
+    _check_outputs(args, CSV_SUFFIXES)
     design = design_lqr(params)
     print(design.summary())
     if not design.stable:
@@ -342,7 +342,7 @@ def run_pulse_balance(args) -> int:
     if not (math.isfinite(args.spread) and 0 <= args.spread < 1):
         raise ScheduleError(f"--spread {args.spread}: expected a relative standard deviation in [0, 1)")
     x0 = parse_state(args.init, params)
-    _check_outputs(args)
+    _check_outputs(args, CSV_SUFFIXES)
 
     def one(model, plant, seed):
         ctrl = PulseBalance(model, args.sample_period, args.max_pulse, args.latency, args.sensing, seed)

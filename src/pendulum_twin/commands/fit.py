@@ -58,13 +58,13 @@ def _base_label(args) -> str:
 def run(args) -> int:
     from ..identify import fit as F
     from ..identify.free import check_free
-    from ..outputs import FIGURE_SUFFIXES, atomic_write, check_output
+    from ..outputs import FIGURE_SUFFIXES, TOML_SUFFIXES, atomic_write
+    from ._options import check_command_outputs
     from ..physics.param_files import save
     F._check_max_nfev(args.max_nfev)
     free = check_free(args.free.split(",")) if args.free is not None else None
-    check_output(args.out, "out")  # before the fit: a bad --out must not cost a minute's work
-    if args.plot != "none":
-        check_output(args.plot, "plot", FIGURE_SUFFIXES)
+    # before the fit: a bad --out must not cost a minute's work, nor overwrite a recording
+    check_command_outputs(args, [("out", args.out, TOML_SUFFIXES), ("plot", args.plot, FIGURE_SUFFIXES)])
     recordings = args.recordings  # fit_paths reads a file named twice once (and says so)
     base = label = None
     if args.params or args.preset or args.set:

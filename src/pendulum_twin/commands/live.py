@@ -141,6 +141,12 @@ def run(args) -> int:
         raise OutputError(f"--record {args.record}: the file exists; a recording is not overwritten "
                           "(give another name, or --overwrite)")
     check_rig_truth_options(args, virtual=args.virtual)
+    from ..outputs import CSV_SUFFIXES, JSON_SUFFIXES, SCREENSHOT_SUFFIXES, check_outputs
+    from ._options import inputs_of
+    # every output writable, of its format, none an input nor another output
+    check_outputs([("record", args.record, CSV_SUFFIXES), ("report", args.report, JSON_SUFFIXES),
+                   ("screenshot", args.screenshot, SCREENSHOT_SUFFIXES), ("truth", args.truth, CSV_SUFFIXES),
+                   ("save_params", args.save_params, (".toml",))], inputs_of(args))
     if args.save_params:
         if not args.control or args.no_learn:
             raise ScheduleError("--save-params writes what --control learns: give --control (without --no-learn)")

@@ -104,6 +104,12 @@ def run(args) -> int:
             raise RecordingError(f"--screenshot {shot}: expected a .png (or .jpg, .bmp, .tga) file name")
         if not shot.resolve().parent.is_dir():
             raise RecordingError(f"--screenshot {shot}: the directory {shot.resolve().parent} does not exist")
+    from ..outputs import CSV_SUFFIXES, check_distinct
+    from ._options import inputs_of
+    if args.record:
+        from ..outputs import check_output
+        check_output(args.record, "record", CSV_SUFFIXES)
+    check_distinct([("record", args.record), ("screenshot", args.screenshot)], inputs_of(args))
     twin = LiveTwin(params, parse_state(args.init, params), dt=args.dt, method=args.method, idle=args.idle)
     ghost = None
     if args.replay:

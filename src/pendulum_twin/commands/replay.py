@@ -12,7 +12,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", default="pred.csv", metavar="FILE.csv",
                         help="per-sample prediction: time_us, theta_meas, theta_pred, encoder_meas, encoder_pred, "
                              "x_pred (default pred.csv)")
-    parser.add_argument("--plot", default=None, metavar="FILE.png", help="overlay of measured and predicted")
+    parser.add_argument("--plot", default=None, metavar="FILE.png", help="overlay of measured and predicted (default none: no figure)")
     parser.add_argument("--adapt", default=None, metavar="N|Ts",
                         help="refit the drive (motor.k) and the cart's dry friction on the first N pulses "
                              "(or T seconds, e.g. 5s) and predict the rest, scored on the rest only")
@@ -23,11 +23,12 @@ def run(args) -> int:
     from ..data.recording import load_recording
     from ..data.swing import MIN_PERIODS, RECORDING_BANDS
     from ..identify.replay import replay
-    from ..outputs import FIGURE_SUFFIXES, atomic_write, check_output
+    from ..outputs import CSV_SUFFIXES, FIGURE_SUFFIXES, atomic_write
+    from ._options import check_command_outputs
     params = params_from_args(args)
-    check_output(args.out, "out")
-    if args.plot:
-        check_output(args.plot, "plot", FIGURE_SUFFIXES)
+    if args.plot == "none":  # as simulate's: no figure
+        args.plot = None
+    check_command_outputs(args, [("out", args.out, CSV_SUFFIXES), ("plot", args.plot, FIGURE_SUFFIXES)])
     rec = load_recording(args.recording)
     for note in rec.report:
         print(f"{rec.name}: {note}")

@@ -134,14 +134,16 @@ def default_plot(args) -> str:
 
 
 def check_outputs(args) -> None:
-    """--out and --plot (and FILE_motor.png) writable and of a format we write, before any work."""
-    from ..outputs import FIGURE_SUFFIXES, check_output
+    """--out (a .csv) and --plot (and FILE_motor.png) writable, of the format written, none
+    of them an input nor another output, before any work."""
+    from ..outputs import CSV_SUFFIXES, FIGURE_SUFFIXES
+    from ._options import check_command_outputs
     if args.plot is None:
         args.plot = default_plot(args)
-    check_output(args.out, "out")
+    outputs = [("out", args.out, CSV_SUFFIXES)]
     if args.plot and args.plot != "none":
-        check_output(args.plot, "plot", FIGURE_SUFFIXES)
-        check_output(motor_path(args.plot), "plot", FIGURE_SUFFIXES)
+        outputs += [("plot", args.plot, FIGURE_SUFFIXES), ("plot", motor_path(args.plot), FIGURE_SUFFIXES)]
+    check_command_outputs(args, outputs)
 
 
 def motor_path(plot) -> Path:

@@ -4,6 +4,7 @@ run, in-process, on local worker processes or on a Dask cluster (docs/sweeps.md)
 from __future__ import annotations
 
 import math
+import sys
 
 from ._options import add_progress_option, progress_wanted
 
@@ -28,17 +29,33 @@ def add_arguments(parser) -> None:
                         help="the success rate against two varied parameters as a map (default none)")
     parser.add_argument("--map", default=None, metavar="X,Y",
                         help="the map's two parameters (default the first two varied)")
+    parser.add_argument("--max-runs", type=int, default=None, metavar="N",
+                        help="refuse a sweep of more than N runs (default 10,000,000: a table of about 0.7 GB); "
+                             "the refusal states the sweep's size and compute")
 
 
 def run(args) -> int:
     # dask is imported only here (and only for --workers N / --scheduler)
     from ..sweep import cluster, load_spec, run as run_sweep
 
+    from ..outputs import FIGURE_SUFFIXES, check_distinct, check_output
+    from ..sweep.spec import MAX_RUNS
+    from ..sweep.store import check_table_output
+
     spec = load_spec(args.spec)
+    # before a cluster starts: the size, the table and the figure
+    spec.check_size(MAX_RUNS if args.max_runs is None else args.max_runs, argument="max_runs")
+    check_table_output(args.out, spec)
+    if args.plot and args.plot != "none":
+        check_output(args.plot, "plot", FIGURE_SUFFIXES)
+        check_distinct([("out", args.out), ("plot", args.plot)],
+                       [("a file of the specification", f) for f in spec.files])
+    print(f"sweep: {spec.estimate()}", file=sys.stderr, flush=True)
     with cluster(args.scheduler, args.workers, dashboard=args.dashboard) as client:
         if args.dashboard:
             print(f"dashboard: {client.dashboard_link}", flush=True)
-        df = run_sweep(spec, client, out=args.out, chunk_size=args.chunk_size, progress=progress_wanted(args))
+        df = run_sweep(spec, client, out=args.out, chunk_size=args.chunk_size, progress=progress_wanted(args),
+                       max_runs=args.max_runs)
     info = df.attrs["sweep"]
     where = args.scheduler or (f"{args.workers} local workers" if args.workers else "in-process")
     line = (f"{info['runs']} runs in {info['chunks']} chunks of {info['chunk_size']} ({info['computed']} computed "

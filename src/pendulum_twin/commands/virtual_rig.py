@@ -71,6 +71,9 @@ def run(args) -> int:
     if not math.isfinite(args.y_offset):
         raise LinkError(f"--y-offset {args.y_offset}: expected a finite number of counts")
     check_rig_truth_options(args)
+    from ..outputs import check_distinct
+    from ._options import inputs_of
+    check_distinct([("truth", args.truth)], inputs_of(args))
     model = RigModel(params, firmware=protocol(args.firmware), glitch_rate=args.glitch_rate,
                      noise_rate=args.noise_rate, seed=args.seed, state=parse_state(args.init, params),
                      accel_y_offset=args.y_offset, disturbance=args.disturbance, accel_noise=args.accel_noise)

@@ -196,7 +196,7 @@ def _concat(parts: list[dict], columns) -> dict[str, np.ndarray]:
 
 
 def run(spec, client=None, *, out=None, chunk_size: int | None = None, progress: bool = False,
-        on_chunk: Callable[[int, int], None] | None = None):
+        on_chunk: Callable[[int, int], None] | None = None, max_runs: int | None = None):
     """Run a sweep; returns its table, a ``pandas.DataFrame`` with one row per run
     (``spec.columns``: ``run``, the varied values by name, the metrics), sorted by run.
 
@@ -212,16 +212,22 @@ def run(spec, client=None, *, out=None, chunk_size: int | None = None, progress:
         the chunks it started with).
     progress : a progress bar on stderr.
     on_chunk : ``on_chunk(chunk index, chunks done so far)`` after each chunk is stored.
+    max_runs : the most runs allowed (default ``spec.MAX_RUNS``, 10 M): a larger sweep is a
+        ParameterError stating its estimate (runs, table memory, compute) before anything runs.
 
     ``df.attrs``: the table's provenance and units (:meth:`.spec.Spec.metadata`, also in
     the file ``out``), and ``df.attrs["sweep"]`` (not in the file): ``runs``, ``chunks`` (total), ``computed`` (chunks computed by
     this call), ``chunk_size``, ``seconds`` (wall), ``compute_seconds`` (sum of the chunks'
     compute times where they ran), ``fingerprint``.
     """
-    from .spec import as_spec
+    from .spec import MAX_RUNS, as_spec
 
     pd = require("pandas", "sweep")
     spec = as_spec(spec)
+    spec.check_size(MAX_RUNS if max_runs is None else max_runs)
+    if out is not None:
+        from .store import check_table_output
+        check_table_output(out, spec)
     own = None
     if isinstance(client, str):
         client = own = connect(client)

@@ -125,6 +125,38 @@ class Vary:
         return self.mean - self.truncate * self.std, self.mean + self.truncate * self.std
 
 
+#: Most physics steps in one run (duration / dt): its command array is 8 bytes a step
+#: (10 M: 80 MB, 10,000 s at the default 1 ms).
+MAX_RUN_STEPS = 10_000_000
+#: Most runs in one sweep by default (rows of the table: 10 M rows of ~8 columns is about
+#: 0.7 GB in memory; ``sweep.run(max_runs=...)``, ``--max-runs`` to change it).
+MAX_RUNS = 10_000_000
+#: A batched RK4 rig-step's time on one core [s] (execute.TARGET_STEPS's measurement), for
+#: the estimate a refused sweep states.
+STEP_SECONDS = 0.15e-6
+
+
+def _spec_file(folder: Path, value: Any, key: str, w: str) -> Path:
+    """A file a specification names (``params``, ``recording``, ``sequence``): a relative
+    path inside the specification's folder, as the docs say; an absolute path or one that
+    climbs out with ``..`` is refused (a specification from elsewhere must not read the
+    machine's other files)."""
+    import os
+    import posixpath
+    text = str(value)
+    if not isinstance(value, str) or not text.strip():
+        raise ParameterError(f"{w}{key} = {value!r}: expected a file name relative to the specification")
+    pure = text.replace("\\", "/")
+    if posixpath.isabs(pure) or os.path.isabs(text) or (len(pure) > 1 and pure[1] == ":"):
+        raise ParameterError(f"{w}{key} = {value!r}: an absolute path; expected a file name relative to the "
+                             "specification's folder (and inside it)")
+    norm = posixpath.normpath(pure)
+    if norm == ".." or norm.startswith("../"):
+        raise ParameterError(f"{w}{key} = {value!r}: climbs out of the specification's folder; expected a "
+                             "file name inside it")
+    return folder / norm
+
+
 def _where(path) -> str:
     return f"{path}: " if path else ""
 
@@ -236,6 +268,7 @@ class Spec:
     text: str = ""
     #: where the base set came from: ``preset 'rig'`` or ``params file my.toml``, and the ``set`` overrides
     base_from: str = ""
+    files: tuple = ()
 
     # -- the runs --------------------------------------------------------------------
     @property
@@ -248,7 +281,23 @@ class Spec:
 
     @property
     def n_runs(self) -> int:
-        return int(np.prod([len(v.values) for v in self.grid], dtype=np.int64)) * self.samples
+        return math.prod(len(v.values) for v in self.grid) * self.samples  # Python ints: no overflow
+
+    def estimate(self) -> str:
+        """The sweep's size in words: runs, steps, the table's memory, the compute."""
+        n, steps = self.n_runs, self.n_runs * self.cost_steps
+        return (f"{n:,} runs of {self.n_steps:,} steps ({_grid_words(self)}), a table of about "
+                f"{_bytes(8 * n * len(self.columns))} and about {_duration(steps * STEP_SECONDS)} of one core")
+
+    def check_size(self, max_runs: int = MAX_RUNS, argument: str | None = None) -> None:
+        """Refuse a sweep of more than ``max_runs`` runs before it starts, stating the
+        estimate (:meth:`estimate`) and the limit."""
+        if isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1:
+            raise ParameterError(f"max_runs = {max_runs!r}: expected a number of runs >= 1", argument="max_runs")
+        if self.n_runs > max_runs:
+            raise ParameterError(f"{_where(self.source)}the sweep is {self.estimate()}; at most {max_runs:,} "
+                                 "runs are allowed (--max-runs, max_runs): expected fewer samples or grid "
+                                 "points, or a larger limit", argument=argument)
 
     @property
     def n_steps(self) -> int:
@@ -341,17 +390,21 @@ def load_spec(path: str | Path) -> Spec:
 
 
 def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = ".") -> Spec:
-    """A :class:`Spec` from the TOML's table (``folder``: where relative file names start)."""
+    """A :class:`Spec` from the TOML's table (``folder``: where relative file names start;
+    a file it names must be inside it)."""
     w = _where(where)
     folder = Path(folder)
+    files = [Path(where)] if where else []
     for k in data:
         if k not in FIELDS:
             raise ParameterError(f"{w}unknown field '{k}'{suggest(k, FIELDS) or '; the fields are ' + ', '.join(FIELDS)}")
     if "preset" in data and "params" in data:
         raise ParameterError(f"{w}give one of 'preset' or 'params', not both")
+    if "params" in data:
+        files.append(_spec_file(folder, data["params"], "params", w))
     try:
         if "params" in data:
-            base = load_params(folder / str(data["params"]))
+            base = load_params(files[-1])
         else:
             base = preset(str(data.get("preset", default_preset())))
         sets = data.get("set", [])
@@ -377,7 +430,8 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
                                  f"recording; give no {', '.join(given)}")
         from ..data.recording import load_recording
         from ..errors import RecordingError
-        rec_path = folder / str(data["recording"])
+        rec_path = _spec_file(folder, data["recording"], "recording", w)
+        files.append(rec_path)
         try:
             recording = load_recording(rec_path)
             recording_sha = hashlib.sha256(rec_path.read_bytes()).hexdigest()
@@ -402,7 +456,13 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
     init = data.get("init")
     try:
         x0 = parse_state(init) if init else None
-        n_steps = int(round(duration / dt))
+        n_steps = duration / dt
+        if not n_steps <= MAX_RUN_STEPS:  # before the command array (8 bytes a step) is made
+            raise ParameterError(f"duration = {duration:g} s at dt = {dt:g} s is {n_steps:.3g} steps per run "
+                                 f"(its commands alone {_bytes(8 * n_steps)}); at most {MAX_RUN_STEPS:,} "
+                                 f"({MAX_RUN_STEPS * dt:g} s at this dt): expected a shorter duration or a "
+                                 "larger dt")
+        n_steps = int(round(n_steps))
         sched, controller, inputs = sch.Schedule(idle=idle), None, {}
         if given:
             kind, text = given[0], data[given[0]]
@@ -415,7 +475,8 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
             elif kind == "voltage":
                 sched = sch.parse_voltage(str(text), idle)
             elif kind == "sequence":
-                sched, seq_x0 = sch.load_sequence(folder / str(text), idle, with_x0=True)
+                files.append(_spec_file(folder, text, "sequence", w))
+                sched, seq_x0 = sch.load_sequence(files[-1], idle, with_x0=True)
                 if x0 is None:
                     x0 = seq_x0
             else:
@@ -462,7 +523,30 @@ def from_mapping(data: Mapping[str, Any], where: str = "", folder: str | Path = 
                 control_period=control_period, idle=idle, samples=int(samples), seed=int(seed), vary=vary,
                 metrics=tuple(dict.fromkeys(metrics)), source=where, inputs=inputs, recording=recording,
                 recording_sha=recording_sha, text=json.dumps(dict(data), default=str, sort_keys=True),
-                base_from=base_from)
+                base_from=base_from, files=tuple(files))
+
+
+def _bytes(n: float) -> str:
+    for unit, k in (("TB", 12), ("GB", 9), ("MB", 6), ("kB", 3)):
+        if n >= 10 ** k:
+            return f"{n / 10 ** k:.3g} {unit}"
+    return f"{n:.0f} bytes"
+
+
+def _duration(seconds: float) -> str:
+    for unit, k in (("years", 365.25 * 86400), ("days", 86400), ("h", 3600), ("min", 60)):
+        if seconds >= k:
+            return f"{seconds / k:.3g} {unit}"
+    return f"{seconds:.3g} s"
+
+
+def _grid_words(spec) -> str:
+    grid = " x ".join(str(len(v.values)) for v in spec.grid)
+    if grid and spec.samples > 1:
+        return f"a {grid} grid, {spec.samples:,} samples each"
+    if grid:
+        return f"a {grid} grid"
+    return f"{spec.samples:,} samples"
 
 
 def as_spec(spec: "Spec | str | Path | Mapping[str, Any]") -> Spec:

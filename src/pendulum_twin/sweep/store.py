@@ -38,6 +38,18 @@ def table_format(path: str | Path) -> str:
         raise OutputError(f"out: {path}: expected a .parquet or .csv file name", argument="out") from None
 
 
+def check_table_output(out: str | Path, spec=None) -> Path:
+    """The table's path checked before the sweep starts, as every command's output
+    (:func:`pendulum_twin.outputs.check_output`: its folder must exist, it is not a folder
+    nor a device, its suffix ``.parquet``/``.pq``/``.csv``), and not a file the
+    specification reads (``spec.files``)."""
+    from ..outputs import check_distinct, check_output
+    p = check_output(out, "out", tuple(SUFFIXES))
+    if spec is not None:
+        check_distinct([("out", p)], [("a file of the specification", f) for f in getattr(spec, "files", ())])
+    return p
+
+
 class PartStore:
     """The parts of one sweep's results beside its final table ``out``.
 
@@ -59,7 +71,7 @@ class PartStore:
             if theirs != fingerprint:
                 why = "of another sweep specification" if theirs else "not written by this sweep (no " \
                       f"{self.sidecar.name} beside it)"
-                raise OutputError(f"out: {self.out} holds results {why}; refusing to mix them: "
+                raise OutputError(f"out {self.out}: holds results {why}; refusing to mix them: "
                                   "choose another --out or remove the file", argument="out")
             self.complete = True
             return
@@ -110,9 +122,11 @@ class PartStore:
         """Chunk ``k``'s rows, or None (it is computed again) if the part is unreadable or
         does not hold ``rows`` rows of ``columns``."""
         try:
-            with np.load(self._part(k)) as z:
+            with np.load(self._part(k), allow_pickle=False) as z:
                 cols = {name: z[name] for name in z.files}
-        except (OSError, ValueError, EOFError):
+        except Exception:  # noqa: BLE001 - a damaged part (truncated zip, junk, a bad member) is computed again
+            return None
+        if not isinstance(cols, dict):
             return None
         if set(cols) != set(columns) or any(len(v) != rows for v in cols.values()):
             return None
