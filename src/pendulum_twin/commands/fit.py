@@ -69,6 +69,8 @@ def run(args) -> int:
     base = label = None
     if args.params or args.preset or args.set:
         base = params_from_args(args)
+        from ..physics.param_checks import check_swing
+        check_swing(base, "a fit to recordings (their swing periods)")
         label = _base_label(args)
     res = F.fit_paths(recordings, free=free, base=base, strict=args.strict,
                       progress=progress_wanted(args), max_nfev=args.max_nfev, base_label=label,

@@ -159,6 +159,9 @@ def run(args) -> int:
         if v is not None:
             positive(flag, v, unit="s", allow_zero=allow_zero, error=ScheduleError)
     params = params_from_args(args)
+    if args.control:
+        from ..physics.param_checks import check_swing
+        check_swing(params, f"--control {args.control}")
     schedule = parse_keys(args.keys) if args.keys else None
     key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
     for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens

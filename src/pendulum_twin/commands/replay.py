@@ -25,7 +25,9 @@ def run(args) -> int:
     from ..identify.replay import replay
     from ..outputs import CSV_SUFFIXES, FIGURE_SUFFIXES, atomic_write
     from ._options import check_command_outputs
+    from ..physics.param_checks import check_swing
     params = params_from_args(args)
+    check_swing(params, "replay (a recording's segments: their swing periods)")
     if args.plot == "none":  # as simulate's: no figure
         args.plot = None
     check_command_outputs(args, [("out", args.out, CSV_SUFFIXES), ("plot", args.plot, FIGURE_SUFFIXES)])

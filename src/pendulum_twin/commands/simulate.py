@@ -184,6 +184,9 @@ def run(args) -> int:
     check_run(args, params)
     if args.controller and (args.keys or args.actions or args.voltage or args.sequence):
         raise ScheduleError("--controller drives the twin itself: give no --keys/--actions/--voltage/--sequence")
+    if args.controller:
+        from ..physics.param_checks import check_swing
+        check_swing(params, f"--controller {args.controller} (it plans with the rod's swing)")
     check_outputs(args)
     log.debug("writing %s and %s", args.out, "no figure" if args.plot == "none" else
               f"{args.plot}, {motor_path(args.plot)}")

@@ -91,6 +91,8 @@ class LQRDesign:
 def design_lqr(params: Params, scales=DEFAULT_SCALES, u_scale: float | None = None) -> LQRDesign:
     """LQR about upright for ``params`` with Bryson weights ``Q = diag(1 / scales^2)``,
     ``R = 1 / u_scale^2`` (default the supply voltage)."""
+    from ..physics.param_checks import check_swing
+    check_swing(params, "a balance about upright (LQR)")
     A, B = linearize(params, math.pi)
     n = A.shape[0]
     scales = np.asarray(scales, dtype=float)[:n]

@@ -170,6 +170,8 @@ def prepare_all(rec: Recording, params: Params, dt: float = DT, settle_after: fl
     Raises RecordingError when no segment is simulated (the reason in the message, with
     the segments found).
     """
+    from ..physics.param_checks import check_swing
+    check_swing(params, "a recording's segments (their swing periods)")
     sig = segments_mod.signals(rec, params)
     segs = segments_mod.segment(rec, params, settle_after=settle_after)
     theta = compared_angle(rec, params)

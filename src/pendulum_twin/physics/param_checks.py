@@ -102,6 +102,23 @@ def check_consistent(params: Any) -> None:
                              "(J_p = I + m l^2 must be > 0)")
 
 
+def check_swing(params: Any, purpose: str, argument: str | None = None) -> None:
+    """Refuse a parameter set whose rod has no small swing (``m g l`` = 0: ``world.g`` = 0,
+    a level table, or ``pendulum.mass`` = 0, a massless rod) for a ``purpose`` whose
+    formulas need one: a swing's period (a recording's segments, the validation's
+    theory), a balance about upright (LQR, whose linearisation has no gravity term).
+    Both zeros are inside their fields' allowed ranges ([0, inf)) and the plain
+    simulation runs with them (the period is then inf); this names what cannot."""
+    m, g, length = params.pendulum.mass, params.world.g, params.pendulum.length
+    if m * g * length > 0.0:
+        return
+    zero = ", ".join(f"{n} = {v:g} {u}" for n, v, u in (("world.g", g, "m/s^2"), ("pendulum.mass", m, "kg"))
+                     if v == 0.0)
+    raise ParameterError(f"parameter {zero}: allowed for a simulation (the range is [0, inf)), but {purpose} "
+                         "needs a rod that swings: m g l > 0 (a restoring torque); expected a positive value",
+                         argument=argument)
+
+
 # -- the fields of a [meta] table (Provenance) ------------------------------------------
 
 def meta_error(where: str, name: str, value: Any, expected: str) -> ParameterError:

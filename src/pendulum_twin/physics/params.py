@@ -296,13 +296,17 @@ class Params:
 
     @property
     def equivalent_length(self) -> float:
-        """Length of the simple pendulum with the same small-swing period, J_p / (m l) [m]."""
-        return self.J_p / (self.pendulum.mass * self.pendulum.length)
+        """Length of the simple pendulum with the same small-swing period, J_p / (m l) [m];
+        inf for a massless rod (m = 0 with inertia I: gravity gives it no torque)."""
+        ml = self.pendulum.mass * self.pendulum.length
+        return self.J_p / ml if ml > 0 else math.inf
 
     @property
     def small_swing_period(self) -> float:
-        """Small-swing period with the cart held, 2 pi sqrt(J_p / (m g l)) [s]."""
-        return 2 * math.pi * math.sqrt(self.J_p / (self.pendulum.mass * self.world.g * self.pendulum.length))
+        """Small-swing period with the cart held, 2 pi sqrt(J_p / (m g l)) [s]; inf when
+        nothing pulls the rod back (``world.g`` = 0 or ``pendulum.mass`` = 0: no swing)."""
+        mgl = self.pendulum.mass * self.world.g * self.pendulum.length
+        return 2 * math.pi * math.sqrt(self.J_p / mgl) if mgl > 0 else math.inf
 
     @property
     def back_emf_damping(self) -> float:

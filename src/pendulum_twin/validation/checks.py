@@ -474,6 +474,9 @@ def run_checks(base: Params | None = None, quick: bool = False, sim_params: Para
     progress : a progress bar on stderr, one step per group of :data:`CHECKS`
         (:mod:`pendulum_twin.progress`).
     """
+    if base is not None:
+        from ..physics.param_checks import check_swing
+        check_swing(base, "the checks against theory (a swing's period, upright's stability)")
     base = base or preset("lab1")
     # the scenarios use the reduced motor model (L = 0) unless a check sets an inductance:
     # explicit steps of 1-20 ms need dt well below L / R otherwise
