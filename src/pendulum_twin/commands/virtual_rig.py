@@ -91,6 +91,11 @@ def run(args) -> int:
           + (f", a {args.disturbance:g} N m rms disturbance" if args.disturbance else "")
           + f") on {rig.transport.describe()}" + (f", truth to {args.truth}" if args.truth else "")
           + "; Ctrl-C to stop", file=sys.stderr, flush=True)
+    if getattr(rig.transport, "public", False):
+        host, port = rig.transport.address[:2]
+        print(f"virtual-rig: warning: --listen {args.listen}: listening on {host}:{port}, reachable from "
+              "other machines on the network; anyone who reaches it can drive the rig (no authentication): "
+              "give 127.0.0.1:PORT to keep it on this machine", file=sys.stderr, flush=True)
     try:
         if args.reboot_every:
             import time
@@ -111,7 +116,9 @@ def run(args) -> int:
     print(f"virtual rig stopped after {rig.model.tick / 1000:.2f} s of rig time: {c['sample']} lines, "
           + (f"{c['event']} event lines, " if c['event'] else "")
           + f"{c['glitch']} with I2C garbage, {c['noise']} corrupted, {rig.dropped} dropped (no reader); "
-          f"{len(pulses)} pulses driven" + (f" ({', '.join(f'{ms:+d} ms' for _, ms in pulses[:12])}"
+          + (f"{rig.firmware.dropped_input} command bytes dropped (the board's receive buffer was full); "
+             if getattr(rig.firmware, "dropped_input", 0) else "")
+          + f"{len(pulses)} pulses driven" + (f" ({', '.join(f'{ms:+d} ms' for _, ms in pulses[:12])}"
                                             f"{' ...' if len(pulses) > 12 else ''})" if pulses else ""),
           file=sys.stderr)
     return 0

@@ -59,6 +59,26 @@ VARIANTS = (*FIRMWARES, "ours-sil")
 
 log = logging.getLogger(__name__)
 
+#: The board's serial receive buffer [bytes] (the ESP32 Arduino core's default): bytes the
+#: firmware has not read yet beyond it are dropped, as the UART drops them, and counted
+#: (``dropped_input``), so a client that floods the port cannot queue work without bound.
+RX_BUFFER = 256
+
+
+def _receive(fw, data: bytes, tick: float) -> None:
+    """Bytes written at rig time ``tick`` [ms] into ``fw``'s inbox (arriving
+    ``latency_ms`` later), at most :data:`RX_BUFFER` unread; the rest dropped and counted."""
+    arrival = float(tick) + fw.latency_ms
+    room = max(0, RX_BUFFER - len(fw._inbox))
+    kept = data[:room]
+    fw._inbox.extend((arrival, b) for b in kept)
+    lost = len(data) - len(kept)
+    if lost:
+        if not fw.dropped_input:
+            log.warning("virtual rig: the board's %d-byte receive buffer is full: command bytes dropped",
+                        RX_BUFFER)
+        fw.dropped_input += lost
+
 
 class Firmware:
     """One of the rig's firmware loops on a rig model.
@@ -83,6 +103,7 @@ class Firmware:
         self.model = model
         self.latency_ms = float(latency_ms)
         self.ignored_commands: list[int] = []
+        self.dropped_input = 0  #: command bytes dropped: the receive buffer was full
         self.restart()
 
     def restart(self) -> None:
@@ -93,10 +114,9 @@ class Firmware:
 
     # -- input ------------------------------------------------------------------------
     def receive(self, data: bytes, tick: float) -> None:
-        """Bytes written at rig time ``tick`` [ms]; they arrive ``latency_ms`` later."""
-        arrival = float(tick) + self.latency_ms
-        for b in data:
-            self._inbox.append((arrival, b))
+        """Bytes written at rig time ``tick`` [ms]; they arrive ``latency_ms`` later (at
+        most :data:`RX_BUFFER` unread: the rest is dropped, counted in ``dropped_input``)."""
+        _receive(self, data, tick)
 
     # -- output -------------------------------------------------------------------------
     def due(self) -> int:
@@ -207,6 +227,7 @@ class TickFirmware:
         self.sil = bool(sil)
         self.every_tick = bool(every_tick)
         self.ignored_commands: list[int] = []  # as Firmware's: the ours board ignores none silently
+        self.dropped_input = 0  #: command bytes dropped: the receive buffer was full
         self._supply = model.params.drive.supply_voltage
         self.restart()
 
@@ -229,10 +250,9 @@ class TickFirmware:
         return s.ax, s.ay, s.az
 
     def receive(self, data: bytes, tick: float) -> None:
-        """Bytes written at rig time ``tick`` [ms]; they arrive ``latency_ms`` later."""
-        arrival = float(tick) + self.latency_ms
-        for b in data:
-            self._inbox.append((arrival, b))
+        """Bytes written at rig time ``tick`` [ms]; they arrive ``latency_ms`` later (at
+        most :data:`RX_BUFFER` unread: the rest is dropped, counted in ``dropped_input``)."""
+        _receive(self, data, tick)
 
     def due(self) -> int:
         """Rig time [ms] of the next step: a pass of the core (a line printed earlier and

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import select
 import sys
+import errno
 import threading
 import time
 from dataclasses import dataclass, field
@@ -124,8 +125,11 @@ class SerialLink:
             is_socket = target.lower().startswith("socket://")  # serial_for_url's own test
             # serial_for_url: a device path as serial.Serial takes it, or a URL.  A socket is
             # opened non-blocking: _Port waits for its first byte itself (see _Port.chunks)
+            # a device exclusively (flock on POSIX; Windows opens a COM port for one program
+            # only anyway): a second reader would get half the lines, spliced
+            extra = {} if is_socket or "://" in target else {"exclusive": True}
             ser = serial.serial_for_url(target, self.baud, timeout=0 if is_socket else self.poll,
-                                        write_timeout=0.5)
+                                        write_timeout=0.5, **extra)
         except (serial.SerialException, OSError, ValueError) as exc:
             return exc
         port = _Port(ser, is_socket, *(spy or (None, False)))
@@ -341,6 +345,10 @@ def _close_dump(formatter) -> None:
 def _reason(exc: BaseException) -> str:
     """pyserial's messages wrap the OS error; keep them short and in one line."""
     msg = str(exc) or type(exc).__name__
+    if "exclusively lock" in msg or getattr(exc, "errno", None) in (errno.EAGAIN, errno.EWOULDBLOCK) \
+            and "lock" in msg.lower():
+        return ("another program has it open (a second live session, the course software, screen?): one "
+                "reader at a time, or each would get half the lines; close the other one first")
     return " ".join(msg.split())
 
 

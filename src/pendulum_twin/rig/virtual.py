@@ -203,9 +203,26 @@ class SocketTransport:
         shown = {"0.0.0.0": "127.0.0.1", "::": "::1", "": "127.0.0.1"}.get(self.address[0], self.address[0])
         self.port = f"socket://{f'[{shown}]' if ':' in shown else shown}:{self.address[1]}"
 
+    @property
+    def public(self) -> bool:
+        """Whether the socket listens beyond this machine (a wildcard or a non-loopback address)."""
+        import ipaddress
+        host = self.address[0]
+        try:
+            return not ipaddress.ip_address(host.split("%")[0]).is_loopback
+        except ValueError:
+            return True
+
     def describe(self) -> str:
-        """The port for a person: the URL to open."""
-        return self.port
+        """The port for a person: the URL to open and, for a wildcard or an outside address,
+        the address really listened on (reachable from other machines)."""
+        host, port = self.address[:2]
+        if not self.public:
+            return self.port
+        shown = f"[{host}]" if ":" in host else host
+        return (f"{self.port} (listening on {shown}:{port}: every interface, reachable from the network; "
+                f"from another machine socket://THIS-MACHINE:{port})" if host in ("0.0.0.0", "::", "") else
+                f"{self.port} (listening on {shown}:{port}, reachable from the network)")
 
     @property
     def connected(self) -> bool:
@@ -400,6 +417,10 @@ class TruthRecorder:
             self._fh.close()
 
 
+#: The longest the serving loop waits for bytes before it looks at :meth:`VirtualRig.stop` [s].
+WAIT_MAX = 0.05
+
+
 class VirtualRig:
     """A :class:`RigModel` behind a serial port (a pty or a socket), paced like the ESP32.
 
@@ -534,7 +555,9 @@ class VirtualRig:
             due = fw.due()
             now = self._now_tick()
             if now < due:
-                data = read((due - now) / (1000.0 * self.speed))
+                # at most WAIT_MAX s at a time: a stop (SIGTERM) is honoured within it even
+                # while a long chain of pulses is driven
+                data = read(min((due - now) / (1000.0 * self.speed), WAIT_MAX))
                 if data:
                     fw.receive(data, self._now_tick())
                 continue
