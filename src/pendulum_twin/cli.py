@@ -243,13 +243,35 @@ def main(argv: list[str] | None = None) -> int:
         with _logging_level(args.quiet, args.verbose), _quiet(args.quiet, args.command in STDOUT_IS_OUTPUT):
             run = importlib.import_module(args._module).run
             if getattr(args, "out", None) == "-":
-                return _run_to_stdout(args, run, stdout)
-            return int(run(args) or 0)
+                code = _run_to_stdout(args, run, stdout)
+            else:
+                code = int(run(args) or 0)
+            sys.stdout.flush()  # here, where a closed pipe is caught, not at the interpreter's exit
+            stdout.flush()
+            return code
     except PendulumTwinError as exc:
         print(f"pendulum-twin {args.command}: error: {flag_message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # stdout closed early (``--out - | head``): not an error of ours, no traceback
+        _silence_stdout()
+        return 128 + 13  # as a shell reports a process ended by SIGPIPE
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so that the interpreter's flush at exit does not
+    raise on the closed pipe again (the Python documentation's recipe for SIGPIPE)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
 
 
 if __name__ == "__main__":

@@ -252,6 +252,12 @@ def run(args) -> int:
         display.close()
         if rig is not None:
             rig.close()
+    if exit_code == 0 and (session is None or session.status.samples == 0):
+        # a session that received nothing did not do its job: say so, exit non-zero
+        got = (f"{link.bytes_in} bytes but not one line of the {args.firmware} firmware (wrong --firmware "
+               "or --baud?)" if link.bytes_in else "no data at all (is the board powered and its firmware "
+               "running, is it the right port?)")
+        why, exit_code = f"{why}; received {got} from {port}", 1
     print_report(why, exit_code, session, link, twin, loop, firmware=args.firmware, tracked=args.track,
                  control_mode=args.control, dry_run=args.dry_run, path=args.report,
                  learner=getattr(controller, "learner", None))
