@@ -232,8 +232,43 @@ def _run_to_stdout(args, run, stdout=None) -> int:
     return code
 
 
+def _options(parser: argparse.ArgumentParser, taking: set, every: set) -> None:
+    for action in parser._actions:
+        every.update(action.option_strings)
+        if action.option_strings and action.nargs is None:
+            taking.update(action.option_strings)
+        if isinstance(action, argparse._SubParsersAction):
+            for sp in action.choices.values():
+                _options(sp, taking, every)
+
+
+def join_dash_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``--keys -1:a`` as ``--keys=-1:a``: a value that starts with a dash (and is no
+    option) given to an option that takes one, so that argparse hands it to the option's
+    own check (which names what is wrong with it) instead of reading it as a flag."""
+    taking: set[str] = set()
+    every: set[str] = set()
+    _options(parser, taking, every)
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            out += argv[i:]
+            break
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok in taking and nxt is not None and nxt.startswith("-") and nxt != "-" \
+                and nxt.split("=", 1)[0] not in every:
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = join_dash_values(parser, list(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()

@@ -60,7 +60,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--report", metavar="FILE.json", help="also write the end-of-run report as JSON")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until Ctrl-C)")
-    parser.add_argument("--keys", default="",
+    parser.add_argument("--keys", default=None,
                         help='key presses at times [s] from the start, e.g. "1:a,3:l" '
                              "(a s d f left 200 150 100 50 ms, ; l k j right)")
     parser.add_argument("--track", action="store_true",
@@ -162,7 +162,7 @@ def run(args) -> int:
     if args.control:
         from ..physics.param_checks import check_swing
         check_swing(params, f"--control {args.control}")
-    schedule = parse_keys(args.keys) if args.keys else None
+    schedule = parse_keys(args.keys) if args.keys is not None else None  # '' refused as ',,,' is
     key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
     for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens
         format_pulse(ms, args.firmware)

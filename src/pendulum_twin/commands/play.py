@@ -73,9 +73,9 @@ def scripted_presses(args) -> list[tuple[float, str]]:
     schedule parsers first); presses that overlap a pulse queue in the twin, as on the rig."""
     import json
     sched = schedule_from_args(args)  # validates every token, with its error messages
-    if args.keys:
+    if args.keys is not None:
         return [(float(t), key) for t, _, key in (tok.strip().rpartition(":") for tok in args.keys.split(","))]
-    if args.actions:
+    if args.actions is not None:
         return [(n * args.action_period, tok.strip()) for n, tok in enumerate(args.actions.split(","))]
     if args.sequence:
         body = read_text(args.sequence, "a key sequence file SEQ.json", max_bytes=MAX_SMALL_BYTES,

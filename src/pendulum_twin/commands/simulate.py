@@ -38,13 +38,14 @@ def schedule_from_args(args):
     both read ``args.init`` after this call, start from the state the sequence was found
     from."""
     from ..sim import schedule as sch
-    if args.keys:
+    # "is not None": an empty --keys '' is refused as ',,,' is, not taken as no input
+    if args.keys is not None:
         return sch.parse_keys(args.keys, args.idle)
-    if args.actions:
+    if args.actions is not None:
         return sch.parse_actions(args.actions, args.action_period, args.idle)
-    if args.voltage:
+    if getattr(args, "voltage", None) is not None:
         return sch.parse_voltage(args.voltage, args.idle)
-    if args.sequence:
+    if args.sequence is not None:
         sched, x0 = sch.load_sequence(args.sequence, args.idle, with_x0=True)
         if x0 is not None and not getattr(args, "init", None):
             from ..physics.layout import STATE_NAMES
@@ -60,7 +61,7 @@ def describe_inputs(args) -> str:
         text = f"--controller {args.controller} sampled every {args.control_period:g} s"
     else:
         given = [(flag, getattr(args, flag, None)) for flag in ("keys", "actions", "voltage", "sequence")]
-        flag, value = next(((f, v) for f, v in given if v), (None, None))
+        flag, value = next(((f, v) for f, v in given if v is not None), (None, None))
         text = "no input" if flag is None else f"--{flag} {value}"
         if flag == "actions":
             text += f" every {args.action_period:g} s"
@@ -106,6 +107,9 @@ def check_run(args, params) -> None:
     from ..sim.rollout import check_run_size
     for name in ("duration", "dt", "control_period"):
         positive(f"--{name.replace('_', '-')}", getattr(args, name), unit="s", error=ScheduleError)
+    if args.duration < args.dt:
+        raise ScheduleError(f"--duration {args.duration:g} s is shorter than --dt {args.dt:g} s: not one step "
+                            "would be simulated; expected a duration of at least one step")
     if args.method != "reference":
         dt_max = DT_PER_PERIOD[args.method] * params.small_swing_period
         if params.motor.inductance > 0:
@@ -115,6 +119,12 @@ def check_run(args, params) -> None:
                                 f"{' or L/R' if params.motor.inductance > 0 else ''}) the fixed-step {args.method} "
                                 "does not resolve the swing (a passive run gains energy); expected a smaller --dt "
                                 "or --method reference")
+    steps = round(args.duration / args.dt)
+    if abs(steps * args.dt - args.duration) > 1e-9 * args.duration:
+        import logging
+        logging.getLogger(__name__).warning(
+            f"--duration {args.duration:g} s is not a whole number of --dt {args.dt:g} s steps: the run is "
+            f"{steps} steps, {steps * args.dt:g} s")
     if args.max_rows < 1:
         raise ScheduleError(f"--max-rows {args.max_rows}: must be >= 1")
     try:
@@ -182,7 +192,7 @@ def run(args) -> int:
     x0 = parse_state(args.init, params)
     log.debug("inputs: %s; %d pulses", describe_inputs(args), len(sched.pulses))
     check_run(args, params)
-    if args.controller and (args.keys or args.actions or args.voltage or args.sequence):
+    if args.controller and any(v is not None for v in (args.keys, args.actions, args.voltage, args.sequence)):
         raise ScheduleError("--controller drives the twin itself: give no --keys/--actions/--voltage/--sequence")
     if args.controller:
         from ..physics.param_checks import check_swing
@@ -197,6 +207,10 @@ def run(args) -> int:
         tr = run_controller(make_controller(args.controller, params), params, x0, duration=args.duration,
                             dt=args.dt, sample_period=args.control_period, idle=args.idle)
     else:
+        from ..sim.schedule import check_against
+        flag = next((f for f in ("keys", "actions", "voltage", "sequence") if getattr(args, f, None) is not None),
+                    "inputs")
+        check_against(sched, params.drive.supply_voltage, None, flag)  # before the run: a voltage beyond the supply
         tr = simulate(params, x0, sched, duration=args.duration, dt=args.dt, method=args.method, idle=args.idle)
     log.debug("ran %d steps (%s) in %.3f s", len(tr) - 1, args.controller or args.method, time.perf_counter() - t0)
     with atomic_write(args.out, "out") as tmp:
@@ -205,7 +219,7 @@ def run(args) -> int:
     if args.plot and args.plot != "none":
         written += [str(p) for p in write_figures(tr, args.plot)]
     e0, e1 = tr.energy[0], tr.energy[-1]
-    print(f"simulated {args.duration:g} s at dt = {args.dt:g} s ({args.method}), {len(tr)} rows; "
+    print(f"simulated {float(tr.t[-1]):g} s at dt = {args.dt:g} s ({args.method}), {len(tr)} rows; "
           f"final x = {100 * tr.x[-1]:.2f} cm, theta = {math.degrees(tr.theta[-1]):.1f} deg; "
           f"energy {e0:.4f} -> {e1:.4f} J")
     print("wrote " + ", ".join(str(Path(w)) for w in written))

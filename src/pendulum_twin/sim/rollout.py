@@ -6,6 +6,7 @@ trajectory is one compiled loop, a batch is one parallel compiled call.
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Callable, Mapping, Sequence
 
@@ -26,6 +27,9 @@ from .trajectory import Trajectory
 #: pulse; nan is an error, not a silent coast).  Controllers that see what the
 #: rig gives instead follow :class:`pendulum_twin.control.base.Controller`.
 FeedbackLaw = Callable[[float, np.ndarray], float]
+
+
+log = logging.getLogger(__name__)
 
 
 def parse_state(text: str | None, params: Params | None = None) -> np.ndarray:
@@ -56,7 +60,20 @@ def parse_state(text: str | None, params: Params | None = None) -> np.ndarray:
         state[STATE_NAMES.index(name.strip())] = v
     if params is not None:
         check_state(state, params)
+        if "current" in seen:
+            check_named_current(state[STATE_NAMES.index("current")], params)
     return state
+
+
+def check_named_current(current: float, params: Params, argument: str = "x0") -> None:
+    """A current given by name in an initial state: with ``motor.inductance`` = 0 (the
+    reduced model) it is not a state, the engine computes it from the voltage and the
+    speed, so a value given would be dropped silently: refused instead."""
+    if params.motor.inductance == 0.0 and current != 0.0:
+        raise ScheduleError(f"{argument}: current = {current:g} A is given, but with motor.inductance = 0 (the "
+                            "reduced model) the current is not a state: it follows from the voltage and the "
+                            "speed, and a value given would be dropped; expected no current (or set "
+                            "motor.inductance > 0)", argument=argument)
 
 
 def check_state(state: np.ndarray, params: Params, argument: str = "x0") -> None:
@@ -179,6 +196,9 @@ def _check_dt(dt: float, duration: float) -> int:
     dt, duration = _number(dt, "dt"), _number(duration, "duration")
     positive("dt", dt, unit="s", argument="dt")
     positive("duration", duration, unit="s", allow_zero=True, argument="duration")
+    if 0 < duration < dt:  # round(duration / dt) = 0 steps: the run would not be the one asked
+        raise ParameterError(f"duration = {duration:g} s is shorter than one step (dt = {dt:g} s); expected a "
+                             "duration of at least dt (or 0 for the initial state alone)", argument="duration")
     rows = duration / dt + 1
     check_run_size(rows)
     return int(round(duration / dt))
@@ -238,6 +258,10 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
     """
     params = params_from(params)
     n = _check_dt(dt, duration)
+    named = x0.get("current") if isinstance(x0, Mapping) else \
+        parse_state(x0)[STATE_NAMES.index("current")] if isinstance(x0, str) and "current" in x0 else None
+    if named is not None:
+        check_named_current(float(named) if isinstance(named, (int, float, np.number)) else 0.0, params)
     s0 = as_state(x0)
     if s0.ndim != 1:
         raise ScheduleError(f"x0: initial state has shape {s0.shape}; expected ({N_STATE},) or (4,) for one rig "
@@ -250,6 +274,12 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
             Schedule(list(inputs.times), list(inputs.values), idle, list(inputs.pulses))
     if idle is None:
         idle = inputs.idle if isinstance(inputs, Schedule) else "brake"
+    if isinstance(inputs, Schedule):
+        from .schedule import check_against
+        for note in check_against(inputs, params.drive.supply_voltage, n * dt):
+            log.warning(note)
+    elif inputs is not None and not callable(inputs):
+        _check_command_array(inputs, params, n)
     p = params.to_array()
     t = np.arange(n + 1) * dt
     if callable(inputs) and not isinstance(inputs, (Schedule, np.ndarray)):
@@ -272,6 +302,26 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
             _raise_nonfinite(t, states, bad)
     commands = np.append(u, u[-1] if n else idle_command(idle))
     return Trajectory(t, states, commands, params)
+
+
+def _check_command_array(inputs, params: Params, n: int) -> None:
+    """An array of commands: numbers, one per step, none a finite voltage beyond the supply
+    (+/-inf: a full pulse; nan: coast)."""
+    try:
+        u = np.asarray(inputs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ScheduleError(f"inputs: {type(inputs).__name__} {inputs!r:.60}: expected a Schedule, an array of "
+                            "commands [V] (one per step), a controller f(t, state) or None",
+                            argument="inputs") from None
+    if u.shape != (n,):
+        raise ScheduleError(f"inputs: command array has shape {u.shape}; expected ({n},), one per step",
+                            argument="inputs")
+    vs = params.drive.supply_voltage
+    bad = np.flatnonzero(np.isfinite(u) & (np.abs(u) > vs))
+    if bad.size:
+        raise ScheduleError(f"inputs: command {u[bad[0]]:g} V at step {bad[0]} is beyond the supply: the H-bridge "
+                            f"gives at most +/-{vs:g} V (drive.supply_voltage); expected |V| <= {vs:g}, +/-inf "
+                            "(a full pulse) or nan (coast)", argument="inputs")
 
 
 def _simulate_controller(params, s0, controller, n, dt, method, control_dt, t) -> Trajectory:

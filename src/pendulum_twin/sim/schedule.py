@@ -77,6 +77,31 @@ def from_pulses(pulses: list[tuple[float, int]], idle: str = "brake") -> Schedul
     return sched
 
 
+def check_against(sched: "Schedule", supply_voltage: float, duration: float | None = None,
+                  argument: str = "inputs") -> list[str]:
+    """A schedule checked against the rig and the run, so that nothing is changed silently.
+
+    A finite voltage beyond the supply (``|V| > drive.supply_voltage``; the bridge cannot
+    give it, the engine would clip it) is a ScheduleError naming it.  Returns warnings
+    (text) for what the run will not simulate: presses or breakpoints at or after
+    ``duration``.
+    """
+    for t, v in zip(sched.times, sched.values):
+        if math.isfinite(v) and abs(v) > supply_voltage:
+            raise _bad(argument, f"{v:g} V from t = {t:g} s is beyond the supply: the H-bridge gives at most "
+                                 f"+/-{supply_voltage:g} V (drive.supply_voltage); expected |V| <= "
+                                 f"{supply_voltage:g} (a full pulse is a key)")
+    notes = []
+    if duration is not None:
+        late = [t for t, _ in sched.pulses if t >= duration] if sched.pulses else \
+            [t for t in sched.times if t >= duration]
+        if late:
+            what = "press(es)" if sched.pulses else "breakpoint(s)"
+            notes.append(f"{'--' + argument if argument != 'inputs' else 'the schedule'}: {len(late)} {what} at or after the run's end (t = {duration:g} s), "
+                         f"the first at {min(late):g} s: not simulated (a longer duration runs them)")
+    return notes
+
+
 def _bad(argument: str, message: str) -> ScheduleError:
     """A ScheduleError about ``argument`` (the library's name; the CLI shows its flag)."""
     return ScheduleError(f"{argument}: {message}", argument=argument)
@@ -100,8 +125,17 @@ def _time(tstr: str, option: str, n: int, tok: str) -> float:
     return t
 
 
+def _text(text, option: str, example: str) -> str:
+    """``text`` if it is a str, else a ScheduleError naming the option (None, bytes, a number)."""
+    if not isinstance(text, str):
+        raise _bad(option, f"{text!r:.60} ({type(text).__name__}): expected a text such as {example!r}")
+    return text
+
+
 def parse_keys(text: str, idle: str = "brake") -> Schedule:
-    """``"0.5:a,1.2:l"`` (press times [s] and the rig's keys) -> Schedule."""
+    """``"0.5:a,1.2:l"`` (press times [s] and the rig's keys) -> Schedule.  An empty
+    text is refused as ``",,,"`` is (token 1 is empty): no presses is ``Schedule()``."""
+    text = _text(text, "keys", "0.5:a,1.2:l")
     pulses = []
     for n, tok in _tokens(text, "keys"):
         tstr, sep, key = tok.rpartition(":")
@@ -116,8 +150,10 @@ def parse_keys(text: str, idle: str = "brake") -> Schedule:
 
 def parse_actions(text: str, period: float, idle: str = "brake") -> Schedule:
     """``"0,3,0,7"``: one Lab action index (0-8) at the start of every ``period`` [s]."""
-    if not (math.isfinite(period) and period > 0):
-        raise _bad("action_period", f"{period}: must be a positive number of seconds")
+    text = _text(text, "actions", "0,3,0,7")
+    if isinstance(period, bool) or not isinstance(period, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(period) and period > 0):
+        raise _bad("action_period", f"{period!r}: must be a positive number of seconds")
     pulses = []
     for n, tok in _tokens(text, "actions"):
         try:
@@ -138,6 +174,7 @@ def actions_to_schedule(actions, period: float, idle: str = "brake") -> Schedule
 
 def parse_voltage(text: str, idle: str = "brake") -> Schedule:
     """``"0:6,0.5:0"``: volts from each time [s] on (``brake``/``coast`` allowed as values)."""
+    text = _text(text, "voltage", "0:6,0.5:0")
     sched = Schedule(idle=idle)
     last = -math.inf
     for n, tok in _tokens(text, "voltage"):
