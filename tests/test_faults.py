@@ -47,7 +47,10 @@ def no_work(monkeypatch):
         raise AssertionError("the work started before the outputs were checked")
     import pendulum_twin.control.base as cb
     import pendulum_twin.data.recording as rec
+    import pendulum_twin.data.tracks  # noqa: F401  (modules that bind load_recording at import:
+    import pendulum_twin.estimate.calibration  # noqa: F401  imported first, so that the patch
     import pendulum_twin.identify.fit as F
+    import pendulum_twin.identify.replay  # noqa: F401  does not outlive the test in them)
     import pendulum_twin.sim.rollout as R
     monkeypatch.setattr(R, "simulate", boom)
     monkeypatch.setattr(F, "fit_paths", boom)

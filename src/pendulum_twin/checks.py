@@ -34,3 +34,18 @@ def positive(name: str, value: Any, *, unit: str = "", allow_zero: bool = False,
         raise error(f"{shown}{' ' + unit if unit else ''}: expected a {'non-negative' if allow_zero else 'positive'} "
                     "number", argument=argument)
     return v
+
+
+#: Seeds are unsigned 64-bit integers (the environments' keys are ``uint64``).
+SEED_LIMIT = 2 ** 64
+
+
+def seed(value: Any, argument: str = "seed", count: int = 1,
+         error: type[PendulumTwinError] = ParameterError) -> int:
+    """``value`` as an int if it is a seed: an integer (not a bool) with ``value + count - 1``
+    in [0, 2**64) (``count`` consecutive seeds: a vector environment's s, s + 1, ...)."""
+    import numbers
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= int(value) <= SEED_LIMIT - count:
+        most = f"2**64 - {count}" if count > 1 else "2**64 - 1"
+        raise error(f"{argument} = {value!r:.60}: expected an integer seed from 0 to {most}", argument=argument)
+    return int(value)

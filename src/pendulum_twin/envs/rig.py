@@ -162,6 +162,9 @@ class _TwinEnv(RenderMixin, gym.Env):
         is reproducible, and equals sub-environment ``i`` of a vector environment seeded
         with ``s - i``).  Without any seed the key is drawn from ``np_random``.
         """
+        if seed is not None:
+            from ..checks import seed as check_seed
+            seed = check_seed(seed)
         super().reset(seed=seed)
         if seed is not None:
             self._rk[K.RK_KEY] = K.key_of_seed(seed)

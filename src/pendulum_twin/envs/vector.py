@@ -107,10 +107,14 @@ class _TwinVectorEnv(RenderMixin, VectorEnv):
         if isinstance(seed, (list, tuple, np.ndarray)):
             if len(seed) != self.num_envs:
                 raise ParameterError(f"{len(seed)} seeds for {self.num_envs} environments")
+            from ..checks import seed as check_seed
+            seed = [None if v is None else check_seed(v, f"seed[{i}]") for i, v in enumerate(seed)]
             super().reset(seed=None)
             seeded = np.array([s is not None for s in seed])
             seeds = np.array([0 if s is None else int(s) for s in seed], dtype=np.uint64)
         elif seed is not None:
+            from ..checks import seed as check_seed
+            seed = check_seed(seed, count=self.num_envs)
             super().reset(seed=int(seed))
             seeded = np.ones(self.num_envs, dtype=np.bool_)
             seeds = (np.uint64(int(seed)) + np.arange(self.num_envs, dtype=np.uint64))

@@ -36,7 +36,7 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from ..checks import positive
-from ..device.commands import ACTION_MAP, KEY_PULSES, idle_command
+from ..device.commands import ACTION_MAP, KEY_LENGTHS, KEY_PULSES, idle_command
 from ..device.plant import Plant
 from ..errors import ParameterError, ScheduleError, SimulationError, require
 from ..integrate import fixed_step
@@ -64,6 +64,11 @@ PARAM_ATTRIBUTES: dict[str, str] = {
     "k": "motor.k", "B_v": "motor.viscous", "V_i": "drive.supply_voltage",
     "R_pulley": "drive.pulley_radius", "g": "world.g",
 }
+
+
+#: The longest press :meth:`DigitalTwin.perform_action` takes [ms] (10 s: the cart crosses
+#: the track in well under one at full supply).
+MAX_PULSE_MS = 10_000
 
 
 @dataclass(frozen=True)
@@ -160,7 +165,9 @@ class DigitalTwin:
         self._max_physics_dt = positive("DigitalTwin: max_physics_dt", max_physics_dt, unit="s")
         self._delta_t = positive("DigitalTwin: delta_t", delta_t, unit="s")
         self.a_m = a_m
-        self._params = params if params is not None else preset(default_preset())
+        from ..sim.rollout import params_from
+        # a Params or a preset's name, as simulate takes them; anything else names the argument
+        self._params = params_from(params) if params is not None else preset(default_preset())
         # the engine behind one object: parameters packed once, the state held (and shown
         # to the Lab's code as _state: the same array)
         self._plant = Plant(self._params, dt=self._delta_t, method=method, name="DigitalTwin: the state")
@@ -366,9 +373,18 @@ class DigitalTwin:
         ``duration`` [ms] (0 does nothing).  Physical mode: queued on the driver as the
         firmware does; lab1 mode: the Lab's profile queued for :meth:`step`."""
         sign = _direction(direction)
-        d = float(duration)
+        try:
+            d = float(duration) if not isinstance(duration, bool) else math.nan
+        except (TypeError, ValueError):
+            d = math.nan
         if not (math.isfinite(d) and d >= 0.0):
-            raise ScheduleError(f"perform_action: duration = {duration!r} ms must be a finite number >= 0")
+            raise ScheduleError(f"perform_action: duration = {duration!r} ms must be a finite number >= 0",
+                                argument="duration")
+        if d > MAX_PULSE_MS:  # the prediction fills a list per step of the pulse: bounded here
+            raise ScheduleError(f"perform_action: duration = {d:g} ms is longer than a press can be; expected "
+                                f"at most {MAX_PULSE_MS} ms (the rig's keys are {min(KEY_LENGTHS)}-"
+                                f"{max(KEY_LENGTHS)} ms; its own firmware drives at most 1000 ms)",
+                                argument="duration")
         if self.device_connected and self.ser is not None:
             self.ser.write(str(int(round(sign * d))).encode())
         if d <= 0.0:

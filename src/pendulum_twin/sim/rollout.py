@@ -218,6 +218,51 @@ def check_batch_args(dt: float, substeps) -> int:
     return int(substeps)
 
 
+def _batch_arrays(params, x0, commands, record: bool = True):
+    """simulate_batch's params, x0 and commands checked and broadcast to N rigs: each a
+    single one or N of them, the commands numbers with at least one per rig, the result
+    within memory; every fault a PendulumTwinError naming the argument and the shapes."""
+    if isinstance(params, (str, Params)):
+        params = params_from(params)
+    elif isinstance(params, (list, tuple)):
+        if not params:
+            raise ParameterError("params: an empty list; expected a Params, a preset name or a list of them "
+                                 "(one per rig)", argument="params")
+        params = [params_from(q) for q in params]
+    elif not isinstance(params, np.ndarray):
+        params_from(params)  # the error naming what it is
+    p = stack(params)
+    try:
+        u = np.asarray(commands, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ScheduleError(f"commands: {type(commands).__name__} {commands!r:.60}: expected numbers, (n_cmd,) "
+                            "or (N, n_cmd) volts", argument="commands") from None
+    if u.ndim not in (1, 2) or u.shape[-1] == 0:
+        raise ScheduleError(f"commands: shape {u.shape}; expected (n_cmd,) for every rig or (N, n_cmd), "
+                            "n_cmd >= 1", argument="commands")
+    s0 = as_state(x0)
+    if s0.ndim > 2:
+        raise ScheduleError(f"x0: shape {s0.shape}; expected ({N_STATE},) or (N, {N_STATE})", argument="x0")
+    sizes = {"params": p.shape[0], "commands": u.shape[0] if u.ndim == 2 else 1,
+             "x0": s0.shape[0] if s0.ndim == 2 else 1}
+    n_rigs = max(sizes.values())
+    odd = {k: v for k, v in sizes.items() if v not in (1, n_rigs)}
+    if odd or 0 in sizes.values():
+        shown = ", ".join(f"{k} {v}" for k, v in sizes.items())
+        first = next(iter(odd), "params")
+        raise ScheduleError(f"{first}: the batch's sizes disagree ({shown} rigs); expected each 1 or the same N",
+                            argument=first)
+    need = n_rigs * ((u.shape[-1] + 1) if record else 1) * N_STATE * 8
+    if need > memory_limit():
+        raise ScheduleError(f"commands: the batch's states would take {_size(need)}, over half this machine's "
+                            f"memory ({_size(memory_limit())}); expected fewer rigs or commands, or record=False",
+                            argument="commands")
+    p = np.ascontiguousarray(np.broadcast_to(p, (n_rigs, p.shape[1])))
+    u = np.ascontiguousarray(np.broadcast_to(u, (n_rigs, u.shape[-1])))
+    s = np.ascontiguousarray(np.broadcast_to(s0, (n_rigs, N_STATE)))
+    return p, s, u, n_rigs
+
+
 def _raise_nonfinite(t: np.ndarray, states: np.ndarray, k: int) -> None:
     state = ", ".join(f"{n}={v:.6g}" for n, v in zip(STATE_NAMES, states[k]))
     raise SimulationError(f"the run turned non-finite after t = {t[k]:.6g} s (last finite state: {state}); "
@@ -370,12 +415,7 @@ def simulate_batch(params, x0, commands: np.ndarray, dt: float = 1e-3, substeps:
         Naming the rig, the time and the state if one turns non-finite.
     """
     substeps = check_batch_args(dt, substeps)
-    p = stack(params)
-    u = np.asarray(commands, dtype=np.float64)
-    n_rigs = max(p.shape[0], u.shape[0] if u.ndim == 2 else 1, np.ndim(x0) == 2 and len(x0) or 1)
-    p = np.ascontiguousarray(np.broadcast_to(p, (n_rigs, p.shape[1])))
-    u = np.ascontiguousarray(np.broadcast_to(u, (n_rigs, u.shape[-1])))
-    s = np.ascontiguousarray(np.broadcast_to(as_state(x0), (n_rigs, N_STATE)))
+    p, s, u, n_rigs = _batch_arrays(params, x0, commands, record)
     code = _method_code(method)
     if not record:
         s = s.copy()
