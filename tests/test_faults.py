@@ -492,3 +492,504 @@ def test_replay_api_takes_a_preset_name_and_refuses_other_things():
     with pytest.raises(PendulumTwinError) as info:
         replay("nope", PULSE)
     assert info.value.argument == "preset"
+
+
+# == round two (issue 27): nothing overwritten, nothing unbounded, nothing left behind ==========
+# Each class with its cases; the kill, SIGTERM and pty cases on real subprocesses and a real pty.
+
+def _copy(src: Path, dst: Path) -> Path:
+    dst.write_bytes(src.read_bytes())
+    return dst
+
+
+def _refused_unchanged(capsys, rc, files, *needles):
+    """One clear line, and every input file as it was (same bytes)."""
+    line = one_line_error(capsys, rc, *needles)
+    for f, before in files.items():
+        assert f.read_bytes() == before, f"{f} was changed"
+    return line
+
+
+# -- class 1: an input is never an output of the same run; an output's suffix is its format -----
+
+@pytest.mark.parametrize("case", ["same-path", "dot-dot", "hard-link", "symlink"])
+def test_replay_never_writes_over_its_recording(case, tmp_path, capsys, no_work):
+    rec = _copy(PULSE, tmp_path / "in.csv")
+    name = {"same-path": rec, "dot-dot": tmp_path / "sub" / ".." / "in.csv"}.get(case)
+    (tmp_path / "sub").mkdir()
+    read = rec
+    if case == "hard-link":
+        os.link(rec, tmp_path / "again.csv")
+        read, name = tmp_path / "again.csv", rec
+    elif case == "symlink":
+        (tmp_path / "link.csv").symlink_to(rec)
+        read, name = tmp_path / "link.csv", rec
+    rc = main(["replay", "--preset", "rig", str(read), "--out", str(name)])
+    _refused_unchanged(capsys, rc, {rec: PULSE.read_bytes()}, "--out", "an input of this run", "overwrite")
+
+
+@pytest.mark.parametrize("argv,flag", [
+    (["fit", "{rec}", "--params", "{toml}", "--out", "{toml}"], "--out"),
+    (["simulate", "--params", "{toml}", "--duration", "0.1", "--plot", "none", "--out", "{rec}"], "--out"),
+    (["simulate", "--sequence", "{seq}", "--duration", "0.1", "--plot", "none", "--out", "{rec}"], "--out"),
+    (["play", "--headless", "--replay", "{rec}", "--record", "{rec}", "--duration", "0.1"], "--record"),
+], ids=["fit-params", "simulate-params", "simulate-sequence", "play-replay"])
+def test_no_command_writes_over_an_input(argv, flag, tmp_path, capsys, no_work):
+    rec = _copy(PULSE, tmp_path / "in.csv")
+    toml = tmp_path / "p.toml"
+    save(preset("rig"), toml)
+    seq = tmp_path / "s.json"
+    seq.write_text('{"keys": [[0.05, "a"]]}')
+    # the same file through a second name for the outputs where the suffix would differ
+    if argv[0] == "simulate":
+        alias = tmp_path / "alias.csv"
+        os.link(toml if "--params" in argv else seq, alias)
+        rec = alias
+    before = {f: f.read_bytes() for f in (rec, toml, seq)}
+    argv = [a.format(rec=rec, toml=toml, seq=seq) for a in argv]
+    rc = main(argv)
+    _refused_unchanged(capsys, rc, before, flag, "an input of this run")
+
+
+@pytest.mark.parametrize("argv,flag,suffix", [
+    (["simulate", "--duration", "0.1", "--plot", "none", "--out", "{tmp}/s.png"], "--out", "'.png'"),
+    (["simulate", "--duration", "0.1", "--out", "{tmp}/x.png", "--plot", "{tmp}/x.png"], "--out", "'.png'"),
+    (["simulate", "--duration", "0.1", "--out", "{tmp}/x.csv", "--plot", "{tmp}/x.csv"], "--plot", "'.csv'"),
+    (["replay", str(PULSE), "--out", "{tmp}/p.png"], "--out", "'.png'"),
+    (["fit", str(SWING), "--out", "{tmp}/f.csv"], "--out", "'.csv'"),
+    (["control", "balance", "--out", "{tmp}/b.json"], "--out", "'.json'"),
+    (["control", "swingup", "--out", "{tmp}/s.csv"], "--out", "'.csv'"),
+], ids=["simulate-out-png", "simulate-out-plot-same", "simulate-plot-csv", "replay", "fit", "balance", "swingup"])
+def test_an_output_suffix_must_be_the_format_written(argv, flag, suffix, tmp_path, capsys, no_work):
+    rc = main([a.format(tmp=tmp_path) for a in argv])
+    one_line_error(capsys, rc, flag, f"unsupported file type {suffix}")
+    assert not list(tmp_path.iterdir())
+
+
+def test_check_distinct_compares_files_not_names(tmp_path):
+    from pendulum_twin.outputs import check_distinct, same_file
+    a = tmp_path / "a.png"
+    a.write_bytes(b"x")
+    os.link(a, tmp_path / "b.png")
+    assert same_file(a, tmp_path / "b.png") and same_file(tmp_path / "n.png", tmp_path / "." / "n.png")
+    assert not same_file(a, tmp_path / "n.png")
+    with pytest.raises(OutputError, match=r"^plot .*b.png: is the same file as out") as info:
+        check_distinct([("out", a), ("plot", tmp_path / "b.png")])
+    assert info.value.argument == "plot"
+    check_distinct([("out", a), ("plot", None), ("x", "none")], [("the recording", tmp_path / "r.csv")])
+
+
+# -- class 2: every file a user names goes through the one checked reader ------------------------
+
+def _bounded(fn, seconds=20):
+    t0 = time.monotonic()
+    out = fn()
+    assert time.monotonic() - t0 < seconds
+    return out
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["fit", "/dev/zero", "--out", "{tmp}/f.toml"], "character device"),
+    (["replay", "/dev/zero", "--out", "{tmp}/p.csv"], "character device"),
+    (["simulate", "--params", "/dev/zero", "--out", "{tmp}/a.csv", "--plot", "none"], "character device"),
+    (["simulate", "--sequence", "/dev/zero", "--out", "{tmp}/a.csv", "--plot", "none"], "character device"),
+    (["sweep", "/dev/zero", "--out", "{tmp}/r.csv"], "character device"),
+    (["play", "--headless", "--replay", "/dev/zero"], "character device"),
+    (["live", "--virtual", "--rig-params", "/dev/zero", "--duration", "1"], "character device"),
+    (["sweep", "{tmp}/spec.toml", "--out", "{tmp}/r.csv"], "named pipe"),
+], ids=["fit", "replay", "params", "sequence", "sweep", "play-replay", "rig-params", "spec-recording-fifo"])
+def test_dev_zero_and_pipes_are_refused_at_once(argv, needle, tmp_path, capsys):
+    """/dev/zero never ends and a FIFO blocks: every reader refuses them from stat, before
+    reading a byte (the fit that reached 20 GB in 106 s)."""
+    os.mkfifo(tmp_path / "rec.csv")
+    (tmp_path / "spec.toml").write_text('recording = "rec.csv"\n')
+    rc = _bounded(lambda: main([a.format(tmp=tmp_path) for a in argv]))
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and rc in (1, 2), err
+
+
+def test_the_source_opens_no_user_file_but_through_inputs():
+    """Every read of a file in the source is the checked reader's, or one of a short list of
+    the package's own files (what each is, beside it): a new ``open(``/``read_text`` of a
+    user's file fails here until it goes through ``inputs``."""
+    import re
+    src = Path(__file__).parents[1] / "src" / "pendulum_twin"
+    own = {  # file -> the reads of the package's own files there
+        "cli.py": 1,                 # --out -: the temporary file it wrote itself
+        "physics/param_files.py": 1,  # a preset the package ships
+        "_numba_cache.py": 1, "device/sil.py": 1,  # hashes of the package's source
+        "sweep/spec.py": 1,          # the recording's bytes for the fingerprint, after load_recording checked it
+        "sweep/store.py": 3,         # the sweep's own manifest and table (damaged ones refused, parts recomputed)
+        "data/tracks.py": 1,         # sim.trajectory.read_csv, which reads through inputs.read_text
+        "validation/report.py": 1,   # the figures it wrote
+    }
+    pattern = re.compile(r"(?<![\w.])open\([^)]*['\"]r|\.read_text\(|\.read_bytes\(|np\.loadtxt\(|read_csv\(|"
+                         r"read_parquet\(|json\.load\(|tomllib\.load\(")
+    found = {}
+    for f in src.rglob("*.py"):
+        rel = f.relative_to(src).as_posix()
+        if rel in ("inputs.py",) or rel.startswith(("web/",)):
+            continue
+        text = "\n".join(re.sub(r"\s+#.*$", "", ln) for ln in f.read_text().splitlines()
+                         if not ln.lstrip().startswith(("#", "\"", "'")))
+        n = len([m for m in pattern.finditer(text) if "def read_csv" not in text[max(0, m.start() - 4):m.end()]])
+        if n:
+            found[rel] = n
+    extra = {k: v for k, v in found.items() if v > own.get(k, 0) and k not in ("sim/trajectory.py", "data/reader.py")}
+    assert not extra, f"reads of files not through pendulum_twin.inputs: {extra}"
+
+
+# -- class 3: a physical value is checked for the formula it enters ------------------------------
+
+@pytest.mark.parametrize("zero", ["world.g=0", "pendulum.mass=0"])
+@pytest.mark.parametrize("argv", [
+    ["replay", str(PULSE), "--out", "{tmp}/p.csv"],
+    ["fit", str(SWING), "--out", "{tmp}/f.toml"],
+    ["simulate", "--controller", "lqr", "--out", "{tmp}/a.csv", "--plot", "none"],
+    ["control", "balance"],
+    ["control", "pulse-balance"],
+    ["validate", "--quick", "--out", "{tmp}/v"],
+], ids=["replay", "fit", "simulate-lqr", "balance", "pulse-balance", "validate"])
+def test_a_zero_that_a_formula_divides_by_is_refused_naming_it(zero, argv, tmp_path, capsys, no_work):
+    rc = main([a.format(tmp=tmp_path) for a in argv] + ["--set", zero])
+    one_line_error(capsys, rc, f"{zero.replace('=', ' = ')}", "[0, inf)", "m g l > 0")
+
+
+@pytest.mark.parametrize("zero", [{"world.g": 0.0}, {"pendulum.mass": 0.0}])
+def test_a_zero_g_or_massless_rod_is_simulated_without_a_division(zero):
+    """Allowed by the ranges, so handled: the period is inf (no restoring torque) and a
+    rod at rest with no input stays at rest, its energy constant (theory, not a number)."""
+    from pendulum_twin.control.lqr import LQRBalance
+    p = preset("lab1").replace(zero)
+    assert p.small_swing_period == math.inf
+    tr = simulate(p, [0.0, 0.0, 1.0, 0.0], None, duration=1.0)
+    assert np.all(tr.theta == 1.0) and np.ptp(tr.energy) == 0.0
+    with pytest.raises(ParameterError, match="m g l > 0"):
+        LQRBalance(p)
+
+
+# -- class 4: sweeps estimate their size first; their outputs as every command's ------------------
+
+def _spec(tmp_path, text: str) -> Path:
+    f = tmp_path / "spec.toml"
+    f.write_text(text)
+    return f
+
+
+GRID_5000 = ('preset = "rig"\nduration = 1\n[vary]\n"cart.dry" = { grid = [%s] }\n"motor.k" = { grid = [%s] }\n'
+             % (",".join(f"{3 + i * 1e-4:.4f}" for i in range(5000)), ",".join(f"{0.26 + i * 1e-6:.6f}" for i in range(5000))))
+
+
+@pytest.mark.parametrize("text,needles", [
+    ('preset = "rig"\nduration = 1e9\nkeys = "0:a"\n', ["duration = 1e+09 s", "steps per run", "8 TB",
+                                                        "at most 10,000,000"]),
+    ('preset = "rig"\nduration = 1\nsamples = 1000000000\n[vary]\n"cart.dry" = { dist = "uniform", low = 3, high = 4 }\n',
+     ["1,000,000,000 runs", "GB", "of one core", "at most 10,000,000 runs", "--max-runs"]),
+    (GRID_5000, ["25,000,000 runs", "5000 x 5000 grid", "at most 10,000,000 runs"]),
+], ids=["duration-1e9", "samples-1e9", "grid-5000x5000"])
+def test_a_sweep_states_its_size_and_is_refused_before_it_starts(text, needles, tmp_path, capsys):
+    import tracemalloc
+    spec = _spec(tmp_path, text)
+    tracemalloc.start()
+    try:
+        rc = _bounded(lambda: main(["sweep", str(spec), "--out", str(tmp_path / "r.csv")]), 30)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    one_line_error(capsys, rc, *needles)
+    assert peak < 200e6 and not (tmp_path / "r.csv.parts").exists()
+
+
+def test_max_runs_raises_the_sweep_limit(tmp_path, capsys):
+    spec = _spec(tmp_path, 'preset = "rig"\nduration = 0.05\n[vary]\n"cart.dry" = { grid = [3.0, 3.1, 3.2] }\n')
+    rc = main(["sweep", str(spec), "--out", str(tmp_path / "r.csv"), "--max-runs", "2"])
+    one_line_error(capsys, rc, "3 runs", "at most 2 runs")
+
+
+@pytest.mark.parametrize("out,needle", [("nodir/x/r.parquet", "does not exist"), ("{tmp}", "is a folder"),
+                                        ("r.toml", "unsupported file type '.toml'")])
+def test_a_sweep_out_is_checked_as_every_command_checks_one(out, needle, tmp_path, capsys):
+    spec = _spec(tmp_path, 'preset = "rig"\nduration = 0.05\n')
+    out = out.format(tmp=tmp_path) if out.startswith("{") else str(tmp_path / out)
+    rc = main(["sweep", str(spec), "--out", out])
+    line = one_line_error(capsys, rc, "--out", needle)
+    assert "remove the file" not in line and not (tmp_path / "nodir").exists()
+
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("recording", "/etc/passwd", "an absolute path"),
+    ("recording", "../outside.csv", "climbs out"),
+    ("params", "../../etc/shadow", "climbs out"),
+    ("sequence", "sub/../../s.json", "climbs out"),
+])
+def test_a_spec_names_files_inside_its_own_folder_only(field, value, needle, tmp_path, capsys):
+    rest = {"recording": "", "params": "duration = 1\n", "sequence": 'duration = 1\npreset = "rig"\n'}[field]
+    spec = _spec(tmp_path, f'{field} = "{value}"\n{rest}')
+    rc = main(["sweep", str(spec), "--out", str(tmp_path / "r.csv")])
+    line = one_line_error(capsys, rc, f"{field} = '{value}'", needle)
+    assert "root:x:" not in line and "/bin/" not in line  # nothing of the file itself
+
+
+def test_a_damaged_chunk_is_computed_again(tmp_path):
+    from pendulum_twin import sweep
+    spec = sweep.from_mapping({"preset": "rig", "duration": 0.05, "vary": {"cart.dry": {"grid": [3.0, 3.2, 3.4]}}})
+    whole = sweep.run(spec, chunk_size=1)
+    out = tmp_path / "r.csv"
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(k, done):
+        if done == 2:
+            raise Stop
+    with pytest.raises(Stop):
+        sweep.run(spec, out=out, chunk_size=1, on_chunk=stop_after_two)
+    parts = sorted((tmp_path / "r.csv.parts").glob("chunk-*.npz"))
+    assert len(parts) == 2
+    parts[0].write_bytes(parts[0].read_bytes()[:40])   # a truncated zip
+    parts[1].write_bytes(b"PK\x03\x04" + os.urandom(200))  # junk behind a zip's signature
+    df = sweep.run(spec, out=out, chunk_size=1)
+    assert df.attrs["sweep"]["computed"] == 3
+    for c in whole.columns:
+        assert np.array_equal(df[c].to_numpy(), whole[c].to_numpy(), equal_nan=True), c
+
+
+# -- class 5: the virtual rig's queue is bounded and SIGTERM is honoured within a second ---------
+
+def _virtual_rig(*args):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    proc = subprocess.Popen([sys.executable, "-m", "pendulum_twin.cli", "virtual-rig", "--preset", "lab1", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return proc, proc.stdout.readline().strip()
+
+
+def test_sigterm_ends_a_virtual_rig_with_a_full_queue_within_a_second():
+    """2000 key bytes (400 s of pulses) on its socket: the board keeps its 256-byte receive
+    buffer, drops and counts the rest, and a SIGTERM ends it within 1 s."""
+    import socket
+    from pendulum_twin.device.firmware import RX_BUFFER
+    proc, url = _virtual_rig("--transport", "socket")
+    try:
+        host, port = url[len("socket://"):].rsplit(":", 1)
+        with socket.create_connection((host, int(port)), timeout=10) as s:
+            s.sendall(b"a" * 2000)
+            time.sleep(0.5)
+            t0 = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(5)
+            took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read()
+    assert proc.returncode == 0 and took < 1.0, (took, err)
+    assert f"{2000 - RX_BUFFER} command bytes dropped" in err, err
+
+
+def test_firmware_inbox_is_bounded_and_counts_what_it_drops():
+    from pendulum_twin.device.firmware import RX_BUFFER, make_firmware
+    from pendulum_twin.device.rig import RigModel
+    fw = make_firmware(RigModel(preset("lab1")), 0.0, None)
+    fw.receive(b"a" * (RX_BUFFER + 10), 0.0)
+    fw.receive(b"l", 1.0)
+    assert len(fw._inbox) == RX_BUFFER and fw.dropped_input == 11
+
+
+def test_listen_on_every_interface_says_so_and_warns():
+    proc, url = _virtual_rig("--listen", "0.0.0.0:0", "--duration", "0.3")
+    try:
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read()
+    port = url.rsplit(":", 1)[1]
+    assert url.startswith("socket://127.0.0.1:") and f"listening on 0.0.0.0:{port}" in err
+    assert "reachable from other machines" in err and "warning" in err, err
+
+
+# -- class 6: one reader of a serial port -------------------------------------------------------
+
+def test_a_second_live_session_on_one_pty_is_refused(tmp_path, capsys):
+    """A real pty: the first session holds it (pyserial's exclusive lock), the second one
+    is refused with one line saying why, instead of each getting half the lines."""
+    pytest.importorskip("serial")
+    import tty
+
+    from pendulum_twin.errors import LinkError
+    from pendulum_twin.rig.link import SerialLink
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = os.ttyname(slave)
+    first = SerialLink(port).open()
+    try:
+        with pytest.raises(LinkError, match="another program has it open"):
+            SerialLink(port).open()
+        rc = main(["live", "--port", port, "--headless", "--duration", "0.5", "--preset", "lab1",
+                   "--status-every", "0"])
+        one_line_error(capsys, rc, port, "another program has it open", "one reader at a time")
+    finally:
+        first.close()
+    SerialLink(port).open().close()  # free again once the first has gone
+    os.close(master)
+    os.close(slave)
+
+
+# -- class 7: a killed write leaves nothing the next run does not remove -------------------------
+
+def test_the_next_run_removes_the_temporaries_of_a_killed_one(tmp_path):
+    """A real simulate SIGKILLed while it writes leaves its hidden temporary file; the next
+    run of the same output removes it (and leaves no other)."""
+    out = tmp_path / "run.csv"
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(sys.path))
+    cmd = [sys.executable, "-m", "pendulum_twin.cli", "simulate", "--dt", "1e-4", "--out", str(out), "--plot", "none"]
+    proc = subprocess.Popen(cmd + ["--duration", "100"], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        partial = []
+        while time.monotonic() < deadline and proc.poll() is None and not partial:
+            partial = [p for p in tmp_path.iterdir() if p.name.startswith(".run.csv.") and p.stat().st_size > 1e5]
+            time.sleep(0.05)
+        assert partial and proc.poll() is None, proc.stderr.read().decode()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    left = [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert left, "the kill left no temporary file: the test did not test anything"
+    subprocess.run(cmd + ["--duration", "0.1"], cwd=tmp_path, env=env, check=True, capture_output=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv"]
+
+
+def test_a_running_writers_temporary_is_kept(tmp_path):
+    from pendulum_twin.outputs import atomic_write, stale_temporaries
+    out = tmp_path / "a.csv"
+    dead = tmp_path / ".a.csv.999999999.x.tmp.csv"  # no such process
+    dead.write_text("half")
+    with atomic_write(out) as tmp:
+        assert not dead.exists() and stale_temporaries(out) == []  # ours is alive: kept
+        tmp.write_text("whole")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv"]
+
+
+# -- class 8: the Python API checks its arguments as the command line does ----------------------
+
+def _gym_reset(seed):
+    gym = pytest.importorskip("gymnasium")
+    import pendulum_twin.envs  # noqa: F401  (registers the environments)
+    return gym.make("pendulum_twin/RigPulses-v0").reset(seed=seed)
+
+
+def _twin(**kw):
+    from pendulum_twin.lab.digital_twin import DigitalTwin
+    return DigitalTwin(**kw)
+
+
+@pytest.mark.parametrize("call,argument", [
+    (lambda: _twin(params={"cart.mass": 1.0}), "params"),
+    (lambda: _twin(params=3), "params"),
+    (lambda: _twin().perform_action("left", 1e12), "duration"),
+    (lambda: _twin().perform_action("left", "x"), "duration"),
+    (lambda: simulate(preset("lab1"), None, [(0.5, "a")], duration=1.0), "inputs"),
+    (lambda: simulate(preset("lab1"), None, np.full(1000, 1e9), duration=1.0), "inputs"),
+    (lambda: simulate_batch(preset("lab1"), np.zeros((3, 5)), np.zeros((2, 10))), "commands"),
+    (lambda: simulate_batch([preset("lab1")] * 2, np.zeros((3, 5)), np.zeros(10)), "params"),
+    (lambda: simulate_batch([], None, np.zeros(10)), "params"),
+    (lambda: simulate_batch(preset("lab1"), None, np.zeros(0)), "commands"),
+    (lambda: simulate_batch(preset("lab1"), None, np.zeros((2, 2, 2))), "commands"),
+    (lambda: parse_keys(None), "keys"),
+    (lambda: parse_keys(b"0.5:a"), "keys"),
+    (lambda: _gym_reset(2 ** 200), "seed"),
+    (lambda: _gym_reset(-1), "seed"),
+    (lambda: simulate(preset("lab1"), "current=1e6", None, duration=0.1), "x0"),
+    (lambda: simulate(preset("lab1"), None, None, duration=0.01, dt=0.02), "duration"),
+], ids=["twin-dict", "twin-number", "action-1e12", "action-text", "simulate-list", "simulate-1e9-volts",
+        "batch-shapes", "batch-params-x0", "batch-empty-params", "batch-empty-commands", "batch-3d",
+        "keys-none", "keys-bytes", "seed-2**200", "seed-negative", "current-with-L0", "duration-under-dt"])
+def test_api_arguments_raise_the_projects_errors(call, argument):
+    with pytest.raises(PendulumTwinError) as info:
+        call()
+    assert info.value.argument == argument, (info.value.argument, str(info.value))
+
+
+def test_api_accepts_what_the_command_line_accepts():
+    from pendulum_twin.lab.digital_twin import DigitalTwin
+    assert DigitalTwin(params="lab1")._params == preset("lab1")
+    out = simulate_batch(["lab1", preset("rig")], None, np.zeros(4))
+    assert out.shape == (2, 5, 5)
+    _gym_reset(2 ** 64 - 1)
+
+
+# -- class 9: nothing changed silently --------------------------------------------------------
+
+@pytest.mark.parametrize("argv,needles", [
+    (["--voltage", "0:1e9"], ["--voltage", "1e+09 V", "beyond the supply", "12 V"]),
+    (["--voltage", "0:6,0.5:-12.5"], ["--voltage", "-12.5 V from t = 0.5 s", "beyond the supply"]),
+    (["--init", "current=1e6"], ["--init", "current = 1e+06 A", "motor.inductance = 0", "dropped"]),
+    (["--duration", "0.01", "--dt", "0.02"], ["--duration 0.01 s is shorter than --dt 0.02 s"]),
+    (["--keys", "-1:a"], ["--keys", "'-1:a'", "must be finite and >= 0"]),
+    (["--keys", ""], ["--keys", "token 1 is empty"]),
+    (["--keys", ",,,"], ["--keys", "token 1 is empty"]),
+    (["--actions", ""], ["--actions", "token 1 is empty"]),
+], ids=["volts-1e9", "volts-negative", "current", "duration-under-dt", "negative-time", "empty-keys",
+        "commas", "empty-actions"])
+def test_values_the_rig_cannot_take_are_refused_not_changed(argv, needles, tmp_path, capsys, no_work):
+    rc = main(["simulate", *argv, "--out", str(tmp_path / "a.csv"), "--plot", "none"])
+    one_line_error(capsys, rc, *needles)
+
+
+def test_a_press_after_the_end_and_a_rounded_duration_are_warned(tmp_path, capsys):
+    rc = main(["simulate", "--keys", "0.1:a,5:l", "--duration", "1.0005", "--out", str(tmp_path / "a.csv"),
+               "--plot", "none"])
+    cap = capsys.readouterr()
+    assert rc == 0
+    assert "1 press(es) at or after the run's end" in cap.err and "the first at 5 s: not simulated" in cap.err
+    assert "not a whole number of --dt" in cap.err and "simulated 1 s" in cap.out
+
+
+# -- class 10: pipes, empty sessions, none, echoes ------------------------------------------------
+
+def test_out_to_a_closed_pipe_ends_without_a_traceback():
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    proc = subprocess.Popen([sys.executable, "-m", "pendulum_twin.cli", "simulate", "--duration", "20", "--out", "-",
+                             "--plot", "none"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    first = proc.stdout.readline()
+    proc.stdout.close()  # as `| head -1` does
+    err = proc.stderr.read().decode()
+    proc.wait(60)
+    assert first.startswith(b"# package_version") and "Traceback" not in err and "BrokenPipe" not in err, err
+    assert proc.returncode == 141
+
+
+def test_live_that_received_nothing_exits_non_zero_saying_so(capsys):
+    pytest.importorskip("serial")
+    import tty
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        rc = main(["live", "--port", os.ttyname(slave), "--headless", "--duration", "0.6", "--silence", "0.3",
+                   "--preset", "lab1", "--status-every", "0"])
+    finally:
+        os.close(master)
+        os.close(slave)
+    err = capsys.readouterr().err
+    assert rc == 1 and "received no data at all" in err, err
+
+
+def test_replay_plot_none_is_no_figure_as_for_simulate(tmp_path, capsys):
+    rc = main(["replay", "--preset", "rig", str(PULSE), "--plot", "none", "--out", str(tmp_path / "p.csv")])
+    assert rc == 0 and sorted(p.name for p in tmp_path.iterdir()) == ["p.csv"]
+    assert not (Path.cwd() / "none").exists()
+
+
+def test_an_unknown_files_content_is_shown_escaped_and_short(tmp_path, capsys):
+    f = tmp_path / "odd.csv"
+    f.write_bytes(b"root:$6$s3cr3t\x1b[31m\x07" + b"x" * 200 + b"\n1,2,3\n")
+    rc = main(["replay", str(f), "--out", str(tmp_path / "p.csv")])
+    line = one_line_error(capsys, rc, "unknown format")
+    assert line.isprintable() and "\\x1b" in line and "x" * 41 not in line

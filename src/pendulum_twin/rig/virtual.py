@@ -366,7 +366,9 @@ def read_truth(path) -> dict:
     """A truth file's columns (:data:`TRUTH_COLUMNS`, each an (n,) array), as
     :class:`TruthRecorder` wrote them (its ``# key: value`` lines skipped)."""
     import numpy as np
-    lines = [ln for ln in Path(path).read_text().splitlines() if ln and not ln.startswith("#")]
+    from ..inputs import MAX_RECORDING_BYTES, read_text
+    text = read_text(path, "a truth file (CSV)", max_bytes=MAX_RECORDING_BYTES)
+    lines = [ln for ln in text.splitlines() if ln and not ln.startswith("#")]
     names = lines[0].split(",")
     data = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]]).reshape(-1, len(names))
     return {n: data[:, j] for j, n in enumerate(names)}
