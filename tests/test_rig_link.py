@@ -409,8 +409,8 @@ def test_silence_is_reported_and_survived(capsys):
         code, out, err = run_live(capsys, "--port", rig.port, "--duration", "1.0", "--silence", "0.3")
     finally:
         rig.close()
-    assert code == 0
-    assert f"no data from {rig.port} for 0.3 s" in err
+    assert code == 1  # a session that received nothing did not do its job (issue 27)
+    assert f"no data from {rig.port} for 0.3 s" in err and "received no data at all" in err
     assert "received 0 rows" in out
 
 
@@ -424,7 +424,8 @@ def test_a_missing_port_is_one_clear_line(capsys):
 def test_wrong_firmware_gives_a_hint(capsys):
     with running_rig(firmware="millis", speed=2.0) as rig:
         code, out, err = run_live(capsys, "--port", rig.port, "--duration", "0.6", "--firmware", "letters")
-    assert code == 0 and "try --firmware millis" in out
+    # not one line of the firmware asked for: exit 1, saying what came (issue 27)
+    assert code == 1 and "try --firmware millis" in out and "but not one line of the letters firmware" in err
 
 
 # --- shadow mode ------------------------------------------------------------------------------
@@ -580,7 +581,7 @@ def test_a_recording_made_through_live_round_trips_through_fit(tmp_path):
     (["virtual-rig", "--glitch-rate", "2"], "glitch_rate (--glitch-rate) 2.0: expected a probability in [0, 1]"),
     (["virtual-rig", "--speed", "0"], "--speed 0.0: expected a positive factor"),
     (["live", "--virtual", "--headless", "--keys", "1:q"], "unknown key 'q'"),
-    (["live", "--virtual", "--headless", "--record", "/nonexistent/x.csv"], "cannot write the recording /nonexistent/x.csv"),
+    (["live", "--virtual", "--headless", "--record", "/nonexistent/x.csv"], "--record /nonexistent/x.csv: the folder /nonexistent does not exist"),
     (["live", "--virtual", "--headless", "--duration", "-1"], "--duration -1.0"),
 ])
 def test_bad_input_is_one_clear_line(capsys, argv, message):

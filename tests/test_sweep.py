@@ -240,7 +240,7 @@ def test_a_results_file_of_another_specification_is_refused(tmp_path):
     (tmp_path / "x.csv").write_text("a,b\n1,2\n")
     with pytest.raises(OutputError, match="not written by this sweep"):
         sweep.run(small, out=tmp_path / "x.csv")
-    with pytest.raises(OutputError, match=r"expected a \.parquet or \.csv"):
+    with pytest.raises(OutputError, match=r"unsupported file type '\.xlsx'; expected one of \.parquet, \.pq, \.csv"):
         sweep.run(small, out=tmp_path / "r.xlsx")
 
 
@@ -488,10 +488,11 @@ def test_the_success_map_is_drawn_from_the_table(tmp_path):
 def test_a_sweep_against_a_recording_reports_the_replay_angle_rms(tmp_path):
     from pendulum_twin.identify.replay import replay
 
-    rec = Path(__file__).resolve().parent / "fixtures" / "rig" / "pulse_R100_7.1cm.csv"
+    rec = tmp_path / "pulse_R100_7.1cm.csv"  # beside the spec: its files are relative to it, inside its folder
+    rec.write_bytes((Path(__file__).resolve().parent / "fixtures" / "rig" / rec.name).read_bytes())
     rig = preset("rig")
     spec = tmp_path / "spec.toml"
-    spec.write_text(f'preset = "rig"\nrecording = "{rec}"\n[vary]\n'
+    spec.write_text(f'preset = "rig"\nrecording = "{rec.name}"\n[vary]\n'
                     f'"pendulum.length" = {{ grid = [{rig.pendulum.length!r}, {1.2 * rig.pendulum.length!r}] }}\n')
     df = sweep.run(spec)
     assert list(df.columns) == ["run", "pendulum.length", "angle_rms", "max_abs_x", "hit_stop"]

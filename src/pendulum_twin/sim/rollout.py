@@ -350,8 +350,9 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
 
 
 def _check_command_array(inputs, params: Params, n: int) -> None:
-    """An array of commands: numbers, one per step, none a finite voltage beyond the supply
-    (+/-inf: a full pulse; nan: coast)."""
+    """An array of commands: numbers, one per step (+/-inf: a full pulse; nan: coast; a
+    value beyond the supply is a full pulse, as the bridge clips it: the engine's documented
+    reading of an array, unlike a --voltage schedule's, which is refused)."""
     try:
         u = np.asarray(inputs, dtype=np.float64)
     except (TypeError, ValueError):
@@ -361,12 +362,6 @@ def _check_command_array(inputs, params: Params, n: int) -> None:
     if u.shape != (n,):
         raise ScheduleError(f"inputs: command array has shape {u.shape}; expected ({n},), one per step",
                             argument="inputs")
-    vs = params.drive.supply_voltage
-    bad = np.flatnonzero(np.isfinite(u) & (np.abs(u) > vs))
-    if bad.size:
-        raise ScheduleError(f"inputs: command {u[bad[0]]:g} V at step {bad[0]} is beyond the supply: the H-bridge "
-                            f"gives at most +/-{vs:g} V (drive.supply_voltage); expected |V| <= {vs:g}, +/-inf "
-                            "(a full pulse) or nan (coast)", argument="inputs")
 
 
 def _simulate_controller(params, s0, controller, n, dt, method, control_dt, t) -> Trajectory:

@@ -137,15 +137,18 @@ STEP_SECONDS = 0.15e-6
 
 
 def _spec_file(folder: Path, value: Any, key: str, w: str) -> Path:
-    """A file a specification names (``params``, ``recording``, ``sequence``): a relative
-    path inside the specification's folder, as the docs say; an absolute path or one that
-    climbs out with ``..`` is refused (a specification from elsewhere must not read the
-    machine's other files)."""
+    """A file a specification names (``params``, ``recording``, ``sequence``): for a
+    specification file (``w``, its name, given), a relative path inside its folder, as the
+    docs say; an absolute path or one that climbs out with ``..`` is refused (a
+    specification from elsewhere must not read the machine's other files).  A mapping
+    built in code (no file) names its files as it likes."""
     import os
     import posixpath
     text = str(value)
-    if not isinstance(value, str) or not text.strip():
+    if not isinstance(value, (str, os.PathLike)) or not text.strip():
         raise ParameterError(f"{w}{key} = {value!r}: expected a file name relative to the specification")
+    if not w:
+        return folder / text
     pure = text.replace("\\", "/")
     if posixpath.isabs(pure) or os.path.isabs(text) or (len(pure) > 1 and pure[1] == ":"):
         raise ParameterError(f"{w}{key} = {value!r}: an absolute path; expected a file name relative to the "
