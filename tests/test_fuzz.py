@@ -298,3 +298,78 @@ def test_fuzz_sequence_loader(data, scratch):
         sched, x0 = out
         assert sched.commands(10, 1e-2).shape == (10,)
         assert x0 is None or np.all(np.isfinite(x0))
+
+
+# -- issue 27: the classes of round two on generated inputs -----------------------------------
+
+@FUZZ
+@given(text=VOLTAGE_TEXT)
+def test_fuzz_voltages_are_refused_or_within_the_supply(text):
+    """A voltage schedule the rig cannot give is refused, never clipped silently."""
+    from pendulum_twin.sim.schedule import check_against
+    s = _must_be_ours(parse_voltage, text)
+    if s is None:
+        return
+    supply = preset("lab1").drive.supply_voltage
+    if _must_be_ours(check_against, s, supply, 1.0, "voltage") is not None:
+        assert all(not math.isfinite(v) or abs(v) <= supply for v in s.values)
+
+
+@settings(FUZZ, max_examples=max(EXAMPLES // 3, 10))
+@given(grid=st.lists(st.integers(1, 3000), max_size=3), samples=st.one_of(st.integers(1, 10 ** 12), st.just(1)),
+       duration=st.floats(1e-3, 1e12), dt=st.sampled_from([1e-4, 1e-3, 0.02]))
+def test_fuzz_sweep_sizes_are_estimated_before_anything_is_made(grid, samples, duration, dt):
+    """Any size of sweep: refused with its estimate and the limit, or within the limits;
+    never an allocation first (each input within the deadline)."""
+    from pendulum_twin.sweep import from_mapping
+    from pendulum_twin.sweep.spec import MAX_RUN_STEPS, MAX_RUNS
+    names = ["cart.dry", "motor.k", "pendulum.viscous"]
+    base = preset("rig")
+    vary = {n: {"grid": [base.get(n) * (1 + 1e-6 * i) for i in range(k)]} for n, k in zip(names, grid)}
+    if samples > 1:
+        vary["pendulum.length"] = {"dist": "normal", "rel": 0.01}
+    spec = _must_be_ours(from_mapping, {"preset": "rig", "duration": duration, "dt": dt, "samples": samples,
+                                        "vary": vary})
+    if spec is None:
+        assert duration / dt > MAX_RUN_STEPS
+        return
+    assert spec.n_steps <= MAX_RUN_STEPS
+    try:
+        spec.check_size()
+        assert spec.n_runs <= MAX_RUNS
+    except PendulumTwinError as exc:
+        assert spec.n_runs > MAX_RUNS and f"{spec.n_runs:,} runs" in str(exc) and "at most" in str(exc)
+
+
+_SPELLINGS = st.lists(st.sampled_from(["./", "sub/../", ".//", "sub/./../"]), max_size=4).map("".join)
+
+
+@FUZZ
+@given(prefix=_SPELLINGS, via=st.sampled_from(["name", "symlink", "hardlink"]))
+def test_fuzz_an_input_under_any_name_is_never_an_output(prefix, via, scratch):
+    from pendulum_twin.errors import OutputError
+    from pendulum_twin.outputs import check_distinct
+    (scratch / "sub").mkdir(exist_ok=True)
+    src = scratch / "in.csv"
+    src.write_text("x\n")
+    alias = scratch / f"alias-{via}.csv"
+    if via == "symlink" and not alias.exists():
+        alias.symlink_to(src)
+    elif via == "hardlink" and not alias.exists():
+        os.link(src, alias)
+    out = Path(str(scratch) + "/" + prefix + (alias.name if via != "name" else "in.csv"))
+    with pytest.raises(OutputError, match="an input of this run"):
+        check_distinct([("out", out)], [("the recording", src)])
+
+
+@settings(FUZZ, deadline=None)  # the first call compiles the batch kernel
+@given(n_params=st.integers(0, 4), x0_rows=st.sampled_from([None, 1, 2, 3]),
+       cmd_shape=st.sampled_from([(0,), (5,), (1, 5), (2, 5), (3, 5), (2, 0), (2, 2, 2)]))
+def test_fuzz_simulate_batch_shapes(n_params, x0_rows, cmd_shape):
+    from pendulum_twin.sim.rollout import simulate_batch
+    params = [preset("lab1")] * n_params if n_params != 1 else preset("lab1")
+    x0 = None if x0_rows is None else np.zeros((x0_rows, 5))
+    out = _must_be_ours(simulate_batch, params, x0, np.zeros(cmd_shape), 1e-3)
+    if out is not None:
+        sizes = [n_params, x0_rows or 1, cmd_shape[0] if len(cmd_shape) == 2 else 1]
+        assert out.shape == (max(sizes), cmd_shape[-1] + 1, 5)
