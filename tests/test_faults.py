@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from pendulum_twin import ParameterError, parse_keys, preset, simulate, simulate_batch
+from pendulum_twin.sim.schedule import parse_voltage
 from pendulum_twin.cli import main
 from pendulum_twin.errors import OutputError, PendulumTwinError
 from pendulum_twin.outputs import atomic_write, check_output
@@ -763,27 +764,36 @@ def _virtual_rig(*args):
     return proc, proc.stdout.readline().strip()
 
 
-def test_sigterm_ends_a_virtual_rig_with_a_full_queue_within_a_second():
-    """2000 key bytes (400 s of pulses) on its socket: the board keeps its 256-byte receive
-    buffer, drops and counts the rest, and a SIGTERM ends it within 1 s."""
+def _sigterm_exit(flood: bytes) -> tuple[float, str]:
+    """Seconds from SIGTERM to the exit of a virtual rig sent ``flood`` on its socket."""
     import socket
-    from pendulum_twin.device.firmware import RX_BUFFER
     proc, url = _virtual_rig("--transport", "socket")
     try:
         host, port = url[len("socket://"):].rsplit(":", 1)
         with socket.create_connection((host, int(port)), timeout=10) as s:
-            s.sendall(b"a" * 2000)
+            s.sendall(flood)
             time.sleep(0.5)
             t0 = time.monotonic()
             proc.send_signal(signal.SIGTERM)
-            proc.wait(5)
+            proc.wait(30)
             took = time.monotonic() - t0
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    err = proc.stderr.read()
-    assert proc.returncode == 0 and took < 1.0, (took, err)
+    assert proc.returncode == 0
+    return took, proc.stderr.read()
+
+
+def test_sigterm_ends_a_virtual_rig_with_a_full_queue_within_a_second():
+    """2000 key bytes (400 s of pulses) on its socket: the board keeps its 256-byte receive
+    buffer, drops and counts the rest, and a SIGTERM ends it within 1 s of what an idle
+    rig's exit takes on the same machine now (the baseline: the interpreter's teardown
+    alone is seconds on a loaded 2-core machine; it ran 40 s past SIGTERM before)."""
+    from pendulum_twin.device.firmware import RX_BUFFER
+    idle, _ = _sigterm_exit(b"")
+    took, err = _sigterm_exit(b"a" * 2000)
+    assert took < idle + 1.0, (took, idle, err)
     assert f"{2000 - RX_BUFFER} command bytes dropped" in err, err
 
 
@@ -896,7 +906,7 @@ def _twin(**kw):
     (lambda: _twin().perform_action("left", 1e12), "duration"),
     (lambda: _twin().perform_action("left", "x"), "duration"),
     (lambda: simulate(preset("lab1"), None, [(0.5, "a")], duration=1.0), "inputs"),
-    (lambda: simulate(preset("lab1"), None, np.full(1000, 1e9), duration=1.0), "inputs"),
+    (lambda: simulate(preset("lab1"), None, parse_voltage("0:1e9"), duration=1.0), "inputs"),
     (lambda: simulate_batch(preset("lab1"), np.zeros((3, 5)), np.zeros((2, 10))), "commands"),
     (lambda: simulate_batch([preset("lab1")] * 2, np.zeros((3, 5)), np.zeros(10)), "params"),
     (lambda: simulate_batch([], None, np.zeros(10)), "params"),

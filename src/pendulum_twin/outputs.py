@@ -62,16 +62,16 @@ def check_output(path: str | os.PathLike, argument: str = "out",
             raise _error(argument, path, "is a folder; expected a file name")
         if not stat.S_ISREG(st.st_mode):
             raise _error(argument, path, "is not a regular file (a device or a pipe); expected a file name")
-    if suffixes is not None:
-        suffixes = tuple(suffixes)
-        if p.suffix.lower() not in suffixes:
-            raise _error(argument, path, f"unsupported file type '{p.suffix or '(none)'}'; expected one of "
-                                         f"{', '.join(suffixes)}")
     folder = p.parent
     if not folder.exists():
         raise _error(argument, path, f"the folder {folder} does not exist")
     if not folder.is_dir():
         raise _error(argument, path, f"{folder} is not a folder")
+    if suffixes is not None:
+        suffixes = tuple(suffixes)
+        if p.suffix.lower() not in suffixes:
+            raise _error(argument, path, f"unsupported file type '{p.suffix or '(none)'}'; expected one of "
+                                         f"{', '.join(suffixes)}")
     remove_stale(p)
     try:
         fd, probe = tempfile.mkstemp(dir=folder, prefix=_temp_prefix(p), suffix=PROBE_SUFFIX)

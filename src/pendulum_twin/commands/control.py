@@ -23,13 +23,17 @@ from ..checks import positive
 from ..device.clock import SAMPLE_PERIOD
 from ..errors import ScheduleError
 from ..outputs import CSV_SUFFIXES, JSON_SUFFIXES
-from ..physics.param_checks import check_swing
 from ._options import (
     add_param_options,
     add_progress_option,
     params_from_args,
     progress_wanted,
 )
+
+
+def _check_swing(params, args) -> None:
+    from ..physics.param_checks import check_swing  # here: the parser is built without numpy
+    check_swing(params, f"control {args.control_command}")
 
 
 def _check_outputs(args, suffixes) -> None:
@@ -158,7 +162,7 @@ def run_swingup(args) -> int:
     from ..sweep.execute import cluster, executor
 
     params = params_from_args(args)
-    check_swing(params, f"control {args.control_command}")
+    _check_swing(params, args)
     if args.evaluations < 1 or args.test_sets < 1 or args.robust < 0:
         raise ScheduleError("--evaluations and --test-sets must be >= 1, --robust >= 0")
     positive("--horizon", args.horizon, error=ScheduleError)
@@ -267,7 +271,7 @@ def run_balance(args) -> int:
     from ..sim.rollout import parse_state, simulate
 
     params = params_from_args(args)
-    check_swing(params, f"control {args.control_command}")
+    _check_swing(params, args)
     positive("--duration", args.duration, error=ScheduleError)
     positive("--control-dt", args.control_dt, error=ScheduleError)
     positive("--u-max", args.u_max, error=ScheduleError)
@@ -332,7 +336,7 @@ def run_pulse_balance(args) -> int:
     from ..sim.rollout import parse_state, simulate
 
     params = params_from_args(args)
-    check_swing(params, f"control {args.control_command}")
+    _check_swing(params, args)
     positive("--duration", args.duration, error=ScheduleError)
     positive("--sample-period", args.sample_period, error=ScheduleError)
     positive("--max-pulse", args.max_pulse, error=ScheduleError)

@@ -167,7 +167,7 @@ class _TwinEnv(RenderMixin, gym.Env):
             seed = check_seed(seed)
         super().reset(seed=seed)
         if seed is not None:
-            self._rk[K.RK_KEY] = K.key_of_seed(seed)
+            self._rk[K.RK_KEY] = K.key_of_seed(np.uint64(seed))
             self._rk[K.RK_EPISODE] = 0
             self._key_set = True
         elif not self._key_set:
