@@ -232,8 +232,43 @@ def _run_to_stdout(args, run, stdout=None) -> int:
     return code
 
 
+def _options(parser: argparse.ArgumentParser, taking: set, every: set) -> None:
+    for action in parser._actions:
+        every.update(action.option_strings)
+        if action.option_strings and action.nargs is None:
+            taking.update(action.option_strings)
+        if isinstance(action, argparse._SubParsersAction):
+            for sp in action.choices.values():
+                _options(sp, taking, every)
+
+
+def join_dash_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``--keys -1:a`` as ``--keys=-1:a``: a value that starts with a dash (and is no
+    option) given to an option that takes one, so that argparse hands it to the option's
+    own check (which names what is wrong with it) instead of reading it as a flag."""
+    taking: set[str] = set()
+    every: set[str] = set()
+    _options(parser, taking, every)
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            out += argv[i:]
+            break
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok in taking and nxt is not None and nxt.startswith("-") and nxt != "-" \
+                and nxt.split("=", 1)[0] not in every:
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = join_dash_values(parser, list(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()
@@ -243,13 +278,35 @@ def main(argv: list[str] | None = None) -> int:
         with _logging_level(args.quiet, args.verbose), _quiet(args.quiet, args.command in STDOUT_IS_OUTPUT):
             run = importlib.import_module(args._module).run
             if getattr(args, "out", None) == "-":
-                return _run_to_stdout(args, run, stdout)
-            return int(run(args) or 0)
+                code = _run_to_stdout(args, run, stdout)
+            else:
+                code = int(run(args) or 0)
+            sys.stdout.flush()  # here, where a closed pipe is caught, not at the interpreter's exit
+            stdout.flush()
+            return code
     except PendulumTwinError as exc:
         print(f"pendulum-twin {args.command}: error: {flag_message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # stdout closed early (``--out - | head``): not an error of ours, no traceback
+        _silence_stdout()
+        return 128 + 13  # as a shell reports a process ended by SIGPIPE
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so that the interpreter's flush at exit does not
+    raise on the closed pipe again (the Python documentation's recipe for SIGPIPE)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
 
 
 if __name__ == "__main__":

@@ -60,7 +60,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--report", metavar="FILE.json", help="also write the end-of-run report as JSON")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until Ctrl-C)")
-    parser.add_argument("--keys", default="",
+    parser.add_argument("--keys", default=None,
                         help='key presses at times [s] from the start, e.g. "1:a,3:l" '
                              "(a s d f left 200 150 100 50 ms, ; l k j right)")
     parser.add_argument("--track", action="store_true",
@@ -141,6 +141,12 @@ def run(args) -> int:
         raise OutputError(f"--record {args.record}: the file exists; a recording is not overwritten "
                           "(give another name, or --overwrite)")
     check_rig_truth_options(args, virtual=args.virtual)
+    from ..outputs import CSV_SUFFIXES, JSON_SUFFIXES, SCREENSHOT_SUFFIXES, check_outputs
+    from ._options import inputs_of
+    # every output writable, of its format, none an input nor another output
+    check_outputs([("record", args.record, CSV_SUFFIXES), ("report", args.report, JSON_SUFFIXES),
+                   ("screenshot", args.screenshot, SCREENSHOT_SUFFIXES), ("truth", args.truth, CSV_SUFFIXES),
+                   ("save_params", args.save_params, (".toml",))], inputs_of(args))
     if args.save_params:
         if not args.control or args.no_learn:
             raise ScheduleError("--save-params writes what --control learns: give --control (without --no-learn)")
@@ -153,7 +159,10 @@ def run(args) -> int:
         if v is not None:
             positive(flag, v, unit="s", allow_zero=allow_zero, error=ScheduleError)
     params = params_from_args(args)
-    schedule = parse_keys(args.keys) if args.keys else None
+    if args.control:
+        from ..physics.param_checks import check_swing
+        check_swing(params, f"--control {args.control}")
+    schedule = parse_keys(args.keys) if args.keys is not None else None  # '' refused as ',,,' is
     key_queue = list(schedule.pulses) if schedule else []  # (time [s], signed ms)
     for _, ms in key_queue:  # a key the firmware cannot send fails before the port opens
         format_pulse(ms, args.firmware)
@@ -243,6 +252,12 @@ def run(args) -> int:
         display.close()
         if rig is not None:
             rig.close()
+    if exit_code == 0 and (session is None or session.status.samples == 0):
+        # a session that received nothing did not do its job: say so, exit non-zero
+        got = (f"{link.bytes_in} bytes but not one line of the {args.firmware} firmware (wrong --firmware "
+               "or --baud?)" if link.bytes_in else "no data at all (is the board powered and its firmware "
+               "running, is it the right port?)")
+        why, exit_code = f"{why}; received {got} from {port}", 1
     print_report(why, exit_code, session, link, twin, loop, firmware=args.firmware, tracked=args.track,
                  control_mode=args.control, dry_run=args.dry_run, path=args.report,
                  learner=getattr(controller, "learner", None))

@@ -6,6 +6,7 @@ trajectory is one compiled loop, a batch is one parallel compiled call.
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Callable, Mapping, Sequence
 
@@ -26,6 +27,9 @@ from .trajectory import Trajectory
 #: pulse; nan is an error, not a silent coast).  Controllers that see what the
 #: rig gives instead follow :class:`pendulum_twin.control.base.Controller`.
 FeedbackLaw = Callable[[float, np.ndarray], float]
+
+
+log = logging.getLogger(__name__)
 
 
 def parse_state(text: str | None, params: Params | None = None) -> np.ndarray:
@@ -56,7 +60,20 @@ def parse_state(text: str | None, params: Params | None = None) -> np.ndarray:
         state[STATE_NAMES.index(name.strip())] = v
     if params is not None:
         check_state(state, params)
+        if "current" in seen:
+            check_named_current(state[STATE_NAMES.index("current")], params)
     return state
+
+
+def check_named_current(current: float, params: Params, argument: str = "x0") -> None:
+    """A current given by name in an initial state: with ``motor.inductance`` = 0 (the
+    reduced model) it is not a state, the engine computes it from the voltage and the
+    speed, so a value given would be dropped silently: refused instead."""
+    if params.motor.inductance == 0.0 and current != 0.0:
+        raise ScheduleError(f"{argument}: current = {current:g} A is given, but with motor.inductance = 0 (the "
+                            "reduced model) the current is not a state: it follows from the voltage and the "
+                            "speed, and a value given would be dropped; expected no current (or set "
+                            "motor.inductance > 0)", argument=argument)
 
 
 def check_state(state: np.ndarray, params: Params, argument: str = "x0") -> None:
@@ -179,6 +196,9 @@ def _check_dt(dt: float, duration: float) -> int:
     dt, duration = _number(dt, "dt"), _number(duration, "duration")
     positive("dt", dt, unit="s", argument="dt")
     positive("duration", duration, unit="s", allow_zero=True, argument="duration")
+    if 0 < duration < dt:  # round(duration / dt) = 0 steps: the run would not be the one asked
+        raise ParameterError(f"duration = {duration:g} s is shorter than one step (dt = {dt:g} s); expected a "
+                             "duration of at least dt (or 0 for the initial state alone)", argument="duration")
     rows = duration / dt + 1
     check_run_size(rows)
     return int(round(duration / dt))
@@ -196,6 +216,51 @@ def check_batch_args(dt: float, substeps) -> int:
         raise ParameterError(f"substeps = {substeps!r}: must be an integer >= 1 (physics steps per command)",
                              argument="substeps")
     return int(substeps)
+
+
+def _batch_arrays(params, x0, commands, record: bool = True):
+    """simulate_batch's params, x0 and commands checked and broadcast to N rigs: each a
+    single one or N of them, the commands numbers with at least one per rig, the result
+    within memory; every fault a PendulumTwinError naming the argument and the shapes."""
+    if isinstance(params, (str, Params)):
+        params = params_from(params)
+    elif isinstance(params, (list, tuple)):
+        if not params:
+            raise ParameterError("params: an empty list; expected a Params, a preset name or a list of them "
+                                 "(one per rig)", argument="params")
+        params = [params_from(q) for q in params]
+    elif not isinstance(params, np.ndarray):
+        params_from(params)  # the error naming what it is
+    p = stack(params)
+    try:
+        u = np.asarray(commands, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ScheduleError(f"commands: {type(commands).__name__} {commands!r:.60}: expected numbers, (n_cmd,) "
+                            "or (N, n_cmd) volts", argument="commands") from None
+    if u.ndim not in (1, 2) or u.shape[-1] == 0:
+        raise ScheduleError(f"commands: shape {u.shape}; expected (n_cmd,) for every rig or (N, n_cmd), "
+                            "n_cmd >= 1", argument="commands")
+    s0 = as_state(x0)
+    if s0.ndim > 2:
+        raise ScheduleError(f"x0: shape {s0.shape}; expected ({N_STATE},) or (N, {N_STATE})", argument="x0")
+    sizes = {"params": p.shape[0], "commands": u.shape[0] if u.ndim == 2 else 1,
+             "x0": s0.shape[0] if s0.ndim == 2 else 1}
+    n_rigs = max(sizes.values())
+    odd = {k: v for k, v in sizes.items() if v not in (1, n_rigs)}
+    if odd or 0 in sizes.values():
+        shown = ", ".join(f"{k} {v}" for k, v in sizes.items())
+        first = next(iter(odd), "params")
+        raise ScheduleError(f"{first}: the batch's sizes disagree ({shown} rigs); expected each 1 or the same N",
+                            argument=first)
+    need = n_rigs * ((u.shape[-1] + 1) if record else 1) * N_STATE * 8
+    if need > memory_limit():
+        raise ScheduleError(f"commands: the batch's states would take {_size(need)}, over half this machine's "
+                            f"memory ({_size(memory_limit())}); expected fewer rigs or commands, or record=False",
+                            argument="commands")
+    p = np.ascontiguousarray(np.broadcast_to(p, (n_rigs, p.shape[1])))
+    u = np.ascontiguousarray(np.broadcast_to(u, (n_rigs, u.shape[-1])))
+    s = np.ascontiguousarray(np.broadcast_to(s0, (n_rigs, N_STATE)))
+    return p, s, u, n_rigs
 
 
 def _raise_nonfinite(t: np.ndarray, states: np.ndarray, k: int) -> None:
@@ -238,6 +303,10 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
     """
     params = params_from(params)
     n = _check_dt(dt, duration)
+    named = x0.get("current") if isinstance(x0, Mapping) else \
+        parse_state(x0)[STATE_NAMES.index("current")] if isinstance(x0, str) and "current" in x0 else None
+    if named is not None:
+        check_named_current(float(named) if isinstance(named, (int, float, np.number)) else 0.0, params)
     s0 = as_state(x0)
     if s0.ndim != 1:
         raise ScheduleError(f"x0: initial state has shape {s0.shape}; expected ({N_STATE},) or (4,) for one rig "
@@ -250,6 +319,12 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
             Schedule(list(inputs.times), list(inputs.values), idle, list(inputs.pulses))
     if idle is None:
         idle = inputs.idle if isinstance(inputs, Schedule) else "brake"
+    if isinstance(inputs, Schedule):
+        from .schedule import check_against
+        for note in check_against(inputs, params.drive.supply_voltage, n * dt):
+            log.warning(note)
+    elif inputs is not None and not callable(inputs):
+        _check_command_array(inputs, params, n)
     p = params.to_array()
     t = np.arange(n + 1) * dt
     if callable(inputs) and not isinstance(inputs, (Schedule, np.ndarray)):
@@ -272,6 +347,21 @@ def simulate(params: Params | str, x0=None, inputs: Schedule | np.ndarray | Feed
             _raise_nonfinite(t, states, bad)
     commands = np.append(u, u[-1] if n else idle_command(idle))
     return Trajectory(t, states, commands, params)
+
+
+def _check_command_array(inputs, params: Params, n: int) -> None:
+    """An array of commands: numbers, one per step (+/-inf: a full pulse; nan: coast; a
+    value beyond the supply is a full pulse, as the bridge clips it: the engine's documented
+    reading of an array, unlike a --voltage schedule's, which is refused)."""
+    try:
+        u = np.asarray(inputs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ScheduleError(f"inputs: {type(inputs).__name__} {inputs!r:.60}: expected a Schedule, an array of "
+                            "commands [V] (one per step), a controller f(t, state) or None",
+                            argument="inputs") from None
+    if u.shape != (n,):
+        raise ScheduleError(f"inputs: command array has shape {u.shape}; expected ({n},), one per step",
+                            argument="inputs")
 
 
 def _simulate_controller(params, s0, controller, n, dt, method, control_dt, t) -> Trajectory:
@@ -320,12 +410,7 @@ def simulate_batch(params, x0, commands: np.ndarray, dt: float = 1e-3, substeps:
         Naming the rig, the time and the state if one turns non-finite.
     """
     substeps = check_batch_args(dt, substeps)
-    p = stack(params)
-    u = np.asarray(commands, dtype=np.float64)
-    n_rigs = max(p.shape[0], u.shape[0] if u.ndim == 2 else 1, np.ndim(x0) == 2 and len(x0) or 1)
-    p = np.ascontiguousarray(np.broadcast_to(p, (n_rigs, p.shape[1])))
-    u = np.ascontiguousarray(np.broadcast_to(u, (n_rigs, u.shape[-1])))
-    s = np.ascontiguousarray(np.broadcast_to(as_state(x0), (n_rigs, N_STATE)))
+    p, s, u, n_rigs = _batch_arrays(params, x0, commands, record)
     code = _method_code(method)
     if not record:
         s = s.copy()
