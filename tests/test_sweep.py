@@ -398,7 +398,9 @@ def test_the_command_line_prints_the_dashboard_and_warns_of_nothing(tmp_path):
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert lines[0].startswith("dashboard: http://127.0.0.1:") and lines[0].endswith("/status"), lines
-    assert "8 runs" in lines[1] and res.stderr == ""
+    assert "8 runs" in lines[1]
+    # stderr: the size it stated before starting (issue 27), and no warning
+    assert [line for line in res.stderr.splitlines() if not line.startswith("sweep: 8 runs of ")] == [], res.stderr
 
 
 def test_the_sequence_file_and_its_start_are_read_relative_to_the_spec(tmp_path):
