@@ -24,11 +24,10 @@ import numpy as np
 from pendulum_twin.control.base import Actuation
 from pendulum_twin.control.pulse_mpc import PulseSwingUp
 from pendulum_twin.device.rig import RigModel
-from pendulum_twin.physics.layout import S_TH
 from pendulum_twin.physics.param_files import preset
 from pendulum_twin.rig.closed_loop import run_in_process
-from pendulum_twin.rig.robustness import ClosedLoopTask, true_rig
-from pendulum_twin.sim.metrics import hit_stop, in_upright_band
+from pendulum_twin.rig.robustness import ClosedLoopTask, HoldJudge, true_rig
+from pendulum_twin.sim.metrics import hit_stop
 
 
 def run(task: ClosedLoopTask, k: int, how: str) -> bool:
@@ -41,21 +40,10 @@ def run(task: ClosedLoopTask, k: int, how: str) -> bool:
                      seed=task.seed + k, disturbance=task.disturbance)
     if how == "true state":
         c.tracker.state = lambda: model.s.copy()  # the oracle: the rig's true state for the estimate
-    held = {"from": None, "held": None}
-
-    def until(t, s):
-        if not in_upright_band(s[S_TH]):
-            held["from"] = None
-        elif held["from"] is None:
-            held["from"] = t
-        if held["from"] is not None and held["from"] <= task.up_by and t - held["from"] >= task.hold:
-            held["held"] = held["from"]
-            return True
-        return t > task.up_by and (held["from"] is None or held["from"] > task.up_by)
-
+    until = HoldJudge(task.up_by, task.hold)
     r = run_in_process(c, model, task.twin, task.up_by + task.hold + 0.5, latency=latency, until=until)
     hit = hit_stop(r.summary()["max_abs_x"], task.twin.track.half_length, sampled=True)
-    return held["held"] is not None and not hit
+    return until.held is not None and not hit
 
 
 def main():

@@ -46,6 +46,28 @@ def true_rig(base: Params, spread: float, rng: np.random.Generator) -> Params:
     return base.replace(values)
 
 
+class HoldJudge:
+    """``until(t [s], true state) -> bool`` for :func:`~.closed_loop.run_in_process`: True
+    (end the run) once the rod has been upright ``hold`` [s] from a start by ``up_by`` [s]
+    (then :attr:`held` is that start), or once ``up_by`` has passed with no such stretch
+    begun; one sample at a time, so a run stops as soon as it is decided."""
+
+    def __init__(self, up_by: float, hold: float):
+        self.up_by, self.hold = up_by, hold
+        self.since: float | None = None  # the start of the stretch upright now
+        self.held: float | None = None  # the start of the held stretch
+
+    def __call__(self, t: float, s: np.ndarray) -> bool:
+        if not in_upright_band(s[S_TH]):
+            self.since = None
+        elif self.since is None:
+            self.since = t
+        if self.since is not None and self.since <= self.up_by and t - self.since >= self.hold:
+            self.held = self.since
+            return True
+        return t > self.up_by and (self.since is None or self.since > self.up_by)
+
+
 @dataclass(frozen=True)
 class ClosedLoopTask:
     """Runs ``start..stop`` of a robustness study: ``task(start, stop) -> dict of (n,) arrays``
@@ -89,24 +111,13 @@ class ClosedLoopTask:
                                   identify=self.identify)
         model = RigModel(rig, firmware=self.firmware, glitch_rate=self.glitch_rate, noise_rate=self.noise_rate,
                          seed=self.seed + k, disturbance=self.disturbance, accel_noise=self.accel_noise)
-        state = {"from": None, "held": None}  # start of the stretch upright now; of a held one
-
-        def until(t, s):
-            up = in_upright_band(s[S_TH])  # one sample at a time: the run stops as soon as it is decided
-            if not up:
-                state["from"] = None
-            elif state["from"] is None:
-                state["from"] = t
-            if state["from"] is not None and state["from"] <= self.up_by and t - state["from"] >= self.hold:
-                state["held"] = state["from"]
-                return True
-            return t > self.up_by and (state["from"] is None or state["from"] > self.up_by)
+        until = HoldJudge(self.up_by, self.hold)
 
         r = run_in_process(controller, model, self.twin, self.up_by + self.hold + 0.5, latency=latency, until=until)
         s = r.summary()
         hit = hit_stop(s["max_abs_x"], self.twin.track.half_length, sampled=True)
-        ok = state["held"] is not None and not hit
-        up = state["held"] if ok else s["time_to_upright"]
+        ok = until.held is not None and not hit
+        up = until.held if ok else s["time_to_upright"]
         return ok, math.nan if up is None else up, s["pulses_sent"], s["max_abs_x"], hit, latency
 
     def __call__(self, start: int, stop: int) -> dict:
