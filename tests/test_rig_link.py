@@ -303,8 +303,9 @@ def test_spy_gives_a_hex_dump_of_a_live_session_with_the_socket_rig(tmp_path, ca
 def test_glitches_noise_and_a_pulled_cable_lose_no_whole_line(tmp_path, capsys, transport):
     rec, report = tmp_path / "run.csv", tmp_path / "run.json"
     with running_rig(glitch_rate=0.3, noise_rate=0.2, seed=5, transport=transport) as rig:
-        # the cable is pulled 1.2 s in, in the middle of a line
-        pull = threading.Timer(1.2, rig.close, kwargs={"partial": b"-12,101,10"})
+        # the cable is pulled 2 s in, in the middle of a line (late enough that a live whose
+        # start-up took a second on a busy machine has still recorded 20 rows and more)
+        pull = threading.Timer(2.0, rig.close, kwargs={"partial": b"-12,101,10"})
         pull.start()
         code, out, err = run_live(capsys, "--port", rig.port, "--duration", "5", "--record", rec,
                                   "--reconnect-timeout", "0.3", "--keys", "0.3:a", "--report", report)
