@@ -303,14 +303,20 @@ def test_cart_stops_at_end_stop(base, restitution):
     assert np.sum(tr.x == 0.1) > 100  # pressed against the stop for a while
 
 
-def test_inductance_converges_to_reduced_model(base):
-    p0 = base.replace({"drive.pulley_radius": 0.01})
+def _inductance_limit(p0):
+    """The reduced model's run of two presses, and the largest x error [m] of the run with
+    L = 1e-3 and 1e-4 H against it (L -> 0 must converge to it)."""
     sched = parse_keys("0.05:a,0.4:l")
     reduced = simulate(p0, [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-4)
     errs = []
     for ind in (1e-3, 1e-4):
         full = simulate(p0.replace({"motor.inductance": ind}), [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-5)
         errs.append(np.max(np.abs(full.x[::10] - reduced.x)))
+    return reduced, errs
+
+
+def test_inductance_converges_to_reduced_model(base):
+    _, errs = _inductance_limit(base.replace({"drive.pulley_radius": 0.01}))
     assert errs[1] < 0.2 * errs[0]
     assert errs[1] < 1e-3
 
@@ -362,12 +368,8 @@ def test_bridge_resistance_with_inductance_converges_to_the_reduced_model(base):
     """With L > 0 the current through L di/dt = v - (R + R_d) i - k omega while driving
     (R alone braking) approaches the reduced model's as L -> 0."""
     p0 = base.replace({"drive.pulley_radius": 0.01, "drive.bridge_resistance": 4.0})
-    sched = parse_keys("0.05:a,0.4:l")
-    reduced = simulate(p0, [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-4)
-    errs = []
-    for ind in (1e-3, 1e-4):
-        full = simulate(p0.replace({"motor.inductance": ind}), [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-5)
-        errs.append(np.max(np.abs(full.x[::10] - reduced.x)))
+    reduced, errs = _inductance_limit(p0)
     assert errs[1] < 0.2 * errs[0] and errs[1] < 1e-3
-    plain = simulate(p0.replace({"drive.bridge_resistance": 0.0}), [0, 0, 0.3, 0, 0], sched, duration=0.8, dt=1e-4)
+    plain = simulate(p0.replace({"drive.bridge_resistance": 0.0}), [0, 0, 0.3, 0, 0], parse_keys("0.05:a,0.4:l"),
+                     duration=0.8, dt=1e-4)
     assert np.max(np.abs(plain.x - reduced.x)) > 10 * errs[1]  # and R_d matters at all
